@@ -1,0 +1,159 @@
+"""The reversible law (seed Eq. 11) and the hysteresis effect (seed Eqs. 12-13).
+
+References
+----------
+.. [1] Eq. 11-13 of the seed paper (a hysteretic bit-rock interaction model for the
+   torsional dynamics of a drillstring), ``../shared/seed/``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from ..errors import check
+
+KERNEL_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+
+
+def _as_parameter(name, value, rule_ok, rule):
+    arr = np.asarray(value, dtype=float)
+    check(bool(np.all(np.isfinite(arr))), name, value, "be finite")
+    check(bool(np.all(rule_ok(arr))), name, value, rule)
+    return arr if arr.ndim else float(arr)
+
+
+class BitRockLaw:
+    """Base of all laws: ``torque(speed, acceleration)`` in N m, speed in rad/s, acceleration
+    in rad/s^2; the torque resists the rotation (same sign as the speed)."""
+
+    def torque(self, speed, acceleration=None):  # pragma: no cover - interface
+        raise NotImplementedError
+
+    @property
+    def parameters(self) -> dict:
+        """Parameter name -> value (float or array over realizations)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "base"}
+
+    def kernel_parameters(self, n: int) -> dict[str, np.ndarray]:
+        """Arrays ``a0..g2`` of length ``n`` for the compiled solver, or TypeError."""
+        raise TypeError(f"{type(self).__name__} has no compiled-solver form")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReversibleLaw(BitRockLaw):
+    """``T(w) = a0 [tanh(a1 w) + a2 w / (1 + a3 w^2)]`` (seed Eq. 11).
+
+    Parameters
+    ----------
+    a0 : float or ndarray
+        Torque scale, N m (> 0).
+    a1 : float or ndarray
+        Coulomb regularisation, s/rad (>= 0).
+    a2 : float or ndarray
+        Stribeck/viscous slope, s/rad (>= 0).
+    a3 : float or ndarray
+        Stribeck decay, s^2/rad^2 (>= 0).
+
+    Examples
+    --------
+    >>> law = ReversibleLaw(a0=4705.80, a1=8105.70, a2=4.02, a3=4.00)
+    >>> round(float(law.torque(12.57)), 1)
+    5079.1
+    """
+
+    a0: float = 4705.80
+    a1: float = 8105.70
+    a2: float = 4.02
+    a3: float = 4.00
+
+    def __post_init__(self):
+        object.__setattr__(self, "a0", _as_parameter("a0", self.a0, lambda v: v > 0, "be > 0 N m"))
+        for name in ("a1", "a2", "a3"):
+            object.__setattr__(self, name, _as_parameter(name, getattr(self, name),
+                                                         lambda v: v >= 0, "be >= 0"))
+
+    def torque(self, speed, acceleration=None):
+        w = np.asarray(speed, dtype=float)
+        return self.a0 * (np.tanh(self.a1 * w) + self.a2 * w / (1.0 + self.a3 * w * w))
+
+    def kernel_parameters(self, n: int) -> dict[str, np.ndarray]:
+        out = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy()
+               for k, v in self.parameters.items()}
+        out.update(g1=np.zeros(n), g2=np.zeros(n))
+        return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class Hysteresis(BitRockLaw):
+    """Hysteresis effect (seed Eqs. 12-13): ``T = T_base(w) H``, with
+    ``H = max(0, 1 + sign(w) g1 tanh(g2 a))`` and ``a`` the bit acceleration.
+
+    The floor at zero is ours: with g1 > 1 the published factor turns negative for
+    ``|g2 a| > atanh(1/g1)`` (about |a| > 190 rad/s^2 for the seed's values), which would make
+    friction drive the bit; the floor keeps the torque resistive and changes nothing below.
+
+    Parameters
+    ----------
+    base : BitRockLaw
+        The reversible law that is modulated.
+    g1 : float or ndarray
+        Amplitude of the hysteresis factor (>= 0, dimensionless).
+    g2 : float or ndarray
+        Acceleration scale, s^2/rad (>= 0).
+
+    Examples
+    --------
+    >>> law = Hysteresis(base=ReversibleLaw(), g1=1.95, g2=3.0e-3)
+    >>> float(law.torque(5.0, 0.0)) == float(law.base.torque(5.0))
+    True
+    """
+
+    base: BitRockLaw
+    g1: float = 1.95
+    g2: float = 3.00e-3
+
+    def __post_init__(self):
+        check(isinstance(self.base, BitRockLaw), "base", type(self.base).__name__, "be a BitRockLaw")
+        for name in ("g1", "g2"):
+            object.__setattr__(self, name, _as_parameter(name, getattr(self, name),
+                                                         lambda v: v >= 0, "be >= 0"))
+
+    def factor(self, speed, acceleration):
+        w = np.asarray(speed, dtype=float)
+        a = np.asarray(acceleration, dtype=float)
+        return np.maximum(0.0, 1.0 + np.sign(w) * self.g1 * np.tanh(self.g2 * a))
+
+    def torque(self, speed, acceleration=None):
+        if acceleration is None:
+            raise TypeError("Hysteresis.torque needs the bit acceleration (rad/s^2)")
+        return self.base.torque(speed, acceleration) * self.factor(speed, acceleration)
+
+    @property
+    def parameters(self) -> dict:
+        return {**self.base.parameters, "g1": self.g1, "g2": self.g2}
+
+    def kernel_parameters(self, n: int) -> dict[str, np.ndarray]:
+        if not isinstance(self.base, ReversibleLaw):
+            raise TypeError("the compiled solver takes Hysteresis over a ReversibleLaw only")
+        out = self.base.kernel_parameters(n)
+        out.update(g1=np.broadcast_to(np.asarray(self.g1, float), (n,)).copy(),
+                   g2=np.broadcast_to(np.asarray(self.g2, float), (n,)).copy())
+        return out
+
+
+def hysteretic_law(a0=4705.80, a1=8105.70, a2=4.02, a3=4.00, g1=1.95, g2=3.00e-3) -> Hysteresis:
+    """The seed's hysteretic law with its identified parameters as defaults."""
+    return Hysteresis(base=ReversibleLaw(a0=a0, a1=a1, a2=a2, a3=a3), g1=g1, g2=g2)
+
+
+def law_from_parameters(law: str, **parameters) -> BitRockLaw:
+    """``"reversible"`` or ``"hysteretic"`` law from keyword parameters (config keys)."""
+    if law == "reversible":
+        extra = set(parameters) - {"a0", "a1", "a2", "a3"}
+        reversible = {k: v for k, v in parameters.items() if k not in extra}
+        return ReversibleLaw(**reversible)
+    if law == "hysteretic":
+        return hysteretic_law(**parameters)
+    raise check(False, "law", law, "be 'reversible' or 'hysteretic'")

@@ -1,0 +1,245 @@
+"""The TOML configuration (DESIGN.md section 5): reading, defaults and checks.
+
+Every table may be left out (its defaults hold: the field-case well, the seed's hysteretic law
+and numerical settings); inside a table an unknown key is an error, and each
+``[[drillstring.sections]]`` needs ``length``, ``outer_diameter`` and ``inner_diameter``.
+Errors are one line: ``file: [table] key must <rule>, got <value>``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+
+from .bitrock import BitRockLaw, law_from_parameters
+from .drillstring import FIELD_CASE_SECTIONS, Drillstring, Section
+from .errors import StickslipError, check
+from .modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
+
+DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
+RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+
+
+def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
+    check(isinstance(value, (int, float)) and not isinstance(value, bool)
+          and math.isfinite(value) and rule_ok(value), name, value, rule)
+    return float(value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ModelSettings:
+    """FEM and modal settings: ``elements`` (>= sections), ``modes`` (1..elements),
+    ``damping_ratios`` (per mode, the last value holds for further modes)."""
+
+    elements: int = 100
+    modes: int = 10
+    damping_ratios: tuple[float, ...] = DEFAULT_DAMPING_RATIOS
+
+    def __post_init__(self):
+        for key in ("elements", "modes"):
+            value = getattr(self, key)
+            check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
+                  key, value, "be an integer >= 1")
+        check(isinstance(self.damping_ratios, (list, tuple)) and len(self.damping_ratios) >= 1,
+              "damping_ratios", self.damping_ratios, "be a non-empty list")
+        ratios = tuple(_number(v, "damping_ratios", lambda x: 0 < x < 1, "hold values in (0, 1)")
+                       for v in self.damping_ratios)
+        object.__setattr__(self, "damping_ratios", ratios)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Operation:
+    """``top_speed``: the constant top-drive speed Omega, rad/s (> 0)."""
+
+    top_speed: float = 12.57
+
+    def __post_init__(self):
+        _number(self.top_speed, "top_speed", lambda v: v > 0, "be a number > 0 rad/s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BitSettings:
+    """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters."""
+
+    law: str = "hysteretic"
+    a0: float = 4705.80
+    a1: float = 8105.70
+    a2: float = 4.02
+    a3: float = 4.00
+    g1: float = 1.95
+    g2: float = 3.00e-3
+
+    def __post_init__(self):
+        check(self.law in ("hysteretic", "reversible"), "law", self.law,
+              "be 'hysteretic' or 'reversible'")
+        for key in RANDOM_PARAMETERS:
+            _number(getattr(self, key), key)
+        self.build()  # the law checks its own ranges
+
+    @property
+    def parameters(self) -> dict[str, float]:
+        keys = RANDOM_PARAMETERS if self.law == "hysteretic" else RANDOM_PARAMETERS[:4]
+        return {k: float(getattr(self, k)) for k in keys}
+
+    def build(self, **overrides) -> BitRockLaw:
+        """The law object, with optional parameter arrays replacing the fixed values."""
+        return law_from_parameters(self.law, **{**self.parameters, **overrides})
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimulationSettings:
+    """``duration`` (s), time step ``dt`` (s) and ``output_rate`` (Hz)."""
+
+    duration: float = 60.0
+    dt: float = 0.512e-3
+    output_rate: float = 50.0
+
+    def __post_init__(self):
+        for key, unit in (("duration", "s"), ("dt", "s"), ("output_rate", "Hz")):
+            _number(getattr(self, key), key, lambda v: v > 0, f"be a number > 0 {unit}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config:
+    """A whole configuration; ``text`` is the TOML it was read from (for provenance)."""
+
+    drillstring: Drillstring = field(default_factory=lambda: Drillstring(sections=FIELD_CASE_SECTIONS))
+    model: ModelSettings = field(default_factory=ModelSettings)
+    operation: Operation = field(default_factory=Operation)
+    bit: BitSettings = field(default_factory=BitSettings)
+    simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    uncertainty: dict = field(default_factory=dict)
+    text: str = ""
+    source: str = "<defaults>"
+
+    def modal_model(self) -> ModalModel:
+        """The reduced model of this config's drillstring."""
+        try:
+            return modal_model(self.drillstring, self.model.elements, self.model.modes,
+                               self.model.damping_ratios)
+        except StickslipError as err:
+            raise StickslipError(f"{self.source}: [model] {err}") from None
+
+
+TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
+          "simulation": SimulationSettings}
+UNCERTAINTY_KEYS = ("distribution", "mean", "dispersion", "lower", "upper")
+
+
+def _keys_of(cls) -> set[str]:
+    return {f.name for f in fields(cls)}
+
+
+def _unknown(table: dict, allowed, where: str, source: str):
+    for key in table:
+        if key not in allowed:
+            raise StickslipError(f"{source}: {where} unknown key {key!r}; allowed: "
+                                 + ", ".join(sorted(allowed)))
+
+
+def _build(cls, table: dict, where: str, source: str):
+    if not isinstance(table, dict):
+        raise StickslipError(f"{source}: {where} must be a table, got {type(table).__name__}")
+    _unknown(table, _keys_of(cls), where, source)
+    try:
+        if "damping_ratios" in table and isinstance(table["damping_ratios"], list):
+            table = {**table, "damping_ratios": tuple(table["damping_ratios"])}
+        return cls(**table)
+    except StickslipError as err:
+        raise StickslipError(f"{source}: {where} {err}") from None
+
+
+def _drillstring(table: dict, source: str) -> Drillstring:
+    _unknown(table, {"density", "shear_modulus", "sections"}, "[drillstring]", source)
+    raw_sections = table.get("sections")
+    if raw_sections is None:
+        sections = FIELD_CASE_SECTIONS
+    else:
+        if not isinstance(raw_sections, list) or not raw_sections:
+            raise StickslipError(f"{source}: [drillstring] sections must be a non-empty array of "
+                                 "[[drillstring.sections]] tables")
+        sections = []
+        for i, sec in enumerate(raw_sections, start=1):
+            where = f"[[drillstring.sections]] #{i}"
+            _unknown(sec, _keys_of(Section), where, source)
+            for key in ("length", "outer_diameter", "inner_diameter"):
+                if key not in sec:
+                    raise StickslipError(f"{source}: {where} missing key {key!r} (m)")
+            try:
+                sections.append(Section(**sec))
+            except (StickslipError, TypeError) as err:
+                raise StickslipError(f"{source}: {where} {str(err).split(': ', 1)[-1]}") from None
+    kwargs = {k: table[k] for k in ("density", "shear_modulus") if k in table}
+    try:
+        for key, value in kwargs.items():
+            _number(value, key)
+        return Drillstring(sections=tuple(sections), **kwargs)
+    except StickslipError as err:
+        raise StickslipError(f"{source}: [drillstring] {err}") from None
+
+
+def _uncertainty(table: dict, source: str) -> dict:
+    out = {}
+    for name, spec in table.items():
+        where = f"[uncertainty.{name}]"
+        if name not in RANDOM_PARAMETERS:
+            raise StickslipError(f"{source}: {where} unknown parameter {name!r}; allowed: "
+                                 + ", ".join(RANDOM_PARAMETERS))
+        if not isinstance(spec, dict):
+            raise StickslipError(f"{source}: {where} must be a table")
+        _unknown(spec, UNCERTAINTY_KEYS, where, source)
+        if spec.get("distribution") not in DISTRIBUTIONS:
+            raise StickslipError(f"{source}: {where} distribution must be one of "
+                                 f"{', '.join(DISTRIBUTIONS)}, got {spec.get('distribution')!r}")
+        for key in ("mean", "dispersion", "lower", "upper"):
+            if key in spec:
+                try:
+                    _number(spec[key], key)
+                except StickslipError as err:
+                    raise StickslipError(f"{source}: {where} {err}") from None
+        out[name] = dict(spec)
+    return out
+
+
+def parse_config(text: str, source: str = "<string>") -> Config:
+    """Parse TOML ``text`` into a checked :class:`Config` (errors name ``source``)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise StickslipError(f"{source}: not valid TOML: {err}") from None
+    _unknown(raw, {"drillstring", *TABLES, "uncertainty"}, "top level:", source)
+    kwargs = {name: _build(cls, raw[name], f"[{name}]", source)
+              for name, cls in TABLES.items() if name in raw}
+    if "drillstring" in raw:
+        kwargs["drillstring"] = _drillstring(raw["drillstring"], source)
+    if "uncertainty" in raw:
+        kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
+    config = Config(**kwargs, text=text, source=source)
+    n_sections = len(config.drillstring.sections)
+    if config.model.elements < n_sections:
+        raise StickslipError(f"{source}: [model] elements must be >= the number of sections "
+                             f"({n_sections}), got {config.model.elements}")
+    if config.model.modes > config.model.elements:
+        raise StickslipError(f"{source}: [model] modes must be <= elements ({config.model.elements}"
+                             f", the degrees of freedom with the top clamped), got {config.model.modes}")
+    return config
+
+
+def load_config(path) -> Config:
+    """Read and check the TOML file at ``path``."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise StickslipError(f"{path}: config file not found") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise StickslipError(f"{path}: cannot read config ({err})") from None
+    return parse_config(text, str(path))
+
+
+def example_config_path() -> Path:
+    """The shipped field-case example config."""
+    return Path(str(resources.files("stickslip") / "examples" / "field_case.toml"))

@@ -1,0 +1,114 @@
+"""Drillstring geometry and material (SI units), and the default field-case well.
+
+The field-case table is a stand-in: the seed paper's Table 1 did not survive in its text,
+so the values come from the same research group's public code for a ~5.2 km pre-salt well
+(field data at 120 rpm). With the seed's bit parameters this well has its first torsional
+mode near 0.13 Hz and stick-slip cycles of about 8 s, like the seed's field cycles (7.9 s).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from .errors import check
+
+
+@dataclass(frozen=True, kw_only=True)
+class Section:
+    """One tubular section of the string.
+
+    Parameters
+    ----------
+    length : float
+        Length along the string, m (> 0).
+    outer_diameter : float
+        Outer diameter, m (> 0).
+    inner_diameter : float
+        Inner diameter, m (0 <= inner < outer).
+    name : str
+        A label ("drill pipe", "BHA 1", ...).
+    """
+
+    length: float
+    outer_diameter: float
+    inner_diameter: float
+    name: str = ""
+
+    def __post_init__(self):
+        where = f"section {self.name!r}" if self.name else None
+        for key in ("length", "outer_diameter", "inner_diameter"):
+            value = getattr(self, key)
+            check(isinstance(value, (int, float)) and not isinstance(value, bool)
+                  and math.isfinite(value), key, value, "be a finite number", where)
+        check(self.length > 0, "length", self.length, "be > 0 m", where)
+        check(self.outer_diameter > 0, "outer_diameter", self.outer_diameter, "be > 0 m", where)
+        check(self.inner_diameter >= 0, "inner_diameter", self.inner_diameter, "be >= 0 m", where)
+        check(self.inner_diameter < self.outer_diameter, "inner_diameter", self.inner_diameter,
+              f"be < outer_diameter ({self.outer_diameter:g} m)", where)
+
+    @property
+    def polar_moment(self) -> float:
+        """Polar moment of area ``Ip = pi/32 (Do^4 - Di^4)``, m^4."""
+        return math.pi / 32.0 * (self.outer_diameter**4 - self.inner_diameter**4)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Drillstring:
+    """A vertical torsion bar of sections listed from the top drive down to the bit.
+
+    Parameters
+    ----------
+    sections : tuple of Section
+        From the top drive down to the bit (at least one).
+    density : float
+        Steel density rho, kg/m^3.
+    shear_modulus : float
+        Shear modulus G, Pa.
+    """
+
+    sections: tuple[Section, ...]
+    density: float = 7800.0
+    shear_modulus: float = 85.3e9
+
+    def __post_init__(self):
+        object.__setattr__(self, "sections", tuple(self.sections))
+        check(len(self.sections) >= 1, "sections", len(self.sections), "hold at least one section")
+        for s in self.sections:
+            check(isinstance(s, Section), "sections", type(s).__name__, "hold Section objects")
+        check(self.density > 0 and math.isfinite(self.density), "density", self.density,
+              "be a finite number > 0 kg/m^3")
+        check(self.shear_modulus > 0 and math.isfinite(self.shear_modulus), "shear_modulus",
+              self.shear_modulus, "be a finite number > 0 Pa")
+
+    @property
+    def length(self) -> float:
+        """Total length, m."""
+        return sum(s.length for s in self.sections)
+
+    @property
+    def wave_speed(self) -> float:
+        """Torsional wave speed ``sqrt(G / rho)``, m/s."""
+        return math.sqrt(self.shear_modulus / self.density)
+
+    @property
+    def boundaries(self) -> list[float]:
+        """Depths of the section ends from the top, m (first 0, last the bit)."""
+        out = [0.0]
+        for s in self.sections:
+            out.append(out[-1] + s.length)
+        return out
+
+
+FIELD_CASE_SECTIONS = (
+    Section(name="drill pipe", length=4733.6, outer_diameter=0.140, inner_diameter=0.119),
+    Section(name="BHA 1", length=171.30, outer_diameter=0.140, inner_diameter=0.076),
+    Section(name="BHA 2", length=267.10, outer_diameter=0.171, inner_diameter=0.071),
+    Section(name="BHA 3", length=8.55, outer_diameter=0.171, inner_diameter=0.071),
+    Section(name="BHA 4", length=19.25, outer_diameter=0.171, inner_diameter=0.071),
+)
+
+
+def field_case() -> Drillstring:
+    """The default ~5.2 km well (a stand-in for the seed's lost Table 1; see module doc)."""
+    return Drillstring(sections=FIELD_CASE_SECTIONS, density=7800.0, shear_modulus=85.3e9)
