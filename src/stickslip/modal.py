@@ -31,9 +31,14 @@ class ModalModel:
         Modal damping ratios xi_i.
     phi_bit : ndarray, shape (m,)
         Bit-node value of each mass-normalised mode, (kg m^2)^-1/2.
-    top_torque_row : ndarray, shape (m,)
-        Torque transmitted by the top element per unit modal coordinate, N m:
-        ``T_top = -(G Ip / h)_1 * u_1``, positive when the string lags the top drive.
+    participation : ndarray, shape (m,)
+        Participation factors ``L_i = 1^T M phi_i`` (kg m^2)^1/2.
+    top_torque_row, top_torque_bit : ndarray (m,), float
+        Torque at the top drive, by the mode-acceleration method (exact with all modes,
+        faster to converge than the strain of the top element):
+        ``T_top = top_torque_bit * T_bit + top_torque_row @ q``, with
+        ``top_torque_bit = 1 - sum L_i phi_i`` and ``top_torque_row = -L_i omega_i^2``;
+        positive when the string lags the top drive.
     shapes : ndarray, shape (n_free_nodes, m)
         Mode shapes at the free nodes (top node excluded).
     x : ndarray, shape (n_free_nodes + 1,)
@@ -43,7 +48,9 @@ class ModalModel:
     omega: np.ndarray
     damping_ratio: np.ndarray
     phi_bit: np.ndarray
+    participation: np.ndarray
     top_torque_row: np.ndarray
+    top_torque_bit: float
     shapes: np.ndarray
     x: np.ndarray
 
@@ -84,7 +91,8 @@ def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
     mass, stiff = assemble(drillstring, mesh)
     lam, phi = scipy.linalg.eigh(stiff, mass, subset_by_index=[0, modes - 1])
     phi = phi * np.where(phi[-1] < 0, -1.0, 1.0)
-    top_stiffness = drillstring.shear_modulus * mesh.polar_moment[0] / mesh.h[0]
+    participation = mass.sum(axis=0) @ phi
     return ModalModel(omega=np.sqrt(lam), damping_ratio=expand_damping_ratios(damping_ratios, modes),
-                      phi_bit=phi[-1].copy(), top_torque_row=-top_stiffness * phi[0],
-                      shapes=phi, x=mesh.x)
+                      phi_bit=phi[-1].copy(), participation=participation,
+                      top_torque_row=-participation * lam,
+                      top_torque_bit=float(1.0 - participation @ phi[-1]), shapes=phi, x=mesh.x)

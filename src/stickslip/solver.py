@@ -109,7 +109,7 @@ def _hysteresis_factor(sign_w, acceleration, g1, g2):
 
 
 @numba.njit(cache=True)
-def _integrate(omega, damping_ratio, phi, top_row, top_speed, dt, n_steps, out_dt,
+def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
                a0, a1, a2, a3, g1, g2, speed_limit,
                out_speed, out_torque, out_acc, out_top, status):
     m = omega.size
@@ -135,7 +135,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_speed, dt, n_steps, out_d
     w_old = np.full(n_real, top_speed)
     t_old = np.empty(n_real)
     a_old = np.zeros(n_real)
-    top_old = np.zeros(n_real)
+    top_old = np.empty(n_real)
     alive = np.ones(n_real, dtype=np.bool_)
     for r in range(n_real):
         f0, _ = _friction(top_speed, a1[r], a2[r], a3[r])
@@ -143,7 +143,8 @@ def _integrate(omega, damping_ratio, phi, top_row, top_speed, dt, n_steps, out_d
         out_speed[r, 0] = top_speed
         out_torque[r, 0] = t_old[r]
         out_acc[r, 0] = 0.0
-        out_top[r, 0] = 0.0
+        top_old[r] = top_bit * t_old[r]
+        out_top[r, 0] = top_old[r]
         torque3[r] = t_old[r]
     k = 1
 
@@ -197,7 +198,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_speed, dt, n_steps, out_d
             if not alive[r]:
                 continue
             w_new = top_speed
-            top_new = 0.0
+            top_new = top_bit * torque3[r]
             for i in range(m):
                 w_new += phi[i] * v[i, r]
                 top_new += top_row[i] * q[i, r]
@@ -302,6 +303,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
     _integrate(model.omega, model.damping_ratio, model.phi_bit, model.top_torque_row,
+               model.top_torque_bit,
                float(top_speed), float(dt), n_steps, 1.0 / output_rate,
                *(np.ascontiguousarray(params[k], dtype=float) for k in
                  ("a0", "a1", "a2", "a3", "g1", "g2")),
