@@ -1,0 +1,89 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from stickslip.cli import main
+from stickslip.config import example_config_path, load_config, parse_config
+
+EXAMPLE = example_config_path().read_text()
+
+
+def test_example_config_is_the_field_case_and_defaults_agree():
+    config = load_config(example_config_path())
+    defaults = parse_config("")
+    assert config.drillstring == defaults.drillstring
+    assert config.bit == defaults.bit and config.model == defaults.model
+    assert config.uncertainty["a0"] == {"distribution": "gamma", "mean": 4705.80, "dispersion": 0.1}
+
+
+BAD = [
+    ("negative length", EXAMPLE.replace("length = 4733.6", "length = -4733.6"),
+     "[[drillstring.sections]] #1 length must be > 0 m, got -4733.6"),
+    ("inner >= outer", EXAMPLE.replace("inner_diameter = 0.119", "inner_diameter = 0.150"),
+     "#1 inner_diameter must be < outer_diameter (0.14 m), got 0.15"),
+    ("zero elements", EXAMPLE.replace("elements = 100", "elements = 0"),
+     "[model] elements must be an integer >= 1, got 0"),
+    ("too many modes", EXAMPLE.replace("modes = 10", "modes = 101"),
+     "[model] modes must be <= elements (100"),
+    ("unknown key", EXAMPLE.replace("top_speed = 12.57", "top_speed = 12.57\ntop_sped = 1.0"),
+     "[operation] unknown key 'top_sped'"),
+    ("missing key", EXAMPLE.replace("inner_diameter = 0.119    # m\n", ""),
+     "#1 missing key 'inner_diameter'"),
+    ("bad law", EXAMPLE.replace('law = "hysteretic"', 'law = "coulomb"'),
+     "[bit] law must be 'hysteretic' or 'reversible', got 'coulomb'"),
+    ("not a number", EXAMPLE.replace("dt = 0.512e-3", 'dt = "fast"'),
+     "[simulation] dt must be a number > 0 s, got 'fast'"),
+    ("bad TOML", EXAMPLE.replace("[model]", "[model"), "not valid TOML"),
+    ("unknown table", EXAMPLE + "\n[solver]\nx = 1\n", "unknown key 'solver'"),
+    ("bad distribution", EXAMPLE.replace('distribution = "gamma"', 'distribution = "cauchy"'),
+     "[uncertainty.a0] distribution must be one of"),
+]
+
+
+@pytest.mark.parametrize("label, text, fragment", BAD, ids=[b[0] for b in BAD])
+def test_bad_configs_get_one_line_errors_without_traceback(tmp_path, capsys, label, text, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    code = main(["modes", str(path), "--json", str(tmp_path / "m.json")])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert str(path) in err and fragment in err, err
+
+
+def test_missing_config_file(tmp_path, capsys):
+    assert main(["simulate", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "r.nc")]) == 2
+    assert "config file not found" in capsys.readouterr().err
+
+
+def test_modes_json(tmp_path):
+    out = tmp_path / "modes.json"
+    assert main(["modes", str(example_config_path()), "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert len(payload["frequencies_hz"]) == 10
+    assert 0.12 < payload["frequencies_hz"][0] < 0.14
+    assert payload["stability_limit_dt"] > 0.512e-3
+
+
+def test_simulate_writes_a_netcdf_that_xarray_opens(tmp_path):
+    out = tmp_path / "run.nc"
+    code = subprocess.run([sys.executable, "-m", "stickslip.cli", "simulate",
+                           str(example_config_path()), "--out", str(out), "--duration", "3"],
+                          capture_output=True, text=True)
+    assert code.returncode == 0, code.stderr
+    with xr.open_dataset(out) as ds:
+        assert ds.bit_speed.attrs["units"] == "rad s-1"
+        assert ds.sizes["time"] == 151
+        assert np.isfinite(ds.bit_torque.values).all()
+        assert "[drillstring]" in ds.attrs["config"]
+
+
+def test_simulate_refuses_an_unstable_dt_in_one_line(tmp_path, capsys):
+    code = main(["simulate", str(example_config_path()), "--out", str(tmp_path / "r.nc"),
+                 "--dt", "0.0195"])
+    err = capsys.readouterr().err
+    assert code == 2 and "stability limit" in err and err.count("\n") == 1
