@@ -56,7 +56,7 @@ STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings":
 _SATURATED = 19.0  # tanh(19) == 1.0 in double precision
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _friction(w, a1, a2, a3):
     """``f(w) = tanh(a1 w) + a2 w / (1 + a3 w^2)`` and its derivative."""
     x = a1 * w
@@ -71,7 +71,7 @@ def _friction(w, a1, a2, a3):
     return t + a2 * w / d, dt_ + a2 * (1.0 - a3 * w * w) / (d * d)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _solve_bit_speed(wb, c, guess, a1, a2, a3):
     """Root of ``w - wb + c f(w) = 0`` (``c >= 0``), bracketed by 0 and ``wb``."""
     if wb == 0.0 or c == 0.0:
@@ -92,15 +92,15 @@ def _solve_bit_speed(wb, c, guess, a1, a2, a3):
             lo = w
         dg = 1.0 + c * df
         wn = w - g / dg if dg > 0.0 else 0.5 * (lo + hi)
-        if not (lo < wn < hi):
-            wn = 0.5 * (lo + hi)
         if abs(wn - w) <= 1e-15 + 1e-13 * abs(wn):
             return wn
+        if not (lo < wn < hi):
+            wn = 0.5 * (lo + hi)
         w = wn
     return w
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _hysteresis_factor(sign_w, acceleration, g1, g2):
     if g1 == 0.0:
         return 1.0
@@ -108,7 +108,10 @@ def _hysteresis_factor(sign_w, acceleration, g1, g2):
     return h if h > 0.0 else 0.0
 
 
-@numba.njit(cache=True)
+_FAST = {"contract", "reassoc", "nsz", "arcp"}  # no nnan/ninf: divergence checks stay valid
+
+
+@numba.njit(cache=True, fastmath=_FAST, error_model="numpy")
 def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
                a0, a1, a2, a3, g1, g2, speed_limit,
                out_speed, out_torque, out_acc, out_top, status):

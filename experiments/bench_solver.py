@@ -1,0 +1,160 @@
+"""Solver speed and memory (issue: core). Prints its figures; run ``python experiments/bench_solver.py``.
+
+1. One 60 s realization of the field case (10 modes, dt 0.512 ms): the compiled kernel against a
+   straightforward per-step NumPy loop of the same equations (same scheme), timed in this run.
+2. Batched realizations: time per 60 s realization on one core for several batch sizes.
+3. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from stickslip.bitrock import hysteretic_law
+from stickslip.drillstring import field_case
+from stickslip.modal import modal_model
+from stickslip.solver import DELTA, GAMMA, integrate
+
+OMEGA = 12.57
+
+
+def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
+    """The same ARS(2,2,2) step as the kernel, one NumPy vector operation at a time.
+    Returns the bit speed at every step (for the agreement check)."""
+    p = {k: float(np.asarray(v)[0]) for k, v in law.kernel_parameters(1).items()}
+    om2, txo, phi = model.omega**2, 2 * model.damping_ratio * model.omega, model.phi_bit
+    cg = GAMMA * dt * float(phi @ phi)
+    q, v = np.zeros(model.modes), np.zeros(model.modes)
+
+    def f(w):
+        t = math.tanh(p["a1"] * w)
+        d = 1 + p["a3"] * w * w
+        return t + p["a2"] * w / d, p["a1"] * (1 - t * t) + p["a2"] * (1 - p["a3"] * w * w) / d**2
+
+    def solve(wb, c, guess):
+        if wb == 0.0 or c == 0.0:
+            return wb
+        lo, hi = (0.0, wb) if wb > 0 else (wb, 0.0)
+        w = min(max(guess, lo), hi)
+        for _ in range(80):
+            val, slope = f(w)
+            g = w - wb + c * val
+            if g == 0.0:
+                return w
+            lo, hi = (lo, w) if g > 0 else (w, hi)
+            dg = 1 + c * slope
+            wn = w - g / dg if dg > 0 else 0.5 * (lo + hi)
+            if abs(wn - w) <= 1e-15 + 1e-13 * abs(wn):
+                return wn
+            if not lo < wn < hi:
+                wn = 0.5 * (lo + hi)
+            w = wn
+        return w
+
+    def factor(wb, acc):
+        h = 1 + np.sign(wb) * p["g1"] * math.tanh(p["g2"] * acc)
+        return max(h, 0.0)
+
+    n_steps = int(math.ceil(duration / dt - 1e-9))
+    speeds = np.empty(n_steps + 1)
+    speeds[0] = w_old = top_speed
+    torque3 = p["a0"] * f(top_speed)[0]
+    acc_lag = 0.0
+    for n in range(n_steps):
+        e1v = -om2 * q - txo * v
+        q2 = q + GAMMA * dt * v
+        v2 = v + GAMMA * dt * e1v
+        wb = top_speed + phi @ v2
+        w2 = solve(wb, cg * p["a0"] * factor(wb, acc_lag), wb - cg * torque3)
+        torque2 = (wb - w2) / cg
+        acc_lag = (w2 - w_old) / (GAMMA * dt)
+        v2 = v2 - GAMMA * dt * phi * torque2
+        e2v = -om2 * q2 - txo * v2
+        q = q + dt * (DELTA * v + (1 - DELTA) * v2)
+        v = v + dt * (DELTA * e1v + (1 - DELTA) * e2v) - dt * (1 - GAMMA) * phi * torque2
+        wb = top_speed + phi @ v
+        w3 = solve(wb, cg * p["a0"] * factor(wb, acc_lag), wb - cg * torque2)
+        torque3 = (wb - w3) / cg
+        v = v - GAMMA * dt * phi * torque3
+        w_old = top_speed + phi @ v
+        speeds[n + 1] = w_old
+    return speeds
+
+
+def time_kernel(model, law, duration, repeats=3, output_rate=50.0):
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        integrate(model, law, top_speed=OMEGA, duration=duration, output_rate=output_rate)
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def peak_memory_mb(duration: float) -> tuple[float, float]:
+    """Peak RSS (MB) of a fresh process after imports and a 1 s run, and after the long run."""
+    code = ("import resource, sys; from stickslip.bitrock import hysteretic_law;"
+            "from stickslip.drillstring import field_case; from stickslip.modal import modal_model;"
+            "from stickslip.solver import simulate;"
+            "rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024;"
+            f"model = modal_model(field_case()); simulate(model, hysteretic_law(), top_speed={OMEGA},"
+            " duration=1.0); before = rss();"
+            f"ds = simulate(model, hysteretic_law(), top_speed={OMEGA}, duration={duration});"
+            "print(before, rss())")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    before, after = out.stdout.split()
+    return float(before), float(after)
+
+
+def main(duration: float = 60.0, numpy_duration: float | None = None,
+         batches=(1, 16, 64, 256), memory_duration: float = 3600.0) -> dict:
+    model = modal_model(field_case())
+    law = hysteretic_law()
+    integrate(model, law, top_speed=OMEGA, duration=0.1)  # compile (or load the cache)
+    n_steps = int(math.ceil(duration / 0.512e-3))
+    numpy_duration = duration if numpy_duration is None else numpy_duration
+
+    single = time_kernel(model, law, duration)
+    start = time.perf_counter()
+    speeds = numpy_loop(model, law, OMEGA, numpy_duration)
+    numpy_time = (time.perf_counter() - start) * duration / numpy_duration
+    kernel_speed = integrate(model, law, top_speed=OMEGA, duration=numpy_duration,
+                             output_rate=1 / 0.512e-3)["bit_speed"][0]
+    agreement = float(np.max(np.abs(kernel_speed[:speeds.size] - speeds[:kernel_speed.size])))
+
+    print(f"field case, {model.modes} modes, dt 0.512 ms, {duration:g} s = {n_steps} steps")
+    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  "
+          f"({single / n_steps * 1e9:6.1f} ns/step)")
+    print(f"  NumPy per-step loop            : {numpy_time * 1e3:8.1f} ms  "
+          f"({numpy_time / n_steps * 1e9:6.0f} ns/step)"
+          + ("" if numpy_duration == duration else f"  [timed on {numpy_duration:g} s, scaled]"))
+    print(f"  speed-up kernel vs NumPy loop  : {numpy_time / single:8.0f} x   (goal >= 250)")
+    print(f"  max |kernel - NumPy loop| bit speed: {agreement:.2e} rad/s (same equations)")
+    batched = {}
+    for size in batches:
+        batch_law = hysteretic_law(a0=np.linspace(4500.0, 4900.0, size))
+        per = time_kernel(model, batch_law, duration, repeats=2) / size
+        batched[size] = per
+        print(f"  batch of {size:4d}: {per * 1e3:7.3f} ms per 60 s realization per core "
+              f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")
+    before, memory = peak_memory_mb(memory_duration)
+    print(f"  {memory_duration:g} s run at 50 Hz output: peak resident {memory:.0f} MB in a fresh "
+          f"process; {before:.0f} MB of it before the run (imports: numba/LLVM, xarray, scipy), "
+          f"so the run itself adds {memory - before:.0f} MB (goal < 100 MB)")
+    return {"single_s": single, "numpy_s": numpy_time, "ratio": numpy_time / single,
+            "batched_s": batched, "memory_mb": memory, "agreement": agreement}
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--duration", type=float, default=60.0)
+    parser.add_argument("--numpy-duration", type=float, default=None,
+                        help="simulated seconds for the slow NumPy loop (scaled to --duration)")
+    args = parser.parse_args()
+    main(args.duration, args.numpy_duration)
