@@ -108,10 +108,7 @@ def _hysteresis_factor(sign_w, acceleration, g1, g2):
     return h if h > 0.0 else 0.0
 
 
-_FAST = {"contract", "reassoc", "nsz", "arcp"}  # no nnan/ninf: divergence checks stay valid
-
-
-@numba.njit(cache=True, fastmath=_FAST, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy")  # no fastmath: results must not depend on batching
 def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
                a0, a1, a2, a3, g1, g2, speed_limit,
                out_speed, out_torque, out_acc, out_top, status):
