@@ -134,3 +134,18 @@ def test_a_diverging_realization_is_recorded_not_fatal(field_model):
                       top_speed=OMEGA, duration=20.0, speed_limit=30.0)
     assert mixed["status"].tolist() == [1, 0]
     assert np.isfinite(mixed["bit_speed"][1]).all()
+
+
+def test_torque_factor_scales_the_law(field_model):
+    constant = simulate(field_model, hysteretic_law(a0=0.8 * 4705.8), top_speed=OMEGA, duration=15.0)
+    factored = simulate(field_model, hysteretic_law(), top_speed=OMEGA, duration=15.0,
+                        torque_factor=np.full(751, 0.8))
+    np.testing.assert_allclose(factored.bit_speed.values, constant.bit_speed.values, atol=1e-8)
+    # a factor that changes in time changes the run after, not before, the change
+    step = np.where(np.arange(751) / 50.0 < 10.0, 1.0, 1.3)
+    stepped = simulate(field_model, hysteretic_law(), top_speed=OMEGA, duration=15.0,
+                       torque_factor=step)
+    plain = simulate(field_model, hysteretic_law(), top_speed=OMEGA, duration=15.0)
+    before = plain.time.values < 9.97
+    np.testing.assert_array_equal(stepped.bit_speed.values[before], plain.bit_speed.values[before])
+    assert np.abs(stepped.bit_torque.values[~before] - plain.bit_torque.values[~before]).max() > 100

@@ -108,9 +108,23 @@ def _hysteresis_factor(sign_w, acceleration, g1, g2):
     return h if h > 0.0 else 0.0
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _factor_at(factor, r, t, factor_dt):
+    """Torque factor of realization r at time t (linear between samples, held at the end)."""
+    n_f = factor.shape[1]
+    if n_f == 1:
+        return factor[r, 0]
+    x = t / factor_dt
+    j = int(x)
+    if j >= n_f - 1:
+        return factor[r, n_f - 1]
+    theta = x - j
+    return factor[r, j] + theta * (factor[r, j + 1] - factor[r, j])
+
+
 @numba.njit(cache=True, error_model="numpy")  # no fastmath: results must not depend on batching
 def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
-               a0, a1, a2, a3, g1, g2, speed_limit,
+               a0, a1, a2, a3, g1, g2, factor, factor_dt, speed_limit,
                out_speed, out_torque, out_acc, out_top, status):
     m = omega.size
     n_real = a0.size
@@ -139,7 +153,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
     alive = np.ones(n_real, dtype=np.bool_)
     for r in range(n_real):
         f0, _ = _friction(top_speed, a1[r], a2[r], a3[r])
-        t_old[r] = a0[r] * f0
+        t_old[r] = a0[r] * factor[r, 0] * f0
         out_speed[r, 0] = top_speed
         out_torque[r, 0] = t_old[r]
         out_acc[r, 0] = 0.0
@@ -164,6 +178,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
                 continue
             sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
             h = _hysteresis_factor(sgn, acc_lag[r], g1[r], g2[r])
+            h *= _factor_at(factor, r, (n + GAMMA) * dt, factor_dt)
             w2 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque3[r],
                                   a1[r], a2[r], a3[r])
             torque2[r] = (wb[r] - w2) / cg
@@ -185,6 +200,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
                 continue
             sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
             h = _hysteresis_factor(sgn, acc_lag[r], g1[r], g2[r])
+            h *= _factor_at(factor, r, (n + 1) * dt, factor_dt)
             w3 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque2[r],
                                   a1[r], a2[r], a3[r])
             torque3[r] = (wb[r] - w3) / cg
@@ -285,9 +301,24 @@ def _grid(duration: float, dt: float, output_rate: float):
     return n_steps, n_out
 
 
+def _torque_factor(torque_factor, n, rate):
+    """(n, n_samples) array of the multiplicative torque factor and its sample interval."""
+    if torque_factor is None:
+        return np.ones((n, 1)), 1.0
+    factor = np.atleast_2d(np.asarray(torque_factor, dtype=float))
+    if factor.shape[0] == 1 and n > 1:
+        factor = np.repeat(factor, n, axis=0)
+    check(factor.shape[0] == n, "torque_factor", factor.shape, f"have {n} rows (realizations)")
+    check(bool(np.all(np.isfinite(factor)) and np.all(factor >= 0)), "torque_factor",
+          "an array with negative or non-finite values", "be finite and >= 0")
+    check(rate > 0, "factor_rate", rate, "be > 0 Hz")
+    return np.ascontiguousarray(factor), 1.0 / rate
+
+
 def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
-              speed_limit: float | None = None) -> dict[str, np.ndarray]:
+              speed_limit: float | None = None, torque_factor=None,
+              factor_rate: float | None = None) -> dict[str, np.ndarray]:
     """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
@@ -299,6 +330,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     check_time_step(model, dt, params)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
+    factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
@@ -307,7 +339,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                float(top_speed), float(dt), n_steps, 1.0 / output_rate,
                *(np.ascontiguousarray(params[k], dtype=float) for k in
                  ("a0", "a1", "a2", "a3", "g1", "g2")),
-               float(speed_limit), out["bit_speed"], out["bit_torque"], out["bit_acceleration"],
+               factor, factor_dt, float(speed_limit), out["bit_speed"], out["bit_torque"], out["bit_acceleration"],
                out["top_torque"], status)
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
@@ -341,7 +373,8 @@ def provenance(config_text: str = "", seed_entropy: str = "none") -> dict:
 
 def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
              dt: float = 0.512e-3, output_rate: float = 50.0, config_text: str = "",
-             seed_entropy: str = "none", squeeze: bool = True) -> xr.Dataset:
+             seed_entropy: str = "none", squeeze: bool = True, torque_factor=None,
+             factor_rate: float | None = None) -> xr.Dataset:
     """Simulate the drillstring driven at ``top_speed`` with ``law`` at the bit.
 
     Parameters
@@ -360,6 +393,10 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
         Output sampling rate, Hz (regular grid ``k / output_rate``).
     squeeze : bool
         Drop the ``realization`` dimension when there is a single realization.
+    torque_factor : ndarray, shape (n_samples,) or (realization, n_samples), optional
+        A multiplicative factor (>= 0) on the bit torque over time, sampled at ``factor_rate``
+        (default ``output_rate``) from t = 0 and interpolated linearly between samples:
+        torque-on-bit fluctuations (a random process, see ``stickslip.stochastic``).
 
     Returns
     -------
@@ -370,7 +407,7 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
     """
     started = _time.perf_counter()
     res = integrate(model, law, top_speed=top_speed, duration=duration, dt=dt,
-                    output_rate=output_rate)
+                    output_rate=output_rate, torque_factor=torque_factor, factor_rate=factor_rate)
     n = res["status"].size
     data_vars = {name: (("realization", "time"), res[name], VARIABLE_ATTRS[name])
                  for name in VARIABLE_ATTRS}
