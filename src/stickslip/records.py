@@ -1,0 +1,378 @@
+"""Measured records: loading (CSV, netCDF, MAT), checks, glitch detection, bit acceleration.
+
+A record is an ``xarray.Dataset`` over ``time`` (s) with ``bit_speed`` (rad s-1) and
+``bit_torque`` (N m), optionally ``top_speed`` (rad s-1) and ``wob`` (N). Data are never
+altered silently: whatever is dropped, interpolated, resampled or cleaned is listed in the
+``cleaning`` attribute (JSON), and detected glitches in ``glitches`` (JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import xarray as xr
+from scipy.signal import savgol_filter
+
+from .errors import StickslipError
+
+REQUIRED = ("time", "bit_speed", "bit_torque")
+OPTIONAL = ("top_speed", "wob")
+SPEEDS = ("bit_speed", "top_speed")
+RECORD_ATTRS = {
+    "bit_speed": {"units": "rad s-1", "long_name": "bit angular speed"},
+    "bit_torque": {"units": "N m", "long_name": "torque on bit"},
+    "top_speed": {"units": "rad s-1", "long_name": "top-drive angular speed"},
+    "wob": {"units": "N", "long_name": "weight on bit"},
+    "bit_acceleration": {"units": "rad s-2", "long_name": "bit angular acceleration"},
+}
+SPEED_FACTORS = {"rad/s": 1.0, "rpm": 2.0 * math.pi / 60.0, "hz": 2.0 * math.pi}
+NAN_POLICIES = ("error", "drop", "interpolate")
+MAX_INTERPOLATED_GAP = 5  # samples: "short gaps" for --nan interpolate
+RPM_SUSPICION = 60.0  # rad/s; a bit rotating above ~570 rpm is more likely rpm mislabelled
+
+
+class RecordError(StickslipError):
+    """A record that cannot be used as it is; the message names file, column and row."""
+
+
+def parse_mapping(items) -> dict[str, str]:
+    """``["time=Time_Sample", ...]`` -> ``{"time": "Time_Sample", ...}`` (CLI ``--map``)."""
+    mapping = {}
+    for item in items or ():
+        name, sep, column = item.partition("=")
+        if not sep or not name or not column:
+            raise StickslipError(f"--map must be NAME=COLUMN, got {item!r}")
+        if name not in REQUIRED + OPTIONAL:
+            raise StickslipError(f"--map name must be one of {', '.join(REQUIRED + OPTIONAL)}, "
+                                 f"got {name!r}")
+        mapping[name] = column
+    return mapping
+
+
+def _read_columns(path: Path) -> dict[str, np.ndarray]:
+    """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked)."""
+    suffix = path.suffix.lower()
+    if not path.exists():
+        raise RecordError(f"{path}: record file not found")
+    if path.stat().st_size == 0:
+        raise RecordError(f"{path}: empty file")
+    if suffix == ".mat":
+        import scipy.io
+
+        try:
+            raw = scipy.io.loadmat(path)
+        except Exception as err:  # scipy raises several types for corrupt files
+            raise RecordError(f"{path}: not a readable MAT file ({err})") from None
+        return {k: np.asarray(v).ravel() for k, v in raw.items()
+                if not k.startswith("__") and np.asarray(v).ndim <= 2
+                and min(np.asarray(v).shape or (1,)) == 1}
+    if suffix in (".nc", ".nc4", ".cdf", ".netcdf"):
+        try:
+            with xr.open_dataset(path) as ds:
+                out = {name: np.asarray(ds[name].values).ravel()
+                       for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1}
+        except Exception as err:
+            raise RecordError(f"{path}: not a readable netCDF file ({err})") from None
+        return out
+    try:
+        frame = pd.read_csv(path, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        raise RecordError(f"{path}: empty file") from None
+    except (pd.errors.ParserError, UnicodeDecodeError) as err:
+        raise RecordError(f"{path}: not a readable CSV file ({str(err).splitlines()[0]})") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
+    return {c: frame[c].to_numpy() for c in frame.columns}
+
+
+def _numeric(path, column, values) -> np.ndarray:
+    if values.dtype.kind in "fiu":
+        return values.astype(float)
+    if values.dtype.kind == "b":
+        raise RecordError(f"{path}: column {column!r} holds booleans, not numbers")
+    numbers = pd.to_numeric(pd.Series(values), errors="coerce").to_numpy(dtype=float)
+    blank = pd.isna(pd.Series(values)).to_numpy()
+    bad = np.nonzero(np.isnan(numbers) & ~blank)[0]
+    if bad.size:
+        raise RecordError(f"{path}: column {column!r} row {bad[0] + 1}: non-numeric value "
+                          f"{values[bad[0]]!r}")
+    return numbers
+
+
+def _first(mask) -> int:
+    return int(np.argmax(mask))
+
+
+def _fill_short_gaps(path, column, values, max_gap) -> tuple[np.ndarray, int]:
+    bad = ~np.isfinite(values)
+    if not bad.any():
+        return values, 0
+    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+    starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    long = (stops - starts) > max_gap
+    if long.any() or starts[0] == 0 or stops[-1] == values.size:
+        i = starts[long][0] if long.any() else starts[0]
+        raise RecordError(f"{path}: column {column!r} row {i + 1}: gap of "
+                          f"{(stops - starts)[np.searchsorted(starts, i)]} non-finite values is too "
+                          f"long or at an end to interpolate (at most {max_gap} inside the record)")
+    index = np.arange(values.size)
+    filled = values.copy()
+    filled[bad] = np.interp(index[bad], index[~bad], values[~bad])
+    return filled, int(bad.sum())
+
+
+def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
+                    window_s: float = 0.02, stuck_s: float = 0.2,
+                    dense_s: float = 0.25, dense_fraction: float = 0.1,
+                    one_way: bool = False) -> dict:
+    """Find isolated spikes, stuck stretches and garbage stretches in one channel.
+
+    Spikes: a Hampel filter, ``|x - median| > threshold * (1.4826 MAD + floor)`` over a centred
+    window of ``window_s`` (at least 7 samples); the floor, 1 % of the channel's 1-99 %
+    range, keeps flat stretches from flagging their own noise. Garbage stretches: windows of
+    ``dense_s`` in which more than ``dense_fraction`` of the samples are spikes, merged.
+    Stuck stretches: more than ``stuck_s`` of exactly repeated values. With ``one_way`` (the
+    top drive, which turns one way) a value of the opposite sign to the channel's median by
+    more than 10 % of that median is a glitch too: dropouts that last longer than the Hampel
+    window are caught this way.
+
+    Returns
+    -------
+    dict
+        ``spikes``, ``garbage`` and ``stuck``: lists of [start, stop) index pairs (a spike may
+        span a few samples); ``mask``: bool array of every flagged sample.
+    """
+    n = values.size
+    window = max(7, int(round(window_s * rate)) // 2 * 2 + 1)
+    series = pd.Series(values)
+    median = series.rolling(window, center=True, min_periods=1).median().to_numpy()
+    deviation = np.abs(values - median)
+    mad = pd.Series(deviation).rolling(window, center=True, min_periods=1).median().to_numpy()
+    low, high = np.nanpercentile(values, [1, 99]) if n else (0.0, 0.0)
+    floor = 0.01 * max(high - low, 1e-12)
+    spikes = deviation > threshold * (1.4826 * mad + floor)
+    if one_way and n:
+        centre = float(np.nanmedian(values))
+        spikes |= values * np.sign(centre) < -0.1 * abs(centre)
+
+    def runs(mask, min_length):
+        edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+        starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+        keep = (stops - starts) >= min_length
+        return [[int(a), int(b)] for a, b in zip(starts[keep], stops[keep])]
+
+    dense_window = max(3, int(round(dense_s * rate)))
+    density = pd.Series(spikes.astype(float)).rolling(dense_window, center=True,
+                                                     min_periods=1).mean().to_numpy()
+    garbage = runs(density > dense_fraction, dense_window)
+    repeated = np.concatenate([[False], np.diff(values) == 0])
+    stuck = runs(repeated, max(10, int(round(stuck_s * rate))))
+    mask = spikes.copy()
+    for a, b in garbage + stuck:
+        mask[a:b] = True
+    isolated = spikes.copy()
+    for a, b in garbage:
+        isolated[a:b] = False
+    return {"spikes": runs(isolated, 1), "garbage": garbage, "stuck": stuck, "mask": mask}
+
+
+def savgol_window(rate: float, window_s: float | None = None) -> int:
+    """Odd Savitzky-Golay window (samples): ``window_s`` (default 0.1 s at 50 Hz and below,
+    21 ms at 1 kHz: about 5 % of the shortest stick-slip cycle we expect to meet) but never
+    fewer than 5 samples."""
+    if window_s is None:
+        window_s = max(0.021, 5.0 / rate)
+    return max(5, int(round(window_s * rate)) // 2 * 2 + 1)
+
+
+def bit_acceleration(speed: np.ndarray, rate: float, window: int | None = None,
+                     polyorder: int = 3) -> np.ndarray:
+    """Bit acceleration (rad s-2) from a noisy bit speed: the Savitzky-Golay derivative
+    (local cubic least squares over ``window`` samples, :func:`savgol_window` by default)."""
+    window = window or savgol_window(rate)
+    if speed.size < window:
+        return np.gradient(speed) * rate
+    return savgol_filter(speed, window, polyorder, deriv=1, delta=1.0 / rate, mode="interp")
+
+
+def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
+                start: float | None = None, end: float | None = None, nan: str = "error",
+                resample: bool = False, clean: bool = False) -> xr.Dataset:
+    """Read and check a measured record.
+
+    Parameters
+    ----------
+    path : str or Path
+        CSV (header ``time,bit_speed,bit_torque[,top_speed][,wob]``), netCDF or MAT file.
+    mapping : dict, optional
+        Record name -> column name in the file, e.g. ``{"time": "Time_Sample_175_complete"}``.
+    speed_unit : {"rad/s", "rpm", "hz"}
+        Unit of the speed columns in the file (converted to rad/s).
+    start, end : float, optional
+        Keep ``start <= time <= end`` (s, the file's time axis).
+    nan : {"error", "drop", "interpolate"}
+        What to do with NaN or inf: an error naming the first one, drop those rows, or
+        interpolate gaps of at most 5 samples.
+    resample : bool
+        Put a non-uniformly sampled record on a uniform grid at its median rate (linear
+        interpolation) instead of refusing it.
+    clean : bool
+        Replace detected glitches (spikes, stuck and garbage stretches) by linear
+        interpolation between the good samples on either side.
+
+    Returns
+    -------
+    xarray.Dataset
+        The record, with ``sampling_rate`` (Hz), ``source``, ``glitches`` and ``cleaning``
+        (JSON) in its attributes, and ``bit_acceleration`` (Savitzky-Golay).
+    """
+    path = Path(path)
+    mapping = dict(mapping or {})
+    if speed_unit.lower() not in SPEED_FACTORS:
+        raise StickslipError(f"--speed-unit must be one of {', '.join(SPEED_FACTORS)}, "
+                             f"got {speed_unit!r}")
+    if nan not in NAN_POLICIES:
+        raise StickslipError(f"--nan must be one of {', '.join(NAN_POLICIES)}, got {nan!r}")
+    raw = _read_columns(path)
+    columns = {}
+    for name in REQUIRED + OPTIONAL:
+        source = mapping.get(name, name)
+        if source not in raw:
+            if name in REQUIRED:
+                hint = f" (map it with --map {name}=COLUMN)" if raw else ""
+                raise RecordError(f"{path}: missing column {source!r}{hint}; columns: "
+                                  + ", ".join(sorted(raw)))
+            continue
+        columns[name] = _numeric(path, source, raw[source])
+    n = columns["time"].size
+    if n == 0:
+        raise RecordError(f"{path}: no data rows")
+    cleaning = []
+    factor = SPEED_FACTORS[speed_unit.lower()]
+    if factor != 1.0:
+        for name in SPEEDS:
+            if name in columns:
+                columns[name] = columns[name] * factor
+        cleaning.append(f"speeds converted from {speed_unit} to rad/s")
+
+    def source_of(name):
+        return mapping.get(name, name)
+
+    time = columns["time"]
+    if not np.all(np.isfinite(time)):
+        i = _first(~np.isfinite(time))
+        raise RecordError(f"{path}: column {source_of('time')!r} row {i + 1}: time is {time[i]}")
+    keep = np.ones(n, dtype=bool)
+    if start is not None:
+        keep &= time >= start
+    if end is not None:
+        keep &= time <= end
+    if (start is not None or end is not None) and not keep.any():
+        raise RecordError(f"{path}: window --start {start} --end {end} holds no samples "
+                          f"(time runs {time.min():g} to {time.max():g} s)")
+    rows = np.nonzero(keep)[0]
+    columns = {k: v[keep] for k, v in columns.items()}
+    if start is not None or end is not None:
+        cleaning.append(f"window {columns['time'][0]:g} to {columns['time'][-1]:g} s")
+
+    for name in list(columns):
+        values = columns[name]
+        bad = ~np.isfinite(values)
+        if not bad.any():
+            continue
+        i = _first(bad)
+        if nan == "error":
+            raise RecordError(f"{path}: column {source_of(name)!r} row {rows[i] + 1}: value is "
+                              f"{values[i]} (use --nan drop or --nan interpolate)")
+        if nan == "interpolate":
+            columns[name], count = _fill_short_gaps(path, source_of(name), values,
+                                                    MAX_INTERPOLATED_GAP)
+            cleaning.append(f"{name}: {count} non-finite values interpolated")
+    if nan == "drop":
+        finite = np.all([np.isfinite(v) for v in columns.values()], axis=0)
+        if not finite.all():
+            cleaning.append(f"{int((~finite).sum())} rows with non-finite values dropped")
+            rows = rows[finite]
+            columns = {k: v[finite] for k, v in columns.items()}
+
+    time = columns["time"]
+    if time.size < 10:
+        raise RecordError(f"{path}: too short: {time.size} samples (need at least 10 and two "
+                          "complete stick-slip cycles)")
+    steps = np.diff(time)
+    if np.any(steps <= 0):
+        i = _first(steps <= 0) + 1
+        what = "duplicated" if steps[i - 1] == 0 else "decreasing"
+        raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: time "
+                          f"{what} ({time[i - 1]:g} then {time[i]:g} s); time must be strictly "
+                          "increasing")
+    step = float(np.median(steps))
+    irregular = np.abs(steps - step) > 0.01 * step
+    if irregular.any():
+        i = _first(irregular) + 1
+        if not resample:
+            raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: "
+                              f"non-uniform sampling (step {steps[i - 1]:g} s, median {step:g} s);"
+                              " pass --resample to interpolate onto a uniform grid")
+        grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step + 1e-9)) + 1)
+        columns = {k: (grid if k == "time" else np.interp(grid, time, v)) for k, v in columns.items()}
+        cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation)")
+        time = grid
+    rate = 1.0 / step
+
+    warned = []
+    if speed_unit == "rad/s":
+        top = np.nanmax(np.abs(columns["bit_speed"]))
+        if top > RPM_SUSPICION:
+            message = (f"{path}: bit_speed reaches {top:.4g} 'rad/s' ({top * 30 / math.pi:.0f} rpm)"
+                       "; it looks like rpm: pass --speed-unit rpm if so")
+            warnings.warn(message, stacklevel=2)
+            warned.append(message)
+
+    glitches = {}
+    for name in ("bit_speed", "bit_torque", "top_speed", "wob"):
+        if name not in columns:
+            continue
+        found = detect_glitches(columns[name], rate, one_way=name == "top_speed")
+        mask = found.pop("mask")
+        found = {"spikes": len(found["spikes"]),
+                 "garbage_s": [[float(time[a]), float(time[b - 1])] for a, b in found["garbage"]],
+                 "stuck_s": [[float(time[a]), float(time[b - 1])] for a, b in found["stuck"]],
+                 "flagged_samples": int(mask.sum())}
+        glitches[name] = found
+        if clean and mask.any() and not mask.all():
+            values = columns[name].copy()
+            values[mask] = np.interp(time[mask], time[~mask], values[~mask])
+            columns[name] = values
+            cleaning.append(f"{name}: {int(mask.sum())} glitch samples replaced by interpolation")
+
+    data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
+    data_vars["bit_acceleration"] = ("time", bit_acceleration(columns["bit_speed"], rate),
+                                     {**RECORD_ATTRS["bit_acceleration"],
+                                      "method": f"Savitzky-Golay derivative, cubic, "
+                                                f"{savgol_window(rate)} samples"})
+    return xr.Dataset(data_vars, coords={"time": ("time", time, {"units": "s", "long_name": "time"})},
+                      attrs={"source": str(path), "sampling_rate": rate,
+                             "speed_unit_in_file": speed_unit,
+                             "glitches": json.dumps(glitches), "cleaning": json.dumps(cleaning),
+                             "warnings": json.dumps(warned)})
+
+
+def record_from_arrays(time, bit_speed, bit_torque, top_speed=None, source="<arrays>") -> xr.Dataset:
+    """A record Dataset from arrays already in SI units (no file checks beyond shapes)."""
+    time = np.asarray(time, float)
+    rate = 1.0 / float(np.median(np.diff(time)))
+    data_vars = {"bit_speed": ("time", np.asarray(bit_speed, float), RECORD_ATTRS["bit_speed"]),
+                 "bit_torque": ("time", np.asarray(bit_torque, float), RECORD_ATTRS["bit_torque"])}
+    if top_speed is not None:
+        data_vars["top_speed"] = ("time", np.broadcast_to(np.asarray(top_speed, float), time.shape),
+                                  RECORD_ATTRS["top_speed"])
+    data_vars["bit_acceleration"] = ("time", bit_acceleration(data_vars["bit_speed"][1], rate),
+                                     RECORD_ATTRS["bit_acceleration"])
+    return xr.Dataset(data_vars, coords={"time": ("time", time, {"units": "s"})},
+                      attrs={"source": source, "sampling_rate": rate, "glitches": "{}",
+                             "cleaning": "[]", "warnings": "[]"})
