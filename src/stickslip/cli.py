@@ -58,6 +58,88 @@ def cmd_simulate(args) -> None:
           f"{ds.attrs['wall_time_s']:.2f} s wall")
 
 
+def _record(args):
+    import warnings
+
+    from .records import load_record, parse_mapping
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        record = load_record(args.record, mapping=parse_mapping(args.map),
+                             speed_unit=args.speed_unit, start=args.start, end=args.end,
+                             nan=args.nan, resample=args.resample, clean=args.clean)
+    for warning in caught:
+        print(f"stickslip {args.verb}: warning: {warning.message}", file=sys.stderr)
+    return record
+
+
+def _glitch_report(record) -> dict:
+    return {"glitches": json.loads(record.attrs["glitches"]),
+            "cleaning": json.loads(record.attrs["cleaning"])}
+
+
+def _segmentation(args, record):
+    from .cycles import segment
+
+    return segment(record, omega=args.top_speed, stick_level=args.stick_level,
+                   slip_level=args.slip_level)
+
+
+def cmd_segment(args) -> None:
+    from .cycles import cycle_grids, cycle_statistics, segment_summary
+
+    record = _record(args)
+    seg = _segmentation(args, record)
+    cycles = cycle_grids(record, seg, duration=args.cycle_duration)
+    summary = {**segment_summary(seg, cycles), **_glitch_report(record)}
+    _write_json(args.json, summary)
+    if args.out:
+        stats = cycle_statistics(cycles)
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        cycles.merge(stats, compat="override").to_netcdf(out)
+    print(f"{summary['cycles']} cycles, median period {summary['period_median']:.4g} s, "
+          f"stick fraction {summary['stick_fraction']:.2f}; wrote {args.json}"
+          + (f" and {args.out}" if args.out else ""))
+
+
+def cmd_identify(args) -> None:
+    from .identify import LawIdentification
+
+    record = _record(args)
+    seg = _segmentation(args, record)
+    ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
+    summary = {**ident.summary(), "record": str(args.record), "cycles": seg.n_cycles,
+               **_glitch_report(record)}
+    _write_json(args.json, summary)
+    shown = ", ".join(f"{k} = {v:.4g}" for k, v in ident.parameters_.items())
+    print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles: {shown}; wrote {args.json}")
+
+
+def _record_options(p) -> None:
+    p.add_argument("record", help="measured record: CSV (time,bit_speed,bit_torque[,top_speed][,wob]),"
+                                  " netCDF or MAT")
+    p.add_argument("--map", action="append", metavar="NAME=COLUMN",
+                   help="read record NAME from file COLUMN (repeatable), e.g. "
+                        "--map time=Time_Sample_175_complete")
+    p.add_argument("--speed-unit", default="rad/s", choices=["rad/s", "rpm", "hz"],
+                   help="unit of the speed columns in the file (default rad/s)")
+    p.add_argument("--start", type=float, help="keep time >= START, s")
+    p.add_argument("--end", type=float, help="keep time <= END, s")
+    p.add_argument("--nan", default="error", choices=["error", "drop", "interpolate"],
+                   help="NaN/inf: an error (default), drop rows, or interpolate gaps <= 5 samples")
+    p.add_argument("--resample", action="store_true",
+                   help="interpolate a non-uniformly sampled record onto a uniform grid")
+    p.add_argument("--clean", action="store_true",
+                   help="replace detected glitches by interpolation (recorded in the output)")
+    p.add_argument("--top-speed", type=float,
+                   help="top speed Omega, rad/s (default: from top_speed or the mean bit speed)")
+    p.add_argument("--stick-level", type=float, default=0.05,
+                   help="stick below this fraction of Omega (default 0.05)")
+    p.add_argument("--slip-level", type=float, default=0.25,
+                   help="slip again above this fraction of Omega (default 0.25)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="stickslip", description=__doc__)
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -74,6 +156,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override [simulation] duration, s")
     p.add_argument("--dt", type=float, help="override [simulation] dt, s")
     p.set_defaults(run=cmd_simulate)
+
+    p = sub.add_parser("segment", help="stick-slip cycles of a record -> JSON (and cycles netCDF)")
+    _record_options(p)
+    p.add_argument("--json", required=True,
+                   help="output JSON: {'cycles': n, 'period_median': s, 'periods': [...], ...}")
+    p.add_argument("--out", help="output netCDF: cycles on the cycle-time and phase grids, "
+                                 "statistics across cycles")
+    p.add_argument("--cycle-duration", type=float,
+                   help="length of the regular cycle grid, s (default: the longest cycle)")
+    p.set_defaults(run=cmd_segment)
+
+    p = sub.add_parser("identify", help="least-squares identification of a law on the slip phase")
+    _record_options(p)
+    p.add_argument("--law", default="hysteretic", choices=["hysteretic", "reversible"])
+    p.add_argument("--a1", type=float, default=8105.70,
+                   help="held Coulomb regularisation a1, s/rad (not identifiable from slip data)")
+    p.add_argument("--json", required=True,
+                   help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}")
+    p.set_defaults(run=cmd_identify)
     return parser
 
 

@@ -135,7 +135,8 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     window of ``window_s`` (at least 7 samples); the floor, 1 % of the channel's 1-99 %
     range, keeps flat stretches from flagging their own noise. Garbage stretches: windows of
     ``dense_s`` in which more than ``dense_fraction`` of the samples are spikes, merged.
-    Stuck stretches: more than ``stuck_s`` of exactly repeated values. With ``one_way`` (the
+    Stuck stretches: more than ``stuck_s`` of exactly repeated non-zero values (exact zeros
+    are what a model with a true stick phase writes). With ``one_way`` (the
     top drive, which turns one way) a value of the opposite sign to the channel's median by
     more than 10 % of that median is a glitch too: dropouts that last longer than the Hampel
     window are caught this way.
@@ -169,7 +170,7 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     density = pd.Series(spikes.astype(float)).rolling(dense_window, center=True,
                                                      min_periods=1).mean().to_numpy()
     garbage = runs(density > dense_fraction, dense_window)
-    repeated = np.concatenate([[False], np.diff(values) == 0])
+    repeated = np.concatenate([[False], (np.diff(values) == 0) & (values[1:] != 0)])
     stuck = runs(repeated, max(10, int(round(stuck_s * rate))))
     mask = spikes.copy()
     for a, b in garbage + stuck:
@@ -181,12 +182,15 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
 
 
 def savgol_window(rate: float, window_s: float | None = None) -> int:
-    """Odd Savitzky-Golay window (samples): ``window_s`` (default 0.1 s at 50 Hz and below,
-    21 ms at 1 kHz: about 5 % of the shortest stick-slip cycle we expect to meet) but never
-    fewer than 5 samples."""
+    """Odd Savitzky-Golay window (samples): ``window_s`` (default 21 ms, about 5 % of the
+    shortest stick-slip cycle we expect to meet, the rig's 0.37 s) but never fewer than
+    7 samples (0.14 s at 50 Hz). With the cubic fit of :func:`bit_acceleration` a window of
+    5 is noisier than a central difference; 7 has 0.72 of its noise and little bias at the
+    slip onsets (wider windows blunt them, and the identified Stribeck terms a2, a3 move by
+    10-20 % when they do; see ``tests/test_identify.py``)."""
     if window_s is None:
-        window_s = max(0.021, 5.0 / rate)
-    return max(5, int(round(window_s * rate)) // 2 * 2 + 1)
+        window_s = 0.021
+    return max(7, int(round(window_s * rate)) // 2 * 2 + 1)
 
 
 def bit_acceleration(speed: np.ndarray, rate: float, window: int | None = None,
@@ -292,8 +296,10 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
             columns[name], count = _fill_short_gaps(path, source_of(name), values,
                                                     MAX_INTERPOLATED_GAP)
             cleaning.append(f"{name}: {count} non-finite values interpolated")
+    dropped = 0
     if nan == "drop":
         finite = np.all([np.isfinite(v) for v in columns.values()], axis=0)
+        dropped = int((~finite).sum())
         if not finite.all():
             cleaning.append(f"{int((~finite).sum())} rows with non-finite values dropped")
             rows = rows[finite]
@@ -315,9 +321,10 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     if irregular.any():
         i = _first(irregular) + 1
         if not resample:
+            after = f" after dropping {dropped} rows" if dropped else ""
             raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: "
-                              f"non-uniform sampling (step {steps[i - 1]:g} s, median {step:g} s);"
-                              " pass --resample to interpolate onto a uniform grid")
+                              f"non-uniform sampling{after} (step {steps[i - 1]:g} s, median "
+                              f"{step:g} s); pass --resample to interpolate onto a uniform grid")
         grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step + 1e-9)) + 1)
         columns = {k: (grid if k == "time" else np.interp(grid, time, v)) for k, v in columns.items()}
         cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation)")

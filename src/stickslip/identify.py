@@ -1,0 +1,254 @@
+"""Least-squares identification of the bit-rock laws on the slip phase of a record.
+
+Only slip-phase samples enter (in the stick phase the torque is set by the string, not by
+the law). In the slip phase ``a1 w`` is far beyond tanh's knee (a1 ~ 8e3 s/rad at speeds of
+rad/s), so ``a1`` is not identifiable there: it is held at its given value and reported as
+such. The reversible law then fits ``a0, a2, a3``; the hysteretic law adds ``g1, g2``.
+
+When ``g2 a`` stays within tanh's linear range, ``T_rev (1 + sign(w) g1 tanh(g2 a)) ~
+T_rev (1 + sign(w) g1 g2 a)`` and only the product ``g1 g2`` is determined. This is detected
+(the 95th percentile of ``|g2 a|`` below 0.3 at the fit, or a correlation of the g1 and g2
+estimates beyond 0.98) and then the product is fitted and reported alone, not an arbitrary
+split. For simulation such a law is built with ``g1`` at the seed's 1.95 and
+``g2 = (g1 g2) / 1.95``, which is the same law over the accelerations the record holds.
+
+The fit: ``scipy.optimize.least_squares`` with a soft-L1 loss (scale from the MAD of a
+first fit's residuals), bounds, several starts; confidence intervals from the Jacobian at
+the optimum (``s^2 (J^T J)^-1``; optimistic when residuals are correlated in time) and, more
+honest, from the spread of the per-cycle fits (t interval of the mean over cycles).
+
+References
+----------
+.. [1] Seed paper, Sect. 6: identified a0 = 4705.80, a1 = 8105.70, a2 = 4.02, a3 = 4.00,
+   g1 = 1.95, g2 = 3.00e-3 (hysteresis parameters averaged over cycles).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import xarray as xr
+from scipy import optimize, stats
+
+from .bitrock import Hysteresis, ReversibleLaw
+from .cycles import Segmentation, segment
+from .errors import check
+
+SEED_G1 = 1.95
+LINEAR_TANH = 0.3  # |g2 a| below this: tanh(x) = x within 3 %
+
+
+def _rev(w, a0, a1, a2, a3):
+    return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
+
+
+MODELS = {
+    "reversible": (("a0", "a2", "a3"),
+                   lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])),
+    "hysteretic": (("a0", "a2", "a3", "g1", "g2"),
+                   lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])
+                   * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * np.tanh(p[4] * a))),
+    "hysteretic_linear": (("a0", "a2", "a3", "g1g2"),
+                          lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])
+                          * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * a)),
+}
+BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0, 20.0),
+          "g2": (0.0, 10.0), "g1g2": (-1.0, 1.0)}
+
+
+def _fit(kind, w, a, torque, a1, starts):
+    names, model = MODELS[kind]
+    lower = [BOUNDS[n][0] for n in names]
+    upper = [BOUNDS[n][1] for n in names]
+    best = None
+    for x0 in starts:
+        x0 = np.clip(x0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
+
+        def residual(p):
+            return model(p, w, a, a1) - torque
+
+        first = optimize.least_squares(residual, x0, bounds=(lower, upper), method="trf")
+        scale = 1.4826 * np.median(np.abs(first.fun - np.median(first.fun))) or 1.0
+        res = optimize.least_squares(residual, first.x, bounds=(lower, upper), loss="soft_l1",
+                                     f_scale=scale, method="trf")
+        if best is None or res.cost < best.cost:
+            best = res
+    p = best.x
+    resid = best.fun
+    dof = max(resid.size - p.size, 1)
+    s2 = float(np.sum(resid**2) / dof)
+    jac = best.jac
+    try:
+        cov = s2 * np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        cov = np.full((p.size, p.size), np.nan)
+    return dict(zip(names, p.tolist())), cov, float(np.sqrt(s2)), names
+
+
+def _starts(kind, torque, rng, n_starts):
+    scale = float(np.median(np.abs(torque)))
+    out = []
+    for i in range(n_starts):
+        a2, a3 = (4.0, 4.0) if i == 0 else 10.0 ** rng.uniform(-1.5, 1.5, 2)
+        base = [scale / (1 + a2 / (2 * np.sqrt(a3))), a2, a3]
+        if kind == "hysteretic":
+            base += [SEED_G1 if i == 0 else rng.uniform(0.1, 3.0),
+                     3e-3 if i == 0 else 10.0 ** rng.uniform(-4, -1)]
+        elif kind == "hysteretic_linear":
+            base += [5e-3 if i == 0 else 10.0 ** rng.uniform(-4, -2)]
+        out.append(np.array(base))
+    return out
+
+
+class LawIdentification:
+    """Identify a bit-rock law from a record (scikit-learn style: work in ``fit``).
+
+    Parameters
+    ----------
+    law : {"hysteretic", "reversible"}
+    a1 : float
+        The held Coulomb regularisation (s/rad), not identifiable from slip data.
+    n_starts : int
+        Starts of the multi-start least squares.
+    per_cycle : bool
+        Also fit each cycle alone (spread and confidence interval over cycles).
+    rng : int or numpy.random.Generator
+        For the random starts.
+
+    Attributes
+    ----------
+    parameters_ : dict
+        Identified parameters (``g1g2`` instead of ``g1, g2`` when only the product is
+        determined), ``a1`` included (held).
+    intervals_ : dict
+        95 % confidence intervals from the Jacobian of the global fit.
+    per_cycle_ : dict of ndarray
+        Per-cycle estimates (NaN where a cycle's fit failed).
+    cycle_intervals_ : dict
+        95 % t intervals of the per-cycle mean.
+    identifiability_ : dict
+        Parameter -> "identified", "held (...)" or "only the product g1*g2 (...)".
+    residual_std_ : float
+        Standard deviation of the torque residuals, N m.
+    law_ : BitRockLaw
+        The identified law, ready to simulate.
+    """
+
+    def __init__(self, law: str = "hysteretic", a1: float = 8105.70, n_starts: int = 6,
+                 per_cycle: bool = True, rng=0):
+        self.law = law
+        self.a1 = a1
+        self.n_starts = n_starts
+        self.per_cycle = per_cycle
+        self.rng = rng
+
+    def fit(self, record: xr.Dataset, segmentation: Segmentation | None = None):
+        check(self.law in ("hysteretic", "reversible"), "law", self.law,
+              "be 'hysteretic' or 'reversible'")
+        rng = np.random.default_rng(self.rng)
+        seg = segmentation or segment(record)
+        w_all = record.bit_speed.values
+        a_all = record.bit_acceleration.values
+        t_all = record.bit_torque.values
+        inside = np.zeros(w_all.size, dtype=bool)
+        inside[seg.starts[0]:seg.starts[-1]] = True
+        slip = inside & ~seg.stick & np.isfinite(w_all) & np.isfinite(a_all) & np.isfinite(t_all)
+        self.slip_samples_ = int(slip.sum())
+        w, a, torque = w_all[slip], a_all[slip], t_all[slip]
+        identifiability = {"a1": f"held at {self.a1:g} (tanh(a1 w) = 1 to 1e-6 over the slip "
+                                 f"phase: min |a1 w| = {np.min(np.abs(self.a1 * w)):.3g})"}
+        kind = self.law
+        params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
+                                      _starts(kind, torque, rng, self.n_starts))
+        if kind == "hysteretic":
+            g2a = float(np.percentile(np.abs(params["g2"] * a), 95))
+            i, j = names.index("g1"), names.index("g2")
+            with np.errstate(invalid="ignore"):
+                corr = cov[i, j] / np.sqrt(cov[i, i] * cov[j, j])
+            self.g2a_p95_ = g2a
+            if g2a < LINEAR_TANH or not np.isfinite(corr) or abs(corr) > 0.98:
+                why = (f"95th percentile of |g2 a| = {g2a:.3g} < {LINEAR_TANH}, tanh is linear there"
+                       if g2a < LINEAR_TANH else f"corr(g1, g2) = {corr:.3f}")
+                kind = "hysteretic_linear"
+                params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
+                                              _starts(kind, torque, rng, self.n_starts))
+                identifiability["g1"] = identifiability["g2"] = f"only the product g1*g2 ({why})"
+            else:
+                identifiability["g1"] = identifiability["g2"] = "identified"
+        sd_est = np.sqrt(np.clip(np.diag(cov), 0, None))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = cov / np.outer(sd_est, sd_est)
+        for i, name in enumerate(names):
+            partners = [f"{names[j]} (r = {corr[i, j]:+.3f})" for j in range(len(names))
+                        if j != i and np.isfinite(corr[i, j]) and abs(corr[i, j]) > 0.98]
+            if partners and name not in identifiability:
+                identifiability[name] = "weakly identified: its estimate is tied to " + ", ".join(partners)
+            identifiability.setdefault(name, "identified")
+        self.correlation_ = {a: {b: float(corr[i, j]) for j, b in enumerate(names)}
+                             for i, a in enumerate(names)}
+        half = 1.96 * np.sqrt(np.clip(np.diag(cov), 0, None))
+        self.kind_ = kind
+        self.parameters_ = {**params, "a1": float(self.a1)}
+        self.intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
+        self.identifiability_ = identifiability
+        self.residual_std_ = sd
+        self.per_cycle_, self.cycle_intervals_ = {}, {}
+        if self.per_cycle:
+            self._fit_cycles(seg, w_all, a_all, t_all, slip, kind, names, params)
+        self.law_ = self._law(params)
+        return self
+
+    def _fit_cycles(self, seg, w_all, a_all, t_all, slip, kind, names, params):
+        estimates = {n: [] for n in names}
+        x0 = np.array([params[n] for n in names])
+        for c in range(seg.n_cycles):
+            sel = slip.copy()
+            sel[: seg.starts[c]] = False
+            sel[seg.starts[c + 1]:] = False
+            if sel.sum() < 3 * len(names):
+                values = [np.nan] * len(names)
+            else:
+                try:
+                    p, _, _, _ = _fit(kind, w_all[sel], a_all[sel], t_all[sel], self.a1, [x0])
+                    values = [p[n] for n in names]
+                except (ValueError, np.linalg.LinAlgError):
+                    values = [np.nan] * len(names)
+            for n, v in zip(names, values):
+                estimates[n].append(v)
+        self.per_cycle_ = {n: np.array(v) for n, v in estimates.items()}
+        for n, v in self.per_cycle_.items():
+            v = v[np.isfinite(v)]
+            if v.size >= 2:
+                half = stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / np.sqrt(v.size)
+                self.cycle_intervals_[n] = [float(v.mean() - half), float(v.mean() + half)]
+
+    def _law(self, params):
+        base = ReversibleLaw(a0=params["a0"], a1=self.a1, a2=params["a2"], a3=params["a3"])
+        if self.kind_ == "reversible":
+            return base
+        if self.kind_ == "hysteretic":
+            return Hysteresis(base=base, g1=params["g1"], g2=params["g2"])
+        product = max(params["g1g2"], 0.0)
+        return Hysteresis(base=base, g1=SEED_G1, g2=product / SEED_G1)
+
+    def summary(self) -> dict:
+        """The JSON of ``stickslip identify``."""
+        out = {
+            "law": self.law,
+            "form": self.kind_,
+            "parameters": self.parameters_,
+            "confidence_intervals_95": self.intervals_,
+            "identifiability": self.identifiability_,
+            "residual_std": self.residual_std_,
+            "estimate_correlation": self.correlation_,
+            "slip_samples": self.slip_samples_,
+            "law_for_simulation": {k: float(v) for k, v in self.law_.parameters.items()},
+        }
+        if self.per_cycle_:
+            out["per_cycle"] = {n: [None if not np.isfinite(x) else float(x) for x in v]
+                                for n, v in self.per_cycle_.items()}
+            out["per_cycle_mean"] = {n: float(np.nanmean(v)) for n, v in self.per_cycle_.items()}
+            out["per_cycle_median"] = {n: float(np.nanmedian(v)) for n, v in self.per_cycle_.items()}
+            out["per_cycle_std"] = {n: float(np.nanstd(v, ddof=1)) if np.sum(np.isfinite(v)) > 1
+                                    else None for n, v in self.per_cycle_.items()}
+            out["per_cycle_mean_interval_95"] = self.cycle_intervals_
+        return out

@@ -1,0 +1,96 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stickslip.bitrock import hysteretic_law
+from stickslip.cli import main
+from stickslip.drillstring import field_case
+from stickslip.identify import LawIdentification
+from stickslip.modal import modal_model
+from stickslip.records import record_from_arrays
+from stickslip.solver import simulate
+
+from .test_records import RIG, RIG_MAP, needs_rig
+
+TRUE = dict(a0=4705.80, a2=4.02, a3=4.00, g1=1.95, g2=3.00e-3)
+
+
+@pytest.fixture(scope="module")
+def simulated_record():
+    """The field case with known parameters, recorded at 50 Hz with sensor noise."""
+    ds = simulate(modal_model(field_case()), hysteretic_law(**TRUE), top_speed=12.57,
+                  duration=200.0)
+    rng = np.random.default_rng(7)
+    keep = ds.time.values >= 20
+    n = int(keep.sum())
+    return record_from_arrays(ds.time.values[keep], ds.bit_speed.values[keep]
+                              + 0.05 * rng.standard_normal(n),
+                              ds.bit_torque.values[keep] + 30 * rng.standard_normal(n), 12.57)
+
+
+def test_round_trip_hysteretic(simulated_record):
+    ident = LawIdentification(law="hysteretic").fit(simulated_record)
+    p = ident.parameters_
+    for name in ("a0", "a2", "a3"):
+        assert p[name] == pytest.approx(TRUE[name], rel=0.05), (name, p[name])
+    # g2 a stays in tanh's linear range here: only the product is identified, and says so
+    assert ident.kind_ == "hysteretic_linear" and "g1" not in p
+    assert "only the product" in ident.identifiability_["g1"]
+    assert p["g1g2"] == pytest.approx(TRUE["g1"] * TRUE["g2"], rel=0.2)
+    assert p["a0"] == pytest.approx(TRUE["a0"], rel=0.01)
+    # the law built for simulation reproduces the identified product
+    assert ident.law_.g1 * ident.law_.g2 == pytest.approx(p["g1g2"])
+    assert ident.per_cycle_["a0"].size >= 15
+    lo, hi = ident.cycle_intervals_["a0"]
+    assert lo < TRUE["a0"] * 1.02 and hi > TRUE["a0"] * 0.98
+
+
+def test_saturating_hysteresis_is_identified_with_both_parameters():
+    # with g2 large enough that tanh saturates, g1 and g2 are separately determined
+    rng = np.random.default_rng(5)
+    w = rng.uniform(1.0, 30.0, 4000)
+    a = rng.uniform(-60, 60, 4000)
+    law = hysteretic_law(g1=0.3, g2=0.08)
+    torque = law.torque(w, a) + 20 * rng.standard_normal(4000)
+    t = np.arange(4000) * 0.02
+    from stickslip.cycles import Segmentation
+
+    rec = record_from_arrays(t, w, torque)
+    rec["bit_acceleration"] = ("time", a)
+    seg = Segmentation(starts=np.array([0, 2000, 4000 - 1]), stick_onsets=np.array([1999, 3998]),
+                       stick=np.zeros(4000, bool), omega=12.57, rate=50.0, time=t)
+    ident = LawIdentification(law="hysteretic", per_cycle=False).fit(rec, seg)
+    assert ident.kind_ == "hysteretic"
+    assert ident.parameters_["g1"] == pytest.approx(0.3, rel=0.05)
+    assert ident.parameters_["g2"] == pytest.approx(0.08, rel=0.1)
+
+
+def test_identify_cli_json(tmp_path, simulated_record):
+    path = tmp_path / "rec.nc"
+    simulated_record.drop_vars("bit_acceleration").to_netcdf(path)
+    out = tmp_path / "id.json"
+    assert main(["identify", str(path), "--law", "reversible", "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert payload["law"] == "reversible" and set(payload["parameters"]) == {"a0", "a1", "a2", "a3"}
+    assert "held" in payload["identifiability"]["a1"]
+
+
+@needs_rig
+def test_rig_reversible_fit_is_plausible():
+    from stickslip.records import load_record
+
+    rec = load_record(RIG, mapping=RIG_MAP, speed_unit="rpm", start=30, end=48)
+    ident = LawIdentification(law="reversible").fit(rec)
+    p = ident.parameters_
+    w = np.linspace(2, 20, 50)
+    fitted = ident.law_.torque(w)
+    # the rig's torque on bit spans 0.45-4 N m: the fitted curve stays in that range and
+    # explains most of the slip-phase torque variance
+    assert np.all((fitted > 0.3) & (fitted < 4.5)), fitted
+    slip = rec.bit_speed.values > 2
+    torque = rec.bit_torque.values[slip]
+    residual = torque - ident.law_.torque(rec.bit_speed.values[slip])
+    assert np.var(residual) < 0.9 * np.var(torque)
+    assert p["a0"] > 0

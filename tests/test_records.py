@@ -1,0 +1,232 @@
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import scipy.io
+import xarray as xr
+
+from stickslip.cli import main
+from stickslip.errors import StickslipError
+from stickslip.records import bit_acceleration, detect_glitches, load_record, savgol_window
+
+RIG = Path(__file__).resolve().parents[2] / "shared" / "data" / "rig" / "175_completo_1.mat"
+RIG_MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_complete",
+           "bit_torque": "Bit_Torque_Sample_175_complete",
+           "top_speed": "Top_Speed_Sample_175_complete", "wob": "WOB_Sample_175_complete"}
+
+
+def sawtooth_record(n=2000, rate=50.0):
+    t = np.arange(n) / rate
+    phase = (t % 4.0) / 4.0  # 4 s cycles: stick for 1 s, slip for 3 s
+    speed = np.where(phase < 0.25, 0.0, 25.0 * np.sin(np.pi * (phase - 0.25) / 0.75))
+    torque = 5000.0 + 100 * speed
+    return pd.DataFrame({"time": t, "bit_speed": speed, "bit_torque": torque})
+
+
+def write(tmp_path, frame, name="rec.csv"):
+    path = tmp_path / name
+    frame.to_csv(path, index=False)
+    return path
+
+
+def test_csv_round_trip_and_units(tmp_path):
+    frame = sawtooth_record()
+    rec = load_record(write(tmp_path, frame))
+    assert rec.attrs["sampling_rate"] == pytest.approx(50.0)
+    np.testing.assert_allclose(rec.bit_speed.values, frame.bit_speed.values)
+    assert rec.bit_speed.attrs["units"] == "rad s-1"
+    rpm = frame.assign(bit_speed=frame.bit_speed * 30 / math.pi)
+    rec2 = load_record(write(tmp_path, rpm, "rpm.csv"), speed_unit="rpm")
+    np.testing.assert_allclose(rec2.bit_speed.values, frame.bit_speed.values, atol=1e-12)
+    assert "converted from rpm" in rec2.attrs["cleaning"]
+
+
+def test_netcdf_and_mat_with_mapping_and_window(tmp_path):
+    frame = sawtooth_record()
+    ds = xr.Dataset({"w": ("t", frame.bit_speed.values), "T": ("t", frame.bit_torque.values)},
+                    coords={"t": frame.time.values})
+    ds.to_netcdf(tmp_path / "r.nc")
+    rec = load_record(tmp_path / "r.nc", mapping={"time": "t", "bit_speed": "w", "bit_torque": "T"},
+                      start=10.0, end=20.0)
+    assert rec.time.values[0] == pytest.approx(10.0) and rec.time.values[-1] == pytest.approx(20.0)
+    scipy.io.savemat(tmp_path / "r.mat", {"tt": frame.time.values[:, None],
+                                          "ws": frame.bit_speed.values[:, None],
+                                          "tq": frame.bit_torque.values[:, None]})
+    rec = load_record(tmp_path / "r.mat", mapping={"time": "tt", "bit_speed": "ws", "bit_torque": "tq"})
+    assert rec.sizes["time"] == len(frame)
+
+
+def malformed(tmp_path):
+    frame = sawtooth_record(200)
+    cases = {}
+    cases["missing column"] = (frame.drop(columns="bit_torque"), "missing column 'bit_torque'")
+    bad = frame.astype(object)
+    bad.loc[16, "bit_torque"] = "abc"
+    cases["non-numeric"] = (bad, "column 'bit_torque' row 17: non-numeric value 'abc'")
+    nan = frame.copy()
+    nan.loc[41, "bit_speed"] = np.nan
+    cases["nan"] = (nan, "column 'bit_speed' row 42: value is nan (use --nan drop or --nan interpolate)")
+    inf = frame.copy()
+    inf.loc[9, "bit_torque"] = np.inf
+    cases["inf"] = (inf, "column 'bit_torque' row 10: value is inf")
+    dup = frame.copy()
+    dup.loc[30, "time"] = dup.loc[29, "time"]
+    cases["duplicated time"] = (dup, "column 'time' row 31: time duplicated")
+    back = frame.copy()
+    back.loc[30, "time"] = 0.1
+    cases["decreasing time"] = (back, "column 'time' row 31: time decreasing")
+    jitter = frame.copy()
+    jitter.loc[50:, "time"] = jitter.loc[50:, "time"] + 0.013
+    cases["non-uniform"] = (jitter, "row 51: non-uniform sampling")
+    cases["too short"] = (frame.iloc[:5], "too short: 5 samples")
+    return cases
+
+
+@pytest.mark.parametrize("case", ["missing column", "non-numeric", "nan", "inf", "duplicated time",
+                                  "decreasing time", "non-uniform", "too short"])
+def test_malformed_records_get_one_line_errors(tmp_path, case):
+    frame, fragment = malformed(tmp_path)[case]
+    path = write(tmp_path, frame)
+    with pytest.raises(StickslipError) as err:
+        load_record(path)
+    message = str(err.value)
+    assert fragment in message and str(path) in message and "\n" not in message, message
+
+
+def test_empty_and_header_only_files(tmp_path):
+    empty = tmp_path / "empty.csv"
+    empty.write_text("")
+    with pytest.raises(StickslipError, match="empty file"):
+        load_record(empty)
+    header = tmp_path / "header.csv"
+    header.write_text("time,bit_speed,bit_torque\n")
+    with pytest.raises(StickslipError, match="no data rows"):
+        load_record(header)
+
+
+def test_too_few_cycles_is_refused_by_segmentation(tmp_path):
+    from stickslip.cycles import segment
+
+    rec = load_record(write(tmp_path, sawtooth_record(300)))  # 6 s: one complete cycle at most
+    with pytest.raises(StickslipError, match="too short: 1 complete stick-slip cycles found"):
+        segment(rec)
+
+
+def test_nan_policies_drop_and_interpolate_are_recorded(tmp_path):
+    frame = sawtooth_record(400)
+    frame.loc[[100, 101], "bit_torque"] = np.nan
+    path = write(tmp_path, frame)
+    with pytest.raises(StickslipError, match="non-uniform sampling after dropping 2 rows"):
+        load_record(path, nan="drop")
+    dropped = load_record(path, nan="drop", resample=True)
+    assert dropped.sizes["time"] == 400
+    assert "2 rows with non-finite values dropped" in dropped.attrs["cleaning"]
+    filled = load_record(path, nan="interpolate")
+    assert filled.sizes["time"] == 400
+    assert filled.bit_torque.values[100] == pytest.approx(
+        frame.bit_torque[99] + (frame.bit_torque[102] - frame.bit_torque[99]) / 3)
+    long_gap = frame.copy()
+    long_gap.loc[200:230, "bit_torque"] = np.nan
+    with pytest.raises(StickslipError, match="row 201: gap of 31 non-finite values is too long"):
+        load_record(write(tmp_path, long_gap, "gap.csv"), nan="interpolate")
+
+
+def test_resample_only_when_asked(tmp_path):
+    frame = sawtooth_record(400)
+    frame.loc[200:, "time"] += 0.005
+    rec = load_record(write(tmp_path, frame), resample=True)
+    steps = np.diff(rec.time.values)
+    assert np.allclose(steps, steps[0]) and "resampled" in rec.attrs["cleaning"]
+
+
+def test_rpm_declared_as_rad_s_warns(tmp_path):
+    frame = sawtooth_record()
+    frame["bit_speed"] *= 30 / math.pi  # rpm values, declared rad/s
+    with pytest.warns(UserWarning, match="looks like rpm"):
+        load_record(write(tmp_path, frame))
+
+
+def test_glitches_are_reported_and_removed_only_when_asked(tmp_path):
+    frame = sawtooth_record(2000)
+    rng = np.random.default_rng(0)
+    frame["top_speed"] = 12.57 + 0.01 * rng.standard_normal(len(frame))
+    spikes = [150, 640, 1333]
+    frame.loc[spikes, "top_speed"] = -20.0
+    frame.loc[1500:1560, "top_speed"] = rng.uniform(-20, 15, 61)  # a garbage stretch
+    path = write(tmp_path, frame)
+    rec = load_record(path)
+    glitches = json.loads(rec.attrs["glitches"])["top_speed"]
+    assert glitches["spikes"] == 3
+    assert len(glitches["garbage_s"]) == 1
+    a, b = glitches["garbage_s"][0]
+    assert a <= 30.0 + 0.2 and b >= 31.2 - 0.2  # 1500/50 s to 1560/50 s
+    np.testing.assert_array_equal(rec.top_speed.values, frame.top_speed.values)  # not altered
+    assert json.loads(rec.attrs["glitches"])["bit_speed"]["flagged_samples"] == 0
+    cleaned = load_record(path, clean=True)
+    assert np.all(cleaned.top_speed.values > 12.0)
+    assert "top_speed" in cleaned.attrs["cleaning"]
+
+
+def test_detect_glitches_finds_a_stuck_sensor():
+    x = np.sin(np.arange(5000) / 50.0) + 0.01 * np.random.default_rng(1).standard_normal(5000)
+    x[2000:2400] = x[2000]
+    found = detect_glitches(x, 1000.0)
+    assert found["stuck"] and found["stuck"][0][0] <= 2001 and found["stuck"][0][1] >= 2399
+
+
+def test_savgol_acceleration_beats_finite_differences_on_a_known_derivative():
+    rate = 50.0
+    t = np.arange(0, 40, 1 / rate)
+    speed = 10 + 8 * np.sin(2 * np.pi * t / 8.0) + 3 * np.sin(2 * np.pi * t / 2.0)
+    exact = 8 * 2 * np.pi / 8.0 * np.cos(2 * np.pi * t / 8.0) + 3 * np.pi * np.cos(np.pi * t)
+    noisy = speed + 0.05 * np.random.default_rng(2).standard_normal(t.size)
+    est = bit_acceleration(noisy, rate)
+    naive = np.gradient(noisy, 1 / rate)
+    inner = slice(10, -10)
+    rms = lambda e: float(np.sqrt(np.mean(e[inner] ** 2)))  # noqa: E731
+    assert rms(est - exact) < 0.8 * rms(naive - exact)  # less noise than central differences
+    # white noise through the derivative filter: sigma * ||c|| * rate, c the filter's weights
+    from scipy.signal import savgol_coeffs
+
+    floor = 0.05 * np.linalg.norm(savgol_coeffs(7, 3, deriv=1)) * rate
+    assert rms(est - exact) < 1.2 * floor
+    smooth = bit_acceleration(speed, rate)  # without noise: the bias alone is small
+    assert rms(smooth - exact) < 0.01 * rms(exact)
+    assert savgol_window(50.0) == 7 and savgol_window(1000.0) == 21
+
+
+needs_rig = pytest.mark.skipif(not RIG.exists(), reason=f"test-rig record not found at {RIG} "
+                               "(../shared/data/rig beside the project)")
+
+
+@needs_rig
+def test_rig_record_top_speed_dropouts_are_flagged():
+    rec = load_record(RIG, mapping=RIG_MAP, speed_unit="rpm")
+    assert rec.attrs["sampling_rate"] == pytest.approx(1000.0)
+    glitches = json.loads(rec.attrs["glitches"])
+    top = glitches["top_speed"]
+    assert top["spikes"] >= 10
+    stretches = top["garbage_s"]
+    for lo, hi in ((28.0, 30.0), (48.0, 52.0), (56.0, 58.0)):  # the README's garbage intervals
+        assert any(a < hi and b > lo for a, b in stretches), (lo, hi, stretches)
+    # nothing in the steady stretch 30-48 s, and the bit channels are clean
+    assert not any(a < 47.0 and b > 31.0 for a, b in stretches)
+    assert glitches["bit_speed"]["flagged_samples"] == 0
+
+
+@needs_rig
+def test_rig_cli_segment_finds_cycles_of_about_0_37_s(tmp_path):
+    out = tmp_path / "seg.json"
+    maps = sum((["--map", f"{k}={v}"] for k, v in RIG_MAP.items()), [])
+    code = main(["segment", str(RIG), *maps, "--speed-unit", "rpm", "--start", "30", "--end", "48",
+                 "--json", str(out), "--out", str(tmp_path / "cycles.nc")])
+    assert code == 0
+    summary = json.loads(out.read_text())
+    assert summary["cycles"] > 35
+    assert summary["period_median"] == pytest.approx(0.37, abs=0.02)
+    with xr.open_dataset(tmp_path / "cycles.nc") as cycles:
+        assert cycles.sizes["cycle"] == summary["cycles"]
+        assert "torque_fluctuation_correlation" in cycles
