@@ -21,3 +21,20 @@ def test_bench_solver_main_tiny():
     assert result["agreement"] < 1e-6  # the NumPy loop integrates the same equations
     assert result["ratio"] > 1.0
     assert result["memory_mb"] > 0
+
+
+def test_bench_records_main_tiny():
+    result = load("bench_records").main(duration=60.0, rate=100.0)
+    assert result["samples"] == 6001 and result["cycles"] >= 5
+
+
+def test_reference_record_is_made_by_its_script(tmp_path):
+    import numpy as np
+    import pandas as pd
+
+    shipped = pd.read_csv(EXPERIMENTS.parent / "data" / "field_reference_120rpm.csv")
+    made = pd.read_csv(load("make_reference_record").main(out=tmp_path / "ref.csv"))
+    assert list(made.columns) == ["time", "bit_speed", "bit_torque", "top_speed"]
+    assert len(made) == len(shipped) == 15001
+    for column in made.columns:  # 6 significant digits in the file
+        np.testing.assert_allclose(made[column], shipped[column], rtol=2e-5, atol=2e-5)

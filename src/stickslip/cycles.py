@@ -24,18 +24,18 @@ import numpy as np
 import xarray as xr
 
 from .errors import StickslipError, check
-from .records import RECORD_ATTRS, detect_glitches
+from .records import RECORD_ATTRS
 
 
 def reference_speed(record: xr.Dataset) -> float:
-    """Omega (rad/s) of a record: robust top speed, or the mean bit speed without one."""
+    """Omega (rad/s) of a record: the median top speed (robust to glitches, which are a
+    minority), or the mean bit speed without that channel."""
     if "top_speed" in record:
         top = record.top_speed.values
-        mask = detect_glitches(top, record.attrs.get("sampling_rate", 1.0), one_way=True)["mask"]
-        good = top[~mask & np.isfinite(top)]
-        if good.size > 0.5 * top.size:
-            return float(np.median(good))
-    return float(np.mean(record.bit_speed.values))
+        top = top[np.isfinite(top)]
+        if top.size:
+            return float(np.median(top))
+    return float(np.nanmean(record.bit_speed.values))
 
 
 def stick_mask(speed: np.ndarray, omega: float, stick_level: float = 0.05,
@@ -205,13 +205,14 @@ def swa_at(speed, values, width: float = 0.01):
 
 
 def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_width: float = 0.01,
-                     record: xr.Dataset | None = None) -> xr.Dataset:
+                     covariance_points: int = 400) -> xr.Dataset:
     """Statistics across cycles on the cycle grid.
 
     Mean, standard deviation and quantiles over ``cycle`` of speed, torque and acceleration
     at each ``cycle_time``; the torque fluctuation (torque minus its SWA at the sample's speed,
     taken over all cycles) and its covariance and correlation between cycle times (the seed
-    notes these fluctuations are correlated).
+    notes these fluctuations are correlated), on at most ``covariance_points`` evenly spaced
+    cycle times where every cycle has data (the seed's grid has 395).
     """
     out = {}
     for name in ("bit_speed", "bit_torque", "bit_acceleration"):
@@ -229,6 +230,11 @@ def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_widt
     fluct[ok] = torque[ok] - swa_at(speed[ok], torque[ok], swa_width)
     # covariance over cycles at each pair of cycle times, where all cycles have data
     full = np.all(np.isfinite(fluct), axis=0)
+    columns = np.nonzero(full)[0]
+    if columns.size > covariance_points:
+        columns = columns[np.linspace(0, columns.size - 1, covariance_points).round().astype(int)]
+    full = np.zeros_like(full)
+    full[columns] = True
     f = fluct[:, full]
     n_full = int(full.sum())
     if f.shape[0] >= 2 and n_full >= 2:

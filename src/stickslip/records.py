@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import xarray as xr
+from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import savgol_filter
 
 from .errors import StickslipError
@@ -149,10 +150,9 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     """
     n = values.size
     window = max(7, int(round(window_s * rate)) // 2 * 2 + 1)
-    series = pd.Series(values)
-    median = series.rolling(window, center=True, min_periods=1).median().to_numpy()
+    median = median_filter(values, size=window, mode="nearest")
     deviation = np.abs(values - median)
-    mad = pd.Series(deviation).rolling(window, center=True, min_periods=1).median().to_numpy()
+    mad = median_filter(deviation, size=window, mode="nearest")
     low, high = np.nanpercentile(values, [1, 99]) if n else (0.0, 0.0)
     floor = 0.01 * max(high - low, 1e-12)
     spikes = deviation > threshold * (1.4826 * mad + floor)
@@ -167,8 +167,7 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
         return [[int(a), int(b)] for a, b in zip(starts[keep], stops[keep])]
 
     dense_window = max(3, int(round(dense_s * rate)))
-    density = pd.Series(spikes.astype(float)).rolling(dense_window, center=True,
-                                                     min_periods=1).mean().to_numpy()
+    density = uniform_filter1d(spikes.astype(float), dense_window, mode="nearest")
     garbage = runs(density > dense_fraction, dense_window)
     repeated = np.concatenate([[False], (np.diff(values) == 0) & (values[1:] != 0)])
     stuck = runs(repeated, max(10, int(round(stuck_s * rate))))
