@@ -116,6 +116,31 @@ def cmd_identify(args) -> None:
     print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles: {shown}; wrote {args.json}")
 
 
+def cmd_campaign(args) -> None:
+    from .campaign import Campaign
+    from .config import load_config
+
+    config = load_config(args.config)
+    if args.backend == "dask":
+        from dask.distributed import Client
+
+        client = Client(args.scheduler) if args.scheduler else Client(n_workers=args.jobs,
+                                                                      threads_per_worker=1)
+    else:
+        client = None
+    try:
+        summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,
+                           batch_size=args.batch_size, n_jobs=args.jobs, backend=args.backend,
+                           progress=not args.no_progress).run()
+    finally:
+        if client is not None:
+            client.close()
+    resumed = f", {summary['resumed_with']} found done" if summary["resumed_with"] else ""
+    print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
+          f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
+          f"{summary['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})")
+
+
 def _record_options(p) -> None:
     p.add_argument("record", help="measured record: CSV (time,bit_speed,bit_torque[,top_speed][,wob]),"
                                   " netCDF or MAT")
@@ -156,6 +181,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="override [simulation] duration, s")
     p.add_argument("--dt", type=float, help="override [simulation] dt, s")
     p.set_defaults(run=cmd_simulate)
+
+    p = sub.add_parser("campaign", help="Monte Carlo campaign -> zarr store (rerun = resume)")
+    p.add_argument("config", help="TOML config with [uncertainty.<param>] tables")
+    p.add_argument("--samples", type=int, required=True, help="number of realizations")
+    p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
+    p.add_argument("--seed", type=int, required=True, help="seed of the realizations' SeedSequence")
+    p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume")
+    p.add_argument("--batch-size", type=int, default=64, help="realizations per task (default 64)")
+    p.add_argument("--backend", default="loky", choices=["loky", "dask", "threading", "sequential"],
+                   help="joblib backend; dask starts a local cluster unless --scheduler")
+    p.add_argument("--scheduler", help="dask scheduler address (with --backend dask)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_campaign)
 
     p = sub.add_parser("segment", help="stick-slip cycles of a record -> JSON (and cycles netCDF)")
     _record_options(p)

@@ -127,6 +127,7 @@ class Config:
 TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
           "simulation": SimulationSettings}
 UNCERTAINTY_KEYS = ("distribution", "mean", "dispersion", "lower", "upper")
+PROCESS_KEYS = ("distribution", "dispersion", "correlation_length")
 
 
 def _keys_of(cls) -> set[str]:
@@ -185,9 +186,25 @@ def _uncertainty(table: dict, source: str) -> dict:
     out = {}
     for name, spec in table.items():
         where = f"[uncertainty.{name}]"
+        if name == "torque_factor":  # a multiplicative torque-on-bit process (Gamma marginal)
+            if not isinstance(spec, dict):
+                raise StickslipError(f"{source}: {where} must be a table")
+            _unknown(spec, PROCESS_KEYS, where, source)
+            if spec.get("distribution", "gamma") != "gamma":
+                raise StickslipError(f"{source}: {where} distribution must be 'gamma', got "
+                                     f"{spec.get('distribution')!r}")
+            for key in ("dispersion", "correlation_length"):
+                if key not in spec:
+                    raise StickslipError(f"{source}: {where} missing key {key!r}")
+                try:
+                    _number(spec[key], key, lambda v: v > 0, "be a number > 0")
+                except StickslipError as err:
+                    raise StickslipError(f"{source}: {where} {err}") from None
+            out[name] = dict(spec)
+            continue
         if name not in RANDOM_PARAMETERS:
             raise StickslipError(f"{source}: {where} unknown parameter {name!r}; allowed: "
-                                 + ", ".join(RANDOM_PARAMETERS))
+                                 + ", ".join(RANDOM_PARAMETERS + ("torque_factor",)))
         if not isinstance(spec, dict):
             raise StickslipError(f"{source}: {where} must be a table")
         _unknown(spec, UNCERTAINTY_KEYS, where, source)

@@ -227,7 +227,11 @@ def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_widt
     torque = cycles.bit_torque.values
     ok = np.isfinite(speed) & np.isfinite(torque)
     fluct = np.full(speed.shape, np.nan)
-    fluct[ok] = torque[ok] - swa_at(speed[ok], torque[ok], swa_width)
+    mean_torque = swa_at(speed[ok], torque[ok], swa_width)
+    fluct[ok] = torque[ok] - mean_torque
+    relative = np.full(speed.shape, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        relative[ok] = fluct[ok] / mean_torque
     # covariance over cycles at each pair of cycle times, where all cycles have data
     full = np.all(np.isfinite(fluct), axis=0)
     columns = np.nonzero(full)[0]
@@ -248,6 +252,8 @@ def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_widt
     ds = xr.Dataset(out)
     ds["torque_fluctuation"] = (("cycle", "cycle_time"), fluct,
                                 {"units": "N m", "long_name": "torque minus its SWA at the same speed"})
+    ds["relative_torque_fluctuation"] = (("cycle", "cycle_time"), relative,
+                                         {"units": "1", "long_name": "torque fluctuation / SWA torque"})
     ds = ds.assign_coords(cycle_time_a=("cycle_time_a", lag_time, {"units": "s"}),
                           cycle_time_b=("cycle_time_b", lag_time, {"units": "s"}))
     ds["torque_fluctuation_covariance"] = (("cycle_time_a", "cycle_time_b"), cov,

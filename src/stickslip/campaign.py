@@ -1,0 +1,360 @@
+"""Monte Carlo campaigns over the solver: joblib (or dask) in batches, streamed to a zarr store.
+
+Reproducibility: realization ``i`` draws from its own generator,
+``default_rng(SeedSequence(seed, spawn_key=(i,)))`` (the ``i``-th child of
+``SeedSequence(seed).spawn(N)``), and the compiled kernel gives each realization the same
+bits whatever batch it is in; so a store does not depend on ``n_jobs``, the batch size,
+the backend or on being resumed.
+
+The store (zarr, chosen because xarray opens it as one Dataset and it takes independent
+region writes of whole chunks, so the campaign streams to disk with flat memory):
+
+- ``bit_speed``, ``bit_torque``, ``bit_acceleration``, ``top_torque`` over (realization, time),
+  chunked by batch; each sampled parameter (``a0``...) and ``status`` over realization
+  (``-1`` not yet run, 0 ok, 1 diverged, 2 failed); indicators (``period``, ``speed_max``...)
+  over realization; after completion, ``<variable>_envelope`` over (quantile, time);
+- ``.campaign.json``: what made it (config fingerprint, seed, samples, batch size); a store
+  made with another config or seed is refused, not mixed;
+- ``.done-<start>``: one marker per finished batch, written atomically after its data, so a campaign
+  killed at any moment (SIGKILL included) resumes by recomputing only unmarked batches.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time as _time
+from datetime import datetime, timezone
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .config import Config, parse_config
+from .errors import StickslipError, check
+from .records import RECORD_ATTRS
+from .solver import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
+from .statistics import INDICATORS, envelope, indicators
+from .stochastic import StochasticBitModel, from_spec
+from .stochastic.bitmodel import PARAMETER_ORDER
+from .stochastic.processes import TorqueFluctuation
+
+SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
+STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
+QUANTILES = (0.025, 0.5, 0.975)
+MANIFEST = ".campaign.json"  # dot-files: zarr ignores them when listing the group
+
+
+def config_fingerprint(config: Config) -> str:
+    """SHA-256 of the parsed config (comments and layout do not count)."""
+    import tomllib
+
+    canonical = json.dumps(tomllib.loads(config.text), sort_keys=True, default=str)
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def stochastic_model(config: Config) -> StochasticBitModel:
+    """The config's stochastic bit model: ``[bit]`` values, ``[uncertainty.<param>]`` laws, and an
+    optional ``[uncertainty.torque_factor]`` process (dispersion, correlation_length)."""
+    parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_ORDER}
+    fluctuation = None
+    for name, spec in config.uncertainty.items():
+        where = f"{config.source}: [uncertainty.{name}]"
+        if name == "torque_factor":
+            for key in ("dispersion", "correlation_length"):
+                if key not in spec:
+                    raise StickslipError(f"{where} missing key {key!r}")
+            fluctuation = TorqueFluctuation(dispersion=float(spec["dispersion"]),
+                                            correlation_length=float(spec["correlation_length"]))
+        else:
+            parameters[name] = from_spec(spec, where)
+    return StochasticBitModel(law=config.bit.law, parameters=parameters, fluctuation=fluctuation)
+
+
+def realization_rng(seed: int, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+
+
+@lru_cache(maxsize=4)
+def _prepared(config_text: str, source: str):
+    config = parse_config(config_text, source)
+    model = config.modal_model()
+    stochastic = stochastic_model(config)
+    sim = config.simulation
+    n_time = int(math.floor(sim.duration * sim.output_rate + 1e-9)) + 1
+    expansion = (stochastic.fluctuation.expansion(n_time, sim.output_rate)
+                 if stochastic.fluctuation is not None else None)
+    return config, model, stochastic, n_time, expansion
+
+
+def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
+              speed_limit: float | None = None, transient: float | None = None) -> dict:
+    """Simulate realizations ``start..stop-1``; a task for joblib or dask."""
+    config, model, stochastic, n_time, expansion = _prepared(config_text, source)
+    sim = config.simulation
+    n = stop - start
+    params = {k: np.empty(n) for k in PARAMETER_ORDER}
+    factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
+    for j in range(n):
+        rng = realization_rng(seed, start + j)
+        drawn = stochastic.sample_parameters(1, rng)
+        for k in PARAMETER_ORDER:
+            params[k][j] = drawn[k][0]
+        if factors is not None:
+            factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion)[0]
+    law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
+    from .bitrock import law_from_parameters
+
+    out = {name: np.full((n, n_time), np.nan) for name in SERIES}
+    status = np.full(n, STATUS_FAILED, dtype=np.int8)
+    errors = []
+    groups = [np.arange(n)]
+    for attempt in range(2):  # the batch at once; on an error, each realization alone
+        next_groups = []
+        for group in groups:
+            try:
+                law = law_from_parameters(config.bit.law, **{k: params[k][group] for k in law_keys})
+                res = integrate(model, law, top_speed=config.operation.top_speed,
+                                duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
+                                n_realizations=group.size, speed_limit=speed_limit,
+                                torque_factor=None if factors is None else factors[group])
+            except (StickslipError, FloatingPointError, ValueError) as err:
+                if attempt == 0:
+                    next_groups += [np.array([g]) for g in group]
+                else:
+                    errors.append(f"realization {start + int(group[0])}: {err}")
+                continue
+            for name in SERIES:
+                out[name][group] = res[name]
+            status[group] = res["status"]
+        groups = next_groups
+        if not groups:
+            break
+    time = np.arange(n_time) / sim.output_rate
+    omega = config.operation.top_speed
+    if transient is None:
+        transient = min(10.0, sim.duration / 4)
+    ind = indicators(time, out["bit_speed"], out["bit_torque"], omega, transient)
+    return {"start": start, "stop": stop, "series": out, "status": status, "params": params,
+            "indicators": ind, "errors": errors}
+
+
+class Campaign:
+    """A Monte Carlo campaign of ``samples`` realizations of ``config`` into the zarr ``store``.
+
+    Parameters
+    ----------
+    config : Config
+    store : path
+    samples : int
+    seed : int
+    batch_size : int
+        Realizations per task (and per zarr chunk); default 64.
+    n_jobs : int
+    backend : {"loky", "dask", "threading", "sequential"}
+        joblib backend ("dask" needs a running ``dask.distributed.Client``).
+    progress : bool
+        A tqdm progress bar on stderr.
+    speed_limit : float, optional
+        Bit speed (rad/s) beyond which a realization is marked diverged (default 100 Omega).
+    """
+
+    def __init__(self, config: Config, store, *, samples: int, seed: int, batch_size: int = 64,
+                 n_jobs: int = 1, backend: str = "loky", progress: bool = True,
+                 speed_limit: float | None = None):
+        self.config = config
+        self.store = Path(store)
+        self.samples = samples
+        self.seed = seed
+        self.batch_size = batch_size
+        self.n_jobs = n_jobs
+        self.backend = backend
+        self.progress = progress
+        self.speed_limit = speed_limit
+
+    # -- store -----------------------------------------------------------------------------
+    def _manifest(self) -> dict:
+        return {"config_fingerprint": config_fingerprint(self.config), "seed": int(self.seed),
+                "samples": int(self.samples), "batch_size": int(self.batch_size),
+                "speed_limit": self.speed_limit, "stickslip_version": __version__}
+
+    def _open_or_create(self):
+        import zarr
+
+        manifest_path = self.store / MANIFEST
+        wanted = self._manifest()
+        if manifest_path.exists():
+            found = json.loads(manifest_path.read_text())
+            for key, label in (("config_fingerprint", "another config"), ("seed", "another seed"),
+                               ("samples", "another number of samples"),
+                               ("speed_limit", "another speed limit")):
+                if found.get(key) != wanted[key]:
+                    raise StickslipError(
+                        f"{self.store}: store was made with {label} ({key} {found.get(key)!r}, "
+                        f"this run {wanted[key]!r}); use a new --out or delete the store")
+            self.batch_size = found["batch_size"]  # the store's chunking holds
+            return zarr.open_group(str(self.store), mode="r+")
+        if self.store.exists() and any(self.store.iterdir()):
+            raise StickslipError(f"{self.store}: exists and is not a campaign store; "
+                                 "use a new --out")
+        return self._create(wanted)
+
+    def _create(self, manifest):
+        import zarr
+
+        _, _, stochastic, n_time, _ = _prepared(self.config.text, self.config.source)
+        sim = self.config.simulation
+        root = zarr.open_group(str(self.store), mode="w", zarr_format=3)
+        n = self.samples
+
+        def array(name, shape, dims, dtype, attrs, fill, chunks=None):
+            arr = root.create_array(name, shape=shape, dtype=dtype, chunks=chunks or shape,
+                                    fill_value=fill, dimension_names=dims)
+            arr.attrs.update(attrs)
+            return arr
+
+        array("realization", (n,), ("realization",), "int32", {"long_name": "realization index"},
+              0)[:] = np.arange(n, dtype=np.int32)
+        array("time", (n_time,), ("time",), "float64", {"units": "s", "long_name": "time"},
+              0.0)[:] = np.arange(n_time) / sim.output_rate
+        for name in SERIES:
+            array(name, (n, n_time), ("realization", "time"), "float64", VARIABLE_ATTRS[name],
+                  np.nan, chunks=(min(self.batch_size, n), n_time))
+        chunk = (min(self.batch_size, n),)
+        for name in PARAMETER_ORDER:
+            array(name, (n,), ("realization",), "float64", PARAMETER_ATTRS[name], np.nan, chunk)
+        array("status", (n,), ("realization",), "int8",
+              {"long_name": "realization status", "flag_values": [-1, 0, 1, 2],
+               "flag_meanings": "not_run ok diverged failed"}, STATUS_NOT_RUN, chunk)
+        for name, (unit, label) in INDICATORS.items():
+            array(name, (n,), ("realization",), "float64", {"units": unit, "long_name": label},
+                  np.nan, chunk)
+        root.attrs.update({"stickslip_version": __version__,
+                           "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                           "seed_entropy": str(self.seed), "config": self.config.text,
+                           "samples": n, "random_parameters": stochastic.random_names,
+                           "Conventions": "CF-1.8"})
+        _atomic_write(self.store / MANIFEST, json.dumps(manifest, indent=2))
+        return root
+
+    def _batches(self):
+        edges = list(range(0, self.samples, self.batch_size)) + [self.samples]
+        return list(zip(edges[:-1], edges[1:]))
+
+    def _marker(self, start: int) -> Path:
+        return self.store / f".done-{start:09d}"
+
+    # -- run -------------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Run (or resume) the campaign; returns a summary."""
+        import joblib
+
+        check(isinstance(self.samples, int) and self.samples >= 1, "samples", self.samples,
+              "be an integer >= 1")
+        check(isinstance(self.n_jobs, int) and self.n_jobs >= 1, "jobs", self.n_jobs,
+              "be an integer >= 1")
+        check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
+              self.batch_size, "be an integer >= 1")
+        started = _time.perf_counter()
+        _prepared(self.config.text, self.config.source)  # config errors before any work
+        root = self._open_or_create()
+        pending = [(a, b) for a, b in self._batches() if not self._marker(a).exists()]
+        done_before = self.samples - sum(b - a for a, b in pending)
+        bar = _progress(self.samples, done_before, self.progress)
+        errors = []
+        if pending:
+            tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
+                                               self.speed_limit) for a, b in pending)
+            backend = None if self.backend == "sequential" else self.backend
+            n_jobs = 1 if self.backend == "sequential" else self.n_jobs
+            with joblib.parallel_config(backend=backend, n_jobs=n_jobs):
+                results = joblib.Parallel(return_as="generator_unordered"
+                                          if self.backend in ("loky", "threading", "sequential")
+                                          else "generator")(tasks)
+                for result in results:
+                    self._write(root, result)
+                    errors += result["errors"]
+                    bar.update(result["stop"] - result["start"])
+        bar.close()
+        self._finish(root)
+        status = np.asarray(root["status"][:])
+        return {"store": str(self.store), "samples": self.samples,
+                "ok": int(np.sum(status == STATUS_OK)),
+                "diverged": int(np.sum(status == STATUS_DIVERGED)),
+                "failed": int(np.sum(status == STATUS_FAILED)),
+                "resumed_with": done_before, "computed": self.samples - done_before,
+                "errors": errors, "wall_time_s": _time.perf_counter() - started}
+
+    def _write(self, root, result):
+        a, b = result["start"], result["stop"]
+        for name in SERIES:
+            root[name][a:b, :] = result["series"][name]
+        for name in PARAMETER_ORDER:
+            root[name][a:b] = result["params"][name]
+        for name in INDICATORS:
+            root[name][a:b] = result["indicators"][name]
+        root["status"][a:b] = result["status"]
+        _atomic_write(self._marker(a), json.dumps({"start": a, "stop": b,
+                                                   "errors": result["errors"]}))
+
+    def _finish(self, root, block: int = 256):
+        """Envelopes over realizations, in blocks of time columns (flat memory)."""
+        n_time = root["time"].shape[0]
+        if "bit_speed_envelope" in root and (self.store / ".done-envelopes").exists():
+            return
+        q = np.asarray(QUANTILES)
+        if "quantile" not in root:
+            arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
+                                    fill_value=0.0, dimension_names=("quantile",))
+            arr[:] = q
+        for name in ("bit_speed", "bit_torque"):
+            key = f"{name}_envelope"
+            if key not in root:
+                env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
+                                        chunks=(q.size, n_time), fill_value=np.nan,
+                                        dimension_names=("quantile", "time"))
+                env.attrs.update({**VARIABLE_ATTRS[name],
+                                  "long_name": f"quantiles over realizations of {name}"})
+            env = root[key]
+            out = np.empty((q.size, n_time))
+            for c in range(0, n_time, block):
+                values = np.asarray(root[name][:, c:c + block])
+                with np.errstate(all="ignore"):
+                    out[:, c:c + block] = envelope(values, q) if np.isfinite(values).any() else np.nan
+            env[:] = out
+        _atomic_write(self.store / ".done-envelopes", "")
+
+
+def open_store(store):
+    """The campaign store as an ``xarray.Dataset`` (lazy)."""
+    import xarray as xr
+
+    path = Path(store)
+    if not (path / MANIFEST).exists():
+        raise StickslipError(f"{path}: not a campaign store (no {MANIFEST})")
+    return xr.open_zarr(str(path), consolidated=False)
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + f".tmp{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+class _NoBar:
+    def update(self, n):
+        pass
+
+    def close(self):
+        pass
+
+
+def _progress(total, initial, enabled):
+    if not enabled:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="real", desc="campaign", smoothing=0.1)
