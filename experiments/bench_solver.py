@@ -33,10 +33,15 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
     cg = GAMMA * dt * float(phi @ phi)
     q, v = np.zeros(model.modes), np.zeros(model.modes)
 
+    def tanh(x):
+        return 1.0 if x > 19.0 else (-1.0 if x < -19.0 else 1.0 - 2.0 / (math.exp(2.0 * x) + 1.0))
+
     def f(w):
-        t = math.tanh(p["a1"] * w)
-        d = 1 + p["a3"] * w * w
-        return t + p["a2"] * w / d, p["a1"] * (1 - t * t) + p["a2"] * (1 - p["a3"] * w * w) / d**2
+        x = p["a1"] * w
+        t = tanh(x)
+        slope = 0.0 if abs(x) > 19.0 else p["a1"] * (1 - t * t)
+        inv = 1.0 / (1 + p["a3"] * w * w)
+        return t + p["a2"] * w * inv, slope + p["a2"] * (1 - p["a3"] * w * w) * inv * inv
 
     def solve(wb, c, guess):
         if wb == 0.0 or c == 0.0:
@@ -51,39 +56,40 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
             lo, hi = (lo, w) if g > 0 else (w, hi)
             dg = 1 + c * slope
             wn = w - g / dg if dg > 0 else 0.5 * (lo + hi)
-            if abs(wn - w) <= 1e-15 + 1e-13 * abs(wn):
+            tol = 1e-7 if abs(p["a1"] * w) > 19.0 else 1e-11
+            if abs(wn - w) <= tol * (1.0 + abs(wn)):
                 return wn
             if not lo < wn < hi:
                 wn = 0.5 * (lo + hi)
             w = wn
         return w
 
-    def factor(wb, acc):
-        h = 1 + np.sign(wb) * p["g1"] * math.tanh(p["g2"] * acc)
-        return max(h, 0.0)
+    def factor(wb, g1_tanh):
+        return max(1 + np.sign(wb) * g1_tanh, 0.0)
 
     n_steps = int(math.ceil(duration / dt - 1e-9))
     speeds = np.empty(n_steps + 1)
     speeds[0] = w_old = top_speed
     torque3 = p["a0"] * f(top_speed)[0]
-    acc_lag = 0.0
+    acc_old = 0.0
     for n in range(n_steps):
+        hyst = p["g1"] * tanh(p["g2"] * acc_old) if p["g1"] != 0.0 else 0.0
         e1v = -om2 * q - txo * v
         q2 = q + GAMMA * dt * v
         v2 = v + GAMMA * dt * e1v
         wb = top_speed + phi @ v2
-        w2 = solve(wb, cg * p["a0"] * factor(wb, acc_lag), wb - cg * torque3)
+        w2 = solve(wb, cg * p["a0"] * factor(wb, hyst), wb - cg * torque3)
         torque2 = (wb - w2) / cg
-        acc_lag = (w2 - w_old) / (GAMMA * dt)
         v2 = v2 - GAMMA * dt * phi * torque2
         e2v = -om2 * q2 - txo * v2
         q = q + dt * (DELTA * v + (1 - DELTA) * v2)
         v = v + dt * (DELTA * e1v + (1 - DELTA) * e2v) - dt * (1 - GAMMA) * phi * torque2
         wb = top_speed + phi @ v
-        w3 = solve(wb, cg * p["a0"] * factor(wb, acc_lag), wb - cg * torque2)
+        w3 = solve(wb, cg * p["a0"] * factor(wb, hyst), wb - cg * torque2)
         torque3 = (wb - w3) / cg
         v = v - GAMMA * dt * phi * torque3
-        w_old = top_speed + phi @ v
+        acc_old = (w3 - w_old) / dt
+        w_old = w3
         speeds[n + 1] = w_old
     return speeds
 

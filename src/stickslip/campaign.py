@@ -13,9 +13,9 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
   chunked by batch; each sampled parameter (``a0``...) and ``status`` over realization
   (``-1`` not yet run, 0 ok, 1 diverged, 2 failed); indicators (``period``, ``speed_max``...)
   over realization; after completion, ``<variable>_envelope`` over (quantile, time);
-- ``.campaign.json``: what made it (config fingerprint, seed, samples, batch size); a store
+- ``campaign/manifest.json`` (a zarr subgroup, ignored by xarray): what made it (config fingerprint, seed, samples, batch size); a store
   made with another config or seed is refused, not mixed;
-- ``.done-<start>``: one marker per finished batch, written atomically after its data, so a campaign
+- ``campaign/done-<start>``: one marker per finished batch, written atomically after its data, so a campaign
   killed at any moment (SIGKILL included) resumes by recomputing only unmarked batches.
 """
 
@@ -45,7 +45,8 @@ from .stochastic.processes import TorqueFluctuation
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
-MANIFEST = ".campaign.json"  # dot-files: zarr ignores them when listing the group
+BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
+MANIFEST = f"{BOOKKEEPING}/manifest.json"
 
 
 def config_fingerprint(config: Config) -> str:
@@ -138,8 +139,11 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     if transient is None:
         transient = min(10.0, sim.duration / 4)
     ind = indicators(time, out["bit_speed"], out["bit_torque"], omega, transient)
+    import resource
+
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {"start": start, "stop": stop, "series": out, "status": status, "params": params,
-            "indicators": ind, "errors": errors}
+            "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
 
 
 class Campaign:
@@ -211,8 +215,9 @@ class Campaign:
         n = self.samples
 
         def array(name, shape, dims, dtype, attrs, fill, chunks=None):
+            # no compression: simulated noisy floats shrink by ~10 %, not worth the time
             arr = root.create_array(name, shape=shape, dtype=dtype, chunks=chunks or shape,
-                                    fill_value=fill, dimension_names=dims)
+                                    fill_value=fill, dimension_names=dims, compressors=None)
             arr.attrs.update(attrs)
             return arr
 
@@ -237,6 +242,7 @@ class Campaign:
                            "seed_entropy": str(self.seed), "config": self.config.text,
                            "samples": n, "random_parameters": stochastic.random_names,
                            "Conventions": "CF-1.8"})
+        root.create_group(BOOKKEEPING)
         _atomic_write(self.store / MANIFEST, json.dumps(manifest, indent=2))
         return root
 
@@ -245,7 +251,7 @@ class Campaign:
         return list(zip(edges[:-1], edges[1:]))
 
     def _marker(self, start: int) -> Path:
-        return self.store / f".done-{start:09d}"
+        return self.store / BOOKKEEPING / f"done-{start:09d}"
 
     # -- run -------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -265,18 +271,19 @@ class Campaign:
         done_before = self.samples - sum(b - a for a, b in pending)
         bar = _progress(self.samples, done_before, self.progress)
         errors = []
+        worker_peak = 0.0
         if pending:
             tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
                                                self.speed_limit) for a, b in pending)
-            backend = None if self.backend == "sequential" else self.backend
             n_jobs = 1 if self.backend == "sequential" else self.n_jobs
-            with joblib.parallel_config(backend=backend, n_jobs=n_jobs):
+            with joblib.parallel_config(backend=self.backend, n_jobs=n_jobs):
                 results = joblib.Parallel(return_as="generator_unordered"
                                           if self.backend in ("loky", "threading", "sequential")
                                           else "generator")(tasks)
                 for result in results:
                     self._write(root, result)
                     errors += result["errors"]
+                    worker_peak = max(worker_peak, result["worker_peak_mb"])
                     bar.update(result["stop"] - result["start"])
         bar.close()
         self._finish(root)
@@ -286,7 +293,8 @@ class Campaign:
                 "diverged": int(np.sum(status == STATUS_DIVERGED)),
                 "failed": int(np.sum(status == STATUS_FAILED)),
                 "resumed_with": done_before, "computed": self.samples - done_before,
-                "errors": errors, "wall_time_s": _time.perf_counter() - started}
+                "errors": errors, "worker_peak_mb": worker_peak,
+                "wall_time_s": _time.perf_counter() - started}
 
     def _write(self, root, result):
         a, b = result["start"], result["stop"]
@@ -303,7 +311,7 @@ class Campaign:
     def _finish(self, root, block: int = 256):
         """Envelopes over realizations, in blocks of time columns (flat memory)."""
         n_time = root["time"].shape[0]
-        if "bit_speed_envelope" in root and (self.store / ".done-envelopes").exists():
+        if "bit_speed_envelope" in root and (self.store / BOOKKEEPING / "done-envelopes").exists():
             return
         q = np.asarray(QUANTILES)
         if "quantile" not in root:
@@ -325,7 +333,7 @@ class Campaign:
                 with np.errstate(all="ignore"):
                     out[:, c:c + block] = envelope(values, q) if np.isfinite(values).any() else np.nan
             env[:] = out
-        _atomic_write(self.store / ".done-envelopes", "")
+        _atomic_write(self.store / BOOKKEEPING / "done-envelopes", "")
 
 
 def open_store(store):

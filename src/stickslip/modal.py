@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+from threadpoolctl import threadpool_limits
 
 from .drillstring import Drillstring
 from .errors import check
@@ -89,7 +90,10 @@ def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
           "modes", modes, f"be an integer in [1, {n_dof}] (the degrees of freedom of "
           f"{elements} elements with the top clamped)")
     mass, stiff = assemble(drillstring, mesh)
-    lam, phi = scipy.linalg.eigh(stiff, mass, subset_by_index=[0, modes - 1])
+    # one LAPACK thread: a multithreaded solve rounds differently from one process to another
+    # (joblib workers run single-threaded), and the modes must be the same bits everywhere
+    with threadpool_limits(limits=1):
+        lam, phi = scipy.linalg.eigh(stiff, mass, subset_by_index=[0, modes - 1])
     phi = phi * np.where(phi[-1] < 0, -1.0, 1.0)
     participation = mass.sum(axis=0) @ phi
     return ModalModel(omega=np.sqrt(lam), damping_ratio=expand_damping_ratios(damping_ratios, modes),

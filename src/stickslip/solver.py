@@ -24,10 +24,10 @@ Hysteresis and the acceleration loop
 ------------------------------------
 The hysteretic factor ``H = max(0, 1 + sign(w) g1 tanh(g2 a))`` needs the bit acceleration,
 which itself depends on the torque. We break the loop by lagging the acceleration by one
-stage: stage 2 uses the backward difference of the bit speed over the previous step, stage 3
-the difference quotient ``(w_2 - w_n) / (gamma dt)`` of stage 2. ``sign(w)`` is exact (the
-root has the sign of ``w_b``). The lag makes the hysteretic law first order in dt while the
-reversible law keeps order 2; ``tests/test_solver.py`` shows both converge as dt shrinks.
+step: both stages of step n use the backward difference ``(w_n - w_{n-1}) / dt`` of the bit
+speed (one tanh per step). ``sign(w)`` is exact in each stage (the root of the stage
+equation has the sign of ``w_b``). The lag makes the hysteretic law first order in dt while
+the reversible law keeps order 2; ``tests/test_solver.py`` shows both converge as dt shrinks.
 
 Output is sampled on the regular grid ``k / output_rate`` by linear interpolation between
 steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed.
@@ -57,6 +57,17 @@ _SATURATED = 19.0  # tanh(19) == 1.0 in double precision
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def _tanh(x):
+    """tanh through one exp (a third of libm tanh's time), absolute error ~1e-16, which is
+    all both uses need (a torque a0 tanh(a1 w) and a factor 1 + g1 tanh(g2 a))."""
+    if x > _SATURATED:
+        return 1.0
+    if x < -_SATURATED:
+        return -1.0
+    return 1.0 - 2.0 / (math.exp(2.0 * x) + 1.0)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _friction(w, a1, a2, a3):
     """``f(w) = tanh(a1 w) + a2 w / (1 + a3 w^2)`` and its derivative."""
     x = a1 * w
@@ -65,10 +76,10 @@ def _friction(w, a1, a2, a3):
     elif x < -_SATURATED:
         t, dt_ = -1.0, 0.0
     else:
-        t = math.tanh(x)
+        t = _tanh(x)
         dt_ = a1 * (1.0 - t * t)
-    d = 1.0 + a3 * w * w
-    return t + a2 * w / d, dt_ + a2 * (1.0 - a3 * w * w) / (d * d)
+    inv = 1.0 / (1.0 + a3 * w * w)
+    return t + a2 * w * inv, dt_ + a2 * (1.0 - a3 * w * w) * inv * inv
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -92,7 +103,12 @@ def _solve_bit_speed(wb, c, guess, a1, a2, a3):
             lo = w
         dg = 1.0 + c * df
         wn = w - g / dg if dg > 0.0 else 0.5 * (lo + hi)
-        if abs(wn - w) <= 1e-15 + 1e-13 * abs(wn):
+        # Newton's error after a step s is about |g''/(2 g')| s^2. Near zero speed tanh's
+        # curvature makes |g''/g'| up to ~a1 ~ 1e4: stop at |s| < 1e-11 (error ~1e-18). Where
+        # tanh is saturated, g' ~ 1 and |g''| = c a0 H |f''| < 1 (the Stribeck curvature):
+        # |s| < 1e-7 leaves an error below 1e-14 (1 + |w|) rad/s.
+        saturated = abs(a1 * w) > _SATURATED
+        if abs(wn - w) <= (1e-7 if saturated else 1e-11) * (1.0 + abs(wn)):
             return wn
         if not (lo < wn < hi):
             wn = 0.5 * (lo + hi)
@@ -101,10 +117,9 @@ def _solve_bit_speed(wb, c, guess, a1, a2, a3):
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
-def _hysteresis_factor(sign_w, acceleration, g1, g2):
-    if g1 == 0.0:
-        return 1.0
-    h = 1.0 + sign_w * g1 * math.tanh(g2 * acceleration)
+def _hysteresis_factor(sign_w, g1_tanh):
+    """``max(0, 1 + sign(w) g1 tanh(g2 a))`` from ``g1 tanh(g2 a)``."""
+    h = 1.0 + sign_w * g1_tanh
     return h if h > 0.0 else 0.0
 
 
@@ -145,7 +160,9 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
     wb = np.empty(n_real)
     torque2 = np.empty(n_real)
     torque3 = np.empty(n_real)
-    acc_lag = np.zeros(n_real)
+    hyst = np.zeros(n_real)
+    w_end = np.empty(n_real)
+    top_acc = np.empty(n_real)
     w_old = np.full(n_real, top_speed)
     t_old = np.empty(n_real)
     a_old = np.zeros(n_real)
@@ -166,6 +183,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
         # stage 2: explicit part to gamma dt, then the implicit bit torque
         for r in range(n_real):
             wb[r] = top_speed
+            hyst[r] = g1[r] * _tanh(g2[r] * a_old[r]) if g1[r] != 0.0 else 0.0
         for i in range(m):
             for r in range(n_real):
                 e1v[i, r] = -om2[i] * q[i, r] - txo[i] * v[i, r]
@@ -177,12 +195,11 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
                 torque2[r] = 0.0
                 continue
             sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
-            h = _hysteresis_factor(sgn, acc_lag[r], g1[r], g2[r])
+            h = _hysteresis_factor(sgn, hyst[r])
             h *= _factor_at(factor, r, (n + GAMMA) * dt, factor_dt)
             w2 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque3[r],
                                   a1[r], a2[r], a3[r])
             torque2[r] = (wb[r] - w2) / cg
-            acc_lag[r] = (w2 - w_old[r]) / gdt
         # stage 3 (end of step): explicit combination, then the implicit bit torque
         for r in range(n_real):
             wb[r] = top_speed
@@ -199,25 +216,26 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
                 torque3[r] = 0.0
                 continue
             sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
-            h = _hysteresis_factor(sgn, acc_lag[r], g1[r], g2[r])
+            h = _hysteresis_factor(sgn, hyst[r])
             h *= _factor_at(factor, r, (n + 1) * dt, factor_dt)
             w3 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque2[r],
                                   a1[r], a2[r], a3[r])
             torque3[r] = (wb[r] - w3) / cg
+            w_end[r] = w3
+        for r in range(n_real):
+            top_acc[r] = top_bit * torque3[r]
         for i in range(m):
             for r in range(n_real):
                 v[i, r] -= gdt * phi[i] * torque3[r]
+                top_acc[r] += top_row[i] * q[i, r]
         # bookkeeping: divergence check, interpolated output on the regular grid
         t_new = (n + 1) * dt
         write = k < n_out and k * out_dt <= t_new * (1.0 + 1e-12)
         for r in range(n_real):
             if not alive[r]:
                 continue
-            w_new = top_speed
-            top_new = top_bit * torque3[r]
-            for i in range(m):
-                w_new += phi[i] * v[i, r]
-                top_new += top_row[i] * q[i, r]
+            w_new = w_end[r]
+            top_new = top_acc[r]
             a_new = (w_new - w_old[r]) / dt
             if not (abs(w_new) <= speed_limit and math.isfinite(a_new)):
                 alive[r] = False

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import StickslipError, check
 
@@ -79,6 +81,21 @@ CORRELATIONS = {"exponential": exponential_correlation,
                 "squared_exponential": squared_exponential_correlation}
 
 
+@numba.njit(cache=True)
+def _combine(xi, basis):
+    """``xi @ basis.T`` summed in a fixed order: BLAS may pick its kernel by memory
+    alignment, which would make a realization's bits depend on the batch it is drawn in."""
+    n, m = xi.shape
+    out = np.zeros((n, basis.shape[0]))
+    for r in range(n):
+        for t in range(basis.shape[0]):
+            acc = 0.0
+            for k in range(m):
+                acc += xi[r, k] * basis[t, k]
+            out[r, t] = acc
+    return out
+
+
 class KarhunenLoeve:
     """Zero-mean Gaussian process or field on a grid by a truncated Karhunen-Loeve expansion.
 
@@ -128,13 +145,15 @@ class KarhunenLoeve:
         self.captured_variance = captured_variance
         lag = self.grid[:, None] - self.grid[None, :]
         cov = self.std**2 * correlation(lag)
-        values, vectors = np.linalg.eigh(cov)
+        with threadpool_limits(limits=1):  # same bits in every process (see modal.py)
+            values, vectors = np.linalg.eigh(cov)
         order = np.argsort(values)[::-1]
         values, vectors = np.clip(values[order], 0, None), vectors[:, order]
         share = np.cumsum(values) / values.sum()
         self.n_modes = int(np.searchsorted(share, captured_variance - 1e-12) + 1)
         self.eigenvalues = values[: self.n_modes]
         self.basis = vectors[:, : self.n_modes] * np.sqrt(self.eigenvalues)
+        self._basis_c = np.ascontiguousarray(self.basis)
         self.target_covariance = cov
         point_var = np.sum(self.basis**2, axis=1)
         self._scale = np.sqrt(self.std**2 / point_var) if scale_to_target else np.ones(self.grid.size)
@@ -143,7 +162,7 @@ class KarhunenLoeve:
         """``n`` draws on the grid, shape (n, grid size)."""
         rng = np.random.default_rng(rng)
         xi = rng.standard_normal((n, self.n_modes))
-        return (xi @ self.basis.T) * self._scale
+        return _combine(xi, self._basis_c) * self._scale
 
 
 class SpectralProcess:

@@ -1,0 +1,136 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from stickslip.campaign import Campaign, open_store, realization_rng, stochastic_model
+from stickslip.config import parse_config
+from stickslip.errors import StickslipError
+
+CONFIG = """
+[simulation]
+duration = 12.0
+[uncertainty.a0]
+distribution = "gamma"
+mean = 4705.80
+dispersion = 0.1
+[uncertainty.g1]
+distribution = "uniform"
+lower = 1.5
+upper = 2.5
+[uncertainty.torque_factor]
+dispersion = 0.05
+correlation_length = 0.5
+"""
+DATA = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "a0", "g1", "status",
+        "period", "speed_max", "bit_speed_envelope")
+
+
+def config(text=CONFIG):
+    return parse_config(text, "test.toml")
+
+
+def load(store):
+    with open_store(store) as ds:
+        return {name: ds[name].values for name in DATA}
+
+
+def assert_same(a, b):
+    for name in DATA:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    store = tmp_path_factory.mktemp("ref") / "ref.zarr"
+    summary = Campaign(config(), store, samples=20, seed=42, batch_size=8, n_jobs=1,
+                       backend="sequential", progress=False).run()
+    assert summary["ok"] == 20
+    return load(store)
+
+
+def test_store_schema_and_parameters_follow_the_seed_sequence(reference, tmp_path):
+    assert reference["bit_speed"].shape == (20, 601)
+    # realization i's a0 is the first draw of SeedSequence(42).spawn(20)[i] from its Gamma law
+    law = stochastic_model(config()).parameters["a0"]
+    children = np.random.SeedSequence(42).spawn(20)
+    for i in (0, 7, 19):
+        expected = law.sample(1, np.random.default_rng(children[i]))[0]
+        assert reference["a0"][i] == expected
+        assert law.sample(1, realization_rng(42, i))[0] == expected
+
+
+def test_batch_size_and_jobs_do_not_change_results(reference, tmp_path):
+    store = tmp_path / "b.zarr"
+    Campaign(config(), store, samples=20, seed=42, batch_size=5, n_jobs=2, backend="loky",
+             progress=False).run()
+    assert_same(load(store), reference)
+    with open_store(store) as ds:
+        assert ds.bit_speed.attrs["units"] == "rad s-1"
+        assert ds.attrs["seed_entropy"] == "42" and "[uncertainty.a0]" in ds.attrs["config"]
+        assert ds.a0.attrs["units"] == "N m"
+
+
+@pytest.mark.slow
+def test_dask_backend_gives_the_same_store(reference, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster):
+        store = tmp_path / "d.zarr"
+        Campaign(config(), store, samples=20, seed=42, batch_size=8, n_jobs=2, backend="dask",
+                 progress=False).run()
+    assert_same(load(store), reference)
+
+
+def test_store_from_another_config_or_seed_is_refused(tmp_path):
+    store = tmp_path / "s.zarr"
+    Campaign(config(), store, samples=4, seed=1, batch_size=4, backend="sequential",
+             progress=False).run()
+    other = config(CONFIG.replace("dispersion = 0.1", "dispersion = 0.2"))
+    with pytest.raises(StickslipError, match="store was made with another config"):
+        Campaign(other, store, samples=4, seed=1, backend="sequential", progress=False).run()
+    with pytest.raises(StickslipError, match="store was made with another seed"):
+        Campaign(config(), store, samples=4, seed=2, backend="sequential", progress=False).run()
+    # the same config with other comments and layout is the same campaign: resumes, nothing to do
+    same = config("# a comment\n" + CONFIG)
+    summary = Campaign(same, store, samples=4, seed=1, backend="sequential", progress=False).run()
+    assert summary["computed"] == 0
+
+
+def test_a_diverging_realization_is_recorded_and_the_campaign_finishes(tmp_path):
+    store = tmp_path / "div.zarr"
+    summary = Campaign(config(), store, samples=12, seed=3, batch_size=4, backend="sequential",
+                       progress=False, speed_limit=31.0).run()
+    status = load(store)["status"]
+    assert summary["diverged"] == int(np.sum(status == 1)) > 0
+    assert summary["ok"] == int(np.sum(status == 0)) > 0
+    speed = load(store)["bit_speed"]
+    assert np.all(np.isnan(speed[status == 1, -1])) and np.all(np.isfinite(speed[status == 0]))
+
+
+def test_sigkilled_campaign_resumes_to_the_identical_store(tmp_path, reference):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG)
+    store = tmp_path / "k.zarr"
+    cmd = [sys.executable, "-m", "stickslip.cli", "campaign", str(cfg), "--samples", "20",
+           "--jobs", "1", "--seed", "42", "--out", str(store), "--batch-size", "2",
+           "--backend", "sequential", "--no-progress"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < 3:
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = len(list(store.glob("campaign/done-0*")))
+    assert 3 <= finished < 10, finished  # killed part-way
+    code = subprocess.run(cmd, capture_output=True, text=True)
+    assert code.returncode == 0, code.stderr
+    assert f"{2 * finished} found done" in code.stdout
+    assert_same(load(store), reference)
