@@ -49,7 +49,7 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None) 
             config = tmp / "short.toml"
             config.write_text(text)
         run(8, 1, tmp / "warm.zarr", config)  # compile once (numba cache), not timed
-            t1 = run(samples, 1, tmp / "one.zarr", config)
+        t1 = run(samples, 1, tmp / "one.zarr", config)
         t2 = run(samples, 2, tmp / "two.zarr", config)
         efficiency = t1 / (2 * t2)
         own, workers = peak_memory(big, 2, tmp / "big.zarr", config)

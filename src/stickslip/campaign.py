@@ -35,7 +35,6 @@ import numpy as np
 from . import __version__
 from .config import Config, parse_config
 from .errors import StickslipError, check
-from .records import RECORD_ATTRS
 from .solver import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
 from .statistics import INDICATORS, envelope, indicators
 from .stochastic import StochasticBitModel, from_spec

@@ -41,7 +41,6 @@ from datetime import datetime, timezone
 
 import numba
 import numpy as np
-import xarray as xr
 
 from . import __version__
 from .bitrock import BitRockLaw
@@ -392,7 +391,7 @@ def provenance(config_text: str = "", seed_entropy: str = "none") -> dict:
 def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
              dt: float = 0.512e-3, output_rate: float = 50.0, config_text: str = "",
              seed_entropy: str = "none", squeeze: bool = True, torque_factor=None,
-             factor_rate: float | None = None) -> xr.Dataset:
+             factor_rate: float | None = None):
     """Simulate the drillstring driven at ``top_speed`` with ``law`` at the bit.
 
     Parameters
@@ -423,6 +422,8 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
         ``top_torque`` (N m) over (realization, time); parameters and ``status`` over
         realization; provenance in the attributes.
     """
+    import xarray as xr
+
     started = _time.perf_counter()
     res = integrate(model, law, top_speed=top_speed, duration=duration, dt=dt,
                     output_rate=output_rate, torque_factor=torque_factor, factor_rate=factor_rate)

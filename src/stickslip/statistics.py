@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cycles import stick_mask
+from .phases import stick_mask
 
 INDICATORS = {
     "period": ("s", "median stick-slip period"),
@@ -44,8 +44,12 @@ def indicators(time, speed, torque, omega: float, transient: float = 10.0) -> di
 
 
 def envelope(values: np.ndarray, quantiles=(0.025, 0.5, 0.975)) -> np.ndarray:
-    """Quantiles over the first axis (realizations), NaN (failed realizations) ignored."""
-    return np.nanquantile(values, quantiles, axis=0)
+    """Quantiles over the first axis (realizations); rows with NaN (failed or diverged
+    realizations) are left out."""
+    good = np.all(np.isfinite(values), axis=1)
+    if not good.any():
+        return np.full((len(quantiles), values.shape[1]), np.nan)
+    return np.quantile(values[good], quantiles, axis=0)
 
 
 def mean_interval(values, confidence: float = 0.95) -> tuple[float, float]:

@@ -25,22 +25,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy import stats
 
 from ..errors import StickslipError, check
 
 
-class Distribution:
-    """Base: ``frozen()`` gives the scipy.stats distribution; the rest derives from it."""
+@lru_cache(maxsize=256)
+def _frozen(distribution):
+    return distribution._freeze()
 
-    def frozen(self):  # pragma: no cover - interface
+
+class Distribution:
+    """Base: ``frozen()`` gives the scipy.stats distribution (built once per distinct law:
+    the classes are frozen dataclasses, hence hashable); the rest derives from it."""
+
+    def _freeze(self):  # pragma: no cover - interface
         raise NotImplementedError
+
+    def frozen(self):
+        return _frozen(self)
 
     def sample(self, n: int, rng=None) -> np.ndarray:
         """``n`` independent draws, shape (n,)."""
         rng = np.random.default_rng(rng)
+        return self._draw(n, rng)
+
+    def _draw(self, n, rng):
         return np.asarray(self.frozen().rvs(size=n, random_state=rng), dtype=float)
 
     @property
@@ -83,9 +95,15 @@ class Gamma(Distribution):
         _positive("mean", mean)
         _positive("dispersion", dispersion)
 
-    def frozen(self):
+    def _freeze(self):
+        from scipy import stats
+
         k = 1.0 / self.dispersion**2
         return stats.gamma(a=k, scale=self.mean_value / k)
+
+    def _draw(self, n, rng):
+        k = 1.0 / self.dispersion**2
+        return rng.gamma(k, self.mean_value / k, size=n)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,9 +119,15 @@ class Lognormal(Distribution):
         _positive("mean", mean)
         _positive("dispersion", dispersion)
 
-    def frozen(self):
+    def _freeze(self):
+        from scipy import stats
+
         s2 = math.log1p(self.dispersion**2)
         return stats.lognorm(s=math.sqrt(s2), scale=self.mean_value * math.exp(-s2 / 2))
+
+    def _draw(self, n, rng):
+        s2 = math.log1p(self.dispersion**2)
+        return rng.lognormal(math.log(self.mean_value) - s2 / 2, math.sqrt(s2), size=n)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -118,8 +142,13 @@ class Uniform(Distribution):
               "and upper be finite")
         check(self.upper > self.lower, "upper", self.upper, f"be > lower ({self.lower:g})")
 
-    def frozen(self):
+    def _freeze(self):
+        from scipy import stats
+
         return stats.uniform(loc=self.lower, scale=self.upper - self.lower)
+
+    def _draw(self, n, rng):
+        return rng.uniform(self.lower, self.upper, size=n)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -140,7 +169,9 @@ class TruncatedNormal(Distribution):
         check(upper > lower, "upper", upper, f"be > lower ({lower:g})")
         check(lower <= mean <= upper, "mean", mean, f"lie in [lower, upper] = [{lower:g}, {upper:g}]")
 
-    def frozen(self):
+    def _freeze(self):
+        from scipy import stats
+
         scale = abs(self.mean_value) * self.dispersion
         return stats.truncnorm((self.lower - self.mean_value) / scale,
                                (self.upper - self.mean_value) / scale,
@@ -171,11 +202,20 @@ class Beta(Distribution):
         width = self.upper - self.lower
         return (self.mean_value - self.lower) / width, self.mean_value * self.dispersion / width
 
-    def frozen(self):
+    def _shapes(self):
         m, s = self._unit_moments()
         common = m * (1 - m) / (s * s) - 1
-        return stats.beta(m * common, (1 - m) * common, loc=self.lower,
-                          scale=self.upper - self.lower)
+        return m * common, (1 - m) * common
+
+    def _freeze(self):
+        from scipy import stats
+
+        a, b = self._shapes()
+        return stats.beta(a, b, loc=self.lower, scale=self.upper - self.lower)
+
+    def _draw(self, n, rng):
+        a, b = self._shapes()
+        return self.lower + (self.upper - self.lower) * rng.beta(a, b, size=n)
 
 
 FAMILIES = {"gamma": Gamma, "lognormal": Lognormal, "uniform": Uniform,
@@ -208,6 +248,8 @@ def fit_distribution(values, family: str, method: str = "mle", lower: float | No
     For ``beta`` and ``truncated_normal`` the bounds are taken as given (default: the data's
     range widened by 5 % for beta, [0, inf) for the truncated normal).
     """
+    from scipy import stats
+
     x = np.asarray(values, dtype=float)
     x = x[np.isfinite(x)]
     check(x.size >= 3, "values", x.size, "hold at least 3 finite values")
@@ -262,6 +304,8 @@ def fit_distribution(values, family: str, method: str = "mle", lower: float | No
 def goodness_of_fit(values, distribution: Distribution) -> dict:
     """Kolmogorov-Smirnov statistic and p-value of ``values`` against ``distribution``
     (the p-value is optimistic when the distribution was fitted to the same values)."""
+    from scipy import stats
+
     res = stats.kstest(np.asarray(values, float), distribution.cdf)
     return {"ks_statistic": float(res.statistic), "ks_pvalue": float(res.pvalue)}
 
