@@ -38,3 +38,37 @@ def test_reference_record_is_made_by_its_script(tmp_path):
     assert len(made) == len(shipped) == 15001
     for column in made.columns:  # 6 significant digits in the file
         np.testing.assert_allclose(made[column], shipped[column], rtol=2e-5, atol=2e-5)
+
+
+@pytest.mark.parametrize("name", ["fig2_field_record", "fig3_cycles_grid", "fig4_identified_model",
+                                  "fig5_hysteresis_loops", "fig6_mean_cycle",
+                                  "fig7_simulated_vs_record", "fig8_simulated_interaction"])
+def test_seed_figure_scripts_tiny(tmp_path, name):
+    import sys
+
+    sys.path.insert(0, str(EXPERIMENTS))
+    try:
+        module = load(name)
+        kwargs = {"sim_duration": 40.0} if name.startswith(("fig7", "fig8")) else {}
+        path = module.main(out_dir=tmp_path, duration=120.0, **kwargs)
+    finally:
+        sys.path.remove(str(EXPERIMENTS))
+    assert path.exists() and path.stat().st_size > 10_000
+
+
+def test_bench_campaign_main_tiny():
+    result = load("bench_campaign").main(samples=8, big=16, duration=5.0)
+    assert result["t1"] > 0 and result["t2"] > 0 and result["peak_mb"] > 0
+
+
+def test_demo_runs_end_to_end_tiny(tmp_path):
+    from stickslip.demo import run
+
+    result = run(tmp_path / "demo", samples=6, jobs=1, duration=30.0, progress=False)
+    report = Path(result["report"])
+    assert report.exists() and (report.parent / "a0_fit.png").exists()
+    assert result["campaign"]["ok"] == 6
+    from stickslip.config import load_config
+
+    config = load_config(tmp_path / "demo" / "demo_config.toml")  # a config simulate can run
+    assert set(config.uncertainty) == {"a0", "torque_factor"}

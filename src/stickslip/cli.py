@@ -141,6 +141,23 @@ def cmd_campaign(args) -> None:
           f"{summary['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})")
 
 
+def cmd_report(args) -> None:
+    from .report import build_report
+
+    record = _record(args)
+    index = build_report(args.campaign, record, args.out, omega=args.top_speed)
+    payload = json.loads((Path(args.out) / "comparison.json").read_text())
+    n_ok = sum(r["verdict"] == "consistent" for r in payload["indicators"])
+    print(f"report {index}: {n_ok} of {len(payload['indicators'])} indicators consistent with the "
+          "campaign's central 95 %")
+
+
+def cmd_demo(args) -> None:
+    from .demo import run
+
+    run(args.out, samples=args.samples, jobs=args.jobs, duration=args.duration)
+
+
 def _record_options(p) -> None:
     p.add_argument("record", help="measured record: CSV (time,bit_speed,bit_torque[,top_speed][,wob]),"
                                   " netCDF or MAT")
@@ -194,6 +211,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scheduler", help="dask scheduler address (with --backend dask)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_campaign)
+
+    p = sub.add_parser("report", help="comparison report of a campaign against a record (HTML)")
+    _record_options(p)
+    p.add_argument("--campaign", required=True, help="campaign store (from stickslip campaign)")
+    p.add_argument("--out", required=True, help="output folder: index.html, PNG figures, comparison.json")
+    p.set_defaults(run=cmd_report)
+
+    p = sub.add_parser("demo", help="the main job on the embedded defaults: identify, build the "
+                                    "stochastic model, run a campaign, write the report")
+    p.add_argument("--out", default="stickslip-demo", help="output folder (default ./stickslip-demo)")
+    p.add_argument("--samples", type=int, default=200, help="realizations (default 200)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
+    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    p.set_defaults(run=cmd_demo)
 
     p = sub.add_parser("segment", help="stick-slip cycles of a record -> JSON (and cycles netCDF)")
     _record_options(p)

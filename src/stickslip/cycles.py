@@ -187,14 +187,16 @@ def swa_at(speed, values, width: float = 0.01):
 
 
 def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_width: float = 0.01,
-                     covariance_points: int = 400) -> xr.Dataset:
+                     covariance_points: int = 400, slip_level: float = 0.25) -> xr.Dataset:
     """Statistics across cycles on the cycle grid.
 
     Mean, standard deviation and quantiles over ``cycle`` of speed, torque and acceleration
     at each ``cycle_time``; the torque fluctuation (torque minus its SWA at the sample's speed,
     taken over all cycles) and its covariance and correlation between cycle times (the seed
     notes these fluctuations are correlated), on at most ``covariance_points`` evenly spaced
-    cycle times where every cycle has data (the seed's grid has 395).
+    cycle times where every cycle has data (the seed's grid has 395). The relative
+    fluctuation (fluctuation / SWA torque) is kept on the slip phase only (speed above
+    ``slip_level`` times the top speed), where the torque is the law's.
     """
     out = {}
     for name in ("bit_speed", "bit_torque", "bit_acceleration"):
@@ -214,6 +216,9 @@ def cycle_statistics(cycles: xr.Dataset, quantiles=(0.025, 0.5, 0.975), swa_widt
     relative = np.full(speed.shape, np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         relative[ok] = fluct[ok] / mean_torque
+    # in the stick phase the torque is set by the string, not the law: no relative fluctuation
+    omega = cycles.attrs.get("omega", np.nanmean(speed))
+    relative[~(speed > slip_level * omega)] = np.nan
     # covariance over cycles at each pair of cycle times, where all cycles have data
     full = np.all(np.isfinite(fluct), axis=0)
     columns = np.nonzero(full)[0]

@@ -8,20 +8,80 @@ from .phases import stick_mask
 
 INDICATORS = {
     "period": ("s", "median stick-slip period"),
-    "speed_max": ("rad s-1", "maximum bit speed"),
-    "speed_min": ("rad s-1", "minimum bit speed"),
-    "speed_mean": ("rad s-1", "mean bit speed"),
+    "period_spectrum": ("s", "period of the bit-speed spectrum's peak"),
+    "speed_max": ("rad s-1", "median over cycles of the maximum bit speed"),
+    "speed_min": ("rad s-1", "median over cycles of the minimum bit speed"),
+    "speed_mean": ("rad s-1", "mean bit speed over whole cycles"),
     "severity": ("1", "stick-slip severity (max - min) / (2 mean)"),
-    "stick_fraction": ("1", "fraction of time in the stick phase"),
-    "torque_mean": ("N m", "mean torque on bit"),
-    "torque_range": ("N m", "torque on bit range (max - min)"),
+    "stick_fraction": ("1", "fraction of time in the stick phase (whole cycles)"),
+    "torque_mean": ("N m", "mean torque on bit over whole cycles"),
+    "torque_range": ("N m", "median over cycles of the torque range (max - min)"),
+    "breakaway_torque": ("N m", "median over cycles of the peak torque at breakaway"),
+}
+CYCLE_INDICATORS = {
+    "period": ("s", "stick-slip period"),
+    "speed_max": ("rad s-1", "maximum bit speed in the cycle"),
+    "speed_min": ("rad s-1", "minimum bit speed in the cycle"),
+    "stick_duration": ("s", "stick-phase duration"),
+    "breakaway_torque": ("N m", "peak torque at breakaway"),
+    "torque_mean": ("N m", "mean torque on bit in the cycle"),
+    "torque_range": ("N m", "torque range in the cycle"),
 }
 
 
+def spectral_period(speed, rate: float) -> float:
+    """Period (s) of the highest peak of the bit-speed periodogram (mean removed, Hann window,
+    parabolic interpolation of the peak)."""
+    x = np.asarray(speed, float)
+    x = x - x.mean()
+    n = x.size
+    if n < 8 or not np.any(x):
+        return np.nan
+    spec = np.abs(np.fft.rfft(x * np.hanning(n))) ** 2
+    k = int(np.argmax(spec[1:]) + 1)
+    if 1 <= k < spec.size - 1:
+        a, b, c = np.log(spec[k - 1: k + 2] + 1e-300)
+        shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) != 0 else 0.0
+    else:
+        shift = 0.0
+    return float(n / (rate * (k + shift)))
+
+
+def cycle_indicators(time, speed, torque, omega: float, stick_level: float = 0.05,
+                     slip_level: float = 0.25) -> dict[str, np.ndarray]:
+    """Indicators of every complete cycle (breakaway to breakaway) of one series.
+
+    The breakaway torque of a cycle is the peak torque over its closing stick phase and the
+    first tenth of the next slip (the torque peaks as the bit breaks free)."""
+    time = np.asarray(time, float)
+    speed = np.asarray(speed, float)
+    torque = np.asarray(torque, float)
+    stick = stick_mask(speed, omega, stick_level, slip_level)
+    change = np.diff(stick.astype(np.int8))
+    starts = np.nonzero(change == -1)[0] + 1
+    onsets = np.nonzero(change == 1)[0] + 1
+    out = {k: [] for k in CYCLE_INDICATORS}
+    for a, b in zip(starts[:-1], starts[1:]):
+        inside = onsets[(onsets > a) & (onsets < b)]
+        onset = inside[-1] if inside.size else b
+        period = time[b] - time[a]
+        tail = min(speed.size, b + max(1, int(0.1 * (b - a))))
+        out["period"].append(period)
+        out["speed_max"].append(speed[a:b].max())
+        out["speed_min"].append(speed[a:b].min())
+        out["torque_range"].append(torque[a:b].max() - torque[a:b].min())
+        out["stick_duration"].append(time[b] - time[onset])
+        out["breakaway_torque"].append(torque[onset:tail].max())
+        out["torque_mean"].append(torque[a:b].mean())
+    return {k: np.asarray(v, float) for k, v in out.items()}
+
+
 def indicators(time, speed, torque, omega: float, transient: float = 10.0) -> dict[str, np.ndarray]:
-    """Indicators per row of ``speed`` and ``torque`` (shape (n, n_time) or (n_time,)),
-    over ``time >= transient``. The period is the median time between breakaways (stick
-    -> slip, Schmitt trigger as in :mod:`stickslip.cycles`); NaN without two breakaways."""
+    """Indicators per row of ``speed`` and ``torque`` (shape (n, n_time) or (n_time,)) over
+    ``time >= transient`` (see :data:`INDICATORS`). They are taken over whole cycles (first to
+    last breakaway, Schmitt trigger as in :mod:`stickslip.cycles`) and extremes as medians
+    over cycles, so they do not depend on the record's length or where it was cut; NaN
+    without two breakaways. ``period_spectrum`` is that of the bit-speed periodogram's peak."""
     speed = np.atleast_2d(speed)
     torque = np.atleast_2d(torque)
     keep = np.asarray(time) >= transient
@@ -31,15 +91,21 @@ def indicators(time, speed, torque, omega: float, transient: float = 10.0) -> di
         w, q = speed[r, keep], torque[r, keep]
         if not np.all(np.isfinite(w)) or w.size < 2:
             continue
+        out["period_spectrum"][r] = spectral_period(w, 1.0 / (t[1] - t[0]))
+        cyc = cycle_indicators(t, w, q, omega)
+        if cyc["period"].size == 0:
+            continue
         stick = stick_mask(w, omega)
-        breakaways = np.nonzero(np.diff(stick.astype(np.int8)) == -1)[0] + 1
-        if breakaways.size >= 2:
-            out["period"][r] = np.median(np.diff(t[breakaways]))
-        out["speed_max"][r], out["speed_min"][r], out["speed_mean"][r] = w.max(), w.min(), w.mean()
-        out["severity"][r] = (w.max() - w.min()) / (2 * w.mean()) if w.mean() != 0 else np.nan
-        out["stick_fraction"][r] = stick.mean()
-        out["torque_mean"][r] = q.mean()
-        out["torque_range"][r] = q.max() - q.min()
+        starts = np.nonzero(np.diff(stick.astype(np.int8)) == -1)[0] + 1
+        whole = slice(starts[0], starts[-1])
+        out["period"][r] = np.median(cyc["period"])
+        for name in ("speed_max", "speed_min", "torque_range", "breakaway_torque"):
+            out[name][r] = np.median(cyc[name])
+        out["speed_mean"][r] = w[whole].mean()
+        out["torque_mean"][r] = q[whole].mean()
+        out["stick_fraction"][r] = cyc["stick_duration"].sum() / cyc["period"].sum()
+        mean = out["speed_mean"][r]
+        out["severity"][r] = (out["speed_max"][r] - out["speed_min"][r]) / (2 * mean) if mean else np.nan
     return out
 
 

@@ -268,16 +268,20 @@ def estimate_torque_fluctuation(statistics, max_lag: float | None = None) -> Tor
     dispersion = float(np.nanstd(rel))
     centre = float(np.nanmean(rel))  # one mean for all cycles: no per-cycle bias
     lengths = np.sum(np.isfinite(rel), axis=1)
-    n_lag = int(max(2, (max_lag * rate) if max_lag else lengths.min() // 4))
+    n_lag = int(max(2, (max_lag * rate) if max_lag else lengths[lengths > 0].min() // 4))
     acf = np.zeros(n_lag)
     counts = np.zeros(n_lag)
     for row in rel:
-        x = row[np.isfinite(row)] - centre
-        for k in range(min(n_lag, x.size)):
-            acf[k] += np.sum(x[: x.size - k] * x[k:])
-            counts[k] += x.size - k
-    rho = (acf / counts) / (acf[0] / counts[0])
-    below = np.nonzero(rho < np.exp(-1.0))[0]
+        finite = np.isfinite(row)
+        edges = np.diff(np.concatenate([[0], finite.astype(np.int8), [0]]))
+        for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            x = row[a:b] - centre  # lags within contiguous runs only (slip phases)
+            for k in range(min(n_lag, x.size)):
+                acf[k] += np.sum(x[: x.size - k] * x[k:])
+                counts[k] += x.size - k
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = (acf / counts) / (acf[0] / counts[0])
+    below = np.nonzero(~(rho >= np.exp(-1.0)))[0]
     if below.size == 0 or below[0] == 0:
         raise StickslipError("the torque fluctuation's autocorrelation does not fall below 1/e "
                              f"within {n_lag / rate:.3g} s; pass a larger max_lag")

@@ -1,0 +1,461 @@
+"""Statistical comparison of a campaign with a measured record, and the HTML report.
+
+Numbers (:func:`compare`):
+
+- for each indicator of :data:`stickslip.statistics.INDICATORS`, the measured value, the
+  simulated 2.5/50/97.5 % quantiles and the percentile of the measured value among the
+  realizations, with a plain verdict ("consistent" inside the central 95 %);
+- for the per-cycle indicators (period, peak speed, stick duration, breakaway torque, mean
+  torque), the Wasserstein distance (also divided by the measured spread) and the two-sample
+  Kolmogorov-Smirnov statistic and p-value between measured and simulated cycles;
+- the distance between the SWA torque-versus-speed curves (RMS over the common speed range,
+  relative to the measured mean torque);
+- the coverage of the measured cycles by the simulated 95 % envelope on the cycle grid
+  (fraction of each measured cycle's samples inside), for bit speed and torque.
+
+Measurement model: the simulations are seen through the record's sensors. The white-noise
+level of the record's bit speed (from the stick phase, where the true speed is ~0) and torque
+(from second differences) is estimated robustly and added to the simulated series that the
+comparison reads (at most 200 realizations, fixed seed) before their indicators are taken;
+without it, noise-sensitive indicators (the minimum speed in the stick phase) could never agree.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .cycles import cycle_grids, reference_speed, segment, sliding_window_average
+from .records import record_from_arrays
+from .statistics import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
+                         indicators, plot_convergence)
+
+MAX_CYCLE_REALIZATIONS = 200  # realizations read for cycle envelopes and SWA bands
+SWA_WIDTH = 0.05  # rad/s; wider than the seed's 0.01 so that each realization's curve is smooth
+
+
+def _percentile(values, x):
+    v = values[np.isfinite(values)]
+    if v.size == 0 or not np.isfinite(x):
+        return np.nan
+    return float(100.0 * (np.sum(v < x) + 0.5 * np.sum(v == x)) / v.size)
+
+
+def verdict(percentile: float) -> str:
+    if not np.isfinite(percentile):
+        return "not available"
+    if percentile < 2.5:
+        return "measured below the simulated 95 % band"
+    if percentile > 97.5:
+        return "measured above the simulated 95 % band"
+    return "consistent"
+
+
+def sensor_noise(record, omega: float) -> tuple[float, float]:
+    """Robust white-noise std of a record's bit speed (from the stick phase) and torque (from
+    second differences): ``1.4826 MAD(diff) / sqrt(2)`` and ``1.4826 MAD(diff2) / sqrt(6)``."""
+    from .phases import stick_mask
+
+    w, q = record.bit_speed.values, record.bit_torque.values
+    stick = stick_mask(w, omega)
+    inner = stick[1:] & stick[:-1]
+    dw = np.diff(w)[inner]
+    mad = lambda x: 1.4826 * np.median(np.abs(x - np.median(x))) if x.size else 0.0  # noqa: E731
+    return float(mad(dw) / np.sqrt(2)), float(mad(np.diff(q, 2)) / np.sqrt(6))
+
+
+class CampaignData:
+    """What the report reads from a store: indicators of all realizations, series of a few."""
+
+    def __init__(self, store_ds, transient: float | None = None,
+                 max_series: int = MAX_CYCLE_REALIZATIONS):
+        ds = store_ds
+        self.attrs = dict(ds.attrs)
+        self.time = ds.time.values
+        ok = ds.status.values == 0
+        self.n = int(ds.sizes["realization"])
+        self.n_ok = int(ok.sum())
+        self.indicators = {k: ds[k].values[ok] for k in INDICATORS if k in ds}
+        keep = np.nonzero(ok)[0][:max_series]
+        self.speed = ds.bit_speed.values[keep] if keep.size else np.empty((0, self.time.size))
+        self.torque = ds.bit_torque.values[keep] if keep.size else np.empty((0, self.time.size))
+        self.envelope_quantiles = ds["quantile"].values if "quantile" in ds else None
+        self.speed_envelope = ds.bit_speed_envelope.values if "bit_speed_envelope" in ds else None
+        self.torque_envelope = ds.bit_torque_envelope.values if "bit_torque_envelope" in ds else None
+        from .config import parse_config
+
+        config = parse_config(self.attrs.get("config", ""), "campaign config")
+        self.omega = config.operation.top_speed
+        self.rate = config.simulation.output_rate
+        self.transient = min(10.0, config.simulation.duration / 4) if transient is None else transient
+
+    def add_sensor_noise(self, speed_std: float, torque_std: float, seed: int = 0) -> None:
+        """See the simulations through sensors of the given white-noise levels: noise is added
+        to the read series and the indicators are taken again from them."""
+        rng = np.random.default_rng(seed)
+        self.speed = self.speed + speed_std * rng.standard_normal(self.speed.shape)
+        self.torque = self.torque + torque_std * rng.standard_normal(self.torque.shape)
+        self.indicators_noise_free = self.indicators
+        self.indicators = indicators(self.time, self.speed, self.torque, self.omega, self.transient)
+        self.noise = {"speed_std": speed_std, "torque_std": torque_std}
+
+    def cycles(self) -> dict[str, np.ndarray]:
+        pooled = {k: [] for k in CYCLE_INDICATORS}
+        keep = self.time >= self.transient
+        for w, q in zip(self.speed, self.torque):
+            ind = cycle_indicators(self.time[keep], w[keep], q[keep], self.omega)
+            for k in pooled:
+                pooled[k].append(ind[k])
+        return {k: np.concatenate(v) if v else np.array([]) for k, v in pooled.items()}
+
+
+def _record_summary(record, omega=None):
+    omega = reference_speed(record) if omega is None else omega
+    t, w, q = record.time.values, record.bit_speed.values, record.bit_torque.values
+    series = {k: float(v[0]) for k, v in indicators(t, w, q, omega, transient=t[0]).items()}
+    return omega, series, cycle_indicators(t, w, q, omega)
+
+
+def _swa_curve(speed, torque, grid):
+    _, mean, _ = sliding_window_average(speed, torque, SWA_WIDTH, grid=grid, min_count=3)
+    return mean
+
+
+def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
+    """The comparison table and distances (see module doc)."""
+    from scipy import stats
+
+    omega, measured, measured_cycles = _record_summary(record, omega)
+    noise = sensor_noise(record, omega)
+    if not hasattr(campaign, "noise"):
+        campaign.add_sensor_noise(*noise)
+    rows = []
+    for name, (unit, label) in INDICATORS.items():
+        sim = campaign.indicators.get(name, np.array([]))
+        sim = sim[np.isfinite(sim)]
+        pct = _percentile(sim, measured[name])
+        q = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
+        rows.append({"indicator": name, "label": label, "unit": unit, "measured": measured[name],
+                     "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
+                     "simulated_q975": float(q[2]), "percentile": pct, "verdict": verdict(pct)})
+    sim_cycles = campaign.cycles()
+    distances = {}
+    for name in CYCLE_INDICATORS:
+        a, b = measured_cycles[name], sim_cycles[name]
+        a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+        if a.size < 2 or b.size < 2:
+            distances[name] = {"wasserstein": np.nan, "wasserstein_relative": np.nan,
+                               "ks_statistic": np.nan, "ks_pvalue": np.nan}
+            continue
+        w = float(stats.wasserstein_distance(a, b))
+        ks = stats.ks_2samp(a, b)
+        distances[name] = {"wasserstein": w, "wasserstein_relative": w / (np.std(a, ddof=1) or 1.0),
+                           "ks_statistic": float(ks.statistic), "ks_pvalue": float(ks.pvalue),
+                           "measured_cycles": int(a.size), "simulated_cycles": int(b.size)}
+    # SWA curves on a common speed grid
+    w_meas, q_meas = record.bit_speed.values, record.bit_torque.values
+    hi = float(np.nanpercentile(w_meas, 99))
+    grid = np.arange(0.1 * omega, hi, SWA_WIDTH)
+    swa_meas = _swa_curve(w_meas, q_meas, grid)
+    keep = campaign.time >= campaign.transient
+    swa_sim = np.array([_swa_curve(w[keep], q[keep], grid)
+                        for w, q in zip(campaign.speed, campaign.torque)])
+    swa_sim_median = np.nanmedian(swa_sim, axis=0) if swa_sim.size else np.full(grid.size, np.nan)
+    both = np.isfinite(swa_meas) & np.isfinite(swa_sim_median)
+    swa_distance = (float(np.sqrt(np.mean((swa_meas[both] - swa_sim_median[both]) ** 2))
+                         / np.mean(np.abs(q_meas))) if both.any() else np.nan)
+    coverage = _cycle_coverage(campaign, record, omega)
+    return {"omega": omega, "indicators": rows, "cycle_distances": distances,
+            "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
+            "swa_distance_relative": swa_distance, "coverage": coverage,
+            "realizations": campaign.n, "realizations_ok": campaign.n_ok,
+            "measured_cycles": int(measured_cycles["period"].size),
+            "_swa": {"grid": grid, "measured": swa_meas, "simulated": swa_sim},
+            "_measured_cycles": measured_cycles, "_simulated_cycles": sim_cycles}
+
+
+def _cycle_envelopes(campaign, omega, duration):
+    """Simulated cycles of the read realizations on the cycle grid, and their 95 % band."""
+    keep = campaign.time >= campaign.transient
+    speeds, torques = [], []
+    for w, q in zip(campaign.speed, campaign.torque):
+        rec = record_from_arrays(campaign.time[keep], w[keep], q[keep], omega)
+        try:
+            seg = segment(rec, omega=omega, min_cycles=1)
+        except ValueError:
+            continue
+        cyc = cycle_grids(rec, seg, duration=duration, variables=("bit_speed", "bit_torque"))
+        speeds.append(cyc.bit_speed.values)
+        torques.append(cyc.bit_torque.values)
+    if not speeds:
+        return None
+    speed, torque = np.concatenate(speeds), np.concatenate(torques)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns past the longest cycle
+            band = lambda x: np.nanquantile(x, [0.025, 0.5, 0.975], axis=0)  # noqa: E731
+            return {"speed": band(speed), "torque": band(torque), "n_cycles": speed.shape[0]}
+
+
+def _cycle_coverage(campaign, record, omega):
+    seg = segment(record, omega=omega, min_cycles=1)
+    rate = record.attrs.get("sampling_rate", campaign.rate)
+    duration = float(seg.periods.max())
+    if abs(rate - campaign.rate) > 1e-6 * rate:  # put the record on the campaign's rate
+        t = np.arange(record.time.values[0], record.time.values[-1], 1.0 / campaign.rate)
+        record = record_from_arrays(t, np.interp(t, record.time.values, record.bit_speed.values),
+                                    np.interp(t, record.time.values, record.bit_torque.values), omega)
+        seg = segment(record, omega=omega, min_cycles=1)
+    measured = cycle_grids(record, seg, duration=duration, variables=("bit_speed", "bit_torque"))
+    env = _cycle_envelopes(campaign, omega, duration)
+    if env is None:
+        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}
+    out = {}
+    for key, name in (("speed", "bit_speed"), ("torque", "bit_torque")):
+        lo, _, hi = env[key]
+        values = measured[name].values
+        inside = (values >= lo) & (values <= hi)
+        valid = np.isfinite(values) & np.isfinite(lo) & np.isfinite(hi)
+        frac = np.where(valid.any(axis=1), np.sum(inside & valid, axis=1) / np.maximum(valid.sum(axis=1), 1), np.nan)
+        out[key] = frac.tolist()
+        out[f"{key}_mean"] = float(np.nanmean(frac))
+    out["_envelope"] = env
+    out["_measured"] = measured
+    return out
+
+
+# ---------------------------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure_time(campaign, record, path, window=60.0):
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    t0 = record.time.values[0]
+    sel = record.time.values <= t0 + window
+    tm = record.time.values[sel] - t0
+    span = campaign.time <= window
+    for ax, env, meas, label in ((axes[0], campaign.speed_envelope, record.bit_speed.values[sel],
+                                  "bit speed (rad/s)"),
+                                 (axes[1], campaign.torque_envelope, record.bit_torque.values[sel],
+                                  "torque on bit (N m)")):
+        if env is not None:
+            ax.fill_between(campaign.time[span], env[0, span], env[-1, span], color="C0",
+                            alpha=0.25, label="simulated 95 % band")
+            ax.plot(campaign.time[span], env[1, span], color="C0", lw=1, label="simulated median")
+        ax.plot(tm, meas, color="k", lw=0.8, label="measured")
+        ax.set_ylabel(label)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[1].set_xlabel("time since start (s)")
+    axes[0].set_title("Bit speed and torque in time against the simulated envelopes")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_torque_speed(comparison, record, path):
+    plt = _plt()
+    swa = comparison["_swa"]
+    fig, ax = plt.subplots(figsize=(8, 5))
+    ax.plot(record.bit_speed.values, record.bit_torque.values, ".", ms=1.5, color="0.7",
+            label="measured samples")
+    if swa["simulated"].size:
+        with np.errstate(all="ignore"):
+            lo, med, hi = np.nanquantile(swa["simulated"], [0.025, 0.5, 0.975], axis=0)
+        ax.fill_between(swa["grid"], lo, hi, color="C0", alpha=0.25, label="simulated SWA, 95 % band")
+        ax.plot(swa["grid"], med, color="C0", label="simulated SWA, median")
+    ax.plot(swa["grid"], swa["measured"], color="k", lw=1.5, label="measured SWA")
+    ax.set(xlabel="bit speed (rad/s)", ylabel="torque on bit (N m)",
+           title=f"Torque on bit against bit speed, sliding-window average ({SWA_WIDTH} rad/s)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_cycles(comparison, path):
+    plt = _plt()
+    cov = comparison["coverage"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    if "_envelope" in cov:
+        measured, env = cov["_measured"], cov["_envelope"]
+        ct = measured.cycle_time.values
+        for ax, key, name, label in ((axes[0], "speed", "bit_speed", "bit speed (rad/s)"),
+                                     (axes[1], "torque", "bit_torque", "torque on bit (N m)")):
+            lo, med, hi = env[key]
+            ax.fill_between(ct, lo, hi, color="C0", alpha=0.25, label="simulated cycles, 95 % band")
+            ax.plot(ct, med, color="C0", label="simulated median")
+            for c, row in enumerate(measured[name].values):
+                ax.plot(ct, row, color="k", lw=0.5, alpha=0.5, label="measured cycles" if c == 0 else None)
+            ax.set(xlabel="time since breakaway (s)", ylabel=label)
+            ax.set_title(f"coverage {100 * cov[f'{key}_mean']:.0f} % of measured samples")
+            ax.legend(fontsize=8)
+    fig.suptitle("Stick-slip cycles on the regular cycle grid")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_speed_compare(campaign, record, path, window=60.0):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(10, 3.8))
+    t0 = record.time.values[0]
+    sel = record.time.values <= t0 + window
+    ax.plot(record.time.values[sel] - t0, record.bit_speed.values[sel], "k", lw=1, label="measured")
+    if campaign.speed.shape[0]:
+        periods = campaign.indicators.get("period", np.array([]))
+        r = int(np.nanargmin(np.abs(periods[: campaign.speed.shape[0]] - np.nanmedian(periods)))) \
+            if periods.size else 0
+        keep = (campaign.time >= campaign.transient) & (campaign.time <= campaign.transient + window)
+        ax.plot(campaign.time[keep] - campaign.transient, campaign.speed[r, keep], color="C3", lw=1,
+                label=f"simulated (realization {r}, median period)")
+    ax.set(xlabel="time (s)", ylabel="bit speed (rad/s)",
+           title="Simulated against measured bit speed (cf. seed Fig. 7)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_histograms(comparison, campaign, path):
+    plt = _plt()
+    rows = [r for r in comparison["indicators"] if r["indicator"] in campaign.indicators]
+    cols = 4
+    nrow = int(np.ceil(len(rows) / cols))
+    fig, axes = plt.subplots(nrow, cols, figsize=(3.3 * cols, 2.7 * nrow), squeeze=False)
+    for ax, row in zip(axes.flat, rows):
+        sim = campaign.indicators[row["indicator"]]
+        sim = sim[np.isfinite(sim)]
+        if sim.size:
+            ax.hist(sim, bins=max(5, min(30, int(np.sqrt(sim.size)))), color="C0", alpha=0.6)
+        ax.axvline(row["measured"], color="k", lw=2, label="measured")
+        ax.set_title(row["label"], fontsize=8)
+        ax.set_xlabel(row["unit"], fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(rows):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Indicators over realizations; the black line is the measured value")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def figure_convergence(campaign, path):
+    names = [n for n in ("period", "speed_max", "stick_fraction", "torque_mean")
+             if n in campaign.indicators and np.isfinite(campaign.indicators[n]).sum() >= 2]
+    tables = {n: convergence_table(campaign.indicators[n][np.isfinite(campaign.indicators[n])])
+              for n in names}
+    plot_convergence(tables, path)
+    return tables
+
+
+# ---------------------------------------------------------------------------------- report
+def _img(path: Path) -> str:
+    data = base64.b64encode(path.read_bytes()).decode()
+    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
+
+
+def _fmt(x):
+    if isinstance(x, str):
+        return html.escape(x)
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    return f"{x:.4g}"
+
+
+def public(comparison: dict) -> dict:
+    """The comparison without its private plotting arrays (JSON-ready)."""
+    def clean(v):
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items() if not str(k).startswith("_")}
+        if isinstance(v, (list, tuple)):
+            return [clean(x) for x in v]
+        if isinstance(v, (np.floating, float)):
+            return float(v) if np.isfinite(v) else None
+        if isinstance(v, np.integer):
+            return int(v)
+        return v
+    return clean(comparison)
+
+
+def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
+                 omega: float | None = None) -> Path:
+    """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``."""
+    from .campaign import open_store
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open_store(store) as ds:
+        campaign = CampaignData(ds)
+    comparison = compare(campaign, record, omega)
+    figures = {
+        "time": ("Bit speed and torque in time against the envelopes", figure_time, (campaign, record)),
+        "torque_speed": ("Torque against bit speed with the SWA (cf. seed Figs. 3-6, 8)",
+                         figure_torque_speed, (comparison, record)),
+        "cycles": ("Cycle overlays on the regular cycle grid", figure_cycles, (comparison,)),
+        "speed_compare": ("Simulated against measured bit speed (cf. seed Fig. 7)",
+                          figure_speed_compare, (campaign, record)),
+        "histograms": ("Indicator histograms with the measured value", figure_histograms,
+                       (comparison, campaign)),
+    }
+    paths = {}
+    for key, (_, fn, args) in figures.items():
+        paths[key] = out / f"{key}.png"
+        fn(*args, paths[key])
+    paths["convergence"] = out / "convergence.png"
+    tables = figure_convergence(campaign, paths["convergence"])
+    figures["convergence"] = ("Monte Carlo convergence of means and quantiles", None, None)
+    payload = public(comparison)
+    payload["convergence"] = tables
+    (out / "comparison.json").write_text(json.dumps(payload, indent=2))
+    rows = "".join(
+        f"<tr class='{'ok' if r['verdict'] == 'consistent' else 'bad'}'><td>{_fmt(r['label'])}</td>"
+        f"<td>{_fmt(r['unit'])}</td><td>{_fmt(r['measured'])}</td><td>{_fmt(r['simulated_q025'])}</td>"
+        f"<td>{_fmt(r['simulated_median'])}</td><td>{_fmt(r['simulated_q975'])}</td>"
+        f"<td>{_fmt(r['percentile'])}</td><td>{_fmt(r['verdict'])}</td></tr>"
+        for r in comparison["indicators"])
+    drows = "".join(
+        f"<tr><td>{_fmt(CYCLE_INDICATORS[k][1])}</td><td>{_fmt(v['wasserstein'])}</td>"
+        f"<td>{_fmt(v['wasserstein_relative'])}</td><td>{_fmt(v['ks_statistic'])}</td>"
+        f"<td>{_fmt(v['ks_pvalue'])}</td></tr>" for k, v in comparison["cycle_distances"].items())
+    n_ok = sum(r["verdict"] == "consistent" for r in comparison["indicators"])
+    cov = comparison["coverage"]
+    body = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}}
+table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 8px;font-size:14px}}
+th{{background:#eee}}tr.bad td{{background:#fde2e2}}tr.ok td{{background:#e6f4e6}}img{{max-width:100%}}
+.summary{{font-size:16px;background:#f4f4f8;padding:0.8em 1em;border-radius:6px}}</style></head><body>
+<h1>{html.escape(title)}</h1>
+<p class="summary">Record <code>{html.escape(str(record.attrs.get('source', '')))}</code>
+({comparison['measured_cycles']} complete cycles, top speed {comparison['omega']:.4g} rad/s) against
+campaign <code>{html.escape(str(store))}</code> ({comparison['realizations_ok']} of
+{comparison['realizations']} realizations ok). <b>{n_ok} of {len(comparison['indicators'])}</b>
+indicators are consistent with the campaign's central 95 %; the simulated cycle envelopes cover
+{100 * cov['speed_mean']:.0f} % of the measured bit-speed samples and {100 * cov['torque_mean']:.0f} %
+of the torque samples; SWA curve distance {_fmt(comparison['swa_distance_relative'])} of the mean
+measured torque. The simulations are compared as seen through the record's sensors (white
+noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['sensor_noise']['torque_std']:.3g} N m, estimated from the record).</p>
+<h2>Indicators</h2><table><tr><th>indicator</th><th>unit</th><th>measured</th><th>simulated 2.5 %</th>
+<th>simulated median</th><th>simulated 97.5 %</th><th>percentile of measured</th><th>verdict</th></tr>
+{rows}</table>
+<h2>Distances between per-cycle distributions</h2><table><tr><th>per-cycle indicator</th>
+<th>Wasserstein</th><th>Wasserstein / measured std</th><th>KS statistic</th><th>KS p-value</th></tr>
+{drows}</table>
+""" + "".join(f"<h2>{html.escape(caption)}</h2>{_img(paths[key])}"
+              for key, (caption, _, _) in figures.items()) + "</body></html>"
+    index = out / "index.html"
+    index.write_text(body, encoding="utf-8")
+    return index

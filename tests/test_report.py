@@ -1,0 +1,85 @@
+import json
+import re
+
+import numpy as np
+import pytest
+
+from stickslip.campaign import Campaign, open_store
+from stickslip.config import parse_config
+from stickslip.records import record_from_arrays
+from stickslip.reference import make_record
+from stickslip.report import CampaignData, build_report, compare
+from stickslip.statistics import indicators
+
+MODEL = """
+[simulation]
+duration = 60.0
+[uncertainty.torque_factor]
+dispersion = 0.08
+correlation_length = 0.5
+"""
+
+
+@pytest.fixture(scope="module")
+def record():
+    """A record of the model (the reference recipe: seed's hysteretic law, 8 % torque
+    fluctuation, sensor noise), 200 s at 50 Hz."""
+    frame = make_record(duration=200.0, seed=99)
+    return record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
+                              frame.top_speed.values, source="model record")
+
+
+def campaign(tmp_path_factory, text, name, samples=40):
+    store = tmp_path_factory.mktemp(name) / "c.zarr"
+    Campaign(parse_config(text, name), store, samples=samples, seed=5, batch_size=10, n_jobs=2,
+             progress=False).run()
+    return store
+
+
+@pytest.fixture(scope="module")
+def right(tmp_path_factory):
+    return campaign(tmp_path_factory, MODEL, "right")
+
+
+@pytest.fixture(scope="module")
+def wrong(tmp_path_factory):
+    return campaign(tmp_path_factory, MODEL + "[bit]\na0 = 3294.06\n", "wrong")  # 30 % low
+
+
+def verdicts(store, record):
+    with open_store(store) as ds:
+        result = compare(CampaignData(ds), record)
+    return {r["indicator"]: r["verdict"] for r in result["indicators"]}, result
+
+
+def test_the_generating_model_covers_its_record(right, record):
+    v, result = verdicts(right, record)
+    key = ("period", "speed_max", "stick_fraction", "torque_mean", "breakaway_torque", "speed_mean")
+    assert all(v[k] == "consistent" for k in key), v
+    assert result["coverage"]["speed_mean"] > 0.8 and result["coverage"]["torque_mean"] > 0.8
+    assert result["swa_distance_relative"] < 0.05
+
+
+def test_a_clearly_wrong_a0_is_found_out(wrong, record):
+    v, result = verdicts(wrong, record)
+    assert v["torque_mean"] == "measured above the simulated 95 % band"
+    assert sum(x != "consistent" for x in v.values()) >= 3, v
+    assert result["swa_distance_relative"] > 0.2
+
+
+def test_report_builds_with_figures_and_its_table_matches_the_indicators(right, record, tmp_path):
+    index = build_report(right, record, tmp_path / "rep")
+    html = index.read_text()
+    for name in ("time", "torque_speed", "cycles", "speed_compare", "histograms", "convergence"):
+        png = tmp_path / "rep" / f"{name}.png"
+        assert png.stat().st_size > 10_000, name  # a real figure, not an empty canvas
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert html.count("data:image/png;base64,") == 6  # self-contained
+    # the measured numbers in the table are those of the indicator functions
+    t, w, q = record.time.values, record.bit_speed.values, record.bit_torque.values
+    ind = indicators(t, w, q, 12.57, transient=t[0])
+    payload = json.loads((tmp_path / "rep" / "comparison.json").read_text())
+    for row in payload["indicators"]:
+        assert row["measured"] == pytest.approx(float(ind[row["indicator"]][0]), rel=1e-12)
+        assert f"<td>{row['measured']:.4g}</td>" in html
+    assert re.search(r"\d+ of 10</b>\s+indicators are consistent", html)
