@@ -25,6 +25,7 @@ from __future__ import annotations
 import base64
 import html
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +165,10 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
     keep = campaign.time >= campaign.transient
     swa_sim = np.array([_swa_curve(w[keep], q[keep], grid)
                         for w, q in zip(campaign.speed, campaign.torque)])
-    swa_sim_median = np.nanmedian(swa_sim, axis=0) if swa_sim.size else np.full(grid.size, np.nan)
+    with warnings.catch_warnings():  # speeds no realization reached: NaN is the answer
+        warnings.simplefilter("ignore", RuntimeWarning)
+        swa_sim_median = (np.nanmedian(swa_sim, axis=0) if swa_sim.size
+                          else np.full(grid.size, np.nan))
     both = np.isfinite(swa_meas) & np.isfinite(swa_sim_median)
     swa_distance = (float(np.sqrt(np.mean((swa_meas[both] - swa_sim_median[both]) ** 2))
                          / np.mean(np.abs(q_meas))) if both.any() else np.nan)
@@ -195,8 +199,6 @@ def _cycle_envelopes(campaign, omega, duration):
         return None
     speed, torque = np.concatenate(speeds), np.concatenate(torques)
     with np.errstate(all="ignore"):
-        import warnings
-
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns past the longest cycle
             band = lambda x: np.nanquantile(x, [0.025, 0.5, 0.975], axis=0)  # noqa: E731
@@ -272,7 +274,8 @@ def figure_torque_speed(comparison, record, path):
     ax.plot(record.bit_speed.values, record.bit_torque.values, ".", ms=1.5, color="0.7",
             label="measured samples")
     if swa["simulated"].size:
-        with np.errstate(all="ignore"):
+        with warnings.catch_warnings():  # speeds no realization reached
+            warnings.simplefilter("ignore", RuntimeWarning)
             lo, med, hi = np.nanquantile(swa["simulated"], [0.025, 0.5, 0.975], axis=0)
         ax.fill_between(swa["grid"], lo, hi, color="C0", alpha=0.25, label="simulated SWA, 95 % band")
         ax.plot(swa["grid"], med, color="C0", label="simulated SWA, median")
