@@ -95,6 +95,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     """Simulate realizations ``start..stop-1``; a task for joblib or dask."""
     config, model, stochastic, n_time, expansion = _prepared(config_text, source)
     sim = config.simulation
+    effects = config.solver_effects()
     n = stop - start
     params = {k: np.empty(n) for k in PARAMETER_ORDER}
     factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
@@ -120,7 +121,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                 res = integrate(model, law, top_speed=config.operation.top_speed,
                                 duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
                                 n_realizations=group.size, speed_limit=speed_limit,
-                                torque_factor=None if factors is None else factors[group])
+                                torque_factor=None if factors is None else factors[group],
+                                effects=effects)
             except (StickslipError, FloatingPointError, ValueError) as err:
                 if attempt == 0:
                     next_groups += [np.array([g]) for g in group]

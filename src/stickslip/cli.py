@@ -47,7 +47,8 @@ def cmd_simulate(args) -> None:
     duration = sim.duration if args.duration is None else args.duration
     dt = sim.dt if args.dt is None else args.dt
     ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
-                  duration=duration, dt=dt, output_rate=sim.output_rate, config_text=config.text)
+                  duration=duration, dt=dt, output_rate=sim.output_rate, config_text=config.text,
+                  effects=config.solver_effects())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     ds.to_netcdf(out)
@@ -152,6 +153,23 @@ def cmd_report(args) -> None:
           "campaign's central 95 %")
 
 
+def cmd_diagnose(args) -> None:
+    from .config import load_config
+    from .discrepancy import Diagnosis, write_report
+
+    config = load_config(args.config)
+    record = _record(args)
+    diagnosis = Diagnosis(config, baseline=args.baseline, top_speed=args.top_speed).fit(record)
+    summary = diagnosis.summary()
+    _write_json(args.json, summary)
+    if args.report:
+        write_report(diagnosis, args.report)
+    found = summary["missing_effect"] or "none"
+    print(f"missing effect: {found} (effects {summary['effects']}); gap {summary['gap_before']:.3g} -> "
+          f"{summary['gap_after']:.3g}; {summary['where']}; wrote {args.json}"
+          + (f" and {args.report}" if args.report else ""))
+
+
 def cmd_demo(args) -> None:
     from .demo import run
 
@@ -217,6 +235,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--campaign", required=True, help="campaign store (from stickslip campaign)")
     p.add_argument("--out", required=True, help="output folder: index.html, PNG figures, comparison.json")
     p.set_defaults(run=cmd_report)
+
+    p = sub.add_parser("diagnose", help="find the physical effect the model lacks, add it, "
+                                        "show the gap shrink")
+    _record_options(p)
+    p.add_argument("--config", required=True, help="TOML config: the drillstring (its [bit] law is "
+                                                   "identified from the record)")
+    p.add_argument("--json", required=True, help="output JSON: {'missing_effect': ..., 'gap_before': ...}")
+    p.add_argument("--report", help="output folder: figures, diagnosis.json, augmented.toml")
+    p.add_argument("--baseline", default="reversible", choices=["reversible", "hysteretic"])
+    p.set_defaults(run=cmd_diagnose)
 
     p = sub.add_parser("demo", help="the main job on the embedded defaults: identify, build the "
                                     "stochastic model, run a campaign, write the report")

@@ -52,17 +52,22 @@ class ModelSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class Operation:
-    """``top_speed``: the constant top-drive speed Omega, rad/s (> 0)."""
+    """``top_speed``: the constant top-drive speed Omega, rad/s (> 0); ``mud_damping``: a
+    distributed viscous drag of the mud on the string, N m s/rad per metre (>= 0, default 0)."""
 
     top_speed: float = 12.57
+    mud_damping: float = 0.0
 
     def __post_init__(self):
         _number(self.top_speed, "top_speed", lambda v: v > 0, "be a number > 0 rad/s")
+        _number(self.mud_damping, "mud_damping", lambda v: v >= 0, "be a number >= 0 N m s/rad/m")
 
 
 @dataclass(frozen=True, kw_only=True)
 class BitSettings:
-    """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters."""
+    """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters, and the
+    optional named effects of :mod:`stickslip.bitrock.effects`: ``viscous`` (N m s/rad, >= 0),
+    ``static_ratio`` (static / dynamic peak torque, >= 1) and ``memory_time`` (s, >= 0)."""
 
     law: str = "hysteretic"
     a0: float = 4705.80
@@ -71,12 +76,18 @@ class BitSettings:
     a3: float = 4.00
     g1: float = 1.95
     g2: float = 3.00e-3
+    viscous: float = 0.0
+    static_ratio: float = 1.0
+    memory_time: float = 0.0
 
     def __post_init__(self):
         check(self.law in ("hysteretic", "reversible"), "law", self.law,
               "be 'hysteretic' or 'reversible'")
         for key in RANDOM_PARAMETERS:
             _number(getattr(self, key), key)
+        _number(self.viscous, "viscous", lambda v: v >= 0, "be a number >= 0 N m s/rad")
+        _number(self.static_ratio, "static_ratio", lambda v: v >= 1, "be a number >= 1")
+        _number(self.memory_time, "memory_time", lambda v: v >= 0, "be a number >= 0 s")
         self.build()  # the law checks its own ranges
 
     @property
@@ -114,6 +125,22 @@ class Config:
     uncertainty: dict = field(default_factory=dict)
     text: str = ""
     source: str = "<defaults>"
+
+    def solver_effects(self) -> dict:
+        """The ``effects`` argument of :func:`stickslip.solver.integrate` for this config."""
+        out = {}
+        if self.bit.viscous > 0:
+            out["viscous"] = self.bit.viscous
+        if self.bit.static_ratio > 1:
+            out["static_ratio"] = self.bit.static_ratio
+        if self.bit.memory_time > 0:
+            out["memory_time"] = self.bit.memory_time
+        if self.operation.mud_damping > 0:
+            from .bitrock.effects import mud_damping_terms
+
+            out["extra_damping"], out["extra_force"] = mud_damping_terms(
+                self.modal_model(), self.operation.mud_damping, self.operation.top_speed)
+        return out
 
     def modal_model(self) -> ModalModel:
         """The reduced model of this config's drillstring."""

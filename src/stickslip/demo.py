@@ -27,15 +27,29 @@ def _toml_value(v):
     return repr(float(v)) if isinstance(v, float) else str(v)
 
 
-def config_text(law_parameters: dict, uncertainty: dict, duration: float, law: str = "hysteretic",
-                top_speed: float = 12.57, header: str = "") -> str:
-    """A TOML config of the field-case well with the given law and uncertainty tables."""
-    from .config import example_config_path
+def drillstring_toml(drillstring, model=None) -> str:
+    """The ``[drillstring]`` (and ``[model]``) tables of a :class:`Drillstring`."""
+    lines = ["[drillstring]", f"density = {drillstring.density!r}",
+             f"shear_modulus = {drillstring.shear_modulus!r}"]
+    for sec in drillstring.sections:
+        lines += ["", "[[drillstring.sections]]", f"name = {json.dumps(sec.name)}",
+                  f"length = {sec.length!r}", f"outer_diameter = {sec.outer_diameter!r}",
+                  f"inner_diameter = {sec.inner_diameter!r}"]
+    if model is not None:
+        lines += ["", "[model]", f"elements = {model.elements}", f"modes = {model.modes}",
+                  f"damping_ratios = {_toml_value(list(model.damping_ratios))}"]
+    return "\n".join(lines)
 
-    base = example_config_path().read_text()
-    drill = base[base.index("[drillstring]"): base.index("[operation]")]
-    lines = [header, drill.rstrip(), "", "[operation]", f"top_speed = {top_speed!r}", "", "[bit]",
-             f'law = "{law}"']
+
+def config_text(law_parameters: dict, uncertainty: dict, duration: float, law: str = "hysteretic",
+                top_speed: float = 12.57, header: str = "", config=None) -> str:
+    """A TOML config of ``config``'s well and model (default: the field case) with the given law
+    and uncertainty tables."""
+    from .config import parse_config
+
+    config = config or parse_config("")
+    lines = [header, drillstring_toml(config.drillstring, config.model), "", "[operation]",
+             f"top_speed = {top_speed!r}", "", "[bit]", f'law = "{law}"']
     lines += [f"{k} = {float(v)!r}" for k, v in law_parameters.items()]
     lines += ["", "[simulation]", f"duration = {float(duration)!r}", "dt = 0.512e-3",
               "output_rate = 50.0"]

@@ -53,6 +53,7 @@ STATUS_OK, STATUS_DIVERGED = 0, 1
 STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "ok diverged",
                 "long_name": "realization status"}
 _SATURATED = 19.0  # tanh(19) == 1.0 in double precision
+STUCK_BELOW = 1e-3  # rad/s: a bit slower than this is caught by static friction
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
@@ -136,9 +137,28 @@ def _factor_at(factor, r, t, factor_dt):
     return factor[r, j] + theta * (factor[r, j + 1] - factor[r, j])
 
 
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _sign_of_stage_root(wb, cg, mu, torque_prev):
+    """The stage root's sign: that of the effective ``w_b`` (memory shifts it)."""
+    x = wb - cg * (1.0 - mu) * torque_prev
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
+def _stage(wb, cg, amplitude, inv_scale, torque_prev, mu, guess_torque, a1, a2, a3):
+    """Bit speed and torque of one implicit stage, ``w = wb - cg T`` with
+    ``T = (1 - mu) T_prev + mu T_law(w)`` (frictional memory; mu = 1 without) and
+    ``T_law = amplitude f(w) + visc w``; ``inv_scale = 1 / (1 + cg mu visc)``. Returns (w, T)."""
+    wbe = (wb - cg * (1.0 - mu) * torque_prev) * inv_scale
+    w = _solve_bit_speed(wbe, cg * mu * amplitude * inv_scale, wbe - cg * guess_torque,
+                         a1, a2, a3)
+    return w, (wb - w) / cg
+
+
 @numba.njit(cache=True, error_model="numpy")  # no fastmath: results must not depend on batching
 def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
                a0, a1, a2, a3, g1, g2, factor, factor_dt, speed_limit,
+               visc, static_ratio, tau, extra_damping, extra_force, extra_scale, has_extra,
                out_speed, out_torque, out_acc, out_top, status):
     m = omega.size
     n_real = a0.size
@@ -160,6 +180,24 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
     torque2 = np.empty(n_real)
     torque3 = np.empty(n_real)
     hyst = np.zeros(n_real)
+    stuck = np.zeros(n_real, dtype=np.bool_)
+    mu2 = np.empty(n_real)
+    mu3 = np.empty(n_real)
+    inv2 = np.empty(n_real)
+    inv3 = np.empty(n_real)
+    t_static = np.empty(n_real)
+    has_static = False
+    for r in range(n_real):  # static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3)))
+        peak = a0[r] * (1.0 + (a2[r] / (2.0 * math.sqrt(a3[r])) if a3[r] > 0.0 else 0.0))
+        t_static[r] = static_ratio[r] * peak
+        has_static = has_static or static_ratio[r] > 1.0
+    for r in range(n_real):  # memory weights of the two stages (backward Euler over each)
+        mu2[r] = gdt / (tau[r] + gdt)
+        mu3[r] = (dt - gdt) / (tau[r] + dt - gdt)
+        inv2[r] = 1.0 / (1.0 + cg * mu2[r] * visc[r])
+        inv3[r] = 1.0 / (1.0 + cg * mu3[r] * visc[r])
+    e1x = np.zeros((m, n_real))
+    e2x = np.zeros((m, n_real))
     w_end = np.empty(n_real)
     top_acc = np.empty(n_real)
     w_old = np.full(n_real, top_speed)
@@ -183,9 +221,18 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
         for r in range(n_real):
             wb[r] = top_speed
             hyst[r] = g1[r] * _tanh(g2[r] * a_old[r]) if g1[r] != 0.0 else 0.0
+        if has_extra:  # a full damping matrix and a constant force (mud damping), scaled
+            for i in range(m):
+                for r in range(n_real):
+                    e1x[i, r] = extra_force[i]
+                for j in range(m):
+                    for r in range(n_real):
+                        e1x[i, r] += extra_damping[i, j] * v[j, r]
+                for r in range(n_real):
+                    e1x[i, r] *= extra_scale[r]
         for i in range(m):
             for r in range(n_real):
-                e1v[i, r] = -om2[i] * q[i, r] - txo[i] * v[i, r]
+                e1v[i, r] = -om2[i] * q[i, r] - txo[i] * v[i, r] - e1x[i, r]
                 q2[i, r] = q[i, r] + gdt * v[i, r]
                 v2[i, r] = v[i, r] + gdt * e1v[i, r]
                 wb[r] += phi[i] * v2[i, r]
@@ -193,19 +240,35 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
             if not alive[r]:
                 torque2[r] = 0.0
                 continue
-            sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
+            mu = mu2[r]
+            sgn = _sign_of_stage_root(wb[r], cg, mu, torque3[r])
             h = _hysteresis_factor(sgn, hyst[r])
             h *= _factor_at(factor, r, (n + GAMMA) * dt, factor_dt)
-            w2 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque3[r],
-                                  a1[r], a2[r], a3[r])
-            torque2[r] = (wb[r] - w2) / cg
+            amp = a0[r] * h
+            if stuck[r] and abs(wb[r]) <= cg * t_static[r]:  # held at rest by static friction
+                w2, torque2[r] = 0.0, wb[r] / cg
+            else:
+                stuck[r] = False
+                w2, torque2[r] = _stage(wb[r], cg, amp, inv2[r], torque3[r], mu, torque3[r],
+                                        a1[r], a2[r], a3[r])
         # stage 3 (end of step): explicit combination, then the implicit bit torque
         for r in range(n_real):
             wb[r] = top_speed
         for i in range(m):
             for r in range(n_real):
                 v2[i, r] -= gdt * phi[i] * torque2[r]
-                e2v = -om2[i] * q2[i, r] - txo[i] * v2[i, r]
+        if has_extra:
+            for i in range(m):
+                for r in range(n_real):
+                    e2x[i, r] = extra_force[i]
+                for j in range(m):
+                    for r in range(n_real):
+                        e2x[i, r] += extra_damping[i, j] * v2[j, r]
+                for r in range(n_real):
+                    e2x[i, r] *= extra_scale[r]
+        for i in range(m):
+            for r in range(n_real):
+                e2v = -om2[i] * q2[i, r] - txo[i] * v2[i, r] - e2x[i, r]
                 q[i, r] = q[i, r] + dt * (DELTA * v[i, r] + (1.0 - DELTA) * v2[i, r])
                 v[i, r] = (v[i, r] + dt * (DELTA * e1v[i, r] + (1.0 - DELTA) * e2v)
                            - dt * (1.0 - GAMMA) * phi[i] * torque2[r])
@@ -214,13 +277,22 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
             if not alive[r]:
                 torque3[r] = 0.0
                 continue
-            sgn = 1.0 if wb[r] > 0.0 else (-1.0 if wb[r] < 0.0 else 0.0)
+            mu = mu3[r]
+            sgn = _sign_of_stage_root(wb[r], cg, mu, torque2[r])
             h = _hysteresis_factor(sgn, hyst[r])
             h *= _factor_at(factor, r, (n + 1) * dt, factor_dt)
-            w3 = _solve_bit_speed(wb[r], cg * a0[r] * h, wb[r] - cg * torque2[r],
-                                  a1[r], a2[r], a3[r])
-            torque3[r] = (wb[r] - w3) / cg
+            amp = a0[r] * h
+            if stuck[r] and abs(wb[r]) <= cg * t_static[r]:
+                w3, torque3[r] = 0.0, wb[r] / cg
+            else:
+                stuck[r] = False
+                w3, torque3[r] = _stage(wb[r], cg, amp, inv3[r], torque2[r], mu, torque2[r],
+                                        a1[r], a2[r], a3[r])
             w_end[r] = w3
+            # static friction: a bit slowing to (nearly) rest is held there while the holding
+            # torque stays below T_s; it breaks away when the string's torque exceeds T_s
+            if has_static and static_ratio[r] > 1.0 and abs(w3) < STUCK_BELOW:
+                stuck[r] = True
         for r in range(n_real):
             top_acc[r] = top_bit * torque3[r]
         for i in range(m):
@@ -335,8 +407,14 @@ def _torque_factor(torque_factor, n, rate):
 def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
-              factor_rate: float | None = None) -> dict[str, np.ndarray]:
-    """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`."""
+              factor_rate: float | None = None, effects: dict | None = None) -> dict[str, np.ndarray]:
+    """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`.
+
+    ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
+    scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
+    and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
+    scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
+    not include distributed torques)."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     n_steps, n_out = _grid(duration, dt, output_rate)
@@ -348,6 +426,23 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
+    effects = effects or {}
+    unknown = set(effects) - {"viscous", "static_ratio", "memory_time", "extra_damping",
+                              "extra_force", "extra_scale"}
+    check(not unknown, "effects", sorted(unknown), "name only viscous, static_ratio, memory_time, "
+          "extra_damping, extra_force, extra_scale")
+    per = {}
+    for key, default, rule in (("viscous", 0.0, "be >= 0"), ("static_ratio", 1.0, "be >= 1"),
+                               ("memory_time", 0.0, "be >= 0")):
+        values = np.broadcast_to(np.asarray(effects.get(key, default), float), (n,)).copy()
+        ok = values >= (1.0 if key == "static_ratio" else 0.0)
+        check(bool(np.all(ok & np.isfinite(values))), key, values[~ok][:1].tolist() or values[:1].tolist(), rule)
+        per[key] = values
+    has_extra = "extra_damping" in effects or "extra_force" in effects
+    extra_damping = np.ascontiguousarray(effects.get("extra_damping", np.zeros((model.modes, model.modes))),
+                                         dtype=float)
+    extra_force = np.ascontiguousarray(effects.get("extra_force", np.zeros(model.modes)), dtype=float)
+    extra_scale = np.broadcast_to(np.asarray(effects.get("extra_scale", 1.0), float), (n,)).copy()
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
@@ -356,8 +451,11 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                float(top_speed), float(dt), n_steps, 1.0 / output_rate,
                *(np.ascontiguousarray(params[k], dtype=float) for k in
                  ("a0", "a1", "a2", "a3", "g1", "g2")),
-               factor, factor_dt, float(speed_limit), out["bit_speed"], out["bit_torque"], out["bit_acceleration"],
+               factor, factor_dt, float(speed_limit), per["viscous"], per["static_ratio"],
+               per["memory_time"], extra_damping, extra_force, extra_scale, has_extra, out["bit_speed"], out["bit_torque"], out["bit_acceleration"],
                out["top_torque"], status)
+    if has_extra:  # the mode-acceleration top torque does not include distributed drag
+        out["top_torque"][:] = np.nan
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
@@ -391,7 +489,7 @@ def provenance(config_text: str = "", seed_entropy: str = "none") -> dict:
 def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
              dt: float = 0.512e-3, output_rate: float = 50.0, config_text: str = "",
              seed_entropy: str = "none", squeeze: bool = True, torque_factor=None,
-             factor_rate: float | None = None):
+             factor_rate: float | None = None, effects: dict | None = None):
     """Simulate the drillstring driven at ``top_speed`` with ``law`` at the bit.
 
     Parameters
@@ -414,6 +512,8 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
         A multiplicative factor (>= 0) on the bit torque over time, sampled at ``factor_rate``
         (default ``output_rate``) from t = 0 and interpolated linearly between samples:
         torque-on-bit fluctuations (a random process, see ``stickslip.stochastic``).
+    effects : dict, optional
+        Named effects for the solver (see :func:`integrate`).
 
     Returns
     -------
@@ -426,7 +526,8 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
 
     started = _time.perf_counter()
     res = integrate(model, law, top_speed=top_speed, duration=duration, dt=dt,
-                    output_rate=output_rate, torque_factor=torque_factor, factor_rate=factor_rate)
+                    output_rate=output_rate, torque_factor=torque_factor, factor_rate=factor_rate,
+                    effects=effects)
     n = res["status"].size
     data_vars = {name: (("realization", "time"), res[name], VARIABLE_ATTRS[name])
                  for name in VARIABLE_ATTRS}

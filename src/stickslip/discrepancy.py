@@ -1,0 +1,471 @@
+"""The discrepancy workflow: find where simulation and measurement disagree, name the missing
+physical effect, add it to the model and show the gap shrink.
+
+The gap (``gap_metric``)
+------------------------
+On a set of measured cycles, a model (law + effects, on the config's drillstring) scores
+
+    gap = sqrt((L^2 + sum_k z_k^2 + S^2) / 6)
+
+- ``L``: RMS of the slip-phase torque residual of the model's law at the measured speed and
+  acceleration, divided by the std of the measured slip torque (the bit-rock level);
+- ``z_k``, k in period, peak speed, stick duration, breakaway torque: the simulated median of
+  the per-cycle indicator minus the measured one, divided by the measured cycle-to-cycle std
+  (the dynamics level; the model is simulated for the record's duration);
+- ``S``: RMS distance between the simulated and measured SWA torque-speed curves (0.5 rad/s
+  windows), divided by the same torque std.
+
+Each candidate effect of :data:`stickslip.bitrock.effects.EFFECTS` is added, its parameters
+and the law re-identified on training cycles, and the gap scored on held-out cycles (3-fold
+cross-validation over interleaved cycles), so a term that only fits noise does not win. The
+best candidate is named when its relative improvement ``(gap_before - gap_after) /
+gap_before`` exceeds :data:`SIGNIFICANCE`, calibrated on records with no missing effect
+(``experiments/discrepancy_confusion.py``, which also prints the confusion table). The
+augmented model becomes the baseline and the search repeats until nothing significant remains.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import optimize, signal
+
+from .bitrock.effects import EFFECTS, mud_damping_terms
+from .cycles import segment, sliding_window_average
+from .errors import check
+from .statistics import cycle_indicators
+
+SIGNIFICANCE = 0.15  # calibrated in experiments/discrepancy_confusion.py (see its output)
+DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
+SEED_G1 = 1.95
+TRANSIENT = 20.0
+FOLDS = 3
+SWA_WIDTH = 0.5
+REFINE = np.array([0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4])  # around a slip-fitted law effect
+SHAPE = np.array([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6])  # a2, a3 scale factors
+NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
+LAW_EFFECTS = ("hysteresis", "viscous_friction", "frictional_memory")
+
+
+@dataclass
+class ModelState:
+    """A candidate model: law parameters and effect parameters."""
+
+    law: dict
+    effects: dict = field(default_factory=dict)  # effect name -> parameter value
+
+    def kernel(self) -> tuple[dict, dict]:
+        """(law parameters a0..g2, solver effects) of this model."""
+        k = self.effects.get("hysteresis", 0.0)
+        law = {**self.law, "g1": SEED_G1 if k > 0 else 0.0, "g2": max(k, 0.0) / SEED_G1}
+        eff = {}
+        if "viscous_friction" in self.effects:
+            eff["viscous"] = self.effects["viscous_friction"]
+        if "frictional_memory" in self.effects:
+            eff["memory_time"] = self.effects["frictional_memory"]
+        if "static_friction" in self.effects:
+            eff["static_ratio"] = self.effects["static_friction"]
+        return law, eff
+
+
+def _law_torque(p, names, w, a, rate):
+    """Law torque over a whole series for parameters ``p`` (a0, a2, a3, then one per name)."""
+    a0, a2, a3 = p[:3]
+    rest = dict(zip(names, p[3:]))
+    t = a0 * (np.tanh(8105.70 * w) + a2 * w / (1 + a3 * w * w))
+    if "hysteresis" in rest:
+        t = t * np.maximum(0.0, 1 + np.sign(w) * rest["hysteresis"] * a)
+    if "viscous_friction" in rest:
+        t = t + rest["viscous_friction"] * w
+    tau = rest.get("frictional_memory", 0.0)
+    if tau > 0:
+        beta = 1 - math.exp(-1.0 / (rate * tau))
+        t = signal.lfilter([beta], [1, beta - 1], t, zi=[t[0] * (1 - beta)])[0]
+    return t
+
+
+BOUNDS = {"hysteresis": (-0.05, 0.05), "viscous_friction": (0.0, 2e3), "frictional_memory": (0.0, 2.0)}
+STARTS = {"hysteresis": 1e-3, "viscous_friction": 10.0, "frictional_memory": 0.05}
+
+
+def fit_law(record_arrays, mask, names, start_law=None):
+    """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
+    samples in ``mask``; returns (law dict, effect dict, residual series)."""
+    w, a, t, rate = record_arrays
+    names = [n for n in LAW_EFFECTS if n in names]
+    start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
+    x0 = [start["a0"], start["a2"], start["a3"]] + [STARTS[n] for n in names]
+    lo = [1e-9, 0.0, 0.0] + [BOUNDS[n][0] for n in names]
+    hi = [np.inf, 1e3, 1e3] + [BOUNDS[n][1] for n in names]
+    x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
+    scale = float(np.std(t[mask])) or 1.0
+
+    def residual(p):
+        return (_law_torque(p, names, w, a, rate) - t)[mask]
+
+    res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
+    p = res.x
+    law = {"a0": float(p[0]), "a1": 8105.70, "a2": float(p[1]), "a3": float(p[2])}
+    return law, {n: float(v) for n, v in zip(names, p[3:])}, _law_torque(p, names, w, a, rate) - t
+
+
+class Diagnosis:
+    """Diagnose a record against a drillstring (scikit-learn style: work in :meth:`fit`).
+
+    Parameters
+    ----------
+    config : stickslip.config.Config
+        The drillstring, modes and damping (its [bit] table is not used: the law is identified).
+    baseline : {"reversible", "hysteretic"}
+    max_effects : int
+        Stop after this many named effects.
+    significance : float
+        Relative CV improvement needed to name an effect.
+
+    Attributes
+    ----------
+    missing_effect_, effects_, gap_before_, gap_after_, candidates_, parameters_, where_,
+    history_ : results (see :meth:`summary`).
+    """
+
+    def __init__(self, config, baseline: str = "reversible", max_effects: int = 3,
+                 significance: float = SIGNIFICANCE, top_speed: float | None = None):
+        self.config = config
+        self.baseline = baseline
+        self.max_effects = max_effects
+        self.significance = significance
+        self.top_speed = top_speed
+
+    # -- data ------------------------------------------------------------------------------
+    def _prepare(self, record):
+        check(self.baseline in ("reversible", "hysteretic"), "baseline", self.baseline,
+              "be 'reversible' or 'hysteretic'")
+        self.record = record
+        self.seg = segment(record, omega=self.top_speed)
+        self.omega = self.seg.omega
+        self.rate = float(record.attrs.get("sampling_rate", 1 / np.median(np.diff(record.time.values))))
+        t = record.time.values
+        self.arrays = (record.bit_speed.values, record.bit_acceleration.values,
+                       record.bit_torque.values, self.rate)
+        self.cycles = cycle_indicators(t, self.arrays[0], self.arrays[2], self.omega)
+        n = self.seg.n_cycles
+        check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
+              "for cross-validation")
+        self.cycle_of_sample = np.full(t.size, -1)
+        for c in range(n):
+            self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
+        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays[1])
+        self.torque_scale = float(np.std(self.arrays[2][self.slip]))
+        self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
+                       for k in DYNAMIC}
+        self.model = self.config.modal_model()
+        self.duration = float(t[-1] - t[0]) + TRANSIENT
+        self.mud_unit = mud_damping_terms(self.model, 1.0, self.omega)
+
+    def _fold_masks(self, fold):
+        cycles = np.arange(self.seg.n_cycles)
+        held = cycles % FOLDS == fold
+        in_held = np.isin(self.cycle_of_sample, cycles[held])
+        return (self.slip & ~in_held & (self.cycle_of_sample >= 0), self.slip & in_held, ~held, held)
+
+    # -- simulation and gap ----------------------------------------------------------------
+    def _simulate(self, state: ModelState, batch: dict | None = None):
+        """Simulate ``state`` (batch: effect name -> array of values, one realization each)."""
+        from .bitrock import law_from_parameters
+        from .solver import integrate
+
+        law, eff = state.kernel()
+        n = 1
+        mud = state.effects.get("mud_damping", 0.0)
+        law = {k: np.full(1, v) for k, v in law.items()}
+        if batch:
+            (name, values), = batch.items()
+            n = len(values)
+            law = {k: np.full(n, v[0]) for k, v in law.items()}
+            values = np.asarray(values, float)
+            if name == "mud_damping":
+                mud = values
+            elif name == "shape":
+                law["a2"] = law["a2"] * values
+                law["a3"] = law["a3"] * values
+            elif name == "hysteresis":
+                law["g1"] = np.where(values > 0, SEED_G1, 0.0)
+                law["g2"] = np.maximum(values, 0.0) / SEED_G1
+            else:
+                eff[EFFECTS[name].parameter] = values
+        if np.any(np.asarray(mud) > 0):
+            eff["extra_damping"], eff["extra_force"] = self.mud_unit
+            eff["extra_scale"] = np.broadcast_to(np.asarray(mud, float), (n,))
+        out = integrate(self.model, law_from_parameters("hysteretic", **law), top_speed=self.omega,
+            duration=self.duration, output_rate=self.rate, n_realizations=n, effects=eff)
+        keep = out["time"] >= TRANSIENT
+        sims = []
+        for r in range(n):
+            w, q = out["bit_speed"][r, keep], out["bit_torque"][r, keep]
+            if out["status"][r] != 0 or not np.all(np.isfinite(w)):
+                sims.append(None)
+                continue
+            sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.omega),
+                         "speed": w, "torque": q})
+        return sims
+
+    def _gap(self, sim, residual, sample_mask, cycle_mask):
+        law_part = float(np.sqrt(np.mean(residual[sample_mask] ** 2))) / self.torque_scale
+        parts = {"law": law_part}
+        if sim is None:  # diverged: as far as a model can be
+            return NO_STICK_SLIP, {**parts, **{k: NO_STICK_SLIP for k in DYNAMIC}, "swa": NO_STICK_SLIP}
+        for k in DYNAMIC:
+            if sim["cycles"]["period"].size < 2:  # the model does not stick and slip at all
+                parts[k] = NO_STICK_SLIP
+            else:
+                parts[k] = float((np.median(sim["cycles"][k]) - np.median(self.cycles[k][cycle_mask]))
+                                 / self.spread[k])
+        w, t = self.arrays[0], self.arrays[2]
+        sel = np.isin(self.cycle_of_sample, np.nonzero(cycle_mask)[0])
+        grid = np.arange(0.25 * self.omega, np.percentile(w[sel], 99), SWA_WIDTH)
+        _, m_meas, _ = sliding_window_average(w[sel], t[sel], SWA_WIDTH, grid=grid, min_count=3)
+        _, m_sim, _ = sliding_window_average(sim["speed"], sim["torque"], SWA_WIDTH, grid=grid,
+                                             min_count=3)
+        both = np.isfinite(m_meas) & np.isfinite(m_sim)
+        parts["swa"] = (float(np.sqrt(np.mean((m_meas[both] - m_sim[both]) ** 2))) / self.torque_scale
+                        if both.any() else 1.0)
+        values = np.array(list(parts.values()))
+        return float(np.sqrt(np.mean(values**2))), parts
+
+    # -- one model on one fold -------------------------------------------------------------
+    def _refine_shape(self, state, residual, train_s, train_c):
+        """Scale a2 and a3 together (the slip tail a2/(a3 w) stays, the low-speed peak moves)
+        to the factor that best matches the training cycles' dynamics."""
+        sims = self._simulate(state, {"shape": SHAPE})
+        gaps = [self._gap(sim, residual, train_s, train_c)[0] for sim in sims]
+        f = float(SHAPE[int(np.argmin(gaps))])
+        state.law = {**state.law, "a2": state.law["a2"] * f, "a3": state.law["a3"] * f}
+        return state
+
+    def _fit_and_score(self, names, extra, fold, start=None):
+        """Fit the model ``names + [extra]`` on the training cycles of ``fold``; held-out gap."""
+        train_s, held_s, train_c, held_c = self._fold_masks(fold)
+        wanted = list(names) + ([extra] if extra else [])
+        law, law_eff, residual = fit_law(self.arrays, train_s, wanted, start)
+        fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in LAW_EFFECTS}
+        state = ModelState(law=law, effects={**law_eff, **fixed})
+        if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
+            state = self._refine_shape(state, residual, train_s, train_c)
+        if extra:
+            if EFFECTS[extra].level == "law":  # refine the slip-fitted value on the dynamics
+                grid = state.effects[extra] * REFINE
+            else:
+                grid = np.asarray(EFFECTS[extra].grid)
+            sims = self._simulate(state, {extra: grid})
+            train_gaps = [self._gap(s, residual, train_s, train_c)[0] for s in sims]
+            best = int(np.argmin(train_gaps))
+            state.effects[extra] = float(grid[best])
+            sim = sims[best]
+        else:
+            sim = self._simulate(state)[0]
+        gap, parts = self._gap(sim, residual, held_s, held_c)
+        return gap, parts, state
+
+    def _cv(self, names, extra=None):
+        gaps, parts, states = [], [], []
+        for fold in range(FOLDS):
+            g, p, s = self._fit_and_score(names, extra, fold)
+            gaps.append(g)
+            parts.append(p)
+            states.append(s)
+        mean_parts = {k: float(np.mean([p.get(k, np.nan) for p in parts])) for k in parts[0]}
+        return float(np.mean(gaps)), mean_parts, states
+
+    # -- the workflow ----------------------------------------------------------------------
+    def fit(self, record):
+        self._prepare(record)
+        names = ["hysteresis"] if self.baseline == "hysteretic" else []
+        self.fixed = {}
+        self.effects_ = []
+        gap, parts, _ = self._cv(names)
+        self.gap_before_, self.parts_before_ = gap, parts
+        self.where_ = localise(parts)
+        self.history_ = []
+        self.candidates_ = None
+        current_gap = gap
+        while len(self.effects_) < self.max_effects:
+            candidates = []
+            for name in EFFECTS:
+                if name in names:
+                    continue
+                g, p, states = self._cv(names, name)
+                value = float(np.median([s.effects.get(name, np.nan) for s in states]))
+                candidates.append({"effect": name, "score": g, "gap_after": g,
+                                   "improvement": (current_gap - g) / current_gap,
+                                   "parameter": EFFECTS[name].parameter, "value": value,
+                                   "parts": p})
+            candidates.sort(key=lambda c: c["score"])
+            if self.candidates_ is None:
+                self.candidates_ = candidates
+            self.history_.append({"gap": current_gap, "candidates": candidates})
+            best = candidates[0] if candidates else None
+            if best is None or not best["improvement"] > self.significance:
+                break
+            names.append(best["effect"])
+            self.effects_.append(best["effect"])
+            if EFFECTS[best["effect"]].level != "law":
+                self.fixed[best["effect"]] = best["value"]
+            # the augmented model with its low-speed shape refined is the next baseline
+            current_gap = min(best["score"], self._cv(names)[0])
+        self.gap_after_ = current_gap
+        self.missing_effect_ = self.effects_[0] if self.effects_ else None
+        # the final model, identified on all cycles
+        law, law_eff, residual = fit_law(self.arrays, self.slip, names)
+        self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
+        self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
+        self.names_ = names
+        return self
+
+    def summary(self) -> dict:
+        """The JSON of ``stickslip diagnose``."""
+        clean = [{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])]
+        return {"missing_effect": self.missing_effect_, "effects": self.effects_,
+                "gap_before": self.gap_before_, "gap_after": self.gap_after_,
+                "gap_metric": "cross-validated sqrt(mean of squared parts): slip-torque residual / "
+                              "torque std, (simulated - measured) / cycle std of period, peak speed, "
+                              "stick duration, breakaway torque, and SWA distance / torque std",
+                "where": self.where_, "candidates": clean, "parameters": self.parameters_,
+                "gap_parts_before": self.parts_before_, "baseline": self.baseline,
+                "significance": self.significance}
+
+    def config_text(self) -> str:
+        """The augmented model as a TOML config that ``stickslip simulate`` runs."""
+        from .demo import config_text
+
+        law, eff = self.state_.kernel()
+        text = config_text(law, {}, duration=self.duration, top_speed=self.omega,
+                           header="# augmented model found by `stickslip diagnose`",
+                           config=self.config)
+        extra = "".join(f"{EFFECTS[k].parameter} = {float(v)!r}\n"
+                        for k, v in self.state_.effects.items()
+                        if k not in ("hysteresis", "mud_damping"))
+        text = text.replace('law = "hysteretic"\n', 'law = "hysteretic"\n' + extra)
+        if "mud_damping" in self.state_.effects:
+            text = text.replace("[operation]\n",
+                                f"[operation]\nmud_damping = {float(self.state_.effects['mud_damping'])!r}\n")
+        return text
+
+
+def localise(parts: dict) -> str:
+    """Where the disagreement concentrates, in words, from the gap's parts."""
+    words = {"law": "the slip-phase torque law", "period": "the stick-slip period",
+             "speed_max": "the peak bit speed (high-speed slip)",
+             "stick_duration": "the stick phase", "breakaway_torque": "the breakaway",
+             "swa": "the torque-speed curve of the slip phase"}
+    ranked = sorted(((abs(v), k) for k, v in parts.items() if np.isfinite(v)), reverse=True)
+    top = [f"{words[k]} ({'+' if parts[k] > 0 else ''}{parts[k]:.2f})" for _, k in ranked[:2]
+           if k in words]
+    return "largest disagreement in " + " and ".join(top) if top else "no data"
+
+
+def _mean_cycle(time, speed, torque, omega, rate, duration):
+    from .cycles import cycle_grids
+    from .records import record_from_arrays
+
+    rec = record_from_arrays(time, speed, torque, omega)
+    seg = segment(rec, omega=omega, min_cycles=1)
+    cyc = cycle_grids(rec, seg, duration=duration, variables=("bit_speed", "bit_torque"))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return cyc.cycle_time.values, np.nanmean(cyc.bit_speed.values, 0), np.nanmean(cyc.bit_torque.values, 0)
+
+
+def write_report(diagnosis: Diagnosis, out_dir) -> Path:
+    """Figures (residuals over the speed-acceleration plane and over the cycle; before/after
+    overlays), ``diagnosis.json``, ``augmented.toml`` and an ``index.html`` in ``out_dir``."""
+    import html
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .report import _img
+
+    d = diagnosis
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    w, a, t, rate = d.arrays
+    base_names = ["hysteresis"] if d.baseline == "hysteretic" else []
+    _, _, residual = fit_law(d.arrays, d.slip, base_names)
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    lim = np.percentile(np.abs(residual[d.slip]), 98)
+    sc = ax[0].scatter(w[d.slip], a[d.slip], c=residual[d.slip], s=3, cmap="coolwarm", vmin=-lim, vmax=lim)
+    fig.colorbar(sc, ax=ax[0], label="torque residual, baseline law (N m)")
+    ax[0].set(xlabel="bit speed (rad/s)", ylabel="bit acceleration (rad/s²)",
+              title="baseline residual over the (speed, acceleration) plane")
+    phase = np.full(w.size, np.nan)
+    for c in range(d.seg.n_cycles):
+        s0, s1 = d.seg.starts[c], d.seg.starts[c + 1]
+        phase[s0:s1] = np.linspace(0, 1, s1 - s0, endpoint=False)
+    bins = np.linspace(0, 1, 41)
+    idx = np.digitize(phase, bins) - 1
+    ok = np.isfinite(phase) & (idx >= 0) & (idx < 40)
+    mean_r = np.array([np.mean(residual[ok & (idx == b)]) if np.any(ok & (idx == b)) else np.nan
+                       for b in range(40)])
+    ax[1].plot(0.5 * (bins[1:] + bins[:-1]), mean_r, "o-")
+    ax[1].axhline(0, color="k", lw=0.8)
+    ax[1].set(xlabel="fraction of the cycle (0 = breakaway)", ylabel="mean torque residual (N m)",
+              title="baseline residual over the cycle (stick at the end)")
+    fig.tight_layout()
+    fig.savefig(out / "residuals.png", dpi=110)
+    plt.close(fig)
+    duration = float(np.max(d.cycles["period"]))
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    ct, ms, mt = _mean_cycle(d.record.time.values, w, t, d.omega, rate, duration)
+    ax[0].plot(ct, ms, "k", lw=2, label="measured mean cycle")
+    ax[1].plot(ct, mt, "k", lw=2, label="measured mean cycle")
+    base_law, base_eff, _ = fit_law(d.arrays, d.slip, base_names)
+    for label, state, color in (("before (baseline)", ModelState(law=base_law, effects=base_eff), "C0"),
+                                (f"after (+ {', '.join(d.effects_) or 'nothing'})", d.state_, "C3")):
+        sim = d._simulate(state)[0]
+        if sim is None or sim["cycles"]["period"].size < 1:
+            continue
+        tt = np.arange(sim["speed"].size) / rate
+        try:
+            c2, s2, t2 = _mean_cycle(tt, sim["speed"], sim["torque"], d.omega, rate, duration)
+        except ValueError:
+            continue
+        ax[0].plot(c2, s2, color=color, label=label)
+        ax[1].plot(c2, t2, color=color, label=label)
+    ax[0].set(xlabel="time since breakaway (s)", ylabel="bit speed (rad/s)")
+    ax[1].set(xlabel="time since breakaway (s)", ylabel="torque on bit (N m)")
+    for axis in ax:
+        axis.legend(fontsize=8)
+    fig.suptitle("mean cycle: measured, baseline model and augmented model")
+    fig.tight_layout()
+    fig.savefig(out / "before_after.png", dpi=110)
+    plt.close(fig)
+    summary = d.summary()
+    (out / "diagnosis.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "augmented.toml").write_text(d.config_text())
+    rows = "".join(f"<tr><td>{c['effect']}</td><td>{c['score']:.4g}</td><td>{100 * c['improvement']:.1f} %</td>"
+                   f"<td>{c['parameter']} = {c['value']:.4g}</td></tr>" for c in summary["candidates"])
+    found = summary["missing_effect"] or "none (no candidate improves the gap significantly)"
+    body = (f"<!doctype html><html><head><meta charset='utf-8'><title>stickslip diagnose</title>"
+            "<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto}td,th{border:1px solid #bbb;"
+            "padding:4px 8px}table{border-collapse:collapse}img{max-width:100%}</style></head><body>"
+            f"<h1>Discrepancy diagnosis</h1><p>Record <code>{html.escape(str(d.record.attrs.get('source', '')))}</code>,"
+            f" baseline <b>{d.baseline}</b>. Missing effect: <b>{html.escape(found)}</b>; effects found in order: "
+            f"{html.escape(', '.join(summary['effects']) or '-')}. Gap {summary['gap_before']:.3g} before, "
+            f"{summary['gap_after']:.3g} after (cross-validated over cycles). {html.escape(summary['where'])}.</p>"
+            "<h2>Candidates (first search)</h2><table><tr><th>effect</th><th>held-out gap</th>"
+            f"<th>improvement</th><th>fitted</th></tr>{rows}</table>"
+            f"<h2>Where the baseline disagrees</h2>{_img(out / 'residuals.png')}"
+            f"<h2>Before and after</h2>{_img(out / 'before_after.png')}"
+            "<p>The augmented model: <code>augmented.toml</code> (runs with <code>stickslip simulate</code>).</p>"
+            "</body></html>")
+    index = out / "index.html"
+    index.write_text(body, encoding="utf-8")
+    return index
