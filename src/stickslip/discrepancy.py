@@ -39,7 +39,7 @@ from .cycles import segment, sliding_window_average
 from .errors import check
 from .statistics import cycle_indicators
 
-SIGNIFICANCE = 0.15  # calibrated in experiments/discrepancy_confusion.py (see its output)
+SIGNIFICANCE = 0.30  # largest spurious improvement on 4 calibration controls: 0.238 (discrepancy_confusion.py)
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
 SEED_G1 = 1.95
 TRANSIENT = 20.0

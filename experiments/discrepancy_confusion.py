@@ -1,0 +1,153 @@
+"""The discrepancy workflow on records with known hidden effects: confusion table and gap shrink.
+
+Records are made by the project's own simulator (300 s at 50 Hz, white sensor noise) on two
+wells and top speeds, with each named effect hidden at two magnitudes, no-effect controls
+(half of them used to calibrate the significance threshold, half to test it) and two-effect
+records. Every record is diagnosed from the reversible baseline. Printed: the calibration,
+the confusion table (hidden x named), the gap before/after per record, the time per diagnosis.
+
+    python experiments/discrepancy_confusion.py            # the full set (~10 min on 2 cores)
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections import Counter
+
+import numpy as np
+from joblib import Parallel, delayed
+
+from stickslip.bitrock import ReversibleLaw, hysteretic_law
+from stickslip.bitrock.effects import EFFECTS, mud_damping_terms
+from stickslip.config import parse_config
+from stickslip.demo import drillstring_toml
+from stickslip.discrepancy import SIGNIFICANCE, Diagnosis
+from stickslip.drillstring import Drillstring, Section, field_case
+from stickslip.records import record_from_arrays
+from stickslip.solver import integrate
+
+WELLS = {
+    "field": (field_case(), 12.57, 4705.80),
+    "short": (Drillstring(sections=(Section(name="drill pipe", length=2500.0, outer_diameter=0.127,
+                                            inner_diameter=0.1086),
+                                    Section(name="BHA", length=250.0, outer_diameter=0.171,
+                                            inner_diameter=0.071))), 10.0, 3000.0),
+}
+MAGNITUDES = {
+    "hysteresis": ({"g1": 1.95, "g2": 3.0e-3}, {"g1": 1.0, "g2": 3.0e-3}),
+    "viscous_friction": ({"viscous": 40.0}, {"viscous": 20.0}),
+    "frictional_memory": ({"memory_time": 0.2}, {"memory_time": 0.1}),
+    "static_friction": ({"static_ratio": 1.3}, {"static_ratio": 1.15}),
+    "mud_damping": ({"mud": 0.01}, {"mud": 0.005}),
+}
+NOISE = ((0.05, 30.0), (0.15, 100.0))
+
+
+def config_for(well):
+    drillstring, omega, _ = WELLS[well]
+    return parse_config(drillstring_toml(drillstring) + f"\n[operation]\ntop_speed = {omega}\n", well)
+
+
+def make_record(well, hidden: dict, noise, seed, duration=300.0):
+    from stickslip.modal import modal_model
+
+    drillstring, omega, a0 = WELLS[well]
+    model = modal_model(drillstring)
+    hidden = dict(hidden)
+    law_kw = {k: hidden.pop(k) for k in ("g1", "g2") if k in hidden}
+    law = hysteretic_law(a0=a0, **law_kw) if law_kw else ReversibleLaw(a0=a0)
+    if "mud" in hidden:
+        damping, force = mud_damping_terms(model, hidden.pop("mud"), omega)
+        hidden.update(extra_damping=damping, extra_force=force)
+    out = integrate(model, law, top_speed=omega, duration=duration + 20.0, effects=hidden)
+    rng = np.random.default_rng(seed)
+    keep = out["time"] >= 20.0
+    n = int(keep.sum())
+    return record_from_arrays(out["time"][keep] - 20.0,
+                              out["bit_speed"][0, keep] + noise[0] * rng.standard_normal(n),
+                              out["bit_torque"][0, keep] + noise[1] * rng.standard_normal(n), omega,
+                              source=f"{well}:{seed}")
+
+
+def diagnose_one(case, significance, duration):
+    label, well, truth, hidden, noise, seed = case
+    record = make_record(well, hidden, noise, seed, duration)
+    start = time.perf_counter()
+    d = Diagnosis(config_for(well), significance=significance).fit(record)
+    best = d.candidates_[0] if d.candidates_ else {"effect": None, "improvement": np.nan}
+    return {"label": label, "well": well, "truth": truth, "named": d.effects_,
+            "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
+            "best_improvement": best["improvement"], "seconds": time.perf_counter() - start}
+
+
+def cases(tiny=False):
+    out = []
+    if tiny:
+        return [("static 1.3", "field", ["static_friction"], {"static_ratio": 1.3}, NOISE[0], 1),
+                ("control", "field", [], {}, NOISE[0], 2)]
+    seed = 10
+    for effect, magnitudes in MAGNITUDES.items():
+        for m, hidden in enumerate(magnitudes):
+            for w, well in enumerate(WELLS):
+                seed += 1
+                out.append((f"{effect} #{m + 1}", well, [effect], hidden, NOISE[(m + w) % 2], seed))
+    for k, well in enumerate(WELLS):
+        for noise in NOISE:
+            for role in ("calibration", "test"):
+                seed += 1
+                out.append((f"control ({role})", well, [], {}, noise, seed))
+    out.append(("static 1.3 + viscous 20", "field", ["static_friction", "viscous_friction"],
+                {"static_ratio": 1.3, "viscous": 20.0}, NOISE[0], 91))
+    out.append(("memory 0.2 + mud 0.005", "short", ["frictional_memory", "mud_damping"],
+                {"memory_time": 0.2, "mud": 0.005}, NOISE[0], 92))
+    return out
+
+
+def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE,
+         duration: float = 300.0) -> dict:
+    todo = cases(tiny)
+    results = Parallel(n_jobs=n_jobs)(delayed(diagnose_one)(c, significance, duration if not tiny else 150.0)
+                                      for c in todo)
+    calibration = [r for r in results if r["label"] == "control (calibration)"]
+    if calibration:
+        worst = max(r["best_improvement"] for r in calibration)
+        print(f"calibration on {len(calibration)} no-effect records: largest improvement of any "
+              f"candidate {worst:.3f}; threshold in use {significance:.3f}")
+    print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
+          f"{'after':>7s} {'s':>5s}")
+    for r in results:
+        print(f"{r['label']:28s} {r['well']:6s} {','.join(r['truth']) or '-':38s} "
+              f"{','.join(r['named']) or '-':38s} {r['gap_before']:10.3f} {r['gap_after']:7.3f} "
+              f"{r['seconds']:5.0f}")
+    names = list(EFFECTS) + ["none"]
+    table = Counter()
+    for r in results:
+        if len(r["truth"]) <= 1:
+            table[(r["truth"][0] if r["truth"] else "none", r["named"][0] if r["named"] else "none")] += 1
+    print("\nconfusion (rows hidden, columns named first; single-effect records and controls)")
+    print(" " * 18 + "".join(f"{n[:10]:>11s}" for n in names))
+    for h in names:
+        print(f"{h[:18]:18s}" + "".join(f"{table[(h, n)]:11d}" for n in names))
+    single = [r for r in results if len(r["truth"]) == 1]
+    correct = sum(r["named"][:1] == r["truth"] for r in single)
+    controls = [r for r in results if not r["truth"] and "test" in r["label"]]
+    false_pos = sum(bool(r["named"]) for r in controls)
+    named = [r for r in results if r["named"]]
+    halved = sum(r["gap_after"] < 0.5 * r["gap_before"] for r in named)
+    pairs = [r for r in results if len(r["truth"]) == 2]
+    print(f"\nnamed correctly: {correct}/{len(single)} single-effect records; false positives on "
+          f"test controls: {false_pos}/{len(controls)}; gap_after < gap_before/2 when named: "
+          f"{halved}/{len(named)}; two-effect records with both found: "
+          f"{sum(set(r['named']) == set(r['truth']) for r in pairs)}/{len(pairs)}; "
+          f"time per 300 s record: median {np.median([r['seconds'] for r in results]):.0f} s, "
+          f"max {max(r['seconds'] for r in results):.0f} s (1 core each)")
+    return {"results": results, "correct": correct, "single": len(single), "false_positives": false_pos}
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--significance", type=float, default=SIGNIFICANCE)
+    args = parser.parse_args()
+    main(n_jobs=args.jobs, significance=args.significance)

@@ -1,0 +1,118 @@
+import json
+
+import numpy as np
+import pytest
+
+from stickslip.bitrock import ReversibleLaw
+from stickslip.bitrock.effects import mud_damping_terms
+from stickslip.cli import main
+from stickslip.config import parse_config
+from stickslip.drillstring import field_case
+from stickslip.modal import modal_model
+from stickslip.records import record_from_arrays
+from stickslip.solver import integrate
+
+OMEGA = 12.57
+
+
+@pytest.fixture(scope="module")
+def model():
+    return modal_model(field_case())
+
+
+def test_viscous_friction_adds_c_w_to_the_torque(model):
+    law = ReversibleLaw()
+    out = integrate(model, law, top_speed=OMEGA, duration=30.0, effects={"viscous": 40.0})
+    w, t = out["bit_speed"][0], out["bit_torque"][0]
+    slip = w > 2.0
+    # the stage-3 torque is the law at the step's end speed: exact at step-aligned samples
+    np.testing.assert_allclose(t[slip], law.torque(w[slip]) + 40.0 * w[slip], rtol=1e-5)
+
+
+def test_static_friction_holds_the_bit_at_rest_below_the_static_torque(model):
+    law = ReversibleLaw()
+    ratio = 1.3
+    out = integrate(model, law, top_speed=OMEGA, duration=60.0, output_rate=1 / 0.512e-3 / 4,
+                    effects={"static_ratio": ratio})
+    w, t = out["bit_speed"][0], out["bit_torque"][0]
+    held = w == 0.0
+    assert held.mean() > 0.1  # exact rest, not creep
+    peak = 4705.80 * (1 + 4.02 / (2 * np.sqrt(4.0)))
+    assert np.all(np.abs(t[held]) <= ratio * peak * (1 + 1e-9))
+    assert np.max(t[held]) > 0.95 * ratio * peak  # it breaks away near the static torque
+    plain = integrate(model, law, top_speed=OMEGA, duration=60.0)["bit_torque"][0]
+    assert np.max(t) > 1.15 * np.max(plain)
+
+
+def test_frictional_memory_is_a_first_order_lag(model):
+    law = ReversibleLaw()
+    tau = 0.2
+    rate = 1 / 0.512e-3
+    out = integrate(model, law, top_speed=OMEGA, duration=30.0, output_rate=rate,
+                    effects={"memory_time": tau})
+    w, t = out["bit_speed"][0], out["bit_torque"][0]
+    # tau dT/dt = T_law(w) - T: check it on the slip phase with a centred derivative
+    dt_dt = np.gradient(t, 1 / rate)
+    slip = (w > 3.0) & (out["time"] > 5.0)
+    lhs, rhs = tau * dt_dt[slip], law.torque(w[slip]) - t[slip]
+    assert np.sqrt(np.mean((lhs - rhs) ** 2)) < 0.02 * np.sqrt(np.mean(rhs**2)) + 5.0
+
+
+def test_mud_damping_matrices(model):
+    damping, force = mud_damping_terms(model, 0.01, OMEGA)
+    assert np.allclose(damping, damping.T)
+    assert np.all(np.linalg.eigvalsh(damping) > 0)
+    # the modal force of a uniform drag is c Omega phi^T int N dx; with all modes this sums the
+    # drag c Omega L; check one mode by quadrature of its piecewise-linear shape
+    x = model.x
+    shape = np.concatenate([[0.0], model.shapes[:, 0]])
+    integral = np.sum(np.diff(x) * 0.5 * (shape[1:] + shape[:-1]))
+    assert force[0] == pytest.approx(0.01 * OMEGA * integral, rel=1e-12)
+    with_mud = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=60.0,
+                         effects={"extra_damping": damping, "extra_force": force})
+    assert np.isnan(with_mud["top_torque"]).all() and np.isfinite(with_mud["bit_speed"]).all()
+
+
+def test_config_effect_keys_are_checked_and_used():
+    config = parse_config("[bit]\nstatic_ratio = 1.2\nviscous = 10.0\n[operation]\nmud_damping = 0.01\n")
+    eff = config.solver_effects()
+    assert eff["static_ratio"] == 1.2 and eff["viscous"] == 10.0 and "extra_damping" in eff
+    with pytest.raises(ValueError, match="static_ratio must be a number >= 1, got 0.5"):
+        parse_config("[bit]\nstatic_ratio = 0.5\n", "c.toml")
+
+
+def hidden_record(model, effects, seed, duration=160.0):
+    out = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=duration + 20, effects=effects)
+    rng = np.random.default_rng(seed)
+    keep = out["time"] >= 20
+    n = int(keep.sum())
+    return record_from_arrays(out["time"][keep] - 20, out["bit_speed"][0, keep]
+                              + 0.05 * rng.standard_normal(n),
+                              out["bit_torque"][0, keep] + 30 * rng.standard_normal(n), OMEGA)
+
+
+@pytest.mark.slow
+def test_diagnose_names_hidden_static_friction_and_nothing_on_a_control(model, tmp_path):
+    config = tmp_path / "well.toml"
+    config.write_text("[operation]\ntop_speed = 12.57\n")
+    for name, effects, expected in (("static", {"static_ratio": 1.3}, "static_friction"),
+                                    ("control", {}, None)):
+        path = tmp_path / f"{name}.nc"
+        hidden_record(model, effects, seed=3).to_netcdf(path)
+        out = tmp_path / f"{name}.json"
+        report = tmp_path / f"{name}-report"
+        assert main(["diagnose", str(path), "--config", str(config), "--json", str(out),
+                     "--report", str(report)]) == 0
+        payload = json.loads(out.read_text())
+        for key in ("missing_effect", "effects", "gap_before", "gap_after", "gap_metric", "where",
+                    "candidates", "parameters"):
+            assert key in payload
+        assert payload["missing_effect"] == expected
+        if expected:
+            assert payload["gap_after"] < 0.5 * payload["gap_before"]
+            assert payload["parameters"]["static_ratio"] == pytest.approx(1.3, abs=0.05)
+            augmented = parse_config((report / "augmented.toml").read_text(), "augmented")
+            assert augmented.bit.static_ratio == pytest.approx(1.3, abs=0.05)
+        else:
+            assert payload["effects"] == []
+        assert (report / "before_after.png").stat().st_size > 10_000
