@@ -207,7 +207,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
     alive = np.ones(n_real, dtype=np.bool_)
     for r in range(n_real):
         f0, _ = _friction(top_speed, a1[r], a2[r], a3[r])
-        t_old[r] = a0[r] * factor[r, 0] * f0
+        t_old[r] = a0[r] * factor[r, 0] * f0 + visc[r] * top_speed
         out_speed[r, 0] = top_speed
         out_torque[r, 0] = t_old[r]
         out_acc[r, 0] = 0.0
