@@ -85,7 +85,7 @@ def cases(tiny=False):
     out = []
     if tiny:
         return [("static 1.3", "field", ["static_friction"], {"static_ratio": 1.3}, NOISE[0], 1),
-                ("control", "field", [], {}, NOISE[0], 2)]
+                ("control (test)", "field", [], {}, NOISE[0], 2)]
     seed = 10
     for effect, magnitudes in MAGNITUDES.items():
         for m, hidden in enumerate(magnitudes):

@@ -72,3 +72,37 @@ def test_demo_runs_end_to_end_tiny(tmp_path):
 
     config = load_config(tmp_path / "demo" / "demo_config.toml")  # a config simulate can run
     assert set(config.uncertainty) == {"a0", "torque_factor"}
+
+
+@pytest.mark.slow
+def test_discrepancy_confusion_main_tiny():
+    import sys
+
+    sys.path.insert(0, str(EXPERIMENTS))
+    try:
+        result = load("discrepancy_confusion").main(tiny=True, n_jobs=2)
+    finally:
+        sys.path.remove(str(EXPERIMENTS))
+    assert result["single"] == 1 and result["correct"] == 1 and result["false_positives"] == 0
+
+
+@pytest.mark.slow
+def test_bench_diagnose_main_tiny():
+    import sys
+
+    sys.path.insert(0, str(EXPERIMENTS))
+    try:
+        result = load("bench_diagnose").main(duration=120.0)
+    finally:
+        sys.path.remove(str(EXPERIMENTS))
+    assert result["wall_s"] > 0
+
+
+@pytest.mark.slow
+def test_diagnose_rig_runs_or_skips():
+    result = load("diagnose_rig").main(baselines=("reversible",))
+    rig = EXPERIMENTS.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"
+    if not rig.exists():
+        pytest.skip(f"test-rig record not found at {rig}")
+    summary = result["reversible"]
+    assert summary["gap_before"] >= summary["gap_after"] > 0

@@ -21,7 +21,9 @@ cross-validation over interleaved cycles), so a term that only fits noise does n
 best candidate is named when its relative improvement ``(gap_before - gap_after) /
 gap_before`` exceeds :data:`SIGNIFICANCE`, calibrated on records with no missing effect
 (``experiments/discrepancy_confusion.py``, which also prints the confusion table). The
-augmented model becomes the baseline and the search repeats until nothing significant remains.
+augmented model becomes the baseline and the search repeats while its gap stays above
+:data:`GAP_FLOOR` (the largest gap of the calibration records without a missing effect): below
+it, nothing significant remains.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from .errors import check
 from .statistics import cycle_indicators
 
 SIGNIFICANCE = 0.30  # largest spurious improvement on 4 calibration controls: 0.238 (discrepancy_confusion.py)
+GAP_FLOOR = 0.6  # largest gap of the same no-effect controls: 0.468; below it nothing significant remains
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
 SEED_G1 = 1.95
 TRANSIENT = 20.0
@@ -133,8 +136,10 @@ class Diagnosis:
     """
 
     def __init__(self, config, baseline: str = "reversible", max_effects: int = 3,
-                 significance: float = SIGNIFICANCE, top_speed: float | None = None):
+                 significance: float = SIGNIFICANCE, top_speed: float | None = None,
+                 gap_floor: float = GAP_FLOOR):
         self.config = config
+        self.gap_floor = gap_floor
         self.baseline = baseline
         self.max_effects = max_effects
         self.significance = significance
@@ -293,6 +298,8 @@ class Diagnosis:
         self.candidates_ = None
         current_gap = gap
         while len(self.effects_) < self.max_effects:
+            if self.effects_ and current_gap < self.gap_floor:
+                break  # the augmented model is as close as models without a missing effect
             candidates = []
             for name in EFFECTS:
                 if name in names:
@@ -329,6 +336,7 @@ class Diagnosis:
         """The JSON of ``stickslip diagnose``."""
         clean = [{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])]
         return {"missing_effect": self.missing_effect_, "effects": self.effects_,
+                "gap_floor": self.gap_floor,
                 "gap_before": self.gap_before_, "gap_after": self.gap_after_,
                 "gap_metric": "cross-validated sqrt(mean of squared parts): slip-torque residual / "
                               "torque std, (simulated - measured) / cycle std of period, peak speed, "

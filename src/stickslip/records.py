@@ -20,17 +20,12 @@ from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import savgol_filter
 
 from .errors import StickslipError
+from .schema import SERIES_ATTRS
 
 REQUIRED = ("time", "bit_speed", "bit_torque")
 OPTIONAL = ("top_speed", "wob")
 SPEEDS = ("bit_speed", "top_speed")
-RECORD_ATTRS = {
-    "bit_speed": {"units": "rad s-1", "long_name": "bit angular speed"},
-    "bit_torque": {"units": "N m", "long_name": "torque on bit"},
-    "top_speed": {"units": "rad s-1", "long_name": "top-drive angular speed"},
-    "wob": {"units": "N", "long_name": "weight on bit"},
-    "bit_acceleration": {"units": "rad s-2", "long_name": "bit angular acceleration"},
-}
+RECORD_ATTRS = SERIES_ATTRS
 SPEED_FACTORS = {"rad/s": 1.0, "rpm": 2.0 * math.pi / 60.0, "hz": 2.0 * math.pi}
 NAN_POLICIES = ("error", "drop", "interpolate")
 MAX_INTERPOLATED_GAP = 5  # samples: "short gaps" for --nan interpolate

@@ -46,6 +46,7 @@ from . import __version__
 from .bitrock import BitRockLaw
 from .errors import StickslipError, check
 from .modal import ModalModel
+from .schema import SERIES_ATTRS
 
 GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
@@ -138,6 +139,20 @@ def _factor_at(factor, r, t, factor_dt):
 
 
 @numba.njit(cache=True, inline="always", error_model="numpy")
+def _extra_terms(out, v, damping, force, scale):
+    """``out = scale * (force + damping @ v)`` per realization (columns)."""
+    m, n_real = v.shape
+    for i in range(m):
+        for r in range(n_real):
+            out[i, r] = force[i]
+        for j in range(m):
+            for r in range(n_real):
+                out[i, r] += damping[i, j] * v[j, r]
+        for r in range(n_real):
+            out[i, r] *= scale[r]
+
+
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _sign_of_stage_root(wb, cg, mu, torque_prev):
     """The stage root's sign: that of the effective ``w_b`` (memory shifts it)."""
     x = wb - cg * (1.0 - mu) * torque_prev
@@ -222,14 +237,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
             wb[r] = top_speed
             hyst[r] = g1[r] * _tanh(g2[r] * a_old[r]) if g1[r] != 0.0 else 0.0
         if has_extra:  # a full damping matrix and a constant force (mud damping), scaled
-            for i in range(m):
-                for r in range(n_real):
-                    e1x[i, r] = extra_force[i]
-                for j in range(m):
-                    for r in range(n_real):
-                        e1x[i, r] += extra_damping[i, j] * v[j, r]
-                for r in range(n_real):
-                    e1x[i, r] *= extra_scale[r]
+            _extra_terms(e1x, v, extra_damping, extra_force, extra_scale)
         for i in range(m):
             for r in range(n_real):
                 e1v[i, r] = -om2[i] * q[i, r] - txo[i] * v[i, r] - e1x[i, r]
@@ -258,14 +266,7 @@ def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_ste
             for r in range(n_real):
                 v2[i, r] -= gdt * phi[i] * torque2[r]
         if has_extra:
-            for i in range(m):
-                for r in range(n_real):
-                    e2x[i, r] = extra_force[i]
-                for j in range(m):
-                    for r in range(n_real):
-                        e2x[i, r] += extra_damping[i, j] * v2[j, r]
-                for r in range(n_real):
-                    e2x[i, r] *= extra_scale[r]
+            _extra_terms(e2x, v2, extra_damping, extra_force, extra_scale)
         for i in range(m):
             for r in range(n_real):
                 e2v = -om2[i] * q2[i, r] - txo[i] * v2[i, r] - e2x[i, r]
@@ -462,12 +463,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     return out
 
 
-VARIABLE_ATTRS = {
-    "bit_speed": {"units": "rad s-1", "long_name": "bit angular speed"},
-    "bit_torque": {"units": "N m", "long_name": "torque on bit"},
-    "bit_acceleration": {"units": "rad s-2", "long_name": "bit angular acceleration"},
-    "top_torque": {"units": "N m", "long_name": "torque transmitted at the top drive"},
-}
+VARIABLE_ATTRS = {k: SERIES_ATTRS[k] for k in ("bit_speed", "bit_torque", "bit_acceleration",
+                                               "top_torque")}
 PARAMETER_ATTRS = {
     "a0": {"units": "N m", "long_name": "bit torque scale a0"},
     "a1": {"units": "s rad-1", "long_name": "Coulomb regularisation a1"},

@@ -83,8 +83,8 @@ def _positive(name, value):
 
 
 @dataclass(frozen=True, kw_only=True)
-class Gamma(Distribution):
-    """Gamma law of a positive parameter: shape ``1/dispersion^2``, scale ``mean dispersion^2``."""
+class _MeanDispersion(Distribution):
+    """A positive law given by its mean and dispersion (coefficient of variation)."""
 
     mean_value: float
     dispersion: float
@@ -94,6 +94,11 @@ class Gamma(Distribution):
         object.__setattr__(self, "dispersion", dispersion)
         _positive("mean", mean)
         _positive("dispersion", dispersion)
+
+
+@dataclass(frozen=True, kw_only=True, init=False)
+class Gamma(_MeanDispersion):
+    """Gamma law of a positive parameter: shape ``1/dispersion^2``, scale ``mean dispersion^2``."""
 
     def _freeze(self):
         from scipy import stats
@@ -106,18 +111,9 @@ class Gamma(Distribution):
         return rng.gamma(k, self.mean_value / k, size=n)
 
 
-@dataclass(frozen=True, kw_only=True)
-class Lognormal(Distribution):
+@dataclass(frozen=True, kw_only=True, init=False)
+class Lognormal(_MeanDispersion):
     """Lognormal law with the given mean and dispersion: ``sigma^2 = log(1 + dispersion^2)``."""
-
-    mean_value: float
-    dispersion: float
-
-    def __init__(self, *, mean: float, dispersion: float):
-        object.__setattr__(self, "mean_value", mean)
-        object.__setattr__(self, "dispersion", dispersion)
-        _positive("mean", mean)
-        _positive("dispersion", dispersion)
 
     def _freeze(self):
         from scipy import stats
