@@ -3,11 +3,9 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
-import xarray as xr
 
 from stickslip.campaign import Campaign, open_store, realization_rng, stochastic_model
 from stickslip.config import parse_config

@@ -1,7 +1,6 @@
 import json
 import re
 
-import numpy as np
 import pytest
 
 from stickslip.campaign import Campaign, open_store

@@ -17,7 +17,6 @@ References
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np

@@ -9,7 +9,7 @@ mode near 0.13 Hz and stick-slip cycles of about 8 s, like the seed's field cycl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from .errors import check
 
