@@ -258,9 +258,7 @@ class Diagnosis:
         law, law_eff, residual = fit_law(self.arrays, train_s, wanted, start)
         fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in LAW_EFFECTS}
         state = ModelState(law=law, effects={**law_eff, **fixed})
-        # the low-speed shape (a2, a3) is weakly known from slip data: refine it on the dynamics
-        # for law-level candidates (which trade against it) and for models after a first effect
-        if (extra and EFFECTS[extra].level == "law") or (self.effects_ and names):
+        if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
             state = self._refine_shape(state, residual, train_s, train_c)
         if extra:
             if EFFECTS[extra].level == "law":  # refine the slip-fitted value on the dynamics
