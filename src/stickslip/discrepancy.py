@@ -39,12 +39,12 @@ from scipy import optimize, signal
 from .bitrock.effects import EFFECTS, mud_damping_terms
 from .cycles import segment, sliding_window_average
 from .errors import check
+from .identify import HELD_A1, SEED_G1, reversible_torque
 from .statistics import cycle_indicators
 
 SIGNIFICANCE = 0.30  # largest spurious improvement on 4 calibration controls: 0.238 (discrepancy_confusion.py)
 GAP_FLOOR = 0.6  # largest gap of the same no-effect controls: 0.468; below it nothing significant remains
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
-SEED_G1 = 1.95
 TRANSIENT = 20.0
 FOLDS = 3
 SWA_WIDTH = 0.5
@@ -79,7 +79,7 @@ def _law_torque(p, names, w, a, rate):
     """Law torque over a whole series for parameters ``p`` (a0, a2, a3, then one per name)."""
     a0, a2, a3 = p[:3]
     rest = dict(zip(names, p[3:]))
-    t = a0 * (np.tanh(8105.70 * w) + a2 * w / (1 + a3 * w * w))
+    t = reversible_torque(w, a0, HELD_A1, a2, a3)
     if "hysteresis" in rest:
         t = t * np.maximum(0.0, 1 + np.sign(w) * rest["hysteresis"] * a)
     if "viscous_friction" in rest:
@@ -112,7 +112,7 @@ def fit_law(record_arrays, mask, names, start_law=None):
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
     p = res.x
-    law = {"a0": float(p[0]), "a1": 8105.70, "a2": float(p[1]), "a3": float(p[2])}
+    law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
     return law, {n: float(v) for n, v in zip(names, p[3:])}, _law_torque(p, names, w, a, rate) - t
 
 

@@ -34,21 +34,23 @@ from .cycles import Segmentation, segment
 from .errors import check
 
 SEED_G1 = 1.95
+HELD_A1 = 8105.70  # s/rad: the seed's a1, held (slip data cannot identify it)
 LINEAR_TANH = 0.3  # |g2 a| below this: tanh(x) = x within 3 %
 
 
-def _rev(w, a0, a1, a2, a3):
+def reversible_torque(w, a0, a1, a2, a3):
+    """Seed Eq. 11 on arrays (the fitting form of :class:`stickslip.bitrock.ReversibleLaw`)."""
     return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
 
 
 MODELS = {
     "reversible": (("a0", "a2", "a3"),
-                   lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])),
+                   lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])),
     "hysteretic": (("a0", "a2", "a3", "g1", "g2"),
-                   lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])
+                   lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])
                    * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * np.tanh(p[4] * a))),
     "hysteretic_linear": (("a0", "a2", "a3", "g1g2"),
-                          lambda p, w, a, a1: _rev(w, p[0], a1, p[1], p[2])
+                          lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])
                           * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * a)),
 }
 BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0, 20.0),
@@ -133,7 +135,7 @@ class LawIdentification:
         The identified law, ready to simulate.
     """
 
-    def __init__(self, law: str = "hysteretic", a1: float = 8105.70, n_starts: int = 6,
+    def __init__(self, law: str = "hysteretic", a1: float = HELD_A1, n_starts: int = 6,
                  per_cycle: bool = True, rng=0):
         self.law = law
         self.a1 = a1
