@@ -48,7 +48,7 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None) 
             text = config.read_text().replace("duration = 60.0", f"duration = {duration}")
             config = tmp / "short.toml"
             config.write_text(text)
-        run(8, 1, tmp / "warm.zarr", config)  # compile once (numba cache), not timed
+        run(8, 1, tmp / "warm.zarr", config)  # warm the file cache, not timed
         t1 = run(samples, 1, tmp / "one.zarr", config)
         t2 = run(samples, 2, tmp / "two.zarr", config)
         efficiency = t1 / (2 * t2)

@@ -2,7 +2,8 @@
 
 1. One 60 s realization of the field case (10 modes, dt 0.512 ms): the compiled kernel against a
    straightforward per-step NumPy loop of the same equations (same scheme), timed in this run.
-2. Batched realizations: time per 60 s realization on one core for several batch sizes.
+2. Batched realizations (random parameters, as in a campaign): time per 60 s realization on
+   one core for several batch sizes.
 3. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
 """
 
@@ -118,10 +119,10 @@ def peak_memory_mb(duration: float) -> tuple[float, float]:
 
 
 def main(duration: float = 60.0, numpy_duration: float | None = None,
-         batches=(1, 16, 64, 256), memory_duration: float = 3600.0) -> dict:
+         batches=(1, 8, 64, 256), memory_duration: float = 3600.0) -> dict:
     model = modal_model(field_case())
     law = hysteretic_law()
-    integrate(model, law, top_speed=OMEGA, duration=0.1)  # compile (or load the cache)
+    integrate(model, law, top_speed=OMEGA, duration=0.1)  # warm up
     n_steps = int(math.ceil(duration / 0.512e-3))
     numpy_duration = duration if numpy_duration is None else numpy_duration
 
@@ -143,14 +144,16 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
     print(f"  max |kernel - NumPy loop| bit speed: {agreement:.2e} rad/s (same equations)")
     batched = {}
     for size in batches:
-        batch_law = hysteretic_law(a0=np.linspace(4500.0, 4900.0, size))
+        rng = np.random.default_rng(size)  # random parameters, as in a campaign
+        batch_law = hysteretic_law(a0=rng.uniform(4300.0, 5100.0, size),
+                                   g1=rng.uniform(1.6, 2.2, size))
         per = time_kernel(model, batch_law, duration, repeats=2) / size
         batched[size] = per
         print(f"  batch of {size:4d}: {per * 1e3:7.3f} ms per 60 s realization per core "
               f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")
     before, memory = peak_memory_mb(memory_duration)
     print(f"  {memory_duration:g} s run at 50 Hz output: peak resident {memory:.0f} MB in a fresh "
-          f"process; {before:.0f} MB of it before the run (imports: numba/LLVM, xarray, scipy), "
+          f"process; {before:.0f} MB of it before the run (imports: numpy, scipy, xarray/pandas), "
           f"so the run itself adds {memory - before:.0f} MB (goal < 100 MB)")
     return {"single_s": single, "numpy_s": numpy_time, "ratio": numpy_time / single,
             "batched_s": batched, "memory_mb": memory, "agreement": agreement}

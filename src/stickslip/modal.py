@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 from threadpoolctl import threadpool_limits
 
 from .drillstring import Drillstring
@@ -81,6 +80,17 @@ def expand_damping_ratios(damping_ratios, modes: int) -> np.ndarray:
     return np.concatenate([ratios, np.full(modes - ratios.size, ratios[-1])])
 
 
+def _generalized_eigh(stiff, mass, modes):
+    """Lowest ``modes`` eigenpairs of ``K phi = lambda M phi``, mass-normalised, by Cholesky
+    reduction to a standard symmetric problem (NumPy's LAPACK; importing scipy.linalg for
+    this alone would cost a simulation 20 MB of memory)."""
+    chol = np.linalg.cholesky(mass)  # M = L L^T
+    inv_l = np.linalg.solve(chol, np.eye(mass.shape[0]))
+    reduced = inv_l @ stiff @ inv_l.T
+    lam, y = np.linalg.eigh(0.5 * (reduced + reduced.T))
+    return lam[:modes], inv_l.T @ y[:, :modes]
+
+
 def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
                 damping_ratios=DEFAULT_DAMPING_RATIOS) -> ModalModel:
     """Build the FEM model of ``drillstring`` and reduce it on its first ``modes`` modes."""
@@ -93,7 +103,7 @@ def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
     # one LAPACK thread: a multithreaded solve rounds differently from one process to another
     # (joblib workers run single-threaded), and the modes must be the same bits everywhere
     with threadpool_limits(limits=1):
-        lam, phi = scipy.linalg.eigh(stiff, mass, subset_by_index=[0, modes - 1])
+        lam, phi = _generalized_eigh(stiff, mass, modes)
     phi = phi * np.where(phi[-1] < 0, -1.0, 1.0)
     participation = mass.sum(axis=0) @ phi
     return ModalModel(omega=np.sqrt(lam), damping_ratio=expand_damping_ratios(damping_ratios, modes),

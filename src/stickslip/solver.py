@@ -31,6 +31,16 @@ the reversible law keeps order 2; ``tests/test_solver.py`` shows both converge a
 
 Output is sampled on the regular grid ``k / output_rate`` by linear interpolation between
 steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed.
+
+Kernel
+------
+The step runs in C (``csrc/lanes.h``, called through :mod:`stickslip.kernel`), in blocks of
+one realization or of eight in SIMD lanes; a realization's bits do not depend on the block.
+Three things make it fast: the bit speeds that enter the implicit stages are linear in the
+previous stage's torque (``wb = alpha + beta T``, constant beta), so one Newton solve follows
+the other with a multiply-add between them while the modal updates overlap; each Newton
+iteration costs one division (``tanh = (E - 1)/(E + 1)`` with ``E = exp(2 a1 w)`` cleared from
+the denominators); and exp is a short polynomial with no branch, so eight lanes share it.
 """
 
 from __future__ import annotations
@@ -39,10 +49,9 @@ import math
 import time as _time
 from datetime import datetime, timezone
 
-import numba
 import numpy as np
 
-from . import __version__
+from . import __version__, kernel
 from .bitrock import BitRockLaw
 from .errors import StickslipError, check
 from .modal import ModalModel
@@ -53,288 +62,6 @@ DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
 STATUS_OK, STATUS_DIVERGED = 0, 1
 STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "ok diverged",
                 "long_name": "realization status"}
-_SATURATED = 19.0  # tanh(19) == 1.0 in double precision
-STUCK_BELOW = 1e-3  # rad/s: a bit slower than this is caught by static friction
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _tanh(x):
-    """tanh through one exp (a third of libm tanh's time), absolute error ~1e-16, which is
-    all both uses need (a torque a0 tanh(a1 w) and a factor 1 + g1 tanh(g2 a))."""
-    if x > _SATURATED:
-        return 1.0
-    if x < -_SATURATED:
-        return -1.0
-    return 1.0 - 2.0 / (math.exp(2.0 * x) + 1.0)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _friction(w, a1, a2, a3):
-    """``f(w) = tanh(a1 w) + a2 w / (1 + a3 w^2)`` and its derivative."""
-    x = a1 * w
-    if x > _SATURATED:
-        t, dt_ = 1.0, 0.0
-    elif x < -_SATURATED:
-        t, dt_ = -1.0, 0.0
-    else:
-        t = _tanh(x)
-        dt_ = a1 * (1.0 - t * t)
-    inv = 1.0 / (1.0 + a3 * w * w)
-    return t + a2 * w * inv, dt_ + a2 * (1.0 - a3 * w * w) * inv * inv
-
-
-@numba.njit(cache=True, error_model="numpy")
-def _solve_bit_speed(wb, c, guess, a1, a2, a3):
-    """Root of ``w - wb + c f(w) = 0`` (``c >= 0``), bracketed by 0 and ``wb``."""
-    if wb == 0.0 or c == 0.0:
-        return wb
-    if wb > 0.0:
-        lo, hi = 0.0, wb
-    else:
-        lo, hi = wb, 0.0
-    w = min(max(guess, lo), hi)
-    for _ in range(80):
-        f, df = _friction(w, a1, a2, a3)
-        g = w - wb + c * f
-        if g == 0.0:
-            return w
-        if g > 0.0:
-            hi = w
-        else:
-            lo = w
-        dg = 1.0 + c * df
-        wn = w - g / dg if dg > 0.0 else 0.5 * (lo + hi)
-        # Newton's error after a step s is about |g''/(2 g')| s^2. Near zero speed tanh's
-        # curvature makes |g''/g'| up to ~a1 ~ 1e4: stop at |s| < 1e-11 (error ~1e-18). Where
-        # tanh is saturated, g' ~ 1 and |g''| = c a0 H |f''| < 1 (the Stribeck curvature):
-        # |s| < 1e-7 leaves an error below 1e-14 (1 + |w|) rad/s.
-        saturated = abs(a1 * w) > _SATURATED
-        if abs(wn - w) <= (1e-7 if saturated else 1e-11) * (1.0 + abs(wn)):
-            return wn
-        if not (lo < wn < hi):
-            wn = 0.5 * (lo + hi)
-        w = wn
-    return w
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _hysteresis_factor(sign_w, g1_tanh):
-    """``max(0, 1 + sign(w) g1 tanh(g2 a))`` from ``g1 tanh(g2 a)``."""
-    h = 1.0 + sign_w * g1_tanh
-    return h if h > 0.0 else 0.0
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _factor_at(factor, r, t, factor_dt):
-    """Torque factor of realization r at time t (linear between samples, held at the end)."""
-    n_f = factor.shape[1]
-    if n_f == 1:
-        return factor[r, 0]
-    x = t / factor_dt
-    j = int(x)
-    if j >= n_f - 1:
-        return factor[r, n_f - 1]
-    theta = x - j
-    return factor[r, j] + theta * (factor[r, j + 1] - factor[r, j])
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _extra_terms(out, v, damping, force, scale):
-    """``out = scale * (force + damping @ v)`` per realization (columns)."""
-    m, n_real = v.shape
-    for i in range(m):
-        for r in range(n_real):
-            out[i, r] = force[i]
-        for j in range(m):
-            for r in range(n_real):
-                out[i, r] += damping[i, j] * v[j, r]
-        for r in range(n_real):
-            out[i, r] *= scale[r]
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _sign_of_stage_root(wb, cg, mu, torque_prev):
-    """The stage root's sign: that of the effective ``w_b`` (memory shifts it)."""
-    x = wb - cg * (1.0 - mu) * torque_prev
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-
-
-@numba.njit(cache=True, inline="always", error_model="numpy")
-def _stage(wb, cg, amplitude, inv_scale, torque_prev, mu, guess_torque, a1, a2, a3):
-    """Bit speed and torque of one implicit stage, ``w = wb - cg T`` with
-    ``T = (1 - mu) T_prev + mu T_law(w)`` (frictional memory; mu = 1 without) and
-    ``T_law = amplitude f(w) + visc w``; ``inv_scale = 1 / (1 + cg mu visc)``. Returns (w, T)."""
-    wbe = (wb - cg * (1.0 - mu) * torque_prev) * inv_scale
-    w = _solve_bit_speed(wbe, cg * mu * amplitude * inv_scale, wbe - cg * guess_torque,
-                         a1, a2, a3)
-    return w, (wb - w) / cg
-
-
-@numba.njit(cache=True, error_model="numpy")  # no fastmath: results must not depend on batching
-def _integrate(omega, damping_ratio, phi, top_row, top_bit, top_speed, dt, n_steps, out_dt,
-               a0, a1, a2, a3, g1, g2, factor, factor_dt, speed_limit,
-               visc, static_ratio, tau, extra_damping, extra_force, extra_scale, has_extra,
-               out_speed, out_torque, out_acc, out_top, status):
-    m = omega.size
-    n_real = a0.size
-    n_out = out_speed.shape[1]
-    om2 = omega * omega
-    txo = 2.0 * damping_ratio * omega
-    bit_compliance = 0.0
-    for i in range(m):
-        bit_compliance += phi[i] * phi[i]
-    cg = GAMMA * dt * bit_compliance
-    gdt = GAMMA * dt
-
-    q = np.zeros((m, n_real))
-    v = np.zeros((m, n_real))
-    q2 = np.empty((m, n_real))
-    v2 = np.empty((m, n_real))
-    e1v = np.empty((m, n_real))
-    wb = np.empty(n_real)
-    torque2 = np.empty(n_real)
-    torque3 = np.empty(n_real)
-    hyst = np.zeros(n_real)
-    stuck = np.zeros(n_real, dtype=np.bool_)
-    mu2 = np.empty(n_real)
-    mu3 = np.empty(n_real)
-    inv2 = np.empty(n_real)
-    inv3 = np.empty(n_real)
-    t_static = np.empty(n_real)
-    has_static = False
-    for r in range(n_real):  # static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3)))
-        peak = a0[r] * (1.0 + (a2[r] / (2.0 * math.sqrt(a3[r])) if a3[r] > 0.0 else 0.0))
-        t_static[r] = static_ratio[r] * peak
-        has_static = has_static or static_ratio[r] > 1.0
-    for r in range(n_real):  # memory weights of the two stages (backward Euler over each)
-        mu2[r] = gdt / (tau[r] + gdt)
-        mu3[r] = (dt - gdt) / (tau[r] + dt - gdt)
-        inv2[r] = 1.0 / (1.0 + cg * mu2[r] * visc[r])
-        inv3[r] = 1.0 / (1.0 + cg * mu3[r] * visc[r])
-    e1x = np.zeros((m, n_real))
-    e2x = np.zeros((m, n_real))
-    w_end = np.empty(n_real)
-    top_acc = np.empty(n_real)
-    w_old = np.full(n_real, top_speed)
-    t_old = np.empty(n_real)
-    a_old = np.zeros(n_real)
-    top_old = np.empty(n_real)
-    alive = np.ones(n_real, dtype=np.bool_)
-    for r in range(n_real):
-        f0, _ = _friction(top_speed, a1[r], a2[r], a3[r])
-        t_old[r] = a0[r] * factor[r, 0] * f0 + visc[r] * top_speed
-        out_speed[r, 0] = top_speed
-        out_torque[r, 0] = t_old[r]
-        out_acc[r, 0] = 0.0
-        top_old[r] = top_bit * t_old[r]
-        out_top[r, 0] = top_old[r]
-        torque3[r] = t_old[r]
-    k = 1
-
-    for n in range(n_steps):
-        # stage 2: explicit part to gamma dt, then the implicit bit torque
-        for r in range(n_real):
-            wb[r] = top_speed
-            hyst[r] = g1[r] * _tanh(g2[r] * a_old[r]) if g1[r] != 0.0 else 0.0
-        if has_extra:  # a full damping matrix and a constant force (mud damping), scaled
-            _extra_terms(e1x, v, extra_damping, extra_force, extra_scale)
-        for i in range(m):
-            for r in range(n_real):
-                e1v[i, r] = -om2[i] * q[i, r] - txo[i] * v[i, r] - e1x[i, r]
-                q2[i, r] = q[i, r] + gdt * v[i, r]
-                v2[i, r] = v[i, r] + gdt * e1v[i, r]
-                wb[r] += phi[i] * v2[i, r]
-        for r in range(n_real):
-            if not alive[r]:
-                torque2[r] = 0.0
-                continue
-            mu = mu2[r]
-            sgn = _sign_of_stage_root(wb[r], cg, mu, torque3[r])
-            h = _hysteresis_factor(sgn, hyst[r])
-            h *= _factor_at(factor, r, (n + GAMMA) * dt, factor_dt)
-            amp = a0[r] * h
-            if stuck[r] and abs(wb[r]) <= cg * t_static[r]:  # held at rest by static friction
-                w2, torque2[r] = 0.0, wb[r] / cg
-            else:
-                stuck[r] = False
-                w2, torque2[r] = _stage(wb[r], cg, amp, inv2[r], torque3[r], mu, torque3[r],
-                                        a1[r], a2[r], a3[r])
-        # stage 3 (end of step): explicit combination, then the implicit bit torque
-        for r in range(n_real):
-            wb[r] = top_speed
-        for i in range(m):
-            for r in range(n_real):
-                v2[i, r] -= gdt * phi[i] * torque2[r]
-        if has_extra:
-            _extra_terms(e2x, v2, extra_damping, extra_force, extra_scale)
-        for i in range(m):
-            for r in range(n_real):
-                e2v = -om2[i] * q2[i, r] - txo[i] * v2[i, r] - e2x[i, r]
-                q[i, r] = q[i, r] + dt * (DELTA * v[i, r] + (1.0 - DELTA) * v2[i, r])
-                v[i, r] = (v[i, r] + dt * (DELTA * e1v[i, r] + (1.0 - DELTA) * e2v)
-                           - dt * (1.0 - GAMMA) * phi[i] * torque2[r])
-                wb[r] += phi[i] * v[i, r]
-        for r in range(n_real):
-            if not alive[r]:
-                torque3[r] = 0.0
-                continue
-            mu = mu3[r]
-            sgn = _sign_of_stage_root(wb[r], cg, mu, torque2[r])
-            h = _hysteresis_factor(sgn, hyst[r])
-            h *= _factor_at(factor, r, (n + 1) * dt, factor_dt)
-            amp = a0[r] * h
-            if stuck[r] and abs(wb[r]) <= cg * t_static[r]:
-                w3, torque3[r] = 0.0, wb[r] / cg
-            else:
-                stuck[r] = False
-                w3, torque3[r] = _stage(wb[r], cg, amp, inv3[r], torque2[r], mu, torque2[r],
-                                        a1[r], a2[r], a3[r])
-            w_end[r] = w3
-            # static friction: a bit slowing to (nearly) rest is held there while the holding
-            # torque stays below T_s; it breaks away when the string's torque exceeds T_s
-            if has_static and static_ratio[r] > 1.0 and abs(w3) < STUCK_BELOW:
-                stuck[r] = True
-        for r in range(n_real):
-            top_acc[r] = top_bit * torque3[r]
-        for i in range(m):
-            for r in range(n_real):
-                v[i, r] -= gdt * phi[i] * torque3[r]
-                top_acc[r] += top_row[i] * q[i, r]
-        # bookkeeping: divergence check, interpolated output on the regular grid
-        t_new = (n + 1) * dt
-        write = k < n_out and k * out_dt <= t_new * (1.0 + 1e-12)
-        for r in range(n_real):
-            if not alive[r]:
-                continue
-            w_new = w_end[r]
-            top_new = top_acc[r]
-            a_new = (w_new - w_old[r]) / dt
-            if not (abs(w_new) <= speed_limit and math.isfinite(a_new)):
-                alive[r] = False
-                status[r] = 1
-                for i in range(m):
-                    q[i, r] = 0.0
-                    v[i, r] = 0.0
-                continue
-            if write:
-                kk = k
-                while kk < n_out and kk * out_dt <= t_new * (1.0 + 1e-12):
-                    theta = (kk * out_dt - n * dt) / dt
-                    out_speed[r, kk] = w_old[r] + theta * (w_new - w_old[r])
-                    out_torque[r, kk] = t_old[r] + theta * (torque3[r] - t_old[r])
-                    out_acc[r, kk] = a_old[r] + theta * (a_new - a_old[r])
-                    out_top[r, kk] = top_old[r] + theta * (top_new - top_old[r])
-                    kk += 1
-            w_old[r] = w_new
-            t_old[r] = torque3[r]
-            a_old[r] = a_new
-            top_old[r] = top_new
-        if write:
-            while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
-                k += 1
-    return k
-
-
 def stability_limit(model: ModalModel) -> tuple[float, int]:
     """Largest dt (s) for which the explicit part is stable on every retained mode, and the
     limiting mode (1-based): ``|R(dt lambda_i)| <= 1``, ``R(z) = 1 + z + z^2/2``,
@@ -408,7 +135,8 @@ def _torque_factor(torque_factor, n, rate):
 def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
-              factor_rate: float | None = None, effects: dict | None = None) -> dict[str, np.ndarray]:
+              factor_rate: float | None = None, effects: dict | None = None,
+              lanes: int | None = None) -> dict[str, np.ndarray]:
     """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
@@ -447,14 +175,20 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
-    _integrate(model.omega, model.damping_ratio, model.phi_bit, model.top_torque_row,
-               model.top_torque_bit,
-               float(top_speed), float(dt), n_steps, 1.0 / output_rate,
-               *(np.ascontiguousarray(params[k], dtype=float) for k in
-                 ("a0", "a1", "a2", "a3", "g1", "g2")),
-               factor, factor_dt, float(speed_limit), per["viscous"], per["static_ratio"],
-               per["memory_time"], extra_damping, extra_force, extra_scale, has_extra, out["bit_speed"], out["bit_torque"], out["bit_acceleration"],
-               out["top_torque"], status)
+    p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
+    kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
+               has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
+               out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
+               speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
+               gamma=GAMMA, delta=DELTA,
+               omega=np.ascontiguousarray(model.omega, dtype=float),
+               damping_ratio=np.ascontiguousarray(model.damping_ratio, dtype=float),
+               phi=np.ascontiguousarray(model.phi_bit, dtype=float),
+               top_row=np.ascontiguousarray(model.top_torque_row, dtype=float),
+               **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
+               tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
+               extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
+               out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     out["status"] = status

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from threadpoolctl import threadpool_limits
 
@@ -81,18 +80,13 @@ CORRELATIONS = {"exponential": exponential_correlation,
                 "squared_exponential": squared_exponential_correlation}
 
 
-@numba.njit(cache=True)
 def _combine(xi, basis):
-    """``xi @ basis.T`` summed in a fixed order: BLAS may pick its kernel by memory
-    alignment, which would make a realization's bits depend on the batch it is drawn in."""
-    n, m = xi.shape
-    out = np.zeros((n, basis.shape[0]))
-    for r in range(n):
-        for t in range(basis.shape[0]):
-            acc = 0.0
-            for k in range(m):
-                acc += xi[r, k] * basis[t, k]
-            out[r, t] = acc
+    """``xi @ basis.T`` summed in a fixed order, one mode at a time: BLAS may pick its kernel
+    by memory alignment, which would make a realization's bits depend on the batch it is
+    drawn in."""
+    out = np.zeros((xi.shape[0], basis.shape[0]))
+    for k in range(xi.shape[1]):
+        out += xi[:, k:k + 1] * basis[:, k]
     return out
 
 

@@ -1,0 +1,15 @@
+/* Arguments of the compiled integrator (mirrored by stickslip/kernel.py, ctypes). */
+#ifndef STICKSLIP_KERNEL_ARGS_H
+#define STICKSLIP_KERNEL_ARGS_H
+typedef struct {
+    int m, n_real, n_steps, n_out, n_factor, has_extra;
+    double top_speed, dt, out_dt, factor_dt, speed_limit, top_bit, gamma, delta;
+    const double *omega, *damping_ratio, *phi, *top_row;
+    const double *a0, *a1, *a2, *a3, *g1, *g2;
+    const double *factor;                     /* (n_real, n_factor) */
+    const double *visc, *static_ratio, *tau;  /* (n_real,) */
+    const double *extra_damping, *extra_force, *extra_scale;  /* (m, m), (m,), (n_real,) */
+    double *out_speed, *out_torque, *out_acc, *out_top;       /* (n_real, n_out) */
+    signed char *status;                                       /* (n_real,) */
+} kernel_args;
+#endif

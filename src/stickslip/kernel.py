@@ -1,0 +1,74 @@
+"""ctypes bridge to the compiled integrator (``csrc/kernel.c``, built at install).
+
+The C kernel integrates blocks of realizations: one lane at a time for small batches, eight
+lanes in SIMD registers (AVX-512, AVX2 or SSE2, chosen at run time) for larger ones. Each lane
+performs the same IEEE operations whatever the block, so results are bit-identical for any
+batch size or lane width (``tests/test_kernel.py``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+from .errors import StickslipError
+
+_DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
+            "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
+_OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
+_P = ctypes.POINTER(ctypes.c_double)
+
+
+class KernelArgs(ctypes.Structure):
+    _fields_ = ([(name, ctypes.c_int) for name in
+                 ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")]
+                + [(name, ctypes.c_double) for name in
+                   ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma",
+                    "delta")]
+                + [(name, _P) for name in _DOUBLES + _OUTPUTS]
+                + [("status", ctypes.POINTER(ctypes.c_int8))])
+
+
+def _load():
+    try:
+        from . import _kernel
+    except ImportError as exc:  # pragma: no cover - only on a broken install
+        raise StickslipError("the compiled kernel stickslip._kernel is missing: reinstall with "
+                             f"`pip install -e .` (a C compiler is needed) ({exc})") from None
+    lib = ctypes.CDLL(_kernel.__file__)
+    lib.stickslip_integrate.argtypes = [ctypes.POINTER(KernelArgs), ctypes.c_int]
+    lib.stickslip_integrate.restype = ctypes.c_int
+    if lib.stickslip_kernel_abi() != ctypes.sizeof(KernelArgs):
+        raise StickslipError("stickslip._kernel was built from other sources: reinstall "
+                             "with `pip install -e .`")
+    return lib
+
+
+_LIB = _load()
+LANES_FROM = 4  # batches of at least this many realizations use the 8-lane code
+
+
+def run(lanes: int | None = None, **arrays) -> None:
+    """Call the kernel. ``arrays`` holds the scalars and arrays named in :class:`KernelArgs`
+    (float64 C-contiguous; outputs written in place)."""
+    keep = []
+    fields = {}
+    for name in _DOUBLES + _OUTPUTS:
+        a = arrays[name]
+        if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
+            raise TypeError(f"kernel argument {name} must be a C-contiguous float64 array")
+        keep.append(a)
+        fields[name] = a.ctypes.data_as(_P)
+    status = arrays["status"]
+    if not (status.dtype == np.int8 and status.flags.c_contiguous):
+        raise TypeError("kernel argument status must be a C-contiguous int8 array")
+    fields["status"] = status.ctypes.data_as(ctypes.POINTER(ctypes.c_int8))
+    for name, _ in KernelArgs._fields_[:14]:
+        fields[name] = arrays[name]
+    args = KernelArgs(**fields)
+    n_real = arrays["n_real"]
+    if lanes is None:
+        lanes = 8 if n_real >= LANES_FROM else 1
+    _LIB.stickslip_integrate(ctypes.byref(args), int(lanes))
+    del keep
