@@ -1,8 +1,8 @@
 """Campaign speed and memory (issue: Monte Carlo). Prints its figures.
 
 1. 1000 realizations x 60 s of the field case (a0 random) through ``stickslip campaign``, wall
-   time of the whole command (start-up included) on 1 and 2 jobs, and the parallel efficiency
-   ``t1 / (2 t2)``.
+   time of the whole command (start-up included) on 1 and 2 jobs, best of three interleaved
+   runs each, and the parallel efficiency ``t1 / (2 t2)``.
 2. A large campaign (10,000 realizations by default) streamed to its store: peak resident
    memory of the command and of its worker processes.
 """
@@ -40,7 +40,8 @@ def peak_memory(samples: int, jobs: int, store: Path, config: Path) -> tuple[flo
     return float(out[-2]), float(out[-1])
 
 
-def main(samples: int = 1000, big: int = 10_000, duration: float | None = None) -> dict:
+def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
+         repeats: int = 3) -> dict:
     config = example_config_path()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -49,15 +50,19 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None) 
             config = tmp / "short.toml"
             config.write_text(text)
         run(8, 1, tmp / "warm.zarr", config)  # warm the file cache, not timed
-        t1 = run(samples, 1, tmp / "one.zarr", config)
-        t2 = run(samples, 2, tmp / "two.zarr", config)
+        times = {1: [], 2: []}
+        for k in range(repeats):  # interleaved; the best of each (this machine is shared)
+            for jobs in (1, 2):
+                times[jobs].append(run(samples, jobs, tmp / f"j{jobs}-{k}.zarr", config))
+        t1, t2 = min(times[1]), min(times[2])
         efficiency = t1 / (2 * t2)
         own, workers = peak_memory(big, 2, tmp / "big.zarr", config)
         store_mb = sum(f.stat().st_size for f in (tmp / "big.zarr").rglob("*") if f.is_file()) / 2**20
     label = f"{duration:g} s" if duration is not None else "60 s"
     print(f"{samples} realizations x {label} of the field case, whole `stickslip campaign` command:")
-    print(f"  1 job : {t1:6.2f} s wall")
-    print(f"  2 jobs: {t2:6.2f} s wall   (goal < 8 s)")
+    runs = lambda j: ", ".join(f"{t:.2f}" for t in times[j])
+    print(f"  1 job : {t1:6.2f} s wall (best of {repeats}: {runs(1)})")
+    print(f"  2 jobs: {t2:6.2f} s wall (best of {repeats}: {runs(2)})   (goal < 8 s)")
     print(f"  parallel efficiency 1 -> 2 jobs: {efficiency:.0%}   (goal >= 85 %)")
     print(f"{big} realizations streamed to the store ({store_mb:.0f} MB on disk): peak resident "
           f"{own:.0f} MB in the command, {workers:.0f} MB in the largest worker (goal < 1.5 GB)")
@@ -68,5 +73,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--big", type=int, default=10_000)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    main(args.samples, args.big)
+    main(args.samples, args.big, repeats=args.repeats)

@@ -57,7 +57,7 @@ def test_seed_figure_scripts_tiny(tmp_path, name):
 
 
 def test_bench_campaign_main_tiny():
-    result = load("bench_campaign").main(samples=8, big=16, duration=5.0)
+    result = load("bench_campaign").main(samples=8, big=16, duration=5.0, repeats=1)
     assert result["t1"] > 0 and result["t2"] > 0 and result["peak_mb"] > 0
 
 

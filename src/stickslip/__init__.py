@@ -1,11 +1,7 @@
 """stickslip: stochastic torsional dynamics of drillstrings (stick-slip)."""
 
-from importlib.metadata import PackageNotFoundError, version
-
-try:
-    __version__ = version("stickslip")
-except PackageNotFoundError:  # running from a source tree
-    __version__ = "0.0.0+unknown"
+# the one place of the version (pyproject.toml reads it; importlib.metadata costs 70 ms a process)
+__version__ = "0.1.0"
 
 from .errors import StickslipError  # noqa: E402
 

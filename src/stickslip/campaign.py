@@ -21,10 +21,14 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 
 from __future__ import annotations
 
+import collections
+import contextlib
 import hashlib
 import json
 import math
 import os
+import queue
+import threading
 import time as _time
 from datetime import datetime, timezone
 from functools import lru_cache
@@ -91,8 +95,11 @@ def _prepared(config_text: str, source: str):
 
 
 def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
-              speed_limit: float | None = None, transient: float | None = None) -> dict:
-    """Simulate realizations ``start..stop-1``; a task for joblib or dask."""
+              speed_limit: float | None = None, transient: float | None = None,
+              store: str | None = None) -> dict:
+    """Simulate realizations ``start..stop-1``; a task for joblib or dask. With ``store``
+    (a path the worker can reach) the worker writes its own chunks there and returns only
+    the small parts; the caller writes the batch's done-marker after that."""
     config, model, stochastic, n_time, expansion = _prepared(config_text, source)
     sim = config.simulation
     effects = config.solver_effects()
@@ -143,8 +150,26 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     import resource
 
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    return {"start": start, "stop": stop, "series": out, "status": status, "params": params,
-            "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
+    result = {"start": start, "stop": stop, "series": out, "status": status, "params": params,
+              "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
+    if store is not None:
+        import zarr
+
+        write_result(zarr.open_group(store, mode="r+"), result)
+        result["series"] = None  # on disk already: do not send 6 MB a batch back
+    return result
+
+
+def write_result(root, result) -> None:
+    """A batch's series, parameters, indicators and statuses into their (own) chunks."""
+    a, b = result["start"], result["stop"]
+    for name in SERIES:
+        root[name][a:b, :] = result["series"][name]
+    for name in PARAMETER_ORDER:
+        root[name][a:b] = result["params"][name]
+    for name in INDICATORS:
+        root[name][a:b] = result["indicators"][name]
+    root["status"][a:b] = result["status"]
 
 
 class Campaign:
@@ -274,13 +299,20 @@ class Campaign:
         errors = []
         worker_peak = 0.0
         if pending:
+            # local workers write their chunks themselves; a cluster's may not see this disk
+            local = self.backend in ("loky", "threading", "sequential")
             tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
-                                               self.speed_limit) for a, b in pending)
+                                               self.speed_limit,
+                                               store=str(self.store) if local else None)
+                     for a, b in pending)
             n_jobs = 1 if self.backend == "sequential" else self.n_jobs
-            with joblib.parallel_config(backend=self.backend, n_jobs=n_jobs):
-                results = joblib.Parallel(return_as="generator_unordered"
-                                          if self.backend in ("loky", "threading", "sequential")
-                                          else "generator")(tasks)
+            with contextlib.ExitStack() as stack:
+                if self.backend == "loky" and n_jobs > 1:
+                    results = self._shared_pool(pending, n_jobs)
+                else:
+                    stack.enter_context(joblib.parallel_config(backend=self.backend, n_jobs=n_jobs))
+                    results = joblib.Parallel(return_as="generator_unordered" if local
+                                              else "generator")(tasks)
                 for result in results:
                     self._write(root, result)
                     errors += result["errors"]
@@ -297,21 +329,57 @@ class Campaign:
                 "errors": errors, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
+    def _shared_pool(self, pending, n_jobs):
+        """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` loky workers
+        (joblib's executor) and this process itself. The workers take batches from the front,
+        each fed the next as it finishes; this process, already warm while the workers start,
+        takes them from the back. Who computes a batch does not change its bits."""
+        from joblib.externals.loky import get_reusable_executor
+
+        todo = collections.deque(pending)
+        lock = threading.Lock()
+        finished = queue.Queue()
+        executor = get_reusable_executor(max_workers=n_jobs - 1)
+        args = (self.config.text, self.config.source, self.seed)
+        store = str(self.store)
+
+        def take(front: bool):
+            with lock:
+                return (todo.popleft() if front else todo.pop()) if todo else None
+
+        def feed(_=None):
+            batch = take(front=True)
+            if batch is not None:
+                future = executor.submit(run_batch, *args, *batch, self.speed_limit, store=store)
+                future.add_done_callback(lambda f: (finished.put(f), feed()))
+
+        for _ in range(n_jobs - 1):
+            feed()
+        outstanding = len(pending)
+        while outstanding:
+            while not finished.empty():
+                outstanding -= 1
+                yield finished.get().result()
+            batch = take(front=False)
+            if batch is not None:
+                outstanding -= 1
+                yield run_batch(*args, *batch, self.speed_limit, store=store)
+            elif outstanding:
+                outstanding -= 1
+                yield finished.get().result()
+
     def _write(self, root, result):
         a, b = result["start"], result["stop"]
-        for name in SERIES:
-            root[name][a:b, :] = result["series"][name]
-        for name in PARAMETER_ORDER:
-            root[name][a:b] = result["params"][name]
-        for name in INDICATORS:
-            root[name][a:b] = result["indicators"][name]
-        root["status"][a:b] = result["status"]
+        if result["series"] is not None:  # not yet written by the worker
+            write_result(root, result)
         _atomic_write(self._marker(a), json.dumps({"start": a, "stop": b,
                                                    "errors": result["errors"]}))
 
-    def _finish(self, root, block: int = 256):
-        """Envelopes over realizations, in blocks of time columns (flat memory)."""
+    def _finish(self, root, block_bytes: float = 64e6):
+        """Envelopes over realizations, in blocks of time columns of at most ``block_bytes``
+        (flat memory; each pass reads every chunk, so the blocks are as wide as allowed)."""
         n_time = root["time"].shape[0]
+        block = max(64, int(block_bytes / (8 * max(self.samples, 1))))
         if "bit_speed_envelope" in root and (self.store / BOOKKEEPING / "done-envelopes").exists():
             return
         q = np.asarray(QUANTILES)
