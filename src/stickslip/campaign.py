@@ -334,12 +334,12 @@ class Campaign:
         (joblib's executor) and this process itself. The workers take batches from the front,
         each fed the next as it finishes; this process, already warm while the workers start,
         takes them from the back. Who computes a batch does not change its bits."""
-        from joblib.externals.loky import get_reusable_executor
+        from joblib.executor import get_memmapping_executor
 
         todo = collections.deque(pending)
         lock = threading.Lock()
         finished = queue.Queue()
-        executor = get_reusable_executor(max_workers=n_jobs - 1)
+        executor = get_memmapping_executor(n_jobs - 1)  # the pool joblib's loky backend reuses
         args = (self.config.text, self.config.source, self.seed)
         store = str(self.store)
 
