@@ -22,7 +22,7 @@ from stickslip.bitrock import ReversibleLaw, hysteretic_law
 from stickslip.bitrock.effects import EFFECTS, mud_damping_terms
 from stickslip.config import parse_config
 from stickslip.demo import drillstring_toml
-from stickslip.discrepancy import SIGNIFICANCE, Diagnosis
+from stickslip.discrepancy import GAP_FLOOR, LAW_SIGNIFICANCE, SIGNIFICANCE, Diagnosis
 from stickslip.drillstring import Drillstring, Section, field_case
 from stickslip.records import record_from_arrays
 from stickslip.solver import integrate
@@ -42,6 +42,8 @@ MAGNITUDES = {
     "mud_damping": ({"mud": 0.01}, {"mud": 0.005}),
 }
 NOISE = ((0.05, 30.0), (0.15, 100.0))
+MARGIN = 1.25  # threshold and floor: this much above the largest value on the calibration controls
+CONTROL_REPEATS = 2  # controls per (well, noise, role): 8 calibrate the threshold, 8 test it
 
 
 def config_for(well):
@@ -70,15 +72,18 @@ def make_record(well, hidden: dict, noise, seed, duration=300.0):
                               source=f"{well}:{seed}")
 
 
-def diagnose_one(case, significance, duration):
+def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE):
     label, well, truth, hidden, noise, seed = case
     record = make_record(well, hidden, noise, seed, duration)
     start = time.perf_counter()
-    d = Diagnosis(config_for(well), significance=significance).fit(record)
+    d = Diagnosis(config_for(well), significance=significance,
+                  law_significance=law_significance).fit(record)
     best = d.candidates_[0] if d.candidates_ else {"effect": None, "improvement": np.nan}
     return {"label": label, "well": well, "truth": truth, "named": d.effects_,
             "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
-            "best_improvement": best["improvement"], "seconds": time.perf_counter() - start}
+            "best_improvement": best["improvement"], "seconds": time.perf_counter() - start,
+            "first_round": {c["effect"]: c["improvement"] for c in d.candidates_ or []},
+            "first_round_law": {c["effect"]: c["law_improvement"] for c in d.candidates_ or []}}
 
 
 def cases(tiny=False):
@@ -94,7 +99,7 @@ def cases(tiny=False):
                 out.append((f"{effect} #{m + 1}", well, [effect], hidden, NOISE[(m + w) % 2], seed))
     for k, well in enumerate(WELLS):
         for noise in NOISE:
-            for role in ("calibration", "test"):
+            for role in ("calibration", "test") * CONTROL_REPEATS:
                 seed += 1
                 out.append((f"control ({role})", well, [], {}, noise, seed))
     out.append(("static 1.3 + viscous 20", "field", ["static_friction", "viscous_friction"],
@@ -105,15 +110,27 @@ def cases(tiny=False):
 
 
 def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE,
-         duration: float = 300.0) -> dict:
+         duration: float = 300.0, law_significance: float = LAW_SIGNIFICANCE) -> dict:
     todo = cases(tiny)
-    results = Parallel(n_jobs=n_jobs)(delayed(diagnose_one)(c, significance, duration if not tiny else 150.0)
+    results = Parallel(n_jobs=n_jobs)(delayed(diagnose_one)(c, significance, duration if not tiny
+                                                            else 150.0, law_significance)
                                       for c in todo)
     calibration = [r for r in results if r["label"] == "control (calibration)"]
     if calibration:
         worst = max(r["best_improvement"] for r in calibration)
         print(f"calibration on {len(calibration)} no-effect records: largest improvement of any "
               f"candidate {worst:.3f}; threshold in use {significance:.3f}")
+        floor = max(r["gap_before"] for r in calibration)
+        print(f"  rule (x{MARGIN} margin): significance {MARGIN * worst:.3f}, gap floor "
+              f"{MARGIN * floor:.3f} (largest calibration gap {floor:.3f})")
+        per = {e: max(r["first_round"].get(e, -np.inf) for r in calibration) for e in EFFECTS}
+        print("  largest improvement per candidate: "
+              + ", ".join(f"{e} {v:.3f}" for e, v in per.items()))
+        law_names = [e for e in EFFECTS if EFFECTS[e].level == "law"]
+        law_worst = max(r["first_round_law"].get(e, -np.inf) for r in calibration for e in law_names)
+        print(f"  largest law-residual improvement of a law-level candidate {law_worst:.3f}: "
+              f"law significance by the rule {MARGIN * law_worst:.3f}, in use {law_significance:.3f}")
+        print(f"  gap floor in use {GAP_FLOOR:.3f}")
     print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
           f"{'after':>7s} {'s':>5s}")
     for r in results:
@@ -149,5 +166,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--significance", type=float, default=SIGNIFICANCE)
+    parser.add_argument("--law-significance", type=float, default=LAW_SIGNIFICANCE)
     args = parser.parse_args()
-    main(n_jobs=args.jobs, significance=args.significance)
+    main(n_jobs=args.jobs, significance=args.significance, law_significance=args.law_significance)

@@ -15,15 +15,31 @@ On a set of measured cycles, a model (law + effects, on the config's drillstring
 - ``S``: RMS distance between the simulated and measured SWA torque-speed curves (0.5 rad/s
   windows), divided by the same torque std.
 
+The simulations are seen through the record's sensors: white noise of the std estimated from
+the record (:func:`stickslip.report.sensor_noise`) is added to the simulated speed and torque
+(one fixed draw for every candidate), since extremes such as the breakaway torque and the peak
+speed are biased upward by noise.
+
 Each candidate effect of :data:`stickslip.bitrock.effects.EFFECTS` is added, its parameters
 and the law re-identified on training cycles, and the gap scored on held-out cycles (3-fold
-cross-validation over interleaved cycles), so a term that only fits noise does not win. The
-best candidate is named when its relative improvement ``(gap_before - gap_after) /
-gap_before`` exceeds :data:`SIGNIFICANCE`, calibrated on records with no missing effect
-(``experiments/discrepancy_confusion.py``, which also prints the confusion table). The
-augmented model becomes the baseline and the search repeats while its gap stays above
-:data:`GAP_FLOOR` (the largest gap of the calibration records without a missing effect): below
-it, nothing significant remains.
+cross-validation over interleaved cycles), so a term that only fits noise does not win.
+
+Naming (all thresholds calibrated on records with no missing effect by
+``experiments/discrepancy_confusion.py``, which also prints the confusion table):
+
+- nothing is named while the model's gap is below :data:`GAP_FLOOR`, the level of records
+  without a missing effect (a relative gain on a gap that small is noise);
+- a candidate is significant when its relative improvement ``(gap_before - gap_after) /
+  gap_before`` exceeds :data:`SIGNIFICANCE`; a law-level candidate (hysteresis, viscous
+  friction, frictional memory) must also cut the held-out slip-torque residual by more than
+  :data:`LAW_SIGNIFICANCE`, since a law term can otherwise mimic a stick-phase effect through
+  the dynamics;
+- law-level evidence comes first: if a law-level candidate is significant, the best of them is
+  named, else the best significant one. The slip-phase law is measured directly, and stick- or
+  dynamics-level effects cannot change it, while several effects can change the dynamics alike.
+
+The augmented model becomes the baseline and the search repeats while its gap stays above the
+floor.
 """
 
 from __future__ import annotations
@@ -42,8 +58,11 @@ from .errors import check
 from .identify import HELD_A1, SEED_G1, reversible_torque
 from .statistics import cycle_indicators
 
-SIGNIFICANCE = 0.30  # largest spurious improvement on 4 calibration controls: 0.238 (discrepancy_confusion.py)
-GAP_FLOOR = 0.6  # largest gap of the same no-effect controls: 0.468; below it nothing significant remains
+# calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
+# value found there; the script prints them)
+SIGNIFICANCE = 0.42  # relative gap improvement
+LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
+GAP_FLOOR = 0.54  # below it a model is as close as models without a missing effect
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
 TRANSIENT = 20.0
 FOLDS = 3
@@ -75,8 +94,17 @@ class ModelState:
         return law, eff
 
 
-def _law_torque(p, names, w, a, rate):
-    """Law torque over a whole series for parameters ``p`` (a0, a2, a3, then one per name)."""
+def _runs(mask):
+    """(start, stop) of the contiguous runs of True in ``mask``."""
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def _law_torque(p, names, w, a, rate, measured=None, runs=None):
+    """Law torque over a whole series for parameters ``p`` (a0, a2, a3, then one per name).
+    Frictional memory filters the law torque; with ``runs`` (slip-phase runs) the filter
+    restarts at each run from the ``measured`` torque, so the stick phase (where the law
+    of a noisy speed near zero is meaningless) does not leak into the slip."""
     a0, a2, a3 = p[:3]
     rest = dict(zip(names, p[3:]))
     t = reversible_torque(w, a0, HELD_A1, a2, a3)
@@ -87,7 +115,13 @@ def _law_torque(p, names, w, a, rate):
     tau = rest.get("frictional_memory", 0.0)
     if tau > 0:
         beta = 1 - math.exp(-1.0 / (rate * tau))
-        t = signal.lfilter([beta], [1, beta - 1], t, zi=[t[0] * (1 - beta)])[0]
+        if runs is None:
+            return signal.lfilter([beta], [1, beta - 1], t, zi=[t[0] * (1 - beta)])[0]
+        out = t.copy()
+        for s0, s1 in zip(*runs):
+            out[s0:s1] = signal.lfilter([beta], [1, beta - 1], t[s0:s1],
+                                        zi=[measured[s0] * (1 - beta)])[0]
+        return out
     return t
 
 
@@ -107,13 +141,16 @@ def fit_law(record_arrays, mask, names, start_law=None):
     x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     scale = float(np.std(t[mask])) or 1.0
 
+    runs = _runs(mask)
+
     def residual(p):
-        return (_law_torque(p, names, w, a, rate) - t)[mask]
+        return (_law_torque(p, names, w, a, rate, t, runs) - t)[mask]
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
     p = res.x
     law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
-    return law, {n: float(v) for n, v in zip(names, p[3:])}, _law_torque(p, names, w, a, rate) - t
+    return (law, {n: float(v) for n, v in zip(names, p[3:])},
+            _law_torque(p, names, w, a, rate, t, _runs(np.isfinite(w) & np.isfinite(a))) - t)
 
 
 class Diagnosis:
@@ -128,6 +165,10 @@ class Diagnosis:
         Stop after this many named effects.
     significance : float
         Relative CV improvement needed to name an effect.
+    law_significance : float
+        Relative CV improvement of the slip-torque residual a law-level effect also needs.
+    gap_floor : float
+        A gap below which nothing is named.
 
     Attributes
     ----------
@@ -137,8 +178,9 @@ class Diagnosis:
 
     def __init__(self, config, baseline: str = "reversible", max_effects: int = 3,
                  significance: float = SIGNIFICANCE, top_speed: float | None = None,
-                 gap_floor: float = GAP_FLOOR):
+                 gap_floor: float = GAP_FLOOR, law_significance: float = LAW_SIGNIFICANCE):
         self.config = config
+        self.law_significance = law_significance
         self.gap_floor = gap_floor
         self.baseline = baseline
         self.max_effects = max_effects
@@ -170,6 +212,11 @@ class Diagnosis:
         self.model = self.config.modal_model()
         self.duration = float(t[-1] - t[0]) + TRANSIENT
         self.mud_unit = mud_damping_terms(self.model, 1.0, self.omega)
+        from .report import sensor_noise
+
+        # the simulations are seen through the record's sensors (as in the report): extremes
+        # such as the breakaway torque and the peak speed are biased upward by white noise
+        self.noise = sensor_noise(record, self.omega)
 
     def _fold_masks(self, fold):
         cycles = np.arange(self.seg.n_cycles)
@@ -209,8 +256,12 @@ class Diagnosis:
             duration=self.duration, output_rate=self.rate, n_realizations=n, effects=eff)
         keep = out["time"] >= TRANSIENT
         sims = []
+        rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
+        noise_w = self.noise[0] * rng.standard_normal(int(keep.sum()))
+        noise_q = self.noise[1] * rng.standard_normal(int(keep.sum()))
         for r in range(n):
-            w, q = out["bit_speed"][r, keep], out["bit_torque"][r, keep]
+            w = out["bit_speed"][r, keep] + noise_w
+            q = out["bit_torque"][r, keep] + noise_q
             if out["status"][r] != 0 or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
@@ -296,7 +347,7 @@ class Diagnosis:
         self.where_ = localise(parts)
         self.history_ = []
         self.candidates_ = None
-        current_gap = gap
+        current_gap, current_law = gap, parts["law"]
         while len(self.effects_) < self.max_effects:
             if self.effects_ and current_gap < self.gap_floor:
                 break  # the augmented model is as close as models without a missing effect
@@ -306,23 +357,38 @@ class Diagnosis:
                     continue
                 g, p, states = self._cv(names, name)
                 value = float(np.median([s.effects.get(name, np.nan) for s in states]))
+                law_gain = (current_law - p["law"]) / current_law if current_law > 0 else 0.0
                 candidates.append({"effect": name, "score": g, "gap_after": g,
                                    "improvement": (current_gap - g) / current_gap,
+                                   "law_improvement": law_gain,
                                    "parameter": EFFECTS[name].parameter, "value": value,
                                    "parts": p})
             candidates.sort(key=lambda c: c["score"])
+            for c in candidates:
+                c["significant"] = bool(
+                    current_gap >= self.gap_floor and c["improvement"] > self.significance
+                    and (EFFECTS[c["effect"]].level != "law"
+                         or c["law_improvement"] > self.law_significance))
             if self.candidates_ is None:
                 self.candidates_ = candidates
             self.history_.append({"gap": current_gap, "candidates": candidates})
-            best = candidates[0] if candidates else None
-            if best is None or not best["improvement"] > self.significance:
+            # evidence in the slip-phase law itself comes first: stick- and dynamics-level
+            # effects cannot change it, while several effects can mimic one another's dynamics
+            significant = [c for c in candidates if c["significant"]]
+            law_level = [c for c in significant if EFFECTS[c["effect"]].level == "law"]
+            best = (law_level or significant or [None])[0]
+            if best is None:
                 break
             names.append(best["effect"])
             self.effects_.append(best["effect"])
             if EFFECTS[best["effect"]].level != "law":
                 self.fixed[best["effect"]] = best["value"]
             # the augmented model with its low-speed shape refined is the next baseline
-            current_gap = min(best["score"], self._cv(names)[0])
+            refit_gap, refit_parts, _ = self._cv(names)
+            if refit_gap <= best["score"]:
+                current_gap, current_law = refit_gap, refit_parts["law"]
+            else:
+                current_gap, current_law = best["score"], best["parts"]["law"]
         self.gap_after_ = current_gap
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
@@ -343,7 +409,7 @@ class Diagnosis:
                               "stick duration, breakaway torque, and SWA distance / torque std",
                 "where": self.where_, "candidates": clean, "parameters": self.parameters_,
                 "gap_parts_before": self.parts_before_, "baseline": self.baseline,
-                "significance": self.significance}
+                "significance": self.significance, "law_significance": self.law_significance}
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
