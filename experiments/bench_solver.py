@@ -126,18 +126,22 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
     n_steps = int(math.ceil(duration / 0.512e-3))
     numpy_duration = duration if numpy_duration is None else numpy_duration
 
-    single = time_kernel(model, law, duration)
-    start = time.perf_counter()
-    speeds = numpy_loop(model, law, OMEGA, numpy_duration)
-    numpy_time = (time.perf_counter() - start) * duration / numpy_duration
+    # best of several runs for both sides of the ratio: this machine is shared, and a slow
+    # phase during one side would bias it
+    single = time_kernel(model, law, duration, repeats=10)
+    numpy_time = math.inf
+    for _ in range(2):
+        start = time.perf_counter()
+        speeds = numpy_loop(model, law, OMEGA, numpy_duration)
+        numpy_time = min(numpy_time, (time.perf_counter() - start) * duration / numpy_duration)
     kernel_speed = integrate(model, law, top_speed=OMEGA, duration=numpy_duration,
                              output_rate=1 / 0.512e-3)["bit_speed"][0]
     agreement = float(np.max(np.abs(kernel_speed[:speeds.size] - speeds[:kernel_speed.size])))
 
     print(f"field case, {model.modes} modes, dt 0.512 ms, {duration:g} s = {n_steps} steps")
-    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  "
+    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  (best of 10) "
           f"({single / n_steps * 1e9:6.1f} ns/step)")
-    print(f"  NumPy per-step loop            : {numpy_time * 1e3:8.1f} ms  "
+    print(f"  NumPy per-step loop            : {numpy_time * 1e3:8.1f} ms  (best of 2)  "
           f"({numpy_time / n_steps * 1e9:6.0f} ns/step)"
           + ("" if numpy_duration == duration else f"  [timed on {numpy_duration:g} s, scaled]"))
     print(f"  speed-up kernel vs NumPy loop  : {numpy_time / single:8.0f} x   (goal >= 250)")
@@ -147,7 +151,7 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         rng = np.random.default_rng(size)  # random parameters, as in a campaign
         batch_law = hysteretic_law(a0=rng.uniform(4300.0, 5100.0, size),
                                    g1=rng.uniform(1.6, 2.2, size))
-        per = time_kernel(model, batch_law, duration, repeats=2) / size
+        per = time_kernel(model, batch_law, duration, repeats=3) / size
         batched[size] = per
         print(f"  batch of {size:4d}: {per * 1e3:7.3f} ms per 60 s realization per core "
               f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")

@@ -45,6 +45,7 @@ the denominators); and exp is a short polynomial with no branch, so eight lanes 
 
 from __future__ import annotations
 
+import functools
 import math
 import time as _time
 from datetime import datetime, timezone
@@ -66,13 +67,17 @@ def stability_limit(model: ModalModel) -> tuple[float, int]:
     """Largest dt (s) for which the explicit part is stable on every retained mode, and the
     limiting mode (1-based): ``|R(dt lambda_i)| <= 1``, ``R(z) = 1 + z + z^2/2``,
     ``lambda_i = omega_i (-xi_i + i sqrt(1 - xi_i^2))``."""
+    return _stability_limit(tuple(map(float, model.omega)), tuple(map(float, model.damping_ratio)))
 
+
+@functools.lru_cache(maxsize=64)  # 3 ms of bisection: once per model, not once per run
+def _stability_limit(omegas: tuple, ratios: tuple) -> tuple[float, int]:
     def growth(dt, omega, xi):
         z = dt * omega * complex(-xi, math.sqrt(1.0 - xi * xi))
         return abs(1.0 + z + 0.5 * z * z) - 1.0
 
     best, worst_mode = math.inf, 0
-    for i, (om, xi) in enumerate(zip(model.omega, model.damping_ratio)):
+    for i, (om, xi) in enumerate(zip(omegas, ratios)):
         if xi <= 0.0:
             return 0.0, i + 1
         lo, hi = 1e-6 / om, 4.0 / om
