@@ -94,6 +94,13 @@ def _prepared(config_text: str, source: str):
     return config, model, stochastic, n_time, expansion
 
 
+def _warm_worker(config_text: str, source: str) -> None:
+    """A worker's start: the imports and the model a batch needs (cached for the batches)."""
+    import zarr  # noqa: F401
+
+    _prepared(config_text, source)
+
+
 def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
               speed_limit: float | None = None, transient: float | None = None,
               store: str | None = None) -> dict:
@@ -291,6 +298,15 @@ class Campaign:
         check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
               self.batch_size, "be an integer >= 1")
         started = _time.perf_counter()
+        executor = None
+        if self.backend == "loky" and self.n_jobs > 1:
+            # start the workers now: they import and build the model while this process
+            # checks the config and opens the store
+            from joblib.executor import get_memmapping_executor
+
+            executor = get_memmapping_executor(self.n_jobs - 1)
+            for _ in range(self.n_jobs - 1):
+                executor.submit(_warm_worker, self.config.text, self.config.source)
         _prepared(self.config.text, self.config.source)  # config errors before any work
         root = self._open_or_create()
         pending = [(a, b) for a, b in self._batches() if not self._marker(a).exists()]
@@ -307,8 +323,8 @@ class Campaign:
                      for a, b in pending)
             n_jobs = 1 if self.backend == "sequential" else self.n_jobs
             with contextlib.ExitStack() as stack:
-                if self.backend == "loky" and n_jobs > 1:
-                    results = self._shared_pool(pending, n_jobs)
+                if executor is not None:
+                    results = self._shared_pool(pending, executor, n_jobs)
                 else:
                     stack.enter_context(joblib.parallel_config(backend=self.backend, n_jobs=n_jobs))
                     results = joblib.Parallel(return_as="generator_unordered" if local
@@ -329,17 +345,14 @@ class Campaign:
                 "errors": errors, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
-    def _shared_pool(self, pending, n_jobs):
+    def _shared_pool(self, pending, executor, n_jobs):
         """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` loky workers
         (joblib's executor) and this process itself. The workers take batches from the front,
         each fed the next as it finishes; this process, already warm while the workers start,
         takes them from the back. Who computes a batch does not change its bits."""
-        from joblib.executor import get_memmapping_executor
-
         todo = collections.deque(pending)
         lock = threading.Lock()
         finished = queue.Queue()
-        executor = get_memmapping_executor(n_jobs - 1)  # the pool joblib's loky backend reuses
         args = (self.config.text, self.config.source, self.seed)
         store = str(self.store)
 

@@ -133,22 +133,17 @@ static inline __attribute__((always_inline)) void SUFFIX(extra_terms)(const kern
     }
 }
 
-static inline __attribute__((always_inline)) VD SUFFIX(factor_at)(const kernel_args *A, const int *ridx, double t)
+/* the torque factor at time t, linear between samples and held after the last; ``lanes`` is
+ * the block's factor series transposed to (n_factor, W), so a lookup is two vector loads */
+static inline __attribute__((always_inline)) VD SUFFIX(factor_at)(const kernel_args *A, const VD *lanes, double t)
 {
     const int nf = A->n_factor;
-    VD out;
-    if (nf == 1) {
-        for (int l = 0; l < W; l++) LANE(out, l) = A->factor[ridx[l]];
-        return out;
-    }
+    if (nf == 1) return lanes[0];
     double x = t / A->factor_dt;
     int j = (int)x;
-    double theta = x - j;
-    for (int l = 0; l < W; l++) {
-        const double *row = A->factor + (long)ridx[l] * nf;
-        LANE(out, l) = j >= nf - 1 ? row[nf - 1] : row[j] + theta * (row[j + 1] - row[j]);
-    }
-    return out;
+    if (j >= nf - 1) return lanes[nf - 1];
+    VD theta = BCAST(x - j);
+    return lanes[j] + theta * (lanes[j + 1] - lanes[j]);
 }
 
 #define LOAD(dst, src) for (int l = 0; l < W; l++) LANE(dst, l) = (src)[ridx[l]]
@@ -223,7 +218,14 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
     VD q[m], vp[m], v[m], q2[m], v2[m], e1v[m], e1x[m], e2x[m], terms[m], terms3[m], base[m], qb[m];
     for (int i = 0; i < m; i++) q[i] = vp[i] = e1x[i] = e2x[i] = zero;
 
-    VD fac0 = SUFFIX(factor_at)(A, ridx, 0.0);
+    VD *factor = aligned_alloc(sizeof(VD), sizeof(VD) * (size_t)A->n_factor);  /* (n_factor, W) */
+    if (factor == NULL) {
+        for (int l = 0; l < n_valid; l++) A->status[r0 + l] = 1;
+        return;
+    }
+    for (int j = 0; j < A->n_factor; j++)
+        for (int l = 0; l < W; l++) LANE(factor[j], l) = A->factor[(long)ridx[l] * A->n_factor + j];
+    VD fac0 = SUFFIX(factor_at)(A, factor, 0.0);
     VD f0 = SUFFIX(friction)(top_speed, a1, a2, a3);
     VD t_old = a0 * fac0 * f0 + visc * top_speed;
     VD top_old = BCAST(A->top_bit) * t_old, w_old = top_speed, a_old = zero;
@@ -243,8 +245,8 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
     for (int n = 0; n < A->n_steps; n++) {
         /* stage 2: explicit part to gamma dt, then the implicit bit torque */
         VD hyst = SEL(hyst_on, g1 * SUFFIX(vtanh)(g2 * a_old), zero);
-        VD wb, fac2 = SUFFIX(factor_at)(A, ridx, (n + gamma) * dt);
-        VD fac3 = SUFFIX(factor_at)(A, ridx, (n + 1) * dt);
+        VD wb, fac2 = SUFFIX(factor_at)(A, factor, (n + gamma) * dt);
+        VD fac3 = SUFFIX(factor_at)(A, factor, (n + 1) * dt);
         if (!extra) {
             /* the end-of-step states are linear in T2: vp = base + cv T2, q = qb + cq T2 */
             for (int i = 0; i < m; i++) {
@@ -334,5 +336,6 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
         a_old = SEL(alive, a_new, a_old);
         top_old = SEL(alive, top_acc, top_old);
     }
+    free(factor);
 }
 #undef LOAD
