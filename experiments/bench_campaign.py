@@ -1,8 +1,8 @@
 """Campaign speed and memory (issue: Monte Carlo). Prints its figures.
 
 1. 1000 realizations x 60 s of the field case (a0 random) through ``stickslip campaign``, wall
-   time of the whole command (start-up included) on 1 and 2 jobs, best of three interleaved
-   runs each, and the parallel efficiency ``t1 / (2 t2)``.
+   time of the whole command (start-up included) on 1 and 2 jobs, best of five interleaved
+   runs each (and from the medians), and the parallel efficiency ``t1 / (2 t2)``.
 2. A large campaign (10,000 realizations by default) streamed to its store: peak resident
    memory of the command and of its worker processes.
 """
@@ -15,6 +15,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from stickslip.config import example_config_path
 
@@ -41,7 +43,7 @@ def peak_memory(samples: int, jobs: int, store: Path, config: Path) -> tuple[flo
 
 
 def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
-         repeats: int = 3) -> dict:
+         repeats: int = 5) -> dict:
     config = example_config_path()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -56,6 +58,7 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
                 times[jobs].append(run(samples, jobs, tmp / f"j{jobs}-{k}.zarr", config))
         t1, t2 = min(times[1]), min(times[2])
         efficiency = t1 / (2 * t2)
+        median_efficiency = float(np.median(times[1]) / (2 * np.median(times[2])))
         own, workers = peak_memory(big, 2, tmp / "big.zarr", config)
         store_mb = sum(f.stat().st_size for f in (tmp / "big.zarr").rglob("*") if f.is_file()) / 2**20
     label = f"{duration:g} s" if duration is not None else "60 s"
@@ -63,16 +66,18 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
     runs = lambda j: ", ".join(f"{t:.2f}" for t in times[j])
     print(f"  1 job : {t1:6.2f} s wall (best of {repeats}: {runs(1)})")
     print(f"  2 jobs: {t2:6.2f} s wall (best of {repeats}: {runs(2)})   (goal < 8 s)")
-    print(f"  parallel efficiency 1 -> 2 jobs: {efficiency:.0%}   (goal >= 85 %)")
+    print(f"  parallel efficiency 1 -> 2 jobs: {efficiency:.0%} from the best runs, "
+          f"{median_efficiency:.0%} from the medians   (goal >= 85 %)")
     print(f"{big} realizations streamed to the store ({store_mb:.0f} MB on disk): peak resident "
           f"{own:.0f} MB in the command, {workers:.0f} MB in the largest worker (goal < 1.5 GB)")
-    return {"t1": t1, "t2": t2, "efficiency": efficiency, "peak_mb": own, "worker_mb": workers}
+    return {"t1": t1, "t2": t2, "efficiency": efficiency, "median_efficiency": median_efficiency,
+            "peak_mb": own, "worker_mb": workers}
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--samples", type=int, default=1000)
     parser.add_argument("--big", type=int, default=10_000)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     main(args.samples, args.big, repeats=args.repeats)
