@@ -184,6 +184,7 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
 
     const double gdt_s = gamma * dt;
     double om2[m], txo[m], phi[m], top_row[m], kick[m], kick3[m], c1[m], c2[m], cv[m], cq[m];
+    double bq[m], bv[m], qq[m], qv[m];
     double bit_compliance = 0.0, beta2_s = 0.0, beta3_s = 0.0;
     for (int i = 0; i < m; i++) {
         phi[i] = A->phi[i];
@@ -196,6 +197,20 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
         c2[i] = -phi[i] * (gdt_s * om2[i]);
         bit_compliance += phi[i] * phi[i];
         beta2_s -= kick[i] * c1[i];
+        /* without extra terms the explicit part of a step is linear in (q, v) per mode:
+         * e1 = -om2 q - txo v, q2 = q + gdt v, v2 = v + gdt e1, e2 = -om2 q2 - txo v2,
+         * base = v + dt (delta e1 + (1 - delta) e2) = bq q + bv v,
+         * qb = q + dt (delta v + (1 - delta) v2) = qq q + qv v */
+        {
+            const double dd = dt * delta, dr = dt * (1.0 - delta);
+            const double e1q = -om2[i], e1v_ = -txo[i];
+            const double v2q = gdt_s * e1q, v2v = 1.0 + gdt_s * e1v_;
+            const double e2q = -om2[i] * 1.0 - txo[i] * v2q, e2v_ = -om2[i] * gdt_s - txo[i] * v2v;
+            bq[i] = dd * e1q + dr * e2q;
+            bv[i] = 1.0 + dd * e1v_ + dr * e2v_;
+            qq[i] = 1.0 + dr * v2q;
+            qv[i] = dd + dr * v2v;
+        }
         cv[i] = dt * (1.0 - delta) * txo[i] * kick[i] - kick3[i];
         cq[i] = -dt * (1.0 - delta) * kick[i];
         beta3_s += phi[i] * cv[i];
@@ -254,13 +269,9 @@ static void SUFFIX(block)(const kernel_args *A, int r0)
                 terms[i] = BCAST(c1[i]) * vp[i] + BCAST(c2[i]) * q[i];
             }
             wb = (top_speed + SUFFIX(sum)(terms, m)) + beta2 * kicked;
-            for (int i = 0; i < m; i++) {
-                VD e1 = BCAST(-om2[i]) * q[i] - BCAST(txo[i]) * v[i];
-                VD q2i = q[i] + gdt * v[i];
-                VD v2i = v[i] + gdt * e1;
-                VD e2 = BCAST(-om2[i]) * q2i - BCAST(txo[i]) * v2i;
-                base[i] = v[i] + (dt_delta * e1 + dt_rest * e2);
-                qb[i] = q[i] + (dt_delta * v[i] + dt_rest * v2i);
+            for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
+                base[i] = BCAST(bq[i]) * q[i] + BCAST(bv[i]) * v[i];
+                qb[i] = BCAST(qq[i]) * q[i] + BCAST(qv[i]) * v[i];
                 terms3[i] = BCAST(phi[i]) * base[i];
             }
             torque2 = SUFFIX(stage)(wb, cg, inv_cg, mu2, inv2, torque3, torque3, hyst, fac2, a0, a1,
