@@ -167,6 +167,24 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     return result
 
 
+def envelope_of_store(store, name: str, block: int) -> np.ndarray:
+    """Quantile envelope (QUANTILES x time) over realizations of the series ``name`` of a store
+    (a path or an open zarr group), read in blocks of ``block`` time columns."""
+    if isinstance(store, str):
+        import zarr
+
+        store = zarr.open_group(store, mode="r")
+    series = store[name]
+    q = np.asarray(QUANTILES)
+    n_time = series.shape[1]
+    out = np.empty((q.size, n_time))
+    for c in range(0, n_time, block):
+        values = np.asarray(series[:, c:c + block])
+        with np.errstate(all="ignore"):
+            out[:, c:c + block] = envelope(values, q) if np.isfinite(values).any() else np.nan
+    return out
+
+
 def write_result(root, result) -> None:
     """A batch's series, parameters, indicators and statuses into their (own) chunks."""
     a, b = result["start"], result["stop"]
@@ -335,7 +353,7 @@ class Campaign:
                     worker_peak = max(worker_peak, result["worker_peak_mb"])
                     bar.update(result["stop"] - result["start"])
         bar.close()
-        self._finish(root)
+        self._finish(root, executor)
         status = np.asarray(root["status"][:])
         return {"store": str(self.store), "samples": self.samples,
                 "ok": int(np.sum(status == STATUS_OK)),
@@ -388,9 +406,11 @@ class Campaign:
         _atomic_write(self._marker(a), json.dumps({"start": a, "stop": b,
                                                    "errors": result["errors"]}))
 
-    def _finish(self, root, block_bytes: float = 64e6):
+    def _finish(self, root, executor=None, block_bytes: float = 64e6):
         """Envelopes over realizations, in blocks of time columns of at most ``block_bytes``
-        (flat memory; each pass reads every chunk, so the blocks are as wide as allowed)."""
+        (flat memory; each pass reads every chunk, so the blocks are as wide as allowed). With
+        a local ``executor``, a worker computes the torque envelope while this process does
+        the speed's."""
         n_time = root["time"].shape[0]
         block = max(64, int(block_bytes / (8 * max(self.samples, 1))))
         if "bit_speed_envelope" in root and (self.store / BOOKKEEPING / "done-envelopes").exists():
@@ -400,7 +420,10 @@ class Campaign:
             arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
                                     fill_value=0.0, dimension_names=("quantile",))
             arr[:] = q
-        for name in ("bit_speed", "bit_torque"):
+        names = ("bit_speed", "bit_torque")
+        elsewhere = (executor.submit(envelope_of_store, str(self.store), names[1], block)
+                     if executor is not None else None)
+        for name in names:
             key = f"{name}_envelope"
             if key not in root:
                 env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
@@ -408,13 +431,10 @@ class Campaign:
                                         dimension_names=("quantile", "time"))
                 env.attrs.update({**VARIABLE_ATTRS[name],
                                   "long_name": f"quantiles over realizations of {name}"})
-            env = root[key]
-            out = np.empty((q.size, n_time))
-            for c in range(0, n_time, block):
-                values = np.asarray(root[name][:, c:c + block])
-                with np.errstate(all="ignore"):
-                    out[:, c:c + block] = envelope(values, q) if np.isfinite(values).any() else np.nan
-            env[:] = out
+            if name == names[1] and elsewhere is not None:
+                root[key][:] = elsewhere.result()
+            else:
+                root[key][:] = envelope_of_store(root, name, block)
         _atomic_write(self.store / BOOKKEEPING / "done-envelopes", "")
 
 
