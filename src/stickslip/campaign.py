@@ -22,7 +22,6 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 from __future__ import annotations
 
 import collections
-import contextlib
 import hashlib
 import json
 import math
@@ -307,8 +306,6 @@ class Campaign:
     # -- run -------------------------------------------------------------------------------
     def run(self) -> dict:
         """Run (or resume) the campaign; returns a summary."""
-        import joblib
-
         check(isinstance(self.samples, int) and self.samples >= 1, "samples", self.samples,
               "be an integer >= 1")
         check(isinstance(self.n_jobs, int) and self.n_jobs >= 1, "jobs", self.n_jobs,
@@ -332,26 +329,11 @@ class Campaign:
         bar = _progress(self.samples, done_before, self.progress)
         errors = []
         worker_peak = 0.0
-        if pending:
-            # local workers write their chunks themselves; a cluster's may not see this disk
-            local = self.backend in ("loky", "threading", "sequential")
-            tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
-                                               self.speed_limit,
-                                               store=str(self.store) if local else None)
-                     for a, b in pending)
-            n_jobs = 1 if self.backend == "sequential" else self.n_jobs
-            with contextlib.ExitStack() as stack:
-                if executor is not None:
-                    results = self._shared_pool(pending, executor, n_jobs)
-                else:
-                    stack.enter_context(joblib.parallel_config(backend=self.backend, n_jobs=n_jobs))
-                    results = joblib.Parallel(return_as="generator_unordered" if local
-                                              else "generator")(tasks)
-                for result in results:
-                    self._write(root, result)
-                    errors += result["errors"]
-                    worker_peak = max(worker_peak, result["worker_peak_mb"])
-                    bar.update(result["stop"] - result["start"])
+        for result in self._results(pending, executor):
+            self._write(root, result)
+            errors += result["errors"]
+            worker_peak = max(worker_peak, result["worker_peak_mb"])
+            bar.update(result["stop"] - result["start"])
         bar.close()
         self._finish(root, executor)
         status = np.asarray(root["status"][:])
@@ -363,7 +345,26 @@ class Campaign:
                 "errors": errors, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
-    def _shared_pool(self, pending, executor, n_jobs):
+    def _results(self, pending, executor):
+        """Results of the pending batches, in the order they finish."""
+        if not pending:
+            return
+        if executor is not None:
+            yield from self._shared_pool(pending, executor)
+            return
+        import joblib
+
+        # local workers write their chunks themselves; a cluster's may not see this disk
+        local = self.backend in ("loky", "threading", "sequential")
+        tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
+                                           self.speed_limit, store=str(self.store) if local else None)
+                 for a, b in pending)
+        n_jobs = 1 if self.backend == "sequential" else self.n_jobs
+        with joblib.parallel_config(backend=self.backend, n_jobs=n_jobs):
+            yield from joblib.Parallel(return_as="generator_unordered" if local
+                                       else "generator")(tasks)
+
+    def _shared_pool(self, pending, executor):
         """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` loky workers
         (joblib's executor) and this process itself. The workers take batches from the front,
         each fed the next as it finishes; this process, already warm while the workers start,
@@ -384,7 +385,7 @@ class Campaign:
                 future = executor.submit(run_batch, *args, *batch, self.speed_limit, store=store)
                 future.add_done_callback(lambda f: (finished.put(f), feed()))
 
-        for _ in range(n_jobs - 1):
+        for _ in range(self.n_jobs - 1):
             feed()
         outstanding = len(pending)
         while outstanding:

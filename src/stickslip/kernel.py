@@ -14,6 +14,8 @@ import numpy as np
 
 from .errors import StickslipError
 
+_INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")
+_SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma", "delta")
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
             "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
@@ -21,11 +23,8 @@ _P = ctypes.POINTER(ctypes.c_double)
 
 
 class KernelArgs(ctypes.Structure):
-    _fields_ = ([(name, ctypes.c_int) for name in
-                 ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")]
-                + [(name, ctypes.c_double) for name in
-                   ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma",
-                    "delta")]
+    _fields_ = ([(name, ctypes.c_int) for name in _INTS]
+                + [(name, ctypes.c_double) for name in _SCALARS]
                 + [(name, _P) for name in _DOUBLES + _OUTPUTS]
                 + [("status", ctypes.POINTER(ctypes.c_int8))])
 
@@ -52,23 +51,18 @@ LANES_FROM = 4  # batches of at least this many realizations use the 8-lane code
 def run(lanes: int | None = None, **arrays) -> None:
     """Call the kernel. ``arrays`` holds the scalars and arrays named in :class:`KernelArgs`
     (float64 C-contiguous; outputs written in place)."""
-    keep = []
-    fields = {}
-    for name in _DOUBLES + _OUTPUTS:
+    fields = {name: arrays[name] for name in _INTS + _SCALARS}
+    for name in _DOUBLES + _OUTPUTS:  # the arrays stay alive in ``arrays`` during the call
         a = arrays[name]
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
             raise TypeError(f"kernel argument {name} must be a C-contiguous float64 array")
-        keep.append(a)
         fields[name] = a.ctypes.data_as(_P)
     status = arrays["status"]
     if not (status.dtype == np.int8 and status.flags.c_contiguous):
         raise TypeError("kernel argument status must be a C-contiguous int8 array")
     fields["status"] = status.ctypes.data_as(ctypes.POINTER(ctypes.c_int8))
-    for name, _ in KernelArgs._fields_[:14]:
-        fields[name] = arrays[name]
     args = KernelArgs(**fields)
     n_real = arrays["n_real"]
     if lanes is None:
         lanes = 8 if n_real >= LANES_FROM else 1
     _LIB.stickslip_integrate(ctypes.byref(args), int(lanes))
-    del keep

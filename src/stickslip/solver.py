@@ -148,7 +148,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
     and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
     scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
-    not include distributed torques)."""
+    not include distributed torques). ``lanes`` (1 or 8) forces the kernel's block width
+    (default: 8 from :data:`stickslip.kernel.LANES_FROM` realizations on); the bits are the same."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     n_steps, n_out = _grid(duration, dt, output_rate)
