@@ -75,6 +75,35 @@ def test_batch_size_and_jobs_do_not_change_results(reference, tmp_path):
         assert ds.a0.attrs["units"] == "N m"
 
 
+def test_a_split_last_batch_and_one_job_give_the_same_store(reference, tmp_path):
+    # one batch of 20 on 2 jobs: whoever takes it splits it (10 + 10, then the halves' halves
+    # are below SMALLEST_SPLIT x 2), this process merges the parts and writes the chunk
+    split = tmp_path / "split.zarr"
+    Campaign(config(), split, samples=20, seed=42, batch_size=20, n_jobs=2, backend="loky",
+             progress=False).run()
+    assert_same(load(split), reference)
+    single = tmp_path / "one.zarr"
+    Campaign(config(), single, samples=20, seed=42, batch_size=8, n_jobs=1, backend="loky",
+             progress=False).run()
+    assert_same(load(single), reference)
+
+
+def test_merged_parts_are_the_batch_in_order():
+    from stickslip.campaign import SERIES, _merge
+
+    def part(a, b):
+        rows = np.arange(a, b, dtype=float)[:, None] * np.ones((1, 3))
+        return {"start": a, "stop": b, "series": {n: rows for n in SERIES},
+                "status": np.zeros(b - a, np.int8), "params": {"a0": rows[:, 0]},
+                "indicators": {"period": rows[:, 0]}, "errors": [f"e{a}"], "worker_peak_mb": a}
+
+    merged = _merge([part(0, 3), part(3, 5)])
+    assert (merged["start"], merged["stop"]) == (0, 5)
+    np.testing.assert_array_equal(merged["series"]["bit_speed"][:, 0], np.arange(5))
+    np.testing.assert_array_equal(merged["params"]["a0"], np.arange(5))
+    assert merged["errors"] == ["e0", "e3"] and merged["worker_peak_mb"] == 3
+
+
 @pytest.mark.slow
 def test_dask_backend_gives_the_same_store(reference, tmp_path):
     distributed = pytest.importorskip("dask.distributed")

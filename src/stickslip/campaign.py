@@ -22,6 +22,7 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import hashlib
 import json
 import math
@@ -43,10 +44,12 @@ from .statistics import INDICATORS, envelope, indicators
 from .stochastic import StochasticBitModel, from_spec
 from .stochastic.bitmodel import PARAMETER_ORDER
 from .stochastic.processes import TorqueFluctuation
+from .workers import local_workers
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
+SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
 
@@ -91,13 +94,6 @@ def _prepared(config_text: str, source: str):
     expansion = (stochastic.fluctuation.expansion(n_time, sim.output_rate)
                  if stochastic.fluctuation is not None else None)
     return config, model, stochastic, n_time, expansion
-
-
-def _warm_worker(config_text: str, source: str) -> None:
-    """A worker's start: the imports and the model a batch needs (cached for the batches)."""
-    import zarr  # noqa: F401
-
-    _prepared(config_text, source)
 
 
 def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
@@ -159,11 +155,39 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     result = {"start": start, "stop": stop, "series": out, "status": status, "params": params,
               "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
     if store is not None:
-        import zarr
-
-        write_result(zarr.open_group(store, mode="r+"), result)
+        write_result(store_arrays(store), result)
         result["series"] = None  # on disk already: do not send 6 MB a batch back
     return result
+
+
+_STORE_ARRAYS: dict = {}
+
+
+def store_arrays(store: str) -> dict:
+    """The arrays a batch writes, opened once per process and store (opening them costs
+    about 20 ms a batch). Keyed by the manifest too: a store made anew at the same path
+    with other shapes gets its own."""
+    import zarr
+
+    key = (store, (Path(store) / MANIFEST).read_text())
+    if key not in _STORE_ARRAYS:
+        root = zarr.open_group(store, mode="r+")
+        _STORE_ARRAYS.clear()
+        _STORE_ARRAYS[key] = {name: root[name] for name in
+                              (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")}
+    return _STORE_ARRAYS[key]
+
+
+def _merge(parts: list) -> dict:
+    """One batch's result from the results of its consecutive parts."""
+    return {"start": parts[0]["start"], "stop": parts[-1]["stop"],
+            "series": {n: np.concatenate([p["series"][n] for p in parts]) for n in SERIES},
+            "status": np.concatenate([p["status"] for p in parts]),
+            "params": {k: np.concatenate([p["params"][k] for p in parts]) for k in parts[0]["params"]},
+            "indicators": {k: np.concatenate([p["indicators"][k] for p in parts])
+                           for k in parts[0]["indicators"]},
+            "errors": [e for p in parts for e in p["errors"]],
+            "worker_peak_mb": max(p["worker_peak_mb"] for p in parts)}
 
 
 def envelope_of_store(store, name: str, block: int) -> np.ndarray:
@@ -235,9 +259,9 @@ class Campaign:
                 "samples": int(self.samples), "batch_size": int(self.batch_size),
                 "speed_limit": self.speed_limit, "stickslip_version": __version__}
 
-    def _open_or_create(self):
-        import zarr
-
+    def _check_store(self) -> bool:
+        """Refuse a store made otherwise (the store's batch size then holds); True if the
+        store is still to be made. Only files are read: zarr is not needed yet."""
         manifest_path = self.store / MANIFEST
         wanted = self._manifest()
         if manifest_path.exists():
@@ -250,11 +274,18 @@ class Campaign:
                         f"{self.store}: store was made with {label} ({key} {found.get(key)!r}, "
                         f"this run {wanted[key]!r}); use a new --out or delete the store")
             self.batch_size = found["batch_size"]  # the store's chunking holds
-            return zarr.open_group(str(self.store), mode="r+")
+            return False
         if self.store.exists() and any(self.store.iterdir()):
             raise StickslipError(f"{self.store}: exists and is not a campaign store; "
                                  "use a new --out")
-        return self._create(wanted)
+        return True
+
+    def _open_or_create(self, create: bool):
+        import zarr
+
+        if create:
+            return self._create(self._manifest())
+        return zarr.open_group(str(self.store), mode="r+")
 
     def _create(self, manifest):
         import zarr
@@ -313,28 +344,37 @@ class Campaign:
         check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
               self.batch_size, "be an integer >= 1")
         started = _time.perf_counter()
-        executor = None
-        if self.backend == "loky" and self.n_jobs > 1:
-            # start the workers now: they import and build the model while this process
-            # checks the config and opens the store
-            from joblib.executor import get_memmapping_executor
-
-            executor = get_memmapping_executor(self.n_jobs - 1)
-            for _ in range(self.n_jobs - 1):
-                executor.submit(_warm_worker, self.config.text, self.config.source)
         _prepared(self.config.text, self.config.source)  # config errors before any work
-        root = self._open_or_create()
+        create = self._check_store()
+        # what is done is decided from the markers before anything is computed; meanwhile the
+        # workers start (see stickslip.workers) and a thread opens or makes the store (zarr's
+        # import alone is 0.3 s)
         pending = [(a, b) for a, b in self._batches() if not self._marker(a).exists()]
         done_before = self.samples - sum(b - a for a, b in pending)
-        bar = _progress(self.samples, done_before, self.progress)
-        errors = []
-        worker_peak = 0.0
-        for result in self._results(pending, executor):
-            self._write(root, result)
-            errors += result["errors"]
-            worker_peak = max(worker_peak, result["worker_peak_mb"])
-            bar.update(result["stop"] - result["start"])
-        bar.close()
+        background = concurrent.futures.ThreadPoolExecutor(1)
+        try:
+            pool = (local_workers(self.n_jobs - 1)
+                    if self.backend == "loky" and self.n_jobs > 1 else None)
+            root = background.submit(self._open_or_create, create)
+            bar = _progress(self.samples, done_before, self.progress)
+            errors = []
+            worker_peak = 0.0
+            for result in self._results(pending, pool, root):
+                root.result()  # the store exists before anything is written
+                self._write(result)
+                errors += result["errors"]
+                worker_peak = max(worker_peak, result["worker_peak_mb"])
+                bar.update(result["stop"] - result["start"])
+            bar.close()
+            root = root.result()
+            executor = None
+            if pool is not None and pool.exception() is None:
+                executor = pool.result()
+            elif pool is not None:  # this process has done all the work alone
+                errors.append(f"local workers did not start ({pool.exception()}); "
+                              "ran on one core")
+        finally:
+            background.shutdown(wait=True)
         self._finish(root, executor)
         status = np.asarray(root["status"][:])
         return {"store": str(self.store), "samples": self.samples,
@@ -345,17 +385,19 @@ class Campaign:
                 "errors": errors, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
-    def _results(self, pending, executor):
-        """Results of the pending batches, in the order they finish."""
+    def _results(self, pending, pool, root):
+        """Results of the pending batches, in the order they finish; ``pool`` and ``root`` are
+        futures of the local workers (loky, more than one job) and of the opened store."""
         if not pending:
             return
-        if executor is not None:
-            yield from self._shared_pool(pending, executor)
+        if self.backend == "loky":
+            yield from self._shared_pool(pending, pool, root)
             return
+        root.result()
         import joblib
 
         # local workers write their chunks themselves; a cluster's may not see this disk
-        local = self.backend in ("loky", "threading", "sequential")
+        local = self.backend in ("threading", "sequential")
         tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
                                            self.speed_limit, store=str(self.store) if local else None)
                  for a, b in pending)
@@ -364,46 +406,93 @@ class Campaign:
             yield from joblib.Parallel(return_as="generator_unordered" if local
                                        else "generator")(tasks)
 
-    def _shared_pool(self, pending, executor):
+    def _shared_pool(self, pending, pool, root):
         """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` loky workers
-        (joblib's executor) and this process itself. The workers take batches from the front,
-        each fed the next as it finishes; this process, already warm while the workers start,
-        takes them from the back. Who computes a batch does not change its bits."""
-        todo = collections.deque(pending)
+        (joblib's executor, from the future ``pool``; none for one job) and this process.
+        The workers take batches from the front, each fed the next as it finishes; this
+        process takes them from the back. Whoever takes the last batch left splits it in two
+        and leaves the other half (down to :data:`SMALLEST_SPLIT` realizations), so the cores
+        finish together. A half, or a batch run before the store (the future ``root``) is
+        open, comes back whole and is written here. Who computes a realization, and with
+        which others, does not change its bits."""
+        todo = collections.deque((a, b, a, b) for a, b in pending)  # (start, stop) of batch
         lock = threading.Lock()
         finished = queue.Queue()
         args = (self.config.text, self.config.source, self.seed)
-        store = str(self.store)
+        count = {"tasks": len(todo)}  # tasks not yet back (a split makes one more)
+        halves: dict = {}
+
+        def store(task):
+            whole = task[:2] == task[2:]
+            return (str(self.store) if whole and root.done() and root.exception() is None
+                    else None)
 
         def take(front: bool):
             with lock:
-                return (todo.popleft() if front else todo.pop()) if todo else None
+                if not todo:
+                    return None
+                a, b, a0, b0 = todo.popleft() if front else todo.pop()
+                if todo or pool is None or b - a < 2 * SMALLEST_SPLIT:
+                    return a, b, a0, b0
+                m = (a + b) // 2
+                first, second = (a, m, a0, b0), (m, b, a0, b0)
+                todo.append(second if front else first)
+                count["tasks"] += 1
+                return first if front else second
+
+        def back(task, result):
+            """The batch's result once all its parts are back (else None)."""
+            with lock:
+                count["tasks"] -= 1
+            if task[:2] == task[2:]:
+                return result
+            parts = halves.setdefault(task[2], [])
+            parts.append(result)
+            if sum(r["stop"] - r["start"] for r in parts) < task[3] - task[2]:
+                return None
+            return _merge(sorted(halves.pop(task[2]), key=lambda r: r["start"]))
 
         def feed(_=None):
-            batch = take(front=True)
-            if batch is not None:
-                future = executor.submit(run_batch, *args, *batch, self.speed_limit, store=store)
-                future.add_done_callback(lambda f: (finished.put(f), feed()))
+            task = take(front=True)
+            if task is not None:
+                future = pool.result().submit(run_batch, *args, *task[:2], self.speed_limit,
+                                              store=store(task))
+                future.add_done_callback(lambda f: (finished.put((task, f)), feed()))
 
-        for _ in range(self.n_jobs - 1):
-            feed()
-        outstanding = len(pending)
-        while outstanding:
+        def start_workers(started):
+            if started.exception() is None:  # else it is raised where the pool is awaited
+                for _ in range(self.n_jobs - 1):
+                    feed()
+
+        if pool is not None:
+            pool.add_done_callback(start_workers)
+        while True:
+            with lock:
+                if not count["tasks"]:
+                    break
             while not finished.empty():
-                outstanding -= 1
-                yield finished.get().result()
-            batch = take(front=False)
-            if batch is not None:
-                outstanding -= 1
-                yield run_batch(*args, *batch, self.speed_limit, store=store)
-            elif outstanding:
-                outstanding -= 1
-                yield finished.get().result()
+                task, future = finished.get()
+                if (result := back(task, future.result())) is not None:
+                    yield result
+            task = take(front=False)
+            if task is not None:
+                result = run_batch(*args, *task[:2], self.speed_limit, store=store(task))
+            else:
+                with lock:
+                    if not count["tasks"]:  # the last one came back above
+                        break
+                try:
+                    task, future = finished.get(timeout=1.0)
+                except queue.Empty:
+                    continue
+                result = future.result()
+            if (result := back(task, result)) is not None:
+                yield result
 
-    def _write(self, root, result):
+    def _write(self, result):
         a, b = result["start"], result["stop"]
         if result["series"] is not None:  # not yet written by the worker
-            write_result(root, result)
+            write_result(store_arrays(str(self.store)), result)
         _atomic_write(self._marker(a), json.dumps({"start": a, "stop": b,
                                                    "errors": result["errors"]}))
 

@@ -118,6 +118,10 @@ def cmd_identify(args) -> None:
 
 
 def cmd_campaign(args) -> None:
+    if args.backend == "loky" and isinstance(args.jobs, int) and args.jobs > 1:
+        from .workers import start_local_workers
+
+        start_local_workers(args.jobs - 1)  # they start while this process imports
     from .campaign import Campaign
     from .config import load_config
 
@@ -136,6 +140,9 @@ def cmd_campaign(args) -> None:
     finally:
         if client is not None:
             client.close()
+        from .workers import stop_local_workers
+
+        stop_local_workers()
     resumed = f", {summary['resumed_with']} found done" if summary["resumed_with"] else ""
     print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
           f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
