@@ -33,5 +33,6 @@ class NativeBuildExt(build_ext):
 setup(ext_modules=[Extension(
     "stickslip._kernel",
     sources=["src/stickslip/csrc/kernel.c"],
-    depends=["src/stickslip/csrc/lanes.h", "src/stickslip/csrc/kernel_args.h"],
+    depends=["src/stickslip/csrc/lanes.h", "src/stickslip/csrc/modes_w1.h",
+             "src/stickslip/csrc/kernel_args.h"],
 )], cmdclass={"build_ext": NativeBuildExt})

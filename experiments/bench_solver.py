@@ -44,25 +44,39 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
         inv = 1.0 / (1 + p["a3"] * w * w)
         return t + p["a2"] * w * inv, slope + p["a2"] * (1 - p["a3"] * w * w) * inv * inv
 
-    def solve(wb, c, guess):
+    last = {"w": top_speed, "wb": top_speed, "c": 0.0, "inv_slope": 1.0}  # the last solve
+
+    def solve(wb, c):
+        # the guess: a Newton step from the last root w0 on this equation, with its slope
+        # there and c_old f(w0) = wb_old - w0
+        w0 = last["w"]
+        ratio = c / last["c"] if last["c"] != 0.0 else 0.0
+        guess = w0 - ((w0 - wb) + ratio * (last["wb"] - w0)) * last["inv_slope"]
+        last.update(wb=wb, c=c)
         if wb == 0.0 or c == 0.0:
+            last.update(w=wb, inv_slope=1.0)
             return wb
         lo, hi = (0.0, wb) if wb > 0 else (wb, 0.0)
         w = min(max(guess, lo), hi)
+        last["inv_slope"] = 1.0
         for _ in range(80):
             val, slope = f(w)
             g = w - wb + c * val
             if g == 0.0:
+                last["w"] = w
                 return w
             lo, hi = (lo, w) if g > 0 else (w, hi)
             dg = 1 + c * slope
             wn = w - g / dg if dg > 0 else 0.5 * (lo + hi)
+            last["inv_slope"] = 1 / dg if dg > 0 else 1.0
             tol = 1e-7 if abs(p["a1"] * w) > 19.0 else 1e-11
             if abs(wn - w) <= tol * (1.0 + abs(wn)):
+                last["w"] = wn
                 return wn
             if not lo < wn < hi:
                 wn = 0.5 * (lo + hi)
             w = wn
+        last["w"] = w
         return w
 
     def factor(wb, g1_tanh):
@@ -79,17 +93,17 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
         q2 = q + GAMMA * dt * v
         v2 = v + GAMMA * dt * e1v
         wb = top_speed + phi @ v2
-        w2 = solve(wb, cg * p["a0"] * factor(wb, hyst), wb - cg * torque3)
+        w2 = solve(wb, cg * p["a0"] * factor(wb, hyst))
         torque2 = (wb - w2) / cg
         v2 = v2 - GAMMA * dt * phi * torque2
         e2v = -om2 * q2 - txo * v2
         q = q + dt * (DELTA * v + (1 - DELTA) * v2)
         v = v + dt * (DELTA * e1v + (1 - DELTA) * e2v) - dt * (1 - GAMMA) * phi * torque2
         wb = top_speed + phi @ v
-        w3 = solve(wb, cg * p["a0"] * factor(wb, hyst), wb - cg * torque2)
+        w3 = solve(wb, cg * p["a0"] * factor(wb, hyst))
         torque3 = (wb - w3) / cg
         v = v - GAMMA * dt * phi * torque3
-        acc_old = (w3 - w_old) / dt
+        acc_old = (w3 - w_old) * (1 / dt)
         w_old = w3
         speeds[n + 1] = w_old
     return speeds
@@ -152,7 +166,7 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         rng = np.random.default_rng(size)  # random parameters, as in a campaign
         batch_law = hysteretic_law(a0=rng.uniform(4300.0, 5100.0, size),
                                    g1=rng.uniform(1.6, 2.2, size))
-        per = time_kernel(model, batch_law, duration, repeats=3) / size
+        per = time_kernel(model, batch_law, duration, repeats=5) / size
         batched[size] = per
         print(f"  batch of {size:4d}: {per * 1e3:7.3f} ms per 60 s realization per core "
               f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")

@@ -44,6 +44,14 @@ def test_one_lane_and_eight_lanes_give_the_same_bits(model):
     _assert_same(_run(model, law, effects, factor, lanes=1), _run(model, law, effects, factor, lanes=8))
 
 
+@pytest.mark.parametrize("modes", [1, 3, 4, 6, 9])
+def test_one_lane_holding_its_modes_in_vectors_matches_eight_lanes(modes):
+    # one lane holds its modes four to a vector, zero-padded: every padding must agree
+    few = modal_model(field_case(), elements=40, modes=modes)
+    law, effects, factor = _random_batch(3, seed=modes)
+    _assert_same(_run(few, law, effects, factor, lanes=1), _run(few, law, effects, factor, lanes=8))
+
+
 def test_mud_damping_path_gives_the_same_bits_in_lanes(model):
     law, effects, factor = _random_batch(5, seed=4)
     damping, force = mud_damping_terms(model, 0.02, OMEGA)

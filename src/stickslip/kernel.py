@@ -19,14 +19,12 @@ _SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", 
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
             "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
-_P = ctypes.POINTER(ctypes.c_double)
 
 
-class KernelArgs(ctypes.Structure):
+class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarray.ctypes.data
     _fields_ = ([(name, ctypes.c_int) for name in _INTS]
                 + [(name, ctypes.c_double) for name in _SCALARS]
-                + [(name, _P) for name in _DOUBLES + _OUTPUTS]
-                + [("status", ctypes.POINTER(ctypes.c_int8))])
+                + [(name, ctypes.c_void_p) for name in _DOUBLES + _OUTPUTS + ("status",)])
 
 
 def _load():
@@ -56,11 +54,11 @@ def run(lanes: int | None = None, **arrays) -> None:
         a = arrays[name]
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
             raise TypeError(f"kernel argument {name} must be a C-contiguous float64 array")
-        fields[name] = a.ctypes.data_as(_P)
+        fields[name] = a.ctypes.data
     status = arrays["status"]
     if not (status.dtype == np.int8 and status.flags.c_contiguous):
         raise TypeError("kernel argument status must be a C-contiguous int8 array")
-    fields["status"] = status.ctypes.data_as(ctypes.POINTER(ctypes.c_int8))
+    fields["status"] = status.ctypes.data
     args = KernelArgs(**fields)
     n_real = arrays["n_real"]
     if lanes is None:

@@ -1,0 +1,77 @@
+/* One realization with its modes held four to a vector (VD4), for the runs without mud
+ * damping: the per-mode updates of lanes.h's block with the same IEEE operations in the same
+ * order (sums included: sum_modes below is lanes.h's sum), four modes an instruction.
+ * Padded modes have zero coefficients, so their states stay +0.0 and add nothing.
+ * Needs lanes.h included with W = 1 before. */
+
+static inline __attribute__((always_inline)) double sum_modes(const VD4 *x, int blocks)
+{
+    VD4 y = x[0];
+    for (int b = 1; b < blocks; b++) y = y + x[b];
+    return (y[0] + y[2]) + (y[1] + y[3]);
+}
+
+static void block_w1v(const kernel_args *A, const modal_coefs *C, int r0)
+{
+    const int nb = C->padded / 4;
+    const double dt = A->dt, gamma = A->gamma, top_speed = A->top_speed;
+    lanes_t_w1 L;
+    if (lanes_init_w1(A, C, r0, &L) != 0) return;
+    const double cg = C->cg, inv_cg = 1.0 / C->cg, beta2 = C->beta2, beta3 = C->beta3;
+    /* wbe of the next stage, affine in this stage's root: see lanes.h's block */
+    const VD4 *kick = (const VD4 *)C->kick, *c1 = (const VD4 *)C->c1, *c2 = (const VD4 *)C->c2;
+    const VD4 *bq = (const VD4 *)C->bq, *bv = (const VD4 *)C->bv, *qq = (const VD4 *)C->qq;
+    const VD4 *qv = (const VD4 *)C->qv, *phi = (const VD4 *)C->phi, *cv = (const VD4 *)C->cv;
+    const VD4 *cq = (const VD4 *)C->cq, *top_row = (const VD4 *)C->top_row;
+    VD4 q[nb], vp[nb], v[nb], terms[nb], terms3[nb], base[nb], qb[nb];
+    for (int b = 0; b < nb; b++) q[b] = vp[b] = bcast_w4(0.0);
+    double torque2 = 0.0, torque3 = L.t_old, w2, w3 = top_speed, kicked = 0.0;
+    const double k2 = (beta2 - cg * (1.0 - L.mu2)) * inv_cg, k3 = (beta3 - cg * (1.0 - L.mu3)) * inv_cg;
+    const double slope2 = k2 * L.inv2, slope3 = k3 * L.inv3;
+    double alpha2 = 0.0, p2 = 0.0;
+    last_solve_w1 last = {top_speed, top_speed, 0.0, 1.0};
+    long long alive = -1, stuck = 0;
+    int k = 1;
+
+    for (int n = 0; n < A->n_steps && alive; n++) {
+        double hyst = L.hyst_on ? L.g1 * vtanh_w1(L.g2 * L.a_old) : 0.0;
+        double fac2 = factor_at_w1(A, L.factor, (n + gamma) * dt);
+        double fac3 = factor_at_w1(A, L.factor, (n + 1) * dt);
+        VD4 kicked4 = bcast_w4(kicked);
+        for (int b = 0; b < nb; b++) v[b] = fma_w4(-kick[b], kicked4, vp[b]);
+        if (n == 0) {
+            for (int b = 0; b < nb; b++) terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
+            alpha2 = top_speed + sum_modes(terms, nb);
+        }
+        double wb = alpha2 + beta2 * kicked;
+        double wbe = n == 0 ? (wb - cg * (1.0 - L.mu2) * torque3) * L.inv2 : (alive ? p2 - slope2 * w3 : 0.0);
+        for (int b = 0; b < nb; b++) {
+            base[b] = fma_w4(bq[b], q[b], bv[b] * v[b]);
+            qb[b] = fma_w4(qq[b], q[b], qv[b] * v[b]);
+            terms3[b] = phi[b] * base[b];
+        }
+        double alpha3 = top_speed + sum_modes(terms3, nb);
+        double p3 = (alpha3 + k3 * wb) * L.inv3;
+        torque2 = stage_w1(wb, wbe, cg, inv_cg, L.mu2, L.inv2, hyst, fac2, L.a0, L.a1, L.a2,
+                           L.a3, L.t_static, &stuck, alive, &w2, &last);
+        wb = alpha3 + beta3 * torque2;
+        double wbe3 = alive ? p3 - slope3 * w2 : 0.0;
+        VD4 torque2_4 = bcast_w4(torque2);
+        for (int b = 0; b < nb; b++) {
+            vp[b] = fma_w4(cv[b], torque2_4, base[b]);
+            q[b] = fma_w4(cq[b], torque2_4, qb[b]);
+            terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
+        }
+        alpha2 = top_speed + sum_modes(terms, nb);
+        torque3 = stage_w1(wb, wbe3, cg, inv_cg, L.mu3, L.inv3, hyst, fac3, L.a0, L.a1, L.a2,
+                           L.a3, L.t_static, &stuck, alive, &w3, &last);
+        p2 = (alpha2 + k2 * wb) * L.inv2;
+        stuck |= alive & L.static_lane & -(long long)(fabs(w3) < 1e-3);
+        for (int b = 0; b < nb; b++) terms[b] = top_row[b] * q[b];
+        double top_acc = A->top_bit * torque3 + sum_modes(terms, nb);
+        if (record_w1(A, &L, n, &k, &alive, w3, torque3, top_acc))
+            break;  /* diverged: nothing more of this realization is written */
+        kicked = torque3;
+    }
+    free(L.factor);
+}
