@@ -88,6 +88,35 @@ def test_a_split_last_batch_and_one_job_give_the_same_store(reference, tmp_path)
     assert_same(load(single), reference)
 
 
+def test_forked_workers_give_the_same_store(reference, tmp_path):
+    store = tmp_path / "fork.zarr"
+    Campaign(config(), store, samples=20, seed=42, batch_size=4, n_jobs=2,
+             backend="multiprocessing", progress=False).run()
+    assert_same(load(store), reference)
+
+
+def test_auto_backend_forks_only_without_other_threads():
+    import sys
+    import threading
+
+    from stickslip.campaign import resolve_backend
+
+    if not sys.platform.startswith("linux"):
+        assert resolve_backend("auto") == "loky"
+        return
+    assert resolve_backend("auto") == ("multiprocessing" if threading.active_count() == 1
+                                       else "loky")
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert resolve_backend("auto") == "loky"  # a fork would copy this thread's locks, not it
+    finally:
+        release.set()
+        other.join()
+    assert resolve_backend("dask") == "dask"
+
+
 def test_merged_parts_are_the_batch_in_order():
     from stickslip.campaign import SERIES, _merge
 

@@ -28,6 +28,7 @@ import json
 import math
 import os
 import queue
+import sys
 import threading
 import time as _time
 from datetime import datetime, timezone
@@ -44,11 +45,12 @@ from .statistics import INDICATORS, envelope, indicators
 from .stochastic import StochasticBitModel, from_spec
 from .stochastic.bitmodel import PARAMETER_ORDER
 from .stochastic.processes import TorqueFluctuation
-from .workers import local_workers
+from .workers import forked_workers, local_workers
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
+BACKENDS = ("auto", "multiprocessing", "loky", "dask", "threading", "sequential")
 SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
@@ -178,6 +180,19 @@ def store_arrays(store: str) -> dict:
     return _STORE_ARRAYS[key]
 
 
+def resolve_backend(name: str) -> str:
+    """The backend "auto" stands for here: joblib's multiprocessing pool (forked workers) on
+    Linux while no other Python thread runs (a fork copies only the calling thread), else
+    loky. Other names stand for themselves."""
+    if name != "auto":
+        return name
+    import multiprocessing
+
+    forkable = (sys.platform.startswith("linux")
+                and "fork" in multiprocessing.get_all_start_methods())
+    return "multiprocessing" if forkable and threading.active_count() == 1 else "loky"
+
+
 def _merge(parts: list) -> dict:
     """One batch's result from the results of its consecutive parts."""
     return {"start": parts[0]["start"], "stop": parts[-1]["stop"],
@@ -232,8 +247,11 @@ class Campaign:
     batch_size : int
         Realizations per task (and per zarr chunk); default 64.
     n_jobs : int
-    backend : {"loky", "dask", "threading", "sequential"}
-        joblib backend ("dask" needs a running ``dask.distributed.Client``).
+    backend : {"auto", "multiprocessing", "loky", "dask", "threading", "sequential"}
+        joblib backend ("dask" needs a running ``dask.distributed.Client``). "multiprocessing"
+        forks the workers from this process (a multiprocessing pool): ready in milliseconds;
+        "loky" starts fresh interpreters (half a second each). "auto": multiprocessing where
+        fork is safe (Linux, no other Python thread running), else loky.
     progress : bool
         A tqdm progress bar on stderr.
     speed_limit : float, optional
@@ -241,7 +259,7 @@ class Campaign:
     """
 
     def __init__(self, config: Config, store, *, samples: int, seed: int, batch_size: int = 64,
-                 n_jobs: int = 1, backend: str = "loky", progress: bool = True,
+                 n_jobs: int = 1, backend: str = "auto", progress: bool = True,
                  speed_limit: float | None = None):
         self.config = config
         self.store = Path(store)
@@ -343,6 +361,8 @@ class Campaign:
               "be an integer >= 1")
         check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
               self.batch_size, "be an integer >= 1")
+        check(self.backend in BACKENDS, "backend", self.backend, f"be one of {', '.join(BACKENDS)}")
+        backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _prepared(self.config.text, self.config.source)  # config errors before any work
         create = self._check_store()
@@ -353,13 +373,16 @@ class Campaign:
         done_before = self.samples - sum(b - a for a, b in pending)
         background = concurrent.futures.ThreadPoolExecutor(1)
         try:
-            pool = (local_workers(self.n_jobs - 1)
-                    if self.backend == "loky" and self.n_jobs > 1 else None)
+            pool = None  # forked before any thread of this run starts
+            if self.n_jobs > 1 and backend == "multiprocessing":
+                pool = forked_workers(self.n_jobs - 1)
+            elif self.n_jobs > 1 and backend == "loky":
+                pool = local_workers(self.n_jobs - 1)
             root = background.submit(self._open_or_create, create)
             bar = _progress(self.samples, done_before, self.progress)
             errors = []
             worker_peak = 0.0
-            for result in self._results(pending, pool, root):
+            for result in self._results(pending, pool, root, backend):
                 root.result()  # the store exists before anything is written
                 self._write(result)
                 errors += result["errors"]
@@ -373,9 +396,11 @@ class Campaign:
             elif pool is not None:  # this process has done all the work alone
                 errors.append(f"local workers did not start ({pool.exception()}); "
                               "ran on one core")
+            self._finish(root, executor)
         finally:
             background.shutdown(wait=True)
-        self._finish(root, executor)
+            if backend == "multiprocessing" and pool is not None:
+                pool.result().shutdown(kill_workers=True)  # idle, or an error is on its way
         status = np.asarray(root["status"][:])
         return {"store": str(self.store), "samples": self.samples,
                 "ok": int(np.sum(status == STATUS_OK)),
@@ -385,30 +410,30 @@ class Campaign:
                 "errors": errors, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
-    def _results(self, pending, pool, root):
+    def _results(self, pending, pool, root, backend):
         """Results of the pending batches, in the order they finish; ``pool`` and ``root`` are
-        futures of the local workers (loky, more than one job) and of the opened store."""
+        futures of the local workers (more than one job) and of the opened store."""
         if not pending:
             return
-        if self.backend == "loky":
+        if backend in ("multiprocessing", "loky"):
             yield from self._shared_pool(pending, pool, root)
             return
         root.result()
         import joblib
 
         # local workers write their chunks themselves; a cluster's may not see this disk
-        local = self.backend in ("threading", "sequential")
+        local = backend in ("threading", "sequential")
         tasks = (joblib.delayed(run_batch)(self.config.text, self.config.source, self.seed, a, b,
                                            self.speed_limit, store=str(self.store) if local else None)
                  for a, b in pending)
-        n_jobs = 1 if self.backend == "sequential" else self.n_jobs
-        with joblib.parallel_config(backend=self.backend, n_jobs=n_jobs):
+        n_jobs = 1 if backend == "sequential" else self.n_jobs
+        with joblib.parallel_config(backend=backend, n_jobs=n_jobs):
             yield from joblib.Parallel(return_as="generator_unordered" if local
                                        else "generator")(tasks)
 
     def _shared_pool(self, pending, pool, root):
-        """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` loky workers
-        (joblib's executor, from the future ``pool``; none for one job) and this process.
+        """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` local workers
+        (forked or loky, from the future ``pool``; none for one job) and this process.
         The workers take batches from the front, each fed the next as it finishes; this
         process takes them from the back. Whoever takes the last batch left splits it in two
         and leaves the other half (down to :data:`SMALLEST_SPLIT` realizations), so the cores

@@ -118,10 +118,11 @@ def cmd_identify(args) -> None:
 
 
 def cmd_campaign(args) -> None:
-    if args.backend == "loky" and isinstance(args.jobs, int) and args.jobs > 1:
+    if args.jobs > 1 and (args.backend == "loky" or (args.backend == "auto"
+                                                     and not sys.platform.startswith("linux"))):
         from .workers import start_local_workers
 
-        start_local_workers(args.jobs - 1)  # they start while this process imports
+        start_local_workers(args.jobs - 1)  # fresh interpreters: they start while this imports
     from .campaign import Campaign
     from .config import load_config
 
@@ -231,8 +232,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, required=True, help="seed of the realizations' SeedSequence")
     p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume")
     p.add_argument("--batch-size", type=int, default=64, help="realizations per task (default 64)")
-    p.add_argument("--backend", default="loky", choices=["loky", "dask", "threading", "sequential"],
-                   help="joblib backend; dask starts a local cluster unless --scheduler")
+    p.add_argument("--backend", default="auto",
+                   choices=["auto", "multiprocessing", "loky", "dask", "threading", "sequential"],
+                   help="joblib backend (default auto: workers forked from this process on Linux, "
+                        "else loky); dask starts a local cluster unless --scheduler")
     p.add_argument("--scheduler", help="dask scheduler address (with --backend dask)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=cmd_campaign)

@@ -1,8 +1,9 @@
-"""Local worker processes for campaigns (joblib's reusable loky executor), started early.
+"""Local worker processes for campaigns.
 
-A loky worker needs about half a second to be ready (its interpreter, joblib, numpy and
-stickslip), so the command line starts them before its own imports, in a thread; the
-campaign then takes the started pool instead of waiting for a new one."""
+Two kinds: workers forked from the campaign's process (a multiprocessing pool with the fork
+start method), ready in milliseconds with its imports and caches; and joblib's reusable loky
+executor, fresh interpreters that need about half a second each (interpreter, joblib, numpy,
+stickslip), which the command line therefore starts before its own imports, in a thread."""
 
 from __future__ import annotations
 
@@ -57,3 +58,38 @@ def stop_local_workers() -> None:
             pass
     _STARTED.clear()
     _EARLY.clear()
+
+
+class ForkedWorkers:
+    """``n`` workers forked from this process (a multiprocessing pool, ``fork`` start, the
+    pool of joblib's "multiprocessing" backend without its memory-mapping of large arguments,
+    which batches do not have, and without importing joblib: 0.1 s): they inherit this
+    process's imports and caches, so they are ready in milliseconds, where a fresh loky worker
+    needs half a second. ``submit`` returns a ``concurrent.futures.Future``. Fork only before
+    this process starts threads of its own (zarr's state resets itself in the child)."""
+
+    def __init__(self, n: int):
+        import multiprocessing
+
+        self._pool = multiprocessing.get_context("fork").Pool(n)
+
+    def submit(self, fn, *args, **kwargs) -> concurrent.futures.Future:
+        future: concurrent.futures.Future = concurrent.futures.Future()
+        self._pool.apply_async(fn, args, kwargs, callback=future.set_result,
+                               error_callback=future.set_exception)
+        return future
+
+    def shutdown(self, wait: bool = True, kill_workers: bool = False) -> None:
+        if kill_workers:
+            self._pool.terminate()
+        else:
+            self._pool.close()
+        if wait:
+            self._pool.join()
+
+
+def forked_workers(n: int) -> concurrent.futures.Future:
+    """Future (already done) of :class:`ForkedWorkers` with ``n`` workers."""
+    future: concurrent.futures.Future = concurrent.futures.Future()
+    future.set_result(ForkedWorkers(n))
+    return future
