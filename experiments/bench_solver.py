@@ -172,11 +172,11 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
               f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")
     before, memory = peak_memory_mb(memory_duration)
     print(f"  {memory_duration:g} s run at 50 Hz output: peak resident {memory:.0f} MB in a fresh "
-          f"process; {before:.0f} MB of it before the run (imports: numpy, scipy, xarray/pandas), "
+          f"process; {before:.0f} MB of it before the run (imports: numpy, xarray/pandas), "
           f"so the run itself adds {memory - before:.0f} MB (goal < 100 MB)")
     if importlib.util.find_spec("dask") is not None:
-        print("  (dask is installed here: xarray imports it when it builds a Dataset, about 25 MB; "
-              "a plain `pip install -e .` has no dask)")
+        print("  (dask is installed here: xarray imports it, and it scipy, when it builds a Dataset, "
+              "about 25 MB; a plain `pip install -e .` has no dask)")
     return {"single_s": single, "numpy_s": numpy_time, "ratio": numpy_time / single,
             "batched_s": batched, "memory_mb": memory, "agreement": agreement}
 
