@@ -44,15 +44,15 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
         inv = 1.0 / (1 + p["a3"] * w * w)
         return t + p["a2"] * w * inv, slope + p["a2"] * (1 - p["a3"] * w * w) * inv * inv
 
-    last = {"w": top_speed, "wb": top_speed, "c": 0.0, "inv_slope": 1.0}  # the last solve
+    last = {"w": top_speed, "wb": top_speed, "scale": 0.0, "inv_slope": 1.0}  # the last solve
 
-    def solve(wb, c):
-        # the guess: a Newton step from the last root w0 on this equation, with its slope
-        # there and c_old f(w0) = wb_old - w0
+    def solve(wb, c, scale):
+        # the guess: a Newton step from the last root w0 on this equation (c = scale H), with
+        # the last slope and c f(w0) ~ (scale / scale_old) (wb_old - w0), as the kernel does
         w0 = last["w"]
-        ratio = c / last["c"] if last["c"] != 0.0 else 0.0
+        ratio = scale / last["scale"] if last["scale"] != 0.0 else 0.0
         guess = w0 - ((w0 - wb) + ratio * (last["wb"] - w0)) * last["inv_slope"]
-        last.update(wb=wb, c=c)
+        last.update(wb=wb, scale=scale)
         if wb == 0.0 or c == 0.0:
             last.update(w=wb, inv_slope=1.0)
             return wb
@@ -93,14 +93,14 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
         q2 = q + GAMMA * dt * v
         v2 = v + GAMMA * dt * e1v
         wb = top_speed + phi @ v2
-        w2 = solve(wb, cg * p["a0"] * factor(wb, hyst))
+        w2 = solve(wb, cg * p["a0"] * factor(wb, hyst), cg * p["a0"])
         torque2 = (wb - w2) / cg
         v2 = v2 - GAMMA * dt * phi * torque2
         e2v = -om2 * q2 - txo * v2
         q = q + dt * (DELTA * v + (1 - DELTA) * v2)
         v = v + dt * (DELTA * e1v + (1 - DELTA) * e2v) - dt * (1 - GAMMA) * phi * torque2
         wb = top_speed + phi @ v
-        w3 = solve(wb, cg * p["a0"] * factor(wb, hyst))
+        w3 = solve(wb, cg * p["a0"] * factor(wb, hyst), cg * p["a0"])
         torque3 = (wb - w3) / cg
         v = v - GAMMA * dt * phi * torque3
         acc_old = (w3 - w_old) * (1 / dt)
