@@ -141,20 +141,21 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
     n_steps = int(math.ceil(duration / 0.512e-3))
     numpy_duration = duration if numpy_duration is None else numpy_duration
 
-    # best of several runs for both sides of the ratio: this machine is shared, and a slow
-    # phase during one side would bias it
+    # best of several runs for both sides of the ratio, the kernel's taken before, between and
+    # after the NumPy runs: this machine is shared, and its slow phases last seconds
     single = time_kernel(model, law, duration, repeats=10)
     numpy_time = math.inf
     for _ in range(2):
         start = time.perf_counter()
         speeds = numpy_loop(model, law, OMEGA, numpy_duration)
         numpy_time = min(numpy_time, (time.perf_counter() - start) * duration / numpy_duration)
+        single = min(single, time_kernel(model, law, duration, repeats=10))
     kernel_speed = integrate(model, law, top_speed=OMEGA, duration=numpy_duration,
                              output_rate=1 / 0.512e-3)["bit_speed"][0]
     agreement = float(np.max(np.abs(kernel_speed[:speeds.size] - speeds[:kernel_speed.size])))
 
     print(f"field case, {model.modes} modes, dt 0.512 ms, {duration:g} s = {n_steps} steps")
-    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  (best of 10) "
+    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  (best of 30) "
           f"({single / n_steps * 1e9:6.1f} ns/step)")
     print(f"  NumPy per-step loop            : {numpy_time * 1e3:8.1f} ms  (best of 2)  "
           f"({numpy_time / n_steps * 1e9:6.0f} ns/step)"
