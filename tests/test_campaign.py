@@ -117,6 +117,56 @@ def test_auto_backend_forks_only_without_other_threads():
     assert resolve_backend("dask") == "dask"
 
 
+def _processes_with(text: str) -> list[int]:
+    pids = []
+    for cmdline in __import__("pathlib").Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            if text in cmdline.read_bytes().decode(errors="replace"):
+                pids.append(int(cmdline.parent.name))
+        except OSError:
+            pass
+    return pids
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers: Linux only")
+def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path, reference):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG)
+    store = tmp_path / "forked-kill.zarr"
+    cmd = [sys.executable, "-m", "stickslip.cli", "campaign", str(cfg), "--samples", "20",
+           "--jobs", "2", "--seed", "42", "--out", str(store), "--batch-size", "2",
+           "--backend", "multiprocessing", "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < 2:
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must follow
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and _processes_with(str(store)):
+        time.sleep(0.05)
+    assert _processes_with(str(store)) == []
+    code = subprocess.run(cmd, capture_output=True, text=True)
+    assert code.returncode == 0, code.stderr
+    assert_same(load(store), reference)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers: Linux only")
+def test_a_forked_worker_that_dies_is_found_not_waited_for():
+    from stickslip.workers import ForkedWorkers
+
+    pool = ForkedWorkers(1)
+    try:
+        pool.submit(os._exit, 3)
+        deadline = time.time() + 10
+        with pytest.raises(RuntimeError, match="died with exit code 3"):
+            while time.time() < deadline:
+                pool.check()
+                time.sleep(0.02)
+    finally:
+        pool.shutdown(kill_workers=True)
+
+
 def test_merged_parts_are_the_batch_in_order():
     from stickslip.campaign import SERIES, _merge
 

@@ -509,6 +509,8 @@ class Campaign:
                 try:
                     task, future = finished.get(timeout=1.0)
                 except queue.Empty:
+                    if pool is not None and pool.done() and hasattr(pool.result(), "check"):
+                        pool.result().check()  # a dead worker's batch would never come back
                     continue
                 result = future.result()
             if (result := back(task, result)) is not None:

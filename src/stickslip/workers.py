@@ -66,12 +66,23 @@ class ForkedWorkers:
     which batches do not have, and without importing joblib: 0.1 s): they inherit this
     process's imports and caches, so they are ready in milliseconds, where a fresh loky worker
     needs half a second. ``submit`` returns a ``concurrent.futures.Future``. Fork only before
-    this process starts threads of its own (zarr's state resets itself in the child)."""
+    this process starts threads of its own (zarr's state resets itself in the child).
+    A worker dies with this process, SIGKILL included (it closes its copy of the task pipe's
+    writing end, so it reads the end of file); a worker that dies alone is found by
+    :meth:`check`, since the pool would replace it silently and its batch never come back."""
 
     def __init__(self, n: int):
         import multiprocessing
 
         self._pool = multiprocessing.get_context("fork").Pool(n)
+        self._processes = list(self._pool._pool)  # the pool's own list (stable since 2.6)
+
+    def check(self) -> None:
+        """Raise if a worker has died."""
+        for process in self._processes:
+            if process.exitcode is not None:
+                raise RuntimeError(f"a local worker (pid {process.pid}) died with exit code "
+                                   f"{process.exitcode}; rerun the command to resume")
 
     def submit(self, fn, *args, **kwargs) -> concurrent.futures.Future:
         future: concurrent.futures.Future = concurrent.futures.Future()
