@@ -2,7 +2,8 @@
 
 1. 1000 realizations x 60 s of the field case (a0 random) through ``stickslip campaign``, wall
    time of the whole command (start-up included) on 1 and 2 jobs, best of five interleaved
-   runs each (and from the medians), and the parallel efficiency ``t1 / (2 t2)``.
+   runs each (and from the medians, and the median over the run pairs), and the parallel
+   efficiency ``t1 / (2 t2)``.
 2. A large campaign (10,000 realizations by default) streamed to its store: peak resident
    memory of the command and of its worker processes.
 """
@@ -59,6 +60,9 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
         t1, t2 = min(times[1]), min(times[2])
         efficiency = t1 / (2 * t2)
         median_efficiency = float(np.median(times[1]) / (2 * np.median(times[2])))
+        # each 1-job run with the 2-job run right after it: a slow phase of the machine
+        # (seconds long) then tends to hit both
+        pair_efficiency = float(np.median(np.array(times[1]) / (2 * np.array(times[2]))))
         own, workers = peak_memory(big, 2, tmp / "big.zarr", config)
         store_mb = sum(f.stat().st_size for f in (tmp / "big.zarr").rglob("*") if f.is_file()) / 2**20
     label = f"{duration:g} s" if duration is not None else "60 s"
@@ -67,10 +71,12 @@ def main(samples: int = 1000, big: int = 10_000, duration: float | None = None,
     print(f"  1 job : {t1:6.2f} s wall (best of {repeats}: {runs(1)})")
     print(f"  2 jobs: {t2:6.2f} s wall (best of {repeats}: {runs(2)})   (goal < 8 s)")
     print(f"  parallel efficiency 1 -> 2 jobs: {efficiency:.0%} from the best runs, "
-          f"{median_efficiency:.0%} from the medians   (goal >= 85 %)")
+          f"{median_efficiency:.0%} from the medians, {pair_efficiency:.0%} median of the "
+          f"run pairs   (goal >= 85 %)")
     print(f"{big} realizations streamed to the store ({store_mb:.0f} MB on disk): peak resident "
           f"{own:.0f} MB in the command, {workers:.0f} MB in the largest worker (goal < 1.5 GB)")
     return {"t1": t1, "t2": t2, "efficiency": efficiency, "median_efficiency": median_efficiency,
+            "pair_efficiency": pair_efficiency,
             "peak_mb": own, "worker_mb": workers}
 
 
