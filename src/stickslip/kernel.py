@@ -1,9 +1,9 @@
 """ctypes bridge to the compiled integrator (``csrc/kernel.c``, built at install).
 
-The C kernel integrates blocks of realizations: one lane at a time for small batches, eight
-lanes in SIMD registers (AVX-512, AVX2 or SSE2, chosen at run time) for larger ones. Each lane
-performs the same IEEE operations whatever the block, so results are bit-identical for any
-batch size or lane width (``tests/test_kernel.py``).
+The C kernel integrates blocks of realizations: one lane at a time for small batches (its
+modes four to a vector), eight lanes in SIMD registers (AVX-512, AVX2 or SSE2, as the build
+found the CPU) for larger ones. Each lane performs the same IEEE operations whatever the block,
+so results are bit-identical for any batch size or lane width (``tests/test_kernel.py``).
 """
 
 from __future__ import annotations
