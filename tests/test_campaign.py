@@ -117,6 +117,21 @@ def test_auto_backend_forks_only_without_other_threads():
     assert resolve_backend("dask") == "dask"
 
 
+def _campaign_command(tmp_path, store, jobs: int, backend: str) -> list[str]:
+    """`stickslip campaign` on CONFIG: 20 realizations in batches of 2, seed 42."""
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(CONFIG)
+    return [sys.executable, "-m", "stickslip.cli", "campaign", str(cfg), "--samples", "20",
+            "--jobs", str(jobs), "--seed", "42", "--out", str(store), "--batch-size", "2",
+            "--backend", backend, "--no-progress"]
+
+
+def _wait_for_markers(store, count: int, timeout: float = 120.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < count:
+        time.sleep(0.01)
+
+
 def _processes_with(text: str) -> list[int]:
     pids = []
     for cmdline in __import__("pathlib").Path("/proc").glob("[0-9]*/cmdline"):
@@ -130,16 +145,10 @@ def _processes_with(text: str) -> list[int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers: Linux only")
 def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path, reference):
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(CONFIG)
     store = tmp_path / "forked-kill.zarr"
-    cmd = [sys.executable, "-m", "stickslip.cli", "campaign", str(cfg), "--samples", "20",
-           "--jobs", "2", "--seed", "42", "--out", str(store), "--batch-size", "2",
-           "--backend", "multiprocessing", "--no-progress"]
+    cmd = _campaign_command(tmp_path, store, jobs=2, backend="multiprocessing")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < 2:
-        time.sleep(0.01)
+    _wait_for_markers(store, 2)
     os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must follow
     proc.wait()
     deadline = time.time() + 10
@@ -221,17 +230,11 @@ def test_a_diverging_realization_is_recorded_and_the_campaign_finishes(tmp_path)
 
 
 def test_sigkilled_campaign_resumes_to_the_identical_store(tmp_path, reference):
-    cfg = tmp_path / "c.toml"
-    cfg.write_text(CONFIG)
     store = tmp_path / "k.zarr"
-    cmd = [sys.executable, "-m", "stickslip.cli", "campaign", str(cfg), "--samples", "20",
-           "--jobs", "1", "--seed", "42", "--out", str(store), "--batch-size", "2",
-           "--backend", "sequential", "--no-progress"]
+    cmd = _campaign_command(tmp_path, store, jobs=1, backend="sequential")
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < 3:
-        time.sleep(0.02)
+    _wait_for_markers(store, 3)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     finished = len(list(store.glob("campaign/done-0*")))

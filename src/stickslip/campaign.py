@@ -28,7 +28,6 @@ import json
 import math
 import os
 import queue
-import sys
 import threading
 import time as _time
 from datetime import datetime, timezone
@@ -45,12 +44,11 @@ from .statistics import INDICATORS, envelope, indicators
 from .stochastic import StochasticBitModel, from_spec
 from .stochastic.bitmodel import PARAMETER_ORDER
 from .stochastic.processes import TorqueFluctuation
-from .workers import forked_workers, local_workers
+from .workers import BACKENDS, forked_workers, local_workers, resolve_backend
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
-BACKENDS = ("auto", "multiprocessing", "loky", "dask", "threading", "sequential")
 SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
@@ -178,19 +176,6 @@ def store_arrays(store: str) -> dict:
         _STORE_ARRAYS[key] = {name: root[name] for name in
                               (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")}
     return _STORE_ARRAYS[key]
-
-
-def resolve_backend(name: str) -> str:
-    """The backend "auto" stands for here: joblib's multiprocessing pool (forked workers) on
-    Linux while no other Python thread runs (a fork copies only the calling thread), else
-    loky. Other names stand for themselves."""
-    if name != "auto":
-        return name
-    import multiprocessing
-
-    forkable = (sys.platform.startswith("linux")
-                and "fork" in multiprocessing.get_all_start_methods())
-    return "multiprocessing" if forkable and threading.active_count() == 1 else "loky"
 
 
 def _merge(parts: list) -> dict:

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from .errors import StickslipError
+from .workers import BACKENDS
 
 
 def _write_json(path, payload) -> None:
@@ -118,10 +119,9 @@ def cmd_identify(args) -> None:
 
 
 def cmd_campaign(args) -> None:
-    if args.jobs > 1 and (args.backend == "loky" or (args.backend == "auto"
-                                                     and not sys.platform.startswith("linux"))):
-        from .workers import start_local_workers
+    from .workers import resolve_backend, start_local_workers
 
+    if args.jobs > 1 and resolve_backend(args.backend) == "loky":
         start_local_workers(args.jobs - 1)  # fresh interpreters: they start while this imports
     from .campaign import Campaign
     from .config import load_config
@@ -233,7 +233,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume")
     p.add_argument("--batch-size", type=int, default=64, help="realizations per task (default 64)")
     p.add_argument("--backend", default="auto",
-                   choices=["auto", "multiprocessing", "loky", "dask", "threading", "sequential"],
+                   choices=BACKENDS,
                    help="joblib backend (default auto: workers forked from this process on Linux, "
                         "else loky); dask starts a local cluster unless --scheduler")
     p.add_argument("--scheduler", help="dask scheduler address (with --backend dask)")

@@ -8,10 +8,25 @@ stickslip), which the command line therefore starts before its own imports, in a
 from __future__ import annotations
 
 import concurrent.futures
+import sys
 import threading
 
+BACKENDS = ("auto", "multiprocessing", "loky", "dask", "threading", "sequential")
 _EARLY: dict = {}
 _STARTED: list = []
+
+
+def resolve_backend(name: str) -> str:
+    """The backend "auto" stands for here: joblib's multiprocessing pool (forked workers) on
+    Linux while no other Python thread runs (a fork copies only the calling thread), else
+    loky. Other names stand for themselves."""
+    if name != "auto":
+        return name
+    import multiprocessing
+
+    forkable = (sys.platform.startswith("linux")
+                and "fork" in multiprocessing.get_all_start_methods())
+    return "multiprocessing" if forkable and threading.active_count() == 1 else "loky"
 
 
 def _warm() -> None:
