@@ -58,13 +58,35 @@ def config_fingerprint(config: Config) -> str:
     """SHA-256 of the parsed config (comments and layout do not count)."""
     import tomllib
 
-    canonical = json.dumps(tomllib.loads(config.text), sort_keys=True, default=str)
+    parsed = tomllib.loads(config.text)
+    posterior = config.uncertainty.get("posterior")
+    if posterior is not None:  # the draws are part of the model: their bytes count
+        from .config import posterior_path
+
+        parsed["posterior_samples_sha256"] = hashlib.sha256(
+            posterior_path(posterior, config.source).read_bytes()).hexdigest()
+    canonical = json.dumps(parsed, sort_keys=True, default=str)
     return hashlib.sha256(canonical.encode()).hexdigest()
 
 
 def stochastic_model(config: Config) -> StochasticBitModel:
     """The config's stochastic bit model: ``[bit]`` values, ``[uncertainty.<param>]`` laws, and an
     optional ``[uncertainty.torque_factor]`` process (dispersion, correlation_length)."""
+    if "posterior" in config.uncertainty:
+        import pandas as pd
+
+        from .config import posterior_path
+        from .stochastic import PosteriorBitModel
+
+        path = posterior_path(config.uncertainty["posterior"], config.source)
+        if not path.is_file():
+            raise StickslipError(f"{config.source}: [uncertainty.posterior] samples file "
+                                 f"{str(path)!r} not found")
+        try:
+            table = pd.read_csv(path)
+        except (OSError, ValueError) as err:
+            raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
+        return PosteriorBitModel(config.bit.law, table, str(path))
     parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_ORDER}
     fluctuation = None
     for name, spec in config.uncertainty.items():
@@ -114,7 +136,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
         for k in PARAMETER_ORDER:
             params[k][j] = drawn[k][0]
         if factors is not None:
-            factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion)[0]
+            factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
+                                                       parameters=drawn)[0]
     law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
     from .bitrock import law_from_parameters
 

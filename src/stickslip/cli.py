@@ -178,6 +178,54 @@ def cmd_diagnose(args) -> None:
           + (f" and {args.report}" if args.report else ""))
 
 
+def _distinct_outputs(args, inputs: list, outputs: list) -> None:
+    """Refuse an output path that is one of the inputs (it would destroy that input)."""
+    seen = {Path(p).resolve(): p for p in inputs if p}
+    for name, value in outputs:
+        if value and Path(value).resolve() in seen:
+            raise StickslipError(f"{name} {value} is an input of this command; choose another path")
+
+
+def cmd_calibrate(args) -> None:
+    from .calibration import Calibration
+    from .config import load_config
+    from .config_write import replace
+
+    _distinct_outputs(args, [args.record, args.config],
+                      [("--out", args.out), ("--json", args.json), ("--posterior", args.posterior)])
+    config = load_config(args.config)
+    if args.top_speed is not None:
+        config = replace(config, operation={"top_speed": args.top_speed})
+    record = _record(args)
+    from .cycles import reference_speed
+
+    measured = reference_speed(record)
+    omega = config.operation.top_speed
+    if abs(measured - omega) > 0.05 * omega:
+        print(f"stickslip calibrate: warning: the record's top speed {measured:.4g} rad/s differs "
+              f"from the config's {omega:.4g} rad/s by more than 5 %; the simulations use the "
+              "config's (set --top-speed or [operation] top_speed)", file=sys.stderr)
+    cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
+                      simulations_per_round=args.simulations_per_round,
+                      max_rounds=args.max_rounds, progress=not args.quiet).fit(record)
+    model, samples = cal.write_model(args.out)
+    summary = {**cal.summary(), "record": str(args.record), "model": str(model),
+               "posterior_samples": str(samples)}
+    _write_json(args.json, summary)
+    if args.posterior:
+        Path(args.posterior).parent.mkdir(parents=True, exist_ok=True)
+        cal.posterior_dataset().to_netcdf(args.posterior)
+    if args.report:
+        from .calibration_report import write_report
+
+        write_report(cal, record, args.report)
+    shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
+                      for k, v in summary["posterior"].items())
+    print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "
+          f"consistent; {summary['simulations']} simulations in {summary['wall_time_s']:.0f} s; "
+          f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
+
+
 def cmd_demo(args) -> None:
     from .demo import run
 
@@ -255,6 +303,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", help="output folder: figures, diagnosis.json, augmented.toml")
     p.add_argument("--baseline", default="reversible", choices=["reversible", "hysteretic"])
     p.set_defaults(run=cmd_diagnose)
+
+    p = sub.add_parser("calibrate", help="simulation-based calibration of the stochastic bit "
+                                         "model on a record -> MODEL.toml (posterior predictive)")
+    _record_options(p)
+    p.add_argument("--config", required=True, help="TOML config: drillstring, operation and law "
+                                                   "family; its [bit] values centre the prior")
+    p.add_argument("--out", required=True, help="output MODEL.toml (and MODEL.posterior.csv "
+                                                "beside it, replaced if present); run it with "
+                                                "`stickslip campaign`")
+    p.add_argument("--json", required=True, help="output SUMMARY.json: {'law', 'posterior', "
+                                                 "'identifiability', 'simulations', ...}")
+    p.add_argument("--posterior", help="output netCDF of the posterior draws")
+    p.add_argument("--report", help="output folder: index.html with the posterior and the "
+                                    "predictive check (files of the same names are replaced)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random draw (default 0)")
+    p.add_argument("--simulations-per-round", type=int, default=384,
+                   help="simulated records per round (default 384)")
+    p.add_argument("--max-rounds", type=int, default=6, help="at most this many rounds (default 6)")
+    p.add_argument("--quiet", action="store_true", help="no line per round")
+    p.set_defaults(run=cmd_calibrate)
 
     p = sub.add_parser("demo", help="the main job on the embedded defaults: identify, build the "
                                     "stochastic model, run a campaign, write the report")

@@ -155,6 +155,16 @@ TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
           "simulation": SimulationSettings}
 UNCERTAINTY_KEYS = ("distribution", "mean", "dispersion", "lower", "upper")
 PROCESS_KEYS = ("distribution", "dispersion", "correlation_length")
+POSTERIOR_KEYS = ("samples",)
+
+
+def posterior_path(spec: dict, source: str) -> Path:
+    """The posterior samples file of an ``[uncertainty.posterior]`` table: a relative path is
+    taken from the config file's folder."""
+    path = Path(spec["samples"])
+    if not path.is_absolute() and source and not source.startswith("<"):
+        path = Path(source).resolve().parent / path
+    return path
 
 
 def _keys_of(cls) -> set[str]:
@@ -211,8 +221,26 @@ def _drillstring(table: dict, source: str) -> Drillstring:
 
 def _uncertainty(table: dict, source: str) -> dict:
     out = {}
+    if not isinstance(table, dict):
+        raise StickslipError(f"{source}: [uncertainty] must be a table of tables, got "
+                             f"{type(table).__name__}")
+    if "posterior" in table:
+        clash = sorted(set(table) - {"posterior"})
+        if clash:
+            raise StickslipError(f"{source}: [uncertainty.posterior] draws every law parameter "
+                                 "and the torque fluctuation jointly; remove "
+                                 + ", ".join(f"[uncertainty.{c}]" for c in clash))
     for name, spec in table.items():
         where = f"[uncertainty.{name}]"
+        if name == "posterior":  # joint posterior draws from `stickslip calibrate`
+            if not isinstance(spec, dict):
+                raise StickslipError(f"{source}: {where} must be a table")
+            _unknown(spec, POSTERIOR_KEYS, where, source)
+            if not isinstance(spec.get("samples"), str) or not spec["samples"]:
+                raise StickslipError(f"{source}: {where} samples must be the path of a CSV of "
+                                     f"posterior draws, got {spec.get('samples')!r}")
+            out[name] = dict(spec)  # the file is read (and checked) by the campaign
+            continue
         if name == "torque_factor":  # a multiplicative torque-on-bit process (Gamma marginal)
             if not isinstance(spec, dict):
                 raise StickslipError(f"{source}: {where} must be a table")
@@ -231,7 +259,7 @@ def _uncertainty(table: dict, source: str) -> dict:
             continue
         if name not in RANDOM_PARAMETERS:
             raise StickslipError(f"{source}: {where} unknown parameter {name!r}; allowed: "
-                                 + ", ".join(RANDOM_PARAMETERS + ("torque_factor",)))
+                                 + ", ".join(RANDOM_PARAMETERS + ("torque_factor", "posterior")))
         if not isinstance(spec, dict):
             raise StickslipError(f"{source}: {where} must be a table")
         _unknown(spec, UNCERTAINTY_KEYS, where, source)

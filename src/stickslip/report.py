@@ -57,16 +57,25 @@ def verdict(percentile: float) -> str:
 
 
 def sensor_noise(record, omega: float) -> tuple[float, float]:
-    """Robust white-noise std of a record's bit speed (from the stick phase) and torque (from
-    second differences): ``1.4826 MAD(diff) / sqrt(2)`` and ``1.4826 MAD(diff2) / sqrt(6)``."""
+    """Robust white-noise std of a record's bit speed and torque: ``1.4826 MAD`` of the
+    fourth differences divided by ``sqrt(70)`` (their variance is 70 sigma^2 for white noise,
+    while a signal smooth on the sampling scale nearly cancels), taken where the bit sticks
+    well below the stick level (true speed ~0) when at least 50 such runs of five samples
+    exist, else over the whole record."""
     from .phases import stick_mask
 
     w, q = record.bit_speed.values, record.bit_torque.values
-    stick = stick_mask(w, omega)
-    inner = stick[1:] & stick[:-1]
-    dw = np.diff(w)[inner]
+    inner = stick_mask(w, omega) & (np.abs(w) < 0.05 * abs(omega))
+    order = 4
+    n = w.size - order
+    ok = np.ones(max(n, 0), dtype=bool)
+    for j in range(order + 1):
+        ok &= inner[j:j + n]
+    if ok.sum() < 50:
+        ok = np.ones(max(n, 0), dtype=bool)
     mad = lambda x: 1.4826 * np.median(np.abs(x - np.median(x))) if x.size else 0.0  # noqa: E731
-    return float(mad(dw) / np.sqrt(2)), float(mad(np.diff(q, 2)) / np.sqrt(6))
+    scale = np.sqrt(70.0)
+    return (float(mad(np.diff(w, order)[ok]) / scale), float(mad(np.diff(q, order)[ok]) / scale))
 
 
 class CampaignData:

@@ -14,10 +14,12 @@ none touches NumPy's global state.
 from .bitmodel import StochasticBitModel
 from .distributions import (Beta, Distribution, Gamma, Lognormal, TruncatedNormal, Uniform,
                             fit_distribution, from_spec, goodness_of_fit, plot_fit)
+from .posterior import PosteriorBitModel, lognormal_ou_paths
 from .processes import (KarhunenLoeve, LognormalFactor, LognormalField, OrnsteinUhlenbeck,
                         SpectralProcess, TorqueFluctuation, estimate_torque_fluctuation, translate)
 
 __all__ = ["Beta", "Distribution", "Gamma", "Lognormal", "TruncatedNormal", "Uniform",
            "fit_distribution", "from_spec", "goodness_of_fit", "plot_fit", "KarhunenLoeve",
            "LognormalFactor", "LognormalField", "OrnsteinUhlenbeck", "SpectralProcess",
-           "TorqueFluctuation", "estimate_torque_fluctuation", "translate", "StochasticBitModel"]
+           "TorqueFluctuation", "estimate_torque_fluctuation", "translate", "StochasticBitModel",
+           "PosteriorBitModel", "lognormal_ou_paths"]

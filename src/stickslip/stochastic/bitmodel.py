@@ -59,8 +59,10 @@ class StochasticBitModel:
         keys = PARAMETER_ORDER if self.law == "hysteretic" else PARAMETER_ORDER[:4]
         return law_from_parameters(self.law, **{k: p[k] for k in keys})
 
-    def sample_fluctuation(self, n: int, n_times: int, rate: float, rng=None, expansion=None):
-        """Torque-factor paths (n, n_times), or None without a fluctuation process."""
+    def sample_fluctuation(self, n: int, n_times: int, rate: float, rng=None, expansion=None,
+                           parameters: dict | None = None):
+        """Torque-factor paths (n, n_times), or None without a fluctuation process
+        (``parameters``, the drawn law parameters, do not enter this model's process)."""
         if self.fluctuation is None:
             return None
         return self.fluctuation.sample(n, n_times, rate, rng, expansion)

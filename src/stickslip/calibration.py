@@ -1,0 +1,798 @@
+"""Simulation-based calibration of the stochastic bit model on a record (``stickslip calibrate``).
+
+The model calibrated: the bit-rock law's parameters (``a0, a2, a3`` and, for the hysteretic
+law, the product ``g1g2``; ``a1`` held, see :mod:`stickslip.identify`) as unknowns whose
+posterior is their uncertainty, and a multiplicative torque fluctuation inside the dynamics,
+``F(t) = exp(X(t) - s^2/2)`` with ``X`` an Ornstein-Uhlenbeck process of std ``torque_std``
+and correlation time ``torque_correlation_time`` (the aleatory part), jointly.
+
+Method: Bayesian synthetic likelihood with a local regression emulator (docs/calibration.md).
+Each simulated record has the measured record's length, sampling rate and sensor noise (white
+noise of the std estimated from the record, as the report sees simulations) after a start-up
+that is cut. Its summaries ``s`` (cycles, the SWA curve, the fluctuation about the SWA; see
+:func:`summaries`) are modelled at fixed parameters as Gaussian, ``s | z ~ N(mu(z), Sigma)``
+with ``mu`` quadratic in the transformed parameters ``z`` (fitted by kernel-weighted least
+squares on the simulations near the current posterior) and ``Sigma`` the covariance of the
+residuals (the simulations' own aleatory scatter). The posterior ``p(z) N(s_obs; mu(z),
+Sigma)`` is sampled by many Metropolis chains at no simulation cost; the next round simulates
+where that posterior lies (widened), and rounds stop when the posterior no longer moves.
+The least-squares fit only places the first round.
+
+References
+----------
+.. [1] Wood, S. N. (2010). Statistical inference for noisy nonlinear ecological dynamic
+   systems. Nature 466, 1102-1104 (synthetic likelihood).
+.. [2] Price, L. F., Drovandi, C. C., Lee, A., Nott, D. J. (2018). Bayesian synthetic
+   likelihood. J. Comput. Graph. Stat. 27, 1-11.
+.. [3] Talts, S. et al. (2018). Validating Bayesian inference algorithms with
+   simulation-based calibration. arXiv:1804.06788.
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import StickslipError, check
+from .stochastic.posterior import lognormal_ou_paths
+
+# prior half-widths around the config's starting values (log-uniform between v/f and v f)
+PRIOR_FACTORS = {"a0": 2.0, "a2": 2.0, "a3": 2.0}
+G1G2_PRIOR_MAX = 2.0  # g1g2 uniform on [0, 2 x the config's g1 g2]
+FLUCTUATION_PRIOR = {"torque_std": (0.01, 0.25, False),  # (lower, upper, log-uniform)
+                     "torque_correlation_time": (0.05, 3.0, True)}
+TRANSIENT = 10.0  # s cut at the start of every simulation (the report's transient)
+LAGS = (0.1, 0.4, 1.2)  # s: autocorrelation lags of the relative torque fluctuation
+SWA_BINS = 6
+
+
+# ----------------------------------------------------------------------------- priors
+@dataclass(frozen=True)
+class Prior:
+    """Independent bounded priors, uniform on ``t = log x`` (``log`` True) or on ``x``; sampled
+    and explored on ``z = logit((t - t_lo) / (t_hi - t_lo))``, an unbounded scale."""
+
+    names: tuple
+    lower: np.ndarray
+    upper: np.ndarray
+    log: np.ndarray
+
+    def _t(self, x):
+        x = np.asarray(x, float)
+        return np.where(self.log, np.log(np.where(self.log, np.maximum(x, 1e-300), 1.0)), x)
+
+    def to_z(self, x):
+        lo, hi = self._t(self.lower), self._t(self.upper)
+        u = np.clip((self._t(x) - lo) / (hi - lo), 1e-9, 1 - 1e-9)
+        return np.log(u) - np.log1p(-u)
+
+    def from_z(self, z):
+        lo, hi = self._t(self.lower), self._t(self.upper)
+        t = lo + (hi - lo) / (1.0 + np.exp(-np.asarray(z, float)))
+        return np.where(self.log, np.exp(t), t)
+
+    def log_density_z(self, z):
+        """Log prior density on the z scale (uniform on t: the logistic density)."""
+        z = np.asarray(z, float)
+        return np.sum(-np.abs(z) - 2.0 * np.log1p(np.exp(-np.abs(z))), axis=-1)
+
+    def sample(self, n, rng):
+        lo, hi = self._t(self.lower), self._t(self.upper)
+        t = lo + (hi - lo) * rng.random((n, len(self.names)))
+        return np.where(self.log, np.exp(t), t)
+
+    def table(self) -> dict:
+        return {n: {"lower": float(lo), "upper": float(hi),
+                    "law": "log-uniform" if lg else "uniform"}
+                for n, lo, hi, lg in zip(self.names, self.lower, self.upper, self.log)}
+
+
+def default_prior(law: str, bit: dict, start: dict | None = None) -> Prior:
+    """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
+    the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
+    ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
+    further factor 1.5 (so that a config far from the record cannot exclude the truth)."""
+    names, lower, upper, log = [], [], [], []
+    for name, f in PRIOR_FACTORS.items():
+        v = float(bit[name])
+        check(v > 0, name, v, "be > 0 for calibration (its prior is log-uniform about it)")
+        names.append(name), lower.append(v / f), upper.append(v * f), log.append(True)
+    if law == "hysteretic":
+        names.append("g1g2"), lower.append(0.0), log.append(False)
+        upper.append(max(G1G2_PRIOR_MAX * float(bit["g1"]) * float(bit["g2"]), 1e-4))
+    for name, (lo, hi, lg) in FLUCTUATION_PRIOR.items():
+        names.append(name), lower.append(lo), upper.append(hi), log.append(lg)
+    lower, upper = np.array(lower), np.array(upper)
+    for i, name in enumerate(names):
+        v = (start or {}).get(name)
+        if v is None or not np.isfinite(v) or name == "g1g2" and v <= 0:
+            continue
+        lower[i] = min(lower[i], v / 1.5) if log[i] else min(lower[i], max(0.0, v - 0.5 * abs(v)))
+        upper[i] = max(upper[i], v * 1.5)
+    return Prior(tuple(names), lower, upper, np.array(log))
+
+
+# ------------------------------------------------------------------------- summaries
+@dataclass(frozen=True)
+class SummarySpec:
+    """What fixes the summaries: the top speed, the rate and the SWA bin centres (rad/s),
+    all taken from the measured record so that every simulation is read the same way."""
+
+    omega: float
+    rate: float
+    swa_centres: tuple
+    lags: tuple = LAGS
+
+    @property
+    def names(self) -> list[str]:
+        return (["log_period", "log_period_spectrum", "log_speed_max", "stick_fraction",
+                 "log_torque_mean", "log_torque_range", "log_breakaway_torque"]
+                + [f"swa_{i}" for i in range(len(self.swa_centres))]
+                + ["hysteresis_slope", "log_fluctuation_std"]
+                + [f"fluctuation_acf_{lag:g}s" for lag in self.lags]
+                + ["log_period_spread", "log_speed_max_spread", "log_breakaway_spread"])
+
+
+def summary_spec(record, omega: float) -> SummarySpec:
+    from .phases import stick_mask
+
+    w = record.bit_speed.values
+    slip = ~stick_mask(w, omega) & (w > 0.25 * omega)
+    centres = np.quantile(w[slip], np.linspace(0.1, 0.9, SWA_BINS)) if slip.sum() > 20 else \
+        omega * np.linspace(0.4, 1.6, SWA_BINS)
+    return SummarySpec(omega=float(omega), rate=float(record.attrs["sampling_rate"]),
+                       swa_centres=tuple(float(c) for c in centres))
+
+
+def _binned_mean(x, y, edges):
+    idx = np.searchsorted(edges, x) - 1
+    ok = (idx >= 0) & (idx < edges.size - 1)
+    sums = np.bincount(idx[ok], y[ok], edges.size - 1)
+    counts = np.bincount(idx[ok], None, edges.size - 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return sums / counts, counts
+
+
+def _fill(values):
+    """NaN bins take the nearest finite bin's value (all NaN: stay NaN)."""
+    good = np.isfinite(values)
+    if good.all() or not good.any():
+        return values
+    idx = np.arange(values.size)
+    return np.interp(idx, idx[good], values[good])
+
+
+def summaries(speed, torque, spec: SummarySpec) -> np.ndarray:
+    """Summary vector of one series (after the start-up): the names of ``spec.names``.
+
+    Positive quantities enter as logs. Without stick-slip (fewer than two breakaways) the
+    cycle summaries fall back on series quantities (spectral period, 99th percentiles, zero
+    spreads), so every simulation has a finite vector."""
+    from .phases import stick_mask
+    from .records import bit_acceleration
+    from .statistics import cycle_indicators, spectral_period
+
+    w, q = np.asarray(speed, float), np.asarray(torque, float)
+    omega, rate = spec.omega, spec.rate
+    t = np.arange(w.size) / rate
+    cyc = cycle_indicators(t, w, q, omega)
+    spectral = spectral_period(w, rate)
+    spectral = spectral if np.isfinite(spectral) else w.size / rate
+    pos = lambda x: math.log(max(float(x), 1e-9))  # noqa: E731
+    spread = lambda x: math.log(float(np.std(np.log(np.maximum(x, 1e-9)))) + 1e-3) if x.size >= 3 \
+        else math.log(1e-3)  # noqa: E731
+    if cyc["period"].size >= 1:
+        period, speed_max = np.median(cyc["period"]), np.median(cyc["speed_max"])
+        breakaway, t_range = np.median(cyc["breakaway_torque"]), np.median(cyc["torque_range"])
+        stick_fraction = cyc["stick_duration"].sum() / cyc["period"].sum()
+    else:
+        period, speed_max = spectral, np.quantile(w, 0.99)
+        breakaway, t_range = np.quantile(q, 0.99), np.quantile(q, 0.99) - np.quantile(q, 0.01)
+        stick_fraction = 0.0
+    slip = ~stick_mask(w, omega) & (w > 0.25 * omega)
+    centres = np.asarray(spec.swa_centres)
+    half = 0.5 * np.min(np.diff(centres)) if centres.size > 1 else 0.25 * omega
+    swa, _ = _binned_mean(w[slip], q[slip], np.sort(np.concatenate([centres - half, centres + half]))
+                          ) if slip.any() else (np.full(2 * centres.size - 1, np.nan), None)
+    swa = swa[::2]  # the bins around each centre (the odd ones lie between centres)
+    q_slip_mean = float(np.mean(q[slip])) if slip.any() else float(np.mean(q))
+    swa = _fill(swa)
+    if not np.all(np.isfinite(swa)):
+        swa = np.full(centres.size, q_slip_mean)
+    # fine SWA of this series for the fluctuation about it
+    hysteresis, fl_std, acf = 0.0, 1e-3, np.zeros(len(spec.lags))
+    if slip.sum() > 20:
+        ws = w[slip]
+        edges = np.quantile(ws, np.linspace(0, 1, 25))
+        edges[-1] += 1e-9
+        fine, _ = _binned_mean(ws, q[slip], edges)
+        mids = 0.5 * (edges[1:] + edges[:-1])
+        fine = _fill(fine)
+        curve = np.interp(w, mids, fine)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rel = np.where(slip, q / curve - 1.0, 0.0)
+        rel[~np.isfinite(rel)] = 0.0
+        a = bit_acceleration(w, rate)
+        a_s = a[slip]
+        denom = float(np.sum(a_s * a_s))
+        hysteresis = float(np.sum(rel[slip] * a_s) / denom) * 100.0 if denom > 0 else 0.0
+        centre = rel[slip].mean()
+        x = np.where(slip, rel - centre, 0.0)
+        var = float(np.mean(x[slip] ** 2))
+        fl_std = math.sqrt(var) + 1e-6
+        run = np.cumsum(np.concatenate([[0], (slip[1:] & ~slip[:-1]).astype(int)]))
+        for j, lag in enumerate(spec.lags):
+            k = int(round(lag * rate))
+            if 0 < k < w.size:
+                pair = slip[:-k] & slip[k:] & (run[:-k] == run[k:])
+                if pair.sum() > 10 and var > 0:
+                    acf[j] = float(np.mean(x[:-k][pair] * x[k:][pair]) / var)
+    vec = [pos(period), pos(spectral), pos(speed_max), stick_fraction, pos(np.mean(q)),
+           pos(t_range), pos(breakaway), *(swa / max(abs(q_slip_mean), 1e-9)), hysteresis,
+           math.log(fl_std), *acf, spread(cyc["period"]), spread(cyc["speed_max"]),
+           spread(cyc["breakaway_torque"])]
+    out = np.asarray(vec, float)
+    out[~np.isfinite(out)] = 0.0
+    return out
+
+
+# ------------------------------------------------------------------------ simulator
+@dataclass(frozen=True)
+class SimulationSetup:
+    """Everything a worker needs to turn parameter vectors into simulated records."""
+
+    config_text: str
+    law: str
+    names: tuple
+    held: dict  # a1, g1 and any config effect, held
+    duration: float  # s, start-up included
+    transient: float
+    dt: float
+    rate: float
+    speed_noise: float
+    torque_noise: float
+    spec: SummarySpec
+    effects: tuple = ()
+
+
+@lru_cache(maxsize=4)
+def _model(config_text: str):
+    from .config import parse_config
+
+    config = parse_config(config_text, "calibration config")
+    return config, config.modal_model(), config.solver_effects()
+
+
+def law_parameters(theta: dict, law: str, held: dict) -> dict:
+    """Kernel law parameters from calibrated values (``g1g2`` split as ``g1`` held)."""
+    out = {"a0": theta["a0"], "a1": held["a1"], "a2": theta["a2"], "a3": theta["a3"]}
+    if law == "hysteretic":
+        out["g1"] = np.full_like(np.asarray(theta["a0"], float), held["g1"])
+        out["g2"] = np.asarray(theta["g1g2"], float) / held["g1"]
+    return out
+
+
+def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys,
+                   want_series: bool = False):
+    """Summaries (n, d), report indicators and (optionally) noisy series of the simulated
+    records at parameter rows ``theta`` (n, k); row i draws from ``SeedSequence(entropy,
+    spawn_key=keys[i])``. Realizations that fail or diverge give NaN rows."""
+    from .bitrock import law_from_parameters
+    from .solver import integrate
+    from .statistics import indicators
+
+    config, model, effects = _model(setup.config_text)
+    n = theta.shape[0]
+    values = {name: theta[:, i] for i, name in enumerate(setup.names)}
+    rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
+    n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
+    factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
+                               n_times, setup.rate, rngs)
+    law = law_from_parameters(setup.law, **law_parameters(values, setup.law, setup.held))
+    try:
+        res = integrate(model, law, top_speed=config.operation.top_speed, duration=setup.duration,
+                        dt=setup.dt, output_rate=setup.rate, n_realizations=n,
+                        torque_factor=factor, effects=effects)
+        speed, torque, status = res["bit_speed"], res["bit_torque"], res["status"]
+    except (StickslipError, FloatingPointError, ValueError):
+        speed = torque = np.full((n, n_times), np.nan)
+        status = np.ones(n, np.int8)
+    keep = np.arange(n_times) / setup.rate >= setup.transient - 1e-9
+    speed, torque = speed[:, keep], torque[:, keep]
+    noisy_w = np.empty_like(speed)
+    noisy_q = np.empty_like(torque)
+    for i, rng in enumerate(rngs):
+        noisy_w[i] = speed[i] + setup.speed_noise * rng.standard_normal(speed.shape[1])
+        noisy_q[i] = torque[i] + setup.torque_noise * rng.standard_normal(torque.shape[1])
+    d = len(setup.spec.names)
+    out = np.full((n, d), np.nan)
+    for i in range(n):
+        if status[i] == 0 and np.all(np.isfinite(noisy_w[i])):
+            out[i] = summaries(noisy_w[i], noisy_q[i], setup.spec)
+    t = np.arange(noisy_w.shape[1]) / setup.rate
+    ind = indicators(t, noisy_w, noisy_q, config.operation.top_speed, transient=0.0)
+    bad = status != 0
+    for k in ind:
+        ind[k][bad] = np.nan
+    return out, ind, ((noisy_w, noisy_q) if want_series else None)
+
+
+# ------------------------------------------------------------------------- emulator
+def _features(z: np.ndarray) -> np.ndarray:
+    """1, z and the products z_i z_j (i <= j): a quadratic response surface."""
+    z = np.atleast_2d(z)
+    i, j = np.triu_indices(z.shape[1])
+    return np.hstack([np.ones((z.shape[0], 1)), z, z[:, i] * z[:, j]])
+
+
+@dataclass
+class Emulator:
+    """``s | z ~ N(mu(z), Sigma)``, ``mu`` quadratic, fitted by weighted ridge least squares
+    on standardised summaries; ``Sigma`` from the weighted residuals, shrunk 10 % towards its
+    diagonal (a stable inverse with 20 summaries and a few hundred simulations)."""
+
+    centre: np.ndarray
+    scale: np.ndarray
+    s_mean: np.ndarray
+    s_scale: np.ndarray
+    coef: np.ndarray
+    precision: np.ndarray
+    logdet: float
+    residual_std: np.ndarray = field(default=None)
+
+    @classmethod
+    def fit(cls, z, s, weights, ridge: float = 1e-3):
+        w = weights / weights.sum()
+        centre = np.sum(w[:, None] * z, axis=0)
+        scale = np.sqrt(np.sum(w[:, None] * (z - centre) ** 2, axis=0)) + 1e-9
+        s_mean = np.sum(w[:, None] * s, axis=0)
+        s_scale = np.sqrt(np.sum(w[:, None] * (s - s_mean) ** 2, axis=0))
+        s_scale = np.where(s_scale > 1e-9, s_scale, 1.0)
+        x = _features((z - centre) / scale)
+        y = (s - s_mean) / s_scale
+        xw = x * w[:, None]
+        gram = x.T @ xw + ridge * np.eye(x.shape[1])
+        coef = np.linalg.solve(gram, xw.T @ y)
+        resid = y - x @ coef
+        n_eff = 1.0 / np.sum(w * w)
+        cov = (resid * w[:, None]).T @ resid * n_eff / max(n_eff - x.shape[1], 1.0)
+        cov = 0.9 * cov + 0.1 * np.diag(np.diag(cov)) + 1e-6 * np.eye(cov.shape[0])
+        sign, logdet = np.linalg.slogdet(cov)
+        return cls(centre, scale, s_mean, s_scale, coef, np.linalg.inv(cov), float(logdet),
+                   np.sqrt(np.diag(cov)))
+
+    def mean(self, z):
+        return _features((np.atleast_2d(z) - self.centre) / self.scale) @ self.coef
+
+    def log_likelihood(self, z, s_obs):
+        r = self.mean(z) - (s_obs - self.s_mean) / self.s_scale
+        return -0.5 * np.einsum("ij,jk,ik->i", r, self.precision, r)
+
+
+def metropolis(log_post, starts: np.ndarray, steps: int, rng, scale=None):
+    """Vectorised random-walk Metropolis: one chain per row of ``starts``; the proposal's
+    covariance adapts to the pooled chains (Haario et al.) during the first half, which is
+    discarded. Returns the kept draws (steps // 2, chains, k) and the acceptance rate."""
+    x = np.array(starts, float)
+    n, k = x.shape
+    lp = log_post(x)
+    cov = np.diag(scale ** 2) if scale is not None else np.cov(x.T) + 1e-6 * np.eye(k)
+    factor = 2.38 ** 2 / k
+    kept, accepted = [], 0
+    for step in range(steps):
+        if step and step < steps // 2 and step % 50 == 0 and kept:
+            recent = np.concatenate(kept[-25:])
+            cov = np.cov(recent.T) + 1e-8 * np.eye(k)
+        chol = np.linalg.cholesky(factor * cov + 1e-10 * np.eye(k))
+        prop = x + rng.standard_normal((n, k)) @ chol.T
+        lp_prop = log_post(prop)
+        take = np.log(rng.random(n)) < lp_prop - lp
+        x[take], lp[take] = prop[take], lp_prop[take]
+        if step >= steps // 2:
+            accepted += int(take.sum())
+        kept.append(x.copy())
+    draws = np.stack(kept[steps // 2:])
+    return draws, accepted / max(n * (steps - steps // 2), 1)
+
+
+def split_rhat(draws: np.ndarray) -> np.ndarray:
+    """Split-R-hat of each coordinate (Gelman et al., BDA3 11.4) of draws (steps, chains, k)."""
+    half = draws.shape[0] // 2
+    chains = np.concatenate([draws[:half], draws[half:2 * half]], axis=1)
+    m_len = chains.shape[0]
+    means = chains.mean(axis=0)
+    within = chains.var(axis=0, ddof=1).mean(axis=0)
+    between = m_len * means.var(axis=0, ddof=1)
+    var = (m_len - 1) / m_len * within + between / m_len
+    return np.sqrt(var / np.maximum(within, 1e-300))
+
+
+# ---------------------------------------------------------------------- calibration
+def _parallel_simulate(setup, theta, entropy, keys, n_jobs, want_series=False):
+    """:func:`simulate_batch` over chunks of 64 rows, on ``n_jobs`` loky workers."""
+    chunks = [slice(a, min(a + 64, theta.shape[0])) for a in range(0, theta.shape[0], 64)]
+    if n_jobs == 1 or len(chunks) == 1:
+        parts = [simulate_batch(setup, theta[c], entropy, keys[c], want_series) for c in chunks]
+    else:
+        from joblib import Parallel, delayed
+
+        parts = Parallel(n_jobs=n_jobs, backend="loky")(
+            delayed(simulate_batch)(setup, theta[c], entropy, keys[c], want_series) for c in chunks)
+    s = np.concatenate([p[0] for p in parts])
+    ind = {k: np.concatenate([p[1][k] for p in parts]) for k in parts[0][1]}
+    series = None
+    if want_series:
+        series = (np.concatenate([p[2][0] for p in parts]), np.concatenate([p[2][1] for p in parts]))
+    return s, ind, series
+
+
+def _weighted_moments(z, w):
+    w = w / w.sum()
+    mean = np.sum(w[:, None] * z, axis=0)
+    cov = (z - mean).T @ ((z - mean) * w[:, None])
+    return mean, cov
+
+
+class Calibration:
+    """Calibrate the stochastic bit model of ``config`` on a record (see module doc).
+
+    scikit-learn style: the constructor stores settings, :meth:`fit` does the work, results
+    end in ``_``.
+
+    Parameters
+    ----------
+    config : stickslip.config.Config
+        The drillstring, operation and law family (``[bit] law``); its law values are the
+        starting points and centre the prior (:func:`default_prior`).
+    simulations_per_round : int
+        Simulated records per round (default 384).
+    max_rounds : int
+        At most this many rounds (default 6); they stop earlier when the posterior settles.
+    predictive : int
+        Posterior-predictive simulations for the check (default 200).
+    posterior_size : int
+        Posterior draws kept (default 4000).
+    n_jobs : int
+        Worker processes (joblib loky).
+    seed : int
+        Entropy of every random draw (simulations, chains).
+    progress : bool
+        A line per round on stdout.
+
+    Attributes
+    ----------
+    names_ : tuple of str
+    prior_ : Prior
+    start_ : dict
+        The least-squares and fluctuation estimates that placed the first round.
+    samples_ : ndarray, shape (posterior_size, len(names_))
+        Equally weighted posterior draws (parameter units).
+    posterior_ : dict
+        NAME -> mean, median, q025, q975 (and q05, q25, q75, q95).
+    correlation_ : ndarray
+        Posterior correlations of ``names_`` (on the sampled scale).
+    identifiability_ : dict
+    predictive_check_ : list of dict
+        Per report indicator: measured, predictive quantiles, percentile, verdict.
+    simulations_ : int
+    rounds_ : list of dict
+    wall_time_s_ : float
+    """
+
+    def __init__(self, config, *, simulations_per_round: int = 384, max_rounds: int = 6,
+                 predictive: int = 200, posterior_size: int = 4000, n_jobs: int = 1,
+                 seed: int = 0, progress: bool = True):
+        self.config = config
+        self.simulations_per_round = simulations_per_round
+        self.max_rounds = max_rounds
+        self.predictive = predictive
+        self.posterior_size = posterior_size
+        self.n_jobs = n_jobs
+        self.seed = seed
+        self.progress = progress
+
+    # -- set-up ------------------------------------------------------------------------
+    def _check(self):
+        for name, low in (("simulations_per_round", 32), ("max_rounds", 1), ("predictive", 20),
+                          ("posterior_size", 100), ("n_jobs", 1)):
+            value = getattr(self, name)
+            check(isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+                  and value >= low, name, value, f"be an integer >= {low}")
+        check(isinstance(self.seed, (int, np.integer)) and self.seed >= 0, "seed", self.seed,
+              "be an integer >= 0")
+
+    def _setup(self, record):
+        from .report import sensor_noise
+
+        config = self.config
+        sim = config.simulation
+        rate = float(record.attrs["sampling_rate"])
+        step = max(1, int(math.ceil(rate * sim.dt * (1 - 1e-9))))
+        if step > 1:  # simulations cannot be sampled faster than 1/dt: read the record coarser
+            from .records import record_from_arrays
+
+            record = record_from_arrays(record.time.values[::step], record.bit_speed.values[::step],
+                                        record.bit_torque.values[::step],
+                                        source=record.attrs.get("source", "record"))
+            rate = float(record.attrs["sampling_rate"])
+        omega = config.operation.top_speed
+        t = record.time.values
+        length = float(t[-1] - t[0]) + 1.0 / rate
+        check(length >= 5.0, "record", f"{length:.3g} s", "be at least 5 s long for calibration")
+        speed_noise, torque_noise = sensor_noise(record, omega)
+        spec = summary_spec(record, omega)
+        held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or 1.95}
+        names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
+            tuple(FLUCTUATION_PRIOR)
+        setup = SimulationSetup(config_text=config.text, law=config.bit.law, names=names,
+                                held=held, duration=TRANSIENT + length, transient=TRANSIENT,
+                                dt=sim.dt, rate=rate, speed_noise=speed_noise,
+                                torque_noise=torque_noise, spec=spec)
+        return record, setup
+
+    def _start(self, record, law):
+        """Least squares on the slip phase and the fluctuation estimate from the cycles."""
+        from .cycles import cycle_grids, cycle_statistics, segment
+        from .identify import LawIdentification
+        from .stochastic import estimate_torque_fluctuation
+
+        seg = segment(record, omega=self.config.operation.top_speed)
+        ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False,
+                                  n_starts=3).fit(record, seg)
+        p = ident.parameters_
+        start = {k: p[k] for k in ("a0", "a2", "a3")}
+        if law == "hysteretic":
+            start["g1g2"] = p["g1g2"] if "g1g2" in p else p["g1"] * p["g2"]
+        try:
+            fl = estimate_torque_fluctuation(cycle_statistics(cycle_grids(record, seg)))
+            start["torque_std"], start["torque_correlation_time"] = fl.dispersion, fl.correlation_length
+        except (StickslipError, ValueError):
+            start["torque_std"], start["torque_correlation_time"] = 0.05, 0.5
+        return start, seg
+
+    # -- the work ------------------------------------------------------------------------
+    def fit(self, record):
+        """Calibrate on ``record`` (a Dataset from :func:`stickslip.records.load_record`)."""
+        started = _time.perf_counter()
+        self._check()
+        say = print if self.progress else (lambda *a, **k: None)
+        record, setup = self._setup(record)
+        law = self.config.bit.law
+        start, seg = self._start(record, law)
+        bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
+        prior = default_prior(law, bit, start)
+        names = prior.names
+        s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
+        x_start = np.array([start[n] for n in names])
+        z_start = prior.to_z(np.clip(x_start, prior.lower, prior.upper))
+        n = self.simulations_per_round
+        z_all, s_all, rounds = [], [], []
+        mean, cov = z_start, np.eye(len(names)) * 0.6 ** 2
+        post_z = None
+        for r in range(self.max_rounds):
+            if r == 0:
+                n_prior = n // 4
+                z_new = np.vstack([z_start + 0.6 * rng.standard_normal((n - n_prior, len(names))),
+                                   prior.to_z(prior.sample(n_prior, rng))])
+            else:
+                chol = np.linalg.cholesky(4.0 * cov + 1e-8 * np.eye(len(names)))
+                z_new = mean + rng.standard_normal((n, len(names))) @ chol.T
+            z_new = np.clip(z_new, -12, 12)
+            keys = [(r, i) for i in range(n)]
+            s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed, keys, self.n_jobs)
+            z_all.append(z_new), s_all.append(s_new)
+            z, s = np.vstack(z_all), np.vstack(s_all)
+            good = np.all(np.isfinite(s), axis=1)
+            z, s = z[good], s[good]
+            check(z.shape[0] > 3 * _features(z[:1]).shape[1], "simulations", int(z.shape[0]),
+                  "mostly succeed (too many simulations diverged or failed)")
+            if r == 0:
+                weights = np.ones(z.shape[0])
+            else:
+                d2 = np.einsum("ij,jk,ik->i", z - mean, np.linalg.inv(cov), z - mean)
+                weights = np.exp(-0.5 * d2 / 9.0) + 1e-12
+            emulator = Emulator.fit(z, s, weights)
+            t_mean, t_cov = _weighted_moments(z, weights)
+            t_prec = np.linalg.inv(t_cov + 1e-9 * np.eye(len(names)))
+
+            def log_post(zz, emulator=emulator, t_mean=t_mean, t_prec=t_prec):
+                d = np.sqrt(np.einsum("ij,jk,ik->i", zz - t_mean, t_prec, zz - t_mean))
+                trust = -5.0 * np.maximum(d - 3.0, 0.0) ** 2  # stay where simulations are
+                return prior.log_density_z(zz) + emulator.log_likelihood(zz, s_obs) + trust
+
+            lp_sims = log_post(z)
+            chains = z[np.argsort(lp_sims)[-32:]]
+            draws, acceptance = metropolis(log_post, chains, 1600, rng)
+            flat = draws.reshape(-1, len(names))
+            new_mean, new_cov = flat.mean(axis=0), np.cov(flat.T)
+            sd_old, sd_new = np.sqrt(np.diag(cov)), np.sqrt(np.diag(new_cov))
+            shift = float(np.max(np.abs(new_mean - mean) / sd_new))
+            ratio = float(np.max(np.abs(np.log(sd_new / sd_old))))
+            rhat = split_rhat(draws)
+            rounds.append({"round": r, "simulations": int(n), "acceptance": float(acceptance),
+                           "mean_shift_sd": shift, "log_sd_ratio": ratio,
+                           "rhat_max": float(np.max(rhat)),
+                           "posterior_mean": dict(zip(names, prior.from_z(new_mean).tolist()))})
+            shown = ", ".join(f"{k} {v:.4g}" for k, v in rounds[-1]["posterior_mean"].items())
+            say(f"[calibrate] round {r + 1}: {z.shape[0]} simulations, posterior mean {shown}")
+            mean, cov, post_z = new_mean, new_cov, flat
+            if r >= 2 and shift < 0.15 and ratio < 0.2:
+                break
+        keep = rng.choice(post_z.shape[0], size=self.posterior_size, replace=post_z.shape[0] < self.posterior_size)
+        z_post = post_z[keep]
+        self.names_, self.prior_, self.start_ = names, prior, start
+        self.samples_ = prior.from_z(z_post)
+        self.rounds_ = rounds
+        self.simulations_ = int(sum(len(x) for x in z_all))
+        self.summary_names_, self.observed_summaries_ = setup.spec.names, s_obs
+        self.emulator_ = emulator
+        self._describe(z_post, record, setup)
+        self._predictive(record, setup, rng)
+        self.record_length_ = setup.duration - TRANSIENT
+        self.rate_ = setup.rate
+        self.sensor_noise_ = {"speed_std": setup.speed_noise, "torque_std": setup.torque_noise}
+        self.wall_time_s_ = _time.perf_counter() - started
+        return self
+
+    def _describe(self, z_post, record, setup):
+        x = self.samples_
+        q = np.quantile(x, [0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975], axis=0)
+        self.posterior_ = {n: {"mean": float(x[:, i].mean()), "median": float(q[3, i]),
+                               "q025": float(q[0, i]), "q975": float(q[6, i]),
+                               "q05": float(q[1, i]), "q25": float(q[2, i]),
+                               "q75": float(q[4, i]), "q95": float(q[5, i])}
+                           for i, n in enumerate(self.names_)}
+        self.correlation_ = np.corrcoef(z_post.T)
+        ident = {}
+        prior_sd = math.pi / math.sqrt(3.0)  # sd of the logistic prior on z
+        for i, name in enumerate(self.names_):
+            ratio = float(np.std(z_post[:, i]) / prior_sd)
+            ident[name] = ("identified" if ratio < 0.3 else
+                           "weakly identified" if ratio < 0.7 else "not identified (posterior ~ prior)")
+            ident[name] += f": posterior sd {100 * ratio:.0f} % of the prior's (on its sampled scale)"
+        if "g1g2" in self.names_:
+            g2 = self.posterior_["g1g2"]["median"] / setup.held["g1"]
+            g2a = float(np.percentile(np.abs(g2 * record.bit_acceleration.values), 95))
+            ident["g1g2"] += (f"; only the product g1*g2 is calibrated (g1 held at "
+                              f"{setup.held['g1']:g}, g2 = g1g2/g1): the 95th percentile of |g2 a| "
+                              f"is {g2a:.3g} at the posterior median")
+            ident["g1g2"] += (", so tanh is linear there and the record determines only the product"
+                              if g2a < 0.3 else ", beyond tanh's linear range: g1 and g2 might be "
+                              "separable, which this version does not calibrate")
+        pairs = [{"a": a, "b": b, "correlation": float(self.correlation_[i, j])}
+                 for i, a in enumerate(self.names_) for j, b in enumerate(self.names_)
+                 if i < j and abs(self.correlation_[i, j]) > 0.8]
+        self.identifiability_ = {"parameters": ident, "held": {
+            "a1": f"held at {setup.held['a1']:g} s/rad (tanh(a1 w) = 1 over the slip phase)"},
+            "strongly_correlated_pairs": pairs,
+            "posterior_correlation": {a: {b: float(self.correlation_[i, j])
+                                          for j, b in enumerate(self.names_)}
+                                      for i, a in enumerate(self.names_)}}
+
+    def _predictive(self, record, setup, rng):
+        from .report import _percentile, verdict
+        from .statistics import INDICATORS, indicators
+
+        rows = rng.choice(self.samples_.shape[0], size=self.predictive, replace=True)
+        theta = self.samples_[rows]
+        keys = [(10**6 + 1, i) for i in range(self.predictive)]
+        _, ind, series = _parallel_simulate(setup, theta, self.seed, keys, self.n_jobs, True)
+        t = record.time.values
+        measured = indicators(t, record.bit_speed.values, record.bit_torque.values,
+                              setup.spec.omega, transient=t[0])
+        check_rows = []
+        for name, (unit, label) in INDICATORS.items():
+            sim = ind[name][np.isfinite(ind[name])]
+            m = float(measured[name][0])
+            pct = _percentile(sim, m)
+            qs = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
+            check_rows.append({"indicator": name, "unit": unit, "measured": m,
+                               "predictive_q025": float(qs[0]), "predictive_median": float(qs[1]),
+                               "predictive_q975": float(qs[2]), "percentile": pct,
+                               "verdict": verdict(pct)})
+        self.predictive_check_ = check_rows
+        self.predictive_series_ = (series[0][:20], series[1][:20])
+        self.predictive_indicators_ = ind
+
+    # -- outputs ---------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
+        def clean(v):
+            if isinstance(v, dict):
+                return {k: clean(x) for k, x in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [clean(x) for x in v]
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            return v
+
+        consistent = sum(r["verdict"] == "consistent" for r in self.predictive_check_)
+        return clean({
+            "law": self.config.bit.law,
+            "method": "Bayesian synthetic likelihood with a local quadratic emulator "
+                      "(docs/calibration.md)",
+            "posterior": self.posterior_,
+            "identifiability": self.identifiability_,
+            "prior": self.prior_.table(),
+            "start": self.start_,
+            "simulations": self.simulations_ + self.predictive,
+            "rounds": self.rounds_,
+            "wall_time_s": self.wall_time_s_,
+            "record_length_s": self.record_length_,
+            "sampling_rate": self.rate_,
+            "sensor_noise": self.sensor_noise_,
+            "predictive_check": self.predictive_check_,
+            "predictive_consistent": f"{consistent} of {len(self.predictive_check_)}",
+        })
+
+    def posterior_table(self):
+        """Posterior draws as a DataFrame with every kernel parameter (a1, g1, g2 held/split)."""
+        import pandas as pd
+
+        x = {n: self.samples_[:, i] for i, n in enumerate(self.names_)}
+        held = {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or 1.95}
+        law = law_parameters(x, self.config.bit.law, held)
+        cols = {k: np.broadcast_to(np.asarray(v, float), (self.samples_.shape[0],))
+                for k, v in law.items()}
+        cols["torque_std"] = x["torque_std"]
+        cols["torque_correlation_time"] = x["torque_correlation_time"]
+        return pd.DataFrame(cols)
+
+    def model_config(self, samples_name: str):
+        """The posterior-predictive config: the well of ``config``, ``[bit]`` at the posterior
+        medians, ``[simulation]`` as long as the record after the start-up, at its rate, and
+        ``[uncertainty.posterior]`` naming the samples file ``samples_name``."""
+        from .config import BitSettings
+        from .config_write import replace
+
+        med = {n: v["median"] for n, v in self.posterior_.items()}
+        bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
+        if "g1g2" in med:
+            g1 = float(self.config.bit.g1) or 1.95
+            bit.update(g1=g1, g2=med["g1g2"] / g1)
+        bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
+                                ("law", "a0", "a1", "a2", "a3", "g1", "g2", "viscous",
+                                 "static_ratio", "memory_time")}, **bit})
+        return replace(self.config, bit=bit,
+                       simulation={"duration": round(TRANSIENT + self.record_length_, 6),
+                                   "output_rate": self.rate_},
+                       uncertainty={"posterior": {"samples": samples_name}})
+
+    def write_model(self, path) -> tuple:
+        """Write MODEL.toml and its samples file ``<stem>.posterior.csv`` beside it; returns
+        both paths. ``stickslip campaign MODEL.toml`` then runs the posterior predictive."""
+        from pathlib import Path
+
+        from .config_write import write_config
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        samples = path.with_name(path.stem + ".posterior.csv")
+        self.posterior_table().to_csv(samples, index=False, float_format="%.17g")
+        config = self.model_config(samples.name)
+        header = (f"made by `stickslip calibrate` ({self.config.bit.law} law, "
+                  f"{self.simulations_ + self.predictive} simulations); each realization of a "
+                  f"campaign draws one row of {samples.name}")
+        path.write_text(write_config(config, header), encoding="utf-8")
+        return path, samples
+
+    def posterior_dataset(self):
+        """The posterior draws as an xarray Dataset over ``draw`` (for ``--posterior``)."""
+        import xarray as xr
+
+        table = self.posterior_table()
+        units = {"a0": "N m", "a1": "s rad-1", "a2": "s rad-1", "a3": "s2 rad-2", "g1": "1",
+                 "g2": "s2 rad-1", "torque_std": "1", "torque_correlation_time": "s"}
+        ds = xr.Dataset({c: ("draw", table[c].to_numpy(), {"units": units.get(c, "1"),
+                                                           "long_name": f"posterior draws of {c}"})
+                         for c in table.columns},
+                        coords={"draw": np.arange(len(table))})
+        ds.attrs.update({"method": "Bayesian synthetic likelihood, local quadratic emulator",
+                         "simulations": self.simulations_ + self.predictive,
+                         "seed_entropy": str(self.seed), "config": self.config.text})
+        return ds

@@ -1,0 +1,62 @@
+"""Config -> TOML: the one writer of configs (``parse_config(write_config(c))`` equals ``c``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+TABLE_ORDER = ("model", "operation", "bit", "simulation")
+
+
+def toml_value(v) -> str:
+    """A TOML literal of a str, bool, int, float or list of those (floats round-trip exactly)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ValueError(f"config values must be finite, got {v!r}")
+        return repr(v)
+    return str(int(v))
+
+
+def _table(name: str, values: dict) -> list[str]:
+    return [f"[{name}]"] + [f"{k} = {toml_value(v)}" for k, v in values.items()]
+
+
+def write_config(config, header: str = "") -> str:
+    """The TOML text of ``config`` (a :class:`stickslip.config.Config`), every table written
+    out in full, so that the text alone defines the run."""
+    ds = config.drillstring
+    lines = [f"# {line}" for line in header.splitlines()] if header else []
+    lines += ["[drillstring]", f"density = {toml_value(float(ds.density))}",
+              f"shear_modulus = {toml_value(float(ds.shear_modulus))}"]
+    for sec in ds.sections:
+        lines += ["", "[[drillstring.sections]]", f"name = {toml_value(sec.name)}",
+                  f"length = {toml_value(float(sec.length))}",
+                  f"outer_diameter = {toml_value(float(sec.outer_diameter))}",
+                  f"inner_diameter = {toml_value(float(sec.inner_diameter))}"]
+    for name in TABLE_ORDER:
+        settings = getattr(config, name)
+        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+        if "damping_ratios" in values:
+            values["damping_ratios"] = [float(x) for x in values["damping_ratios"]]
+        lines += [""] + _table(name, values)
+    for name, spec in config.uncertainty.items():
+        lines += [""] + _table(f"uncertainty.{name}", spec)
+    return "\n".join(lines) + "\n"
+
+
+def replace(config, **tables):
+    """A copy of ``config`` with whole settings replaced, e.g. ``bit=BitSettings(...)``, or
+    fields of one table changed, e.g. ``simulation={"duration": 310.0}``."""
+    changes = {}
+    for name, value in tables.items():
+        if isinstance(value, dict) and name != "uncertainty":
+            value = dataclasses.replace(getattr(config, name), **value)
+        changes[name] = value
+    return dataclasses.replace(config, **changes)

@@ -1,0 +1,99 @@
+"""Posterior-predictive bit models: each realization draws one row of a table of joint
+posterior draws (from ``stickslip calibrate``), so the correlations between the parameters
+are kept, and its own torque fluctuation with that row's level and correlation time."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..bitrock import BitRockLaw, law_from_parameters
+from ..errors import StickslipError
+
+LAW_COLUMNS = ("a0", "a1", "a2", "a3", "g1", "g2")
+FLUCTUATION_COLUMNS = ("torque_std", "torque_correlation_time")
+
+
+def lognormal_ou_paths(std, correlation_time, n_times: int, rate: float, rngs) -> np.ndarray:
+    """Factors ``exp(X - s^2/2)`` (mean 1), ``X`` an Ornstein-Uhlenbeck process of std ``s``
+    and correlation time ``tau`` (one per row and generator), sampled exactly at ``rate``:
+    an AR(1) filter ``x_k = rho x_{k-1} + s sqrt(1 - rho^2) e_k``, ``rho = exp(-1/(rate tau))``."""
+    from scipy.signal import lfilter
+
+    out = np.empty((len(rngs), n_times))
+    for i, rng in enumerate(rngs):
+        s, tau = float(std[i]), float(correlation_time[i])
+        rho = math.exp(-1.0 / (rate * tau))
+        e = rng.standard_normal(n_times)
+        e[1:] *= s * math.sqrt(1.0 - rho * rho)
+        e[0] *= s
+        out[i] = np.exp(lfilter([1.0], [1.0, -rho], e) - 0.5 * s * s)
+    return out
+
+
+class _NoExpansion:
+    """The fluctuation of a posterior model: its parameters come with each drawn row."""
+
+    def expansion(self, n_times, rate):
+        return None
+
+
+class PosteriorBitModel:
+    """Random bit-rock laws drawn jointly from posterior samples.
+
+    Parameters
+    ----------
+    law : {"hysteretic", "reversible"}
+    samples : pandas.DataFrame
+        Columns ``a0..g2`` (the law's) and ``torque_std``, ``torque_correlation_time``; one
+        row a posterior draw.
+    source : str
+        Named in errors.
+    """
+
+    def __init__(self, law: str, samples, source: str = "posterior samples"):
+        needed = LAW_COLUMNS[:4] + (LAW_COLUMNS[4:] if law == "hysteretic" else ()) + FLUCTUATION_COLUMNS
+        missing = [c for c in needed if c not in samples.columns]
+        if missing:
+            raise StickslipError(f"{source}: missing column(s) {', '.join(missing)}; columns: "
+                                 + ", ".join(samples.columns))
+        values = samples[list(needed)].to_numpy(float)
+        if values.shape[0] == 0 or not np.all(np.isfinite(values)):
+            raise StickslipError(f"{source}: posterior samples must be a non-empty table of "
+                                 "finite numbers")
+        if np.any(values[:, needed.index("torque_std")] <= 0) or \
+                np.any(values[:, needed.index("torque_correlation_time")] <= 0):
+            raise StickslipError(f"{source}: torque_std and torque_correlation_time must be > 0")
+        self.law = law
+        self.columns = needed
+        self.values = values
+        self.fluctuation = _NoExpansion()
+
+    @property
+    def random_names(self) -> list[str]:
+        return [c for c in self.columns if np.ptp(self.values[:, self.columns.index(c)]) > 0]
+
+    def sample_parameters(self, n: int, rng=None) -> dict[str, np.ndarray]:
+        """``n`` joint draws (rows chosen uniformly); g1, g2 are 0 for the reversible law."""
+        rng = np.random.default_rng(rng)
+        rows = self.values[rng.integers(0, self.values.shape[0], size=n)]
+        out = {c: rows[:, i].copy() for i, c in enumerate(self.columns)}
+        for c in LAW_COLUMNS:
+            out.setdefault(c, np.zeros(n))
+        return out
+
+    def sample(self, n: int, rng=None) -> BitRockLaw:
+        p = self.sample_parameters(n, rng)
+        keys = LAW_COLUMNS if self.law == "hysteretic" else LAW_COLUMNS[:4]
+        return law_from_parameters(self.law, **{k: p[k] for k in keys})
+
+    def sample_fluctuation(self, n: int, n_times: int, rate: float, rng=None, expansion=None,
+                           parameters: dict | None = None):
+        """Factor paths (n, n_times) for the drawn ``parameters`` (from
+        :meth:`sample_parameters`); the same generator continues."""
+        rng = np.random.default_rng(rng)
+        if parameters is None:
+            parameters = self.sample_parameters(n, rng)
+        return lognormal_ou_paths(parameters["torque_std"], parameters["torque_correlation_time"],
+                                  n_times, rate, [rng] * n)
