@@ -292,15 +292,25 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
                                n_times, setup.rate, rngs)
-    law = law_from_parameters(setup.law, **law_parameters(values, setup.law, setup.held))
-    try:
-        res = integrate(model, law, top_speed=config.operation.top_speed, duration=setup.duration,
-                        dt=setup.dt, output_rate=setup.rate, n_realizations=n,
-                        torque_factor=factor, effects=effects)
-        speed, torque, status = res["bit_speed"], res["bit_torque"], res["status"]
-    except (StickslipError, FloatingPointError, ValueError):
-        speed = torque = np.full((n, n_times), np.nan)
-        status = np.ones(n, np.int8)
+    law_values = {k: np.broadcast_to(np.asarray(v, float), (n,))
+                  for k, v in law_parameters(values, setup.law, setup.held).items()}
+    speed, torque = np.full((n, n_times), np.nan), np.full((n, n_times), np.nan)
+    status = np.ones(n, np.int8)
+    for group in ([np.arange(n)], [np.array([i]) for i in range(n)]):
+        failed = []
+        for rows in group:  # the batch at once; after an error, each realization alone
+            try:
+                law = law_from_parameters(setup.law, **{k: v[rows] for k, v in law_values.items()})
+                res = integrate(model, law, top_speed=config.operation.top_speed,
+                                duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
+                                n_realizations=rows.size, torque_factor=factor[rows],
+                                effects=effects)
+            except (StickslipError, FloatingPointError, ValueError):
+                failed.append(rows)
+                continue
+            speed[rows], torque[rows], status[rows] = res["bit_speed"], res["bit_torque"], res["status"]
+        if not failed:
+            break
     keep = np.arange(n_times) / setup.rate >= setup.transient - 1e-9
     speed, torque = speed[:, keep], torque[:, keep]
     noisy_w = np.empty_like(speed)

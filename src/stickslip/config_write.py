@@ -6,6 +6,8 @@ import dataclasses
 import json
 import math
 
+import numpy as np
+
 TABLE_ORDER = ("model", "operation", "bit", "simulation")
 
 
@@ -17,10 +19,10 @@ def toml_value(v) -> str:
         return json.dumps(v)
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    if isinstance(v, float):
+    if isinstance(v, (float, np.floating)):
         if not math.isfinite(v):
             raise ValueError(f"config values must be finite, got {v!r}")
-        return repr(v)
+        return repr(float(v))
     return str(int(v))
 
 

@@ -19,30 +19,42 @@ FILENAME = "field_reference_120rpm.csv"
 
 def make_record(duration: float = SETTINGS["duration"], seed: int = SETTINGS["seed"]):
     """The reference record as a pandas DataFrame (time, bit_speed, bit_torque, top_speed)."""
-    import pandas as pd
-
     from .bitrock import hysteretic_law
     from .drillstring import field_case
     from .modal import modal_model
+
+    return synthetic_record(modal_model(field_case()), hysteretic_law(), duration=duration,
+                            seed=seed)
+
+
+def synthetic_record(model, law, *, duration: float, seed: int, top_speed: float = SETTINGS["top_speed"],
+                     torque_std: float = SETTINGS["torque_std"],
+                     torque_correlation_time: float = SETTINGS["torque_correlation_time"],
+                     rate: float = SETTINGS["rate"], start_up: float = SETTINGS["start_up"],
+                     speed_noise: float = SETTINGS["speed_noise"],
+                     torque_noise: float = SETTINGS["torque_noise"],
+                     top_speed_noise: float = SETTINGS["top_speed_noise"], effects=None):
+    """A record of ``model`` with ``law`` at the bit: a lognormal Ornstein-Uhlenbeck torque
+    factor inside the dynamics, white sensor noise, ``start_up`` seconds cut (DataFrame)."""
+    import pandas as pd
+
     from .solver import simulate
     from .stochastic import LognormalFactor, OrnsteinUhlenbeck
 
-    s = SETTINGS
     rng = np.random.default_rng(seed)
-    total = duration + s["start_up"]
-    n = int(round(total * s["rate"])) + 1
+    total = duration + start_up
+    n = int(round(total * rate)) + 1
     factor = LognormalFactor(process=OrnsteinUhlenbeck(
-        std=s["torque_std"], correlation_time=s["torque_correlation_time"],
-        rate=s["rate"])).sample(1, n, rng)[0]
-    ds = simulate(modal_model(field_case()), hysteretic_law(), top_speed=s["top_speed"],
-                  duration=total, output_rate=s["rate"], torque_factor=factor)
-    keep = ds.time.values >= s["start_up"] - 1e-9
+        std=torque_std, correlation_time=torque_correlation_time, rate=rate)).sample(1, n, rng)[0]
+    ds = simulate(model, law, top_speed=top_speed, duration=total, output_rate=rate,
+                  torque_factor=factor, effects=effects)
+    keep = ds.time.values >= start_up - 1e-9
     m = int(keep.sum())
     return pd.DataFrame({
-        "time": np.round(ds.time.values[keep] - s["start_up"], 6),
-        "bit_speed": ds.bit_speed.values[keep] + s["speed_noise"] * rng.standard_normal(m),
-        "bit_torque": ds.bit_torque.values[keep] + s["torque_noise"] * rng.standard_normal(m),
-        "top_speed": s["top_speed"] + s["top_speed_noise"] * rng.standard_normal(m),
+        "time": np.round(ds.time.values[keep] - start_up, 6),
+        "bit_speed": ds.bit_speed.values[keep] + speed_noise * rng.standard_normal(m),
+        "bit_torque": ds.bit_torque.values[keep] + torque_noise * rng.standard_normal(m),
+        "top_speed": top_speed + top_speed_noise * rng.standard_normal(m),
     })
 
 

@@ -1,0 +1,184 @@
+"""Calibration: its pieces against analytic references, and the whole against a known truth."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from stickslip.calibration import (Calibration, Emulator, SummarySpec, default_prior, metropolis,
+                                   split_rhat, summaries)
+from stickslip.config import example_config_path, load_config, parse_config
+from stickslip.config_write import write_config
+from stickslip.records import record_from_arrays
+from stickslip.reference import synthetic_record
+from stickslip.stochastic import PosteriorBitModel, lognormal_ou_paths
+
+SEED_BIT = {"a0": 4705.80, "a2": 4.02, "a3": 4.00, "g1": 1.95, "g2": 3.0e-3}
+
+
+def test_prior_maps_round_trip_and_its_z_density_is_logistic():
+    prior = default_prior("hysteretic", SEED_BIT)
+    rng = np.random.default_rng(0)
+    x = prior.sample(20000, rng)
+    assert np.all((x >= prior.lower) & (x <= prior.upper))
+    z = prior.to_z(x)
+    np.testing.assert_allclose(prior.from_z(z), x, rtol=1e-9)
+    # uniform on the (log) scale <=> standard logistic on z: check each margin by KS
+    for i in range(z.shape[1]):
+        assert stats.kstest(z[:, i], "logistic").pvalue > 1e-3
+    # and log_density_z is that density (scipy's logistic logpdf, summed over coordinates)
+    np.testing.assert_allclose(prior.log_density_z(z[:5]), stats.logistic.logpdf(z[:5]).sum(axis=1))
+
+
+def test_prior_widens_to_hold_a_starting_estimate_far_from_the_config():
+    prior = default_prior("reversible", SEED_BIT, start={"a0": 30000.0})
+    i = prior.names.index("a0")
+    assert prior.upper[i] == pytest.approx(45000.0)
+    assert prior.lower[i] == pytest.approx(SEED_BIT["a0"] / 2)
+
+
+def test_emulator_recovers_a_linear_gaussian_model():
+    rng = np.random.default_rng(1)
+    a = rng.standard_normal((3, 5))
+    cov = np.diag([0.1, 0.2, 0.3, 0.4, 0.5]) ** 2
+    z = rng.standard_normal((4000, 3))
+    s = z @ a + rng.multivariate_normal(np.zeros(5), cov, size=4000)
+    em = Emulator.fit(z, s, np.ones(len(z)))
+    zt = rng.uniform(-1, 1, (10, 3))  # where the quadratic terms' estimation error is small
+    np.testing.assert_allclose(em.mean(zt) * em.s_scale + em.s_mean, zt @ a, atol=0.05)
+    fitted = np.linalg.inv(em.precision) * np.outer(em.s_scale, em.s_scale)
+    np.testing.assert_allclose(np.diag(fitted), np.diag(cov), rtol=0.1)
+
+
+def test_metropolis_samples_a_correlated_gaussian():
+    mean = np.array([1.0, -2.0])
+    cov = np.array([[1.0, 0.8], [0.8, 2.0]])
+    prec = np.linalg.inv(cov)
+    log_post = lambda x: -0.5 * np.einsum("ij,jk,ik->i", x - mean, prec, x - mean)  # noqa: E731
+    rng = np.random.default_rng(2)
+    draws, acceptance = metropolis(log_post, rng.standard_normal((32, 2)), 3000, rng)
+    flat = draws.reshape(-1, 2)
+    np.testing.assert_allclose(flat.mean(axis=0), mean, atol=0.1)
+    np.testing.assert_allclose(np.cov(flat.T), cov, rtol=0.12, atol=0.05)
+    assert 0.15 < acceptance < 0.6
+    assert np.all(split_rhat(draws) < 1.02)
+
+
+def test_lognormal_ou_factor_has_mean_one_and_the_ou_autocorrelation():
+    rate, tau, s = 50.0, 0.5, 0.1
+    rngs = [np.random.default_rng(i) for i in range(40)]
+    f = lognormal_ou_paths(np.full(40, s), np.full(40, tau), 20000, rate, rngs)
+    assert f.mean() == pytest.approx(1.0, abs=3e-3)
+    x = np.log(f) + 0.5 * s * s
+    assert x.std() == pytest.approx(s, rel=0.02)
+    for k in (5, 25):
+        r = np.mean(x[:, :-k] * x[:, k:]) / np.mean(x * x)
+        assert r == pytest.approx(np.exp(-k / (rate * tau)), abs=0.02)
+
+
+def test_summaries_are_finite_with_and_without_stick_slip():
+    spec = SummarySpec(omega=12.57, rate=50.0, swa_centres=(5.0, 10.0, 15.0, 20.0, 25.0, 30.0))
+    from stickslip.reference import make_record
+
+    df = make_record(duration=60.0, seed=3)
+    s = summaries(df.bit_speed.values, df.bit_torque.values, spec)
+    assert s.shape == (len(spec.names),) and np.all(np.isfinite(s))
+    assert 0.2 < s[spec.names.index("stick_fraction")] < 0.45
+    assert np.exp(s[spec.names.index("log_period")]) == pytest.approx(8.3, rel=0.1)
+    steady = summaries(np.full(3000, 12.57), np.full(3000, 5000.0), spec)
+    assert np.all(np.isfinite(steady)) and steady[spec.names.index("stick_fraction")] == 0.0
+
+
+def test_config_writer_round_trips():
+    config = load_config(example_config_path())
+    again = parse_config(write_config(config), "written")
+    for table in ("drillstring", "model", "operation", "bit", "simulation", "uncertainty"):
+        assert getattr(again, table) == getattr(config, table)
+
+
+def test_posterior_model_draws_whole_rows():
+    import pandas as pd
+
+    table = pd.DataFrame({"a0": [4000.0, 5000.0, 6000.0], "a1": 8105.7, "a2": [3.0, 4.0, 5.0],
+                          "a3": [4.0, 4.0, 4.0], "g1": 1.95, "g2": [1e-3, 2e-3, 3e-3],
+                          "torque_std": [0.05, 0.06, 0.07], "torque_correlation_time": 0.5})
+    model = PosteriorBitModel("hysteretic", table)
+    p = model.sample_parameters(200, rng=4)
+    rows = {tuple(r) for r in table[["a0", "a2", "g2", "torque_std"]].to_numpy()}
+    assert {tuple(r) for r in np.column_stack([p["a0"], p["a2"], p["g2"], p["torque_std"]])} <= rows
+    assert len(set(p["a0"])) == 3
+    with pytest.raises(ValueError, match="missing column"):
+        PosteriorBitModel("hysteretic", table.drop(columns="torque_std"))
+
+
+def _truth_record(duration, seed, torque_std=0.08):
+    from stickslip.bitrock import hysteretic_law
+    from stickslip.drillstring import field_case
+    from stickslip.modal import modal_model
+
+    df = synthetic_record(modal_model(field_case()), hysteretic_law(), duration=duration,
+                          seed=seed, torque_std=torque_std)
+    return record_from_arrays(df.time.values, df.bit_speed.values, df.bit_torque.values,
+                              df.top_speed.values, source=f"truth seed {seed}")
+
+
+@pytest.mark.slow
+def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_path):
+    from stickslip.campaign import Campaign, open_store
+
+    config = load_config(example_config_path())
+    record = _truth_record(80.0, seed=11)
+    cal = Calibration(config, simulations_per_round=192, max_rounds=4, predictive=100,
+                      n_jobs=2, seed=5, progress=False).fit(record)
+    truth = {"a0": 4705.80, "g1g2": 1.95 * 3e-3, "torque_std": 0.08,
+             "torque_correlation_time": 0.5, "a2": 4.02, "a3": 4.0}
+    for name, value in truth.items():
+        post = cal.posterior_[name]
+        # a wide check (the 99.9 % interval would do; these hold at 95 % in SBC, see RESULTS.md)
+        width = post["q975"] - post["q025"]
+        assert post["q025"] - 0.5 * width <= value <= post["q975"] + 0.5 * width, name
+    assert cal.posterior_["a0"]["q975"] - cal.posterior_["a0"]["q025"] < 0.1 * 4705.8
+    consistent = sum(r["verdict"] == "consistent" for r in cal.predictive_check_)
+    assert consistent >= 8
+    summary = cal.summary()
+    json.dumps(summary, allow_nan=False)
+    assert set(summary["posterior"]) == {"a0", "a2", "a3", "g1g2", "torque_std",
+                                         "torque_correlation_time"}
+    model, samples = cal.write_model(tmp_path / "model.toml")
+    model_config = load_config(model)
+    assert model_config.simulation.duration == pytest.approx(90.0, abs=0.05)
+    store = tmp_path / "pred.zarr"
+    Campaign(model_config, store, samples=16, seed=1, n_jobs=1, progress=False).run()
+    with open_store(store) as ds:
+        drawn = ds.a0.values
+        table = cal.posterior_table()
+        assert set(np.round(drawn, 6)) <= set(np.round(table.a0.values, 6))
+        assert np.all(ds.status.values == 0)
+    # the samples file is part of the model: a changed file refuses the store's resume
+    samples.write_text(samples.read_text().replace("1.95", "1.9", 1))
+    with pytest.raises(ValueError, match="another config"):
+        Campaign(load_config(model), store, samples=16, seed=1, n_jobs=1, progress=False).run()
+
+
+def test_calibration_refuses_bad_settings():
+    config = load_config(example_config_path())
+    record = _truth_record(30.0, seed=1)
+    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 32"):
+        Calibration(config, simulations_per_round=4).fit(record)
+    with pytest.raises(ValueError, match="seed must be an integer >= 0"):
+        Calibration(config, seed=-1).fit(record)
+    short = record.isel(time=slice(0, 100))
+    with pytest.raises(ValueError, match="record must be at least 5 s long"):
+        Calibration(config).fit(short)
+
+
+def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path):
+    from stickslip.cli import main
+
+    rec = tmp_path / "r.csv"
+    rec.write_text("time,bit_speed,bit_torque\n0,1,1\n")
+    code = main(["calibrate", str(rec), "--config", str(example_config_path()), "--out",
+                 str(tmp_path / "m.toml"), "--json", str(rec)])
+    assert code == 2
+    assert rec.read_text() == "time,bit_speed,bit_torque\n0,1,1\n"
