@@ -64,14 +64,17 @@ def test_bench_campaign_main_tiny():
 def test_demo_runs_end_to_end_tiny(tmp_path):
     from stickslip.demo import run
 
-    result = run(tmp_path / "demo", samples=6, jobs=1, duration=30.0, progress=False)
+    result = run(tmp_path / "demo", samples=6, jobs=1, duration=40.0, progress=False,
+                 simulations_per_round=128)
     report = Path(result["report"])
-    assert report.exists() and (report.parent / "a0_fit.png").exists()
+    assert report.exists() and (report.parent / "calibration" / "pairs.png").exists()
+    assert "Calibration: posterior" in report.read_text()
     assert result["campaign"]["ok"] == 6
     from stickslip.config import load_config
 
-    config = load_config(tmp_path / "demo" / "demo_config.toml")  # a config simulate can run
-    assert set(config.uncertainty) == {"a0", "torque_factor"}
+    config = load_config(result["model"])  # the posterior predictive, a config campaign runs
+    assert set(config.uncertainty) == {"posterior"}
+    assert config.simulation.duration == pytest.approx(50.0, abs=0.05)
 
 
 @pytest.mark.slow

@@ -507,7 +507,7 @@ class Calibration:
 
     # -- set-up ------------------------------------------------------------------------
     def _check(self):
-        for name, low in (("simulations_per_round", 32), ("max_rounds", 1), ("predictive", 20),
+        for name, low in (("simulations_per_round", 96), ("max_rounds", 1), ("predictive", 20),
                           ("posterior_size", 100), ("n_jobs", 1)):
             value = getattr(self, name)
             check(isinstance(value, (int, np.integer)) and not isinstance(value, bool)
@@ -599,8 +599,12 @@ class Calibration:
             z, s = np.vstack(z_all), np.vstack(s_all)
             good = np.all(np.isfinite(s), axis=1)
             z, s = z[good], s[good]
-            check(z.shape[0] > 3 * _features(z[:1]).shape[1], "simulations", int(z.shape[0]),
-                  "mostly succeed (too many simulations diverged or failed)")
+            need = 3 * _features(z[:1]).shape[1]
+            if z.shape[0] < need:
+                raise StickslipError(
+                    f"calibration: {z.shape[0]} of {good.size} simulations succeeded, the "
+                    f"emulator needs {need}; most laws near the start diverge or fail (check "
+                    "the config's drillstring, top speed and [bit] values against the record)")
             if r == 0:
                 weights = np.ones(z.shape[0])
             else:

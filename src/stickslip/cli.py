@@ -176,6 +176,8 @@ def cmd_diagnose(args) -> None:
     print(f"missing effect: {found} (effects {summary['effects']}); gap {summary['gap_before']:.3g} -> "
           f"{summary['gap_after']:.3g}; {summary['where']}; wrote {args.json}"
           + (f" and {args.report}" if args.report else ""))
+    if not summary["explained"]:
+        print(f"stickslip diagnose: {summary['unexplained']}")
 
 
 def _distinct_outputs(args, inputs: list, outputs: list) -> None:
@@ -196,6 +198,11 @@ def cmd_calibrate(args) -> None:
     config = load_config(args.config)
     if args.top_speed is not None:
         config = replace(config, operation={"top_speed": args.top_speed})
+    if config.uncertainty:
+        print(f"stickslip calibrate: note: the config's [uncertainty] tables "
+              f"({', '.join(config.uncertainty)}) are not used: the law's parameters and the "
+              "torque fluctuation are calibrated, their [bit] values centre the prior",
+              file=sys.stderr)
     record = _record(args)
     from .cycles import reference_speed
 
@@ -325,12 +332,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 
-    p = sub.add_parser("demo", help="the main job on the embedded defaults: identify, build the "
-                                    "stochastic model, run a campaign, write the report")
+    p = sub.add_parser("demo", help="the main job on the embedded defaults: calibrate the "
+                                    "stochastic model on the reference record, run its "
+                                    "posterior-predictive campaign, write the report")
     p.add_argument("--out", default="stickslip-demo", help="output folder (default ./stickslip-demo)")
     p.add_argument("--samples", type=int, default=200, help="realizations (default 200)")
     p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
-    p.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    p.add_argument("--duration", type=float,
+                   help="use the record's first DURATION seconds (default: all 300 s); the "
+                        "campaign simulates as long")
     p.set_defaults(run=cmd_demo)
 
     p = sub.add_parser("segment", help="stick-slip cycles of a record -> JSON (and cycles netCDF)")

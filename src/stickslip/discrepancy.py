@@ -390,6 +390,8 @@ class Diagnosis:
             else:
                 current_gap, current_law = best["score"], best["parts"]["law"]
         self.gap_after_ = current_gap
+        # explained only when the final model is as close as models without a missing effect
+        self.explained_ = bool(current_gap < self.gap_floor)
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
         law, law_eff, residual = fit_law(self.arrays, self.slip, names)
@@ -401,7 +403,12 @@ class Diagnosis:
     def summary(self) -> dict:
         """The JSON of ``stickslip diagnose``."""
         clean = [{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])]
+        unexplained = None if self.explained_ else (
+            f"a disagreement remains unexplained: the final gap {self.gap_after_:.3g} is "
+            f"{self.gap_after_ / self.gap_floor:.3g} times the level of records without a missing "
+            f"effect ({self.gap_floor:g}); it lies in {self.where_}")
         return {"missing_effect": self.missing_effect_, "effects": self.effects_,
+                "explained": self.explained_, "unexplained": unexplained,
                 "gap_floor": self.gap_floor,
                 "gap_before": self.gap_before_, "gap_after": self.gap_after_,
                 "gap_metric": "cross-validated sqrt(mean of squared parts): slip-torque residual / "
@@ -413,20 +420,19 @@ class Diagnosis:
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
-        from .demo import config_text
+        from .config import BitSettings
+        from .config_write import replace, write_config
 
-        law, eff = self.state_.kernel()
-        text = config_text(law, {}, duration=self.duration, top_speed=self.omega,
-                           header="# augmented model found by `stickslip diagnose`",
-                           config=self.config)
-        extra = "".join(f"{EFFECTS[k].parameter} = {float(v)!r}\n"
-                        for k, v in self.state_.effects.items()
-                        if k not in ("hysteresis", "mud_damping"))
-        text = text.replace('law = "hysteretic"\n', 'law = "hysteretic"\n' + extra)
-        if "mud_damping" in self.state_.effects:
-            text = text.replace("[operation]\n",
-                                f"[operation]\nmud_damping = {float(self.state_.effects['mud_damping'])!r}\n")
-        return text
+        law, _ = self.state_.kernel()
+        bit = {k: float(v) for k, v in law.items()}
+        bit.update({EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
+                    if k not in ("hysteresis", "mud_damping")})
+        operation = {"top_speed": float(self.omega),
+                     "mud_damping": float(self.state_.effects.get("mud_damping", 0.0))}
+        config = replace(self.config, bit=BitSettings(law="hysteretic", **bit),
+                         operation=operation, simulation={"duration": float(self.duration)},
+                         uncertainty={})
+        return write_config(config, "augmented model found by `stickslip diagnose`")
 
 
 def localise(parts: dict) -> str:
@@ -534,6 +540,10 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             f" baseline <b>{d.baseline}</b>. Missing effect: <b>{html.escape(found)}</b>; effects found in order: "
             f"{html.escape(', '.join(summary['effects']) or '-')}. Gap {summary['gap_before']:.3g} before, "
             f"{summary['gap_after']:.3g} after (cross-validated over cycles). {html.escape(summary['where'])}.</p>"
+            + ("" if summary["explained"] else
+               f"<p style='background:#fde2e2;padding:0.6em'><b>Not explained.</b> "
+               f"{html.escape(summary['unexplained'])}: no effect of the catalogue closes it.</p>")
+            + 
             "<h2>Candidates (first search)</h2><table><tr><th>effect</th><th>held-out gap</th>"
             f"<th>improvement</th><th>fitted</th></tr>{rows}</table>"
             f"<h2>Where the baseline disagrees</h2>{_img(out / 'residuals.png')}"

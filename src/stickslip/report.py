@@ -403,9 +403,23 @@ def public(comparison: dict) -> dict:
     return clean(comparison)
 
 
+def _appendix(pages, out: Path) -> str:
+    import os
+
+    parts = []
+    for caption, page_path in pages or []:
+        page_path = Path(page_path)
+        link = os.path.relpath(page_path, out)
+        parts.append(f"<h2>{html.escape(caption)}</h2><p>The whole page: <a href='{html.escape(link)}'>"
+                     f"{html.escape(link)}</a></p>"
+                     + "".join(_img(png) for png in sorted(page_path.parent.glob("*.png"))))
+    return "".join(parts)
+
+
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
-                 omega: float | None = None) -> Path:
-    """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``."""
+                 omega: float | None = None, appendix: list | None = None) -> Path:
+    """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``;
+    ``appendix`` lists (caption, path of another page) to link, with that page's figures."""
     from .campaign import open_store
 
     out = Path(out_dir)
@@ -467,7 +481,7 @@ noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['se
 <th>Wasserstein</th><th>Wasserstein / measured std</th><th>KS statistic</th><th>KS p-value</th></tr>
 {drows}</table>
 """ + "".join(f"<h2>{html.escape(caption)}</h2>{_img(paths[key])}"
-              for key, (caption, _, _) in figures.items()) + "</body></html>"
+              for key, (caption, _, _) in figures.items()) + _appendix(appendix, out) + "</body></html>"
     index = out / "index.html"
     index.write_text(body, encoding="utf-8")
     return index
