@@ -119,13 +119,12 @@ def least_squares_config(config, record, duration: float):
     return parse_config(write_config(c), "least-squares recipe")
 
 
-def held_out_coverage(config, record, workdir: Path, samples: int, seed: int) -> dict:
+def held_out_coverage(config, record, store: Path, samples: int, seed: int) -> dict:
     """Indicators of ``record`` inside the 95 % bands of ``config``'s campaign (the report's
     comparison, sensor noise included)."""
     from stickslip.campaign import Campaign, open_store
     from stickslip.report import CampaignData, compare
 
-    store = workdir / f"store-{seed}.zarr"
     Campaign(config, store, samples=samples, seed=seed, n_jobs=2, progress=False).run()
     with open_store(store) as ds:
         data = CampaignData(ds)
@@ -192,13 +191,15 @@ def main(records: int = 20, duration: float = 120.0, out: str = "out/sbc", sampl
             with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
                 tmp = Path(tmp)
                 model, _ = cal.write_model(tmp / "model.toml")
-                row["calibrated"] = held_out_coverage(load_config(model), held_out, tmp, samples,
-                                                      rec_seed)
+                row["calibrated"] = held_out_coverage(load_config(model), held_out,
+                                                      tmp / "calibrated.zarr", samples, rec_seed)
                 try:
                     ls = least_squares_config(config, record, cal.model_config("x").simulation.duration)
-                    row["least_squares"] = held_out_coverage(ls, held_out, tmp, samples, rec_seed)
-                except (ValueError, ArithmeticError) as err:
+                except (ValueError, ArithmeticError) as err:  # the former recipe can fail
                     row["least_squares"] = {"error": str(err)}
+                else:
+                    row["least_squares"] = held_out_coverage(ls, held_out, tmp / "ls.zarr",
+                                                             samples, rec_seed)
             results.append(row)
             done += 1
             cov = sum(row["calibrated"].values())
@@ -235,7 +236,8 @@ def summarise(results: list) -> dict:
         cal = [v for r in rows for v in r["calibrated"].values()]
         ls = [v for r in rows for v in r["least_squares"].values() if isinstance(v, bool)]
         table["predictive"][well] = {
-            "records": n, "calibrated_inside": int(sum(cal)), "calibrated_total": len(cal),
+            "records": n, "least_squares_failed": sum("error" in r["least_squares"] for r in rows),
+            "prior_widened": sum(r["prior_widened"] for r in rows), "calibrated_inside": int(sum(cal)), "calibrated_total": len(cal),
             "least_squares_inside": int(sum(ls)), "least_squares_total": len(ls),
             "median_wall_time_s": float(np.median([r["wall_time_s"] for r in rows])),
             "median_simulations": float(np.median([r["simulations"] for r in rows]))}
@@ -260,8 +262,10 @@ def print_table(table: dict) -> None:
         ls = v["least_squares_inside"] / max(v["least_squares_total"], 1)
         print(f"  {well:<8} calibrated {v['calibrated_inside']}/{v['calibrated_total']} "
               f"({100 * c:.0f} %)   least squares {v['least_squares_inside']}/"
-              f"{v['least_squares_total']} ({100 * ls:.0f} %)   median {v['median_wall_time_s']:.0f} s"
-              f" and {v['median_simulations']:.0f} simulations a calibration")
+              f"{v['least_squares_total']} ({100 * ls:.0f} %; the recipe failed on "
+              f"{v['least_squares_failed']} of {v['records']} records)   median "
+              f"{v['median_wall_time_s']:.0f} s and {v['median_simulations']:.0f} simulations a "
+              f"calibration; prior widened by the start on {v['prior_widened']} records")
 
 
 def figure_ranks(results: list, path: Path) -> None:

@@ -182,3 +182,28 @@ def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path):
                  str(tmp_path / "m.toml"), "--json", str(rec)])
     assert code == 2
     assert rec.read_text() == "time,bit_speed,bit_torque\n0,1,1\n"
+
+
+def test_calibration_takes_the_config_effects_along(tmp_path):
+    from stickslip.bitrock import hysteretic_law
+    from stickslip.campaign import Campaign, open_store
+
+    config = parse_config("[bit]\nviscous = 20.0\n[operation]\nmud_damping = 0.01\n", "eff.toml")
+    df = synthetic_record(config.modal_model(), hysteretic_law(), duration=30.0, seed=3,
+                          effects=config.solver_effects())
+    record = record_from_arrays(df.time.values, df.bit_speed.values, df.bit_torque.values)
+    cal = Calibration(config, simulations_per_round=160, max_rounds=1, predictive=20, n_jobs=2,
+                      progress=False).fit(record)
+    assert cal.names_[-2:] == ("viscous", "mud_damping")
+    assert {"viscous", "mud_damping"} <= set(cal.summary()["posterior"])
+    lo, hi = cal.prior_.lower[-2:], cal.prior_.upper[-2:]
+    np.testing.assert_allclose([lo[0], hi[0], lo[1], hi[1]], [10.0, 40.0, 0.005, 0.02])
+    model, _ = cal.write_model(tmp_path / "m.toml")
+    model_config = load_config(model)
+    assert model_config.bit.viscous == pytest.approx(cal.posterior_["viscous"]["median"])
+    assert model_config.operation.mud_damping == pytest.approx(cal.posterior_["mud_damping"]["median"])
+    Campaign(model_config, tmp_path / "s.zarr", samples=8, seed=1, n_jobs=1, progress=False).run()
+    with open_store(tmp_path / "s.zarr") as ds:
+        assert np.all(ds.status.values == 0)
+    with pytest.raises(ValueError, match="simulations_per_round must be >= 135 for 8 parameters"):
+        Calibration(config, simulations_per_round=100).fit(record)

@@ -91,7 +91,18 @@ class Prior:
                 for n, lo, hi, lg in zip(self.names, self.lower, self.upper, self.log)}
 
 
-def default_prior(law: str, bit: dict, start: dict | None = None) -> Prior:
+EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static_ratio - 1 alike)
+
+
+def config_effects(config) -> dict:
+    """The named effects a config switches on, with their values (calibrated jointly)."""
+    values = {"viscous": config.bit.viscous, "static_ratio": config.bit.static_ratio,
+              "memory_time": config.bit.memory_time, "mud_damping": config.operation.mud_damping}
+    neutral = {"static_ratio": 1.0}
+    return {k: float(v) for k, v in values.items() if v != neutral.get(k, 0.0)}
+
+
+def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None) -> Prior:
     """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
     the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
     ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
@@ -106,6 +117,13 @@ def default_prior(law: str, bit: dict, start: dict | None = None) -> Prior:
         upper.append(max(G1G2_PRIOR_MAX * float(bit["g1"]) * float(bit["g2"]), 1e-4))
     for name, (lo, hi, lg) in FLUCTUATION_PRIOR.items():
         names.append(name), lower.append(lo), upper.append(hi), log.append(lg)
+    f = EFFECT_PRIOR_FACTOR
+    for name, v in (effects or {}).items():
+        names.append(name), log.append(name != "static_ratio")
+        if name == "static_ratio":
+            lower.append(1.0 + (v - 1.0) / f), upper.append(1.0 + (v - 1.0) * f)
+        else:
+            lower.append(v / f), upper.append(v * f)
     lower, upper = np.array(lower), np.array(upper)
     for i, name in enumerate(names):
         v = (start or {}).get(name)
@@ -285,9 +303,12 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     from .solver import integrate
     from .statistics import indicators
 
-    config, model, effects = _model(setup.config_text)
+    from .config import EFFECT_PARAMETERS, effects_of
+
+    config, model, _ = _model(setup.config_text)
     n = theta.shape[0]
     values = {name: theta[:, i] for i, name in enumerate(setup.names)}
+    effects = config.solver_effects({k: v for k, v in values.items() if k in EFFECT_PARAMETERS})
     rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
     n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
@@ -304,7 +325,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
                 res = integrate(model, law, top_speed=config.operation.top_speed,
                                 duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
                                 n_realizations=rows.size, torque_factor=factor[rows],
-                                effects=effects)
+                                effects=effects_of(effects, rows))
             except (StickslipError, FloatingPointError, ValueError):
                 failed.append(rows)
                 continue
@@ -537,7 +558,7 @@ class Calibration:
         spec = summary_spec(record, omega)
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or 1.95}
         names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
-            tuple(FLUCTUATION_PRIOR)
+            tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config))
         setup = SimulationSetup(config_text=config.text, law=config.bit.law, names=names,
                                 held=held, duration=TRANSIENT + length, transient=TRANSIENT,
                                 dt=sim.dt, rate=rate, speed_noise=speed_noise,
@@ -555,6 +576,7 @@ class Calibration:
                                   n_starts=3).fit(record, seg)
         p = ident.parameters_
         start = {k: p[k] for k in ("a0", "a2", "a3")}
+        start.update(config_effects(self.config))  # effects start at the config's values
         if law == "hysteretic":
             start["g1g2"] = p["g1g2"] if "g1g2" in p else p["g1"] * p["g2"]
         try:
@@ -574,8 +596,12 @@ class Calibration:
         law = self.config.bit.law
         start, seg = self._start(record, law)
         bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
-        prior = default_prior(law, bit, start)
+        prior = default_prior(law, bit, start, config_effects(self.config))
         names = prior.names
+        need = 3 * _features(np.zeros((1, len(names)))).shape[1]
+        check(self.simulations_per_round >= need, "simulations_per_round",
+              self.simulations_per_round, f"be >= {need} for {len(names)} parameters (three "
+              "simulations per coefficient of the quadratic emulator)")
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
         x_start = np.array([start[n] for n in names])
@@ -753,8 +779,9 @@ class Calibration:
         law = law_parameters(x, self.config.bit.law, held)
         cols = {k: np.broadcast_to(np.asarray(v, float), (self.samples_.shape[0],))
                 for k, v in law.items()}
-        cols["torque_std"] = x["torque_std"]
-        cols["torque_correlation_time"] = x["torque_correlation_time"]
+        for name in self.names_:
+            if name not in ("a0", "a2", "a3", "g1g2"):
+                cols[name] = x[name]  # the fluctuation and any calibrated effect
         return pd.DataFrame(cols)
 
     def model_config(self, samples_name: str):
@@ -769,10 +796,12 @@ class Calibration:
         if "g1g2" in med:
             g1 = float(self.config.bit.g1) or 1.95
             bit.update(g1=g1, g2=med["g1g2"] / g1)
+        bit.update({k: med[k] for k in ("viscous", "static_ratio", "memory_time") if k in med})
         bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
                                 ("law", "a0", "a1", "a2", "a3", "g1", "g2", "viscous",
                                  "static_ratio", "memory_time")}, **bit})
-        return replace(self.config, bit=bit,
+        operation = {"mud_damping": med["mud_damping"]} if "mud_damping" in med else {}
+        return replace(self.config, bit=bit, operation=operation,
                        simulation={"duration": round(TRANSIENT + self.record_length_, 6),
                                    "output_rate": self.rate_},
                        uncertainty={"posterior": {"samples": samples_name}})

@@ -126,20 +126,26 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     the small parts; the caller writes the batch's done-marker after that."""
     config, model, stochastic, n_time, expansion = _prepared(config_text, source)
     sim = config.simulation
-    effects = config.solver_effects()
+    effect_columns = getattr(stochastic, "effect_columns", ())
     n = stop - start
     params = {k: np.empty(n) for k in PARAMETER_ORDER}
+    drawn_effects = {k: np.empty(n) for k in effect_columns}
     factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
     for j in range(n):
         rng = realization_rng(seed, start + j)
         drawn = stochastic.sample_parameters(1, rng)
         for k in PARAMETER_ORDER:
             params[k][j] = drawn[k][0]
+        for k in effect_columns:
+            drawn_effects[k][j] = drawn[k][0]
         if factors is not None:
             factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
                                                        parameters=drawn)[0]
     law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
     from .bitrock import law_from_parameters
+    from .config import effects_of
+
+    effects = config.solver_effects(drawn_effects)
 
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
     status = np.full(n, STATUS_FAILED, dtype=np.int8)
@@ -154,7 +160,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                                 duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
                                 n_realizations=group.size, speed_limit=speed_limit,
                                 torque_factor=None if factors is None else factors[group],
-                                effects=effects)
+                                effects=effects_of(effects, group))
             except (StickslipError, FloatingPointError, ValueError) as err:
                 if attempt == 0:
                     next_groups += [np.array([g]) for g in group]

@@ -21,6 +21,16 @@ from .modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
 RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+EFFECT_PARAMETERS = ("viscous", "static_ratio", "memory_time", "mud_damping")
+PER_REALIZATION_EFFECTS = ("viscous", "static_ratio", "memory_time", "extra_scale")
+
+
+def effects_of(effects: dict, rows) -> dict:
+    """The solver effects of realizations ``rows`` (per-realization arrays sliced)."""
+    import numpy as np
+
+    return {k: (np.asarray(v)[rows] if k in PER_REALIZATION_EFFECTS and np.ndim(v) == 1 else v)
+            for k, v in effects.items()}
 
 
 def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
@@ -126,20 +136,28 @@ class Config:
     text: str = ""
     source: str = "<defaults>"
 
-    def solver_effects(self) -> dict:
-        """The ``effects`` argument of :func:`stickslip.solver.integrate` for this config."""
+    def solver_effects(self, per_realization: dict | None = None) -> dict:
+        """The ``effects`` argument of :func:`stickslip.solver.integrate` for this config;
+        ``per_realization`` maps effect parameters (:data:`EFFECT_PARAMETERS`) to arrays over
+        realizations that replace the config's values."""
+        import numpy as np
+
+        values = {"viscous": self.bit.viscous, "static_ratio": self.bit.static_ratio,
+                  "memory_time": self.bit.memory_time, "mud_damping": self.operation.mud_damping}
+        values.update(per_realization or {})
         out = {}
-        if self.bit.viscous > 0:
-            out["viscous"] = self.bit.viscous
-        if self.bit.static_ratio > 1:
-            out["static_ratio"] = self.bit.static_ratio
-        if self.bit.memory_time > 0:
-            out["memory_time"] = self.bit.memory_time
-        if self.operation.mud_damping > 0:
+        for key, neutral in (("viscous", 0.0), ("static_ratio", 1.0), ("memory_time", 0.0)):
+            if np.any(np.asarray(values[key]) != neutral):
+                out[key] = values[key]
+        mud = values["mud_damping"]
+        if np.any(np.asarray(mud) > 0):
             from .bitrock.effects import mud_damping_terms
 
+            scalar = np.ndim(mud) == 0
             out["extra_damping"], out["extra_force"] = mud_damping_terms(
-                self.modal_model(), self.operation.mud_damping, self.operation.top_speed)
+                self.modal_model(), float(mud) if scalar else 1.0, self.operation.top_speed)
+            if not scalar:
+                out["extra_scale"] = np.asarray(mud, float)
         return out
 
     def modal_model(self) -> ModalModel:

@@ -13,6 +13,7 @@ from ..errors import StickslipError
 
 LAW_COLUMNS = ("a0", "a1", "a2", "a3", "g1", "g2")
 FLUCTUATION_COLUMNS = ("torque_std", "torque_correlation_time")
+EFFECT_COLUMNS = ("viscous", "static_ratio", "memory_time", "mud_damping")  # optional
 
 
 def lognormal_ou_paths(std, correlation_time, n_times: int, rate: float, rngs) -> np.ndarray:
@@ -65,6 +66,13 @@ class PosteriorBitModel:
         if np.any(values[:, needed.index("torque_std")] <= 0) or \
                 np.any(values[:, needed.index("torque_correlation_time")] <= 0):
             raise StickslipError(f"{source}: torque_std and torque_correlation_time must be > 0")
+        effects = tuple(c for c in EFFECT_COLUMNS if c in samples.columns)
+        if effects:
+            values = np.column_stack([values, samples[list(effects)].to_numpy(float)])
+            needed = needed + effects
+            if not np.all(np.isfinite(values)):
+                raise StickslipError(f"{source}: effect columns must hold finite numbers")
+        self.effect_columns = effects
         self.law = law
         self.columns = needed
         self.values = values
