@@ -109,3 +109,25 @@ def test_diagnose_rig_runs_or_skips():
         pytest.skip(f"test-rig record not found at {rig}")
     summary = result["reversible"]
     assert summary["gap_before"] >= summary["gap_after"] > 0
+
+
+def test_bench_calibrate_main_tiny():
+    result = load("bench_calibrate").main(duration=30.0, jobs=1, simulations_per_round=96,
+                                          max_rounds=1)
+    assert result["simulations"] == 96 + 200 and result["wall_s"] > 0
+
+
+@pytest.mark.slow
+def test_calibration_sbc_main_tiny(tmp_path):
+    result = load("calibration_sbc").main(records=1, duration=40.0, out=str(tmp_path), samples=16,
+                                          wells_to_run=("3.3km",), simulations_per_round=96,
+                                          max_rounds=1)
+    assert result["predictive"]["3.3km"]["records"] == 1
+    assert (tmp_path / "sbc_ranks.png").exists()
+
+
+@pytest.mark.slow
+def test_calibration_mismatch_main_tiny(tmp_path):
+    result = load("calibration_mismatch").main(records=1, duration=40.0, out=str(tmp_path),
+                                               samples=16, simulations_per_round=96, max_rounds=1)
+    assert result["records"] == 1 and result["calibrated_total"] == 10
