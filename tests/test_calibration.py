@@ -169,7 +169,7 @@ def test_calibration_refuses_bad_settings():
     with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         Calibration(config, seed=-1).fit(record)
     short = record.isel(time=slice(0, 100))
-    with pytest.raises(ValueError, match="record must be at least 5 s long"):
+    with pytest.raises(ValueError, match="complete stick-slip cycles found, need at least 2"):
         Calibration(config).fit(short)
 
 
@@ -207,3 +207,12 @@ def test_calibration_takes_the_config_effects_along(tmp_path):
         assert np.all(ds.status.values == 0)
     with pytest.raises(ValueError, match="simulations_per_round must be >= 135 for 8 parameters"):
         Calibration(config, simulations_per_round=100).fit(record)
+
+
+def test_calibration_step_reads_fast_records_coarser():
+    from stickslip.calibration import calibration_step
+
+    assert calibration_step(50.0, 0.512e-3, 8.0) == 1  # the field case: every sample
+    assert calibration_step(1000.0, 0.512e-3, 8.0) == 10  # 1 kHz, slow cycles: 100 Hz
+    assert calibration_step(1000.0, 0.512e-3, 0.37) == 1  # rig cycles: 540 Hz wanted
+    assert calibration_step(5000.0, 0.512e-3, 0.37) == 9  # beyond 1/dt, and 200 a cycle

@@ -50,6 +50,19 @@ LAGS = (0.1, 0.4, 1.2)  # s: autocorrelation lags of the relative torque fluctua
 SWA_BINS = 6
 
 
+MIN_RATE = 100.0  # Hz: records sampled faster are read every k-th sample, down to ...
+SAMPLES_PER_CYCLE = 200  # ... this many samples per median stick-slip cycle at least
+
+
+def calibration_step(rate: float, dt: float, period: float) -> int:
+    """Every how many samples the record (and so every simulation) is read: simulations
+    cannot be sampled faster than 1/dt, and beyond max(100 Hz, 200 samples a cycle) a faster
+    rate costs memory and time without informing the summaries."""
+    by_dt = math.ceil(rate * dt * (1 - 1e-9))
+    by_rate = math.floor(rate / max(MIN_RATE, SAMPLES_PER_CYCLE / period))
+    return max(1, by_dt, by_rate)
+
+
 # ----------------------------------------------------------------------------- priors
 @dataclass(frozen=True)
 class Prior:
@@ -468,6 +481,39 @@ def _weighted_moments(z, w):
     return mean, cov
 
 
+def _propose(r: int, n: int, z_start, mean, cov, prior: Prior, rng) -> np.ndarray:
+    """Round ``r``'s parameter draws (z scale): the first about the start (a quarter from
+    the prior), the later ones from the current posterior widened twofold."""
+    k = len(z_start)
+    if r == 0:
+        n_prior = n // 4
+        z = np.vstack([z_start + 0.6 * rng.standard_normal((n - n_prior, k)),
+                       prior.to_z(prior.sample(n_prior, rng))])
+    else:
+        chol = np.linalg.cholesky(4.0 * cov + 1e-8 * np.eye(k))
+        z = mean + rng.standard_normal((n, k)) @ chol.T
+    return np.clip(z, -12, 12)
+
+
+def _emulated_posterior(z, s, weights, prior: Prior, s_obs, rng, chains: int = 32,
+                        steps: int = 1600):
+    """Fit the emulator to the simulations and sample ``prior x emulated likelihood`` with
+    Metropolis chains started at the best simulations; a soft trust region (beyond 3 weighted
+    sd of the simulations) keeps the chains where the emulator has data."""
+    emulator = Emulator.fit(z, s, weights)
+    t_mean, t_cov = _weighted_moments(z, weights)
+    t_prec = np.linalg.inv(t_cov + 1e-9 * np.eye(z.shape[1]))
+
+    def log_post(zz):
+        d = np.sqrt(np.einsum("ij,jk,ik->i", zz - t_mean, t_prec, zz - t_mean))
+        trust = -5.0 * np.maximum(d - 3.0, 0.0) ** 2
+        return prior.log_density_z(zz) + emulator.log_likelihood(zz, s_obs) + trust
+
+    starts = z[np.argsort(log_post(z))[-chains:]]
+    draws, acceptance = metropolis(log_post, starts, steps, rng)
+    return emulator, draws, acceptance
+
+
 class Calibration:
     """Calibrate the stochastic bit model of ``config`` on a record (see module doc).
 
@@ -539,11 +585,15 @@ class Calibration:
     def _setup(self, record):
         from .report import sensor_noise
 
+        from .cycles import segment
+
         config = self.config
         sim = config.simulation
         rate = float(record.attrs["sampling_rate"])
-        step = max(1, int(math.ceil(rate * sim.dt * (1 - 1e-9))))
-        if step > 1:  # simulations cannot be sampled faster than 1/dt: read the record coarser
+        period = float(np.median(segment(record, omega=config.operation.top_speed).periods))
+        step = calibration_step(rate, sim.dt, period)
+        self.record_step_ = step
+        if step > 1:
             from .records import record_from_arrays
 
             record = record_from_arrays(record.time.values[::step], record.bit_speed.values[::step],
@@ -584,7 +634,7 @@ class Calibration:
             start["torque_std"], start["torque_correlation_time"] = fl.dispersion, fl.correlation_length
         except (StickslipError, ValueError):
             start["torque_std"], start["torque_correlation_time"] = 0.05, 0.5
-        return start, seg
+        return start
 
     # -- the work ------------------------------------------------------------------------
     def fit(self, record):
@@ -593,34 +643,41 @@ class Calibration:
         self._check()
         say = print if self.progress else (lambda *a, **k: None)
         record, setup = self._setup(record)
-        law = self.config.bit.law
-        start, seg = self._start(record, law)
+        start = self._start(record, self.config.bit.law)
         bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
-        prior = default_prior(law, bit, start, config_effects(self.config))
-        names = prior.names
-        need = 3 * _features(np.zeros((1, len(names)))).shape[1]
+        prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config))
+        need = 3 * _features(np.zeros((1, len(prior.names)))).shape[1]
         check(self.simulations_per_round >= need, "simulations_per_round",
-              self.simulations_per_round, f"be >= {need} for {len(names)} parameters (three "
-              "simulations per coefficient of the quadratic emulator)")
+              self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "
+              "(three simulations per coefficient of the quadratic emulator)")
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
-        x_start = np.array([start[n] for n in names])
-        z_start = prior.to_z(np.clip(x_start, prior.lower, prior.upper))
-        n = self.simulations_per_round
-        z_all, s_all, rounds = [], [], []
+        post_z = self._rounds(setup, prior, start, s_obs, rng, say)
+        keep = rng.choice(post_z.shape[0], size=self.posterior_size,
+                          replace=post_z.shape[0] < self.posterior_size)
+        z_post = post_z[keep]
+        self.names_, self.prior_, self.start_ = prior.names, prior, start
+        self.samples_ = prior.from_z(z_post)
+        self.summary_names_, self.observed_summaries_ = setup.spec.names, s_obs
+        self._describe(z_post, record, setup)
+        self._predictive(record, setup, rng)
+        self.record_length_ = setup.duration - TRANSIENT
+        self.rate_ = setup.rate
+        self.sensor_noise_ = {"speed_std": setup.speed_noise, "torque_std": setup.torque_noise}
+        self.wall_time_s_ = _time.perf_counter() - started
+        return self
+
+    def _rounds(self, setup, prior, start, s_obs, rng, say):
+        """Simulate, emulate, sample; repeat where the posterior lies until it settles.
+        Returns the last round's posterior draws on the z scale."""
+        names, n = prior.names, self.simulations_per_round
+        z_start = prior.to_z(np.clip([start[k] for k in names], prior.lower, prior.upper))
         mean, cov = z_start, np.eye(len(names)) * 0.6 ** 2
-        post_z = None
+        z_all, s_all, self.rounds_ = [], [], []
         for r in range(self.max_rounds):
-            if r == 0:
-                n_prior = n // 4
-                z_new = np.vstack([z_start + 0.6 * rng.standard_normal((n - n_prior, len(names))),
-                                   prior.to_z(prior.sample(n_prior, rng))])
-            else:
-                chol = np.linalg.cholesky(4.0 * cov + 1e-8 * np.eye(len(names)))
-                z_new = mean + rng.standard_normal((n, len(names))) @ chol.T
-            z_new = np.clip(z_new, -12, 12)
-            keys = [(r, i) for i in range(n)]
-            s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed, keys, self.n_jobs)
+            z_new = _propose(r, n, z_start, mean, cov, prior, rng)
+            s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed,
+                                             [(r, i) for i in range(n)], self.n_jobs)
             z_all.append(z_new), s_all.append(s_new)
             z, s = np.vstack(z_all), np.vstack(s_all)
             good = np.all(np.isfinite(s), axis=1)
@@ -633,51 +690,25 @@ class Calibration:
                     "the config's drillstring, top speed and [bit] values against the record)")
             if r == 0:
                 weights = np.ones(z.shape[0])
-            else:
+            else:  # the neighbourhood of the current posterior (3 sd) weighs most
                 d2 = np.einsum("ij,jk,ik->i", z - mean, np.linalg.inv(cov), z - mean)
                 weights = np.exp(-0.5 * d2 / 9.0) + 1e-12
-            emulator = Emulator.fit(z, s, weights)
-            t_mean, t_cov = _weighted_moments(z, weights)
-            t_prec = np.linalg.inv(t_cov + 1e-9 * np.eye(len(names)))
-
-            def log_post(zz, emulator=emulator, t_mean=t_mean, t_prec=t_prec):
-                d = np.sqrt(np.einsum("ij,jk,ik->i", zz - t_mean, t_prec, zz - t_mean))
-                trust = -5.0 * np.maximum(d - 3.0, 0.0) ** 2  # stay where simulations are
-                return prior.log_density_z(zz) + emulator.log_likelihood(zz, s_obs) + trust
-
-            lp_sims = log_post(z)
-            chains = z[np.argsort(lp_sims)[-32:]]
-            draws, acceptance = metropolis(log_post, chains, 1600, rng)
+            self.emulator_, draws, acceptance = _emulated_posterior(z, s, weights, prior, s_obs, rng)
             flat = draws.reshape(-1, len(names))
             new_mean, new_cov = flat.mean(axis=0), np.cov(flat.T)
-            sd_old, sd_new = np.sqrt(np.diag(cov)), np.sqrt(np.diag(new_cov))
-            shift = float(np.max(np.abs(new_mean - mean) / sd_new))
-            ratio = float(np.max(np.abs(np.log(sd_new / sd_old))))
-            rhat = split_rhat(draws)
-            rounds.append({"round": r, "simulations": int(n), "acceptance": float(acceptance),
-                           "mean_shift_sd": shift, "log_sd_ratio": ratio,
-                           "rhat_max": float(np.max(rhat)),
-                           "posterior_mean": dict(zip(names, prior.from_z(new_mean).tolist()))})
-            shown = ", ".join(f"{k} {v:.4g}" for k, v in rounds[-1]["posterior_mean"].items())
+            shift = float(np.max(np.abs(new_mean - mean) / np.sqrt(np.diag(new_cov))))
+            ratio = float(np.max(np.abs(np.log(np.sqrt(np.diag(new_cov) / np.diag(cov))))))
+            self.rounds_.append({"round": r, "simulations": int(n), "acceptance": float(acceptance),
+                                 "mean_shift_sd": shift, "log_sd_ratio": ratio,
+                                 "rhat_max": float(np.max(split_rhat(draws))),
+                                 "posterior_mean": dict(zip(names, prior.from_z(new_mean).tolist()))})
+            shown = ", ".join(f"{k} {v:.4g}" for k, v in self.rounds_[-1]["posterior_mean"].items())
             say(f"[calibrate] round {r + 1}: {z.shape[0]} simulations, posterior mean {shown}")
-            mean, cov, post_z = new_mean, new_cov, flat
+            mean, cov = new_mean, new_cov
             if r >= 2 and shift < 0.15 and ratio < 0.2:
                 break
-        keep = rng.choice(post_z.shape[0], size=self.posterior_size, replace=post_z.shape[0] < self.posterior_size)
-        z_post = post_z[keep]
-        self.names_, self.prior_, self.start_ = names, prior, start
-        self.samples_ = prior.from_z(z_post)
-        self.rounds_ = rounds
         self.simulations_ = int(sum(len(x) for x in z_all))
-        self.summary_names_, self.observed_summaries_ = setup.spec.names, s_obs
-        self.emulator_ = emulator
-        self._describe(z_post, record, setup)
-        self._predictive(record, setup, rng)
-        self.record_length_ = setup.duration - TRANSIENT
-        self.rate_ = setup.rate
-        self.sensor_noise_ = {"speed_std": setup.speed_noise, "torque_std": setup.torque_noise}
-        self.wall_time_s_ = _time.perf_counter() - started
-        return self
+        return flat
 
     def _describe(self, z_post, record, setup):
         x = self.samples_
@@ -765,6 +796,7 @@ class Calibration:
             "wall_time_s": self.wall_time_s_,
             "record_length_s": self.record_length_,
             "sampling_rate": self.rate_,
+            "record_read_every": self.record_step_,
             "sensor_noise": self.sensor_noise_,
             "predictive_check": self.predictive_check_,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check_)}",
