@@ -103,11 +103,15 @@ def figure_series(cal, record, path, window: float = 60.0) -> None:
     plt.close(fig)
 
 
-def write_report(cal, record, out_dir, title: str = "stickslip calibration") -> Path:
-    """``index.html``, the figures and ``calibration.json`` in ``out_dir``."""
+def write_report(cal, record, out_dir, title: str = "stickslip calibration",
+                 truth: dict | None = None) -> Path:
+    """``index.html``, the figures and ``calibration.json`` in ``out_dir``; ``truth`` (the
+    parameters that made a synthetic record) is drawn on the marginals when known."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    figures = {"pairs": ("Posterior marginals and pairs", figure_pairs, (cal,)),
+    caption = "Posterior marginals and pairs" + (" (dashed: the truth that made the record)"
+                                                 if truth else "")
+    figures = {"pairs": (caption, figure_pairs, (cal, truth)),
                "predictive": ("Posterior-predictive check of the report's indicators",
                               figure_predictive, (cal,)),
                "series": ("Measured record and posterior-predictive records", figure_series,
