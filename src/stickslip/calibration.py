@@ -698,12 +698,16 @@ class Calibration:
             new_mean, new_cov = flat.mean(axis=0), np.cov(flat.T)
             shift = float(np.max(np.abs(new_mean - mean) / np.sqrt(np.diag(new_cov))))
             ratio = float(np.max(np.abs(np.log(np.sqrt(np.diag(new_cov) / np.diag(cov))))))
-            self.rounds_.append({"round": r, "simulations": int(n), "acceptance": float(acceptance),
+            failed = int(np.sum(~np.all(np.isfinite(s_new), axis=1)))  # diverged or failed: left out
+            self.rounds_.append({"round": r, "simulations": int(n), "failed": failed,
+                                 "acceptance": float(acceptance),
                                  "mean_shift_sd": shift, "log_sd_ratio": ratio,
                                  "rhat_max": float(np.max(split_rhat(draws))),
                                  "posterior_mean": dict(zip(names, prior.from_z(new_mean).tolist()))})
             shown = ", ".join(f"{k} {v:.4g}" for k, v in self.rounds_[-1]["posterior_mean"].items())
-            say(f"[calibrate] round {r + 1}: {z.shape[0]} simulations, posterior mean {shown}")
+            say(f"[calibrate] round {r + 1}: {z.shape[0]} simulations"
+                + (f" ({failed} of this round's failed, left out)" if failed else "")
+                + f", posterior mean {shown}")
             mean, cov = new_mean, new_cov
             if r >= 2 and shift < 0.15 and ratio < 0.2:
                 break
