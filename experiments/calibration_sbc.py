@@ -140,7 +140,7 @@ def binomial_range(n: int, p: float) -> tuple[int, int]:
 
 def main(records: int = 20, duration: float = 120.0, out: str = "out/sbc", samples: int = 200,
          wells_to_run=("field", "3.3km"), simulations_per_round: int = 384,
-         max_rounds: int = 6, seed: int = 7) -> dict:
+         max_rounds: int = 6, seed: int = 7, skip: int = 0) -> dict:
     from stickslip.calibration import Calibration, default_prior
     from stickslip.config import load_config
 
@@ -154,7 +154,7 @@ def main(records: int = 20, duration: float = 120.0, out: str = "out/sbc", sampl
         bit = {k: getattr(config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
         prior = default_prior(config.bit.law, bit)
         rng = np.random.default_rng([seed, len(well_name)])
-        done, tries = 0, 0
+        done, tries, skipped = 0, 0, 0
         while done < records and tries < 5 * records:
             tries += 1
             truth = draw_truth(prior, rng)
@@ -164,6 +164,10 @@ def main(records: int = 20, duration: float = 120.0, out: str = "out/sbc", sampl
                 continue
             held_out = make_record(config, truth, duration, rec_seed + 1)
             if not sticks_and_slips(held_out, config.operation.top_speed):
+                continue
+            if skipped < skip:  # done by an earlier run: the same truths follow in order
+                skipped += 1
+                done += 1
                 continue
             t0 = time.perf_counter()
             try:
@@ -295,6 +299,18 @@ if __name__ == "__main__":
     parser.add_argument("--samples", type=int, default=200, help="realizations of each campaign")
     parser.add_argument("--wells", default="field,3.3km")
     parser.add_argument("--out", default="out/sbc")
+    parser.add_argument("--skip", type=int, default=0,
+                        help="skip the first SKIP records of each well (done by an earlier run)")
+    parser.add_argument("--combine", nargs="+", metavar="SBC_JSON",
+                        help="only print the table (and the rank figure into --out) of the "
+                             "records in these sbc.json files of earlier runs")
     a = parser.parse_args()
-    main(a.records, a.duration, a.out, a.samples, tuple(a.wells.split(",")))
+    if a.combine:
+        rows = [r for f in a.combine for r in json.loads(Path(f).read_text())]
+        Path(a.out).mkdir(parents=True, exist_ok=True)
+        table = summarise(rows)
+        (Path(a.out) / "sbc_summary.json").write_text(json.dumps(table, indent=2))
+        figure_ranks(rows, Path(a.out) / "sbc_ranks.png")
+    else:
+        main(a.records, a.duration, a.out, a.samples, tuple(a.wells.split(",")), skip=a.skip)
     sys.exit(0)
