@@ -24,7 +24,7 @@ def _plt():
     return plt
 
 
-def figure_pairs(cal, path, truth: dict | None = None) -> None:
+def figure_pairs(cal, truth: dict | None, path) -> None:
     """Marginals on the diagonal (with the prior's bounds and the least-squares start), pairs
     of posterior draws below it."""
     plt = _plt()
