@@ -15,6 +15,8 @@ import numpy as np
 from .drillstring import Drillstring
 from .errors import check
 
+MAX_ELEMENTS = 200_000  # the banded modal solve: about 4 s and 0.4 kB a retained mode an element
+
 
 @dataclass(frozen=True, kw_only=True)
 class Mesh:
@@ -29,11 +31,18 @@ class Mesh:
 def elements_per_section(drillstring: Drillstring, elements: int) -> list[int]:
     """Split ``elements`` over the sections, at least one each, minimising the longest element."""
     n_sections = len(drillstring.sections)
-    check(isinstance(elements, int) and not isinstance(elements, bool) and elements >= n_sections,
-          "elements", elements, f"be an integer >= the number of sections ({n_sections})")
+    check(isinstance(elements, (int, np.integer)) and not isinstance(elements, bool)
+          and elements >= n_sections, "elements", elements,
+          f"be an integer >= the number of sections ({n_sections})")
+    check(elements <= MAX_ELEMENTS, "elements", elements,
+          f"be <= {MAX_ELEMENTS} (the banded modal solve's time and memory)")
     lengths = np.array([s.length for s in drillstring.sections])
     counts = np.ones(n_sections, dtype=int)
-    for _ in range(elements - n_sections):
+    if elements > 10**4:
+        # a start below the greedy allocation (each count is at least L_i (E - n) / L), from
+        # which the greedy steps below end where they would from ones
+        counts = np.maximum(1, np.floor(lengths * (elements - n_sections) / lengths.sum()).astype(int))
+    for _ in range(elements - int(counts.sum())):
         counts[np.argmax(lengths / counts)] += 1
     return counts.tolist()
 
@@ -48,6 +57,37 @@ def build_mesh(drillstring: Drillstring, elements: int) -> Mesh:
     h = np.array(h)
     return Mesh(h=h, polar_moment=np.array(ip), x=np.concatenate([[0.0], np.cumsum(h)]),
                 elements_per_section=tuple(counts))
+
+
+def assemble_banded(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):
+    """The tridiagonal mass (kg m^2) and stiffness (N m/rad) matrices as their diagonals.
+
+    Returns
+    -------
+    mass_diag, mass_off, stiff_diag, stiff_off : ndarray, shapes (n,), (n - 1,), (n,), (n - 1,)
+        Main and first off-diagonals, n the number of nodes (the top node removed with
+        ``clamp_top``); the same values, summed in the same order, as :func:`assemble`.
+    """
+    me = drillstring.density * mesh.polar_moment * mesh.h / 6.0
+    ke = drillstring.shear_modulus * mesh.polar_moment / mesh.h
+    zero = np.zeros(1)
+    mass_diag = np.concatenate([2 * me, zero]) + np.concatenate([zero, 2 * me])
+    stiff_diag = np.concatenate([ke, zero]) + np.concatenate([zero, ke])
+    mass_off, stiff_off = me.copy(), -ke
+    if clamp_top:
+        return mass_diag[1:], mass_off[1:], stiff_diag[1:], stiff_off[1:]
+    return mass_diag, mass_off, stiff_diag, stiff_off
+
+
+def banded_product(diag: np.ndarray, off: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for the symmetric tridiagonal ``A`` of main ``diag`` and first ``off`` diagonals
+    (``x`` of shape (n,) or (n, k))."""
+    d = diag if x.ndim == 1 else diag[:, None]
+    o = off if x.ndim == 1 else off[:, None]
+    y = d * x
+    y[:-1] += o * x[1:]
+    y[1:] += o * x[:-1]
+    return y
 
 
 def assemble(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):

@@ -13,10 +13,12 @@ import numpy as np
 from threadpoolctl import threadpool_limits
 
 from .drillstring import Drillstring
-from .errors import check
-from .fem import assemble, build_mesh
+from .errors import StickslipError, check
+from .fem import assemble_banded, banded_product, build_mesh
 
 DEFAULT_DAMPING_RATIOS = (0.005, 0.03, 0.03, 0.005)
+DENSE_LIMIT = 600  # degrees of freedom up to which the (exact, fast) dense solve is used
+MAX_BANDED_VALUES = 4 * 10**7  # vectors x degrees of freedom of the banded solve (320 MB each)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -91,21 +93,95 @@ def _generalized_eigh(stiff, mass, modes):
     return lam[:modes], inv_l.T @ y[:, :modes]
 
 
+def _dense(diag, off):
+    out = np.diag(diag)
+    i = np.arange(off.size)
+    out[i, i + 1] = off
+    out[i + 1, i] = off
+    return out
+
+
+def _banded_eigh(stiff_diag, stiff_off, mass_diag, mass_off, modes, tol=1e-10, max_iter=500):
+    """Lowest ``modes`` eigenpairs of the tridiagonal pencil ``K phi = lambda M phi``,
+    mass-normalised: subspace iteration with the banded Cholesky factor of ``K``
+    (O(n) per vector and iteration) and a Rayleigh-Ritz step on ``max(2 m, m + 8)`` vectors,
+    until every wanted Ritz pair satisfies ``|K^-1 M x - x / lambda| < tol |x / lambda|``
+    (the residual of the inverse, which is well conditioned however fine the mesh), or, on
+    fine meshes whose rounding floor lies above ``tol``, until a residual below 1e-7 stops
+    falling."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+
+    n = stiff_diag.size
+    p = min(n, max(2 * modes, modes + 8))
+    upper = np.zeros((2, n))
+    upper[0, 1:] = stiff_off
+    upper[1] = stiff_diag
+    factor = cholesky_banded(upper)
+    x = np.random.default_rng(0).standard_normal((n, p))  # a fixed start: the same bits every run
+    lam = None
+    residual = np.inf
+    history = []
+    for _ in range(max_iter):
+        y = cho_solve_banded((factor, False), banded_product(mass_diag, mass_off, x))
+        if lam is not None:
+            target = x[:, :modes] / lam[:modes]
+            residual = np.max(np.linalg.norm(y[:, :modes] - target, axis=0)
+                              / np.linalg.norm(target, axis=0))
+            history.append(residual)
+            stalled = len(history) > 6 and residual > 0.5 * min(history[-7:-1])
+            if residual < tol or (stalled and residual < 1e-7):
+                return lam[:modes], x[:, :modes]
+        y /= np.linalg.norm(y, axis=0)
+        ky = banded_product(stiff_diag, stiff_off, y)
+        my = banded_product(mass_diag, mass_off, y)
+        lam, z = _generalized_eigh(y.T @ ky, y.T @ my, p)
+        x = y @ z
+    raise StickslipError(f"modes: the banded eigensolver did not converge in {max_iter} "
+                         f"iterations for {modes} modes of {n} degrees of freedom "
+                         f"(residual {residual:.3g})")
+
+
 def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
                 damping_ratios=DEFAULT_DAMPING_RATIOS) -> ModalModel:
-    """Build the FEM model of ``drillstring`` and reduce it on its first ``modes`` modes."""
+    """Build the FEM model of ``drillstring`` and reduce it on its first ``modes`` modes.
+
+    The matrices are tridiagonal: up to :data:`DENSE_LIMIT` degrees of freedom they are solved
+    densely (Cholesky reduction), beyond by banded subspace iteration (:func:`_banded_eigh`),
+    so that 10^4-10^5 elements cost O(elements x modes)."""
     mesh = build_mesh(drillstring, elements)
     n_dof = mesh.h.size
     check(isinstance(modes, int) and not isinstance(modes, bool) and 1 <= modes <= n_dof,
           "modes", modes, f"be an integer in [1, {n_dof}] (the degrees of freedom of "
           f"{elements} elements with the top clamped)")
-    mass, stiff = assemble(drillstring, mesh)
+    block = max(2 * modes, modes + 8)
+    check(n_dof <= DENSE_LIMIT or n_dof * block <= MAX_BANDED_VALUES, "modes", modes,
+          f"be <= {MAX_BANDED_VALUES // (2 * n_dof)} with {elements} elements (the banded "
+          f"solve holds {block} vectors of {n_dof} values)")
+    mass_diag, mass_off, stiff_diag, stiff_off = bands = assemble_banded(drillstring, mesh)
+    with np.errstate(all="ignore"):
+        finite = all(np.all(np.isfinite(b)) for b in bands) and np.all(mass_diag > 0)
+    if not finite:
+        raise StickslipError(f"elements: the mass or stiffness of an element is not a finite "
+                             f"number > 0 (element lengths {mesh.h.min():.3g} to "
+                             f"{mesh.h.max():.3g} m, polar moments {mesh.polar_moment.min():.3g} "
+                             f"to {mesh.polar_moment.max():.3g} m^4); check the sections")
     # one LAPACK thread: a multithreaded solve rounds differently from one process to another
     # (joblib workers run single-threaded), and the modes must be the same bits everywhere
-    with threadpool_limits(limits=1):
-        lam, phi = _generalized_eigh(stiff, mass, modes)
+    with threadpool_limits(limits=1), np.errstate(all="ignore"):
+        if n_dof <= DENSE_LIMIT:
+            mass = _dense(mass_diag, mass_off)
+            lam, phi = _generalized_eigh(_dense(stiff_diag, stiff_off), mass, modes)
+            column_sums = mass.sum(axis=0)
+        else:
+            lam, phi = _banded_eigh(stiff_diag, stiff_off, mass_diag, mass_off, modes)
+            column_sums = banded_product(mass_diag, mass_off, np.ones(n_dof))
+    if not (np.all(np.isfinite(lam)) and np.all(lam > 0) and np.all(np.isfinite(phi))):
+        raise StickslipError(f"modes: the natural frequencies of this drillstring are not finite "
+                             f"numbers > 0 (eigenvalues {lam.min():.3g} to {lam.max():.3g} "
+                             "rad^2/s^2): the sections' lengths, diameters or material are out of "
+                             "any physical range")
     phi = phi * np.where(phi[-1] < 0, -1.0, 1.0)
-    participation = mass.sum(axis=0) @ phi
+    participation = column_sums @ phi
     return ModalModel(omega=np.sqrt(lam), damping_ratio=expand_damping_ratios(damping_ratios, modes),
                       phi_bit=phi[-1].copy(), participation=participation,
                       top_torque_row=-participation * lam,

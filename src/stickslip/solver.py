@@ -63,6 +63,10 @@ DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
 STATUS_OK, STATUS_DIVERGED = 0, 1
 STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "ok diverged",
                 "long_name": "realization status"}
+MAX_STEPS = 10**9  # time steps of one run: about 75 s of kernel time a realization
+MAX_OUTPUT_VALUES = 2 * 10**8  # realizations x output samples: 6.4 GB of the four series
+
+
 def stability_limit(model: ModalModel) -> tuple[float, int]:
     """Largest dt (s) for which the explicit part is stable on every retained mode, and the
     limiting mode (1-based): ``|R(dt lambda_i)| <= 1``, ``R(z) = 1 + z + z^2/2``,
@@ -91,7 +95,7 @@ def _stability_limit(omegas: tuple, ratios: tuple) -> tuple[float, int]:
 
 def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = None) -> None:
     """Refuse a dt beyond the stability limit of the retained modes (one-line error)."""
-    check(isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0, "dt", dt, "be > 0 s")
+    check(_is_number(dt) and math.isfinite(dt) and dt > 0, "dt", dt, "be a finite number > 0 s")
     limit, mode = stability_limit(model)
     if limit == 0.0:
         raise StickslipError(f"damping_ratios: mode {mode} has damping ratio 0, for which every "
@@ -111,15 +115,31 @@ def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = 
                                  f"for the negative friction slope of this law, got {dt:.4g} s")
 
 
-def _grid(duration: float, dt: float, output_rate: float):
-    check(isinstance(duration, (int, float)) and math.isfinite(duration) and duration > 0,
-          "duration", duration, "be > 0 s")
-    check(isinstance(output_rate, (int, float)) and math.isfinite(output_rate) and output_rate > 0,
-          "output_rate", output_rate, "be > 0 Hz")
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+
+
+def _grid(duration: float, dt: float, output_rate: float, n_realizations: int = 1):
+    """Step and output counts (Python ints, so no wrap-around), refused beyond
+    :data:`MAX_STEPS` steps or :data:`MAX_OUTPUT_VALUES` output values."""
+    check(_is_number(dt) and math.isfinite(dt) and dt > 0, "dt", dt, "be a finite number > 0 s")
+    check(_is_number(duration) and math.isfinite(duration) and duration > 0,
+          "duration", duration, "be a finite number > 0 s")
+    check(_is_number(output_rate) and math.isfinite(output_rate) and output_rate > 0,
+          "output_rate", output_rate, "be a finite number > 0 Hz")
     check(1.0 / output_rate >= dt * (1 - 1e-9), "output_rate", output_rate,
-          f"be <= 1/dt = {1.0 / dt:.6g} Hz")
-    n_steps = int(math.ceil(duration / dt - 1e-9))
+          f"be <= 1/dt = {1.0 / dt:.6g} Hz (dt = {dt:.6g} s)")
+    steps = duration / dt
+    if not (math.isfinite(steps) and steps <= MAX_STEPS):
+        raise StickslipError(f"duration / dt must be <= {MAX_STEPS:.0e} time steps, got "
+                             f"{steps:.4g} (duration {duration:.6g} s, dt {dt:.6g} s); "
+                             "use a larger dt or a shorter duration")
+    n_steps = int(math.ceil(steps - 1e-9))
     n_out = int(math.floor(duration * output_rate + 1e-9)) + 1
+    if n_out * max(int(n_realizations), 1) > MAX_OUTPUT_VALUES:
+        raise StickslipError(f"output samples x realizations must be <= {MAX_OUTPUT_VALUES:.0e}, "
+                             f"got {n_out} x {n_realizations} (duration {duration:.6g} s at "
+                             f"output_rate {output_rate:.6g} Hz); lower one of them")
     return n_steps, n_out
 
 
@@ -152,10 +172,10 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     (default: 8 from :data:`stickslip.kernel.LANES_FROM` realizations on); the bits are the same."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
-    n_steps, n_out = _grid(duration, dt, output_rate)
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
     check(len(sizes) <= 1, "law parameters", sorted(sizes), "be scalars or arrays of one length")
     n = n_realizations or (sizes.pop() if sizes else 1)
+    n_steps, n_out = _grid(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
     check_time_step(model, dt, params)
     if speed_limit is None:
@@ -197,6 +217,10 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
+    # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
+    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (() if has_extra else ("top_torque",))
+    finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
+    status[~finite] = STATUS_DIVERGED
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params

@@ -48,19 +48,15 @@ def mud_damping_terms(model, coefficient: float, top_speed: float):
     """Modal damping matrix and constant modal force of a uniform distributed drag
     ``-coefficient (Omega + du/dt)`` per metre: ``C = c int N^T N dx``, ``F = c Omega int N dx``
     on the linear-element mesh, projected on the retained modes."""
-    x = np.asarray(model.x)
-    h = np.diff(x)
-    n = h.size
-    c = np.zeros((n + 1, n + 1))
-    f = np.zeros(n + 1)
-    e = np.arange(n)
-    c[e, e] += h / 3
-    c[e + 1, e + 1] += h / 3
-    c[e, e + 1] += h / 6
-    c[e + 1, e] += h / 6
-    f[e] += h / 2
-    f[e + 1] += h / 2
+    from ..fem import banded_product
+
+    h = np.diff(np.asarray(model.x))
+    zero = np.zeros(1)
+    # the tridiagonal c = int N^T N dx and f = int N dx, without the clamped top node
+    diag = (np.concatenate([h / 3, zero]) + np.concatenate([zero, h / 3]))[1:]
+    off = (h / 6)[1:]
+    f = (np.concatenate([h / 2, zero]) + np.concatenate([zero, h / 2]))[1:]
     phi = model.shapes  # free nodes (top clamped)
-    damping = coefficient * phi.T @ c[1:, 1:] @ phi
-    force = coefficient * top_speed * phi.T @ f[1:]
+    damping = coefficient * phi.T @ banded_product(diag, off, phi)
+    force = coefficient * top_speed * phi.T @ f
     return damping, force
