@@ -43,6 +43,10 @@ class ModelSettings:
             value = getattr(self, key)
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                   key, value, "be an integer >= 1")
+        from .fem import MAX_ELEMENTS
+
+        check(self.elements <= MAX_ELEMENTS, "elements", self.elements,
+              f"be <= {MAX_ELEMENTS} (the banded modal solve's time and memory)")
         check(isinstance(self.damping_ratios, (list, tuple)) and len(self.damping_ratios) >= 1,
               "damping_ratios", self.damping_ratios, "be a non-empty list")
         ratios = tuple(_number(v, "damping_ratios", lambda x: 0 < x < 1, "hold values in (0, 1)")
@@ -161,7 +165,16 @@ def _keys_of(cls) -> set[str]:
     return {f.name for f in fields(cls)}
 
 
+def _table(table, where: str, source: str) -> dict:
+    """``table`` if it is a TOML table, else a one-line error."""
+    if not isinstance(table, dict):
+        raise StickslipError(f"{source}: {where} must be a table, got {type(table).__name__} "
+                             f"{table!r:.40}")
+    return table
+
+
 def _unknown(table: dict, allowed, where: str, source: str):
+    _table(table, where.rstrip(":"), source)
     for key in table:
         if key not in allowed:
             raise StickslipError(f"{source}: {where} unknown key {key!r}; allowed: "
@@ -192,6 +205,7 @@ def _drillstring(table: dict, source: str) -> Drillstring:
         sections = []
         for i, sec in enumerate(raw_sections, start=1):
             where = f"[[drillstring.sections]] #{i}"
+            _table(sec, where, source)
             _unknown(sec, _keys_of(Section), where, source)
             for key in ("length", "outer_diameter", "inner_diameter"):
                 if key not in sec:
@@ -209,7 +223,13 @@ def _drillstring(table: dict, source: str) -> Drillstring:
         raise StickslipError(f"{source}: [drillstring] {err}") from None
 
 
+# the smallest value each random parameter may take (the law's own rule)
+PARAMETER_MINIMUM = {"a0": (0.0, "> 0 N m"), "a1": (0.0, ">= 0"), "a2": (0.0, ">= 0"),
+                     "a3": (0.0, ">= 0"), "g1": (0.0, ">= 0"), "g2": (0.0, ">= 0")}
+
+
 def _uncertainty(table: dict, source: str) -> dict:
+    _table(table, "[uncertainty]", source)
     out = {}
     for name, spec in table.items():
         where = f"[uncertainty.{name}]"
@@ -244,6 +264,13 @@ def _uncertainty(table: dict, source: str) -> dict:
                     _number(spec[key], key)
                 except StickslipError as err:
                     raise StickslipError(f"{source}: {where} {err}") from None
+        minimum, rule = PARAMETER_MINIMUM[name]
+        if "lower" in spec and (spec["lower"] <= minimum if name == "a0" else spec["lower"] < minimum):
+            raise StickslipError(f"{source}: {where} lower must be {rule} (the support of the "
+                                 f"law of {name}), got {spec['lower']:g}")
+        from .stochastic import from_spec
+
+        from_spec(spec, f"{source}: {where}")  # the law checks its own parameters
         out[name] = dict(spec)
     return out
 

@@ -75,14 +75,26 @@ def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: floa
     """
     speed = record.bit_speed.values
     time = record.time.values
-    omega = reference_speed(record) if omega is None else float(omega)
-    check(np.isfinite(omega) and omega > 0, "omega", omega, "be > 0 rad/s (the top speed)")
+    source = record.attrs.get("source", "record")
+    if omega is not None:
+        omega = float(omega)
+        check(np.isfinite(omega) and omega > 0, "top speed (--top-speed)", omega,
+              "be a finite number > 0 rad/s")
+    else:
+        omega = reference_speed(record)
+        if not (np.isfinite(omega) and omega > 0):
+            what = ("the median of its top_speed column" if "top_speed" in record
+                    else "the mean of its bit_speed column")
+            raise StickslipError(f"{source}: the top speed, {what}, must be > 0 rad/s, got "
+                                 f"{omega:.6g}; pass --top-speed")
+    for name, level in (("stick_level", stick_level), ("slip_level", slip_level)):
+        check(np.isfinite(level) and 0 <= level <= 1, name, level,
+              "be a fraction of the top speed in [0, 1]")
     stick = stick_mask(speed, omega, stick_level, slip_level)
     change = np.diff(stick.astype(np.int8))
     breakaways = np.nonzero(change == -1)[0] + 1  # stick -> slip
     onsets = np.nonzero(change == 1)[0] + 1  # slip -> stick
     if breakaways.size - 1 < min_cycles:
-        source = record.attrs.get("source", "record")
         raise StickslipError(f"{source}: too short: {max(breakaways.size - 1, 0)} complete "
                              f"stick-slip cycles found, need at least {min_cycles} (top speed "
                              f"{omega:.3g} rad/s, stick below {stick_level * omega:.3g} rad/s)")
@@ -105,6 +117,11 @@ def cycle_grids(record: xr.Dataset, seg: Segmentation, *, duration: float | None
     """
     rate = seg.rate
     periods = seg.periods
+    if duration is not None:
+        span = float(seg.time[-1] - seg.time[0])
+        check(np.isfinite(duration) and 1.0 / rate <= duration <= span, "cycle_duration",
+              duration, f"be a finite number in [{1.0 / rate:.3g}, {span:.6g}] s (one "
+              "sample to the record's length)")
     duration = float(periods.max()) if duration is None else float(duration)
     n_time = int(np.floor(duration * rate + 1e-9))
     cycle_time = np.arange(n_time) / rate

@@ -13,6 +13,13 @@ from dataclasses import dataclass
 
 from .errors import check
 
+# physical ranges, wide enough for laboratory rigs and the deepest wells, narrow enough to keep
+# every matrix entry and frequency a finite number
+LENGTH_RANGE = (1e-3, 1e5)  # m
+DIAMETER_RANGE = (1e-4, 10.0)  # m
+DENSITY_RANGE = (1.0, 1e6)  # kg/m^3
+SHEAR_MODULUS_RANGE = (1e3, 1e13)  # Pa
+
 
 @dataclass(frozen=True, kw_only=True)
 class Section:
@@ -44,6 +51,11 @@ class Section:
         check(self.length > 0, "length", self.length, "be > 0 m", where)
         check(self.outer_diameter > 0, "outer_diameter", self.outer_diameter, "be > 0 m", where)
         check(self.inner_diameter >= 0, "inner_diameter", self.inner_diameter, "be >= 0 m", where)
+        lo, hi = LENGTH_RANGE
+        check(lo <= self.length <= hi, "length", self.length, f"lie in [{lo:g}, {hi:g}] m", where)
+        lo, hi = DIAMETER_RANGE
+        check(lo <= self.outer_diameter <= hi, "outer_diameter", self.outer_diameter,
+              f"lie in [{lo:g}, {hi:g}] m", where)
         check(self.inner_diameter < self.outer_diameter, "inner_diameter", self.inner_diameter,
               f"be < outer_diameter ({self.outer_diameter:g} m)", where)
 
@@ -76,10 +88,12 @@ class Drillstring:
         check(len(self.sections) >= 1, "sections", len(self.sections), "hold at least one section")
         for s in self.sections:
             check(isinstance(s, Section), "sections", type(s).__name__, "hold Section objects")
-        check(self.density > 0 and math.isfinite(self.density), "density", self.density,
-              "be a finite number > 0 kg/m^3")
-        check(self.shear_modulus > 0 and math.isfinite(self.shear_modulus), "shear_modulus",
-              self.shear_modulus, "be a finite number > 0 Pa")
+        for key, (lo, hi), unit in (("density", DENSITY_RANGE, "kg/m^3"),
+                                    ("shear_modulus", SHEAR_MODULUS_RANGE, "Pa")):
+            value = getattr(self, key)
+            check(isinstance(value, (int, float)) and not isinstance(value, bool)
+                  and math.isfinite(value) and value > 0, key, value, f"be a finite number > 0 {unit}")
+            check(lo <= value <= hi, key, value, f"lie in [{lo:g}, {hi:g}] {unit}")
 
     @property
     def length(self) -> float:
