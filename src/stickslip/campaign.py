@@ -52,6 +52,11 @@ QUANTILES = (0.025, 0.5, 0.975)
 SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
+LOCK = f"{BOOKKEEPING}/stickslip.lock"  # flock'ed by the command that runs the campaign
+CHECKED = (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")  # a checksum per chunk of each
+ENVELOPES = ("bit_speed_envelope", "bit_torque_envelope")
+# what a store's creation makes at its top level: only these may be wiped by a rerun
+STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *CHECKED, *ENVELOPES}
 
 
 def config_fingerprint(config: Config) -> str:
@@ -155,7 +160,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     result = {"start": start, "stop": stop, "series": out, "status": status, "params": params,
               "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
     if store is not None:
-        write_result(store_arrays(store), result)
+        result["checksums"] = write_result(store_arrays(store), result)
         result["series"] = None  # on disk already: do not send 6 MB a batch back
     return result
 
@@ -208,16 +213,25 @@ def envelope_of_store(store, name: str, block: int) -> np.ndarray:
     return out
 
 
-def write_result(root, result) -> None:
-    """A batch's series, parameters, indicators and statuses into their (own) chunks."""
+def checksum(values, dtype) -> str:
+    """SHA-256 (32 hex digits) of ``values`` as the store holds them (``dtype``, C order)."""
+    return hashlib.sha256(np.ascontiguousarray(values, dtype=dtype).tobytes()).hexdigest()[:32]
+
+
+def write_result(root, result) -> dict:
+    """A batch's series, parameters, indicators and statuses into their (own) chunks; returns
+    the checksum of each chunk written (for the batch's done-marker)."""
     a, b = result["start"], result["stop"]
-    for name in SERIES:
-        root[name][a:b, :] = result["series"][name]
-    for name in PARAMETER_ORDER:
-        root[name][a:b] = result["params"][name]
-    for name in INDICATORS:
-        root[name][a:b] = result["indicators"][name]
-    root["status"][a:b] = result["status"]
+    values = {**{name: result["series"][name] for name in SERIES},
+              **{name: result["params"][name] for name in PARAMETER_ORDER},
+              **{name: result["indicators"][name] for name in INDICATORS},
+              "status": result["status"]}
+    sums = {}
+    for name in CHECKED:
+        array = root[name]
+        array[a:b] = values[name]
+        sums[name] = checksum(values[name], array.dtype)
+    return sums
 
 
 class Campaign:
@@ -268,7 +282,7 @@ class Campaign:
         manifest_path = self.store / MANIFEST
         wanted = self._manifest()
         if manifest_path.exists():
-            found = json.loads(manifest_path.read_text())
+            found = read_manifest(self.store)
             for key, label in (("config_fingerprint", "another config"), ("seed", "another seed"),
                                ("samples", "another number of samples"),
                                ("speed_limit", "another speed limit")):
@@ -278,30 +292,54 @@ class Campaign:
                         f"this run {wanted[key]!r}); use a new --out or delete the store")
             self.batch_size = found["batch_size"]  # the store's chunking holds
             return False
-        if self.store.exists() and any(self.store.iterdir()):
-            raise StickslipError(f"{self.store}: exists and is not a campaign store; "
-                                 "use a new --out")
+        _refuse_foreign(self.store)
         return True
+
+    def _lock(self) -> None:
+        """Take the store's exclusive lock (made if missing), or refuse at once: a second
+        command on the same store would corrupt it. Released when this process (and its
+        forked workers) end, SIGKILL included."""
+        _refuse_foreign(self.store)
+        (self.store / BOOKKEEPING).mkdir(parents=True, exist_ok=True)
+        self._lock_fd = lock_store(self.store, exclusive=True)
+
+    def _unlock(self) -> None:
+        fd = getattr(self, "_lock_fd", None)
+        if fd is not None:
+            os.close(fd)
+            self._lock_fd = None
 
     def _open_or_create(self, create: bool):
         import zarr
 
         if create:
             return self._create(self._manifest())
-        return zarr.open_group(str(self.store), mode="r+")
+        try:
+            root = zarr.open_group(str(self.store), mode="r+")
+        except Exception as err:  # noqa: BLE001 - zarr raises many kinds for a damaged store
+            raise StickslipError(f"{self.store}: cannot open the zarr store ({type(err).__name__}: "
+                                 f"{str(err).splitlines()[0] if str(err) else ''}); delete the "
+                                 "store and rerun") from None
+        if config_fingerprint_of_text(root.attrs.get("config", "")) != \
+                read_manifest(self.store)["config_fingerprint"]:
+            root.attrs["config"] = self.config.text  # an edited attribute: the manifest holds
+            consolidate(self.store)
+        return root
 
     def _create(self, manifest):
         import zarr
 
         _, _, stochastic, n_time, _ = _prepared(self.config.text, self.config.source)
         sim = self.config.simulation
-        root = zarr.open_group(str(self.store), mode="w", zarr_format=3)
+        _wipe_partial(self.store)  # an earlier creation killed part-way (the lock is held)
+        root = zarr.open_group(str(self.store), mode="a", zarr_format=3)
         n = self.samples
 
         def array(name, shape, dims, dtype, attrs, fill, chunks=None):
             # no compression: simulated noisy floats shrink by ~10 %, not worth the time
             arr = root.create_array(name, shape=shape, dtype=dtype, chunks=chunks or shape,
-                                    fill_value=fill, dimension_names=dims, compressors=None)
+                                    fill_value=fill, dimension_names=dims, compressors=None,
+                                    overwrite=True)
             arr.attrs.update(attrs)
             return arr
 
@@ -326,8 +364,9 @@ class Campaign:
                            "seed_entropy": str(self.seed), "config": self.config.text,
                            "samples": n, "random_parameters": stochastic.random_names,
                            "Conventions": "CF-1.8"})
-        root.create_group(BOOKKEEPING)
-        _atomic_write(self.store / MANIFEST, json.dumps(manifest, indent=2))
+        root.create_group(BOOKKEEPING)  # its directory holds the lock already: not overwritten
+        consolidate(self.store)  # xarray.open_zarr then reads one file, without a warning
+        _atomic_write(self.store / MANIFEST, json.dumps(manifest, indent=2))  # made: last
         return root
 
     def _batches(self):
@@ -347,14 +386,35 @@ class Campaign:
         check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
               self.batch_size, "be an integer >= 1")
         check(self.backend in BACKENDS, "backend", self.backend, f"be one of {', '.join(BACKENDS)}")
+        check(isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool)
+              and self.seed >= 0, "seed", self.seed, "be an integer >= 0 (a SeedSequence entropy)")
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
-        _prepared(self.config.text, self.config.source)  # config errors before any work
+        _, _, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
+        if not (self.store / MANIFEST).exists():
+            _check_room(self.store, self.samples, n_time)
+        self._lock()
+        try:
+            return self._run(backend, started)
+        finally:
+            self._unlock()
+
+    def _run(self, backend, started) -> dict:
         create = self._check_store()
+        self.repaired = []
+        if not create:  # chunks that do not match their marker's checksum are recomputed
+            for a, b, name in verify_chunks(self.store, self._batches()):
+                self._marker(a).unlink(missing_ok=True)
+                self.repaired.append(f"realizations {a}-{b - 1}: chunk of {name} did not match "
+                                     "its checksum; recomputed")
+            if verify_envelopes(self.store):
+                (self.store / BOOKKEEPING / "done-envelopes").unlink(missing_ok=True)
         # what is done is decided from the markers before anything is computed; meanwhile the
         # workers start (see stickslip.workers) and a thread opens or makes the store (zarr's
         # import alone is 0.3 s)
         pending = [(a, b) for a, b in self._batches() if not self._marker(a).exists()]
+        if pending:
+            (self.store / BOOKKEEPING / "done-envelopes").unlink(missing_ok=True)
         done_before = self.samples - sum(b - a for a, b in pending)
         background = concurrent.futures.ThreadPoolExecutor(1)
         try:
@@ -392,7 +452,7 @@ class Campaign:
                 "diverged": int(np.sum(status == STATUS_DIVERGED)),
                 "failed": int(np.sum(status == STATUS_FAILED)),
                 "resumed_with": done_before, "computed": self.samples - done_before,
-                "errors": errors, "worker_peak_mb": worker_peak,
+                "errors": errors, "repaired": self.repaired, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
 
     def _results(self, pending, pool, root, backend):
@@ -467,7 +527,9 @@ class Campaign:
             if task is not None:
                 future = pool.result().submit(run_batch, *args, *task[:2], self.speed_limit,
                                               store=store(task))
-                future.add_done_callback(lambda f: (finished.put((task, f)), feed()))
+                # the next task only after a success: a failed pool fails every later task
+                future.add_done_callback(lambda f: (finished.put((task, f)),
+                                                    f.exception() is None and feed()))
 
         def start_workers(started):
             if started.exception() is None:  # else it is raised where the pool is awaited
@@ -504,9 +566,12 @@ class Campaign:
     def _write(self, result):
         a, b = result["start"], result["stop"]
         if result["series"] is not None:  # not yet written by the worker
-            write_result(store_arrays(str(self.store)), result)
+            sums = write_result(store_arrays(str(self.store)), result)
+        else:
+            sums = result["checksums"]
         _atomic_write(self._marker(a), json.dumps({"start": a, "stop": b,
-                                                   "errors": result["errors"]}))
+                                                   "errors": result["errors"],
+                                                   "checksums": sums}))
 
     def _finish(self, root, executor=None, block_bytes: float = 64e6):
         """Envelopes over realizations, in blocks of time columns of at most ``block_bytes``
@@ -515,29 +580,236 @@ class Campaign:
         the speed's."""
         n_time = root["time"].shape[0]
         block = max(64, int(block_bytes / (8 * max(self.samples, 1))))
-        if "bit_speed_envelope" in root and (self.store / BOOKKEEPING / "done-envelopes").exists():
+        if (self.store / BOOKKEEPING / "done-envelopes").exists():
             return
         q = np.asarray(QUANTILES)
-        if "quantile" not in root:
-            arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
-                                    fill_value=0.0, dimension_names=("quantile",))
-            arr[:] = q
+        arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
+                                fill_value=0.0, dimension_names=("quantile",), overwrite=True)
+        arr[:] = q
         names = ("bit_speed", "bit_torque")
+        sums = {}
         elsewhere = (executor.submit(envelope_of_store, str(self.store), names[1], block)
                      if executor is not None else None)
         for name in names:
             key = f"{name}_envelope"
-            if key not in root:
-                env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
-                                        chunks=(q.size, n_time), fill_value=np.nan,
-                                        dimension_names=("quantile", "time"))
-                env.attrs.update({**VARIABLE_ATTRS[name],
-                                  "long_name": f"quantiles over realizations of {name}"})
-            if name == names[1] and elsewhere is not None:
-                root[key][:] = elsewhere.result()
-            else:
-                root[key][:] = envelope_of_store(root, name, block)
-        _atomic_write(self.store / BOOKKEEPING / "done-envelopes", "")
+            env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
+                                    chunks=(q.size, n_time), fill_value=np.nan,
+                                    dimension_names=("quantile", "time"), overwrite=True)
+            env.attrs.update({**VARIABLE_ATTRS[name],
+                              "long_name": f"quantiles over realizations of {name}"})
+            values = (elsewhere.result() if name == names[1] and elsewhere is not None
+                      else envelope_of_store(root, name, block))
+            env[:] = values
+            sums[key] = checksum(values, "float64")
+        consolidate(self.store)
+        _atomic_write(self.store / BOOKKEEPING / "done-envelopes", json.dumps({"checksums": sums}))
+
+
+def consolidate(store) -> None:
+    """Consolidate the store's metadata (zarr warns about the bookkeeping files it walks past,
+    which are meant to be outside the zarr hierarchy: that one warning is silenced)."""
+    import warnings
+
+    import zarr
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*not recognized as a component of a Zarr")
+        warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part")
+        zarr.consolidate_metadata(str(store))
+
+
+def config_fingerprint_of_text(text: str) -> str | None:
+    """:func:`config_fingerprint` of a config's TOML text (None if it is not TOML)."""
+    import tomllib
+
+    try:
+        canonical = json.dumps(tomllib.loads(text), sort_keys=True, default=str)
+    except (tomllib.TOMLDecodeError, TypeError):
+        return None
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def read_manifest(store) -> dict:
+    """The store's manifest, or a one-line error naming the store and the file."""
+    path = Path(store) / MANIFEST
+    try:
+        found = json.loads(path.read_text())
+        if not isinstance(found, dict) or "batch_size" not in found:
+            raise ValueError("not a manifest")
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise StickslipError(f"{store}: {MANIFEST} is unreadable or damaged ({type(err).__name__}"
+                             f": {str(err)[:80]}); the store cannot be trusted: delete it and "
+                             "rerun the campaign") from None
+    return found
+
+
+def _check_room(store: Path, samples: int, n_time: int) -> None:
+    """Refuse a campaign whose store would not fit on its disk (four series of float64)."""
+    import shutil
+
+    need = 4 * 8 * samples * n_time + 100 * 8 * samples
+    parent = next((p for p in [store, *store.parents] if p.exists()), Path("."))
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError:
+        return
+    if need > free:
+        raise StickslipError(f"{store}: the store of {samples} realizations x {n_time} samples "
+                             f"would need {need / 1e9:.3g} GB, the disk has {free / 1e9:.3g} GB "
+                             "free; use fewer --samples or a shorter duration")
+
+
+def _refuse_foreign(store: Path) -> None:
+    """Refuse a path that is not a directory, or a non-empty directory holding anything a
+    campaign store does not (it is someone's data, never to be touched)."""
+    if store.exists() and not store.is_dir():
+        raise StickslipError(f"{store}: exists and is not a campaign store (not a directory); "
+                             "use a new --out")
+    if not store.exists() or (store / MANIFEST).exists():
+        return
+    foreign = sorted(p.name for p in store.iterdir() if p.name not in STORE_ENTRIES)
+    if foreign:
+        raise StickslipError(f"{store}: exists and is not a campaign store (it holds "
+                             f"{', '.join(foreign[:3])}); use a new --out")
+
+
+def _wipe_partial(store: Path) -> None:
+    """Remove what a killed creation left (store entries only, never the lock)."""
+    import shutil
+
+    for entry in store.iterdir():
+        if entry.name == BOOKKEEPING:
+            for inner in entry.iterdir():
+                if inner.name != Path(LOCK).name:
+                    shutil.rmtree(inner) if inner.is_dir() else inner.unlink()
+        elif entry.name in STORE_ENTRIES:
+            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+
+
+def lock_store(store: Path, exclusive: bool) -> int | None:
+    """Take the store's lock (``flock``; exclusive for a campaign, shared for a reader) and
+    return its file descriptor, or refuse at once with a one-line error naming the store. A
+    reader of a store without a lock file (made by an older version) gets None."""
+    import fcntl
+
+    path = Path(store) / LOCK
+    if not exclusive and not path.exists():
+        return None
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise StickslipError(f"{store}: in use by another stickslip command (campaign pid "
+                             f"{holder}); wait for it to end, or use another --out") from None
+    if exclusive:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    return fd
+
+
+def _marker_checksums(store: Path, start: int) -> dict | None:
+    try:
+        return json.loads((store / BOOKKEEPING / f"done-{start:09d}").read_text()).get("checksums")
+    except (OSError, ValueError, AttributeError):
+        return {}  # a damaged marker: its batch is recomputed
+
+
+def verify_chunks(store, batches, root=None) -> list[tuple[int, int, str]]:
+    """``(start, stop, array)`` of every chunk of a finished batch (one with a done-marker)
+    whose values do not match the checksum in its marker (deleted, truncated or changed
+    chunks, damaged markers). Markers of older versions, without checksums, are trusted."""
+    import zarr
+
+    store = Path(store)
+    done = [(a, b) for a, b in batches if (store / BOOKKEEPING / f"done-{a:09d}").exists()]
+    if not done:
+        return []
+    if root is None:
+        try:
+            root = zarr.open_group(str(store), mode="r")
+        except Exception:  # noqa: BLE001 - the whole store is unreadable
+            return [(a, b, "zarr.json") for a, b in done]
+    bad = []
+    for a, b in done:
+        sums = _marker_checksums(store, a)
+        if sums is None:
+            continue
+        for name in CHECKED:
+            try:
+                array = root[name]
+                ok = sums.get(name) == checksum(array[a:b], array.dtype)
+            except Exception:  # noqa: BLE001 - an unreadable chunk or array
+                ok = False
+            if not ok:
+                bad.append((a, b, name))
+                break
+    return bad
+
+
+def verify_envelopes(store, root=None) -> list[str]:
+    """Envelope arrays that do not match the checksums of ``done-envelopes``."""
+    import zarr
+
+    path = Path(store) / BOOKKEEPING / "done-envelopes"
+    if not path.exists():
+        return []
+    try:
+        sums = json.loads(path.read_text() or "{}").get("checksums")
+    except (OSError, ValueError, AttributeError):
+        return list(ENVELOPES)
+    if not sums:
+        return []  # an older version's marker
+    bad = []
+    try:
+        root = root or zarr.open_group(str(store), mode="r")
+    except Exception:  # noqa: BLE001
+        return list(ENVELOPES)
+    for name in ENVELOPES:
+        try:
+            ok = sums.get(name) == checksum(root[name][:], "float64")
+        except Exception:  # noqa: BLE001
+            ok = False
+        if not ok:
+            bad.append(name)
+    return bad
+
+
+def check_store(store) -> dict:
+    """Check a store before reading it (``report``): its manifest, its config attribute and
+    the checksum of every finished chunk; refuse with one line naming the store and the first
+    damaged chunk. Returns ``{"samples", "done", "not_done"}`` (realizations)."""
+    import zarr
+
+    store = Path(store)
+    if not (store / MANIFEST).exists():
+        raise StickslipError(f"{store}: not a campaign store (no {MANIFEST})")
+    manifest = read_manifest(store)
+    try:
+        root = zarr.open_group(str(store), mode="r")
+        attrs_config = root.attrs.get("config", "")
+    except Exception as err:  # noqa: BLE001
+        raise StickslipError(f"{store}: cannot open the zarr store ({type(err).__name__}: "
+                             f"{str(err).splitlines()[0] if str(err) else ''}); rerun the "
+                             "campaign or delete the store") from None
+    if config_fingerprint_of_text(attrs_config) != manifest["config_fingerprint"]:
+        raise StickslipError(f"{store}: the store's config attribute does not match its manifest "
+                             "(edited after the campaign); rerun the campaign to restore it")
+    n, size = int(manifest["samples"]), int(manifest["batch_size"])
+    batches = [(a, min(a + size, n)) for a in range(0, n, size)]
+    bad = verify_chunks(store, batches, root)
+    if bad:
+        a, b, name = bad[0]
+        more = f" (and {len(bad) - 1} more)" if len(bad) > 1 else ""
+        raise StickslipError(f"{store}: chunk {name}[{a}:{b}] does not match its checksum in "
+                             f"{BOOKKEEPING}/done-{a:09d}{more}; rerun the campaign to recompute it")
+    bad_env = verify_envelopes(store, root)
+    if bad_env:
+        raise StickslipError(f"{store}: {bad_env[0]} does not match its checksum in "
+                             f"{BOOKKEEPING}/done-envelopes; rerun the campaign to recompute it")
+    done = sum(b - a for a, b in batches if (store / BOOKKEEPING / f"done-{a:09d}").exists())
+    return {"samples": n, "done": done, "not_done": n - done}
 
 
 def open_store(store):
@@ -547,7 +819,11 @@ def open_store(store):
     path = Path(store)
     if not (path / MANIFEST).exists():
         raise StickslipError(f"{path}: not a campaign store (no {MANIFEST})")
-    return xr.open_zarr(str(path), consolidated=False)
+    try:
+        return xr.open_zarr(str(path), consolidated=None)
+    except Exception as err:  # noqa: BLE001 - zarr raises many kinds for a damaged store
+        raise StickslipError(f"{path}: cannot open the zarr store ({type(err).__name__}: "
+                             f"{str(err).splitlines()[0] if str(err) else ''})") from None
 
 
 def _atomic_write(path: Path, text: str) -> None:

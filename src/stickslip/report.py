@@ -77,8 +77,10 @@ class CampaignData:
         ds = store_ds
         self.attrs = dict(ds.attrs)
         self.time = ds.time.values
-        ok = ds.status.values == 0
-        self.n = int(ds.sizes["realization"])
+        status = ds.status.values
+        ok = status == 0
+        self.n_not_run = int(np.sum(status == -1))  # an unfinished store: left out, not "not ok"
+        self.n = int(ds.sizes["realization"]) - self.n_not_run
         self.n_ok = int(ok.sum())
         self.indicators = {k: ds[k].values[ok] for k in INDICATORS if k in ds}
         keep = np.nonzero(ok)[0][:max_series]
@@ -177,6 +179,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
             "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
             "swa_distance_relative": swa_distance, "coverage": coverage,
             "realizations": campaign.n, "realizations_ok": campaign.n_ok,
+            "realizations_not_run": getattr(campaign, "n_not_run", 0),
             "measured_cycles": int(measured_cycles["period"].size),
             "_swa": {"grid": grid, "measured": swa_meas, "simulated": swa_sim},
             "_measured_cycles": measured_cycles, "_simulated_cycles": sim_cycles}
@@ -397,12 +400,29 @@ def public(comparison: dict) -> dict:
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
                  omega: float | None = None) -> Path:
     """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``."""
-    from .campaign import open_store
+    from .campaign import check_store, lock_store, open_store
 
     out = Path(out_dir)
+    lock = lock_store(Path(store), exclusive=False)  # refused while a campaign writes it
+    try:
+        state = check_store(store)  # manifest, config attribute, every chunk's checksum
+        if state["not_done"]:
+            warnings.warn(f"{store}: unfinished campaign: {state['not_done']} of "
+                          f"{state['samples']} realizations have not run (rerun the campaign "
+                          "to finish it); the report uses the others", stacklevel=2)
+        with open_store(store) as ds:
+            campaign = CampaignData(ds)
+    finally:
+        if lock is not None:
+            import os
+
+            os.close(lock)
+    if campaign.n_ok == 0:
+        from .errors import StickslipError
+
+        raise StickslipError(f"{store}: no realization ran ok ({campaign.n} ran, "
+                             f"{campaign.n_not_run} not yet); nothing to compare")
     out.mkdir(parents=True, exist_ok=True)
-    with open_store(store) as ds:
-        campaign = CampaignData(ds)
     comparison = compare(campaign, record, omega)
     figures = {
         "time": ("Bit speed and torque in time against the envelopes", figure_time, (campaign, record)),
@@ -423,7 +443,9 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
     figures["convergence"] = ("Monte Carlo convergence of means and quantiles", None, None)
     payload = public(comparison)
     payload["convergence"] = tables
-    (out / "comparison.json").write_text(json.dumps(payload, indent=2))
+    from .schema import finite_json
+
+    (out / "comparison.json").write_text(finite_json(payload))
     rows = "".join(
         f"<tr class='{'ok' if r['verdict'] == 'consistent' else 'bad'}'><td>{_fmt(r['label'])}</td>"
         f"<td>{_fmt(r['unit'])}</td><td>{_fmt(r['measured'])}</td><td>{_fmt(r['simulated_q025'])}</td>"
@@ -436,6 +458,8 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         f"<td>{_fmt(v['ks_pvalue'])}</td></tr>" for k, v in comparison["cycle_distances"].items())
     n_ok = sum(r["verdict"] == "consistent" for r in comparison["indicators"])
     cov = comparison["coverage"]
+    unfinished = (f"; <b>unfinished campaign: {campaign.n_not_run} realizations have not run</b>"
+                  if campaign.n_not_run else "")
     body = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}}
 table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 8px;font-size:14px}}
@@ -445,7 +469,7 @@ th{{background:#eee}}tr.bad td{{background:#fde2e2}}tr.ok td{{background:#e6f4e6
 <p class="summary">Record <code>{html.escape(str(record.attrs.get('source', '')))}</code>
 ({comparison['measured_cycles']} complete cycles, top speed {comparison['omega']:.4g} rad/s) against
 campaign <code>{html.escape(str(store))}</code> ({comparison['realizations_ok']} of
-{comparison['realizations']} realizations ok). <b>{n_ok} of {len(comparison['indicators'])}</b>
+{comparison['realizations']} realizations ok{unfinished}). <b>{n_ok} of {len(comparison['indicators'])}</b>
 indicators are consistent with the campaign's central 95 %; the simulated cycle envelopes cover
 {100 * cov['speed_mean']:.0f} % of the measured bit-speed samples and {100 * cov['torque_mean']:.0f} %
 of the torque samples; SWA curve distance {_fmt(comparison['swa_distance_relative'])} of the mean
