@@ -4,17 +4,77 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import signal
 import sys
 from pathlib import Path
 
-from .errors import StickslipError
-from .workers import BACKENDS
+from .errors import StickslipError, check
+from .workers import BACKENDS, WorkerDied
+
+REPLACED = " (replaced if it exists)"
+REPORT_FILES = ("index.html", "comparison.json", "*.png")  # what report writes in its folder
+DIAGNOSE_FILES = ("*.png", "diagnosis.json", "augmented.toml", "*.html")
+
+
+def _same_path(a, b) -> bool:
+    """Whether paths ``a`` and ``b`` name the same file (links and ``..`` resolved)."""
+    try:
+        if os.path.exists(a) and os.path.exists(b):
+            return os.path.samefile(a, b)
+        return Path(a).resolve() == Path(b).resolve()
+    except (OSError, RuntimeError):
+        return False
+
+
+def _guard_outputs(args, outputs, written=("*",)) -> None:
+    """Refuse an output that is one of the command's inputs (an output never replaces an
+    input). ``outputs``: (option, path) pairs; for a folder (option ending in ``/``) an input
+    inside it whose name matches one of the ``written`` patterns is refused too."""
+    inputs = [(name, getattr(args, name, None)) for name in ("config", "record", "campaign")]
+    inputs = [(n, p) for n, p in inputs if p]
+    for option, out in outputs:
+        if not out:
+            continue
+        for name, source in inputs:
+            folder = option.endswith("/")
+            inside = (folder and _same_path(Path(source).parent, out)
+                      and any(Path(source).match(pattern) for pattern in written))
+            if _same_path(source, out) or inside:
+                raise StickslipError(f"{option.rstrip('/')} {out}: is (or would overwrite) the "
+                                     f"input {name} {source}; an output never replaces an "
+                                     "input: choose another path")
+
+
+def _write_text(path, text: str) -> None:
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text, encoding="utf-8")
+    except OSError as err:
+        raise StickslipError(f"{path}: cannot write ({err.strerror or err})") from None
 
 
 def _write_json(path, payload) -> None:
+    from .schema import finite_json
+
+    _write_text(path, finite_json(payload) + "\n")
+
+
+def _to_netcdf(ds, path) -> None:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2) + "\n", encoding="utf-8")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        ds.to_netcdf(path)
+    except OSError as err:
+        raise StickslipError(f"{path}: cannot write ({err.strerror or err})") from None
+
+
+def _finite(name, value, rule_ok, rule) -> None:
+    """A command-line number: finite and within its rule, or a one-line error."""
+    if value is not None:
+        check(math.isfinite(value) and rule_ok(value), name, value, rule)
 
 
 def cmd_modes(args) -> None:
@@ -22,6 +82,7 @@ def cmd_modes(args) -> None:
     from .fem import elements_per_section
     from .solver import stability_limit
 
+    _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
     model = config.modal_model()
     limit, mode = stability_limit(model)
@@ -40,9 +101,14 @@ def cmd_modes(args) -> None:
 
 
 def cmd_simulate(args) -> None:
+    import numpy as np
+
     from .config import load_config
     from .solver import simulate
 
+    _guard_outputs(args, [("--out", args.out)])
+    _finite("--duration", args.duration, lambda v: v > 0, "be a finite number > 0 s")
+    _finite("--dt", args.dt, lambda v: v > 0, "be a finite number > 0 s")
     config = load_config(args.config)
     sim = config.simulation
     duration = sim.duration if args.duration is None else args.duration
@@ -51,19 +117,41 @@ def cmd_simulate(args) -> None:
                   duration=duration, dt=dt, output_rate=sim.output_rate, config_text=config.text,
                   effects=config.solver_effects())
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    ds.to_netcdf(out)
+    _to_netcdf(ds, out)
     w = ds.bit_speed.values
     status = "ok" if int(ds.status) == 0 else "diverged"
+    finite = w[np.isfinite(w)]
+    shown = f"{finite.min():.3g} to {finite.max():.3g}" if finite.size else "non-finite"
     print(f"wrote {out}: {duration:g} s at {sim.output_rate:g} Hz ({ds.sizes['time']} samples), "
-          f"bit speed {w.min():.3g} to {w.max():.3g} rad/s, status {status}, "
-          f"{ds.attrs['wall_time_s']:.2f} s wall")
+          f"bit speed {shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
+    if status != "ok":
+        bad = ds.time.values[~np.isfinite(w)]
+        when = f" from t = {bad[0]:.4g} s" if bad.size else ""
+        print(f"stickslip simulate: warning: the run diverged (non-finite values{when}); "
+              "try a smaller dt", file=sys.stderr)
 
 
 def _record(args):
     import warnings
 
     from .records import load_record, parse_mapping
+
+    if getattr(args, "record_option", None):
+        if args.record and not _same_path(args.record, args.record_option):
+            raise StickslipError(f"record given twice: {args.record} and --record "
+                                 f"{args.record_option}")
+        args.record = args.record_option
+    if not args.record:
+        raise StickslipError("record missing: give it as --record RECORD (or as the first "
+                             "argument)")
+    _finite("--top-speed", args.top_speed, lambda v: v > 0, "be a finite number > 0 rad/s")
+    _finite("--start", args.start, lambda v: True, "be a finite number (s)")
+    _finite("--end", args.end, lambda v: True, "be a finite number (s)")
+    if args.start is not None and args.end is not None:
+        check(args.end > args.start, "--end", args.end, f"be > --start ({args.start:g} s)")
+    _finite("--stick-level", args.stick_level, lambda v: 0 <= v < 1, "be a fraction in [0, 1)")
+    _finite("--slip-level", args.slip_level, lambda v: args.stick_level < v <= 1,
+            f"be a fraction in ({args.stick_level:g}, 1] (above --stick-level)")
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
@@ -90,6 +178,10 @@ def _segmentation(args, record):
 def cmd_segment(args) -> None:
     from .cycles import cycle_grids, cycle_statistics, segment_summary
 
+    _guard_outputs(args, [("--json", args.json), ("--out", args.out)])
+    if args.out and _same_path(args.json, args.out):
+        raise StickslipError(f"--out {args.out}: is also --json; give two paths")
+    _finite("--cycle-duration", args.cycle_duration, lambda v: v > 0, "be a finite number > 0 s")
     record = _record(args)
     seg = _segmentation(args, record)
     cycles = cycle_grids(record, seg, duration=args.cycle_duration)
@@ -97,9 +189,7 @@ def cmd_segment(args) -> None:
     _write_json(args.json, summary)
     if args.out:
         stats = cycle_statistics(cycles)
-        out = Path(args.out)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        cycles.merge(stats, compat="override").to_netcdf(out)
+        _to_netcdf(cycles.merge(stats, compat="override"), args.out)
     print(f"{summary['cycles']} cycles, median period {summary['period_median']:.4g} s, "
           f"stick fraction {summary['stick_fraction']:.2f}; wrote {args.json}"
           + (f" and {args.out}" if args.out else ""))
@@ -108,6 +198,8 @@ def cmd_segment(args) -> None:
 def cmd_identify(args) -> None:
     from .identify import LawIdentification
 
+    _guard_outputs(args, [("--json", args.json)])
+    _finite("--a1", args.a1, lambda v: v > 0, "be a finite number > 0 s/rad")
     record = _record(args)
     seg = _segmentation(args, record)
     ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
@@ -120,6 +212,15 @@ def cmd_identify(args) -> None:
 
 def cmd_campaign(args) -> None:
     from .workers import resolve_backend, start_local_workers
+
+    _guard_outputs(args, [("--out", args.out)])
+    check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
+    check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0 (a SeedSequence entropy)")
+    check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
+    check(args.batch_size >= 1, "--batch-size", args.batch_size, "be an integer >= 1")
+    if args.scheduler and args.backend != "dask":
+        raise StickslipError(f"--scheduler {args.scheduler}: needs --backend dask, got --backend "
+                             f"{args.backend}")
 
     if args.jobs > 1 and resolve_backend(args.backend) == "loky":
         start_local_workers(args.jobs - 1)  # fresh interpreters: they start while this imports
@@ -144,6 +245,8 @@ def cmd_campaign(args) -> None:
         from .workers import stop_local_workers
 
         stop_local_workers()
+    for line in summary.get("repaired", []):
+        print(f"stickslip campaign: warning: {args.out}: {line}", file=sys.stderr)
     resumed = f", {summary['resumed_with']} found done" if summary["resumed_with"] else ""
     print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
           f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
@@ -151,10 +254,23 @@ def cmd_campaign(args) -> None:
 
 
 def cmd_report(args) -> None:
+    import warnings
+
     from .report import build_report
 
+    if _same_path(args.out, args.campaign):
+        raise StickslipError(f"--out {args.out}: is the campaign store; choose another folder")
     record = _record(args)
-    index = build_report(args.campaign, record, args.out, omega=args.top_speed)
+    _guard_outputs(args, [("--out/", args.out)], REPORT_FILES)
+    replaced = _existing(args.out, REPORT_FILES)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        index = build_report(args.campaign, record, args.out, omega=args.top_speed)
+    for warning in caught:
+        print(f"stickslip report: warning: {warning.message}", file=sys.stderr)
+    if replaced:
+        print(f"stickslip report: replaced {len(replaced)} earlier output files in {args.out}",
+              file=sys.stderr)
     payload = json.loads((Path(args.out) / "comparison.json").read_text())
     n_ok = sum(r["verdict"] == "consistent" for r in payload["indicators"])
     print(f"report {index}: {n_ok} of {len(payload['indicators'])} indicators consistent with the "
@@ -165,13 +281,19 @@ def cmd_diagnose(args) -> None:
     from .config import load_config
     from .discrepancy import Diagnosis, write_report
 
+    _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
     record = _record(args)
+    _guard_outputs(args, [("--json", args.json), ("--report/", args.report)], DIAGNOSE_FILES)
     diagnosis = Diagnosis(config, baseline=args.baseline, top_speed=args.top_speed).fit(record)
     summary = diagnosis.summary()
     _write_json(args.json, summary)
     if args.report:
+        replaced = _existing(args.report, DIAGNOSE_FILES)
         write_report(diagnosis, args.report)
+        if replaced:
+            print(f"stickslip diagnose: replaced {len(replaced)} earlier output files in "
+                  f"{args.report}", file=sys.stderr)
     found = summary["missing_effect"] or "none"
     print(f"missing effect: {found} (effects {summary['effects']}); gap {summary['gap_before']:.3g} -> "
           f"{summary['gap_after']:.3g}; {summary['where']}; wrote {args.json}"
@@ -181,12 +303,29 @@ def cmd_diagnose(args) -> None:
 def cmd_demo(args) -> None:
     from .demo import run
 
+    check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
+    check(args.jobs >= 1, "--jobs", args.jobs, "be an integer >= 1")
+    _finite("--duration", args.duration, lambda v: v > 0, "be a finite number > 0 s")
     run(args.out, samples=args.samples, jobs=args.jobs, duration=args.duration)
 
 
-def _record_options(p) -> None:
-    p.add_argument("record", help="measured record: CSV (time,bit_speed,bit_torque[,top_speed][,wob]),"
-                                  " netCDF or MAT")
+def _existing(folder, patterns) -> list:
+    """Files matching ``patterns`` already in ``folder`` (outputs about to be replaced)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted({p for pattern in patterns for p in folder.glob(pattern) if p.is_file()})
+
+
+def _record_options(p, option: bool = False) -> None:
+    """The record argument and options; with ``option`` the record may also be given as
+    ``--record RECORD`` (the fixed interface of ``report``)."""
+    help_text = "measured record: CSV (time,bit_speed,bit_torque[,top_speed][,wob]), netCDF or MAT"
+    if option:
+        p.add_argument("record", nargs="?", help=help_text + " (or --record)")
+        p.add_argument("--record", dest="record_option", metavar="RECORD", help=help_text)
+    else:
+        p.add_argument("record", help=help_text)
     p.add_argument("--map", action="append", metavar="NAME=COLUMN",
                    help="read record NAME from file COLUMN (repeatable), e.g. "
                         "--map time=Time_Sample_175_complete")
@@ -215,12 +354,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("modes", help="natural frequencies of the config's drillstring")
     p.add_argument("config", help="TOML config (DESIGN.md section 5)")
-    p.add_argument("--json", required=True, help="output JSON: {'frequencies_hz': [...], ...}")
+    p.add_argument("--json", required=True, help="output JSON: {'frequencies_hz': [...], ...}" + REPLACED)
     p.set_defaults(run=cmd_modes)
 
     p = sub.add_parser("simulate", help="one deterministic run of the config -> netCDF")
     p.add_argument("config", help="TOML config")
-    p.add_argument("--out", required=True, help="output netCDF (bit_speed, bit_torque, ...)")
+    p.add_argument("--out", required=True, help="output netCDF (bit_speed, bit_torque, ...)" + REPLACED)
     p.add_argument("--duration", type=float, help="override [simulation] duration, s")
     p.add_argument("--dt", type=float, help="override [simulation] dt, s")
     p.set_defaults(run=cmd_simulate)
@@ -230,7 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, required=True, help="number of realizations")
     p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
     p.add_argument("--seed", type=int, required=True, help="seed of the realizations' SeedSequence")
-    p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume")
+    p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume; locked "
+                                                "while a command runs on it (a second is refused)")
     p.add_argument("--batch-size", type=int, default=64, help="realizations per task (default 64)")
     p.add_argument("--backend", default="auto",
                    choices=BACKENDS,
@@ -241,9 +381,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_campaign)
 
     p = sub.add_parser("report", help="comparison report of a campaign against a record (HTML)")
-    _record_options(p)
-    p.add_argument("--campaign", required=True, help="campaign store (from stickslip campaign)")
-    p.add_argument("--out", required=True, help="output folder: index.html, PNG figures, comparison.json")
+    _record_options(p, option=True)
+    p.add_argument("--campaign", required=True, help="campaign store (from stickslip campaign); "
+                                                     "refused if damaged or in use")
+    p.add_argument("--out", required=True, help="output folder (made if missing): its index.html, "
+                                                "PNG figures and comparison.json are replaced if "
+                                                "they exist; other files are left alone")
     p.set_defaults(run=cmd_report)
 
     p = sub.add_parser("diagnose", help="find the physical effect the model lacks, add it, "
@@ -251,8 +394,10 @@ def build_parser() -> argparse.ArgumentParser:
     _record_options(p)
     p.add_argument("--config", required=True, help="TOML config: the drillstring (its [bit] law is "
                                                    "identified from the record)")
-    p.add_argument("--json", required=True, help="output JSON: {'missing_effect': ..., 'gap_before': ...}")
-    p.add_argument("--report", help="output folder: figures, diagnosis.json, augmented.toml")
+    p.add_argument("--json", required=True, help="output JSON: {'missing_effect': ..., 'gap_before': ...}" + REPLACED)
+    p.add_argument("--report", help="output folder (made if missing): figures, diagnosis.json, "
+                                    "augmented.toml; those are replaced if they exist, other "
+                                    "files are left alone")
     p.add_argument("--baseline", default="reversible", choices=["reversible", "hysteretic"])
     p.set_defaults(run=cmd_diagnose)
 
@@ -267,9 +412,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("segment", help="stick-slip cycles of a record -> JSON (and cycles netCDF)")
     _record_options(p)
     p.add_argument("--json", required=True,
-                   help="output JSON: {'cycles': n, 'period_median': s, 'periods': [...], ...}")
+                   help="output JSON: {'cycles': n, 'period_median': s, 'periods': [...], ...}"
+                        + REPLACED)
     p.add_argument("--out", help="output netCDF: cycles on the cycle-time and phase grids, "
-                                 "statistics across cycles")
+                                 "statistics across cycles" + REPLACED)
     p.add_argument("--cycle-duration", type=float,
                    help="length of the regular cycle grid, s (default: the longest cycle)")
     p.set_defaults(run=cmd_segment)
@@ -280,22 +426,52 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--a1", type=float, default=8105.70,
                    help="held Coulomb regularisation a1, s/rad (not identifiable from slip data)")
     p.add_argument("--json", required=True,
-                   help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}")
+                   help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}" + REPLACED)
     p.set_defaults(run=cmd_identify)
     return parser
+
+
+def _sigterm(signum, frame):
+    raise KeyboardInterrupt("SIGTERM")
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        signal.signal(signal.SIGTERM, _sigterm)  # stop as on Ctrl-C: workers killed, store resumable
+    except ValueError:  # not the main thread (an embedding caller): leave signals alone
+        previous = None
     try:
         args.run(args)
-    except (StickslipError, OSError) as err:
+    except KeyboardInterrupt as err:
+        if args.debug:
+            raise
+        how = "SIGTERM" if str(err) == "SIGTERM" else "Ctrl-C (SIGINT)"
+        hint = "; rerun the command to resume" if args.verb in ("campaign", "demo") else ""
+        print(f"stickslip {args.verb}: interrupted by {how}{hint}", file=sys.stderr)
+        return 130
+    except (StickslipError, OSError, WorkerDied, MemoryError) as err:
         if args.debug:
             raise
         message = str(err).splitlines()[0] if str(err) else type(err).__name__
+        if isinstance(err, MemoryError):
+            message = f"out of memory ({message}); use smaller inputs"
+        elif isinstance(err, OSError) and err.filename and str(err.filename) not in message:
+            message = f"{err.filename}: {message}"
         print(f"stickslip {args.verb}: error: {message}", file=sys.stderr)
         return 2
+    except Exception as err:  # noqa: BLE001 - a bug: still one line, the traceback on --debug
+        if args.debug:
+            raise
+        first = str(err).splitlines()[0] if str(err) else ""
+        print(f"stickslip {args.verb}: internal error: {type(err).__name__}: {first} (rerun "
+              "with --debug for the traceback and report it)", file=sys.stderr)
+        return 3
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return 0
 
 

@@ -522,7 +522,9 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     fig.savefig(out / "before_after.png", dpi=110)
     plt.close(fig)
     summary = d.summary()
-    (out / "diagnosis.json").write_text(json.dumps(summary, indent=2, default=float))
+    from .schema import finite_json
+
+    (out / "diagnosis.json").write_text(finite_json(summary))
     (out / "augmented.toml").write_text(d.config_text())
     rows = "".join(f"<tr><td>{c['effect']}</td><td>{c['score']:.4g}</td><td>{100 * c['improvement']:.1f} %</td>"
                    f"<td>{c['parameter']} = {c['value']:.4g}</td></tr>" for c in summary["candidates"])
