@@ -167,6 +167,7 @@ class ForkedWorkers:
     def submit(self, fn, *args, **kwargs) -> concurrent.futures.Future:
         future: concurrent.futures.Future = concurrent.futures.Future()
         with self._lock:
+            self._note_deaths()  # a worker that died idle breaks the pool too
             broken = self._broken or (RuntimeError("the local workers are shut down")
                                       if self._closed else None)
             if broken is None:
@@ -175,6 +176,14 @@ class ForkedWorkers:
         if broken is not None:
             future.set_exception(broken)
         return future
+
+    def _note_deaths(self) -> None:
+        """Mark the pool broken if any worker has died (with the lock held)."""
+        if self._broken is None and not self._closed:
+            for process in self._processes:
+                if process.exitcode is not None:
+                    self._broken = self._death(process)
+                    break
 
     def _dispatch(self) -> None:
         """Hand queued tasks to idle workers (with the lock held)."""
@@ -201,6 +210,13 @@ class ForkedWorkers:
                 watched[self._conns[i]] = i
                 watched[self._processes[i].sentinel] = i
             if not watched:
+                with self._lock:  # queued tasks and no busy worker: is any worker dead?
+                    self._note_deaths()
+                    stranded = [f for f, *_ in self._queue] if self._broken is not None else []
+                    if stranded:
+                        self._queue.clear()
+                for future in stranded:
+                    future.set_exception(self._broken)
                 threading.Event().wait(0.02)
                 continue
             try:
