@@ -31,11 +31,13 @@ from scipy import optimize, stats
 
 from .bitrock import Hysteresis, ReversibleLaw
 from .cycles import Segmentation, segment
-from .errors import check
+from .errors import StickslipError, check
 
 SEED_G1 = 1.95
 HELD_A1 = 8105.70  # s/rad: the seed's a1, held (slip data cannot identify it)
 LINEAR_TANH = 0.3  # |g2 a| below this: tanh(x) = x within 3 %
+MAX_FIT_SAMPLES = 20_000  # slip samples of the global fit: longer records are evenly thinned
+MAX_CYCLE_SAMPLES = 1_000  # and of each per-cycle fit (a 1 kHz record has ~5000 a cycle)
 
 
 def reversible_torque(w, a0, a1, a2, a3):
@@ -104,6 +106,10 @@ def _starts(kind, torque, rng, n_starts):
 class LawIdentification:
     """Identify a bit-rock law from a record (scikit-learn style: work in ``fit``).
 
+    The cost is linear in the record's length: beyond :data:`MAX_FIT_SAMPLES` slip samples
+    (global fit) and :data:`MAX_CYCLE_SAMPLES` a cycle (per-cycle fits) the samples are
+    thinned evenly, which leaves records at the usual rates (50 Hz, 300 s) untouched.
+
     Parameters
     ----------
     law : {"hysteretic", "reversible"}
@@ -155,12 +161,30 @@ class LawIdentification:
         inside[seg.starts[0]:seg.starts[-1]] = True
         slip = inside & ~seg.stick & np.isfinite(w_all) & np.isfinite(a_all) & np.isfinite(t_all)
         self.slip_samples_ = int(slip.sum())
+        check(self.slip_samples_ >= 10, "slip samples", self.slip_samples_,
+              "number at least 10 (the record has too little slip phase to fit a law)")
         w, a, torque = w_all[slip], a_all[slip], t_all[slip]
+        if w.size > MAX_FIT_SAMPLES:  # the fit's cost is linear in the samples: thin evenly
+            keep = np.linspace(0, w.size - 1, MAX_FIT_SAMPLES).round().astype(int)
+            w, a, torque = w[keep], a[keep], torque[keep]
+        self.fit_samples_ = int(w.size)
         identifiability = {"a1": f"held at {self.a1:g} (tanh(a1 w) = 1 to 1e-6 over the slip "
                                  f"phase: min |a1 w| = {np.min(np.abs(self.a1 * w)):.3g})"}
         kind = self.law
-        params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
-                                      _starts(kind, torque, rng, self.n_starts))
+        check(bool(np.isfinite(self.a1)) and self.a1 > 0, "a1", self.a1, "be a finite number > 0 s/rad")
+        with np.errstate(over="raise", invalid="raise"):
+            try:
+                np.sum(torque * torque), np.sum(a * a), np.sum(w * w)
+            except FloatingPointError:
+                raise StickslipError(f"{record.attrs.get('source', 'record')}: the slip-phase "
+                                     "speeds, accelerations or torques are too large to fit "
+                                     f"(max |torque| {np.max(np.abs(torque)):.3g} N m)") from None
+        try:
+            params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
+                                          _starts(kind, torque, rng, self.n_starts))
+        except (ValueError, np.linalg.LinAlgError) as err:
+            raise StickslipError(f"{record.attrs.get('source', 'record')}: the least-squares fit "
+                                 f"failed ({str(err).splitlines()[0]})") from None
         if kind == "hysteretic":
             g2a = float(np.percentile(np.abs(params["g2"] * a), 95))
             i, j = names.index("g1"), names.index("g2")
@@ -203,14 +227,17 @@ class LawIdentification:
         estimates = {n: [] for n in names}
         x0 = np.array([params[n] for n in names])
         for c in range(seg.n_cycles):
-            sel = slip.copy()
-            sel[: seg.starts[c]] = False
-            sel[seg.starts[c + 1]:] = False
+            lo, hi = seg.starts[c], seg.starts[c + 1]  # slices: O(cycle), not O(record)
+            sel = slip[lo:hi]
             if sel.sum() < 3 * len(names):
                 values = [np.nan] * len(names)
             else:
+                index = np.nonzero(sel)[0]
+                if index.size > MAX_CYCLE_SAMPLES:
+                    index = index[np.linspace(0, index.size - 1, MAX_CYCLE_SAMPLES).round().astype(int)]
+                index += lo
                 try:
-                    p, _, _, _ = _fit(kind, w_all[sel], a_all[sel], t_all[sel], self.a1, [x0])
+                    p, _, _, _ = _fit(kind, w_all[index], a_all[index], t_all[index], self.a1, [x0])
                     values = [p[n] for n in names]
                 except (ValueError, np.linalg.LinAlgError):
                     values = [np.nan] * len(names)

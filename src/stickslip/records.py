@@ -30,6 +30,8 @@ SPEED_FACTORS = {"rad/s": 1.0, "rpm": 2.0 * math.pi / 60.0, "hz": 2.0 * math.pi}
 NAN_POLICIES = ("error", "drop", "interpolate")
 MAX_INTERPOLATED_GAP = 5  # samples: "short gaps" for --nan interpolate
 RPM_SUSPICION = 60.0  # rad/s; a bit rotating above ~570 rpm is more likely rpm mislabelled
+MAX_MAGNITUDE = 1e15  # any column: beyond this no value is physical (and squares overflow)
+STEP_RANGE = (1e-6, 3600.0)  # s: a sampling interval between 1 MHz and one sample an hour
 
 
 class RecordError(StickslipError):
@@ -46,16 +48,30 @@ def parse_mapping(items) -> dict[str, str]:
         if name not in REQUIRED + OPTIONAL:
             raise StickslipError(f"--map name must be one of {', '.join(REQUIRED + OPTIONAL)}, "
                                  f"got {name!r}")
+        if column in mapping.values():
+            other = next(k for k, v in mapping.items() if v == column)
+            raise StickslipError(f"--map {item}: column {column!r} is already mapped to {other}")
         mapping[name] = column
+    for name in REQUIRED + OPTIONAL:  # a default name taken by another's mapping
+        if name not in mapping and name in mapping.values():
+            other = next(k for k, v in mapping.items() if v == name)
+            raise StickslipError(f"--map {other}={name}: column {name!r} would be read as both "
+                                 f"{other} and {name}; map {name} to another column too")
     return mapping
 
 
 def _read_columns(path: Path) -> dict[str, np.ndarray]:
     """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked)."""
     suffix = path.suffix.lower()
-    if not path.exists():
-        raise RecordError(f"{path}: record file not found")
-    if path.stat().st_size == 0:
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        raise RecordError(f"{path}: record file not found") from None
+    except OSError as err:  # a symlink loop, a permission, an I/O error
+        raise RecordError(f"{path}: cannot read the record ({err.strerror or err})") from None
+    if path.is_dir():
+        raise RecordError(f"{path}: is a directory, not a record file")
+    if size == 0:
         raise RecordError(f"{path}: empty file")
     if suffix == ".mat":
         import scipy.io
@@ -246,6 +262,18 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
                                   + ", ".join(sorted(raw)))
             continue
         columns[name] = _numeric(path, source, raw[source])
+    lengths = {name: v.size for name, v in columns.items()}
+    if len(set(lengths.values())) > 1:
+        raise RecordError(f"{path}: columns of unequal length: "
+                          + ", ".join(f"{mapping.get(k, k)!r} {n}" for k, n in lengths.items()))
+    for name, values in columns.items():
+        with np.errstate(invalid="ignore"):
+            huge = np.isfinite(values) & (np.abs(values) > MAX_MAGNITUDE)
+        if huge.any():
+            i = _first(huge)
+            raise RecordError(f"{path}: column {mapping.get(name, name)!r} row {i + 1}: value "
+                              f"{values[i]:.6g} is beyond any physical range (|value| <= "
+                              f"{MAX_MAGNITUDE:g})")
     n = columns["time"].size
     if n == 0:
         raise RecordError(f"{path}: no data rows")
@@ -311,6 +339,10 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
                           f"{what} ({time[i - 1]:g} then {time[i]:g} s); time must be strictly "
                           "increasing")
     step = float(np.median(steps))
+    if not STEP_RANGE[0] <= step <= STEP_RANGE[1]:
+        raise RecordError(f"{path}: column {source_of('time')!r}: sampling interval {step:.6g} s "
+                          f"must lie in [{STEP_RANGE[0]:g}, {STEP_RANGE[1]:g}] s (is the time in "
+                          "seconds?)")
     irregular = np.abs(steps - step) > 0.01 * step
     if irregular.any():
         i = _first(irregular) + 1
@@ -319,9 +351,18 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
             raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: "
                               f"non-uniform sampling{after} (step {steps[i - 1]:g} s, median "
                               f"{step:g} s); pass --resample to interpolate onto a uniform grid")
+        holes = steps > (MAX_INTERPOLATED_GAP + 1) * step
+        if holes.any():  # resampling would invent data across it
+            i = _first(holes) + 1
+            raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: a hole of "
+                              f"{steps[i - 1]:g} s ({time[i - 1]:g} to {time[i]:g} s) is too long "
+                              f"to resample (at most {MAX_INTERPOLATED_GAP} missing samples); cut "
+                              "the record there with --start/--end")
         grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step + 1e-9)) + 1)
         columns = {k: (grid if k == "time" else np.interp(grid, time, v)) for k, v in columns.items()}
-        cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation)")
+        longest = float(steps.max())
+        cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation; "
+                        f"{int(irregular.sum())} irregular steps, the longest {longest:g} s)")
         time = grid
     rate = 1.0 / step
 
