@@ -1,0 +1,263 @@
+"""Hostile and careless inputs (issue 16): every one refused at the boundary with one line, no
+silent NaN, no output that replaces an input."""
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stickslip.cli import main
+from stickslip.config import example_config_path
+
+ROOT = Path(__file__).parents[1]
+RECORD = ROOT / "data" / "field_reference_120rpm.csv"
+EXAMPLE = example_config_path().read_text()
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    err = capsys.readouterr().err
+    return code, err
+
+
+def refused(capsys, fragment, *argv):
+    code, err = run(capsys, *argv)
+    assert code == 2, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert fragment in err, err
+    return err
+
+
+# 1. no silent NaN ------------------------------------------------------------------------
+@pytest.mark.parametrize("extra, fragment", [
+    (["--duration", "60", "--dt", "2.5e-8"], "duration / dt must be <= 1e+09 time steps, got 2.4e+09 "
+                                             "(duration 60 s, dt 2.5e-08 s)"),
+    (["--duration", "5", "--dt", "1e-9"], "got 5e+09 (duration 5 s, dt 1e-09 s)"),
+    (["--dt", "1e-300"], "dt 1e-300 s"),
+    (["--duration", "1e9"], "duration 1e+09 s"),
+    (["--dt", "0"], "--dt must be a finite number > 0 s, got 0"),
+    (["--dt", "nan"], "--dt must be a finite number > 0 s, got nan"),
+])
+def test_absurd_step_counts_and_time_steps_are_refused(capsys, tmp_path, extra, fragment):
+    refused(capsys, fragment, "simulate", example_config_path(), "--out", tmp_path / "r.nc", *extra)
+    assert not (tmp_path / "r.nc").exists()
+
+
+def test_a_realization_with_a_non_finite_output_is_diverged_not_ok(monkeypatch):
+    from stickslip import kernel, solver
+    from stickslip.config import parse_config
+
+    real = kernel.run
+
+    def leaky(**kw):  # a kernel that returns a NaN inside realization 1 and says "ok"
+        real(**kw)
+        kw["out_speed"][1, 5] = np.nan
+
+    monkeypatch.setattr(solver.kernel, "run", leaky)
+    config = parse_config("")
+    law = config.bit.build(a0=np.array([4705.8, 4705.8, 4705.8]))
+    res = solver.integrate(config.modal_model(), law, top_speed=12.57, duration=2.0)
+    assert res["status"].tolist() == [0, 1, 0]
+
+
+def test_json_never_holds_nan():
+    from stickslip.schema import finite_json
+
+    text = finite_json({"a": float("nan"), "b": [np.float64("inf"), 1.5], "c": np.int64(3)})
+    assert json.loads(text, parse_constant=lambda c: pytest.fail(c)) == {"a": None, "b": [None, 1.5],
+                                                                        "c": 3}
+
+
+# 7. config values out of range: one line each ----------------------------------------------
+SECTION = "[[drillstring.sections]]\nlength = {length}\nouter_diameter = {od}\ninner_diameter = 0.05\n"
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("drillstring = 5\n", "[drillstring] must be a table, got int 5"),
+    ("uncertainty = 3\n", "[uncertainty] must be a table, got int 3"),
+    (SECTION.format(length="1e308", od="0.1"), "length must lie in [0.001, 100000] m, got 1e+308"),
+    (SECTION.format(length="1e-300", od="0.1"), "length must lie in [0.001, 100000] m, got 1e-300"),
+    (SECTION.format(length="100.0", od="1e200"), "outer_diameter must lie in [0.0001, 10] m"),
+    ("[model]\nelements = 1000000\n", "elements must be <= 200000"),
+    ("[uncertainty.a0]\ndistribution = \"uniform\"\nlower = -10.0\nupper = 5000.0\n",
+     "[uncertainty.a0] lower must be > 0 N m (the support of the law of a0), got -10"),
+    ("[drillstring]\ndensity = 1e300\n", "density must lie in [1, 1e+06] kg/m^3"),
+])
+def test_config_values_out_of_range_get_one_line(capsys, tmp_path, text, fragment):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    refused(capsys, fragment, "modes", cfg, "--json", tmp_path / "m.json")
+
+
+# FEM: banded and cheap -------------------------------------------------------------------
+def test_the_default_model_is_bit_identical_to_the_dense_solve():
+    from stickslip.drillstring import field_case
+    from stickslip.fem import assemble, build_mesh
+    from stickslip.modal import _generalized_eigh, modal_model
+
+    well = field_case()
+    mass, stiff = assemble(well, build_mesh(well, 100))
+    lam, phi = _generalized_eigh(stiff, mass, 10)
+    model = modal_model(well, 100, 10)
+    np.testing.assert_array_equal(model.omega, np.sqrt(lam))
+    np.testing.assert_array_equal(model.shapes, phi * np.where(phi[-1] < 0, -1.0, 1.0))
+
+
+def test_the_banded_solve_agrees_with_the_dense_one(monkeypatch):
+    import stickslip.modal as modal
+    from stickslip.drillstring import field_case
+
+    dense = modal.modal_model(field_case(), 500, 10)
+    monkeypatch.setattr(modal, "DENSE_LIMIT", 10)
+    banded = modal.modal_model(field_case(), 500, 10)
+    np.testing.assert_allclose(banded.omega, dense.omega, rtol=1e-9)
+    np.testing.assert_allclose(banded.shapes, dense.shapes, atol=1e-9 * np.abs(dense.shapes).max())
+    np.testing.assert_allclose(banded.top_torque_row, dense.top_torque_row, rtol=1e-7)
+
+
+def test_many_elements_are_cheap_and_converge():
+    from stickslip.drillstring import field_case
+    from stickslip.modal import modal_model
+
+    started = time.perf_counter()
+    fine = modal_model(field_case(), 50_000, 10)
+    assert time.perf_counter() - started < 20
+    coarse = modal_model(field_case(), 100, 10)
+    np.testing.assert_allclose(fine.frequencies_hz[:3], coarse.frequencies_hz[:3], rtol=1e-4)
+
+
+# 3. outputs never replace inputs ---------------------------------------------------------
+@pytest.mark.parametrize("verb", ["segment-json", "identify-json", "segment-out", "simulate-out"])
+def test_an_output_equal_to_an_input_is_refused_and_the_input_kept(capsys, tmp_path, verb):
+    record = tmp_path / "R.csv"
+    record.write_bytes(RECORD.read_bytes())
+    config = tmp_path / "C.toml"
+    config.write_text(EXAMPLE)
+    argv = {"segment-json": ["segment", record, "--json", record],
+            "identify-json": ["identify", record, "--json", tmp_path / "." / "R.csv"],
+            "segment-out": ["segment", record, "--json", tmp_path / "s.json", "--out", record],
+            "simulate-out": ["simulate", config, "--out", config]}[verb]
+    before = (record.read_bytes(), config.read_bytes())
+    refused(capsys, "an output never replaces an input", *argv)
+    assert (record.read_bytes(), config.read_bytes()) == before
+
+
+def test_report_folder_holding_the_record_under_an_output_name_is_refused(capsys, tmp_path):
+    record = tmp_path / "comparison.json"  # a record named like an output of report
+    record.write_bytes(RECORD.read_bytes())
+    refused(capsys, "an output never replaces an input", "report", "--campaign", tmp_path / "none",
+            "--record", record, "--out", tmp_path)
+
+
+# 7-9. command-line numbers and options ------------------------------------------------------
+@pytest.mark.parametrize("extra, fragment", [
+    (["--cycle-duration", "0"], "--cycle-duration must be a finite number > 0 s, got 0"),
+    (["--cycle-duration", "-3"], "got -3"),
+    (["--cycle-duration", "nan"], "got nan"),
+    (["--cycle-duration", "1e7"], "cycle_duration must be a finite number in [0.02, 300] s"),
+    (["--top-speed", "0"], "--top-speed must be a finite number > 0 rad/s, got 0"),
+    (["--stick-level", "nan"], "--stick-level must be a fraction in [0, 1)"),
+    (["--map", "bit_torque=bit_speed"], "column 'bit_speed' would be read as both bit_torque and "
+                                        "bit_speed"),
+    (["--start", "100", "--end", "50"], "--end must be > --start"),
+])
+def test_segment_options_out_of_range_get_one_line(capsys, tmp_path, extra, fragment):
+    refused(capsys, fragment, "segment", RECORD, "--json", tmp_path / "s.json", *extra)
+
+
+@pytest.mark.parametrize("a1", ["0", "nan", "-1"])
+def test_identify_a1_is_checked(capsys, tmp_path, a1):
+    refused(capsys, f"--a1 must be a finite number > 0 s/rad, got {a1}", "identify", RECORD,
+            "--json", tmp_path / "i.json", "--a1", a1)
+    assert not (tmp_path / "i.json").exists()
+
+
+def test_a_zero_top_speed_column_is_named(capsys, tmp_path):
+    text = RECORD.read_text().splitlines()
+    header = text[0].split(",")
+    if "top_speed" not in header:
+        lines = [text[0] + ",top_speed"] + [row + ",0.0" for row in text[1:]]
+    else:
+        i = header.index("top_speed")
+        lines = [text[0]] + [",".join("0.0" if j == i else v for j, v in enumerate(row.split(",")))
+                             for row in text[1:]]
+    record = tmp_path / "zero.csv"
+    record.write_text("\n".join(lines) + "\n")
+    refused(capsys, "the top speed, the median of its top_speed column, must be > 0 rad/s, got 0",
+            "segment", record, "--json", tmp_path / "s.json")
+
+
+@pytest.mark.parametrize("extra, fragment", [
+    (["--seed", "-1"], "--seed must be an integer >= 0"),
+    (["--samples", "0"], "--samples must be an integer >= 1"),
+    (["--scheduler", "tcp://127.0.0.1:1"], "--scheduler tcp://127.0.0.1:1: needs --backend dask"),
+    (["--samples", "10000000000"], "use fewer --samples"),
+])
+def test_campaign_options_are_checked_before_any_store_is_made(capsys, tmp_path, extra, fragment):
+    argv = ["campaign", example_config_path(), "--samples", "4", "--seed", "1", "--out",
+            tmp_path / "s.zarr", "--no-progress"]
+    refused(capsys, fragment, *argv, *extra)
+    assert not (tmp_path / "s.zarr").exists()
+
+
+def test_demo_checks_its_samples_at_once(capsys, tmp_path):
+    started = time.perf_counter()
+    refused(capsys, "--samples must be an integer >= 1, got 0", "demo", "--samples", "0",
+            "--out", tmp_path / "d")
+    assert time.perf_counter() - started < 1.0
+
+
+# records: unequal columns, absurd steps and values, holes, links ---------------------------
+def test_mat_columns_of_unequal_length_get_one_line(capsys, tmp_path):
+    import scipy.io
+
+    path = tmp_path / "r.mat"
+    scipy.io.savemat(path, {"time": np.arange(100) * 0.02, "bit_speed": np.ones(100),
+                            "bit_torque": np.ones(90)})
+    refused(capsys, "columns of unequal length: 'time' 100, 'bit_speed' 100, 'bit_torque' 90",
+            "segment", path, "--json", tmp_path / "s.json")
+
+
+def _csv(tmp_path, time, speed, torque, name="r.csv"):
+    path = tmp_path / name
+    rows = "\n".join(f"{t!r},{w!r},{q!r}" for t, w, q in zip(time, speed, torque))
+    path.write_text("time,bit_speed,bit_torque\n" + rows + "\n")
+    return path
+
+
+def test_a_time_step_of_1e_300_and_a_torque_of_1e303_get_one_line(capsys, tmp_path):
+    n = 200
+    tiny = _csv(tmp_path, np.arange(n) * 1e-300, np.ones(n), np.ones(n), "tiny.csv")
+    refused(capsys, "sampling interval 1e-300 s must lie in [1e-06, 3600] s", "segment", tiny,
+            "--json", tmp_path / "s.json")
+    huge = _csv(tmp_path, np.arange(n) * 0.02, np.ones(n), np.full(n, 1e303), "huge.csv")
+    refused(capsys, "row 1: value 1e+303 is beyond any physical range", "identify", huge,
+            "--json", tmp_path / "i.json")
+
+
+def test_resample_refuses_to_fill_a_long_hole(capsys, tmp_path):
+    t = np.concatenate([np.arange(0, 50, 0.02), np.arange(150, 200, 0.02)])
+    path = _csv(tmp_path, t, np.ones(t.size), np.ones(t.size))
+    refused(capsys, "a hole of 100 s (49.98 to 150 s) is too long to resample", "segment", path,
+            "--json", tmp_path / "s.json", "--resample")
+
+
+def test_a_symlink_loop_is_not_reported_as_not_found(capsys, tmp_path):
+    loop = tmp_path / "loop.csv"
+    os.symlink(loop, loop)
+    err = refused(capsys, "cannot read the record", "segment", loop, "--json", tmp_path / "s.json")
+    assert "not found" not in err
+
+
+# 11. report takes --record --------------------------------------------------------------
+def test_report_accepts_record_as_an_option(capsys, tmp_path):
+    from stickslip.cli import build_parser
+
+    args = build_parser().parse_args(["report", "--campaign", "S", "--record", "R.csv",
+                                      "--out", "D"])
+    assert args.record_option == "R.csv" and args.record is None
+    refused(capsys, "not a campaign store", "report", "--campaign", tmp_path / "none", "--record",
+            RECORD, "--out", tmp_path / "rep")
