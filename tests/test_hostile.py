@@ -157,7 +157,7 @@ def test_report_folder_holding_the_record_under_an_output_name_is_refused(capsys
     (["--cycle-duration", "0"], "--cycle-duration must be a finite number > 0 s, got 0"),
     (["--cycle-duration", "-3"], "got -3"),
     (["--cycle-duration", "nan"], "got nan"),
-    (["--cycle-duration", "1e7"], "cycle_duration must be a finite number in [0.02, 300] s"),
+    (["--cycle-duration", "1e7"], "cycle_duration must be a finite number in [0.02, 600] s"),
     (["--top-speed", "0"], "--top-speed must be a finite number > 0 rad/s, got 0"),
     (["--stick-level", "nan"], "--stick-level must be a fraction in [0, 1)"),
     (["--map", "bit_torque=bit_speed"], "column 'bit_speed' would be read as both bit_torque and "

@@ -118,10 +118,10 @@ def cycle_grids(record: xr.Dataset, seg: Segmentation, *, duration: float | None
     rate = seg.rate
     periods = seg.periods
     if duration is not None:
-        span = float(seg.time[-1] - seg.time[0])
+        span = 2.0 * float(seg.time[-1] - seg.time[0])  # bounds the grid's memory
         check(np.isfinite(duration) and 1.0 / rate <= duration <= span, "cycle_duration",
               duration, f"be a finite number in [{1.0 / rate:.3g}, {span:.6g}] s (one "
-              "sample to the record's length)")
+              "sample to twice the record's length)")
     duration = float(periods.max()) if duration is None else float(duration)
     n_time = int(np.floor(duration * rate + 1e-9))
     cycle_time = np.arange(n_time) / rate
