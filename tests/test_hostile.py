@@ -261,3 +261,17 @@ def test_report_accepts_record_as_an_option(capsys, tmp_path):
     assert args.record_option == "R.csv" and args.record is None
     refused(capsys, "not a campaign store", "report", "--campaign", tmp_path / "none", "--record",
             RECORD, "--out", tmp_path / "rep")
+
+
+def test_a_campaign_whose_dt_no_realization_could_run_is_refused_before_any_store(capsys, tmp_path):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[simulation]\nduration = 60.0\ndt = 2.5e-8\n")
+    refused(capsys, "got 2.4e+09 (duration 60 s, dt 2.5e-08 s)", "campaign", cfg, "--samples", "16",
+            "--seed", "1", "--out", tmp_path / "s.zarr", "--no-progress")
+    assert not (tmp_path / "s.zarr").exists()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+def test_a_full_disk_names_the_output(capsys):
+    refused(capsys, "/dev/full: cannot write (No space left on device)", "modes",
+            example_config_path(), "--json", "/dev/full")

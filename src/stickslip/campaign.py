@@ -390,7 +390,12 @@ class Campaign:
               and self.seed >= 0, "seed", self.seed, "be an integer >= 0 (a SeedSequence entropy)")
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
-        _, _, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
+        _, model, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
+        from .solver import _grid, check_time_step
+
+        sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
+        _grid(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
+        check_time_step(model, sim.dt)
         if not (self.store / MANIFEST).exists():
             _check_room(self.store, self.samples, n_time)
         self._lock()

@@ -460,6 +460,9 @@ def main(argv=None) -> int:
             message = f"out of memory ({message}); use smaller inputs"
         elif isinstance(err, OSError) and err.filename and str(err.filename) not in message:
             message = f"{err.filename}: {message}"
+        elif isinstance(err, OSError):  # e.g. a full disk while zarr writes: name the output
+            target = getattr(args, "out", None) or getattr(args, "json", None)
+            message = f"{target}: {message}" if target else message
         print(f"stickslip {args.verb}: error: {message}", file=sys.stderr)
         return 2
     except Exception as err:  # noqa: BLE001 - a bug: still one line, the traceback on --debug
