@@ -275,3 +275,29 @@ def test_a_campaign_whose_dt_no_realization_could_run_is_refused_before_any_stor
 def test_a_full_disk_names_the_output(capsys):
     refused(capsys, "/dev/full: cannot write (No space left on device)", "modes",
             example_config_path(), "--json", "/dev/full")
+
+
+@pytest.mark.slow
+def test_identify_on_a_long_fast_record_scales_like_segment():
+    from stickslip.config import parse_config
+    from stickslip.cycles import segment
+    from stickslip.identify import MAX_CYCLE_SAMPLES, MAX_FIT_SAMPLES, LawIdentification
+    from stickslip.records import record_from_arrays
+    from stickslip.solver import simulate
+
+    config = parse_config("")
+    ds = simulate(config.modal_model(), config.bit.build(), top_speed=12.57, duration=160.0,
+                  output_rate=1000.0)
+    rng = np.random.default_rng(0)
+    n = ds.sizes["time"]
+    record = record_from_arrays(ds.time.values, ds.bit_speed.values + 0.01 * rng.standard_normal(n),
+                                ds.bit_torque.values + 20 * rng.standard_normal(n), top_speed=12.57)
+    seg = segment(record)
+    started = time.perf_counter()
+    ident = LawIdentification().fit(record, seg)
+    elapsed = time.perf_counter() - started
+    assert ident.slip_samples_ > MAX_FIT_SAMPLES and ident.fit_samples_ == MAX_FIT_SAMPLES
+    assert seg.n_cycles >= 15 and np.isfinite(ident.per_cycle_["a0"]).sum() >= 15
+    assert ident.parameters_["a0"] == pytest.approx(4705.8, rel=0.01)
+    assert elapsed < 60, elapsed  # 3.6 M rows: 236 s before the thinning, 6.9 s after
+    assert MAX_CYCLE_SAMPLES < 160 * 1000 / seg.n_cycles  # the per-cycle fits were thinned too

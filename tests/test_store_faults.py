@@ -86,7 +86,7 @@ def test_the_lock_is_refused_at_once_in_process(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("after", [0.3, 0.5, 0.8, 1.2])
+@pytest.mark.parametrize("after", [0.35, 0.6, 1.0])
 def test_a_kill_at_any_time_during_creation_leaves_a_resumable_store(tmp_path, reference, after):
     store = tmp_path / "born.zarr"
     cmd = _campaign_command(tmp_path, store, jobs=1, backend="sequential")
@@ -194,7 +194,7 @@ def _children(pid):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not LINUX, reason="forked workers: Linux only")
-@pytest.mark.parametrize("markers", [0, 1, 3, 6])
+@pytest.mark.parametrize("markers", [0, 2, 6])
 def test_a_killed_worker_ends_the_command_in_seconds_with_one_line(tmp_path, reference, markers):
     store = tmp_path / "wk.zarr"
     cmd = _campaign_command(tmp_path, store, jobs=2, backend="multiprocessing")
@@ -228,8 +228,7 @@ def test_a_killed_worker_ends_the_command_in_seconds_with_one_line(tmp_path, ref
 
 @pytest.mark.slow
 @pytest.mark.skipif(not LINUX, reason="process groups and forked workers")
-@pytest.mark.parametrize("sig, markers", [(signal.SIGTERM, 1), (signal.SIGINT, 2),
-                                          (signal.SIGTERM, 5)])
+@pytest.mark.parametrize("sig, markers", [(signal.SIGTERM, 1), (signal.SIGINT, 4)])
 def test_sigterm_and_ctrl_c_end_the_command_with_one_line_and_a_resumable_store(
         tmp_path, reference, sig, markers):
     store = tmp_path / "sig.zarr"

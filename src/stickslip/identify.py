@@ -36,7 +36,7 @@ from .errors import StickslipError, check
 SEED_G1 = 1.95
 HELD_A1 = 8105.70  # s/rad: the seed's a1, held (slip data cannot identify it)
 LINEAR_TANH = 0.3  # |g2 a| below this: tanh(x) = x within 3 %
-MAX_FIT_SAMPLES = 20_000  # slip samples of the global fit: longer records are evenly thinned
+MAX_FIT_SAMPLES = 10_000  # slip samples of the global fit (the reference record has 9802)
 MAX_CYCLE_SAMPLES = 1_000  # and of each per-cycle fit (a 1 kHz record has ~5000 a cycle)
 
 
