@@ -16,7 +16,15 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 - ``campaign/manifest.json`` (a zarr subgroup, ignored by xarray): what made it (config fingerprint, seed, samples, batch size); a store
   made with another config or seed is refused, not mixed;
 - ``campaign/done-<start>``: one marker per finished batch, written atomically after its data, so a campaign
-  killed at any moment (SIGKILL included) resumes by recomputing only unmarked batches.
+  killed at any moment (SIGKILL included) resumes by recomputing only unmarked batches. Each
+  marker holds the SHA-256 of every chunk of its batch; a resume recomputes the batches whose
+  chunks no longer match, and ``report`` refuses such a store (:func:`check_store`);
+- ``campaign/stickslip.lock``: ``flock``-ed, exclusively by the command running the campaign,
+  shared by a report: a second command is refused at once (:func:`lock_store`);
+- the manifest is written last, once every array exists: a store without one is an
+  interrupted creation, wiped and made again by the rerun (only the store's own entries: a
+  folder holding anything else is refused, never touched). The zarr metadata is consolidated,
+  so ``xarray.open_zarr(STORE)`` reads one file and does not warn.
 """
 
 from __future__ import annotations
@@ -682,13 +690,19 @@ def _wipe_partial(store: Path) -> None:
     """Remove what a killed creation left (store entries only, never the lock)."""
     import shutil
 
+    def remove(path):
+        if path.is_dir() and not path.is_symlink():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+
     for entry in store.iterdir():
         if entry.name == BOOKKEEPING:
             for inner in entry.iterdir():
                 if inner.name != Path(LOCK).name:
-                    shutil.rmtree(inner) if inner.is_dir() else inner.unlink()
+                    remove(inner)
         elif entry.name in STORE_ENTRIES:
-            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+            remove(entry)
 
 
 def lock_store(store: Path, exclusive: bool) -> int | None:
@@ -700,7 +714,8 @@ def lock_store(store: Path, exclusive: bool) -> int | None:
     path = Path(store) / LOCK
     if not exclusive and not path.exists():
         return None
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    # a reader needs no write permission (a store on read-only media can still be reported)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644) if exclusive else os.open(path, os.O_RDONLY)
     try:
         fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -336,7 +336,8 @@ def _record_options(p, option: bool = False) -> None:
     p.add_argument("--nan", default="error", choices=["error", "drop", "interpolate"],
                    help="NaN/inf: an error (default), drop rows, or interpolate gaps <= 5 samples")
     p.add_argument("--resample", action="store_true",
-                   help="interpolate a non-uniformly sampled record onto a uniform grid")
+                   help="interpolate a non-uniformly sampled record onto a uniform grid (a "
+                        "hole of more than 5 missing samples is refused, never filled)")
     p.add_argument("--clean", action="store_true",
                    help="replace detected glitches by interpolation (recorded in the output)")
     p.add_argument("--top-speed", type=float,
