@@ -400,9 +400,11 @@ def public(comparison: dict) -> dict:
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
                  omega: float | None = None) -> Path:
     """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``."""
-    from .campaign import check_store, lock_store, open_store
+    from .campaign import open_store
 
     out = Path(out_dir)
+    from .campaign import check_store, lock_store
+
     lock = lock_store(Path(store), exclusive=False)  # refused while a campaign writes it
     try:
         state = check_store(store)  # manifest, config attribute, every chunk's checksum
