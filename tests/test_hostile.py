@@ -85,6 +85,8 @@ SECTION = "[[drillstring.sections]]\nlength = {length}\nouter_diameter = {od}\ni
     ("[uncertainty.a0]\ndistribution = \"uniform\"\nlower = -10.0\nupper = 5000.0\n",
      "[uncertainty.a0] lower must be > 0 N m (the support of the law of a0), got -10"),
     ("[drillstring]\ndensity = 1e300\n", "density must lie in [1, 1e+06] kg/m^3"),
+    ("[bit]\na0 = 1e300\n", "[bit] a0 must be a number of magnitude <= 1e+08, got 1e+300"),
+    ("[operation]\ntop_speed = 1e300\n", "top_speed must be a number in (0, 1000] rad/s"),
 ])
 def test_config_values_out_of_range_get_one_line(capsys, tmp_path, text, fragment):
     cfg = tmp_path / "c.toml"

@@ -21,6 +21,9 @@ from .modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
 RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+# beyond these no bit-rock law is physical, and the solver's products overflow
+PARAMETER_LIMIT = {"a0": 1e8, "a1": 1e8, "a2": 1e4, "a3": 1e4, "g1": 1e3, "g2": 1e3}
+MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
 
 
 def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
@@ -63,7 +66,8 @@ class Operation:
     mud_damping: float = 0.0
 
     def __post_init__(self):
-        _number(self.top_speed, "top_speed", lambda v: v > 0, "be a number > 0 rad/s")
+        _number(self.top_speed, "top_speed", lambda v: 0 < v <= MAX_TOP_SPEED,
+                f"be a number in (0, {MAX_TOP_SPEED:g}] rad/s")
         _number(self.mud_damping, "mud_damping", lambda v: v >= 0, "be a number >= 0 N m s/rad/m")
 
 
@@ -88,7 +92,8 @@ class BitSettings:
         check(self.law in ("hysteretic", "reversible"), "law", self.law,
               "be 'hysteretic' or 'reversible'")
         for key in RANDOM_PARAMETERS:
-            _number(getattr(self, key), key)
+            _number(getattr(self, key), key, lambda v: abs(v) <= PARAMETER_LIMIT[key],
+                    f"be a number of magnitude <= {PARAMETER_LIMIT[key]:g}")
         _number(self.viscous, "viscous", lambda v: v >= 0, "be a number >= 0 N m s/rad")
         _number(self.static_ratio, "static_ratio", lambda v: v >= 1, "be a number >= 1")
         _number(self.memory_time, "memory_time", lambda v: v >= 0, "be a number >= 0 s")
