@@ -21,15 +21,17 @@ from .modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
 RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
-# beyond these no bit-rock law is physical, and the solver's products overflow
-PARAMETER_LIMIT = {"a0": 1e8, "a1": 1e8, "a2": 1e4, "a3": 1e4, "g1": 1e3, "g2": 1e3}
-MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
 
 
 def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
     check(isinstance(value, (int, float)) and not isinstance(value, bool)
           and math.isfinite(value) and rule_ok(value), name, value, rule)
     return float(value)
+
+
+# beyond these no bit-rock law is physical, and the solver's products overflow
+PARAMETER_LIMIT = {"a0": 1e8, "a1": 1e8, "a2": 1e4, "a3": 1e4, "g1": 1e3, "g2": 1e3}
+MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
 
 
 @dataclass(frozen=True, kw_only=True)
