@@ -39,6 +39,11 @@ def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
     return float(value)
 
 
+# beyond these no bit-rock law is physical, and the solver's products overflow
+PARAMETER_LIMIT = {"a0": 1e8, "a1": 1e8, "a2": 1e4, "a3": 1e4, "g1": 1e3, "g2": 1e3}
+MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
+
+
 @dataclass(frozen=True, kw_only=True)
 class ModelSettings:
     """FEM and modal settings: ``elements`` (>= sections), ``modes`` (1..elements),
@@ -53,6 +58,10 @@ class ModelSettings:
             value = getattr(self, key)
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                   key, value, "be an integer >= 1")
+        from .fem import MAX_ELEMENTS
+
+        check(self.elements <= MAX_ELEMENTS, "elements", self.elements,
+              f"be <= {MAX_ELEMENTS} (the banded modal solve's time and memory)")
         check(isinstance(self.damping_ratios, (list, tuple)) and len(self.damping_ratios) >= 1,
               "damping_ratios", self.damping_ratios, "be a non-empty list")
         ratios = tuple(_number(v, "damping_ratios", lambda x: 0 < x < 1, "hold values in (0, 1)")
@@ -69,7 +78,8 @@ class Operation:
     mud_damping: float = 0.0
 
     def __post_init__(self):
-        _number(self.top_speed, "top_speed", lambda v: v > 0, "be a number > 0 rad/s")
+        _number(self.top_speed, "top_speed", lambda v: 0 < v <= MAX_TOP_SPEED,
+                f"be a number in (0, {MAX_TOP_SPEED:g}] rad/s")
         _number(self.mud_damping, "mud_damping", lambda v: v >= 0, "be a number >= 0 N m s/rad/m")
 
 
@@ -94,7 +104,8 @@ class BitSettings:
         check(self.law in ("hysteretic", "reversible"), "law", self.law,
               "be 'hysteretic' or 'reversible'")
         for key in RANDOM_PARAMETERS:
-            _number(getattr(self, key), key)
+            _number(getattr(self, key), key, lambda v: abs(v) <= PARAMETER_LIMIT[key],
+                    f"be a number of magnitude <= {PARAMETER_LIMIT[key]:g}")
         _number(self.viscous, "viscous", lambda v: v >= 0, "be a number >= 0 N m s/rad")
         _number(self.static_ratio, "static_ratio", lambda v: v >= 1, "be a number >= 1")
         _number(self.memory_time, "memory_time", lambda v: v >= 0, "be a number >= 0 s")
@@ -189,7 +200,16 @@ def _keys_of(cls) -> set[str]:
     return {f.name for f in fields(cls)}
 
 
+def _table(table, where: str, source: str) -> dict:
+    """``table`` if it is a TOML table, else a one-line error."""
+    if not isinstance(table, dict):
+        raise StickslipError(f"{source}: {where} must be a table, got {type(table).__name__} "
+                             f"{table!r:.40}")
+    return table
+
+
 def _unknown(table: dict, allowed, where: str, source: str):
+    _table(table, where.rstrip(":"), source)
     for key in table:
         if key not in allowed:
             raise StickslipError(f"{source}: {where} unknown key {key!r}; allowed: "
@@ -220,6 +240,7 @@ def _drillstring(table: dict, source: str) -> Drillstring:
         sections = []
         for i, sec in enumerate(raw_sections, start=1):
             where = f"[[drillstring.sections]] #{i}"
+            _table(sec, where, source)
             _unknown(sec, _keys_of(Section), where, source)
             for key in ("length", "outer_diameter", "inner_diameter"):
                 if key not in sec:
@@ -237,7 +258,13 @@ def _drillstring(table: dict, source: str) -> Drillstring:
         raise StickslipError(f"{source}: [drillstring] {err}") from None
 
 
+# the smallest value each random parameter may take (the law's own rule)
+PARAMETER_MINIMUM = {"a0": (0.0, "> 0 N m"), "a1": (0.0, ">= 0"), "a2": (0.0, ">= 0"),
+                     "a3": (0.0, ">= 0"), "g1": (0.0, ">= 0"), "g2": (0.0, ">= 0")}
+
+
 def _uncertainty(table: dict, source: str) -> dict:
+    _table(table, "[uncertainty]", source)
     out = {}
     if not isinstance(table, dict):
         raise StickslipError(f"{source}: [uncertainty] must be a table of tables, got "
@@ -290,6 +317,13 @@ def _uncertainty(table: dict, source: str) -> dict:
                     _number(spec[key], key)
                 except StickslipError as err:
                     raise StickslipError(f"{source}: {where} {err}") from None
+        minimum, rule = PARAMETER_MINIMUM[name]
+        if "lower" in spec and (spec["lower"] <= minimum if name == "a0" else spec["lower"] < minimum):
+            raise StickslipError(f"{source}: {where} lower must be {rule} (the support of the "
+                                 f"law of {name}), got {spec['lower']:g}")
+        from .stochastic import from_spec
+
+        from_spec(spec, f"{source}: {where}")  # the law checks its own parameters
         out[name] = dict(spec)
     return out
 
