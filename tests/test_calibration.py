@@ -173,15 +173,19 @@ def test_calibration_refuses_bad_settings():
         Calibration(config).fit(short)
 
 
-def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path):
+def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path, capsys):
     from stickslip.cli import main
 
     rec = tmp_path / "r.csv"
     rec.write_text("time,bit_speed,bit_torque\n0,1,1\n")
-    code = main(["calibrate", str(rec), "--config", str(example_config_path()), "--out",
-                 str(tmp_path / "m.toml"), "--json", str(rec)])
-    assert code == 2
-    assert rec.read_text() == "time,bit_speed,bit_torque\n0,1,1\n"
+    for option in ("--json", "--out"):
+        args = {"--out": str(tmp_path / "m.toml"), "--json": str(tmp_path / "s.json"), option: str(rec)}
+        code = main(["calibrate", str(rec), "--config", str(example_config_path()),
+                     "--out", args["--out"], "--json", args["--json"]])
+        assert code == 2
+        assert rec.read_text() == "time,bit_speed,bit_torque\n0,1,1\n"
+    err = capsys.readouterr().err
+    assert err.count("an output never replaces an input") == 2
 
 
 def test_calibration_takes_the_config_effects_along(tmp_path):

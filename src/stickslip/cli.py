@@ -302,12 +302,7 @@ def cmd_diagnose(args) -> None:
         print(f"stickslip diagnose: {summary['unexplained']}")
 
 
-def _distinct_outputs(args, inputs: list, outputs: list) -> None:
-    """Refuse an output path that is one of the inputs (it would destroy that input)."""
-    seen = {Path(p).resolve(): p for p in inputs if p}
-    for name, value in outputs:
-        if value and Path(value).resolve() in seen:
-            raise StickslipError(f"{name} {value} is an input of this command; choose another path")
+CALIBRATE_FILES = ("index.html", "calibration.json", "*.png")  # what --report writes
 
 
 def cmd_calibrate(args) -> None:
@@ -315,8 +310,12 @@ def cmd_calibrate(args) -> None:
     from .config import load_config
     from .config_write import replace
 
-    _distinct_outputs(args, [args.record, args.config],
-                      [("--out", args.out), ("--json", args.json), ("--posterior", args.posterior)])
+    args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
+    samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
+    _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
+                          ("--json", args.json), ("--posterior", args.posterior)])
+    _guard_outputs(args, [("--report/", args.report)], CALIBRATE_FILES)
+    record = _record(args)
     config = load_config(args.config)
     if args.top_speed is not None:
         config = replace(config, operation={"top_speed": args.top_speed})
@@ -325,7 +324,6 @@ def cmd_calibrate(args) -> None:
               f"({', '.join(config.uncertainty)}) are not used: the law's parameters and the "
               "torque fluctuation are calibrated, their [bit] values centre the prior",
               file=sys.stderr)
-    record = _record(args)
     from .cycles import reference_speed
 
     measured = reference_speed(record)
@@ -342,8 +340,7 @@ def cmd_calibrate(args) -> None:
                "posterior_samples": str(samples)}
     _write_json(args.json, summary)
     if args.posterior:
-        Path(args.posterior).parent.mkdir(parents=True, exist_ok=True)
-        cal.posterior_dataset().to_netcdf(args.posterior)
+        _to_netcdf(cal.posterior_dataset(), args.posterior)
     if args.report:
         from .calibration_report import write_report
 
