@@ -33,6 +33,7 @@ class NativeBuildExt(build_ext):
 setup(ext_modules=[Extension(
     "stickslip._kernel",
     sources=["src/stickslip/csrc/kernel.c"],
-    depends=["src/stickslip/csrc/lanes.h", "src/stickslip/csrc/modes_w1.h",
+    depends=["src/stickslip/csrc/lanes.h", "src/stickslip/csrc/modes_w1.h", "src/stickslip/csrc/groups.h",
+             "src/stickslip/csrc/simd.h", "src/stickslip/csrc/width.h", "src/stickslip/csrc/unwidth.h",
              "src/stickslip/csrc/kernel_args.h"],
 )], cmdclass={"build_ext": NativeBuildExt})

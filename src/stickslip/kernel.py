@@ -22,7 +22,7 @@ _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
 
 
 class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarray.ctypes.data
-    _fields_ = ([(name, ctypes.c_int) for name in _INTS]
+    _fields_ = ([(name, ctypes.c_int64) for name in _INTS]  # 64-bit counts: nothing wraps
                 + [(name, ctypes.c_double) for name in _SCALARS]
                 + [(name, ctypes.c_void_p) for name in _DOUBLES + _OUTPUTS + ("status",)])
 
@@ -43,7 +43,8 @@ def _load():
 
 
 _LIB = _load()
-LANES_FROM = 4  # batches of at least this many realizations use the 8-lane code
+LANES_FROM = 4  # batches of at least this many realizations use the SIMD lanes
+BLOCK_LANES = 16  # the widest block (8, 16, 24 or 32 lanes): see experiments/bench_solver.py
 
 
 def run(lanes: int | None = None, **arrays) -> None:
@@ -62,5 +63,5 @@ def run(lanes: int | None = None, **arrays) -> None:
     args = KernelArgs(**fields)
     n_real = arrays["n_real"]
     if lanes is None:
-        lanes = 8 if n_real >= LANES_FROM else 1
+        lanes = BLOCK_LANES if n_real >= LANES_FROM else 1
     _LIB.stickslip_integrate(ctypes.byref(args), int(lanes))

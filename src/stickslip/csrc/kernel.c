@@ -7,49 +7,7 @@
 #include <string.h>
 #include "kernel_args.h"
 
-#define ALWAYS static inline __attribute__((always_inline))
-
-/* eight doubles: GCC vector extensions (AVX-512 registers where the CPU has them), the eight
- * lanes of a block; four doubles: four modes of one realization (modes_w1.h) */
-typedef double VD8 __attribute__((vector_size(64)));
-typedef long long VL8 __attribute__((vector_size(64)));
-ALWAYS VD8 sel_w8(VL8 m, VD8 a, VD8 b) { return (VD8)((m & (VL8)a) | (~m & (VL8)b)); }
-ALWAYS int any_w8(VL8 m)  /* any lane set: OR the halves together */
-{
-    m |= __builtin_shuffle(m, (VL8){4, 5, 6, 7, 0, 1, 2, 3});
-    m |= __builtin_shuffle(m, (VL8){2, 3, 0, 1, 6, 7, 4, 5});
-    m |= __builtin_shuffle(m, (VL8){1, 0, 3, 2, 5, 4, 7, 6});
-    return m[0] != 0;
-}
-ALWAYS VD8 bcast_w8(double x) { return x - (VD8){}; /* x - 0 == x, -0 included */ }
-ALWAYS VL8 bcastl_w8(long long x) { return x + (VL8){}; }
-ALWAYS VD8 vabs_w8(VD8 x) { return (VD8)((VL8)x & bcastl_w8(0x7fffffffffffffffLL)); }
-typedef double VD4 __attribute__((vector_size(32)));
-ALWAYS VD4 bcast_w4(double x) { return x - (VD4){}; }
-
-/* a b + c, fused: written out where wanted (the compiler contracts nothing, -ffp-contract=off),
- * so that one lane, four modes and eight lanes round alike; unfused where the CPU has no FMA */
-#if defined(__FMA__)
-#include <immintrin.h>
-ALWAYS double fma_w1(double a, double b, double c) { return __builtin_fma(a, b, c); }
-ALWAYS VD4 fma_w4(VD4 a, VD4 b, VD4 c) { return (VD4)_mm256_fmadd_pd((__m256d)a, (__m256d)b, (__m256d)c); }
-#if defined(__AVX512F__)
-ALWAYS VD8 fma_w8(VD8 a, VD8 b, VD8 c) { return (VD8)_mm512_fmadd_pd((__m512d)a, (__m512d)b, (__m512d)c); }
-#else
-ALWAYS VD8 fma_w8(VD8 a, VD8 b, VD8 c)
-{
-    VD4 lo = fma_w4(__builtin_shufflevector(a, a, 0, 1, 2, 3), __builtin_shufflevector(b, b, 0, 1, 2, 3),
-                    __builtin_shufflevector(c, c, 0, 1, 2, 3));
-    VD4 hi = fma_w4(__builtin_shufflevector(a, a, 4, 5, 6, 7), __builtin_shufflevector(b, b, 4, 5, 6, 7),
-                    __builtin_shufflevector(c, c, 4, 5, 6, 7));
-    return __builtin_shufflevector(lo, hi, 0, 1, 2, 3, 4, 5, 6, 7);
-}
-#endif
-#else
-ALWAYS double fma_w1(double a, double b, double c) { return a * b + c; }
-ALWAYS VD4 fma_w4(VD4 a, VD4 b, VD4 c) { return a * b + c; }
-ALWAYS VD8 fma_w8(VD8 a, VD8 b, VD8 c) { return a * b + c; }
-#endif
+#include "simd.h"
 
 /* The per-mode constants of a step, modes padded with zeros to a multiple of four (aligned, so
  * that four of them load as one VD4). */
@@ -62,10 +20,10 @@ typedef struct {
 
 static int modal_coefs_init(const kernel_args *A, modal_coefs *C)
 {
-    const int m = A->m, mp = 4 * ((m + 3) / 4);
+    const int m = (int)A->m, mp = 4 * ((m + 3) / 4);
     const double dt = A->dt, gamma = A->gamma, delta = A->delta, gdt = gamma * dt;
     C->padded = mp;
-    C->memory = aligned_alloc(64, sizeof(double) * 14 * (size_t)mp);
+    C->memory = aligned_malloc_(64, sizeof(double) * 14 * (size_t)mp);
     if (C->memory == NULL) return -1;
     memset(C->memory, 0, sizeof(double) * 14 * (size_t)mp);
     double **fields[] = {&C->phi, &C->top_row, &C->om2, &C->txo, &C->kick, &C->kick3, &C->c1,
@@ -107,90 +65,122 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C)
     return 0;
 }
 
-/* ---- one lane: plain doubles ---- */
-typedef double VD1;
-typedef long long VL1;
-#define VD VD1
-#define VL VL1
+/* ---- one lane: plain doubles (every compiler) ---- */
 #define W 1
-#define LANE(x, l) (x)
-#define SUFFIX(name) name##_w1
-#define FMA(a, b, c) fma_w1(a, b, c)
-#define LT(a, b) (-(VL)((a) < (b)))
-#define LE(a, b) (-(VL)((a) <= (b)))
-#define GT(a, b) (-(VL)((a) > (b)))
-#define EQ(a, b) (-(VL)((a) == (b)))
-#define SEL(mask, a, b) ((mask) ? (a) : (b))
-#define ANY(mask) ((mask) != 0)
-#define VABS(x) fabs(x)
-#define BCAST(x) ((double)(x))
-#define BCASTL(x) ((long long)(x))
-ALWAYS double as_vd_w1(long long x) { double d; memcpy(&d, &x, 8); return d; }
-#define AS_VD(x) as_vd_w1(x)
-ALWAYS long long as_vl_w1(double x) { long long i; memcpy(&i, &x, 8); return i; }
-#define AS_VL(x) as_vl_w1(x)
+#include "width.h"
 #include "lanes.h"
+#if defined(STICKSLIP_VECTOR_EXT)
 #include "modes_w1.h"
-#undef VD
-#undef VL
-#undef W
-#undef LANE
-#undef SUFFIX
-#undef FMA
-#undef LT
-#undef LE
-#undef GT
-#undef EQ
-#undef SEL
-#undef ANY
-#undef VABS
-#undef BCAST
-#undef BCASTL
-#undef AS_VD
-#undef AS_VL
+#endif
+#include "unwidth.h"
 
-/* ---- eight lanes ---- */
-#define VD VD8
-#define VL VL8
+#if defined(STICKSLIP_VECTOR_EXT)
+/* ---- eight lanes: generic vectors; 16, 24 and 32 lanes: two to four of them in flight ---- */
 #define W 8
-#define LANE(x, l) ((x)[l])
-#define SUFFIX(name) name##_w8
-#define FMA(a, b, c) fma_w8(a, b, c)
-#define LT(a, b) ((a) < (b))
-#define LE(a, b) ((a) <= (b))
-#define GT(a, b) ((a) > (b))
-#define EQ(a, b) ((a) == (b))
-#define SEL(mask, a, b) sel_w8(mask, a, b)
-#define ANY(mask) any_w8(mask)
-#define VABS(x) vabs_w8(x)
-#define BCAST(x) bcast_w8(x)
-#define BCASTL(x) bcastl_w8(x)
-#define AS_VD(x) ((VD8)(x))
-#define AS_VL(x) ((VL8)(x))
+#include "width.h"
 #include "lanes.h"
+#define G 2
+#define GSUFFIX(name) name##2
+#include "groups.h"
+#undef G
+#undef GSUFFIX
+#define G 3
+#define GSUFFIX(name) name##3
+#include "groups.h"
+#undef G
+#undef GSUFFIX
+#define G 4
+#define GSUFFIX(name) name##4
+#include "groups.h"
+#undef G
+#undef GSUFFIX
+#include "unwidth.h"
+#endif
 
-/* Integrate realizations [0, n_real) of A; lanes = 1 or 8 (same bits either way). One lane
- * holds its modes four to a vector, except with mud damping (a full modal matrix). Four, not
- * eight: 512-bit instructions among the scalar Newton code slowed it by half here. */
+/* Integrate realizations [0, n_real) of A in blocks of at most `lanes` (1, 8, 16, 24 or 32; the
+ * same bits whatever the width): full blocks of the widest width asked for, the rest in blocks
+ * of eight (the last one padded). Wide blocks are several eight-lane vectors in flight: their
+ * dependency chains (Newton solve after Newton solve) overlap. One lane holds its modes four
+ * to a vector, except with mud damping (a full modal matrix). Four, not eight: 512-bit
+ * instructions among the scalar Newton code slowed it by half here. Without vector extensions
+ * every block is one lane. */
 int stickslip_integrate(const kernel_args *A, int lanes)
 {
     modal_coefs C;
     if (modal_coefs_init(A, &C) != 0) {
-        for (int r = 0; r < A->n_real; r++) A->status[r] = 1;
+        for (int64_t r = 0; r < A->n_real; r++) A->status[r] = 1;
         return -1;
     }
-    if (lanes == 8) {
-        for (int r0 = 0; r0 < A->n_real; r0 += 8) block_w8(A, &C, r0);
-    } else if (A->has_extra) {
-        for (int r0 = 0; r0 < A->n_real; r0++) block_w1(A, &C, r0);
-    } else {
-        for (int r0 = 0; r0 < A->n_real; r0++) block_w1v(A, &C, r0);
+    int64_t r0 = 0;
+    const int64_t n = A->n_real;
+#if defined(STICKSLIP_VECTOR_EXT)
+    if (lanes >= 32 && !A->has_extra)
+        for (; n - r0 >= 32; r0 += 32) block_g4(A, &C, r0);
+    if (lanes >= 24 && !A->has_extra)
+        for (; n - r0 >= 24; r0 += 24) block_g3(A, &C, r0);
+    if (lanes >= 16 && !A->has_extra)
+        for (; n - r0 >= 16; r0 += 16) block_g2(A, &C, r0);
+    if (lanes >= 8)
+        for (; r0 < n; r0 += 8) block_w8(A, &C, r0);
+    for (; r0 < n; r0++) {
+        if (A->has_extra) block_w1(A, &C, r0);
+        else block_w1v(A, &C, r0);
     }
-    free(C.memory);
+#else
+    (void)lanes;
+    for (; r0 < n; r0++) block_w1(A, &C, r0);
+#endif
+    aligned_free_(C.memory);
     return 0;
 }
 
+/* the size of the argument struct, checked by kernel.py against its own (a stale build) */
 int stickslip_kernel_abi(void) { return (int)sizeof(kernel_args); }
+
+/* the widest block this build has (1 without vector extensions) */
+int stickslip_kernel_max_lanes(void)
+{
+#if defined(STICKSLIP_VECTOR_EXT)
+    return 32;
+#else
+    return 1;
+#endif
+}
+
+/* what built this kernel: compiler, lanes, instruction set */
+const char *stickslip_kernel_build(void)
+{
+    return
+#if defined(__clang__)
+        "clang " __clang_version__
+#elif defined(__GNUC__)
+        "gcc " __VERSION__
+#elif defined(_MSC_VER)
+        "msvc"
+#else
+        "C"
+#endif
+#if defined(STICKSLIP_VECTOR_EXT)
+        ", vector extensions"
+#else
+        ", plain C"
+#endif
+#if defined(__AVX512F__)
+        ", AVX-512"
+#elif defined(__AVX2__)
+        ", AVX2"
+#elif defined(__AVX__)
+        ", AVX"
+#elif defined(__SSE2__) || defined(_M_X64)
+        ", SSE2"
+#elif defined(__ARM_NEON)
+        ", NEON"
+#endif
+#if defined(STICKSLIP_FMA)
+        ", FMA"
+#endif
+        ;
+}
 
 static struct PyModuleDef kernel_module = {PyModuleDef_HEAD_INIT, "_kernel", "compiled integrator (ctypes)", -1, NULL};
 PyMODINIT_FUNC PyInit__kernel(void) { return PyModule_Create(&kernel_module); }

@@ -1,8 +1,10 @@
 /* Arguments of the compiled integrator (mirrored by stickslip/kernel.py, ctypes). */
 #ifndef STICKSLIP_KERNEL_ARGS_H
 #define STICKSLIP_KERNEL_ARGS_H
+#include <stdint.h>
+/* counts are 64-bit: a long run at a fine step has more than 2^31 steps */
 typedef struct {
-    int m, n_real, n_steps, n_out, n_factor, has_extra;
+    int64_t m, n_real, n_steps, n_out, n_factor, has_extra;
     double top_speed, dt, out_dt, factor_dt, speed_limit, top_bit, gamma, delta;
     const double *omega, *damping_ratio, *phi, *top_row;
     const double *a0, *a1, *a2, *a3, *g1, *g2;

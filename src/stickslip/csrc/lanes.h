@@ -6,13 +6,13 @@
  * multiply-adds are written out as FMA). */
 
 
-static inline __attribute__((always_inline)) VD SUFFIX(vmin)(VD a, VD b) { return SEL(LT(a, b), a, b); }
-static inline __attribute__((always_inline)) VD SUFFIX(vmax)(VD a, VD b) { return SEL(GT(a, b), a, b); }
+ALWAYS VD SUFFIX(vmin)(VD a, VD b) { return SEL(LT(a, b), a, b); }
+ALWAYS VD SUFFIX(vmax)(VD a, VD b) { return SEL(GT(a, b), a, b); }
 
 /* exp(x) for |x| <= 40: x = k ln2 + r, |r| <= ln2/2, Taylor to degree 13 (truncation below
  * 1e-17 relative) evaluated by Estrin's scheme with fused multiply-adds (short latency), 2^k
  * by the exponent bits. */
-static inline __attribute__((always_inline)) VD SUFFIX(vexp)(VD x)
+ALWAYS VD SUFFIX(vexp)(VD x)
 {
     const VD shift = BCAST(6755399441055744.0); /* 1.5 * 2^52: adding it rounds to integer */
     VD y = FMA(x, BCAST(1.4426950408889634), shift);
@@ -35,7 +35,7 @@ static inline __attribute__((always_inline)) VD SUFFIX(vexp)(VD x)
 #define SATURATED 19.0 /* tanh(19) == 1.0 in double precision */
 
 /* tanh through one exp: 1 - 2 / (exp(2x) + 1), +-1 beyond +-19. */
-static inline __attribute__((always_inline)) VD SUFFIX(vtanh)(VD x)
+ALWAYS VD SUFFIX(vtanh)(VD x)
 {
     VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
     VD t = BCAST(1.0) - BCAST(2.0) / (SUFFIX(vexp)(BCAST(2.0) * xc) + BCAST(1.0));
@@ -44,7 +44,7 @@ static inline __attribute__((always_inline)) VD SUFFIX(vtanh)(VD x)
 }
 
 /* f(w) = tanh(a1 w) + a2 w / (1 + a3 w^2) (only at the start of a run) */
-static inline __attribute__((always_inline)) VD SUFFIX(friction)(VD w, VD a1, VD a2, VD a3)
+ALWAYS VD SUFFIX(friction)(VD w, VD a1, VD a2, VD a3)
 {
     return SUFFIX(vtanh)(a1 * w) + a2 * w / (BCAST(1.0) + a3 * w * w);
 }
@@ -57,60 +57,91 @@ static inline __attribute__((always_inline)) VD SUFFIX(friction)(VD w, VD a1, VD
  * saturated (|a1 w| > 19) it is +-1 with zero slope: P = 1, "E - 1" = +-1, "4 a1 E" = 0.
  * Also returns 1 / g' at the last iterate, for the next solve's guess (1 where nothing was
  * iterated or the last step was a bisection). */
-static inline __attribute__((always_inline)) VD SUFFIX(solve)(VD wb, VD c, VD guess, VD a1, VD a2, VD a3,
-                                                              VD *inv_slope)
+typedef struct { VD lo, hi, w, result, r; VL active; } SUFFIX(newton);
+
+/* the solve in three pieces (begin, iterations, end), so that a wide block can iterate the
+ * solves of its vectors in lockstep (groups.h) with the very operations of one solve */
+ALWAYS void SUFFIX(solve_begin)(SUFFIX(newton) *s, VD wb, VD c, VD guess)
 {
     const VD zero = BCAST(0.0), one = BCAST(1.0);
     VL trivial = EQ(wb, zero) | EQ(c, zero);
     VL positive = GT(wb, zero);
-    VD lo = SEL(positive, zero, wb), hi = SEL(positive, wb, zero);
-    VD w = SUFFIX(vmin)(SUFFIX(vmax)(guess, lo), hi);
-    VD result = wb;
-    VL active = ~trivial;
-    VD r = one;
-    for (int it = 0; it < 80 && ANY(active); it++) {
-        VD x = a1 * w;
-        VL sat = GT(VABS(x), BCAST(SATURATED));
-        VD p = one, tp = SEL(GT(x, zero), one, BCAST(-1.0)), dtp2 = zero;
-        if (ANY(~sat)) {
-            VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
-            VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
-            p = SEL(sat, one, e + one);
-            tp = SEL(sat, tp, e - one);
-            dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
-        }
-        VD w2a3 = (a3 * w) * w;
-        VD d = one + w2a3;
-        VD pd = p * d;
-        VD num = FMA(w - wb, pd, c * FMA(tp, d, a2 * w * p));
-        VD den = FMA(pd, pd, c * FMA(dtp2, d * d, a2 * (one - w2a3) * (p * p)));
-        VL root = active & EQ(num, zero);
-        result = SEL(root, w, result);
-        active &= ~root;
-        VL above = GT(num, zero);
-        hi = SEL(active & above, w, hi);
-        lo = SEL(active & ~above, w, lo);
-        VD mid = BCAST(0.5) * (lo + hi);
-        VD ratio = pd / den;
-        VD wn = SEL(GT(den, zero), FMA(-num, ratio, w), mid);
-        r = SEL(active, SEL(GT(den, zero), pd * ratio, one), r);  /* 1 / g' at this iterate */
-        /* Newton's error after a step s is about |g''/(2 g')| s^2: near zero speed tanh's
-         * curvature makes |g''/g'| up to ~a1 ~ 1e4, so stop at |s| < 1e-11; where tanh is
-         * saturated g' ~ 1 and |g''| < 1, and |s| < 1e-7 leaves an error below 1e-14. */
-        VD tol = SEL(sat, BCAST(1e-7), BCAST(1e-11));
-        VL done = active & LE(VABS(wn - w), tol * (one + VABS(wn)));
-        result = SEL(done, wn, result);
-        active &= ~done;
-        VL inside = LT(lo, wn) & LT(wn, hi);
-        w = SEL(active, SEL(inside, wn, mid), w);
+    s->lo = SEL(positive, zero, wb);
+    s->hi = SEL(positive, wb, zero);
+    s->w = SUFFIX(vmin)(SUFFIX(vmax)(guess, s->lo), s->hi);
+    s->result = wb;
+    s->active = ~trivial;
+    s->r = one;
+}
+
+ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD a3)
+{
+    const VD zero = BCAST(0.0), one = BCAST(1.0);
+    VD w = s->w, lo = s->lo, hi = s->hi, result = s->result, r = s->r;
+    VL active = s->active;
+    VD x = a1 * w;
+    VL sat = GT(VABS(x), BCAST(SATURATED));
+    VD p = one, tp = SEL(GT(x, zero), one, BCAST(-1.0)), dtp2 = zero;
+    if (ANY(~sat)) {
+        VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
+        VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
+        p = SEL(sat, one, e + one);
+        tp = SEL(sat, tp, e - one);
+        dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
     }
-    *inv_slope = r;
-    return SEL(active, w, result);
+    VD w2a3 = (a3 * w) * w;
+    VD d = one + w2a3;
+    VD pd = p * d;
+    VD num = FMA(w - wb, pd, c * FMA(tp, d, a2 * w * p));
+    VD den = FMA(pd, pd, c * FMA(dtp2, d * d, a2 * (one - w2a3) * (p * p)));
+    VL root = active & EQ(num, zero);
+    result = SEL(root, w, result);
+    active &= ~root;
+    VL above = GT(num, zero);
+    hi = SEL(active & above, w, hi);
+    lo = SEL(active & ~above, w, lo);
+    VD mid = BCAST(0.5) * (lo + hi);
+    VD ratio = pd / den;
+    VD wn = SEL(GT(den, zero), FMA(-num, ratio, w), mid);
+    r = SEL(active, SEL(GT(den, zero), pd * ratio, one), r);  /* 1 / g' at this iterate */
+    /* Newton's error after a step s is about |g''/(2 g')| s^2: near zero speed tanh's
+     * curvature makes |g''/g'| up to ~a1 ~ 1e4, so stop at |s| < 1e-11; where tanh is
+     * saturated g' ~ 1 and |g''| < 1, and |s| < 1e-7 leaves an error below 1e-14. */
+    VD tol = SEL(sat, BCAST(1e-7), BCAST(1e-11));
+    VL done = active & LE(VABS(wn - w), tol * (one + VABS(wn)));
+    result = SEL(done, wn, result);
+    active &= ~done;
+    VL inside = LT(lo, wn) & LT(wn, hi);
+    s->w = SEL(active, SEL(inside, wn, mid), w);
+    s->lo = lo;
+    s->hi = hi;
+    s->result = result;
+    s->r = r;
+    s->active = active;
+}
+
+ALWAYS VD SUFFIX(solve_end)(const SUFFIX(newton) *s, VD *inv_slope)
+{
+    *inv_slope = s->r;
+    return SEL(s->active, s->w, s->result);
+}
+
+#define MAX_NEWTON 80
+
+ALWAYS VD SUFFIX(solve)(VD wb, VD c, VD guess, VD a1, VD a2, VD a3, VD *inv_slope)
+{
+    SUFFIX(newton) s;
+    SUFFIX(solve_begin)(&s, wb, c, guess);
+    for (int it = 0; it < MAX_NEWTON && ANY(s.active); it++) SUFFIX(solve_step)(&s, wb, c, a1, a2, a3);
+    return SUFFIX(solve_end)(&s, inv_slope);
 }
 
 /* What the next solve's guess needs of the last one: its root w0, its wbe, its c without H
  * (scale) and 1 / g' at its last iterate. */
 typedef struct { VD w, wbe, scale, inv_slope; } SUFFIX(last_solve);
+
+/* An implicit stage between its solve's begin and end: what the end needs. */
+typedef struct { VD wb, wbe, c, scale; VL hold; SUFFIX(newton) newton; } SUFFIX(stage_t);
 
 /* One implicit stage: w = wb - cg T with T = (1 - mu) T_prev + mu T_law(w) (frictional memory;
  * mu = 1 without), T_law = a0 H factor f(w) + visc w, inv = 1 / (1 + cg mu visc); a lane held
@@ -120,10 +151,10 @@ typedef struct { VD w, wbe, scale, inv_slope; } SUFFIX(last_solve);
  * c f(w0) = (c / c_old) (wbe_old - w0) from the last equation. c / c_old is taken as
  * scale / scale_old: the change of H, which comes from the hysteresis at the end of a long
  * chain (speed, acceleration, tanh), is left out of the guess (not out of the solve), so the
- * guess is ready early; it costs 0.04 iterations a solve and saves 14 % of the time. */
-static inline __attribute__((always_inline)) VD SUFFIX(stage)(VD wb, VD wbe, VD cg, VD inv_cg, VD mu, VD inv, VD hyst, VD fac,
-                                VD a0, VD a1, VD a2, VD a3, VD t_static, VL *stuck, VL alive, VD *w_out,
-                                SUFFIX(last_solve) *last)
+ * guess is ready early; it costs 0.04 iterations a solve and saves 14 % of the time.
+ * In two pieces around the Newton iterations (stage_begin, stage_end); stage does all. */
+ALWAYS void SUFFIX(stage_begin)(SUFFIX(stage_t) *S, VD wb, VD wbe, VD cg, VD mu, VD inv, VD hyst,
+                                VD fac, VD a0, VD t_static, VL *stuck, const SUFFIX(last_solve) *last)
 {
     const VD zero = BCAST(0.0), one = BCAST(1.0);
     VD scale = cg * mu * a0 * fac * inv;  /* c = scale H, H = max(1 +- hyst, 0) */
@@ -135,20 +166,43 @@ static inline __attribute__((always_inline)) VD SUFFIX(stage)(VD wb, VD wbe, VD 
     *stuck = hold;
     VD g0 = (last->w - wbe) + (scale * inv_scale_old) * (last->wbe - last->w);
     VD guess = last->w - g0 * last->inv_slope;
-    VD w = SUFFIX(solve)(wbe, c, guess, a1, a2, a3, &last->inv_slope);
+    S->wb = wb;
+    S->wbe = wbe;
+    S->c = c;
+    S->scale = scale;
+    S->hold = hold;
+    SUFFIX(solve_begin)(&S->newton, wbe, c, guess);
+}
+
+ALWAYS VD SUFFIX(stage_end)(const SUFFIX(stage_t) *S, VD inv_cg, VL alive, VD *w_out,
+                            SUFFIX(last_solve) *last)
+{
+    const VD zero = BCAST(0.0);
+    VD w = SUFFIX(solve_end)(&S->newton, &last->inv_slope);
     last->w = w;
-    last->wbe = wbe;
-    last->scale = scale;
-    VD torque = (wb - w) * inv_cg;
-    torque = SEL(hold, wb * inv_cg, torque);
-    w = SEL(hold, zero, w);
+    last->wbe = S->wbe;
+    last->scale = S->scale;
+    VD torque = (S->wb - w) * inv_cg;
+    torque = SEL(S->hold, S->wb * inv_cg, torque);
+    w = SEL(S->hold, zero, w);
     *w_out = w;
     return SEL(alive, torque, zero);
 }
 
-static inline __attribute__((always_inline)) void SUFFIX(extra_terms)(const kernel_args *A, VD *out, const VD *v, VD scale)
+ALWAYS VD SUFFIX(stage)(VD wb, VD wbe, VD cg, VD inv_cg, VD mu, VD inv, VD hyst, VD fac,
+                        VD a0, VD a1, VD a2, VD a3, VD t_static, VL *stuck, VL alive, VD *w_out,
+                        SUFFIX(last_solve) *last)
 {
-    const int m = A->m;
+    SUFFIX(stage_t) S;
+    SUFFIX(stage_begin)(&S, wb, wbe, cg, mu, inv, hyst, fac, a0, t_static, stuck, last);
+    for (int it = 0; it < MAX_NEWTON && ANY(S.newton.active); it++)
+        SUFFIX(solve_step)(&S.newton, S.wbe, S.c, a1, a2, a3);
+    return SUFFIX(stage_end)(&S, inv_cg, alive, w_out, last);
+}
+
+ALWAYS void SUFFIX(extra_terms)(const kernel_args *A, VD *out, const VD *v, VD scale)
+{
+    const int m = (int)A->m;
     for (int i = 0; i < m; i++) {
         VD acc = BCAST(A->extra_force[i]);
         for (int j = 0; j < m; j++)
@@ -159,12 +213,12 @@ static inline __attribute__((always_inline)) void SUFFIX(extra_terms)(const kern
 
 /* the torque factor at time t, linear between samples and held after the last; ``lanes`` is
  * the block's factor series transposed to (n_factor, W), so a lookup is two vector loads */
-static inline __attribute__((always_inline)) VD SUFFIX(factor_at)(const kernel_args *A, const VD *lanes, double t)
+ALWAYS VD SUFFIX(factor_at)(const kernel_args *A, const VD *lanes, double t)
 {
-    const int nf = A->n_factor;
+    const int64_t nf = A->n_factor;
     if (nf == 1) return lanes[0];
     double x = t / A->factor_dt;
-    int j = (int)x;
+    int64_t j = (int64_t)x;
     if (j >= nf - 1) return lanes[nf - 1];
     VD theta = BCAST(x - j);
     return lanes[j] + theta * (lanes[j + 1] - lanes[j]);
@@ -173,7 +227,7 @@ static inline __attribute__((always_inline)) VD SUFFIX(factor_at)(const kernel_a
 /* sum of x[0..m) in the kernel's one order, whatever W: four partial sums
  * y_j = x_j + x_{j+4} + ... (+0.0 where j + 4k >= m), then (y0 + y2) + (y1 + y3); this is
  * how one lane sums its modes held four to a vector (modes_w1.h) */
-static inline __attribute__((always_inline)) VD SUFFIX(sum)(const VD *x, int m)
+ALWAYS VD SUFFIX(sum)(const VD *x, int m)
 {
     const VD zero = BCAST(0.0);
     VD y[4];
@@ -186,7 +240,8 @@ static inline __attribute__((always_inline)) VD SUFFIX(sum)(const VD *x, int m)
 /* A block's realizations: law parameters and what follows from them, the torque factor
  * series, the starting state; shared by the block codes of both layouts. */
 typedef struct {
-    int r0, n_valid;
+    int64_t r0;
+    int n_valid;
     VD a0, a1, a2, a3, g1, g2, visc, escale, t_static, mu2, mu3, inv2, inv3;
     VL static_lane, hyst_on;
     VD *factor;  /* (n_factor, W) */
@@ -196,13 +251,13 @@ typedef struct {
 #define LOAD(dst, src) for (int l = 0; l < W; l++) LANE(dst, l) = (src)[ridx[l]]
 
 /* -1 if out of memory (the block's realizations are then marked failed) */
-static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int r0, SUFFIX(lanes_t) *L)
+static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_t r0, SUFFIX(lanes_t) *L)
 {
     const VD one = BCAST(1.0), zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
     const double dt = A->dt;
     L->r0 = r0;
-    L->n_valid = A->n_real - r0 < W ? A->n_real - r0 : W;
-    int ridx[W];
+    L->n_valid = A->n_real - r0 < W ? (int)(A->n_real - r0) : W;
+    int64_t ridx[W];
     for (int l = 0; l < W; l++) ridx[l] = r0 + (l < L->n_valid ? l : L->n_valid - 1);
     VD ratio, tau;
     LOAD(L->a0, A->a0); LOAD(L->a1, A->a1); LOAD(L->a2, A->a2); LOAD(L->a3, A->a3);
@@ -219,20 +274,20 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int r0
     L->mu3 = (BCAST(dt) - gdt) / (tau + BCAST(dt) - gdt);
     L->inv2 = one / (one + cg * L->mu2 * L->visc);
     L->inv3 = one / (one + cg * L->mu3 * L->visc);
-    L->factor = aligned_alloc(sizeof(VD), sizeof(VD) * (size_t)A->n_factor);
+    L->factor = aligned_malloc_(sizeof(VD), sizeof(VD) * (size_t)A->n_factor);
     if (L->factor == NULL) {
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
     }
-    for (int j = 0; j < A->n_factor; j++)
-        for (int l = 0; l < W; l++) LANE(L->factor[j], l) = A->factor[(long)ridx[l] * A->n_factor + j];
+    for (int64_t j = 0; j < A->n_factor; j++)
+        for (int l = 0; l < W; l++) LANE(L->factor[j], l) = A->factor[ridx[l] * A->n_factor + j];
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
     L->top_old = BCAST(A->top_bit) * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
     for (int l = 0; l < L->n_valid; l++) {
-        long o = (long)(r0 + l) * A->n_out;
+        int64_t o = (r0 + l) * A->n_out;
         A->out_speed[o] = A->top_speed;
         A->out_torque[o] = LANE(L->t_old, l);
         A->out_acc[o] = 0.0;
@@ -244,11 +299,11 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int r0
 
 /* End of step n: the divergence check (returns the lanes that diverged now), the output
  * samples that fall in the step (linear in time), the step's values kept for the next. */
-static inline __attribute__((always_inline)) VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int n, int *k,
+ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k,
                                                                 VL *alive, VD w3, VD torque3, VD top_acc)
 {
     const double dt = A->dt, out_dt = A->out_dt;
-    const int n_out = A->n_out;
+    const int64_t n_out = A->n_out;
     double t_new = (n + 1) * dt;
     VD a_new = (w3 - L->w_old) * BCAST(1.0 / dt);
     VL finite = LE(VABS(a_new), BCAST(1.79769313486231570e308));
@@ -261,8 +316,8 @@ static inline __attribute__((always_inline)) VL SUFFIX(record)(const kernel_args
     if (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) {
         for (int l = 0; l < L->n_valid; l++) {
             if (!LANE(*alive, l)) continue;
-            long o = (long)(L->r0 + l) * n_out;
-            for (int kk = *k; kk < n_out && kk * out_dt <= t_new * (1.0 + 1e-12); kk++) {
+            int64_t o = (L->r0 + l) * n_out;
+            for (int64_t kk = *k; kk < n_out && kk * out_dt <= t_new * (1.0 + 1e-12); kk++) {
                 double theta = (kk * out_dt - n * dt) / dt;
                 A->out_speed[o + kk] = LANE(L->w_old, l) + theta * (LANE(w3, l) - LANE(L->w_old, l));
                 A->out_torque[o + kk] = LANE(L->t_old, l) + theta * (LANE(torque3, l) - LANE(L->t_old, l));
@@ -285,9 +340,9 @@ static inline __attribute__((always_inline)) VL SUFFIX(record)(const kernel_args
  * from one Newton solve to the next is a multiply-add long, and the modal updates overlap
  * with the solves. (With mud damping the extra terms enter too: there wb is summed directly.)
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
-static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int r0)
+static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
-    const int m = A->m, extra = A->has_extra;
+    const int m = (int)A->m, extra = (int)A->has_extra;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta;
     const VD zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
     SUFFIX(lanes_t) L;
@@ -303,15 +358,23 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int r0)
     VD alpha2 = zero, p2 = zero, wbe3;
 
     /* vp: the velocities before the last stage's kick (v = vp - kick T3) */
-    VD q[m], vp[m], v[m], q2[m], v2[m], e1v[m], e1x[m], e2x[m], terms[m], terms3[m], base[m], qb[m];
+    VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 12 * (size_t)m);
+    if (scratch == NULL) {
+        for (int l = 0; l < L.n_valid; l++) A->status[r0 + l] = 1;
+        aligned_free_(L.factor);
+        return;
+    }
+    VD *q = scratch, *vp = q + m, *v = vp + m, *q2 = v + m, *v2 = q2 + m, *e1v = v2 + m;
+    VD *e1x = e1v + m, *e2x = e1x + m, *terms = e2x + m, *terms3 = terms + m, *base = terms3 + m;
+    VD *qb = base + m;
     for (int i = 0; i < m; i++) q[i] = vp[i] = e1x[i] = e2x[i] = zero;
     VD torque2 = zero, torque3 = L.t_old, w2, w3 = top_speed;
     VD kicked = zero;  /* the T3 still to be taken from vp (none at the start) */
     SUFFIX(last_solve) last = {top_speed, top_speed, zero, BCAST(1.0)};
     VL alive = EQ(zero, zero), stuck = ~alive;
-    int k = 1;
+    int64_t k = 1;
 
-    for (int n = 0; n < A->n_steps && ANY(alive); n++) {
+    for (int64_t n = 0; n < A->n_steps && ANY(alive); n++) {
         /* stage 2: explicit part to gamma dt, then the implicit bit torque */
         VD hyst = SEL(L.hyst_on, L.g1 * SUFFIX(vtanh)(L.g2 * L.a_old), zero);
         VD wb, fac2 = SUFFIX(factor_at)(A, L.factor, (n + gamma) * dt);
@@ -389,5 +452,6 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int r0)
         }
         kicked = torque3;
     }
-    free(L.factor);
+    aligned_free_(scratch);
+    aligned_free_(L.factor);
 }

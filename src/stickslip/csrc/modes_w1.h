@@ -4,14 +4,14 @@
  * Padded modes have zero coefficients, so their states stay +0.0 and add nothing.
  * Needs lanes.h included with W = 1 before. */
 
-static inline __attribute__((always_inline)) double sum_modes(const VD4 *x, int blocks)
+ALWAYS double sum_modes(const VD4 *x, int blocks)
 {
     VD4 y = x[0];
     for (int b = 1; b < blocks; b++) y = y + x[b];
     return (y[0] + y[2]) + (y[1] + y[3]);
 }
 
-static void block_w1v(const kernel_args *A, const modal_coefs *C, int r0)
+static void block_w1v(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
     const int nb = C->padded / 4;
     const double dt = A->dt, gamma = A->gamma, top_speed = A->top_speed;
@@ -23,7 +23,14 @@ static void block_w1v(const kernel_args *A, const modal_coefs *C, int r0)
     const VD4 *bq = (const VD4 *)C->bq, *bv = (const VD4 *)C->bv, *qq = (const VD4 *)C->qq;
     const VD4 *qv = (const VD4 *)C->qv, *phi = (const VD4 *)C->phi, *cv = (const VD4 *)C->cv;
     const VD4 *cq = (const VD4 *)C->cq, *top_row = (const VD4 *)C->top_row;
-    VD4 q[nb], vp[nb], v[nb], terms[nb], terms3[nb], base[nb], qb[nb];
+    VD4 *scratch = aligned_malloc_(sizeof(VD4), sizeof(VD4) * 7 * (size_t)nb);
+    if (scratch == NULL) {
+        A->status[r0] = 1;
+        aligned_free_(L.factor);
+        return;
+    }
+    VD4 *q = scratch, *vp = q + nb, *v = vp + nb, *terms = v + nb, *terms3 = terms + nb;
+    VD4 *base = terms3 + nb, *qb = base + nb;
     for (int b = 0; b < nb; b++) q[b] = vp[b] = bcast_w4(0.0);
     double torque2 = 0.0, torque3 = L.t_old, w2, w3 = top_speed, kicked = 0.0;
     const double k2 = (beta2 - cg * (1.0 - L.mu2)) * inv_cg, k3 = (beta3 - cg * (1.0 - L.mu3)) * inv_cg;
@@ -31,9 +38,9 @@ static void block_w1v(const kernel_args *A, const modal_coefs *C, int r0)
     double alpha2 = 0.0, p2 = 0.0;
     last_solve_w1 last = {top_speed, top_speed, 0.0, 1.0};
     long long alive = -1, stuck = 0;
-    int k = 1;
+    int64_t k = 1;
 
-    for (int n = 0; n < A->n_steps && alive; n++) {
+    for (int64_t n = 0; n < A->n_steps && alive; n++) {
         double hyst = L.hyst_on ? L.g1 * vtanh_w1(L.g2 * L.a_old) : 0.0;
         double fac2 = factor_at_w1(A, L.factor, (n + gamma) * dt);
         double fac3 = factor_at_w1(A, L.factor, (n + 1) * dt);
@@ -73,5 +80,6 @@ static void block_w1v(const kernel_args *A, const modal_coefs *C, int r0)
             break;  /* diverged: nothing more of this realization is written */
         kicked = torque3;
     }
-    free(L.factor);
+    aligned_free_(scratch);
+    aligned_free_(L.factor);
 }
