@@ -1,14 +1,28 @@
-"""The compiled kernel: a realization's bits do not depend on the lane width, on its place in
-a block of eight lanes or on the other realizations of the block."""
+"""The kernels: a realization's bits do not depend on the lane width, on its place in a block
+or on the other realizations of the block (C kernel), nor on its batch (NumPy kernel); the
+NumPy kernel agrees with the C kernel; the kernel is chosen as documented."""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+from stickslip import kernel
 from stickslip.bitrock import hysteretic_law
 from stickslip.bitrock.effects import mud_damping_terms
 from stickslip.drillstring import field_case
+from stickslip.errors import StickslipError
 from stickslip.modal import modal_model
 from stickslip.solver import integrate
+
+ROOT = Path(__file__).resolve().parents[1]
+c_only = pytest.mark.skipif(kernel.resolve() != "c", reason="block widths of the C kernel "
+                            "(this run uses the NumPy kernel, which has none)")
+both = pytest.mark.skipif("c" not in kernel.available(), reason="needs the C kernel built")
 
 OMEGA = 12.57
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "status")
@@ -39,11 +53,21 @@ def _assert_same(a, b, rows_a=slice(None), rows_b=slice(None)):
         np.testing.assert_array_equal(a[name][rows_a], b[name][rows_b], err_msg=name)
 
 
+@c_only
 def test_one_lane_and_eight_lanes_give_the_same_bits(model):
     law, effects, factor = _random_batch(11)  # one full block of eight and a padded one
     _assert_same(_run(model, law, effects, factor, lanes=1), _run(model, law, effects, factor, lanes=8))
 
 
+@c_only
+@pytest.mark.parametrize("lanes", [16, 24, 32])
+def test_wide_blocks_give_the_bits_of_one_lane(model, lanes):
+    # 45 = a wide block (or several) + blocks of eight, the last one padded
+    law, effects, factor = _random_batch(45, seed=lanes)
+    _assert_same(_run(model, law, effects, factor, lanes=1), _run(model, law, effects, factor, lanes=lanes))
+
+
+@c_only
 @pytest.mark.parametrize("modes", [1, 3, 4, 6, 9])
 def test_one_lane_holding_its_modes_in_vectors_matches_eight_lanes(modes):
     # one lane holds its modes four to a vector, zero-padded: every padding must agree
@@ -52,12 +76,13 @@ def test_one_lane_holding_its_modes_in_vectors_matches_eight_lanes(modes):
     _assert_same(_run(few, law, effects, factor, lanes=1), _run(few, law, effects, factor, lanes=8))
 
 
+@c_only
 def test_mud_damping_path_gives_the_same_bits_in_lanes(model):
     law, effects, factor = _random_batch(5, seed=4)
     damping, force = mud_damping_terms(model, 0.02, OMEGA)
     effects = {**effects, "extra_damping": damping, "extra_force": force,
                "extra_scale": np.linspace(0.5, 1.5, 5)}
-    _assert_same(_run(model, law, effects, factor, lanes=1), _run(model, law, effects, factor, lanes=8))
+    _assert_same(_run(model, law, effects, factor, lanes=1), _run(model, law, effects, factor, lanes=32))
 
 
 def test_a_realization_is_independent_of_its_block(model):
@@ -68,6 +93,137 @@ def test_a_realization_is_independent_of_its_block(model):
     alone = _run(model, alone_law, {k: v[r:r + 1] for k, v in effects.items()}, factor[r:r + 1],
                  lanes=8)
     _assert_same(batch, alone, rows_a=slice(r, r + 1))
+
+
+def _subset(law, effects, factor, rows):
+    n = factor.shape[0]
+    sub_law = hysteretic_law(**{k: v[rows] for k, v in law.kernel_parameters(n).items()})
+    per = ("viscous", "static_ratio", "memory_time", "extra_scale")  # per realization
+    return sub_law, {k: (v[rows] if k in per else v) for k, v in effects.items()}, factor[rows]
+
+
+@pytest.mark.parametrize("mud", [False, True])
+def test_numpy_kernel_results_do_not_depend_on_the_batch(model, mud):
+    law, effects, factor = _random_batch(7, seed=8)
+    if mud:
+        damping, force = mud_damping_terms(model, 0.02, OMEGA)
+        effects = {**effects, "extra_damping": damping, "extra_force": force,
+                   "extra_scale": np.linspace(0.5, 1.5, 7)}
+    kw = dict(top_speed=OMEGA, duration=3.0, factor_rate=50.0, kernel="numpy")
+    batch = integrate(model, law, torque_factor=factor, effects=effects, **kw)
+    for rows in ([4], [6, 1, 3]):  # alone, and in another batch in another order
+        sub_law, sub_effects, sub_factor = _subset(law, effects, factor, rows)
+        part = integrate(model, sub_law, torque_factor=sub_factor, effects=sub_effects, **kw)
+        _assert_same(batch, part, rows_a=rows)
+    assert batch["kernel"] == "numpy"
+
+
+def _agreement(model, duration, mud):
+    law, effects, factor = _random_batch(4, seed=12)  # hysteresis, viscous, static, memory
+    factor = np.repeat(factor, 1 + int(duration / 8), axis=1)  # the torque factor over the run
+    if mud:
+        damping, force = mud_damping_terms(model, 0.02, OMEGA)
+        effects = {**effects, "extra_damping": damping, "extra_force": force,
+                   "extra_scale": np.linspace(0.5, 1.5, 4)}
+    kw = dict(top_speed=OMEGA, duration=duration, torque_factor=factor, factor_rate=50.0,
+              effects=effects)
+    c, py = integrate(model, law, kernel="c", **kw), integrate(model, law, kernel="numpy", **kw)
+    assert c["status"].tolist() == py["status"].tolist() == [0] * 4
+    assert np.mean(c["bit_speed"] < 0.05 * OMEGA) > 0.05  # stick phases: tanh's steep part
+    scale = np.max(np.abs(c["bit_speed"]))
+    return np.max(np.abs(c["bit_speed"] - py["bit_speed"])) / scale
+
+
+@both
+@pytest.mark.parametrize("mud", [False, True])
+def test_numpy_kernel_agrees_with_the_c_kernel(model, mud):
+    assert _agreement(model, 12.0, mud) < 1e-9  # same equations, other rounding
+
+
+@both
+@pytest.mark.slow
+@pytest.mark.parametrize("mud", [False, True])
+def test_numpy_kernel_agrees_with_the_c_kernel_over_60_s(model, mud):
+    assert _agreement(model, 60.0, mud) < 1e-9
+
+
+def test_step_counts_beyond_32_bits_do_not_wrap(model):
+    # 60 s at dt 2.5e-8 is 2.4e9 steps: a 32-bit count wrapped negative and ran no step
+    assert kernel.KernelArgs(n_steps=2_400_000_000).n_steps == 2_400_000_000
+    out = integrate(model, hysteretic_law(), top_speed=OMEGA, duration=60.0, dt=2.5e-8,
+                    speed_limit=12.0)  # beyond it at once: every lane stops after one step
+    assert out["status"].tolist() == [1]
+    assert out["bit_speed"][0, 0] == OMEGA and np.isnan(out["bit_speed"][0, 1])
+
+
+def test_kernel_choice_and_the_notice_without_a_compiled_kernel(monkeypatch, capsys):
+    monkeypatch.setenv("STICKSLIP_KERNEL", "fortran")
+    with pytest.raises(StickslipError, match="STICKSLIP_KERNEL must be one of c, numpy, got 'fortran'"):
+        kernel.resolve()
+    monkeypatch.setenv("STICKSLIP_KERNEL", "numpy")
+    assert kernel.resolve() == "numpy" and kernel.resolve("c" if kernel._LIB else "numpy")
+    monkeypatch.delenv("STICKSLIP_KERNEL")
+    assert kernel.resolve() == ("c" if kernel._LIB is not None else "numpy")
+    # as an install without a compiler: the NumPy kernel, one notice a process
+    monkeypatch.setattr(kernel, "_LIB", None)
+    monkeypatch.setattr(kernel, "_noticed", False)
+    assert kernel.resolve() == "numpy"
+    with pytest.raises(StickslipError, match="kernel 'c' is not available"):
+        kernel.resolve("c")
+    model = modal_model(field_case(), elements=20, modes=2)
+    for _ in range(2):
+        assert integrate(model, hysteretic_law(), top_speed=OMEGA, duration=0.05)["kernel"] == "numpy"
+    err = capsys.readouterr().err
+    assert err.count("stickslip: no compiled kernel") == 1 and "NumPy kernel" in err
+
+
+BUILDS = {"clang": ("clang", []), "plain-c": ("cc", ["-DSTICKSLIP_PLAIN_C"])}
+SAMPLE = """
+import sys, numpy as np
+sys.path.insert(0, {tests!r})
+from test_kernel import _random_batch, _run
+from stickslip.drillstring import field_case
+from stickslip.modal import modal_model
+law, effects, factor = _random_batch(37, seed=2)
+out = _run(modal_model(field_case()), law, effects, factor, lanes=None)
+np.save(sys.argv[1], np.stack([out[k] for k in ("bit_speed", "bit_torque", "bit_acceleration")]))
+"""
+
+
+@both
+@pytest.mark.slow
+@pytest.mark.parametrize("build", sorted(BUILDS))
+def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
+    # the kernel built by clang, or as plain C (no vector extensions: one lane a block), with
+    # setup.py's flags, runs this file's C tests and gives the installed build's bits
+    import sysconfig
+
+    compiler, defines = BUILDS[build]
+    if shutil.which(compiler) is None:
+        pytest.skip(f"{compiler} is not installed")
+    lib = tmp_path / f"_kernel_{build}.so"
+    subprocess.run([compiler, "-O3", "-ffp-contract=off", "-fno-math-errno", "-march=native",
+                    *defines, "-shared", "-fPIC", f"-I{sysconfig.get_paths()['include']}",
+                    str(ROOT / "src" / "stickslip" / "csrc" / "kernel.c"), "-o", str(lib)],
+                   check=True, capture_output=True)
+    env = {k: v for k, v in os.environ.items() if k != "STICKSLIP_KERNEL"}
+    env["STICKSLIP_KERNEL_LIB"] = str(lib)
+    built = subprocess.run([sys.executable, "-c", "from stickslip import kernel; print(kernel.BUILD)"],
+                           env=env, capture_output=True, text=True, check=True).stdout
+    assert ("plain C" in built) == (build == "plain-c"), built
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                          str(ROOT / "tests" / "test_kernel.py"), "-m", "not slow"],
+                         env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stdout[-2000:]
+    script = tmp_path / "sample.py"
+    script.write_text(SAMPLE.format(tests=str(ROOT / "tests")))
+    mine = []
+    for environment in (env, {k: v for k, v in env.items() if k != "STICKSLIP_KERNEL_LIB"}):
+        path = tmp_path / f"out{len(mine)}.npy"
+        subprocess.run([sys.executable, str(script), str(path)], env=environment, check=True)
+        mine.append(np.load(path))
+    if ("FMA" in built) == ("FMA" in kernel.BUILD):  # fused or not alike: the same bits
+        np.testing.assert_array_equal(mine[0], mine[1])
 
 
 def test_a_diverging_lane_leaves_its_neighbours_alone(model):

@@ -1,24 +1,38 @@
-"""ctypes bridge to the compiled integrator (``csrc/kernel.c``, built at install).
+"""The integrator's two kernels and the choice between them.
 
-The C kernel integrates blocks of realizations: one lane at a time for small batches (its
-modes four to a vector), eight lanes in SIMD registers (AVX-512, AVX2 or SSE2, as the build
-found the CPU) for larger ones. Each lane performs the same IEEE operations whatever the block,
-so results are bit-identical for any batch size or lane width (``tests/test_kernel.py``).
+- ``"c"``: the compiled kernel (``csrc/``, built at install when a C compiler is there), called
+  through ctypes. It integrates blocks of realizations: one lane at a time for small batches
+  (its modes four to a vector), and eight SIMD lanes a vector for larger ones, with up to four
+  such vectors in flight (:data:`BLOCK_LANES`). Each lane performs the same IEEE operations
+  whatever the block, so results are bit-identical for any batch size or block width
+  (``tests/test_kernel.py``).
+- ``"numpy"``: the same scheme in NumPy (:mod:`stickslip.kernel_numpy`), vectorised over
+  realizations; used when the compiled kernel is absent (one notice on stderr a process) or
+  asked for. Its bits differ from the C kernel's (same equations, other rounding), and are
+  likewise independent of the batch.
+
+``STICKSLIP_KERNEL=c|numpy`` selects one explicitly (unset: ``c`` when it is built).
 """
 
 from __future__ import annotations
 
 import ctypes
+import os
+import sys
 
 import numpy as np
 
 from .errors import StickslipError
 
+KERNELS = ("c", "numpy")
 _INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")
 _SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma", "delta")
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
             "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
+# what the NumPy kernel costs, measured by experiments/bench_solver.py on a 2-core laptop-class
+# machine (field case, 60 s realizations): the notice quotes it
+NUMPY_COST = "about 20x slower than the C kernel in batches of 1000 and 300x for one realization"
 
 
 class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarray.ctypes.data
@@ -28,40 +42,89 @@ class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarr
 
 
 def _load():
-    try:
-        from . import _kernel
-    except ImportError as exc:  # pragma: no cover - only on a broken install
-        raise StickslipError("the compiled kernel stickslip._kernel is missing: reinstall with "
-                             f"`pip install -e .` (a C compiler is needed) ({exc})") from None
-    lib = ctypes.CDLL(_kernel.__file__)
+    """The compiled kernel, or None and why not. ``STICKSLIP_KERNEL_LIB`` names another build
+    of it (a test of another compiler's build)."""
+    path = os.environ.get("STICKSLIP_KERNEL_LIB")
+    if not path:
+        try:
+            from . import _kernel
+        except ImportError as exc:
+            return None, f"stickslip._kernel is not built ({exc})"
+        path = _kernel.__file__
+    lib = ctypes.CDLL(path)
     lib.stickslip_integrate.argtypes = [ctypes.POINTER(KernelArgs), ctypes.c_int]
     lib.stickslip_integrate.restype = ctypes.c_int
     if lib.stickslip_kernel_abi() != ctypes.sizeof(KernelArgs):
-        raise StickslipError("stickslip._kernel was built from other sources: reinstall "
-                             "with `pip install -e .`")
-    return lib
+        return None, "stickslip._kernel was built from other sources: reinstall with `pip install -e .`"
+    lib.stickslip_kernel_build.restype = ctypes.c_char_p
+    return lib, None
 
 
-_LIB = _load()
+_LIB, _MISSING = _load()
 LANES_FROM = 4  # batches of at least this many realizations use the SIMD lanes
 BLOCK_LANES = 16  # the widest block (8, 16, 24 or 32 lanes): see experiments/bench_solver.py
+BUILD = _LIB.stickslip_kernel_build().decode() if _LIB is not None else None
+MAX_LANES = int(_LIB.stickslip_kernel_max_lanes()) if _LIB is not None else 1
+_noticed = False
 
 
-def run(lanes: int | None = None, **arrays) -> None:
-    """Call the kernel. ``arrays`` holds the scalars and arrays named in :class:`KernelArgs`
-    (float64 C-contiguous; outputs written in place)."""
-    fields = {name: arrays[name] for name in _INTS + _SCALARS}
-    for name in _DOUBLES + _OUTPUTS:  # the arrays stay alive in ``arrays`` during the call
-        a = arrays[name]
+def available() -> tuple[str, ...]:
+    """The kernels this install has: ``("c", "numpy")`` or ``("numpy",)``."""
+    return KERNELS if _LIB is not None else ("numpy",)
+
+
+def resolve(kernel: str | None = None) -> str:
+    """The kernel a run uses: ``kernel`` if given, else ``STICKSLIP_KERNEL``, else ``"c"``
+    when it is built and ``"numpy"`` otherwise."""
+    asked = kernel if kernel is not None else os.environ.get("STICKSLIP_KERNEL", "").strip().lower()
+    if asked in ("", None):
+        return "c" if _LIB is not None else "numpy"
+    if asked not in KERNELS:
+        source = "kernel" if kernel is not None else "STICKSLIP_KERNEL"
+        raise StickslipError(f"{source} must be one of c, numpy, got {asked!r}")
+    if asked == "c" and _LIB is None:
+        raise StickslipError(f"kernel 'c' is not available: {_MISSING}; reinstall with a C "
+                             "compiler (`pip install -e .`) or use STICKSLIP_KERNEL=numpy")
+    return asked
+
+
+def _notice(kernel: str) -> None:
+    """One line on stderr, once a process, when the NumPy kernel stands in for a missing C one."""
+    global _noticed
+    if _noticed or kernel != "numpy" or _LIB is not None:
+        return
+    _noticed = True
+    print(f"stickslip: no compiled kernel in this install (no C compiler at `pip install`?); "
+          f"using the NumPy kernel, {NUMPY_COST} (STICKSLIP_KERNEL=numpy silences this)",
+          file=sys.stderr)
+
+
+def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
+    """Integrate with the chosen kernel (see :func:`resolve`). ``arrays`` holds the scalars and
+    arrays named in :class:`KernelArgs` (float64 C-contiguous; outputs written in place);
+    ``lanes`` caps the C kernel's block width (1, 8, 16, 24 or 32; default from the batch
+    size), the bits being the same. Returns the kernel's name."""
+    name = resolve(kernel)
+    for key in _DOUBLES + _OUTPUTS:  # the arrays stay alive in ``arrays`` during the call
+        a = arrays[key]
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):
-            raise TypeError(f"kernel argument {name} must be a C-contiguous float64 array")
-        fields[name] = a.ctypes.data
+            raise TypeError(f"kernel argument {key} must be a C-contiguous float64 array")
     status = arrays["status"]
     if not (status.dtype == np.int8 and status.flags.c_contiguous):
         raise TypeError("kernel argument status must be a C-contiguous int8 array")
+    if name == "numpy":
+        if os.environ.get("STICKSLIP_KERNEL", "").strip().lower() != "numpy":
+            _notice(name)
+        from . import kernel_numpy
+
+        kernel_numpy.run(**arrays)
+        return name
+    fields = {key: arrays[key] for key in _INTS + _SCALARS}
+    for key in _DOUBLES + _OUTPUTS:
+        fields[key] = arrays[key].ctypes.data
     fields["status"] = status.ctypes.data
     args = KernelArgs(**fields)
-    n_real = arrays["n_real"]
     if lanes is None:
-        lanes = BLOCK_LANES if n_real >= LANES_FROM else 1
+        lanes = BLOCK_LANES if arrays["n_real"] >= LANES_FROM else 1
     _LIB.stickslip_integrate(ctypes.byref(args), int(lanes))
+    return name

@@ -52,7 +52,8 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from . import __version__, kernel
+from . import __version__
+from . import kernel as kernel_mod
 from .bitrock import BitRockLaw
 from .errors import StickslipError, check
 from .modal import ModalModel
@@ -141,15 +142,18 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: dict | None = None,
-              lanes: int | None = None) -> dict[str, np.ndarray]:
-    """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`.
+              lanes: int | None = None, kernel: str | None = None) -> dict[str, np.ndarray]:
+    """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
     scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
     and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
     scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
-    not include distributed torques). ``lanes`` (1 or 8) forces the kernel's block width
-    (default: 8 from :data:`stickslip.kernel.LANES_FROM` realizations on); the bits are the same."""
+    not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block width
+    (default: :data:`stickslip.kernel.BLOCK_LANES` from :data:`stickslip.kernel.LANES_FROM`
+    realizations on); the bits are the same.
+    ``kernel`` (``"c"`` or ``"numpy"``, default :func:`stickslip.kernel.resolve`) picks the
+    kernel; its name is returned as ``"kernel"``."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     n_steps, n_out = _grid(duration, dt, output_rate)
@@ -182,7 +186,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
-    kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
+    name = kernel_mod.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
                speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
@@ -194,12 +198,14 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
                tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
                extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
-               out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes)
+               out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
+                          kernel=kernel)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
+    out["kernel"] = name
     return out
 
 
@@ -279,6 +285,7 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
         attrs={**provenance(config_text, seed_entropy), "top_speed": float(top_speed),
                "dt": float(dt), "output_rate": float(output_rate),
                "scheme": "IMEX ARS(2,2,2): modified-Euler modal forces, implicit bit torque",
+               "kernel": res["kernel"],
                "wall_time_s": _time.perf_counter() - started})
     if squeeze and n == 1:
         ds = ds.isel(realization=0, drop=True)

@@ -1,0 +1,379 @@
+"""The integrator in NumPy: the C kernel's scheme, vectorised over realizations.
+
+Used when the compiled kernel is absent (no C compiler at install) or asked for with
+``STICKSLIP_KERNEL=numpy``. Each step is one array operation per term for the whole batch: the
+modal states are (mode, realization) arrays, the bit-speed sums run over modes in the kernel's
+order (four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a safeguarded
+Newton solve over all realizations at once. The Newton solve iterates until every realization
+has converged, each one frozen at its own convergence (the first iteration over the whole batch,
+the rest over the realizations still iterating), so a realization's result does not depend on
+the batch it is in: every operation is elementwise.
+
+Same equations as the C kernel (``csrc/lanes.h``), other rounding: ``np.tanh``/``np.exp`` for
+the kernel's polynomial, products and sums where the kernel fuses multiply-adds. So the bits
+differ from the C kernel's (bit speeds agree to about 1e-12 relative over 60 s on the field
+case), and a campaign store records which kernel made it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SATURATED = 19.0  # tanh(19) == 1.0 in double precision
+MAX_NEWTON = 80
+
+
+def _sum4(x):
+    """Sum over the first axis (modes) in the C kernel's order: four partial sums
+    y_j = x_j + x_{j+4} + ... (0.0 for a missing one), then (y0 + y2) + (y1 + y3).
+    Elementwise, so the same bits for any number of realizations."""
+    m = x.shape[0]
+    y = [x[j] if j < m else 0.0 for j in range(4)]
+    for i in range(4, m, 4):
+        for j in range(min(4, m - i)):
+            y[j] = y[j] + x[i + j]
+    return (y[0] + y[2]) + (y[1] + y[3])
+
+
+def _bracket(w, lo, hi, g, wn, newton):
+    """The safeguard of a Newton step: the bracket shrunk by the sign of g at w, and the next
+    iterate (wn, or the bracket's midpoint where wn leaves it or g' <= 0)."""
+    above = g > 0.0
+    hi = np.where(above, w, hi)
+    lo = np.where(above, lo, w)
+    mid = 0.5 * (lo + hi)
+    keep = (lo < wn) & (wn < hi) & newton
+    return np.where(keep, wn, mid), lo, hi
+
+
+def _newton(w, wbe, c, a1, a2, a3):
+    """One Newton step on g(w) = w - wbe + c f(w), f = tanh(a1 w) + a2 w/(1 + a3 w^2): g, the
+    next iterate, whether it converged, 1/g' (1 where g' <= 0: a bisection) and where g' > 0."""
+    x = a1 * w
+    t = np.tanh(x)
+    a3ww = a3 * (w * w)
+    inv_d = 1.0 / (1.0 + a3ww)
+    g = (w - wbe) + c * (t + a2 * w * inv_d)
+    gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+    newton = gp > 0.0
+    if newton.all():
+        r = 1.0 / gp
+        step = g * r
+    else:
+        r = np.where(newton, 1.0 / gp, 1.0)
+        step = np.where(newton, g * r, 0.0)
+    wn = w - step
+    # stop at |s| < 1e-11 (1 + |w|) where tanh bends, 1e-7 where it is saturated (lanes.h);
+    # g == 0 gives s == 0: done at the root
+    tol = np.where(np.abs(x) > SATURATED, 1e-7, 1e-11)
+    done = (np.abs(step) <= tol * (1.0 + np.abs(wn))) & newton
+    return g, wn, done, r, newton
+
+
+def _solve(wbe, c, guess, a1, a2, a3):
+    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
+    at each lane's last iterate (1 where nothing was iterated). The first iteration runs over
+    every lane, the next ones over those not yet converged."""
+    positive = wbe > 0.0
+    lo = np.where(positive, 0.0, wbe)
+    hi = np.where(positive, wbe, 0.0)
+    w = np.minimum(np.maximum(guess, lo), hi)
+    trivial = (wbe == 0.0) | (c == 0.0)
+    if trivial.any():  # nothing to iterate: w = wbe
+        result, r = wbe.copy(), np.ones_like(wbe)
+        idx = np.flatnonzero(~trivial)
+        if idx.size == 0:
+            return result, r
+    else:
+        g, wn, done, r, newton = _newton(w, wbe, c, a1, a2, a3)
+        if done.all():
+            return wn, r
+        result = wn
+        idx = np.flatnonzero(~done)
+        w, g, wn, newton = w[idx], g[idx], wn[idx], newton[idx]
+        w, lo, hi = _bracket(w, lo[idx], hi[idx], g, wn, newton)
+    wbe, c, a1, a2, a3 = wbe[idx], c[idx], a1[idx], a2[idx], a3[idx]
+    if not isinstance(r, np.ndarray) or r.base is not None:
+        r = np.array(r)
+    for _ in range(MAX_NEWTON):
+        g, wn, done, ri, newton = _newton(w, wbe, c, a1, a2, a3)
+        r[idx] = ri
+        if done.all():
+            result[idx] = wn
+            return result, r
+        result[idx[done]] = wn[done]
+        keep = ~done
+        idx = idx[keep]
+        w, lo, hi = _bracket(w[keep], lo[keep], hi[keep], g[keep], wn[keep], newton[keep])
+        wbe, c, a1, a2, a3 = wbe[keep], c[keep], a1[keep], a2[keep], a3[keep]
+    result[idx] = w  # not converged in MAX_NEWTON: the last iterate
+    return result, r
+
+
+class _Run:
+    """One call's state: the modal coefficients, the lanes' parameters, the solves' memory."""
+
+    def __init__(self, a):
+        m, n = int(a["m"]), int(a["n_real"])
+        dt, gamma, delta = a["dt"], a["gamma"], a["delta"]
+        gdt = gamma * dt
+        self.a, self.m, self.n, self.dt = a, m, n, dt
+        phi, omega = a["phi"], a["omega"]
+        om2 = omega * omega
+        txo = 2.0 * a["damping_ratio"] * omega
+        kick = gdt * phi
+        kick3 = dt * (1.0 - gamma) * phi
+        c1 = phi * (1.0 - gdt * txo)
+        c2 = -phi * (gdt * om2)
+        dd, dr = dt * delta, dt * (1.0 - delta)
+        e1q, e1v = -om2, -txo
+        v2q, v2v = gdt * e1q, 1.0 + gdt * e1v
+        e2q, e2v = -om2 - txo * v2q, -om2 * gdt - txo * v2v
+        col = lambda x: np.ascontiguousarray(x, dtype=float).reshape(m, 1)  # noqa: E731
+        self.phi, self.kick, self.kick3, self.c1, self.c2 = map(col, (phi, kick, kick3, c1, c2))
+        self.om2, self.txo, self.top_row = col(om2), col(txo), col(a["top_row"])
+        self.bq, self.bv = col(dd * e1q + dr * e2q), col(1.0 + dd * e1v + dr * e2v)
+        self.qq, self.qv = col(1.0 + dr * v2q), col(dd + dr * v2v)
+        cv = dt * (1.0 - delta) * txo * kick - kick3
+        self.cv, self.cq = col(cv), col(-dt * (1.0 - delta) * kick)
+        self.dd, self.dr, self.gdt = dd, dr, gdt
+        if not a["has_extra"] and m * n <= 2_000_000:
+            # the folded step's coefficients spread over the realizations: a product of two
+            # (mode, realization) arrays runs at about twice the speed of a broadcast one
+            for key in ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2", "top_row"):
+                setattr(self, key, np.ascontiguousarray(np.broadcast_to(getattr(self, key), (m, n))))
+        self.cg = gdt * float(np.sum(phi * phi))
+        self.inv_cg = 1.0 / self.cg
+        self.beta2 = -float(np.sum(kick * c1))
+        self.beta3 = float(np.sum(phi * cv))
+        # the lanes' parameters
+        self.a0, self.a1, self.a2, self.a3 = (np.asarray(a[k], float) for k in ("a0", "a1", "a2", "a3"))
+        self.g1, self.g2, self.visc = np.asarray(a["g1"], float), np.asarray(a["g2"], float), np.asarray(a["visc"], float)
+        ratio, tau = np.asarray(a["static_ratio"], float), np.asarray(a["tau"], float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            peak = np.where(self.a3 > 0.0, self.a2 / (2.0 * np.sqrt(self.a3)), 0.0)
+        self.t_static = ratio * (self.a0 * (1.0 + peak))
+        self.static_lane = ratio > 1.0
+        self.any_static = bool(self.static_lane.any())
+        self.hyst_on = self.g1 != 0.0
+        self.mu2 = gdt / (tau + gdt)
+        self.mu3 = (dt - gdt) / (tau + dt - gdt)
+        self.inv2 = 1.0 / (1.0 + self.cg * self.mu2 * self.visc)
+        self.inv3 = 1.0 / (1.0 + self.cg * self.mu3 * self.visc)
+        self.factor = np.ascontiguousarray(np.asarray(a["factor"], float).reshape(n, -1).T)  # (n_factor, n)
+        self.factor_diff = np.diff(self.factor, axis=0)
+        self.escale = np.asarray(a["extra_scale"], float)
+        self.extra_damping = np.asarray(a["extra_damping"], float).reshape(m, m)
+        self.extra_force = col(a["extra_force"])
+        # the last solve (for the next one's guess) and the static-friction state
+        top = float(a["top_speed"])
+        self.last_w, self.last_wbe = np.full(n, top), np.full(n, top)
+        self.last_inv_slope = np.ones(n)
+        self.stuck = np.zeros(n, dtype=bool)
+        # c without H: cg mu a0 inv (x the torque factor); with a constant factor also the
+        # ratio of this stage's to the last stage's (the Newton guess)
+        self.scale_k = {2: self.cg * self.mu2 * self.a0 * self.inv2, 3: self.cg * self.mu3 * self.a0 * self.inv3}
+        self.last_scale = None
+        if self.factor.shape[0] == 1:
+            for key in (2, 3):
+                self.scale_k[key] = self.scale_k[key] * self.factor[0]
+            self.ratio = {2: self.scale_k[2] * self.inverse(self.scale_k[3]),
+                          3: self.scale_k[3] * self.inverse(self.scale_k[2])}
+        self.alive = np.ones(n, dtype=bool)
+        self.all_alive = True
+
+    def factor_at(self, t):
+        """The torque factor at time t (linear between samples, held after the last); None
+        where it is constant (already in scale_k)."""
+        nf = self.factor.shape[0]
+        if nf == 1:
+            return None
+        x = t / self.a["factor_dt"]
+        j = int(x)
+        if j >= nf - 1:
+            return self.factor[nf - 1]
+        return self.factor[j] + (x - j) * self.factor_diff[j]
+
+    def stage(self, wb, wbe, which, hyst, fac):
+        """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed."""
+        scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
+        # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
+        c = scale if hyst is None else scale * np.maximum(1.0 + np.sign(wbe) * hyst, 0.0)
+        if self.any_static:
+            hold = self.stuck & (np.abs(wb) <= self.cg * self.t_static)
+            self.stuck = hold
+        # the guess: a Newton step from the last root with the last slope (lanes.h's stage)
+        if self.last_scale is None:  # the first solve: no last equation
+            ratio = 0.0
+        elif fac is None:
+            ratio = self.ratio[which]
+        else:
+            ratio = scale * self.inverse(self.last_scale)
+        last_w = self.last_w
+        g0 = (last_w - wbe) + ratio * (self.last_wbe - last_w)
+        guess = last_w - g0 * self.last_inv_slope
+        w, self.last_inv_slope = _solve(wbe, c, guess, self.a1, self.a2, self.a3)
+        self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
+        torque = (wb - w) * self.inv_cg
+        if self.any_static:
+            torque = np.where(hold, wb * self.inv_cg, torque)
+            w = np.where(hold, 0.0, w)
+        if not self.all_alive:
+            torque = np.where(self.alive, torque, 0.0)
+        return torque, w
+
+    @staticmethod
+    def inverse(x):
+        """1/x, 0 where x == 0."""
+        return np.divide(1.0, x, out=np.zeros_like(x), where=x != 0.0)
+
+    def extra_terms(self, v):
+        """escale (extra_force + extra_damping v), the sum over j in order (lanes.h)."""
+        acc = np.broadcast_to(self.extra_force, v.shape)
+        for j in range(self.m):
+            acc = acc + self.extra_damping[:, j:j + 1] * v[j]
+        return acc * self.escale
+
+
+def run(**a) -> None:
+    """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.kernel.run`
+    (outputs written in place)."""
+    with np.errstate(all="ignore"):
+        _integrate(a)
+
+
+def _integrate(a) -> None:
+    R = _Run(a)
+    m, n, dt = R.m, R.n, R.dt
+    n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
+    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), float(a["top_bit"])
+    extra = bool(a["has_extra"])
+    outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+    status = a["status"]
+    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    # the start: rigid rotation at the top speed, the reversible torque at that speed
+    f0 = np.tanh(R.a1 * top) + R.a2 * top / (1.0 + R.a3 * top * top)
+    t_old = R.a0 * R.factor[0] * f0 + R.visc * top
+    top_old = top_bit * t_old
+    w_old, a_old = np.full(n, top), np.zeros(n)
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+        out[:, 0] = first
+    q, vp = np.zeros((m, n)), np.zeros((m, n))
+    # work arrays of the modal updates (mode, realization), reused every step
+    v, base, qb, tmp, tmp2 = (np.empty((m, n)) for _ in range(5))
+    torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
+    k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
+    k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
+    slope2, slope3 = k2 * R.inv2, k3 * R.inv3
+    alpha2 = p2 = None
+    any_hyst = bool(R.hyst_on.any())
+    limit = float(a["speed_limit"])
+    k = 1
+    for step in range(n_steps):
+        if not R.all_alive and not R.alive.any():
+            break
+        hyst = None
+        if any_hyst:
+            hyst = R.g1 * np.tanh(R.g2 * a_old)
+            if not R.hyst_on.all():
+                hyst = np.where(R.hyst_on, hyst, 0.0)
+        fac2 = R.factor_at((step + gamma) * dt)
+        fac3 = R.factor_at((step + 1) * dt)
+        np.multiply(R.kick, kicked, out=tmp)
+        np.subtract(vp, tmp, out=v)
+        if not extra:
+            # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
+            if step == 0:
+                alpha2 = top + _sum4(R.c1 * vp + R.c2 * q)
+            wb = alpha2 + beta2 * kicked
+            if step == 0:
+                wbe = (wb - cg * (1.0 - R.mu2) * torque3) * R.inv2
+            else:
+                wbe = p2 - slope2 * w3
+                if not R.all_alive:
+                    wbe = np.where(R.alive, wbe, 0.0)
+            np.multiply(R.bq, q, out=base)
+            np.multiply(R.bv, v, out=tmp)
+            base += tmp
+            np.multiply(R.qq, q, out=qb)
+            np.multiply(R.qv, v, out=tmp)
+            qb += tmp
+            np.multiply(R.phi, base, out=tmp)
+            alpha3 = top + _sum4(tmp)
+            p3 = (alpha3 + k3 * wb) * R.inv3
+            torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2)
+            wb = alpha3 + beta3 * torque2
+            wbe3 = p3 - slope3 * w2
+            if not R.all_alive:
+                wbe3 = np.where(R.alive, wbe3, 0.0)
+            np.multiply(R.cv, torque2, out=tmp)
+            np.add(base, tmp, out=vp)
+            np.multiply(R.cq, torque2, out=tmp)
+            np.add(qb, tmp, out=q)
+            np.multiply(R.c1, vp, out=tmp)
+            np.multiply(R.c2, q, out=tmp2)
+            tmp += tmp2
+            alpha2 = top + _sum4(tmp)
+        else:  # mud damping: a full damping matrix couples the modes
+            e1v = -R.om2 * q - R.txo * v - R.extra_terms(v)
+            q2 = q + R.gdt * v
+            v2 = v + R.gdt * e1v
+            wb = top + _sum4(R.phi * v2)
+            torque2, w2 = R.stage(wb, (wb - cg * (1.0 - R.mu2) * torque3) * R.inv2, 2, hyst, fac2)
+            v2 = v2 - R.kick * torque2
+            e2v = -R.om2 * q2 - R.txo * v2 - R.extra_terms(v2)
+            q = q + (R.dd * v + R.dr * v2)
+            vp = (v + (R.dd * e1v + R.dr * e2v)) - R.kick3 * torque2
+            wb = top + _sum4(R.phi * vp)
+            wbe3 = (wb - cg * (1.0 - R.mu3) * torque2) * R.inv3
+        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3)
+        if not extra:
+            p2 = (alpha2 + k2 * wb) * R.inv2
+        if R.any_static:
+            R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
+        # end of step: divergence, output samples (linear in time), the step's values kept
+        t_new = (step + 1) * dt
+        a_new = (w3 - w_old) * (1.0 / dt)
+        ok = np.abs(w3) <= limit  # False for NaN; then a_new is not finite either
+        bad = None
+        if not ok.all():
+            bad = R.alive & ~(ok & (np.abs(a_new) <= np.finfo(float).max))
+            if bad.any():
+                status[bad] = 1
+                R.alive = R.alive & ~bad
+                R.all_alive = False
+            else:
+                bad = None
+        # the top torque: where this step or the next one holds an output sample
+        wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
+        top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
+        if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+            rows = slice(None) if R.all_alive else R.alive
+            news = (w3, torque3, a_new, top_acc)
+            olds = (w_old, t_old, a_old, top_old)
+            while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+                theta = (k * out_dt - step * dt) / dt
+                for out, old, new in zip(outs, olds, news):
+                    out[rows, k] = (old + theta * (new - old))[rows]
+                k += 1
+        if R.all_alive:
+            w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
+        else:
+            keep = R.alive
+            w_old = np.where(keep, w3, w_old)
+            t_old = np.where(keep, torque3, t_old)
+            a_old = np.where(keep, a_new, a_old)
+            if top_acc is not None:
+                top_old = np.where(keep, top_acc, top_old) if top_old is not None else top_acc
+            else:
+                top_old = None
+        if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
+            torque3 = np.where(bad, 0.0, torque3)
+            q = np.where(bad, 0.0, q)
+            vp = np.where(bad, 0.0, vp)
+            R.last_w = np.where(bad, 0.0, R.last_w)
+            R.last_wbe = np.where(bad, 0.0, R.last_wbe)
+            if R.last_scale is not None:
+                R.last_scale = np.where(bad, 0.0, R.last_scale)
+            R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+        kicked = torque3
