@@ -218,6 +218,25 @@ def test_store_from_another_config_or_seed_is_refused(tmp_path):
     assert summary["computed"] == 0
 
 
+def test_store_made_by_the_other_kernel_is_refused_not_mixed(tmp_path):
+    import json
+
+    from stickslip.campaign import MANIFEST
+    from stickslip.kernel import resolve
+
+    store = tmp_path / "kern.zarr"
+    Campaign(config(), store, samples=4, seed=1, batch_size=4, backend="sequential",
+             progress=False).run()
+    manifest = json.loads((store / MANIFEST).read_text())
+    assert manifest["kernel"] == resolve()
+    other = "numpy" if manifest["kernel"] == "c" else "c"
+    manifest["kernel"] = other  # as if the other kernel had made it
+    (store / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(StickslipError, match=rf"made with the {other} kernel, this run uses the "
+                       rf"{resolve()} kernel; resume with STICKSLIP_KERNEL={other}"):
+        Campaign(config(), store, samples=4, seed=1, backend="sequential", progress=False).run()
+
+
 def test_a_diverging_realization_is_recorded_and_the_campaign_finishes(tmp_path):
     store = tmp_path / "div.zarr"
     summary = Campaign(config(), store, samples=12, seed=3, batch_size=4, backend="sequential",

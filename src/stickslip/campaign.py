@@ -13,8 +13,8 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
   chunked by batch; each sampled parameter (``a0``...) and ``status`` over realization
   (``-1`` not yet run, 0 ok, 1 diverged, 2 failed); indicators (``period``, ``speed_max``...)
   over realization; after completion, ``<variable>_envelope`` over (quantile, time);
-- ``campaign/manifest.json`` (a zarr subgroup, ignored by xarray): what made it (config fingerprint, seed, samples, batch size); a store
-  made with another config or seed is refused, not mixed;
+- ``campaign/manifest.json`` (a zarr subgroup, ignored by xarray): what made it (config fingerprint, seed, samples, batch size, kernel); a store
+  made with another config, seed or kernel (``c`` or ``numpy``: their bits differ) is refused, not mixed;
 - ``campaign/done-<start>``: one marker per finished batch, written atomically after its data, so a campaign
   killed at any moment (SIGKILL included) resumes by recomputing only unmarked batches.
 """
@@ -39,6 +39,7 @@ import numpy as np
 from . import __version__
 from .config import Config, parse_config
 from .errors import StickslipError, check
+from .kernel import resolve as resolve_kernel
 from .solver import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
 from .statistics import INDICATORS, envelope, indicators
 from .stochastic import StochasticBitModel, from_spec
@@ -260,7 +261,8 @@ class Campaign:
     def _manifest(self) -> dict:
         return {"config_fingerprint": config_fingerprint(self.config), "seed": int(self.seed),
                 "samples": int(self.samples), "batch_size": int(self.batch_size),
-                "speed_limit": self.speed_limit, "stickslip_version": __version__}
+                "speed_limit": self.speed_limit, "stickslip_version": __version__,
+                "kernel": resolve_kernel()}
 
     def _check_store(self) -> bool:
         """Refuse a store made otherwise (the store's batch size then holds); True if the
@@ -276,6 +278,11 @@ class Campaign:
                     raise StickslipError(
                         f"{self.store}: store was made with {label} ({key} {found.get(key)!r}, "
                         f"this run {wanted[key]!r}); use a new --out or delete the store")
+            made_by = found.get("kernel", "c")  # stores from before the NumPy kernel: C
+            if made_by != wanted["kernel"]:  # their bits differ: a resume would mix them
+                raise StickslipError(
+                    f"{self.store}: store was made with the {made_by} kernel, this run uses the "
+                    f"{wanted['kernel']} kernel; resume with STICKSLIP_KERNEL={made_by} or use a new --out")
             self.batch_size = found["batch_size"]  # the store's chunking holds
             return False
         if self.store.exists() and any(self.store.iterdir()):
