@@ -1,31 +1,40 @@
-/* G blocks of eight lanes stepped together (a block of 8 G realizations), for the runs without
- * mud damping. One eight-lane block is one dependency chain (Newton solve after Newton solve)
+/* G vectors of W lanes stepped together (a block of W G realizations), for the runs without
+ * mud damping. One vector's block is one dependency chain (Newton solve after Newton solve)
  * and the CPU waits on its latency; G independent chains in flight fill those waits. Each
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
  * lockstep, each group iterating while it has an active lane, as it would alone. So a
- * realization's bits are those of the eight-lane block.
- * Needs lanes.h included with W = 8 before, and G and GSUFFIX defined. */
+ * realization's bits are those of one lane.
+ * Needs lanes.h included with the same W before, and G defined. */
 
-static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t r0)
+#define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
+#if defined(__clang__)
+#define UNROLL_G _Pragma("unroll")
+#elif defined(__GNUC__)
+#define UNROLL_G _Pragma("GCC unroll 8")
+#else
+#define UNROLL_G
+#endif
+
+static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
     const VD cg = BCAST(C->cg), inv_cg = BCAST(1.0 / C->cg);
     const VD beta2 = BCAST(C->beta2), beta3 = BCAST(C->beta3);
-    lanes_t_w8 L[G];
+    SUFFIX(lanes_t) L[G];
     int failed = 0;
-    for (int g = 0; g < G; g++) {
-        if (lanes_init_w8(A, C, r0 + 8 * g, &L[g]) != 0) {
+    UNROLL_G for (int g = 0; g < G; g++) {
+        if (SUFFIX(lanes_init)(A, C, r0 + W * g, &L[g]) != 0) {
             failed = 1;
             L[g].factor = NULL;
         }
     }
     VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
     if (scratch == NULL) {
-        for (int64_t r = r0; r < r0 + 8 * G; r++) A->status[r] = 1;
-        for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
+        for (int64_t r = r0; r < r0 + W * G; r++) A->status[r] = 1;
+        UNROLL_G for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
         return;
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
@@ -33,12 +42,12 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
     VD *BASE = TERMS3 + m * G, *QB = BASE + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
-    last_solve_w8 last[G];
-    stage_t_w8 S[G];
+    SUFFIX(last_solve) last[G];
+    SUFFIX(stage_t) S[G];
     VL alive[G], stuck[G];
     int64_t k[G];
     int live[G];
-    for (int g = 0; g < G; g++) {
+    UNROLL_G for (int g = 0; g < G; g++) {
         for (int i = 0; i < m; i++) Q[g * m + i] = VP[g * m + i] = zero;
         k2[g] = (beta2 - cg * (one - L[g].mu2)) * inv_cg;
         k3[g] = (beta3 - cg * (one - L[g].mu3)) * inv_cg;
@@ -48,7 +57,7 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
         torque3[g] = L[g].t_old;
         w3[g] = top_speed;
         kicked[g] = zero;
-        last[g] = (last_solve_w8){top_speed, top_speed, zero, one};
+        last[g] = (SUFFIX(last_solve)){top_speed, top_speed, zero, one};
         alive[g] = EQ(zero, zero);
         stuck[g] = ~alive[g];
         k[g] = 1;
@@ -58,22 +67,22 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
         /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
-        for (int g = 0; g < G; g++) {
+        UNROLL_G for (int g = 0; g < G; g++) {
             live[g] = ANY(alive[g]);
             if (!live[g]) {
                 S[g].newton.active = alive[g];  /* nothing to iterate */
                 continue;
             }
-            lanes_t_w8 *Lg = &L[g];
+            SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *v = V + g * m, *terms = TERMS + g * m;
             VD *terms3 = TERMS3 + g * m, *base = BASE + g * m, *qb = QB + g * m;
-            hyst[g] = SEL(Lg->hyst_on, Lg->g1 * vtanh_w8(Lg->g2 * Lg->a_old), zero);
-            VD fac2 = factor_at_w8(A, Lg->factor, (n + gamma) * dt);
-            fac3[g] = factor_at_w8(A, Lg->factor, (n + 1) * dt);
+            hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
+            VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
+            fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
             for (int i = 0; i < m; i++) v[i] = FMA(BCAST(-C->kick[i]), kicked[g], vp[i]);
             if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
-                alpha2[g] = top_speed + sum_w8(terms, m);
+                alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             }
             VD wb = alpha2[g] + beta2 * kicked[g];
             VD wbe = n == 0 ? (wb - cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
@@ -83,27 +92,27 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
                 qb[i] = FMA(BCAST(C->qq[i]), q[i], BCAST(C->qv[i]) * v[i]);
                 terms3[i] = BCAST(C->phi[i]) * base[i];
             }
-            alpha3[g] = top_speed + sum_w8(terms3, m);
+            alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
-            stage_begin_w8(&S[g], wb, wbe, cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
+            SUFFIX(stage_begin)(&S[g], wb, wbe, cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
                            Lg->t_static, &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
             int any = 0;
-            for (int g = 0; g < G; g++) {
+            UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
-                solve_step_w8(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
+                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
                 any = 1;
             }
             if (!any) break;
         }
         /* stage 3: the modal updates with T2, then the solve's begin */
-        for (int g = 0; g < G; g++) {
+        UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
-            lanes_t_w8 *Lg = &L[g];
+            SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
             VD *base = BASE + g * m, *qb = QB + g * m;
-            VD torque2 = stage_end_w8(&S[g], inv_cg, alive[g], &w2[g], &last[g]);
+            VD torque2 = SUFFIX(stage_end)(&S[g], inv_cg, alive[g], &w2[g], &last[g]);
             wb3[g] = alpha3[g] + beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
             for (int i = 0; i < m; i++) {
@@ -111,31 +120,31 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
                 q[i] = FMA(BCAST(C->cq[i]), torque2, qb[i]);
                 terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
             }
-            alpha2[g] = top_speed + sum_w8(terms, m);
-            stage_begin_w8(&S[g], wb3[g], wbe3, cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
+            alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
+            SUFFIX(stage_begin)(&S[g], wb3[g], wbe3, cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
                            Lg->t_static, &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {
             int any = 0;
-            for (int g = 0; g < G; g++) {
+            UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
-                solve_step_w8(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
+                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
                 any = 1;
             }
             if (!any) break;
         }
         /* end of step: outputs, divergence */
         any_live = 0;
-        for (int g = 0; g < G; g++) {
+        UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
-            lanes_t_w8 *Lg = &L[g];
+            SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
-            torque3[g] = stage_end_w8(&S[g], inv_cg, alive[g], &w3[g], &last[g]);
+            torque3[g] = SUFFIX(stage_end)(&S[g], inv_cg, alive[g], &w3[g], &last[g]);
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
             for (int i = 0; i < m; i++) terms[i] = BCAST(C->top_row[i]) * q[i];
-            VD top_acc = BCAST(A->top_bit) * torque3[g] + sum_w8(terms, m);
-            VL bad = record_w8(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
+            VD top_acc = BCAST(A->top_bit) * torque3[g] + SUFFIX(sum)(terms, m);
+            VL bad = SUFFIX(record)(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {
                 torque3[g] = SEL(bad, zero, torque3[g]);
                 for (int i = 0; i < m; i++) {
@@ -152,5 +161,7 @@ static void GSUFFIX(block_g)(const kernel_args *A, const modal_coefs *C, int64_t
         }
     }
     aligned_free_(scratch);
-    for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
+    UNROLL_G for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
 }
+#undef BLOCK_G
+#undef UNROLL_G

@@ -75,31 +75,49 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C)
 #include "unwidth.h"
 
 #if defined(STICKSLIP_VECTOR_EXT)
-/* ---- eight lanes: generic vectors; 16, 24 and 32 lanes: two to four of them in flight ---- */
-#define W 8
+/* ---- SIMD lanes: one vector of VEC_LANES lanes (eight doubles in an AVX-512 register, four in an
+ * AVX one: wider generic vectors than the registers compile to slow code), and 8-32 lanes as
+ * two to eight such vectors in flight (groups.h) ---- */
+#if defined(__AVX512F__)
+#define VEC_LANES 8
+#else
+#define VEC_LANES 4
+#endif
+#define W VEC_LANES
 #include "width.h"
 #include "lanes.h"
+#if VEC_LANES == 8
 #define G 2
-#define GSUFFIX(name) name##2
 #include "groups.h"
 #undef G
-#undef GSUFFIX
 #define G 3
-#define GSUFFIX(name) name##3
 #include "groups.h"
 #undef G
-#undef GSUFFIX
 #define G 4
-#define GSUFFIX(name) name##4
 #include "groups.h"
 #undef G
-#undef GSUFFIX
+#else
+#define G 2
+#include "groups.h"
+#undef G
+#define G 4
+#include "groups.h"
+#undef G
+#define G 6
+#include "groups.h"
+#undef G
+#define G 8
+#include "groups.h"
+#undef G
+#endif
 #include "unwidth.h"
+typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
+#define BLOCK_VEC CAT(block_w, VEC_LANES)
 #endif
 
 /* Integrate realizations [0, n_real) of A in blocks of at most `lanes` (1, 8, 16, 24 or 32; the
  * same bits whatever the width): full blocks of the widest width asked for, the rest in blocks
- * of eight (the last one padded). Wide blocks are several eight-lane vectors in flight: their
+ * of one vector (VEC_LANES lanes, the last one padded). Wide blocks are several eight-lane vectors in flight: their
  * dependency chains (Newton solve after Newton solve) overlap. One lane holds its modes four
  * to a vector, except with mud damping (a full modal matrix). Four, not eight: 512-bit
  * instructions among the scalar Newton code slowed it by half here. Without vector extensions
@@ -114,14 +132,20 @@ int stickslip_integrate(const kernel_args *A, int lanes)
     int64_t r0 = 0;
     const int64_t n = A->n_real;
 #if defined(STICKSLIP_VECTOR_EXT)
-    if (lanes >= 32 && !A->has_extra)
-        for (; n - r0 >= 32; r0 += 32) block_g4(A, &C, r0);
-    if (lanes >= 24 && !A->has_extra)
-        for (; n - r0 >= 24; r0 += 24) block_g3(A, &C, r0);
-    if (lanes >= 16 && !A->has_extra)
-        for (; n - r0 >= 16; r0 += 16) block_g2(A, &C, r0);
-    if (lanes >= 8)
-        for (; r0 < n; r0 += 8) block_w8(A, &C, r0);
+    /* the widths (lanes) and their block codes, widest first */
+#if VEC_LANES == 8
+    const int widths[] = {32, 24, 16, 8};
+    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_w8};
+#else
+    const int widths[] = {32, 24, 16, 8};
+    const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
+#endif
+    if (lanes >= 8 && !A->has_extra)
+        for (int i = 0; i < 4; i++)
+            if (widths[i] <= lanes)
+                for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, &C, r0);
+    if (lanes >= 8)  /* the rest in vectors, the last one padded */
+        for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, &C, r0);
     for (; r0 < n; r0++) {
         if (A->has_extra) block_w1(A, &C, r0);
         else block_w1v(A, &C, r0);

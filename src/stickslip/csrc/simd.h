@@ -79,6 +79,20 @@ ALWAYS VD4 fma_w4(VD4 a, VD4 b, VD4 c)
 #endif
 }
 
+ALWAYS VD4 sel_w4(VL4 m, VD4 a, VD4 b) { return (VD4)((m & (VL4)a) | (~m & (VL4)b)); }
+ALWAYS int any_w4(VL4 m)  /* any lane set */
+{
+#if defined(__AVX__)
+    __m256i x;
+    memcpy(&x, &m, sizeof x);
+    return !_mm256_testz_si256(x, x);
+#else
+    return (m[0] | m[1] | m[2] | m[3]) != 0;
+#endif
+}
+ALWAYS VL4 bcastl_w4(long long x) { VL4 z = {0, 0, 0, 0}; return x + z; }
+ALWAYS VD4 vabs_w4(VD4 x) { return (VD4)((VL4)x & bcastl_w4(0x7fffffffffffffffLL)); }
+
 /* eight doubles: the lanes of a block (one AVX-512 register, two AVX ones) */
 typedef double VD8 __attribute__((vector_size(64)));
 typedef long long VL8 __attribute__((vector_size(64)));
