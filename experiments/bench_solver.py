@@ -1,10 +1,18 @@
-"""Solver speed and memory (issue: core). Prints its figures; run ``python experiments/bench_solver.py``.
+"""Solver speed and memory (issues: core, kernel). Prints its figures; run
+``python experiments/bench_solver.py``.
+
+Times are the CPU time of the calling thread (the kernels run on it), best of several runs:
+on a shared machine this is steadier than wall time and is the cost per core.
 
 1. One 60 s realization of the field case (10 modes, dt 0.512 ms): the compiled kernel against a
    straightforward per-step NumPy loop of the same equations (same scheme), timed in this run.
-2. Batched realizations (random parameters, as in a campaign): time per 60 s realization on
+2. The C kernel's block widths (8 to 32 lanes, batch of 256): the default width
+   (``stickslip.kernel.BLOCK_LANES``) is the one this prints fastest.
+3. Batched realizations (random parameters, as in a campaign): time per 60 s realization on
    one core for several batch sizes.
-3. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
+4. The NumPy kernel (the fallback without a compiler): 1,000 realizations a call and one
+   realization, and its ratios to the C kernel on the same runs.
+5. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import time
 
 import numpy as np
 
+from stickslip import kernel
 from stickslip.bitrock import hysteretic_law
 from stickslip.drillstring import field_case
 from stickslip.modal import modal_model
@@ -109,13 +118,23 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
     return speeds
 
 
-def time_kernel(model, law, duration, repeats=3, output_rate=50.0):
+KERNEL = "c" if "c" in kernel.available() else "numpy"  # what is measured as "the kernel"
+
+
+def time_kernel(model, law, duration, repeats=3, output_rate=50.0, lanes=None, kernel=None):
+    """Best CPU time (s) of ``repeats`` runs."""
     best = math.inf
     for _ in range(repeats):
-        start = time.perf_counter()
-        integrate(model, law, top_speed=OMEGA, duration=duration, output_rate=output_rate)
-        best = min(best, time.perf_counter() - start)
+        start = time.thread_time()
+        integrate(model, law, top_speed=OMEGA, duration=duration, output_rate=output_rate,
+                  lanes=lanes, kernel=kernel or KERNEL)
+        best = min(best, time.thread_time() - start)
     return best
+
+
+def random_law(size, seed=None):
+    rng = np.random.default_rng(size if seed is None else seed)  # random parameters, as in a campaign
+    return hysteretic_law(a0=rng.uniform(4300.0, 5100.0, size), g1=rng.uniform(1.6, 2.2, size))
 
 
 def peak_memory_mb(duration: float) -> tuple[float, float]:
@@ -134,43 +153,83 @@ def peak_memory_mb(duration: float) -> tuple[float, float]:
 
 
 def main(duration: float = 60.0, numpy_duration: float | None = None,
-         batches=(1, 8, 64, 256), memory_duration: float = 3600.0) -> dict:
+         batches=(1, 8, 64, 256), memory_duration: float = 3600.0, widths=(8, 16, 24, 32),
+         width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float = 6.0) -> dict:
     model = modal_model(field_case())
     law = hysteretic_law()
-    integrate(model, law, top_speed=OMEGA, duration=0.1)  # warm up
+    integrate(model, law, top_speed=OMEGA, duration=0.1, kernel=KERNEL)  # warm up
     n_steps = int(math.ceil(duration / 0.512e-3))
     numpy_duration = duration if numpy_duration is None else numpy_duration
+    per_60 = 60.0 / duration  # figures are per 60 s realization
 
+    print(f"kernel measured: {KERNEL} ({kernel.BUILD or 'no compiled kernel in this install'}); "
+          "CPU time of this thread, best of N")
     # best of several runs for both sides of the ratio, the kernel's taken before, between and
     # after the NumPy runs: this machine is shared, and its slow phases last seconds
     single = time_kernel(model, law, duration, repeats=10)
     numpy_time = math.inf
     for _ in range(2):
-        start = time.perf_counter()
+        start = time.thread_time()
         speeds = numpy_loop(model, law, OMEGA, numpy_duration)
-        numpy_time = min(numpy_time, (time.perf_counter() - start) * duration / numpy_duration)
+        numpy_time = min(numpy_time, (time.thread_time() - start) * duration / numpy_duration)
         single = min(single, time_kernel(model, law, duration, repeats=10))
     kernel_speed = integrate(model, law, top_speed=OMEGA, duration=numpy_duration,
-                             output_rate=1 / 0.512e-3)["bit_speed"][0]
+                             output_rate=1 / 0.512e-3, kernel=KERNEL)["bit_speed"][0]
     agreement = float(np.max(np.abs(kernel_speed[:speeds.size] - speeds[:kernel_speed.size])))
 
     print(f"field case, {model.modes} modes, dt 0.512 ms, {duration:g} s = {n_steps} steps")
-    print(f"  compiled kernel, 1 realization : {single * 1e3:8.2f} ms  (best of 30) "
-          f"({single / n_steps * 1e9:6.1f} ns/step)")
+    print(f"  {KERNEL} kernel, 1 realization     : {single * 1e3:8.2f} ms  (best of 30) "
+          f"({single / n_steps * 1e9:6.1f} ns/step)   (goal: no slower than 8.8 ms)")
     print(f"  NumPy per-step loop            : {numpy_time * 1e3:8.1f} ms  (best of 2)  "
           f"({numpy_time / n_steps * 1e9:6.0f} ns/step)"
           + ("" if numpy_duration == duration else f"  [timed on {numpy_duration:g} s, scaled]"))
     print(f"  speed-up kernel vs NumPy loop  : {numpy_time / single:8.0f} x   (goal >= 250)")
     print(f"  max |kernel - NumPy loop| bit speed: {agreement:.2e} rad/s (same equations)")
+
+    by_width = {}
+    if KERNEL == "c" and widths:
+        wide_law = random_law(width_batch)
+        for _ in range(5):  # interleaved rounds: the machine's slow phases hit every width
+            for lanes in widths:
+                t = time_kernel(model, wide_law, duration, repeats=1, lanes=lanes) / width_batch
+                by_width[lanes] = min(by_width.get(lanes, math.inf), t)
+        fastest = min(by_width, key=by_width.get)
+        print(f"  block width, batch of {width_batch} (ms per 60 s realization, best of 5): "
+              + ", ".join(f"{w} lanes {t * per_60 * 1e3:.3f}" for w, t in by_width.items()))
+        print(f"  fastest: {fastest} lanes; default kernel.BLOCK_LANES = {kernel.BLOCK_LANES}; "
+              f"8 lanes (the previous kernel's block) / default = "
+              f"{by_width.get(8, math.nan) / by_width.get(kernel.BLOCK_LANES, math.nan):.2f}")
     batched = {}
     for size in batches:
-        rng = np.random.default_rng(size)  # random parameters, as in a campaign
-        batch_law = hysteretic_law(a0=rng.uniform(4300.0, 5100.0, size),
-                                   g1=rng.uniform(1.6, 2.2, size))
-        per = time_kernel(model, batch_law, duration, repeats=5) / size
+        per = time_kernel(model, random_law(size), duration, repeats=5) / size
         batched[size] = per
-        print(f"  batch of {size:4d}: {per * 1e3:7.3f} ms per 60 s realization per core "
-              f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 3 ms)")
+        print(f"  batch of {size:4d}: {per * per_60 * 1e3:7.3f} ms per 60 s realization per core "
+              f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 1.2 ms from 256)")
+
+    # the NumPy kernel: a batch of numpy_batch and one realization, on a shorter run (scaled),
+    # against the C kernel on the very same runs
+    numpy_kernel = {}
+    big = random_law(numpy_batch, seed=7)
+    scale = 60.0 / numpy_batch_duration
+    t_np = time_kernel(model, big, numpy_batch_duration, repeats=2, kernel="numpy") / numpy_batch
+    numpy_kernel["batch_s"] = t_np * scale
+    line = (f"  NumPy kernel, {numpy_batch} realizations a call: {t_np * scale * 1e3:7.2f} ms per 60 s "
+            f"realization per core (best of 2, timed on {numpy_batch_duration:g} s, scaled)   (goal <= 20 ms)")
+    if KERNEL == "c":
+        t_c = time_kernel(model, big, numpy_batch_duration, repeats=3, kernel="c") / numpy_batch
+        numpy_kernel["ratio_batch"] = t_np / t_c
+        line += f"\n    C kernel on the same batch: {t_c * scale * 1e3:.3f} ms: NumPy / C = {t_np / t_c:.1f}"
+    print(line)
+    one_duration = min(numpy_batch_duration, 2.0)
+    t_np1 = time_kernel(model, law, one_duration, repeats=2, kernel="numpy")
+    numpy_kernel["single_s"] = t_np1 * 60.0 / one_duration
+    line = (f"  NumPy kernel, 1 realization: {t_np1 * 60.0 / one_duration * 1e3:8.1f} ms per 60 s "
+            f"(timed on {one_duration:g} s, scaled)")
+    if KERNEL == "c":
+        numpy_kernel["ratio_single"] = t_np1 * 60.0 / one_duration / (single * per_60)
+        line += f": NumPy / C = {numpy_kernel['ratio_single']:.0f}"
+    print(line)
+
     before, memory = peak_memory_mb(memory_duration)
     print(f"  {memory_duration:g} s run at 50 Hz output: peak resident {memory:.0f} MB in a fresh "
           f"process; {before:.0f} MB of it before the run (imports: numpy, xarray/pandas), "
@@ -179,7 +238,8 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         print("  (dask is installed here: xarray imports it, and it scipy, when it builds a Dataset, "
               "about 25 MB; a plain `pip install -e .` has no dask)")
     return {"single_s": single, "numpy_s": numpy_time, "ratio": numpy_time / single,
-            "batched_s": batched, "memory_mb": memory, "agreement": agreement}
+            "batched_s": batched, "by_width_s": by_width, "numpy_kernel": numpy_kernel,
+            "memory_mb": memory, "agreement": agreement, "kernel": KERNEL}
 
 
 if __name__ == "__main__":

@@ -151,7 +151,10 @@ def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path
     _wait_for_markers(store, 2)
     os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must follow
     proc.wait()
-    deadline = time.time() + 10
+    from stickslip.kernel import resolve
+
+    # a worker follows when it has finished its batch: seconds on the NumPy kernel
+    deadline = time.time() + (10 if resolve() == "c" else 120)
     while time.time() < deadline and _processes_with(str(store)):
         time.sleep(0.05)
     assert _processes_with(str(store)) == []

@@ -25,13 +25,16 @@ MAX_NEWTON = 80
 
 def _sum4(x):
     """Sum over the first axis (modes) in the C kernel's order: four partial sums
-    y_j = x_j + x_{j+4} + ... (0.0 for a missing one), then (y0 + y2) + (y1 + y3).
-    Elementwise, so the same bits for any number of realizations."""
+    y_j = x_j + x_{j+4} + ... (0.0 for a missing one), then (y0 + y2) + (y1 + y3); the partial
+    sums four rows at a time. Elementwise, so the same bits for any number of realizations."""
     m = x.shape[0]
-    y = [x[j] if j < m else 0.0 for j in range(4)]
-    for i in range(4, m, 4):
-        for j in range(min(4, m - i)):
-            y[j] = y[j] + x[i + j]
+    if m < 4:
+        y = [x[j] if j < m else 0.0 for j in range(4)]
+        return (y[0] + y[2]) + (y[1] + y[3])
+    y, start = (x[0:4] + x[4:8], 8) if m >= 8 else (x[0:4].copy(), 4)
+    for i in range(start, m, 4):
+        rows = min(4, m - i)
+        y[:rows] += x[i:i + rows]
     return (y[0] + y[2]) + (y[1] + y[3])
 
 
