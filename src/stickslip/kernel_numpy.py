@@ -87,6 +87,7 @@ def _solve(wbe, c, guess, a1, a2, a3):
         idx = np.flatnonzero(~trivial)
         if idx.size == 0:
             return result, r
+        w, lo, hi = w[idx], lo[idx], hi[idx]
     else:
         g, wn, done, r, newton = _newton(w, wbe, c, a1, a2, a3)
         if done.all():
@@ -240,9 +241,14 @@ class _Run:
 
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.kernel.run`
-    (outputs written in place)."""
+    (outputs written in place). One realization without mud damping runs on Python floats
+    (:func:`_integrate_one`): the same IEEE operations in the same order, so the same bits as
+    in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
-        _integrate(a)
+        if int(a["n_real"]) == 1 and not a["has_extra"]:
+            _integrate_one(a)
+        else:
+            _integrate(a)
 
 
 def _integrate(a) -> None:
@@ -379,4 +385,165 @@ def _integrate(a) -> None:
             if R.last_scale is not None:
                 R.last_scale = np.where(bad, 0.0, R.last_scale)
             R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+        kicked = torque3
+
+
+def _sum4_list(x):
+    """_sum4 over a list of floats: the same additions in the same order."""
+    m = len(x)
+    y = [x[j] if j < m else 0.0 for j in range(4)]
+    for i in range(4, m, 4):
+        for j in range(min(4, m - i)):
+            y[j] = y[j] + x[i + j]
+    return (y[0] + y[2]) + (y[1] + y[3])
+
+
+def _tanh(x):
+    return float(np.tanh(x))  # NumPy's tanh, as the array code: the same bits
+
+
+def _solve_one(wbe, c, guess, a1, a2, a3):
+    """_solve for one lane on floats (the same operations): the root and 1/g'."""
+    positive = wbe > 0.0
+    lo = 0.0 if positive else wbe
+    hi = wbe if positive else 0.0
+    w = min(max(guess, lo), hi)
+    if wbe == 0.0 or c == 0.0:
+        return wbe, 1.0
+    for _ in range(MAX_NEWTON + 1):
+        x = a1 * w
+        t = _tanh(x)
+        a3ww = a3 * (w * w)
+        inv_d = 1.0 / (1.0 + a3ww)
+        g = (w - wbe) + c * (t + a2 * w * inv_d)
+        gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+        newton = gp > 0.0
+        if newton:
+            r = 1.0 / gp
+            step = g * r
+        else:
+            r, step = 1.0, 0.0
+        wn = w - step
+        tol = 1e-7 if abs(x) > SATURATED else 1e-11
+        if abs(step) <= tol * (1.0 + abs(wn)) and newton:
+            return wn, r
+        if g > 0.0:
+            hi = w
+        else:
+            lo = w
+        mid = 0.5 * (lo + hi)
+        w = wn if (lo < wn and wn < hi and newton) else mid
+    return w, r
+
+
+def _integrate_one(a) -> None:
+    """_integrate (without mud damping) for one realization, on Python floats."""
+    R = _Run(a)
+    m, dt = R.m, R.dt
+    n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
+    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), float(a["top_bit"])
+    outs = [o[0] for o in (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])]
+    status = a["status"]
+    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    col = lambda x: [float(v) for v in np.asarray(x)[:, 0]]  # noqa: E731
+    kick, bq, bv, qq, qv = map(col, (R.kick, R.bq, R.bv, R.qq, R.qv))
+    phi, cv, cq, c1, c2, top_row = map(col, (R.phi, R.cv, R.cq, R.c1, R.c2, R.top_row))
+    one = lambda x: float(np.asarray(x).reshape(-1)[0])  # noqa: E731
+    a0, a1, a2, a3, g1, g2 = map(one, (R.a0, R.a1, R.a2, R.a3, R.g1, R.g2))
+    mu2, mu3, inv2, inv3, visc = map(one, (R.mu2, R.mu3, R.inv2, R.inv3, R.visc))
+    t_static, static_lane = one(R.t_static), bool(R.static_lane[0])
+    scale_k = {2: one(R.scale_k[2]), 3: one(R.scale_k[3])}
+    ratio_k = {key: one(v) for key, v in R.ratio.items()} if R.factor.shape[0] == 1 else None
+    factor = [float(v) for v in R.factor[:, 0]]
+    nf, factor_dt = len(factor), float(a["factor_dt"])
+
+    def factor_at(t):
+        if nf == 1:
+            return None
+        x = t / factor_dt
+        j = int(x)
+        if j >= nf - 1:
+            return factor[nf - 1]
+        return factor[j] + (x - j) * (factor[j + 1] - factor[j])
+
+    f0 = _tanh(a1 * top) + a2 * top / (1.0 + a3 * top * top)
+    t_old = a0 * factor[0] * f0 + visc * top
+    top_old = top_bit * t_old
+    w_old, a_old = top, 0.0
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+        out[0] = first
+    q, vp = [0.0] * m, [0.0] * m
+    torque3, w3, kicked = t_old, top, 0.0
+    k2 = (beta2 - cg * (1.0 - mu2)) * inv_cg
+    k3 = (beta3 - cg * (1.0 - mu3)) * inv_cg
+    slope2, slope3 = k2 * inv2, k3 * inv3
+    state = {"w": top, "wbe": top, "scale": None, "inv_slope": 1.0, "stuck": False}
+    limit = float(a["speed_limit"])
+    hyst_on = g1 != 0.0
+
+    def stage(wb, wbe, which, hyst, fac):
+        scale = scale_k[which] if fac is None else scale_k[which] * fac
+        if hyst is None:
+            c = scale
+        else:
+            sign = 1.0 if wbe > 0.0 else (-1.0 if wbe < 0.0 else 0.0)
+            c = scale * max(1.0 + sign * hyst, 0.0)
+        hold = False
+        if R.any_static:
+            hold = state["stuck"] and abs(wb) <= cg * t_static
+            state["stuck"] = hold
+        if state["scale"] is None:
+            ratio = 0.0
+        elif fac is None:
+            ratio = ratio_k[which]
+        else:
+            ratio = scale * (1.0 / state["scale"] if state["scale"] != 0.0 else 0.0)
+        last_w = state["w"]
+        g0 = (last_w - wbe) + ratio * (state["wbe"] - last_w)
+        guess = last_w - g0 * state["inv_slope"]
+        w, state["inv_slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
+        state["w"], state["wbe"], state["scale"] = w, wbe, scale
+        torque = (wb - w) * inv_cg
+        if hold:
+            torque, w = wb * inv_cg, 0.0
+        return torque, w
+
+    k = 1
+    alpha2 = p2 = 0.0
+    for step in range(n_steps):
+        hyst = g1 * _tanh(g2 * a_old) if hyst_on else None
+        fac2 = factor_at((step + gamma) * dt)
+        fac3 = factor_at((step + 1) * dt)
+        v = [vp[i] - kick[i] * kicked for i in range(m)]
+        if step == 0:
+            alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+        wb = alpha2 + beta2 * kicked
+        wbe = (wb - cg * (1.0 - mu2) * torque3) * inv2 if step == 0 else p2 - slope2 * w3
+        base = [bq[i] * q[i] + bv[i] * v[i] for i in range(m)]
+        qb = [qq[i] * q[i] + qv[i] * v[i] for i in range(m)]
+        alpha3 = top + _sum4_list([phi[i] * base[i] for i in range(m)])
+        p3 = (alpha3 + k3 * wb) * inv3
+        torque2, w2 = stage(wb, wbe, 2, hyst, fac2)
+        wb = alpha3 + beta3 * torque2
+        wbe3 = p3 - slope3 * w2
+        vp = [base[i] + cv[i] * torque2 for i in range(m)]
+        q = [qb[i] + cq[i] * torque2 for i in range(m)]
+        alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+        torque3, w3 = stage(wb, wbe3, 3, hyst, fac3)
+        p2 = (alpha2 + k2 * wb) * inv2
+        if R.any_static and static_lane and abs(w3) < 1e-3:
+            state["stuck"] = True
+        t_new = (step + 1) * dt
+        a_new = (w3 - w_old) * (1.0 / dt)
+        if not (abs(w3) <= limit and abs(a_new) <= np.finfo(float).max):
+            status[0] = 1  # diverged: nothing more of this realization is written
+            break
+        wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
+        top_acc = top_bit * torque3 + _sum4_list([top_row[i] * q[i] for i in range(m)]) if wanted else None
+        while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+            theta = (k * out_dt - step * dt) / dt
+            for out, old, new in zip(outs, (w_old, t_old, a_old, top_old), (w3, torque3, a_new, top_acc)):
+                out[k] = old + theta * (new - old)
+            k += 1
+        w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
         kicked = torque3
