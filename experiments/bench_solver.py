@@ -121,13 +121,13 @@ def numpy_loop(model, law, top_speed, duration, dt=0.512e-3):
 KERNEL = "c" if "c" in kernel.available() else "numpy"  # what is measured as "the kernel"
 
 
-def time_kernel(model, law, duration, repeats=3, output_rate=50.0, lanes=None, kernel=None):
+def time_kernel(model, law, duration, repeats=3, output_rate=50.0, lanes=None, kernel_name=None):
     """Best CPU time (s) of ``repeats`` runs."""
     best = math.inf
     for _ in range(repeats):
         start = time.thread_time()
         integrate(model, law, top_speed=OMEGA, duration=duration, output_rate=output_rate,
-                  lanes=lanes, kernel=kernel or KERNEL)
+                  lanes=lanes, kernel_name=kernel_name or KERNEL)
         best = min(best, time.thread_time() - start)
     return best
 
@@ -157,7 +157,7 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
          width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float = 6.0) -> dict:
     model = modal_model(field_case())
     law = hysteretic_law()
-    integrate(model, law, top_speed=OMEGA, duration=0.1, kernel=KERNEL)  # warm up
+    integrate(model, law, top_speed=OMEGA, duration=0.1, kernel_name=KERNEL)  # warm up
     n_steps = int(math.ceil(duration / 0.512e-3))
     numpy_duration = duration if numpy_duration is None else numpy_duration
     per_60 = 60.0 / duration  # figures are per 60 s realization
@@ -174,7 +174,7 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         numpy_time = min(numpy_time, (time.thread_time() - start) * duration / numpy_duration)
         single = min(single, time_kernel(model, law, duration, repeats=10))
     kernel_speed = integrate(model, law, top_speed=OMEGA, duration=numpy_duration,
-                             output_rate=1 / 0.512e-3, kernel=KERNEL)["bit_speed"][0]
+                             output_rate=1 / 0.512e-3, kernel_name=KERNEL)["bit_speed"][0]
     agreement = float(np.max(np.abs(kernel_speed[:speeds.size] - speeds[:kernel_speed.size])))
 
     print(f"field case, {model.modes} modes, dt 0.512 ms, {duration:g} s = {n_steps} steps")
@@ -211,17 +211,17 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
     numpy_kernel = {}
     big = random_law(numpy_batch, seed=7)
     scale = 60.0 / numpy_batch_duration
-    t_np = time_kernel(model, big, numpy_batch_duration, repeats=2, kernel="numpy") / numpy_batch
+    t_np = time_kernel(model, big, numpy_batch_duration, repeats=2, kernel_name="numpy") / numpy_batch
     numpy_kernel["batch_s"] = t_np * scale
     line = (f"  NumPy kernel, {numpy_batch} realizations a call: {t_np * scale * 1e3:7.2f} ms per 60 s "
             f"realization per core (best of 2, timed on {numpy_batch_duration:g} s, scaled)   (goal <= 20 ms)")
     if KERNEL == "c":
-        t_c = time_kernel(model, big, numpy_batch_duration, repeats=3, kernel="c") / numpy_batch
+        t_c = time_kernel(model, big, numpy_batch_duration, repeats=3, kernel_name="c") / numpy_batch
         numpy_kernel["ratio_batch"] = t_np / t_c
         line += f"\n    C kernel on the same batch: {t_c * scale * 1e3:.3f} ms: NumPy / C = {t_np / t_c:.1f}"
     print(line)
     one_duration = min(numpy_batch_duration, 2.0)
-    t_np1 = time_kernel(model, law, one_duration, repeats=2, kernel="numpy")
+    t_np1 = time_kernel(model, law, one_duration, repeats=2, kernel_name="numpy")
     numpy_kernel["single_s"] = t_np1 * 60.0 / one_duration
     line = (f"  NumPy kernel, 1 realization: {t_np1 * 60.0 / one_duration * 1e3:8.1f} ms per 60 s "
             f"(timed on {one_duration:g} s, scaled)")

@@ -109,7 +109,7 @@ def test_numpy_kernel_results_do_not_depend_on_the_batch(model, mud):
         damping, force = mud_damping_terms(model, 0.02, OMEGA)
         effects = {**effects, "extra_damping": damping, "extra_force": force,
                    "extra_scale": np.linspace(0.5, 1.5, 7)}
-    kw = dict(top_speed=OMEGA, duration=3.0, factor_rate=50.0, kernel="numpy")
+    kw = dict(top_speed=OMEGA, duration=3.0, factor_rate=50.0, kernel_name="numpy")
     batch = integrate(model, law, torque_factor=factor, effects=effects, **kw)
     for rows in ([4], [6, 1, 3]):  # alone, and in another batch in another order
         sub_law, sub_effects, sub_factor = _subset(law, effects, factor, rows)
@@ -127,7 +127,7 @@ def _agreement(model, duration, mud):
                    "extra_scale": np.linspace(0.5, 1.5, 4)}
     kw = dict(top_speed=OMEGA, duration=duration, torque_factor=factor, factor_rate=50.0,
               effects=effects)
-    c, py = integrate(model, law, kernel="c", **kw), integrate(model, law, kernel="numpy", **kw)
+    c, py = integrate(model, law, kernel_name="c", **kw), integrate(model, law, kernel_name="numpy", **kw)
     assert c["status"].tolist() == py["status"].tolist() == [0] * 4
     assert np.mean(c["bit_speed"] < 0.05 * OMEGA) > 0.05  # stick phases: tanh's steep part
     scale = np.max(np.abs(c["bit_speed"]))

@@ -35,7 +35,9 @@ steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed
 Kernel
 ------
 The step runs in C (``csrc/lanes.h``, called through :mod:`stickslip.kernel`), in blocks of
-one realization or of eight in SIMD lanes; a realization's bits do not depend on the block.
+one realization or of 8-32 in SIMD lanes, or without a compiler in NumPy
+(:mod:`stickslip.kernel_numpy`, same scheme); a realization's bits do not depend on the block
+(``docs/kernel.md``).
 Three things make it fast: the bit speeds that enter the implicit stages are linear in the
 previous stage's torque (``wb = alpha + beta T``, constant beta), so one Newton solve follows
 the other with a multiply-add between them while the modal updates overlap; each Newton
@@ -52,8 +54,7 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from . import __version__
-from . import kernel as kernel_mod
+from . import __version__, kernel
 from .bitrock import BitRockLaw
 from .errors import StickslipError, check
 from .modal import ModalModel
@@ -142,18 +143,17 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: dict | None = None,
-              lanes: int | None = None, kernel: str | None = None) -> dict[str, np.ndarray]:
+              lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
     scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
     and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
     scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
-    not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block width
-    (default: :data:`stickslip.kernel.BLOCK_LANES` from :data:`stickslip.kernel.LANES_FROM`
-    realizations on); the bits are the same.
-    ``kernel`` (``"c"`` or ``"numpy"``, default :func:`stickslip.kernel.resolve`) picks the
-    kernel; its name is returned as ``"kernel"``."""
+    not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
+    width (default :data:`stickslip.kernel.BLOCK_LANES` from :data:`stickslip.kernel.LANES_FROM`
+    realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
+    :func:`stickslip.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     n_steps, n_out = _grid(duration, dt, output_rate)
@@ -186,7 +186,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
-    name = kernel_mod.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
+    kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
                speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
@@ -199,13 +199,13 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
                extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
-                          kernel=kernel)
+               kernel=kernel_name)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
-    out["kernel"] = name
+    out["kernel"] = kernel.resolve(kernel_name)
     return out
 
 
