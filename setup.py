@@ -1,39 +1,76 @@
 """Build the compiled integrator (everything else is in pyproject.toml).
 
-The kernel is compiled for the CPU it is installed on (``-march=native``: AVX-512 or AVX2
-where present), which doubles the speed of the SIMD lanes. Set ``STICKSLIP_PORTABLE=1`` to
-build baseline code for another machine (a wheel to copy, a heterogeneous cluster)."""
+The C kernel is optional: without a working C compiler the install goes on with one line
+saying so, and stickslip runs its NumPy kernel (same scheme, slower; see README).
+
+With GCC or clang the kernel is compiled for the CPU it is installed on (``-march=native``:
+AVX-512 or AVX2 where present), which doubles the speed of the SIMD lanes. Set
+``STICKSLIP_PORTABLE=1`` to build baseline code for another machine (a wheel to copy, a
+heterogeneous cluster). Other compilers (MSVC) build the plain-C kernel (one lane a block).
+"""
 
 import os
+import sys
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 # no -ffast-math and no FMA contraction: a realization's bits must not depend on the lane
 # width or the batch it is computed in
-FLAGS = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-Wno-psabi"]
+GNU_FLAGS = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-Wno-psabi"]
+NATIVE = ["-march=native", "-mtune=native"]
+MSVC_FLAGS = ["/O2", "/fp:precise"]  # MSVC contracts nothing under /fp:precise
 
 
-class NativeBuildExt(build_ext):
+def _missing(reason):
+    """The one line a failed C build prints (pip shows it with -v; the import says it too)."""
+    reason = " ".join(reason.split())
+    reason = reason if len(reason) < 160 else reason[:157] + "..."
+    print(f"stickslip: the C kernel was not built ({reason}); stickslip will use its NumPy "
+          "kernel (same scheme, 20-300x slower). Install a C compiler (gcc or clang) and "
+          "reinstall for the fast kernel.", file=sys.stderr, flush=True)
+
+
+class OptionalBuildExt(build_ext):
+    """Build the kernel if a compiler can; otherwise one line, and the install goes on."""
+
+    failed = False
+
     def build_extensions(self):
         native = os.environ.get("STICKSLIP_PORTABLE", "") in ("", "0")
-        for ext in self.extensions:
-            ext.extra_compile_args = FLAGS + (["-march=native", "-mtune=native"] if native else [])
-        try:
-            super().build_extensions()
-        except Exception as exc:  # a compiler without -march=native: build portable code
-            if not native:
-                raise
-            print(f"stickslip: native build failed ({exc}); building portable code")
+        msvc = self.compiler.compiler_type == "msvc"
+        attempts = [MSVC_FLAGS] if msvc else ([GNU_FLAGS + NATIVE] if native else []) + [GNU_FLAGS]
+        for flags in attempts:
             for ext in self.extensions:
-                ext.extra_compile_args = list(FLAGS)
-            super().build_extensions()
+                ext.extra_compile_args = list(flags)
+            try:
+                super().build_extensions()
+                return
+            except Exception as exc:  # noqa: BLE001 - any compiler failure: next flags, then give up
+                error = exc
+        self.failed = True
+        _missing(f"{type(error).__name__}: {error}")
+
+    def copy_extensions_to_source(self):  # an editable install copies the built kernel
+        if not self.failed:
+            super().copy_extensions_to_source()
+
+    def get_outputs(self):
+        return [] if self.failed else super().get_outputs()
+
+    def run(self):
+        try:
+            super().run()
+        except Exception as exc:  # noqa: BLE001 - no compiler at all (none found to set up)
+            if not self.failed:
+                self.failed = True
+                _missing(f"{type(exc).__name__}: {exc}")
 
 
 setup(ext_modules=[Extension(
     "stickslip._kernel",
     sources=["src/stickslip/csrc/kernel.c"],
-    depends=["src/stickslip/csrc/lanes.h", "src/stickslip/csrc/modes_w1.h", "src/stickslip/csrc/groups.h",
-             "src/stickslip/csrc/simd.h", "src/stickslip/csrc/width.h", "src/stickslip/csrc/unwidth.h",
-             "src/stickslip/csrc/kernel_args.h"],
-)], cmdclass={"build_ext": NativeBuildExt})
+    depends=[f"src/stickslip/csrc/{name}" for name in
+             ("lanes.h", "groups.h", "modes_w1.h", "kernel_args.h", "simd.h", "width.h",
+              "unwidth.h")],
+)], cmdclass={"build_ext": OptionalBuildExt})
