@@ -166,6 +166,7 @@ def test_kernel_choice_and_the_notice_without_a_compiled_kernel(monkeypatch, cap
     assert kernel.resolve() == ("c" if kernel._LIB is not None else "numpy")
     # as an install without a compiler: the NumPy kernel, one notice a process
     monkeypatch.setattr(kernel, "_LIB", None)
+    monkeypatch.setattr(kernel, "_MISSING", "no compiled kernel in this install (no C compiler at `pip install`?)")
     monkeypatch.setattr(kernel, "_noticed", False)
     assert kernel.resolve() == "numpy"
     with pytest.raises(StickslipError, match="kernel 'c' is not available"):

@@ -30,9 +30,9 @@ _SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", 
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
             "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
-# what the NumPy kernel costs, measured by experiments/bench_solver.py on a 2-core laptop-class
+# what the NumPy kernel costs, measured by experiments/bench_solver.py on the project's 2-core
 # machine (field case, 60 s realizations): the notice quotes it
-NUMPY_COST = "about 20x slower than the C kernel in batches of 1000 and 300x for one realization"
+NUMPY_COST = "about 15x slower than the C kernel in batches of 1000 and 300x for one realization"
 
 
 class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarray.ctypes.data
@@ -48,14 +48,14 @@ def _load():
     if not path:
         try:
             from . import _kernel
-        except ImportError as exc:
-            return None, f"stickslip._kernel is not built ({exc})"
+        except ImportError:
+            return None, "no compiled kernel in this install (no C compiler at `pip install`?)"
         path = _kernel.__file__
     lib = ctypes.CDLL(path)
     lib.stickslip_integrate.argtypes = [ctypes.POINTER(KernelArgs), ctypes.c_int]
     lib.stickslip_integrate.restype = ctypes.c_int
     if lib.stickslip_kernel_abi() != ctypes.sizeof(KernelArgs):
-        return None, "stickslip._kernel was built from other sources: reinstall with `pip install -e .`"
+        return None, "the compiled kernel was built from other sources (reinstall with `pip install -e .`)"
     lib.stickslip_kernel_build.restype = ctypes.c_char_p
     return lib, None
 
@@ -94,9 +94,8 @@ def _notice(kernel: str) -> None:
     if _noticed or kernel != "numpy" or _LIB is not None:
         return
     _noticed = True
-    print(f"stickslip: no compiled kernel in this install (no C compiler at `pip install`?); "
-          f"using the NumPy kernel, {NUMPY_COST} (STICKSLIP_KERNEL=numpy silences this)",
-          file=sys.stderr)
+    print(f"stickslip: {_MISSING}; using the NumPy kernel, {NUMPY_COST} "
+          "(STICKSLIP_KERNEL=numpy silences this)", file=sys.stderr)
 
 
 def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
