@@ -151,7 +151,10 @@ def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path
     _wait_for_markers(store, 2)
     os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must follow
     proc.wait()
-    deadline = time.time() + 10
+    from stickslip.kernel import resolve
+
+    # a worker follows when it has finished its batch: seconds on the NumPy kernel
+    deadline = time.time() + (10 if resolve() == "c" else 120)
     while time.time() < deadline and _processes_with(str(store)):
         time.sleep(0.05)
     assert _processes_with(str(store)) == []
@@ -216,6 +219,25 @@ def test_store_from_another_config_or_seed_is_refused(tmp_path):
     same = config("# a comment\n" + CONFIG)
     summary = Campaign(same, store, samples=4, seed=1, backend="sequential", progress=False).run()
     assert summary["computed"] == 0
+
+
+def test_store_made_by_the_other_kernel_is_refused_not_mixed(tmp_path):
+    import json
+
+    from stickslip.campaign import MANIFEST
+    from stickslip.kernel import resolve
+
+    store = tmp_path / "kern.zarr"
+    Campaign(config(), store, samples=4, seed=1, batch_size=4, backend="sequential",
+             progress=False).run()
+    manifest = json.loads((store / MANIFEST).read_text())
+    assert manifest["kernel"] == resolve()
+    other = "numpy" if manifest["kernel"] == "c" else "c"
+    manifest["kernel"] = other  # as if the other kernel had made it
+    (store / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(StickslipError, match=rf"made with the {other} kernel, this run uses the "
+                       rf"{resolve()} kernel; resume with STICKSLIP_KERNEL={other}"):
+        Campaign(config(), store, samples=4, seed=1, backend="sequential", progress=False).run()
 
 
 def test_a_diverging_realization_is_recorded_and_the_campaign_finishes(tmp_path):

@@ -35,7 +35,9 @@ steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed
 Kernel
 ------
 The step runs in C (``csrc/lanes.h``, called through :mod:`stickslip.kernel`), in blocks of
-one realization or of eight in SIMD lanes; a realization's bits do not depend on the block.
+one realization or of 8-32 in SIMD lanes, or without a compiler in NumPy
+(:mod:`stickslip.kernel_numpy`, same scheme); a realization's bits do not depend on the block
+(``docs/kernel.md``).
 Three things make it fast: the bit speeds that enter the implicit stages are linear in the
 previous stage's torque (``wb = alpha + beta T``, constant beta), so one Newton solve follows
 the other with a multiply-add between them while the modal updates overlap; each Newton
@@ -161,15 +163,17 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: dict | None = None,
-              lanes: int | None = None) -> dict[str, np.ndarray]:
-    """Run the compiled kernel; arrays over (realization, time). See :func:`simulate`.
+              lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
+    """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
     scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
     and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
     scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
-    not include distributed torques). ``lanes`` (1 or 8) forces the kernel's block width
-    (default: 8 from :data:`stickslip.kernel.LANES_FROM` realizations on); the bits are the same."""
+    not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
+    width (default :data:`stickslip.kernel.BLOCK_LANES` from :data:`stickslip.kernel.LANES_FROM`
+    realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
+    :func:`stickslip.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
@@ -214,7 +218,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
                tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
                extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
-               out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes)
+               out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
+               kernel=kernel_name)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
@@ -224,6 +229,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
+    out["kernel"] = kernel.resolve(kernel_name)
     return out
 
 
@@ -303,6 +309,7 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
         attrs={**provenance(config_text, seed_entropy), "top_speed": float(top_speed),
                "dt": float(dt), "output_rate": float(output_rate),
                "scheme": "IMEX ARS(2,2,2): modified-Euler modal forces, implicit bit torque",
+               "kernel": res["kernel"],
                "wall_time_s": _time.perf_counter() - started})
     if squeeze and n == 1:
         ds = ds.isel(realization=0, drop=True)
