@@ -157,7 +157,7 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
         assert np.all(ds.status.values == 0)
     # the samples file is part of the model: a changed file refuses the store's resume
     samples.write_text(samples.read_text().replace("1.95", "1.9", 1))
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(ValueError, match="other posterior samples"):
         Campaign(load_config(model), store, samples=16, seed=1, n_jobs=1, progress=False).run()
 
 

@@ -147,9 +147,12 @@ def test_numpy_kernel_agrees_with_the_c_kernel_over_60_s(model, mud):
     assert _agreement(model, 60.0, mud) < 1e-9
 
 
-def test_step_counts_beyond_32_bits_do_not_wrap(model):
+def test_step_counts_beyond_32_bits_do_not_wrap(model, monkeypatch):
     # 60 s at dt 2.5e-8 is 2.4e9 steps: a 32-bit count wrapped negative and ran no step
     assert kernel.KernelArgs(n_steps=2_400_000_000).n_steps == 2_400_000_000
+    import stickslip.solver
+
+    monkeypatch.setattr(stickslip.solver, "MAX_STEPS", 1e10)  # past the boundary's refusal
     out = integrate(model, hysteretic_law(), top_speed=OMEGA, duration=60.0, dt=2.5e-8,
                     speed_limit=12.0)  # beyond it at once: every lane stops after one step
     assert out["status"].tolist() == [1]

@@ -70,17 +70,29 @@ STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *C
 
 def config_fingerprint(config: Config) -> str:
     """SHA-256 of the parsed config (comments and layout do not count)."""
-    import tomllib
+    return config_fingerprint_of_text(config.text)
 
-    parsed = tomllib.loads(config.text)
+
+def posterior_fingerprint(config: Config) -> str | None:
+    """SHA-256 of the posterior samples file an ``[uncertainty.posterior]`` table names (the
+    draws are part of the model), or None."""
     posterior = config.uncertainty.get("posterior")
-    if posterior is not None:  # the draws are part of the model: their bytes count
-        from .config import posterior_path
+    if posterior is None:
+        return None
+    from .config import posterior_path
 
-        parsed["posterior_samples_sha256"] = hashlib.sha256(
-            posterior_path(posterior, config.source).read_bytes()).hexdigest()
-    canonical = json.dumps(parsed, sort_keys=True, default=str)
-    return hashlib.sha256(canonical.encode()).hexdigest()
+    path = posterior_path(posterior, config.source)
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError as err:
+        raise StickslipError(f"{config.source}: [uncertainty.posterior] samples file "
+                             f"{str(path)!r}: cannot read ({err.strerror or err})") from None
+
+
+def model_fingerprint(config: Config) -> str:
+    """SHA-256 of the config and of its posterior samples, if any: what names a model."""
+    both = f"{config_fingerprint(config)}:{posterior_fingerprint(config)}"
+    return hashlib.sha256(both.encode()).hexdigest()
 
 
 def stochastic_model(config: Config) -> StochasticBitModel:
@@ -310,7 +322,8 @@ class Campaign:
 
     # -- store -----------------------------------------------------------------------------
     def _manifest(self) -> dict:
-        return {"config_fingerprint": config_fingerprint(self.config), "seed": int(self.seed),
+        return {"config_fingerprint": config_fingerprint(self.config),
+                "posterior_samples_sha256": posterior_fingerprint(self.config), "seed": int(self.seed),
                 "samples": int(self.samples), "batch_size": int(self.batch_size),
                 "speed_limit": self.speed_limit, "stickslip_version": __version__,
                 "kernel": resolve_kernel()}
@@ -322,7 +335,9 @@ class Campaign:
         wanted = self._manifest()
         if manifest_path.exists():
             found = read_manifest(self.store)
-            for key, label in (("config_fingerprint", "another config"), ("seed", "another seed"),
+            for key, label in (("config_fingerprint", "another config"),
+                               ("posterior_samples_sha256", "other posterior samples"),
+                               ("seed", "another seed"),
                                ("samples", "another number of samples"),
                                ("speed_limit", "another speed limit")):
                 if found.get(key) != wanted[key]:

@@ -54,7 +54,7 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     """Run the main job; ``duration`` (s) keeps only the record's first seconds (default: all)."""
     from .calibration import Calibration
     from .calibration_report import write_report
-    from .campaign import Campaign, config_fingerprint
+    from .campaign import Campaign, model_fingerprint
     from .config import example_config_path, load_config, parse_config
     from .config_write import write_config
     from .cycles import segment
@@ -106,7 +106,7 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     say(f"[2/4] posterior (median [95 %]): {shown}; {summary['simulations']} simulations")
     config = load_config(model_path)
     # one store per model: a rerun with the same model resumes, a changed model starts anew
-    store = out / f"campaign-{config_fingerprint(config)[:10]}-{samples}.zarr"
+    store = out / f"campaign-{model_fingerprint(config)[:10]}-{samples}.zarr"
     say(f"[3/4] campaign: {samples} realizations x {config.simulation.duration:g} s of the "
         f"posterior predictive on {jobs} jobs -> {store}")
     camp = Campaign(config, store, samples=samples, seed=2026, n_jobs=jobs,
