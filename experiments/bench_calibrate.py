@@ -19,7 +19,7 @@ def main(duration: float = 300.0, jobs: int = 2, simulations_per_round: int = 38
     from stickslip.calibration import Calibration
     from stickslip.config import example_config_path, load_config
     from stickslip.records import record_from_arrays
-    from stickslip.reference import SETTINGS, make_record
+    from stickslip.reference import make_record, truth as reference_truth
 
     df = make_record(duration=duration)
     record = record_from_arrays(df.time.values, df.bit_speed.values, df.bit_torque.values,
@@ -30,9 +30,7 @@ def main(duration: float = 300.0, jobs: int = 2, simulations_per_round: int = 38
                       simulations_per_round=simulations_per_round, max_rounds=max_rounds).fit(record)
     wall = time.perf_counter() - started
     n_sims = cal.simulations_ + cal.predictive
-    truth = {"a0": 4705.80, "a2": 4.02, "a3": 4.00, "g1g2": 1.95 * 3.0e-3,
-             "torque_std": SETTINGS["torque_std"],
-             "torque_correlation_time": SETTINGS["torque_correlation_time"]}
+    truth = reference_truth()
     print(f"calibrate: {duration:g} s record at 50 Hz, {jobs} jobs: {wall:.1f} s wall "
           f"(goal < 180 s), {n_sims} simulations of {duration + 10:g} s "
           f"({len(cal.rounds_)} rounds), {1e3 * wall * jobs / n_sims:.1f} ms of a core per "

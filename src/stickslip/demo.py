@@ -94,11 +94,9 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     report_dir = out / "report"
     truth = None
     if record_path is None:  # the reference record: its recipe's truth is known
-        from .reference import SETTINGS
+        from .reference import truth as reference_truth
 
-        truth = {"a0": 4705.80, "a2": 4.02, "a3": 4.00, "g1g2": 1.95 * 3.00e-3,
-                 "torque_std": SETTINGS["torque_std"],
-                 "torque_correlation_time": SETTINGS["torque_correlation_time"]}
+        truth = reference_truth()
     calibration_index = write_report(cal, record, report_dir / "calibration", truth=truth,
                                      title="stickslip demo: calibration on the reference record")
     shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.3g}, {v['q975']:.3g}]"

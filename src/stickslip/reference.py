@@ -17,6 +17,17 @@ SETTINGS = dict(top_speed=12.57, rate=50.0, duration=300.0, start_up=20.0, seed=
 FILENAME = "field_reference_120rpm.csv"
 
 
+def truth() -> dict:
+    """The calibrated parameters that made the reference record (the seed's law, g1 g2 as the
+    product, and the torque fluctuation of :data:`SETTINGS`)."""
+    from .bitrock import hysteretic_law
+
+    law = hysteretic_law()
+    return {"a0": law.base.a0, "a2": law.base.a2, "a3": law.base.a3, "g1g2": law.g1 * law.g2,
+            "torque_std": SETTINGS["torque_std"],
+            "torque_correlation_time": SETTINGS["torque_correlation_time"]}
+
+
 def make_record(duration: float = SETTINGS["duration"], seed: int = SETTINGS["seed"]):
     """The reference record as a pandas DataFrame (time, bit_speed, bit_torque, top_speed)."""
     from .bitrock import hysteretic_law
