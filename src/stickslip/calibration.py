@@ -295,7 +295,7 @@ def _model(config_text: str):
     from .config import parse_config
 
     config = parse_config(config_text, "calibration config")
-    return config, config.modal_model(), config.solver_effects()
+    return config, config.modal_model()
 
 
 def law_parameters(theta: dict, law: str, held: dict) -> dict:
@@ -318,7 +318,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
 
     from .config import EFFECT_PARAMETERS, effects_of
 
-    config, model, _ = _model(setup.config_text)
+    config, model = _model(setup.config_text)
     n = theta.shape[0]
     values = {name: theta[:, i] for i, name in enumerate(setup.names)}
     effects = config.solver_effects({k: v for k, v in values.items() if k in EFFECT_PARAMETERS})
