@@ -1,0 +1,78 @@
+"""SHA-256 of the arrays of a simulate output, a small campaign store and a diagnose JSON,
+made through the command line only (so that the same script runs before and after a
+refactoring). ``python tests/reference/behaviour_hashes.py OUT.json`` writes them; the hashes
+recorded before the package layout moved sit in ``behaviour_hashes.json``."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+SIMULATE_DURATION = "20"
+CAMPAIGN = ["--samples", "6", "--jobs", "1", "--seed", "11", "--batch-size", "3", "--no-progress"]
+DIAGNOSE_SECONDS = 120.0  # of the shipped record
+VOLATILE_JSON_KEYS = {"wall_time_s", "created", "version", "python", "platform"}
+
+
+def array_digest(dataset) -> dict:
+    """One hash a data variable or coordinate (dtype, shape and bytes)."""
+    out = {}
+    for name in sorted(set(dataset.variables)):
+        values = np.ascontiguousarray(dataset[name].values)
+        if values.dtype.kind in "OUS":
+            values = np.array([str(v) for v in values.ravel()])
+        h = hashlib.sha256(f"{values.dtype.str}{values.shape}".encode())
+        h.update(values.tobytes())
+        out[name] = h.hexdigest()
+    return out
+
+
+def _strip(payload):
+    if isinstance(payload, dict):
+        return {k: _strip(v) for k, v in payload.items() if k not in VOLATILE_JSON_KEYS}
+    if isinstance(payload, list):
+        return [_strip(v) for v in payload]
+    return payload
+
+
+def compute() -> dict:
+    import pandas as pd
+    import xarray as xr
+
+    from stickslip.cli import main
+
+    root = Path(__file__).resolve().parents[2]
+    config = root / "src" / "stickslip" / "examples" / "field_case.toml"
+    hashes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        run = tmp / "run.nc"
+        assert main(["simulate", str(config), "--out", str(run), "--duration", SIMULATE_DURATION]) == 0
+        with xr.open_dataset(run) as ds:
+            hashes["simulate"] = array_digest(ds.load())
+        small = tmp / "small.toml"
+        small.write_text(config.read_text().replace("duration = 60.0", "duration = 15.0")
+                         + "\n[uncertainty.torque_factor]\ndispersion = 0.05\ncorrelation_length = 0.5\n")
+        store = tmp / "small.zarr"
+        assert main(["campaign", str(small), "--out", str(store), *CAMPAIGN]) == 0
+        with xr.open_zarr(store) as ds:
+            hashes["campaign"] = array_digest(ds.load())
+        record = pd.read_csv(root / "data" / "field_reference_120rpm.csv")
+        record = record[record["time"] < DIAGNOSE_SECONDS]
+        record_path = tmp / "record.csv"
+        record.to_csv(record_path, index=False)
+        out = tmp / "diagnosis.json"
+        assert main(["diagnose", str(record_path), "--config", str(config), "--json", str(out)]) == 0
+        text = json.dumps(_strip(json.loads(out.read_text())), sort_keys=True)
+        hashes["diagnose"] = hashlib.sha256(text.encode()).hexdigest()
+        hashes["diagnose_payload"] = json.loads(text)
+    return hashes
+
+
+if __name__ == "__main__":
+    Path(sys.argv[1]).write_text(json.dumps(compute(), indent=1, sort_keys=True) + "\n")
