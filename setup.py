@@ -68,9 +68,9 @@ class OptionalBuildExt(build_ext):
 
 
 setup(ext_modules=[Extension(
-    "stickslip._kernel",
-    sources=["src/stickslip/csrc/kernel.c"],
-    depends=[f"src/stickslip/csrc/{name}" for name in
+    "stickslip.solver._kernel",
+    sources=["src/stickslip/solver/csrc/kernel.c"],
+    depends=[f"src/stickslip/solver/csrc/{name}" for name in
              ("lanes.h", "groups.h", "modes_w1.h", "kernel_args.h", "simd.h", "width.h",
               "unwidth.h")],
 )], cmdclass={"build_ext": OptionalBuildExt})

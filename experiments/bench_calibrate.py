@@ -16,9 +16,9 @@ def main(duration: float = 300.0, jobs: int = 2, simulations_per_round: int = 38
          max_rounds: int = 6) -> dict:
     import numpy as np
 
-    from stickslip.calibration import Calibration
-    from stickslip.config import example_config_path, load_config
-    from stickslip.records import record_from_arrays
+    from stickslip.identify.calibration import Calibration
+    from stickslip.config.parse import example_config_path, load_config
+    from stickslip.records.read import record_from_arrays
     from stickslip.reference import make_record, truth as reference_truth
 
     df = make_record(duration=duration)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stickslip.config import example_config_path
+from stickslip.config.parse import example_config_path
 
 
 def run(samples: int, jobs: int, store: Path, config: Path) -> float:
@@ -33,8 +33,8 @@ def run(samples: int, jobs: int, store: Path, config: Path) -> float:
 
 def peak_memory(samples: int, jobs: int, store: Path, config: Path) -> tuple[float, float]:
     """Peak RSS (MB) of the campaign command itself and the largest of its worker processes."""
-    code = ("import resource, sys; from stickslip.campaign import Campaign;"
-            "from stickslip.config import load_config;"
+    code = ("import resource, sys; from stickslip.campaign.runner import Campaign;"
+            "from stickslip.config.parse import load_config;"
             f"s = Campaign(load_config({str(config)!r}), {str(store)!r}, samples={samples}, seed=1,"
             f" n_jobs={jobs}, progress=False).run();"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, s['worker_peak_mb'])")

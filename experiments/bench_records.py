@@ -16,12 +16,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from stickslip.bitrock import hysteretic_law
-from stickslip.cycles import cycle_grids, cycle_statistics, segment, sliding_window_average
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
-from stickslip.records import load_record
-from stickslip.solver import simulate
+from stickslip.model.bitrock import hysteretic_law
+from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment, sliding_window_average
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.records.read import load_record
+from stickslip.solver.scheme import simulate
 
 
 def make_csv(path: Path, duration: float, rate: float) -> int:

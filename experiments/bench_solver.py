@@ -7,7 +7,7 @@ on a shared machine this is steadier than wall time and is the cost per core.
 1. One 60 s realization of the field case (10 modes, dt 0.512 ms): the compiled kernel against a
    straightforward per-step NumPy loop of the same equations (same scheme), timed in this run.
 2. The C kernel's block widths (8 to 32 lanes, batch of 256): the default width
-   (``stickslip.kernel.BLOCK_LANES``) is the one this prints fastest.
+   (``stickslip.solver.kernel.BLOCK_LANES``) is the one this prints fastest.
 3. Batched realizations (random parameters, as in a campaign): time per 60 s realization on
    one core for several batch sizes.
 4. The NumPy kernel (the fallback without a compiler): 1,000 realizations a call and one
@@ -26,11 +26,11 @@ import time
 
 import numpy as np
 
-from stickslip import kernel
-from stickslip.bitrock import hysteretic_law
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
-from stickslip.solver import DELTA, GAMMA, integrate
+from stickslip.solver import kernel
+from stickslip.model.bitrock import hysteretic_law
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.solver.scheme import DELTA, GAMMA, integrate
 
 OMEGA = 12.57
 
@@ -139,9 +139,9 @@ def random_law(size, seed=None):
 
 def peak_memory_mb(duration: float) -> tuple[float, float]:
     """Peak RSS (MB) of a fresh process after imports and a 1 s run, and after the long run."""
-    code = ("import resource, sys; from stickslip.bitrock import hysteretic_law;"
-            "from stickslip.drillstring import field_case; from stickslip.modal import modal_model;"
-            "from stickslip.solver import simulate;"
+    code = ("import resource, sys; from stickslip.model.bitrock import hysteretic_law;"
+            "from stickslip.model.drillstring import field_case; from stickslip.model.modal import modal_model;"
+            "from stickslip.solver.scheme import simulate;"
             "rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024;"
             f"model = modal_model(field_case()); simulate(model, hysteretic_law(), top_speed={OMEGA},"
             " duration=1.0); before = rss();"

@@ -24,11 +24,11 @@ import numpy as np
 
 
 def mismatched_record(duration: float, seed: int, dispersion: float, correlation: float):
-    from stickslip.bitrock import hysteretic_law
-    from stickslip.drillstring import field_case
-    from stickslip.modal import modal_model
-    from stickslip.records import record_from_arrays
-    from stickslip.solver import simulate
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.records.read import record_from_arrays
+    from stickslip.solver.scheme import simulate
     from stickslip.stochastic import TorqueFluctuation
 
     rng = np.random.default_rng(seed)
@@ -53,8 +53,8 @@ def main(records: int = 8, duration: float = 120.0, out: str = "out/mismatch", s
     sys.path.insert(0, str(Path(__file__).parent))
     from calibration_sbc import held_out_coverage, least_squares_config
 
-    from stickslip.calibration import Calibration
-    from stickslip.config import example_config_path, load_config
+    from stickslip.identify.calibration import Calibration
+    from stickslip.config.parse import example_config_path, load_config
 
     config = load_config(example_config_path())
     out_dir = Path(out)

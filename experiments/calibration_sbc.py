@@ -61,7 +61,7 @@ g2 = 2.5e-3
 
 
 def wells() -> dict:
-    from stickslip.config import load_config, parse_config, example_config_path
+    from stickslip.config.parse import load_config, parse_config, example_config_path
 
     return {"field": load_config(example_config_path()), "3.3km": parse_config(SECOND_WELL, "3.3km well")}
 
@@ -72,9 +72,9 @@ def draw_truth(prior, rng) -> dict:
 
 def make_record(config, truth: dict, duration: float, seed: int):
     """A record of ``config``'s well with the truth's law and fluctuation (Dataset)."""
-    from stickslip.bitrock import law_from_parameters
-    from stickslip.calibration import law_parameters
-    from stickslip.records import record_from_arrays
+    from stickslip.model.bitrock import law_from_parameters
+    from stickslip.identify.calibration import law_parameters
+    from stickslip.records.read import record_from_arrays
     from stickslip.reference import synthetic_record
 
     held = {"a1": config.bit.a1, "g1": config.bit.g1}
@@ -88,7 +88,7 @@ def make_record(config, truth: dict, duration: float, seed: int):
 
 
 def sticks_and_slips(record, omega) -> bool:
-    from stickslip.cycles import segment
+    from stickslip.cycles.segmentation import segment
 
     try:
         return segment(record, omega=omega, min_cycles=3).n_cycles >= 3
@@ -99,10 +99,10 @@ def sticks_and_slips(record, omega) -> bool:
 def least_squares_config(config, record, duration: float):
     """The former demo's recipe: global least squares, a0 ~ Gamma fitted to per-cycle a0,
     the fluctuation estimated from the cycles."""
-    from stickslip.config import parse_config
-    from stickslip.config_write import replace, write_config
-    from stickslip.cycles import cycle_grids, cycle_statistics, segment
-    from stickslip.identify import LawIdentification
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import replace, write_config
+    from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment
+    from stickslip.identify.least_squares import LawIdentification
     from stickslip.stochastic import estimate_torque_fluctuation, fit_distribution
 
     seg = segment(record, omega=config.operation.top_speed)
@@ -122,8 +122,8 @@ def least_squares_config(config, record, duration: float):
 def held_out_coverage(config, record, store: Path, samples: int, seed: int) -> dict:
     """Indicators of ``record`` inside the 95 % bands of ``config``'s campaign (the report's
     comparison, sensor noise included)."""
-    from stickslip.campaign import Campaign, open_store
-    from stickslip.report import CampaignData, compare
+    from stickslip.campaign.runner import Campaign, open_store
+    from stickslip.comparison.report import CampaignData, compare
 
     Campaign(config, store, samples=samples, seed=seed, n_jobs=2, progress=False).run()
     with open_store(store) as ds:
@@ -141,8 +141,8 @@ def binomial_range(n: int, p: float) -> tuple[int, int]:
 def main(records: int = 20, duration: float = 120.0, out: str = "out/sbc", samples: int = 200,
          wells_to_run=("field", "3.3km"), simulations_per_round: int = 384,
          max_rounds: int = 6, seed: int = 7, skip: int = 0) -> dict:
-    from stickslip.calibration import Calibration, default_prior
-    from stickslip.config import load_config
+    from stickslip.identify.calibration import Calibration, default_prior
+    from stickslip.config.parse import load_config
 
     out_dir = Path(out)
     out_dir.mkdir(parents=True, exist_ok=True)

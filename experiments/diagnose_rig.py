@@ -6,9 +6,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from stickslip.config import load_config
-from stickslip.discrepancy import Diagnosis
-from stickslip.records import load_record
+from stickslip.config.parse import load_config
+from stickslip.diagnose.diagnosis import Diagnosis
+from stickslip.records.read import load_record
 
 HERE = Path(__file__).resolve().parent
 RIG = HERE.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"

@@ -18,14 +18,14 @@ from collections import Counter
 import numpy as np
 from joblib import Parallel, delayed
 
-from stickslip.bitrock import ReversibleLaw, hysteretic_law
-from stickslip.bitrock.effects import EFFECTS, mud_damping_terms
-from stickslip.config import parse_config
+from stickslip.model.bitrock import ReversibleLaw, hysteretic_law
+from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
+from stickslip.config.parse import parse_config
 from stickslip.demo import drillstring_toml
-from stickslip.discrepancy import GAP_FLOOR, LAW_SIGNIFICANCE, SIGNIFICANCE, Diagnosis
-from stickslip.drillstring import Drillstring, Section, field_case
-from stickslip.records import record_from_arrays
-from stickslip.solver import integrate
+from stickslip.diagnose.diagnosis import GAP_FLOOR, LAW_SIGNIFICANCE, SIGNIFICANCE, Diagnosis
+from stickslip.model.drillstring import Drillstring, Section, field_case
+from stickslip.records.read import record_from_arrays
+from stickslip.solver.scheme import integrate
 
 WELLS = {
     "field": (field_case(), 12.57, 4705.80),
@@ -52,7 +52,7 @@ def config_for(well):
 
 
 def make_record(well, hidden: dict, noise, seed, duration=300.0):
-    from stickslip.modal import modal_model
+    from stickslip.model.modal import modal_model
 
     drillstring, omega, a0 = WELLS[well]
     model = modal_model(drillstring)

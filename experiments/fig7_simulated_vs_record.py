@@ -5,10 +5,10 @@ reports its simulation about 20 % above the field data for some cycles)."""
 import numpy as np
 
 from seedfig_common import OUT, plt, reference, save
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
-from stickslip.solver import simulate
-from stickslip.statistics import cycle_indicators
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.solver.scheme import simulate
+from stickslip.cycles.indicators import cycle_indicators
 
 
 def main(out_dir=OUT, duration=None, sim_duration=80.0):

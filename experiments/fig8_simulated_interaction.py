@@ -3,9 +3,9 @@
 import numpy as np
 
 from seedfig_common import OUT, plt, reference, save
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
-from stickslip.solver import simulate
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.solver.scheme import simulate
 
 
 def main(out_dir=OUT, duration=None, sim_duration=60.0):

@@ -12,9 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from stickslip.cycles import cycle_grids, segment, sliding_window_average  # noqa: E402
-from stickslip.identify import LawIdentification  # noqa: E402
-from stickslip.records import load_record  # noqa: E402
+from stickslip.cycles.segmentation import cycle_grids, segment, sliding_window_average  # noqa: E402
+from stickslip.identify.least_squares import LawIdentification  # noqa: E402
+from stickslip.records.read import load_record  # noqa: E402
 from stickslip.reference import shipped_record  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "figures"

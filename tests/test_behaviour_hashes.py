@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from stickslip import kernel
+from stickslip.solver import kernel
 from tests.reference.behaviour_hashes import compute
 
 RECORDED = Path(__file__).parent / "reference" / "behaviour_hashes.json"

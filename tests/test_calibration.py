@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from stickslip.calibration import (Calibration, Emulator, SummarySpec, default_prior, metropolis,
+from stickslip.identify.calibration import (Calibration, Emulator, SummarySpec, default_prior, metropolis,
                                    split_rhat, summaries)
-from stickslip.config import example_config_path, load_config, parse_config
-from stickslip.config_write import write_config
-from stickslip.records import record_from_arrays
+from stickslip.config.parse import example_config_path, load_config, parse_config
+from stickslip.config.write import write_config
+from stickslip.records.read import record_from_arrays
 from stickslip.reference import synthetic_record
 from stickslip.stochastic import PosteriorBitModel, lognormal_ou_paths
 
@@ -113,9 +113,9 @@ def test_posterior_model_draws_whole_rows():
 
 
 def _truth_record(duration, seed, torque_std=0.08):
-    from stickslip.bitrock import hysteretic_law
-    from stickslip.drillstring import field_case
-    from stickslip.modal import modal_model
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
 
     df = synthetic_record(modal_model(field_case()), hysteretic_law(), duration=duration,
                           seed=seed, torque_std=torque_std)
@@ -125,7 +125,7 @@ def _truth_record(duration, seed, torque_std=0.08):
 
 @pytest.mark.slow
 def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_path):
-    from stickslip.campaign import Campaign, open_store
+    from stickslip.campaign.runner import Campaign, open_store
 
     config = load_config(example_config_path())
     record = _truth_record(80.0, seed=11)
@@ -189,8 +189,8 @@ def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path, capsys):
 
 
 def test_calibration_takes_the_config_effects_along(tmp_path):
-    from stickslip.bitrock import hysteretic_law
-    from stickslip.campaign import Campaign, open_store
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.campaign.runner import Campaign, open_store
 
     config = parse_config("[bit]\nviscous = 20.0\n[operation]\nmud_damping = 0.01\n", "eff.toml")
     df = synthetic_record(config.modal_model(), hysteretic_law(), duration=30.0, seed=3,
@@ -214,7 +214,7 @@ def test_calibration_takes_the_config_effects_along(tmp_path):
 
 
 def test_calibration_step_reads_fast_records_coarser():
-    from stickslip.calibration import calibration_step
+    from stickslip.identify.calibration import calibration_step
 
     assert calibration_step(50.0, 0.512e-3, 8.0) == 1  # the field case: every sample
     assert calibration_step(1000.0, 0.512e-3, 8.0) == 10  # 1 kHz, slow cycles: 100 Hz

@@ -7,8 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from stickslip.campaign import Campaign, open_store, realization_rng, stochastic_model
-from stickslip.config import parse_config
+from stickslip.campaign.runner import Campaign, open_store, realization_rng, stochastic_model
+from stickslip.config.parse import parse_config
 from stickslip.errors import StickslipError
 
 CONFIG = """
@@ -99,7 +99,7 @@ def test_auto_backend_forks_only_without_other_threads():
     import sys
     import threading
 
-    from stickslip.campaign import resolve_backend
+    from stickslip.campaign.runner import resolve_backend
 
     if not sys.platform.startswith("linux"):
         assert resolve_backend("auto") == "loky"
@@ -151,7 +151,7 @@ def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path
     _wait_for_markers(store, 2)
     os.kill(proc.pid, signal.SIGKILL)  # the command only: its workers must follow
     proc.wait()
-    from stickslip.kernel import resolve
+    from stickslip.solver.kernel import resolve
 
     # a worker follows when it has finished its batch: seconds on the NumPy kernel
     deadline = time.time() + (10 if resolve() == "c" else 120)
@@ -165,7 +165,7 @@ def test_forked_workers_die_with_a_sigkilled_command_which_then_resumes(tmp_path
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="forked workers: Linux only")
 def test_a_forked_worker_that_dies_is_found_not_waited_for():
-    from stickslip.workers import ForkedWorkers
+    from stickslip.campaign.workers import ForkedWorkers
 
     pool = ForkedWorkers(1)
     try:
@@ -180,7 +180,7 @@ def test_a_forked_worker_that_dies_is_found_not_waited_for():
 
 
 def test_merged_parts_are_the_batch_in_order():
-    from stickslip.campaign import SERIES, _merge
+    from stickslip.campaign.runner import SERIES, _merge
 
     def part(a, b):
         rows = np.arange(a, b, dtype=float)[:, None] * np.ones((1, 3))
@@ -224,8 +224,8 @@ def test_store_from_another_config_or_seed_is_refused(tmp_path):
 def test_store_made_by_the_other_kernel_is_refused_not_mixed(tmp_path):
     import json
 
-    from stickslip.campaign import MANIFEST
-    from stickslip.kernel import resolve
+    from stickslip.campaign.runner import MANIFEST
+    from stickslip.solver.kernel import resolve
 
     store = tmp_path / "kern.zarr"
     Campaign(config(), store, samples=4, seed=1, batch_size=4, backend="sequential",

@@ -7,7 +7,7 @@ import pytest
 import xarray as xr
 
 from stickslip.cli import main
-from stickslip.config import example_config_path, load_config, parse_config
+from stickslip.config.parse import example_config_path, load_config, parse_config
 
 EXAMPLE = example_config_path().read_text()
 

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from stickslip.cycles import (cycle_grids, cycle_statistics, segment, segment_summary,
+from stickslip.cycles.segmentation import (cycle_grids, cycle_statistics, segment, segment_summary,
                               sliding_window_average, stick_mask)
-from stickslip.records import record_from_arrays
+from stickslip.records.read import record_from_arrays
 
 
 def synthetic_record(periods, rate=50.0, omega=10.0, noise=0.0, seed=0):

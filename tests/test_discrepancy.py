@@ -3,14 +3,14 @@ import json
 import numpy as np
 import pytest
 
-from stickslip.bitrock import ReversibleLaw
-from stickslip.bitrock.effects import mud_damping_terms
+from stickslip.model.bitrock import ReversibleLaw
+from stickslip.model.bitrock.effects import mud_damping_terms
 from stickslip.cli import main
-from stickslip.config import parse_config
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
-from stickslip.records import record_from_arrays
-from stickslip.solver import integrate
+from stickslip.config.parse import parse_config
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.records.read import record_from_arrays
+from stickslip.solver.scheme import integrate
 
 OMEGA = 12.57
 

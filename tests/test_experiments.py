@@ -75,7 +75,7 @@ def test_demo_runs_end_to_end_tiny(tmp_path):
     assert report.exists() and (report.parent / "calibration" / "pairs.png").exists()
     assert "Calibration: posterior" in report.read_text()
     assert result["campaign"]["ok"] == 6
-    from stickslip.config import load_config
+    from stickslip.config.parse import load_config
 
     config = load_config(result["model"])  # the posterior predictive, a config campaign runs
     assert set(config.uncertainty) == {"posterior"}

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from stickslip.drillstring import Drillstring, Section, field_case
-from stickslip.fem import assemble, build_mesh, elements_per_section
-from stickslip.modal import modal_model
+from stickslip.model.drillstring import Drillstring, Section, field_case
+from stickslip.model.fem import assemble, build_mesh, elements_per_section
+from stickslip.model.modal import modal_model
 
 from .reference.transfer_matrix import exact_frequencies_hz
 

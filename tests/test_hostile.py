@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from stickslip.cli import main
-from stickslip.config import example_config_path
+from stickslip.config.parse import example_config_path
 
 ROOT = Path(__file__).parents[1]
 RECORD = ROOT / "data" / "field_reference_120rpm.csv"
@@ -47,8 +47,8 @@ def test_absurd_step_counts_and_time_steps_are_refused(capsys, tmp_path, extra, 
 
 
 def test_a_realization_with_a_non_finite_output_is_diverged_not_ok(monkeypatch):
-    from stickslip import kernel, solver
-    from stickslip.config import parse_config
+    from stickslip.solver import kernel, scheme as solver
+    from stickslip.config.parse import parse_config
 
     real = kernel.run
 
@@ -96,9 +96,9 @@ def test_config_values_out_of_range_get_one_line(capsys, tmp_path, text, fragmen
 
 # FEM: banded and cheap -------------------------------------------------------------------
 def test_the_default_model_is_bit_identical_to_the_dense_solve():
-    from stickslip.drillstring import field_case
-    from stickslip.fem import assemble, build_mesh
-    from stickslip.modal import _generalized_eigh, modal_model
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.fem import assemble, build_mesh
+    from stickslip.model.modal import _generalized_eigh, modal_model
 
     well = field_case()
     mass, stiff = assemble(well, build_mesh(well, 100))
@@ -109,8 +109,8 @@ def test_the_default_model_is_bit_identical_to_the_dense_solve():
 
 
 def test_the_banded_solve_agrees_with_the_dense_one(monkeypatch):
-    import stickslip.modal as modal
-    from stickslip.drillstring import field_case
+    import stickslip.model.modal as modal
+    from stickslip.model.drillstring import field_case
 
     dense = modal.modal_model(field_case(), 500, 10)
     monkeypatch.setattr(modal, "DENSE_LIMIT", 10)
@@ -121,8 +121,8 @@ def test_the_banded_solve_agrees_with_the_dense_one(monkeypatch):
 
 
 def test_many_elements_are_cheap_and_converge():
-    from stickslip.drillstring import field_case
-    from stickslip.modal import modal_model
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
 
     started = time.perf_counter()
     fine = modal_model(field_case(), 50_000, 10)
@@ -281,11 +281,11 @@ def test_a_full_disk_names_the_output(capsys):
 
 @pytest.mark.slow
 def test_identify_on_a_long_fast_record_scales_like_segment():
-    from stickslip.config import parse_config
-    from stickslip.cycles import segment
-    from stickslip.identify import MAX_CYCLE_SAMPLES, MAX_FIT_SAMPLES, LawIdentification
-    from stickslip.records import record_from_arrays
-    from stickslip.solver import simulate
+    from stickslip.config.parse import parse_config
+    from stickslip.cycles.segmentation import segment
+    from stickslip.identify.least_squares import MAX_CYCLE_SAMPLES, MAX_FIT_SAMPLES, LawIdentification
+    from stickslip.records.read import record_from_arrays
+    from stickslip.solver.scheme import simulate
 
     config = parse_config("")
     ds = simulate(config.modal_model(), config.bit.build(), top_speed=12.57, duration=160.0,

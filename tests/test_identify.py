@@ -3,13 +3,13 @@ import json
 import numpy as np
 import pytest
 
-from stickslip.bitrock import hysteretic_law
+from stickslip.model.bitrock import hysteretic_law
 from stickslip.cli import main
-from stickslip.drillstring import field_case
-from stickslip.identify import LawIdentification
-from stickslip.modal import modal_model
-from stickslip.records import record_from_arrays
-from stickslip.solver import simulate
+from stickslip.model.drillstring import field_case
+from stickslip.identify.least_squares import LawIdentification
+from stickslip.model.modal import modal_model
+from stickslip.records.read import record_from_arrays
+from stickslip.solver.scheme import simulate
 
 from .test_records import RIG, RIG_MAP, needs_rig
 
@@ -54,7 +54,7 @@ def test_saturating_hysteresis_is_identified_with_both_parameters():
     law = hysteretic_law(g1=0.3, g2=0.08)
     torque = law.torque(w, a) + 20 * rng.standard_normal(4000)
     t = np.arange(4000) * 0.02
-    from stickslip.cycles import Segmentation
+    from stickslip.cycles.segmentation import Segmentation
 
     rec = record_from_arrays(t, w, torque)
     rec["bit_acceleration"] = ("time", a)
@@ -78,7 +78,7 @@ def test_identify_cli_json(tmp_path, simulated_record):
 
 @needs_rig
 def test_rig_reversible_fit_is_plausible():
-    from stickslip.records import load_record
+    from stickslip.records.read import load_record
 
     rec = load_record(RIG, mapping=RIG_MAP, speed_unit="rpm", start=30, end=48)
     ident = LawIdentification(law="reversible").fit(rec)

@@ -11,13 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stickslip import kernel
-from stickslip.bitrock import hysteretic_law
-from stickslip.bitrock.effects import mud_damping_terms
-from stickslip.drillstring import field_case
+from stickslip.solver import kernel
+from stickslip.model.bitrock import hysteretic_law
+from stickslip.model.bitrock.effects import mud_damping_terms
+from stickslip.model.drillstring import field_case
 from stickslip.errors import StickslipError
-from stickslip.modal import modal_model
-from stickslip.solver import integrate
+from stickslip.model.modal import modal_model
+from stickslip.solver.scheme import integrate
 
 ROOT = Path(__file__).resolve().parents[1]
 c_only = pytest.mark.skipif(kernel.resolve() != "c", reason="block widths of the C kernel "
@@ -150,9 +150,9 @@ def test_numpy_kernel_agrees_with_the_c_kernel_over_60_s(model, mud):
 def test_step_counts_beyond_32_bits_do_not_wrap(model, monkeypatch):
     # 60 s at dt 2.5e-8 is 2.4e9 steps: a 32-bit count wrapped negative and ran no step
     assert kernel.KernelArgs(n_steps=2_400_000_000).n_steps == 2_400_000_000
-    import stickslip.solver
+    import stickslip.solver.scheme
 
-    monkeypatch.setattr(stickslip.solver, "MAX_STEPS", 1e10)  # past the boundary's refusal
+    monkeypatch.setattr(stickslip.solver.scheme, "MAX_STEPS", 1e10)  # past the boundary's refusal
     out = integrate(model, hysteretic_law(), top_speed=OMEGA, duration=60.0, dt=2.5e-8,
                     speed_limit=12.0)  # beyond it at once: every lane stops after one step
     assert out["status"].tolist() == [1]
@@ -186,8 +186,8 @@ SAMPLE = """
 import sys, numpy as np
 sys.path.insert(0, {tests!r})
 from test_kernel import _random_batch, _run
-from stickslip.drillstring import field_case
-from stickslip.modal import modal_model
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
 law, effects, factor = _random_batch(37, seed=2)
 out = _run(modal_model(field_case()), law, effects, factor, lanes=None)
 np.save(sys.argv[1], np.stack([out[k] for k in ("bit_speed", "bit_torque", "bit_acceleration")]))
@@ -212,7 +212,7 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
                    check=True, capture_output=True)
     env = {k: v for k, v in os.environ.items() if k != "STICKSLIP_KERNEL"}
     env["STICKSLIP_KERNEL_LIB"] = str(lib)
-    built = subprocess.run([sys.executable, "-c", "from stickslip import kernel; print(kernel.BUILD)"],
+    built = subprocess.run([sys.executable, "-c", "from stickslip.solver import kernel; print(kernel.BUILD)"],
                            env=env, capture_output=True, text=True, check=True).stdout
     assert ("plain C" in built) == (build == "plain-c"), built
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from stickslip.bitrock import Hysteresis, ReversibleLaw, hysteretic_law
+from stickslip.model.bitrock import Hysteresis, ReversibleLaw, hysteretic_law
 
 
 def seed_eq11(w, a0=4705.80, a1=8105.70, a2=4.02, a3=4.00):

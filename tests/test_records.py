@@ -10,7 +10,7 @@ import xarray as xr
 
 from stickslip.cli import main
 from stickslip.errors import StickslipError
-from stickslip.records import bit_acceleration, detect_glitches, load_record, savgol_window
+from stickslip.records.read import bit_acceleration, detect_glitches, load_record, savgol_window
 
 RIG = Path(__file__).resolve().parents[2] / "shared" / "data" / "rig" / "175_completo_1.mat"
 RIG_MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_complete",
@@ -108,7 +108,7 @@ def test_empty_and_header_only_files(tmp_path):
 
 
 def test_too_few_cycles_is_refused_by_segmentation(tmp_path):
-    from stickslip.cycles import segment
+    from stickslip.cycles.segmentation import segment
 
     rec = load_record(write(tmp_path, sawtooth_record(300)))  # 6 s: one complete cycle at most
     with pytest.raises(StickslipError, match="too short: 1 complete stick-slip cycles found"):

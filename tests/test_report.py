@@ -3,12 +3,12 @@ import re
 
 import pytest
 
-from stickslip.campaign import Campaign, open_store
-from stickslip.config import parse_config
-from stickslip.records import record_from_arrays
+from stickslip.campaign.runner import Campaign, open_store
+from stickslip.config.parse import parse_config
+from stickslip.records.read import record_from_arrays
 from stickslip.reference import make_record
-from stickslip.report import CampaignData, build_report, compare
-from stickslip.statistics import indicators
+from stickslip.comparison.report import CampaignData, build_report, compare
+from stickslip.cycles.indicators import indicators
 
 MODEL = """
 [simulation]

@@ -1,11 +1,11 @@
 import numpy as np
 import pytest
 
-from stickslip.bitrock import ReversibleLaw, hysteretic_law
-from stickslip.drillstring import field_case
+from stickslip.model.bitrock import ReversibleLaw, hysteretic_law
+from stickslip.model.drillstring import field_case
 from stickslip.errors import StickslipError
-from stickslip.modal import modal_model
-from stickslip.solver import integrate, simulate, stability_limit
+from stickslip.model.modal import modal_model
+from stickslip.solver.scheme import integrate, simulate, stability_limit
 
 from .helpers import upward_crossing_periods
 from .reference.linear_exact import bit_speed as exact_linear_bit_speed

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from stickslip.bitrock import Hysteresis
+from stickslip.model.bitrock import Hysteresis
 from stickslip.errors import StickslipError
 from stickslip.stochastic import (Beta, Gamma, KarhunenLoeve, Lognormal, LognormalField,
                                   SpectralProcess, StochasticBitModel, TorqueFluctuation,
@@ -142,8 +142,8 @@ def test_stochastic_bit_model_draws_ordinary_laws():
 
 def test_fluctuation_estimated_from_cycles_of_a_known_process():
     """Cycles whose torque is a known SWA curve times a known fluctuation process."""
-    from stickslip.cycles import cycle_grids, cycle_statistics, segment
-    from stickslip.records import record_from_arrays
+    from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment
+    from stickslip.records.read import record_from_arrays
 
     rate, period = 50.0, 8.0
     n_cycles = 60

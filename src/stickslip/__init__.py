@@ -3,6 +3,6 @@
 # the one place of the version (pyproject.toml reads it; importlib.metadata costs 70 ms a process)
 __version__ = "0.1.0"
 
-from .errors import StickslipError  # noqa: E402
+from stickslip.errors import StickslipError  # noqa: E402
 
 __all__ = ["StickslipError", "__version__"]

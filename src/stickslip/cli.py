@@ -10,8 +10,8 @@ import signal
 import sys
 from pathlib import Path
 
-from .errors import StickslipError, check
-from .workers import BACKENDS, WorkerDied
+from stickslip.errors import StickslipError, check
+from stickslip.campaign.workers import BACKENDS, WorkerDied
 
 REPLACED = " (replaced if it exists)"
 REPORT_FILES = ("index.html", "comparison.json", "*.png")  # what report writes in its folder
@@ -57,7 +57,7 @@ def _write_text(path, text: str) -> None:
 
 
 def _write_json(path, payload) -> None:
-    from .schema import finite_json
+    from stickslip.schema import finite_json
 
     _write_text(path, finite_json(payload) + "\n")
 
@@ -78,9 +78,9 @@ def _finite(name, value, rule_ok, rule) -> None:
 
 
 def cmd_modes(args) -> None:
-    from .config import load_config
-    from .fem import elements_per_section
-    from .solver import stability_limit
+    from stickslip.config.parse import load_config
+    from stickslip.model.fem import elements_per_section
+    from stickslip.solver.scheme import stability_limit
 
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
@@ -103,8 +103,8 @@ def cmd_modes(args) -> None:
 def cmd_simulate(args) -> None:
     import numpy as np
 
-    from .config import load_config
-    from .solver import simulate
+    from stickslip.config.parse import load_config
+    from stickslip.solver.scheme import simulate
 
     _guard_outputs(args, [("--out", args.out)])
     _finite("--duration", args.duration, lambda v: v > 0, "be a finite number > 0 s")
@@ -134,7 +134,7 @@ def cmd_simulate(args) -> None:
 def _record(args):
     import warnings
 
-    from .records import load_record, parse_mapping
+    from stickslip.records.read import load_record, parse_mapping
 
     if getattr(args, "record_option", None):
         if args.record and not _same_path(args.record, args.record_option):
@@ -169,14 +169,14 @@ def _glitch_report(record) -> dict:
 
 
 def _segmentation(args, record):
-    from .cycles import segment
+    from stickslip.cycles.segmentation import segment
 
     return segment(record, omega=args.top_speed, stick_level=args.stick_level,
                    slip_level=args.slip_level)
 
 
 def cmd_segment(args) -> None:
-    from .cycles import cycle_grids, cycle_statistics, segment_summary
+    from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment_summary
 
     _guard_outputs(args, [("--json", args.json), ("--out", args.out)])
     if args.out and _same_path(args.json, args.out):
@@ -196,7 +196,7 @@ def cmd_segment(args) -> None:
 
 
 def cmd_identify(args) -> None:
-    from .identify import LawIdentification
+    from stickslip.identify.least_squares import LawIdentification
 
     _guard_outputs(args, [("--json", args.json)])
     _finite("--a1", args.a1, lambda v: v > 0, "be a finite number > 0 s/rad")
@@ -211,7 +211,7 @@ def cmd_identify(args) -> None:
 
 
 def cmd_campaign(args) -> None:
-    from .workers import resolve_backend, start_local_workers
+    from stickslip.campaign.workers import resolve_backend, start_local_workers
 
     _guard_outputs(args, [("--out", args.out)])
     check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
@@ -224,8 +224,8 @@ def cmd_campaign(args) -> None:
 
     if args.jobs > 1 and resolve_backend(args.backend) == "loky":
         start_local_workers(args.jobs - 1)  # fresh interpreters: they start while this imports
-    from .campaign import Campaign
-    from .config import load_config
+    from stickslip.campaign.runner import Campaign
+    from stickslip.config.parse import load_config
 
     config = load_config(args.config)
     if args.backend == "dask":
@@ -242,7 +242,7 @@ def cmd_campaign(args) -> None:
     finally:
         if client is not None:
             client.close()
-        from .workers import stop_local_workers
+        from stickslip.campaign.workers import stop_local_workers
 
         stop_local_workers()
     for line in summary.get("repaired", []):
@@ -256,7 +256,7 @@ def cmd_campaign(args) -> None:
 def cmd_report(args) -> None:
     import warnings
 
-    from .report import build_report
+    from stickslip.comparison.report import build_report
 
     if _same_path(args.out, args.campaign):
         raise StickslipError(f"--out {args.out}: is the campaign store; choose another folder")
@@ -278,8 +278,8 @@ def cmd_report(args) -> None:
 
 
 def cmd_diagnose(args) -> None:
-    from .config import load_config
-    from .discrepancy import Diagnosis, write_report
+    from stickslip.config.parse import load_config
+    from stickslip.diagnose.diagnosis import Diagnosis, write_report
 
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
@@ -306,9 +306,9 @@ CALIBRATE_FILES = ("index.html", "calibration.json", "*.png")  # what --report w
 
 
 def cmd_calibrate(args) -> None:
-    from .calibration import Calibration
-    from .config import load_config
-    from .config_write import replace
+    from stickslip.identify.calibration import Calibration
+    from stickslip.config.parse import load_config
+    from stickslip.config.write import replace
 
     args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
     samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
@@ -324,7 +324,7 @@ def cmd_calibrate(args) -> None:
               f"({', '.join(config.uncertainty)}) are not used: the law's parameters and the "
               "torque fluctuation are calibrated, their [bit] values centre the prior",
               file=sys.stderr)
-    from .cycles import reference_speed
+    from stickslip.cycles.segmentation import reference_speed
 
     measured = reference_speed(record)
     omega = config.operation.top_speed
@@ -342,7 +342,7 @@ def cmd_calibrate(args) -> None:
     if args.posterior:
         _to_netcdf(cal.posterior_dataset(), args.posterior)
     if args.report:
-        from .calibration_report import write_report
+        from stickslip.identify.calibration_report import write_report
 
         write_report(cal, record, args.report)
     shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
@@ -353,7 +353,7 @@ def cmd_calibrate(args) -> None:
 
 
 def cmd_demo(args) -> None:
-    from .demo import run
+    from stickslip.demo import run
 
     check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
     check(args.jobs >= 1, "--jobs", args.jobs, "be an integer >= 1")

@@ -2,7 +2,7 @@
 
 1. the reference record (``data/field_reference_120rpm.csv``; rebuilt from its recipe when the
    source tree is not at hand), segmented into cycles;
-2. the stochastic bit model calibrated on it (:mod:`stickslip.calibration`: the law's
+2. the stochastic bit model calibrated on it (:mod:`stickslip.identify.calibration`: the law's
    parameters with their posterior and the torque fluctuation, jointly, by simulation-based
    inference), written as a posterior-predictive config;
 3. a Monte Carlo campaign of that config on 2 jobs (rerun = resume): each realization draws
@@ -22,13 +22,13 @@ import numpy as np
 
 def drillstring_toml(drillstring, model=None) -> str:
     """The ``[drillstring]`` (and ``[model]``) tables of a :class:`Drillstring`."""
-    from .config import Config
-    from .config_write import write_config
+    from stickslip.config.parse import Config
+    from stickslip.config.write import write_config
 
     text = write_config(Config(drillstring=drillstring))
     text = text[: text.index("\n[model]")]
     if model is not None:
-        from .config_write import toml_value
+        from stickslip.config.write import toml_value
 
         text += (f"\n\n[model]\nelements = {model.elements}\nmodes = {model.modes}\n"
                  f"damping_ratios = {toml_value(list(model.damping_ratios))}")
@@ -38,9 +38,9 @@ def drillstring_toml(drillstring, model=None) -> str:
 def config_text(law_parameters: dict, uncertainty: dict, duration: float, law: str = "hysteretic",
                 top_speed: float = 12.57, header: str = "", config=None) -> str:
     """A TOML config of ``config``'s well and model (default: the field case) with the given law,
-    uncertainty tables, duration and top speed (written by :func:`stickslip.config_write.write_config`)."""
-    from .config import BitSettings, parse_config
-    from .config_write import replace, write_config
+    uncertainty tables, duration and top speed (written by :func:`stickslip.config.write.write_config`)."""
+    from stickslip.config.parse import BitSettings, parse_config
+    from stickslip.config.write import replace, write_config
 
     config = config or parse_config("")
     bit = BitSettings(law=law, **{k: float(v) for k, v in law_parameters.items()})
@@ -52,16 +52,16 @@ def config_text(law_parameters: dict, uncertainty: dict, duration: float, law: s
 def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: float | None = None,
         progress: bool = True, record_path=None, simulations_per_round: int = 384) -> dict:
     """Run the main job; ``duration`` (s) keeps only the record's first seconds (default: all)."""
-    from .calibration import Calibration
-    from .calibration_report import write_report
-    from .campaign import Campaign, model_fingerprint
-    from .config import example_config_path, load_config, parse_config
-    from .config_write import write_config
-    from .cycles import segment
-    from .errors import check
-    from .records import load_record
-    from .reference import FILENAME, shipped_record, write_record
-    from .report import build_report
+    from stickslip.identify.calibration import Calibration
+    from stickslip.identify.calibration_report import write_report
+    from stickslip.campaign.runner import Campaign, model_fingerprint
+    from stickslip.config.parse import example_config_path, load_config, parse_config
+    from stickslip.config.write import write_config
+    from stickslip.cycles.segmentation import segment
+    from stickslip.errors import check
+    from stickslip.records.read import load_record
+    from stickslip.reference import FILENAME, shipped_record, write_record
+    from stickslip.comparison.report import build_report
 
     check(isinstance(samples, int) and samples >= 1, "--samples", samples, "be an integer >= 1")
     check(isinstance(jobs, int) and jobs >= 1, "--jobs", jobs, "be an integer >= 1")
@@ -81,7 +81,7 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     seg = segment(record)
     say(f"[1/4] record {path}: {seg.n_cycles} cycles, median period {np.median(seg.periods):.3g} s")
     base = load_config(example_config_path())
-    from .config_write import replace
+    from stickslip.config.write import replace
 
     base = parse_config(write_config(replace(base, uncertainty={})), str(out / "base.toml"))
     say(f"[2/4] calibrating the {base.bit.law} law and the torque fluctuation on the record "
@@ -94,7 +94,7 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     report_dir = out / "report"
     truth = None
     if record_path is None:  # the reference record: its recipe's truth is known
-        from .reference import truth as reference_truth
+        from stickslip.reference import truth as reference_truth
 
         truth = reference_truth()
     calibration_index = write_report(cal, record, report_dir / "calibration", truth=truth,

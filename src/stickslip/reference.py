@@ -20,7 +20,7 @@ FILENAME = "field_reference_120rpm.csv"
 def truth() -> dict:
     """The calibrated parameters that made the reference record (the seed's law, g1 g2 as the
     product, and the torque fluctuation of :data:`SETTINGS`)."""
-    from .bitrock import hysteretic_law
+    from stickslip.model.bitrock import hysteretic_law
 
     law = hysteretic_law()
     return {"a0": law.base.a0, "a2": law.base.a2, "a3": law.base.a3, "g1g2": law.g1 * law.g2,
@@ -30,9 +30,9 @@ def truth() -> dict:
 
 def make_record(duration: float = SETTINGS["duration"], seed: int = SETTINGS["seed"]):
     """The reference record as a pandas DataFrame (time, bit_speed, bit_torque, top_speed)."""
-    from .bitrock import hysteretic_law
-    from .drillstring import field_case
-    from .modal import modal_model
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
 
     return synthetic_record(modal_model(field_case()), hysteretic_law(), duration=duration,
                             seed=seed)
@@ -49,8 +49,8 @@ def synthetic_record(model, law, *, duration: float, seed: int, top_speed: float
     factor inside the dynamics, white sensor noise, ``start_up`` seconds cut (DataFrame)."""
     import pandas as pd
 
-    from .solver import simulate
-    from .stochastic import LognormalFactor, OrnsteinUhlenbeck
+    from stickslip.solver.scheme import simulate
+    from stickslip.stochastic import LognormalFactor, OrnsteinUhlenbeck
 
     rng = np.random.default_rng(seed)
     total = duration + start_up

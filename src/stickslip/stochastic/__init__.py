@@ -11,11 +11,11 @@ none touches NumPy's global state.
 (8,)
 """
 
-from .bitmodel import StochasticBitModel
-from .distributions import (Beta, Distribution, Gamma, Lognormal, TruncatedNormal, Uniform,
+from stickslip.stochastic.bitmodel import StochasticBitModel
+from stickslip.stochastic.distributions import (Beta, Distribution, Gamma, Lognormal, TruncatedNormal, Uniform,
                             fit_distribution, from_spec, goodness_of_fit, plot_fit)
-from .posterior import PosteriorBitModel, lognormal_ou_paths
-from .processes import (KarhunenLoeve, LognormalFactor, LognormalField, OrnsteinUhlenbeck,
+from stickslip.stochastic.posterior import PosteriorBitModel, lognormal_ou_paths
+from stickslip.stochastic.processes import (KarhunenLoeve, LognormalFactor, LognormalField, OrnsteinUhlenbeck,
                         SpectralProcess, TorqueFluctuation, estimate_torque_fluctuation, translate)
 
 __all__ = ["Beta", "Distribution", "Gamma", "Lognormal", "TruncatedNormal", "Uniform",

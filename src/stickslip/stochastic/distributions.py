@@ -29,7 +29,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..errors import StickslipError, check
+from stickslip.errors import StickslipError, check
 
 
 @lru_cache(maxsize=256)

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 
-from ..bitrock import BitRockLaw, law_from_parameters
-from ..errors import StickslipError
+from stickslip.model.bitrock import BitRockLaw, law_from_parameters
+from stickslip.errors import StickslipError
 
 LAW_COLUMNS = ("a0", "a1", "a2", "a3", "g1", "g2")
 FLUCTUATION_COLUMNS = ("torque_std", "torque_correlation_time")

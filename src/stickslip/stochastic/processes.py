@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from ..errors import StickslipError, check
+from stickslip.errors import StickslipError, check
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -242,7 +242,7 @@ class TorqueFluctuation:
 
     def sample(self, n: int, n_times: int, rate: float, rng=None, expansion=None) -> np.ndarray:
         """``n`` factor paths on ``n_times`` samples at ``rate`` Hz, shape (n, n_times)."""
-        from .distributions import Gamma
+        from stickslip.stochastic.distributions import Gamma
 
         kl = expansion or self.expansion(n_times, rate)
         return translate(kl.sample(n, rng), Gamma(mean=1.0, dispersion=self.dispersion))
@@ -251,7 +251,7 @@ class TorqueFluctuation:
 def estimate_torque_fluctuation(statistics, max_lag: float | None = None) -> TorqueFluctuation:
     """Estimate a :class:`TorqueFluctuation` from measured cycles.
 
-    ``statistics`` is the output of :func:`stickslip.cycles.cycle_statistics`: its relative
+    ``statistics`` is the output of :func:`stickslip.cycles.segmentation.cycle_statistics`: its relative
     torque fluctuation (torque minus the SWA mean, divided by the SWA mean) is pooled over
     cycles; the dispersion is its standard deviation and the correlation time the e-folding
     lag of its autocorrelation within cycles (pooled over cycles, one mean removed for all),

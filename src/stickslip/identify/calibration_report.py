@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .htmlpage import image, page, table
+from stickslip.comparison.htmlpage import image, page, table
 
 LABELS = {"a0": "a0 (N m)", "a2": "a2 (s/rad)", "a3": "a3 (s²/rad²)", "g1g2": "g1·g2 (s²/rad)",
           "torque_std": "torque std (1)", "torque_correlation_time": "torque corr. time (s)"}

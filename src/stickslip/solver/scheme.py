@@ -34,9 +34,9 @@ steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed
 
 Kernel
 ------
-The step runs in C (``csrc/lanes.h``, called through :mod:`stickslip.kernel`), in blocks of
+The step runs in C (``csrc/lanes.h``, called through :mod:`stickslip.solver.kernel`), in blocks of
 one realization or of 8-32 in SIMD lanes, or without a compiler in NumPy
-(:mod:`stickslip.kernel_numpy`, same scheme); a realization's bits do not depend on the block
+(:mod:`stickslip.solver.kernel_numpy`, same scheme); a realization's bits do not depend on the block
 (``docs/kernel.md``).
 Three things make it fast: the bit speeds that enter the implicit stages are linear in the
 previous stage's torque (``wb = alpha + beta T``, constant beta), so one Newton solve follows
@@ -54,11 +54,12 @@ from datetime import datetime, timezone
 
 import numpy as np
 
-from . import __version__, kernel
-from .bitrock import BitRockLaw
-from .errors import StickslipError, check
-from .modal import ModalModel
-from .schema import SERIES_ATTRS
+from stickslip import __version__
+from stickslip.solver import kernel
+from stickslip.model.bitrock import BitRockLaw
+from stickslip.errors import StickslipError, check
+from stickslip.model.modal import ModalModel
+from stickslip.schema import SERIES_ATTRS
 
 GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
@@ -166,14 +167,14 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
-    ``effects`` (see :mod:`stickslip.bitrock.effects`) may hold per-realization arrays or
+    ``effects`` (see :mod:`stickslip.model.bitrock.effects`) may hold per-realization arrays or
     scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
     and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
     scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
     not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
-    width (default :data:`stickslip.kernel.BLOCK_LANES` from :data:`stickslip.kernel.LANES_FROM`
+    width (default :data:`stickslip.solver.kernel.BLOCK_LANES` from :data:`stickslip.solver.kernel.LANES_FROM`
     realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
-    :func:`stickslip.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
+    :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
@@ -262,7 +263,7 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
     Parameters
     ----------
     model : ModalModel
-        Reduced model (:func:`stickslip.modal.modal_model`).
+        Reduced model (:func:`stickslip.model.modal.modal_model`).
     law : BitRockLaw
         Reversible or hysteretic law; array parameters give one realization per element.
     top_speed : float

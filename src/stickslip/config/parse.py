@@ -14,10 +14,10 @@ from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
 
-from .bitrock import BitRockLaw, law_from_parameters
-from .drillstring import FIELD_CASE_SECTIONS, Drillstring, Section
-from .errors import StickslipError, check
-from .modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
+from stickslip.model.bitrock import BitRockLaw, law_from_parameters
+from stickslip.model.drillstring import FIELD_CASE_SECTIONS, Drillstring, Section
+from stickslip.errors import StickslipError, check
+from stickslip.model.modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
 RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
@@ -58,7 +58,7 @@ class ModelSettings:
             value = getattr(self, key)
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                   key, value, "be an integer >= 1")
-        from .fem import MAX_ELEMENTS
+        from stickslip.model.fem import MAX_ELEMENTS
 
         check(self.elements <= MAX_ELEMENTS, "elements", self.elements,
               f"be <= {MAX_ELEMENTS} (the banded modal solve's time and memory)")
@@ -86,7 +86,7 @@ class Operation:
 @dataclass(frozen=True, kw_only=True)
 class BitSettings:
     """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters, and the
-    optional named effects of :mod:`stickslip.bitrock.effects`: ``viscous`` (N m s/rad, >= 0),
+    optional named effects of :mod:`stickslip.model.bitrock.effects`: ``viscous`` (N m s/rad, >= 0),
     ``static_ratio`` (static / dynamic peak torque, >= 1) and ``memory_time`` (s, >= 0)."""
 
     law: str = "hysteretic"
@@ -148,7 +148,7 @@ class Config:
     source: str = "<defaults>"
 
     def solver_effects(self, per_realization: dict | None = None) -> dict:
-        """The ``effects`` argument of :func:`stickslip.solver.integrate` for this config;
+        """The ``effects`` argument of :func:`stickslip.solver.scheme.integrate` for this config;
         ``per_realization`` maps effect parameters (:data:`EFFECT_PARAMETERS`) to arrays over
         realizations that replace the config's values."""
         import numpy as np
@@ -162,7 +162,7 @@ class Config:
                 out[key] = values[key]
         mud = values["mud_damping"]
         if np.any(np.asarray(mud) > 0):
-            from .bitrock.effects import mud_damping_terms
+            from stickslip.model.bitrock.effects import mud_damping_terms
 
             scalar = np.ndim(mud) == 0
             out["extra_damping"], out["extra_force"] = mud_damping_terms(
@@ -321,7 +321,7 @@ def _uncertainty(table: dict, source: str) -> dict:
         if "lower" in spec and (spec["lower"] <= minimum if name == "a0" else spec["lower"] < minimum):
             raise StickslipError(f"{source}: {where} lower must be {rule} (the support of the "
                                  f"law of {name}), got {spec['lower']:g}")
-        from .stochastic import from_spec
+        from stickslip.stochastic import from_spec
 
         from_spec(spec, f"{source}: {where}")  # the law checks its own parameters
         out[name] = dict(spec)

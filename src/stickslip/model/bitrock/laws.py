@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from ..errors import check
+from stickslip.errors import check
 
 KERNEL_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
 

@@ -29,9 +29,9 @@ import numpy as np
 import xarray as xr
 from scipy import optimize, stats
 
-from .bitrock import Hysteresis, ReversibleLaw
-from .cycles import Segmentation, segment
-from .errors import StickslipError, check
+from stickslip.model.bitrock import Hysteresis, ReversibleLaw
+from stickslip.cycles.segmentation import Segmentation, segment
+from stickslip.errors import StickslipError, check
 
 SEED_G1 = 1.95
 HELD_A1 = 8105.70  # s/rad: the seed's a1, held (slip data cannot identify it)
@@ -41,7 +41,7 @@ MAX_CYCLE_SAMPLES = 1_000  # and of each per-cycle fit (a 1 kHz record has ~5000
 
 
 def reversible_torque(w, a0, a1, a2, a3):
-    """Seed Eq. 11 on arrays (the fitting form of :class:`stickslip.bitrock.ReversibleLaw`)."""
+    """Seed Eq. 11 on arrays (the fitting form of :class:`stickslip.model.bitrock.ReversibleLaw`)."""
     return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
 
 

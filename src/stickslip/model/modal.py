@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from .drillstring import Drillstring
-from .errors import StickslipError, check
-from .fem import assemble_banded, banded_product, build_mesh
+from stickslip.model.drillstring import Drillstring
+from stickslip.errors import StickslipError, check
+from stickslip.model.fem import assemble_banded, banded_product, build_mesh
 
 DEFAULT_DAMPING_RATIOS = (0.005, 0.03, 0.03, 0.005)
 DENSE_LIMIT = 600  # degrees of freedom up to which the (exact, fast) dense solve is used

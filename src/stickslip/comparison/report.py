@@ -2,7 +2,7 @@
 
 Numbers (:func:`compare`):
 
-- for each indicator of :data:`stickslip.statistics.INDICATORS`, the measured value, the
+- for each indicator of :data:`stickslip.cycles.indicators.INDICATORS`, the measured value, the
   simulated 2.5/50/97.5 % quantiles and the percentile of the measured value among the
   realizations, with a plain verdict ("consistent" inside the central 95 %);
 - for the per-cycle indicators (period, peak speed, stick duration, breakaway torque, mean
@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .cycles import cycle_grids, reference_speed, segment, sliding_window_average
-from .records import record_from_arrays
-from .statistics import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
+from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
+from stickslip.records.read import record_from_arrays
+from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
                          indicators, plot_convergence)
 
 MAX_CYCLE_REALIZATIONS = 200  # realizations read for cycle envelopes and SWA bands
@@ -62,7 +62,7 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
     while a signal smooth on the sampling scale nearly cancels), taken where the bit sticks
     well below the stick level (true speed ~0) when at least 50 such runs of five samples
     exist, else over the whole record."""
-    from .phases import stick_mask
+    from stickslip.cycles.phases import stick_mask
 
     w, q = record.bit_speed.values, record.bit_torque.values
     inner = stick_mask(w, omega) & (np.abs(w) < 0.05 * abs(omega))
@@ -98,7 +98,7 @@ class CampaignData:
         self.envelope_quantiles = ds["quantile"].values if "quantile" in ds else None
         self.speed_envelope = ds.bit_speed_envelope.values if "bit_speed_envelope" in ds else None
         self.torque_envelope = ds.bit_torque_envelope.values if "bit_torque_envelope" in ds else None
-        from .config import parse_config
+        from stickslip.config.parse import parse_config
 
         config = parse_config(self.attrs.get("config", ""), "campaign config")
         self.omega = config.operation.top_speed
@@ -423,10 +423,10 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
                  omega: float | None = None, appendix: list | None = None) -> Path:
     """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``;
     ``appendix`` lists (caption, path of another page) to link, with that page's figures."""
-    from .campaign import open_store
+    from stickslip.campaign.runner import open_store
 
     out = Path(out_dir)
-    from .campaign import check_store, lock_store
+    from stickslip.campaign.runner import check_store, lock_store
 
     lock = lock_store(Path(store), exclusive=False)  # refused while a campaign writes it
     try:
@@ -443,7 +443,7 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
 
             os.close(lock)
     if campaign.n_ok == 0:
-        from .errors import StickslipError
+        from stickslip.errors import StickslipError
 
         raise StickslipError(f"{store}: no realization ran ok ({campaign.n} ran, "
                              f"{campaign.n_not_run} not yet); nothing to compare")
@@ -468,7 +468,7 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
     figures["convergence"] = ("Monte Carlo convergence of means and quantiles", None, None)
     payload = public(comparison)
     payload["convergence"] = tables
-    from .schema import finite_json
+    from stickslip.schema import finite_json
 
     (out / "comparison.json").write_text(finite_json(payload))
     rows = "".join(

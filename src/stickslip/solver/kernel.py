@@ -6,7 +6,7 @@
   such vectors in flight (:data:`BLOCK_LANES`). Each lane performs the same IEEE operations
   whatever the block, so results are bit-identical for any batch size or block width
   (``tests/test_kernel.py``).
-- ``"numpy"``: the same scheme in NumPy (:mod:`stickslip.kernel_numpy`), vectorised over
+- ``"numpy"``: the same scheme in NumPy (:mod:`stickslip.solver.kernel_numpy`), vectorised over
   realizations; used when the compiled kernel is absent (one notice on stderr a process) or
   asked for. Its bits differ from the C kernel's (same equations, other rounding), and are
   likewise independent of the batch.
@@ -22,7 +22,7 @@ import sys
 
 import numpy as np
 
-from .errors import StickslipError
+from stickslip.errors import StickslipError
 
 KERNELS = ("c", "numpy")
 _INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")
@@ -47,7 +47,7 @@ def _load():
     path = os.environ.get("STICKSLIP_KERNEL_LIB")
     if not path:
         try:
-            from . import _kernel
+            from stickslip.solver import _kernel
         except ImportError:
             return None, "no compiled kernel in this install (no C compiler at `pip install`?)"
         path = _kernel.__file__
@@ -114,7 +114,7 @@ def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
     if name == "numpy":
         if os.environ.get("STICKSLIP_KERNEL", "").strip().lower() != "numpy":
             _notice(name)
-        from . import kernel_numpy
+        from stickslip.solver import kernel_numpy
 
         kernel_numpy.run(**arrays)
         return name

@@ -240,7 +240,7 @@ class _Run:
 
 
 def run(**a) -> None:
-    """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.kernel.run`
+    """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
     (outputs written in place). One realization without mud damping runs on Python floats
     (:func:`_integrate_one`): the same IEEE operations in the same order, so the same bits as
     in a batch, at a fifth of the array code's per-step overhead."""

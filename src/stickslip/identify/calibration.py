@@ -1,7 +1,7 @@
 """Simulation-based calibration of the stochastic bit model on a record (``stickslip calibrate``).
 
 The model calibrated: the bit-rock law's parameters (``a0, a2, a3`` and, for the hysteretic
-law, the product ``g1g2``; ``a1`` held, see :mod:`stickslip.identify`) as unknowns whose
+law, the product ``g1g2``; ``a1`` held, see :mod:`stickslip.identify.least_squares`) as unknowns whose
 posterior is their uncertainty, and a multiplicative torque fluctuation inside the dynamics,
 ``F(t) = exp(X(t) - s^2/2)`` with ``X`` an Ornstein-Uhlenbeck process of std ``torque_std``
 and correlation time ``torque_correlation_time`` (the aleatory part), jointly.
@@ -37,8 +37,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from .errors import StickslipError, check
-from .stochastic.posterior import lognormal_ou_paths
+from stickslip.errors import StickslipError, check
+from stickslip.stochastic.posterior import lognormal_ou_paths
 
 # prior half-widths around the config's starting values (log-uniform between v/f and v f)
 PRIOR_FACTORS = {"a0": 2.0, "a2": 2.0, "a3": 2.0}
@@ -169,7 +169,7 @@ class SummarySpec:
 
 
 def summary_spec(record, omega: float) -> SummarySpec:
-    from .phases import stick_mask
+    from stickslip.cycles.phases import stick_mask
 
     w = record.bit_speed.values
     slip = ~stick_mask(w, omega) & (w > 0.25 * omega)
@@ -203,9 +203,9 @@ def summaries(speed, torque, spec: SummarySpec) -> np.ndarray:
     Positive quantities enter as logs. Without stick-slip (fewer than two breakaways) the
     cycle summaries fall back on series quantities (spectral period, 99th percentiles, zero
     spreads), so every simulation has a finite vector."""
-    from .phases import stick_mask
-    from .records import bit_acceleration
-    from .statistics import cycle_indicators, spectral_period
+    from stickslip.cycles.phases import stick_mask
+    from stickslip.records.read import bit_acceleration
+    from stickslip.cycles.indicators import cycle_indicators, spectral_period
 
     w, q = np.asarray(speed, float), np.asarray(torque, float)
     omega, rate = spec.omega, spec.rate
@@ -292,7 +292,7 @@ class SimulationSetup:
 
 @lru_cache(maxsize=4)
 def _model(config_text: str):
-    from .config import parse_config
+    from stickslip.config.parse import parse_config
 
     config = parse_config(config_text, "calibration config")
     return config, config.modal_model()
@@ -312,11 +312,11 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     """Summaries (n, d), report indicators and (optionally) noisy series of the simulated
     records at parameter rows ``theta`` (n, k); row i draws from ``SeedSequence(entropy,
     spawn_key=keys[i])``. Realizations that fail or diverge give NaN rows."""
-    from .bitrock import law_from_parameters
-    from .solver import integrate
-    from .statistics import indicators
+    from stickslip.model.bitrock import law_from_parameters
+    from stickslip.solver.scheme import integrate
+    from stickslip.cycles.indicators import indicators
 
-    from .config import EFFECT_PARAMETERS, effects_of
+    from stickslip.config.parse import EFFECT_PARAMETERS, effects_of
 
     config, model = _model(setup.config_text)
     n = theta.shape[0]
@@ -522,7 +522,7 @@ class Calibration:
 
     Parameters
     ----------
-    config : stickslip.config.Config
+    config : stickslip.config.parse.Config
         The drillstring, operation and law family (``[bit] law``); its law values are the
         starting points and centre the prior (:func:`default_prior`).
     simulations_per_round : int
@@ -583,9 +583,9 @@ class Calibration:
               "be an integer >= 0")
 
     def _setup(self, record):
-        from .report import sensor_noise
+        from stickslip.comparison.report import sensor_noise
 
-        from .cycles import segment
+        from stickslip.cycles.segmentation import segment
 
         config = self.config
         sim = config.simulation
@@ -594,7 +594,7 @@ class Calibration:
         step = calibration_step(rate, sim.dt, period)
         self.record_step_ = step
         if step > 1:
-            from .records import record_from_arrays
+            from stickslip.records.read import record_from_arrays
 
             record = record_from_arrays(record.time.values[::step], record.bit_speed.values[::step],
                                         record.bit_torque.values[::step],
@@ -617,9 +617,9 @@ class Calibration:
 
     def _start(self, record, law):
         """Least squares on the slip phase and the fluctuation estimate from the cycles."""
-        from .cycles import cycle_grids, cycle_statistics, segment
-        from .identify import LawIdentification
-        from .stochastic import estimate_torque_fluctuation
+        from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment
+        from stickslip.identify.least_squares import LawIdentification
+        from stickslip.stochastic import estimate_torque_fluctuation
 
         seg = segment(record, omega=self.config.operation.top_speed)
         ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False,
@@ -638,7 +638,7 @@ class Calibration:
 
     # -- the work ------------------------------------------------------------------------
     def fit(self, record):
-        """Calibrate on ``record`` (a Dataset from :func:`stickslip.records.load_record`)."""
+        """Calibrate on ``record`` (a Dataset from :func:`stickslip.records.read.load_record`)."""
         started = _time.perf_counter()
         self._check()
         say = print if self.progress else (lambda *a, **k: None)
@@ -750,8 +750,8 @@ class Calibration:
                                       for i, a in enumerate(self.names_)}}
 
     def _predictive(self, record, setup, rng):
-        from .report import _percentile, verdict
-        from .statistics import INDICATORS, indicators
+        from stickslip.comparison.report import _percentile, verdict
+        from stickslip.cycles.indicators import INDICATORS, indicators
 
         rows = rng.choice(self.samples_.shape[0], size=self.predictive, replace=True)
         theta = self.samples_[rows]
@@ -824,8 +824,8 @@ class Calibration:
         """The posterior-predictive config: the well of ``config``, ``[bit]`` at the posterior
         medians, ``[simulation]`` as long as the record after the start-up, at its rate, and
         ``[uncertainty.posterior]`` naming the samples file ``samples_name``."""
-        from .config import BitSettings
-        from .config_write import replace
+        from stickslip.config.parse import BitSettings
+        from stickslip.config.write import replace
 
         med = {n: v["median"] for n, v in self.posterior_.items()}
         bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
@@ -847,7 +847,7 @@ class Calibration:
         both paths. ``stickslip campaign MODEL.toml`` then runs the posterior predictive."""
         from pathlib import Path
 
-        from .config_write import write_config
+        from stickslip.config.write import write_config
 
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from .errors import StickslipError, check
-from .phases import stick_mask
-from .records import RECORD_ATTRS
+from stickslip.errors import StickslipError, check
+from stickslip.cycles.phases import stick_mask
+from stickslip.records.read import RECORD_ATTRS
 
 
 def reference_speed(record: xr.Dataset) -> float:

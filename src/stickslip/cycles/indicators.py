@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .phases import stick_mask
+from stickslip.cycles.phases import stick_mask
 
 INDICATORS = {
     "period": ("s", "median stick-slip period"),
@@ -79,7 +79,7 @@ def cycle_indicators(time, speed, torque, omega: float, stick_level: float = 0.0
 def indicators(time, speed, torque, omega: float, transient: float = 10.0) -> dict[str, np.ndarray]:
     """Indicators per row of ``speed`` and ``torque`` (shape (n, n_time) or (n_time,)) over
     ``time >= transient`` (see :data:`INDICATORS`). They are taken over whole cycles (first to
-    last breakaway, Schmitt trigger as in :mod:`stickslip.cycles`) and extremes as medians
+    last breakaway, Schmitt trigger as in :mod:`stickslip.cycles.segmentation`) and extremes as medians
     over cycles, so they do not depend on the record's length or where it was cut; NaN
     without two breakaways. ``period_spectrum`` is that of the bit-speed periodogram's peak."""
     speed = np.atleast_2d(speed)

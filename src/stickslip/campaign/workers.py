@@ -30,7 +30,7 @@ def resolve_backend(name: str) -> str:
 
 
 def _warm() -> None:
-    import stickslip.campaign  # noqa: F401  (what a batch needs)
+    import stickslip.campaign.runner  # noqa: F401  (what a batch needs)
 
 
 def _start(n: int) -> concurrent.futures.Future:

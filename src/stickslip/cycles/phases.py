@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import check
+from stickslip.errors import check
 
 
 def stick_mask(speed: np.ndarray, omega: float, stick_level: float = 0.05,

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .drillstring import Drillstring
-from .errors import check
+from stickslip.model.drillstring import Drillstring
+from stickslip.errors import check
 
 MAX_ELEMENTS = 200_000  # the banded modal solve: about 4 s and 0.4 kB a retained mode an element
 

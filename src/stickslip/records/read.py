@@ -19,8 +19,8 @@ import xarray as xr
 from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import savgol_filter
 
-from .errors import StickslipError
-from .schema import SERIES_ATTRS
+from stickslip.errors import StickslipError
+from stickslip.schema import SERIES_ATTRS
 
 REQUIRED = ("time", "bit_speed", "bit_torque")
 OPTIONAL = ("top_speed", "wob")

@@ -31,7 +31,7 @@ def _table(name: str, values: dict) -> list[str]:
 
 
 def write_config(config, header: str = "") -> str:
-    """The TOML text of ``config`` (a :class:`stickslip.config.Config`), every table written
+    """The TOML text of ``config`` (a :class:`stickslip.config.parse.Config`), every table written
     out in full, so that the text alone defines the run."""
     ds = config.drillstring
     lines = [f"# {line}" for line in header.splitlines()] if header else []

@@ -16,11 +16,11 @@ On a set of measured cycles, a model (law + effects, on the config's drillstring
   windows), divided by the same torque std.
 
 The simulations are seen through the record's sensors: white noise of the std estimated from
-the record (:func:`stickslip.report.sensor_noise`) is added to the simulated speed and torque
+the record (:func:`stickslip.comparison.report.sensor_noise`) is added to the simulated speed and torque
 (one fixed draw for every candidate), since extremes such as the breakaway torque and the peak
 speed are biased upward by noise.
 
-Each candidate effect of :data:`stickslip.bitrock.effects.EFFECTS` is added, its parameters
+Each candidate effect of :data:`stickslip.model.bitrock.effects.EFFECTS` is added, its parameters
 and the law re-identified on training cycles, and the gap scored on held-out cycles (3-fold
 cross-validation over interleaved cycles), so a term that only fits noise does not win.
 
@@ -52,11 +52,11 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize, signal
 
-from .bitrock.effects import EFFECTS, mud_damping_terms
-from .cycles import segment, sliding_window_average
-from .errors import check
-from .identify import HELD_A1, SEED_G1, reversible_torque
-from .statistics import cycle_indicators
+from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
+from stickslip.cycles.segmentation import segment, sliding_window_average
+from stickslip.errors import check
+from stickslip.identify.least_squares import HELD_A1, SEED_G1, reversible_torque
+from stickslip.cycles.indicators import cycle_indicators
 
 # calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
 # value found there; the script prints them)
@@ -158,7 +158,7 @@ class Diagnosis:
 
     Parameters
     ----------
-    config : stickslip.config.Config
+    config : stickslip.config.parse.Config
         The drillstring, modes and damping (its [bit] table is not used: the law is identified).
     baseline : {"reversible", "hysteretic"}
     max_effects : int
@@ -212,7 +212,7 @@ class Diagnosis:
         self.model = self.config.modal_model()
         self.duration = float(t[-1] - t[0]) + TRANSIENT
         self.mud_unit = mud_damping_terms(self.model, 1.0, self.omega)
-        from .report import sensor_noise
+        from stickslip.comparison.report import sensor_noise
 
         # the simulations are seen through the record's sensors (as in the report): extremes
         # such as the breakaway torque and the peak speed are biased upward by white noise
@@ -227,8 +227,8 @@ class Diagnosis:
     # -- simulation and gap ----------------------------------------------------------------
     def _simulate(self, state: ModelState, batch: dict | None = None):
         """Simulate ``state`` (batch: effect name -> array of values, one realization each)."""
-        from .bitrock import law_from_parameters
-        from .solver import integrate
+        from stickslip.model.bitrock import law_from_parameters
+        from stickslip.solver.scheme import integrate
 
         law, eff = state.kernel()
         n = 1
@@ -420,8 +420,8 @@ class Diagnosis:
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
-        from .config import BitSettings
-        from .config_write import replace, write_config
+        from stickslip.config.parse import BitSettings
+        from stickslip.config.write import replace, write_config
 
         law, _ = self.state_.kernel()
         bit = {k: float(v) for k, v in law.items()}
@@ -448,8 +448,8 @@ def localise(parts: dict) -> str:
 
 
 def _mean_cycle(time, speed, torque, omega, rate, duration):
-    from .cycles import cycle_grids
-    from .records import record_from_arrays
+    from stickslip.cycles.segmentation import cycle_grids
+    from stickslip.records.read import record_from_arrays
 
     rec = record_from_arrays(time, speed, torque, omega)
     seg = segment(rec, omega=omega, min_cycles=1)
@@ -471,7 +471,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .report import _img
+    from stickslip.comparison.report import _img
 
     d = diagnosis
     out = Path(out_dir)
@@ -528,7 +528,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     fig.savefig(out / "before_after.png", dpi=110)
     plt.close(fig)
     summary = d.summary()
-    from .schema import finite_json
+    from stickslip.schema import finite_json
 
     (out / "diagnosis.json").write_text(finite_json(summary))
     (out / "augmented.toml").write_text(d.config_text())

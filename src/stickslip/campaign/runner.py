@@ -44,16 +44,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from .config import Config, parse_config
-from .errors import StickslipError, check
-from .kernel import resolve as resolve_kernel
-from .solver import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
-from .statistics import INDICATORS, envelope, indicators
-from .stochastic import StochasticBitModel, from_spec
-from .stochastic.bitmodel import PARAMETER_ORDER
-from .stochastic.processes import TorqueFluctuation
-from .workers import BACKENDS, forked_workers, local_workers, resolve_backend
+from stickslip import __version__
+from stickslip.config.parse import Config, parse_config
+from stickslip.errors import StickslipError, check
+from stickslip.solver.kernel import resolve as resolve_kernel
+from stickslip.solver.scheme import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
+from stickslip.cycles.indicators import INDICATORS, envelope, indicators
+from stickslip.stochastic import StochasticBitModel, from_spec
+from stickslip.stochastic.bitmodel import PARAMETER_ORDER
+from stickslip.stochastic.processes import TorqueFluctuation
+from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
@@ -79,7 +79,7 @@ def posterior_fingerprint(config: Config) -> str | None:
     posterior = config.uncertainty.get("posterior")
     if posterior is None:
         return None
-    from .config import posterior_path
+    from stickslip.config.parse import posterior_path
 
     path = posterior_path(posterior, config.source)
     try:
@@ -101,8 +101,8 @@ def stochastic_model(config: Config) -> StochasticBitModel:
     if "posterior" in config.uncertainty:
         import pandas as pd
 
-        from .config import posterior_path
-        from .stochastic import PosteriorBitModel
+        from stickslip.config.parse import posterior_path
+        from stickslip.stochastic import PosteriorBitModel
 
         path = posterior_path(config.uncertainty["posterior"], config.source)
         if not path.is_file():
@@ -168,8 +168,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
             factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
                                                        parameters=drawn)[0]
     law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
-    from .bitrock import law_from_parameters
-    from .config import effects_of
+    from stickslip.model.bitrock import law_from_parameters
+    from stickslip.config.parse import effects_of
 
     effects = config.solver_effects(drawn_effects)
 
@@ -450,7 +450,7 @@ class Campaign:
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _, model, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
-        from .solver import _grid, check_time_step
+        from stickslip.solver.scheme import _grid, check_time_step
 
         sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
         _grid(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
@@ -474,7 +474,7 @@ class Campaign:
             if verify_envelopes(self.store):
                 (self.store / BOOKKEEPING / "done-envelopes").unlink(missing_ok=True)
         # what is done is decided from the markers before anything is computed; meanwhile the
-        # workers start (see stickslip.workers) and a thread opens or makes the store (zarr's
+        # workers start (see stickslip.campaign.workers) and a thread opens or makes the store (zarr's
         # import alone is 0.3 s)
         pending = [(a, b) for a, b in self._batches() if not self._marker(a).exists()]
         if pending:

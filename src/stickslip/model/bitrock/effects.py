@@ -48,7 +48,7 @@ def mud_damping_terms(model, coefficient: float, top_speed: float):
     """Modal damping matrix and constant modal force of a uniform distributed drag
     ``-coefficient (Omega + du/dt)`` per metre: ``C = c int N^T N dx``, ``F = c Omega int N dx``
     on the linear-element mesh, projected on the retained modes."""
-    from ..fem import banded_product
+    from stickslip.model.fem import banded_product
 
     h = np.diff(np.asarray(model.x))
     zero = np.zeros(1)

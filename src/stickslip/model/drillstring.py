@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import check
+from stickslip.errors import check
 
 # physical ranges, wide enough for laboratory rigs and the deepest wells, narrow enough to keep
 # every matrix entry and frequency a finite number

@@ -1,0 +1,1 @@
+"""Simulation against measurement: the comparison, its figures and the HTML report."""

@@ -1,0 +1,1 @@
+"""The discrepancy workflow: gap, candidate effects, the diagnosis and its report."""
