@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from stickslip.errors import StickslipError, check
+from stickslip.schema import SEED_VALUES
 from stickslip.campaign.workers import BACKENDS, WorkerDied
 
 REPLACED = " (replaced if it exists)"
@@ -500,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify", help="least-squares identification of a law on the slip phase")
     _record_options(p)
     p.add_argument("--law", default="hysteretic", choices=["hysteretic", "reversible"])
-    p.add_argument("--a1", type=float, default=8105.70,
+    p.add_argument("--a1", type=float, default=SEED_VALUES["a1"],
                    help="held Coulomb regularisation a1, s/rad (not identifiable from slip data)")
     p.add_argument("--json", required=True,
                    help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}" + REPLACED)

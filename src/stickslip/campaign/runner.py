@@ -47,22 +47,21 @@ import numpy as np
 from stickslip import __version__
 from stickslip.config.parse import Config, parse_config
 from stickslip.errors import StickslipError, check
+from stickslip.schema import PARAMETER_NAMES, Status, law_parameter_names
 from stickslip.solver.kernel import resolve as resolve_kernel
 from stickslip.solver.scheme import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
 from stickslip.cycles.indicators import INDICATORS, envelope, indicators
 from stickslip.stochastic import StochasticBitModel, from_spec
-from stickslip.stochastic.bitmodel import PARAMETER_ORDER
 from stickslip.stochastic.processes import TorqueFluctuation
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
-STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
 SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
 LOCK = f"{BOOKKEEPING}/stickslip.lock"  # flock'ed by the command that runs the campaign
-CHECKED = (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")  # a checksum per chunk of each
+CHECKED = (*SERIES, *PARAMETER_NAMES, *INDICATORS, "status")  # a checksum per chunk of each
 ENVELOPES = ("bit_speed_envelope", "bit_torque_envelope")
 # what a store's creation makes at its top level: only these may be wiped by a rerun
 STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *CHECKED, *ENVELOPES}
@@ -113,7 +112,7 @@ def stochastic_model(config: Config) -> StochasticBitModel:
         except (OSError, ValueError) as err:
             raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
         return PosteriorBitModel(config.bit.law, table, str(path))
-    parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_ORDER}
+    parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_NAMES}
     fluctuation = None
     for name, spec in config.uncertainty.items():
         where = f"{config.source}: [uncertainty.{name}]"
@@ -154,27 +153,27 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     sim = config.simulation
     effect_columns = getattr(stochastic, "effect_columns", ())
     n = stop - start
-    params = {k: np.empty(n) for k in PARAMETER_ORDER}
+    params = {k: np.empty(n) for k in PARAMETER_NAMES}
     drawn_effects = {k: np.empty(n) for k in effect_columns}
     factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
     for j in range(n):
         rng = realization_rng(seed, start + j)
         drawn = stochastic.sample_parameters(1, rng)
-        for k in PARAMETER_ORDER:
+        for k in PARAMETER_NAMES:
             params[k][j] = drawn[k][0]
         for k in effect_columns:
             drawn_effects[k][j] = drawn[k][0]
         if factors is not None:
             factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
                                                        parameters=drawn)[0]
-    law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
+    law_keys = law_parameter_names(config.bit.law)
     from stickslip.model.bitrock import law_from_parameters
     from stickslip.config.parse import effects_of
 
     effects = config.solver_effects(drawn_effects)
 
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
-    status = np.full(n, STATUS_FAILED, dtype=np.int8)
+    status = np.full(n, Status.FAILED, dtype=np.int8)
     errors = []
     groups = [np.arange(n)]
     for attempt in range(2):  # the batch at once; on an error, each realization alone
@@ -229,7 +228,7 @@ def store_arrays(store: str) -> dict:
         root = zarr.open_group(store, mode="r+")
         _STORE_ARRAYS.clear()
         _STORE_ARRAYS[key] = {name: root[name] for name in
-                              (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")}
+                              (*SERIES, *PARAMETER_NAMES, *INDICATORS, "status")}
     return _STORE_ARRAYS[key]
 
 
@@ -273,7 +272,7 @@ def write_result(root, result) -> dict:
     the checksum of each chunk written (for the batch's done-marker)."""
     a, b = result["start"], result["stop"]
     values = {**{name: result["series"][name] for name in SERIES},
-              **{name: result["params"][name] for name in PARAMETER_ORDER},
+              **{name: result["params"][name] for name in PARAMETER_NAMES},
               **{name: result["indicators"][name] for name in INDICATORS},
               "status": result["status"]}
     sums = {}
@@ -410,11 +409,10 @@ class Campaign:
             array(name, (n, n_time), ("realization", "time"), "float64", VARIABLE_ATTRS[name],
                   np.nan, chunks=(min(self.batch_size, n), n_time))
         chunk = (min(self.batch_size, n),)
-        for name in PARAMETER_ORDER:
+        for name in PARAMETER_NAMES:
             array(name, (n,), ("realization",), "float64", PARAMETER_ATTRS[name], np.nan, chunk)
         array("status", (n,), ("realization",), "int8",
-              {"long_name": "realization status", "flag_values": [-1, 0, 1, 2],
-               "flag_meanings": "not_run ok diverged failed"}, STATUS_NOT_RUN, chunk)
+              {**Status.attrs(), "flag_values": [int(s) for s in Status]}, Status.NOT_RUN, chunk)
         for name, (unit, label) in INDICATORS.items():
             array(name, (n,), ("realization",), "float64", {"units": unit, "long_name": label},
                   np.nan, chunk)
@@ -512,9 +510,9 @@ class Campaign:
                 pool.result().shutdown(kill_workers=True)  # idle, or an error is on its way
         status = np.asarray(root["status"][:])
         return {"store": str(self.store), "samples": self.samples,
-                "ok": int(np.sum(status == STATUS_OK)),
-                "diverged": int(np.sum(status == STATUS_DIVERGED)),
-                "failed": int(np.sum(status == STATUS_FAILED)),
+                "ok": int(np.sum(status == Status.OK)),
+                "diverged": int(np.sum(status == Status.DIVERGED)),
+                "failed": int(np.sum(status == Status.FAILED)),
                 "resumed_with": done_before, "computed": self.samples - done_before,
                 "errors": errors, "repaired": self.repaired, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}

@@ -17,10 +17,11 @@ from pathlib import Path
 from stickslip.model.bitrock import BitRockLaw, law_from_parameters
 from stickslip.model.drillstring import FIELD_CASE_SECTIONS, Drillstring, Section
 from stickslip.errors import StickslipError, check
+from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SEED_VALUES, law_parameter_names
 from stickslip.model.modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_model
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
-RANDOM_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+RANDOM_PARAMETERS = PARAMETER_NAMES
 EFFECT_PARAMETERS = ("viscous", "static_ratio", "memory_time", "mud_damping")
 PER_REALIZATION_EFFECTS = ("viscous", "static_ratio", "memory_time", "extra_scale")
 
@@ -40,7 +41,7 @@ def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
 
 
 # beyond these no bit-rock law is physical, and the solver's products overflow
-PARAMETER_LIMIT = {"a0": 1e8, "a1": 1e8, "a2": 1e4, "a3": 1e4, "g1": 1e3, "g2": 1e3}
+PARAMETER_LIMIT = {name: p.limit for name, p in BIT_PARAMETERS.items()}
 MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
 
 
@@ -90,12 +91,12 @@ class BitSettings:
     ``static_ratio`` (static / dynamic peak torque, >= 1) and ``memory_time`` (s, >= 0)."""
 
     law: str = "hysteretic"
-    a0: float = 4705.80
-    a1: float = 8105.70
-    a2: float = 4.02
-    a3: float = 4.00
-    g1: float = 1.95
-    g2: float = 3.00e-3
+    a0: float = SEED_VALUES["a0"]
+    a1: float = SEED_VALUES["a1"]
+    a2: float = SEED_VALUES["a2"]
+    a3: float = SEED_VALUES["a3"]
+    g1: float = SEED_VALUES["g1"]
+    g2: float = SEED_VALUES["g2"]
     viscous: float = 0.0
     static_ratio: float = 1.0
     memory_time: float = 0.0
@@ -113,8 +114,7 @@ class BitSettings:
 
     @property
     def parameters(self) -> dict[str, float]:
-        keys = RANDOM_PARAMETERS if self.law == "hysteretic" else RANDOM_PARAMETERS[:4]
-        return {k: float(getattr(self, k)) for k in keys}
+        return {k: float(getattr(self, k)) for k in law_parameter_names(self.law)}
 
     def build(self, **overrides) -> BitRockLaw:
         """The law object, with optional parameter arrays replacing the fixed values."""
@@ -259,8 +259,7 @@ def _drillstring(table: dict, source: str) -> Drillstring:
 
 
 # the smallest value each random parameter may take (the law's own rule)
-PARAMETER_MINIMUM = {"a0": (0.0, "> 0 N m"), "a1": (0.0, ">= 0"), "a2": (0.0, ">= 0"),
-                     "a3": (0.0, ">= 0"), "g1": (0.0, ">= 0"), "g2": (0.0, ">= 0")}
+PARAMETER_MINIMUM = {name: (p.minimum, p.rule) for name, p in BIT_PARAMETERS.items()}
 
 
 def _uncertainty(table: dict, source: str) -> dict:
@@ -318,7 +317,7 @@ def _uncertainty(table: dict, source: str) -> dict:
                 except StickslipError as err:
                     raise StickslipError(f"{source}: {where} {err}") from None
         minimum, rule = PARAMETER_MINIMUM[name]
-        if "lower" in spec and (spec["lower"] <= minimum if name == "a0" else spec["lower"] < minimum):
+        if "lower" in spec and not BIT_PARAMETERS[name].allows(spec["lower"]):
             raise StickslipError(f"{source}: {where} lower must be {rule} (the support of the "
                                  f"law of {name}), got {spec['lower']:g}")
         from stickslip.stochastic import from_spec

@@ -38,6 +38,7 @@ from functools import lru_cache
 import numpy as np
 
 from stickslip.errors import StickslipError, check
+from stickslip.schema import SEED_VALUES
 from stickslip.stochastic.posterior import lognormal_ou_paths
 
 # prior half-widths around the config's starting values (log-uniform between v/f and v f)
@@ -606,7 +607,7 @@ class Calibration:
         check(length >= 5.0, "record", f"{length:.3g} s", "be at least 5 s long for calibration")
         speed_noise, torque_noise = sensor_noise(record, omega)
         spec = summary_spec(record, omega)
-        held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or 1.95}
+        held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}
         names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
             tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config))
         setup = SimulationSetup(config_text=config.text, law=config.bit.law, names=names,
@@ -811,7 +812,7 @@ class Calibration:
         import pandas as pd
 
         x = {n: self.samples_[:, i] for i, n in enumerate(self.names_)}
-        held = {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or 1.95}
+        held = {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or SEED_VALUES["g1"]}
         law = law_parameters(x, self.config.bit.law, held)
         cols = {k: np.broadcast_to(np.asarray(v, float), (self.samples_.shape[0],))
                 for k, v in law.items()}
@@ -830,7 +831,7 @@ class Calibration:
         med = {n: v["median"] for n, v in self.posterior_.items()}
         bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
         if "g1g2" in med:
-            g1 = float(self.config.bit.g1) or 1.95
+            g1 = float(self.config.bit.g1) or SEED_VALUES["g1"]
             bit.update(g1=g1, g2=med["g1g2"] / g1)
         bit.update({k: med[k] for k in ("viscous", "static_ratio", "memory_time") if k in med})
         bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in

@@ -29,20 +29,17 @@ import numpy as np
 import xarray as xr
 from scipy import optimize, stats
 
-from stickslip.model.bitrock import Hysteresis, ReversibleLaw
+from stickslip.model.bitrock import (Hysteresis, ReversibleLaw, hysteresis_factor,
+                                     linear_hysteresis_factor, reversible_torque)
 from stickslip.cycles.segmentation import Segmentation, segment
 from stickslip.errors import StickslipError, check
+from stickslip.schema import SEED_VALUES
 
-SEED_G1 = 1.95
-HELD_A1 = 8105.70  # s/rad: the seed's a1, held (slip data cannot identify it)
+SEED_G1 = SEED_VALUES["g1"]
+HELD_A1 = SEED_VALUES["a1"]  # s/rad: held (slip data cannot identify it)
 LINEAR_TANH = 0.3  # |g2 a| below this: tanh(x) = x within 3 %
 MAX_FIT_SAMPLES = 10_000  # slip samples of the global fit (the reference record has 9802)
 MAX_CYCLE_SAMPLES = 1_000  # and of each per-cycle fit (a 1 kHz record has ~5000 a cycle)
-
-
-def reversible_torque(w, a0, a1, a2, a3):
-    """Seed Eq. 11 on arrays (the fitting form of :class:`stickslip.model.bitrock.ReversibleLaw`)."""
-    return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
 
 
 MODELS = {
@@ -50,10 +47,10 @@ MODELS = {
                    lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])),
     "hysteretic": (("a0", "a2", "a3", "g1", "g2"),
                    lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])
-                   * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * np.tanh(p[4] * a))),
+                   * hysteresis_factor(w, a, p[3], p[4])),
     "hysteretic_linear": (("a0", "a2", "a3", "g1g2"),
                           lambda p, w, a, a1: reversible_torque(w, p[0], a1, p[1], p[2])
-                          * np.maximum(0.0, 1.0 + np.sign(w) * p[3] * a)),
+                          * linear_hysteresis_factor(w, a, p[3])),
 }
 BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0, 20.0),
           "g2": (0.0, 10.0), "g1g2": (-1.0, 1.0)}
@@ -96,7 +93,7 @@ def _starts(kind, torque, rng, n_starts):
         base = [scale / (1 + a2 / (2 * np.sqrt(a3))), a2, a3]
         if kind == "hysteretic":
             base += [SEED_G1 if i == 0 else rng.uniform(0.1, 3.0),
-                     3e-3 if i == 0 else 10.0 ** rng.uniform(-4, -1)]
+                     SEED_VALUES["g2"] if i == 0 else 10.0 ** rng.uniform(-4, -1)]
         elif kind == "hysteretic_linear":
             base += [5e-3 if i == 0 else 10.0 ** rng.uniform(-4, -2)]
         out.append(np.array(base))

@@ -59,13 +59,11 @@ from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
-from stickslip.schema import SERIES_ATTRS
+from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SERIES_ATTRS, Status
 
 GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
-STATUS_OK, STATUS_DIVERGED = 0, 1
-STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "ok diverged",
-                "long_name": "realization status"}
+STATUS_ATTRS = Status.attrs(Status.OK, Status.DIVERGED)
 MAX_STEPS = 10**9  # time steps of one run: about 75 s of kernel time a realization
 MAX_OUTPUT_VALUES = 2 * 10**8  # realizations x output samples: 6.4 GB of the four series
 
@@ -206,7 +204,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
-    p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
+    p = {k: np.ascontiguousarray(params[k], dtype=float) for k in PARAMETER_NAMES}
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
@@ -226,7 +224,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
     checked = ("bit_speed", "bit_torque", "bit_acceleration") + (() if has_extra else ("top_torque",))
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
-    status[~finite] = STATUS_DIVERGED
+    status[~finite] = Status.DIVERGED
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
@@ -236,14 +234,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
 
 VARIABLE_ATTRS = {k: SERIES_ATTRS[k] for k in ("bit_speed", "bit_torque", "bit_acceleration",
                                                "top_torque")}
-PARAMETER_ATTRS = {
-    "a0": {"units": "N m", "long_name": "bit torque scale a0"},
-    "a1": {"units": "s rad-1", "long_name": "Coulomb regularisation a1"},
-    "a2": {"units": "s rad-1", "long_name": "Stribeck slope a2"},
-    "a3": {"units": "s2 rad-2", "long_name": "Stribeck decay a3"},
-    "g1": {"units": "1", "long_name": "hysteresis amplitude g1"},
-    "g2": {"units": "s2 rad-1", "long_name": "hysteresis acceleration scale g2"},
-}
+PARAMETER_ATTRS = {name: p.attrs for name, p in BIT_PARAMETERS.items()}
 
 
 def provenance(config_text: str = "", seed_entropy: str = "none") -> dict:

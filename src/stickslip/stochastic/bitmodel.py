@@ -7,11 +7,12 @@ import numpy as np
 
 from stickslip.model.bitrock import BitRockLaw, law_from_parameters
 from stickslip.errors import check
+from stickslip.schema import PARAMETER_NAMES, SEED_VALUES
 from stickslip.stochastic.distributions import Distribution
 from stickslip.stochastic.processes import TorqueFluctuation
 
-PARAMETER_ORDER = ("a0", "a1", "a2", "a3", "g1", "g2")
-DEFAULTS = {"a0": 4705.80, "a1": 8105.70, "a2": 4.02, "a3": 4.00, "g1": 1.95, "g2": 3.00e-3}
+PARAMETER_ORDER = PARAMETER_NAMES
+DEFAULTS = SEED_VALUES
 
 
 class StochasticBitModel:

@@ -13,8 +13,26 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from stickslip.errors import check
+from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, REVERSIBLE_NAMES, SEED_VALUES
 
-KERNEL_PARAMETERS = ("a0", "a1", "a2", "a3", "g1", "g2")
+KERNEL_PARAMETERS = PARAMETER_NAMES
+
+
+def reversible_torque(w, a0, a1, a2, a3):
+    """Seed Eq. 11, ``a0 [tanh(a1 w) + a2 w / (1 + a3 w^2)]``, on arrays (the one formula:
+    laws, identification and diagnosis call it)."""
+    return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
+
+
+def hysteresis_factor(w, a, g1, g2):
+    """Seed Eq. 13 with a floor at zero: ``max(0, 1 + sign(w) g1 tanh(g2 a))``."""
+    return np.maximum(0.0, 1.0 + np.sign(w) * g1 * np.tanh(g2 * a))
+
+
+def linear_hysteresis_factor(w, a, g1g2):
+    """:func:`hysteresis_factor` in its linear range, ``tanh(g2 a) = g2 a``: only the product
+    ``g1 g2`` enters, which is what slip-phase data identify."""
+    return np.maximum(0.0, 1.0 + np.sign(w) * g1g2 * a)
 
 
 def _as_parameter(name, value, rule_ok, rule):
@@ -63,20 +81,19 @@ class ReversibleLaw(BitRockLaw):
     5079.1
     """
 
-    a0: float = 4705.80
-    a1: float = 8105.70
-    a2: float = 4.02
-    a3: float = 4.00
+    a0: float = SEED_VALUES["a0"]
+    a1: float = SEED_VALUES["a1"]
+    a2: float = SEED_VALUES["a2"]
+    a3: float = SEED_VALUES["a3"]
 
     def __post_init__(self):
-        object.__setattr__(self, "a0", _as_parameter("a0", self.a0, lambda v: v > 0, "be > 0 N m"))
-        for name in ("a1", "a2", "a3"):
-            object.__setattr__(self, name, _as_parameter(name, getattr(self, name),
-                                                         lambda v: v >= 0, "be >= 0"))
+        for name in REVERSIBLE_NAMES:
+            spec = BIT_PARAMETERS[name]
+            object.__setattr__(self, name, _as_parameter(name, getattr(self, name), spec.allows,
+                                                         f"be {spec.rule}"))
 
     def torque(self, speed, acceleration=None):
-        w = np.asarray(speed, dtype=float)
-        return self.a0 * (np.tanh(self.a1 * w) + self.a2 * w / (1.0 + self.a3 * w * w))
+        return reversible_torque(np.asarray(speed, dtype=float), self.a0, self.a1, self.a2, self.a3)
 
     def kernel_parameters(self, n: int) -> dict[str, np.ndarray]:
         out = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy()
@@ -111,19 +128,19 @@ class Hysteresis(BitRockLaw):
     """
 
     base: BitRockLaw
-    g1: float = 1.95
-    g2: float = 3.00e-3
+    g1: float = SEED_VALUES["g1"]
+    g2: float = SEED_VALUES["g2"]
 
     def __post_init__(self):
         check(isinstance(self.base, BitRockLaw), "base", type(self.base).__name__, "be a BitRockLaw")
         for name in ("g1", "g2"):
-            object.__setattr__(self, name, _as_parameter(name, getattr(self, name),
-                                                         lambda v: v >= 0, "be >= 0"))
+            spec = BIT_PARAMETERS[name]
+            object.__setattr__(self, name, _as_parameter(name, getattr(self, name), spec.allows,
+                                                         f"be {spec.rule}"))
 
     def factor(self, speed, acceleration):
-        w = np.asarray(speed, dtype=float)
-        a = np.asarray(acceleration, dtype=float)
-        return np.maximum(0.0, 1.0 + np.sign(w) * self.g1 * np.tanh(self.g2 * a))
+        return hysteresis_factor(np.asarray(speed, dtype=float), np.asarray(acceleration, dtype=float),
+                                 self.g1, self.g2)
 
     def torque(self, speed, acceleration=None):
         if acceleration is None:
@@ -143,15 +160,18 @@ class Hysteresis(BitRockLaw):
         return out
 
 
-def hysteretic_law(a0=4705.80, a1=8105.70, a2=4.02, a3=4.00, g1=1.95, g2=3.00e-3) -> Hysteresis:
-    """The seed's hysteretic law with its identified parameters as defaults."""
-    return Hysteresis(base=ReversibleLaw(a0=a0, a1=a1, a2=a2, a3=a3), g1=g1, g2=g2)
+def hysteretic_law(**parameters) -> Hysteresis:
+    """The seed's hysteretic law; parameters ``a0 .. g2`` not given take the seed's values."""
+    unknown = sorted(set(parameters) - set(PARAMETER_NAMES))
+    check(not unknown, "parameters", unknown, f"be among {', '.join(PARAMETER_NAMES)}")
+    p = {**SEED_VALUES, **parameters}
+    return Hysteresis(base=ReversibleLaw(**{k: p[k] for k in REVERSIBLE_NAMES}), g1=p["g1"], g2=p["g2"])
 
 
 def law_from_parameters(law: str, **parameters) -> BitRockLaw:
     """``"reversible"`` or ``"hysteretic"`` law from keyword parameters (config keys)."""
     if law == "reversible":
-        extra = set(parameters) - {"a0", "a1", "a2", "a3"}
+        extra = set(parameters) - set(REVERSIBLE_NAMES)
         reversible = {k: v for k, v in parameters.items() if k not in extra}
         return ReversibleLaw(**reversible)
     if law == "hysteretic":
