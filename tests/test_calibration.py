@@ -204,8 +204,8 @@ def test_calibration_takes_the_config_effects_along(tmp_path):
     np.testing.assert_allclose([lo[0], hi[0], lo[1], hi[1]], [10.0, 40.0, 0.005, 0.02])
     model, _ = cal.write_model(tmp_path / "m.toml")
     model_config = load_config(model)
-    assert model_config.bit.viscous == pytest.approx(cal.posterior_["viscous"]["median"])
-    assert model_config.operation.mud_damping == pytest.approx(cal.posterior_["mud_damping"]["median"])
+    assert model_config.effects["viscous"] == pytest.approx(cal.posterior_["viscous"]["median"])
+    assert model_config.effects["mud_damping"] == pytest.approx(cal.posterior_["mud_damping"]["median"])
     Campaign(model_config, tmp_path / "s.zarr", samples=8, seed=1, n_jobs=1, progress=False).run()
     with open_store(tmp_path / "s.zarr") as ds:
         assert np.all(ds.status.values == 0)

@@ -76,7 +76,7 @@ def test_mud_damping_matrices(model):
 def test_config_effect_keys_are_checked_and_used():
     config = parse_config("[bit]\nstatic_ratio = 1.2\nviscous = 10.0\n[operation]\nmud_damping = 0.01\n")
     eff = config.solver_effects()
-    assert eff["static_ratio"] == 1.2 and eff["viscous"] == 10.0 and "extra_damping" in eff
+    assert eff.static_ratio == 1.2 and eff.viscous == 10.0 and eff.extra_damping is not None
     with pytest.raises(ValueError, match="static_ratio must be a number >= 1, got 0.5"):
         parse_config("[bit]\nstatic_ratio = 0.5\n", "c.toml")
 
@@ -112,7 +112,7 @@ def test_diagnose_names_hidden_static_friction_and_nothing_on_a_control(model, t
             assert payload["gap_after"] < 0.5 * payload["gap_before"]
             assert payload["parameters"]["static_ratio"] == pytest.approx(1.3, abs=0.05)
             augmented = parse_config((report / "augmented.toml").read_text(), "augmented")
-            assert augmented.bit.static_ratio == pytest.approx(1.3, abs=0.05)
+            assert augmented.effects["static_ratio"] == pytest.approx(1.3, abs=0.05)
         else:
             assert payload["effects"] == []
         assert (report / "before_after.png").stat().st_size > 10_000

@@ -168,7 +168,6 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                                                        parameters=drawn)[0]
     law_keys = law_parameter_names(config.bit.law)
     from stickslip.model.bitrock import law_from_parameters
-    from stickslip.config.parse import effects_of
 
     effects = config.solver_effects(drawn_effects)
 
@@ -185,7 +184,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                                 duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
                                 n_realizations=group.size, speed_limit=speed_limit,
                                 torque_factor=None if factors is None else factors[group],
-                                effects=effects_of(effects, group))
+                                effects=effects.rows(group))
             except (StickslipError, FloatingPointError, ValueError) as err:
                 if attempt == 0:
                     next_groups += [np.array([g]) for g in group]
@@ -448,10 +447,10 @@ class Campaign:
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _, model, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
-        from stickslip.solver.scheme import _grid, check_time_step
+        from stickslip.solver.scheme import check_time_step, step_counts
 
         sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
-        _grid(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
+        step_counts(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
         check_time_step(model, sim.dt)
         if not (self.store / MANIFEST).exists():
             _check_room(self.store, self.samples, n_time)

@@ -22,7 +22,7 @@ without it, noise-sensitive indicators (the minimum speed in the stick phase) co
 
 from __future__ import annotations
 
-import base64
+
 import html
 import json
 import warnings
@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from stickslip.comparison.htmlpage import image
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
 from stickslip.records.read import record_from_arrays
 from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
@@ -39,7 +40,8 @@ MAX_CYCLE_REALIZATIONS = 200  # realizations read for cycle envelopes and SWA ba
 SWA_WIDTH = 0.05  # rad/s; wider than the seed's 0.01 so that each realization's curve is smooth
 
 
-def _percentile(values, x):
+def percentile_rank(values, x):
+    """The percentile (0-100, ties counted half) of ``x`` among the finite ``values``."""
     v = values[np.isfinite(values)]
     if v.size == 0 or not np.isfinite(x):
         return np.nan
@@ -149,7 +151,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
         sim = sim[np.isfinite(sim)]
-        pct = _percentile(sim, measured[name])
+        pct = percentile_rank(sim, measured[name])
         q = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
         rows.append({"indicator": name, "label": label, "unit": unit, "measured": measured[name],
                      "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
@@ -378,11 +380,6 @@ def figure_convergence(campaign, path):
 
 
 # ---------------------------------------------------------------------------------- report
-def _img(path: Path) -> str:
-    data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
-
-
 def _fmt(x):
     if isinstance(x, str):
         return html.escape(x)
@@ -415,7 +412,7 @@ def _appendix(pages, out: Path) -> str:
         link = os.path.relpath(page_path, out)
         parts.append(f"<h2>{html.escape(caption)}</h2><p>The whole page: <a href='{html.escape(link)}'>"
                      f"{html.escape(link)}</a></p>"
-                     + "".join(_img(png) for png in sorted(page_path.parent.glob("*.png"))))
+                     + "".join(image(png) for png in sorted(page_path.parent.glob("*.png"))))
     return "".join(parts)
 
 
@@ -506,7 +503,7 @@ noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['se
 <h2>Distances between per-cycle distributions</h2><table><tr><th>per-cycle indicator</th>
 <th>Wasserstein</th><th>Wasserstein / measured std</th><th>KS statistic</th><th>KS p-value</th></tr>
 {drows}</table>
-""" + "".join(f"<h2>{html.escape(caption)}</h2>{_img(paths[key])}"
+""" + "".join(f"<h2>{html.escape(caption)}</h2>{image(paths[key])}"
               for key, (caption, _, _) in figures.items()) + _appendix(appendix, out) + "</body></html>"
     index = out / "index.html"
     index.write_text(body, encoding="utf-8")

@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from stickslip.model.bitrock import BitRockLaw, law_from_parameters
+from stickslip.model.bitrock.effects import SolverEffects, configurable, solver_effects
 from stickslip.model.drillstring import FIELD_CASE_SECTIONS, Drillstring, Section
 from stickslip.errors import StickslipError, check
 from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SEED_VALUES, law_parameter_names
@@ -22,16 +23,15 @@ from stickslip.model.modal import DEFAULT_DAMPING_RATIOS, ModalModel, modal_mode
 
 DISTRIBUTIONS = ("gamma", "uniform", "lognormal", "truncated_normal", "beta")
 RANDOM_PARAMETERS = PARAMETER_NAMES
-EFFECT_PARAMETERS = ("viscous", "static_ratio", "memory_time", "mud_damping")
-PER_REALIZATION_EFFECTS = ("viscous", "static_ratio", "memory_time", "extra_scale")
 
 
-def effects_of(effects: dict, rows) -> dict:
-    """The solver effects of realizations ``rows`` (per-realization arrays sliced)."""
-    import numpy as np
+def effect_parameters() -> tuple[str, ...]:
+    """The config keys of the catalogued effects (``[bit] viscous``, ``[operation] mud_damping``...)."""
+    return tuple(configurable())
 
-    return {k: (np.asarray(v)[rows] if k in PER_REALIZATION_EFFECTS and np.ndim(v) == 1 else v)
-            for k, v in effects.items()}
+
+def _neutral_effects() -> dict[str, float]:
+    return {p: e.neutral for p, e in configurable().items()}
 
 
 def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
@@ -72,23 +72,23 @@ class ModelSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class Operation:
-    """``top_speed``: the constant top-drive speed Omega, rad/s (> 0); ``mud_damping``: a
-    distributed viscous drag of the mud on the string, N m s/rad per metre (>= 0, default 0)."""
+    """``top_speed``: the constant top-drive speed Omega, rad/s (> 0). The table also holds
+    the keys of effects whose ``table`` is "operation" (``mud_damping``), kept in
+    :attr:`Config.effects`."""
 
     top_speed: float = 12.57
-    mud_damping: float = 0.0
 
     def __post_init__(self):
         _number(self.top_speed, "top_speed", lambda v: 0 < v <= MAX_TOP_SPEED,
                 f"be a number in (0, {MAX_TOP_SPEED:g}] rad/s")
-        _number(self.mud_damping, "mud_damping", lambda v: v >= 0, "be a number >= 0 N m s/rad/m")
 
 
 @dataclass(frozen=True, kw_only=True)
 class BitSettings:
-    """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters, and the
-    optional named effects of :mod:`stickslip.model.bitrock.effects`: ``viscous`` (N m s/rad, >= 0),
-    ``static_ratio`` (static / dynamic peak torque, >= 1) and ``memory_time`` (s, >= 0)."""
+    """The bit-rock law: ``law`` ("hysteretic" or "reversible") and its parameters. The table
+    also holds the keys of the named effects of :mod:`stickslip.model.bitrock.effects` whose
+    ``table`` is "bit" (``viscous``, ``static_ratio``, ``memory_time``), kept in
+    :attr:`Config.effects`."""
 
     law: str = "hysteretic"
     a0: float = SEED_VALUES["a0"]
@@ -97,9 +97,6 @@ class BitSettings:
     a3: float = SEED_VALUES["a3"]
     g1: float = SEED_VALUES["g1"]
     g2: float = SEED_VALUES["g2"]
-    viscous: float = 0.0
-    static_ratio: float = 1.0
-    memory_time: float = 0.0
 
     def __post_init__(self):
         check(self.law in ("hysteretic", "reversible"), "law", self.law,
@@ -107,9 +104,6 @@ class BitSettings:
         for key in RANDOM_PARAMETERS:
             _number(getattr(self, key), key, lambda v: abs(v) <= PARAMETER_LIMIT[key],
                     f"be a number of magnitude <= {PARAMETER_LIMIT[key]:g}")
-        _number(self.viscous, "viscous", lambda v: v >= 0, "be a number >= 0 N m s/rad")
-        _number(self.static_ratio, "static_ratio", lambda v: v >= 1, "be a number >= 1")
-        _number(self.memory_time, "memory_time", lambda v: v >= 0, "be a number >= 0 s")
         self.build()  # the law checks its own ranges
 
     @property
@@ -136,7 +130,8 @@ class SimulationSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class Config:
-    """A whole configuration; ``text`` is the TOML it was read from (for provenance)."""
+    """A whole configuration; ``effects`` maps the config key of every catalogued effect to its
+    value (neutral when the file does not set it); ``text`` is the TOML it was read from."""
 
     drillstring: Drillstring = field(default_factory=lambda: Drillstring(sections=FIELD_CASE_SECTIONS))
     model: ModelSettings = field(default_factory=ModelSettings)
@@ -144,32 +139,18 @@ class Config:
     bit: BitSettings = field(default_factory=BitSettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     uncertainty: dict = field(default_factory=dict)
+    effects: dict = field(default_factory=_neutral_effects)
     text: str = ""
     source: str = "<defaults>"
 
-    def solver_effects(self, per_realization: dict | None = None) -> dict:
+    def solver_effects(self, per_realization: dict | None = None) -> SolverEffects:
         """The ``effects`` argument of :func:`stickslip.solver.scheme.integrate` for this config;
-        ``per_realization`` maps effect parameters (:data:`EFFECT_PARAMETERS`) to arrays over
+        ``per_realization`` maps effect keys (:func:`effect_parameters`) to arrays over
         realizations that replace the config's values."""
-        import numpy as np
-
-        values = {"viscous": self.bit.viscous, "static_ratio": self.bit.static_ratio,
-                  "memory_time": self.bit.memory_time, "mud_damping": self.operation.mud_damping}
-        values.update(per_realization or {})
-        out = {}
-        for key, neutral in (("viscous", 0.0), ("static_ratio", 1.0), ("memory_time", 0.0)):
-            if np.any(np.asarray(values[key]) != neutral):
-                out[key] = values[key]
-        mud = values["mud_damping"]
-        if np.any(np.asarray(mud) > 0):
-            from stickslip.model.bitrock.effects import mud_damping_terms
-
-            scalar = np.ndim(mud) == 0
-            out["extra_damping"], out["extra_force"] = mud_damping_terms(
-                self.modal_model(), float(mud) if scalar else 1.0, self.operation.top_speed)
-            if not scalar:
-                out["extra_scale"] = np.asarray(mud, float)
-        return out
+        values = {**self.effects, **(per_realization or {})}
+        by_key = configurable()
+        return solver_effects({by_key[k].name: v for k, v in values.items()},
+                              model=self.modal_model, top_speed=self.operation.top_speed)
 
     def modal_model(self) -> ModalModel:
         """The reduced model of this config's drillstring."""
@@ -216,11 +197,17 @@ def _unknown(table: dict, allowed, where: str, source: str):
                                  + ", ".join(sorted(allowed)))
 
 
-def _build(cls, table: dict, where: str, source: str):
+def _build(cls, table: dict, where: str, source: str, effects: dict):
+    """The settings ``cls`` of ``table``; the keys of catalogued effects go to ``effects``."""
     if not isinstance(table, dict):
         raise StickslipError(f"{source}: {where} must be a table, got {type(table).__name__}")
-    _unknown(table, _keys_of(cls), where, source)
+    own = {p: e for p, e in configurable().items() if f"[{e.table}]" == where}
+    _unknown(table, _keys_of(cls) | set(own), where, source)
     try:
+        for key, effect in own.items():
+            if key in table:
+                effects[key] = effect.check(table[key])
+        table = {k: v for k, v in table.items() if k not in own}
         if "damping_ratios" in table and isinstance(table["damping_ratios"], list):
             table = {**table, "damping_ratios": tuple(table["damping_ratios"])}
         return cls(**table)
@@ -334,13 +321,14 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     except tomllib.TOMLDecodeError as err:
         raise StickslipError(f"{source}: not valid TOML: {err}") from None
     _unknown(raw, {"drillstring", *TABLES, "uncertainty"}, "top level:", source)
-    kwargs = {name: _build(cls, raw[name], f"[{name}]", source)
+    effects = _neutral_effects()
+    kwargs = {name: _build(cls, raw[name], f"[{name}]", source, effects)
               for name, cls in TABLES.items() if name in raw}
     if "drillstring" in raw:
         kwargs["drillstring"] = _drillstring(raw["drillstring"], source)
     if "uncertainty" in raw:
         kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
-    config = Config(**kwargs, text=text, source=source)
+    config = Config(**kwargs, effects=effects, text=text, source=source)
     n_sections = len(config.drillstring.sections)
     if config.model.elements < n_sections:
         raise StickslipError(f"{source}: [model] elements must be >= the number of sections "

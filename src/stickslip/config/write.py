@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from stickslip.model.bitrock.effects import configurable
+
 TABLE_ORDER = ("model", "operation", "bit", "simulation")
 
 
@@ -45,6 +47,8 @@ def write_config(config, header: str = "") -> str:
     for name in TABLE_ORDER:
         settings = getattr(config, name)
         values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+        values.update({p: float(v) for p, v in config.effects.items()
+                       if configurable()[p].table == name})
         if "damping_ratios" in values:
             values["damping_ratios"] = [float(x) for x in values["damping_ratios"]]
         lines += [""] + _table(name, values)
@@ -55,10 +59,13 @@ def write_config(config, header: str = "") -> str:
 
 def replace(config, **tables):
     """A copy of ``config`` with whole settings replaced, e.g. ``bit=BitSettings(...)``, or
-    fields of one table changed, e.g. ``simulation={"duration": 310.0}``."""
+    fields of one table changed, e.g. ``simulation={"duration": 310.0}``; ``effects`` changes
+    the values of the effect keys it names."""
     changes = {}
     for name, value in tables.items():
-        if isinstance(value, dict) and name != "uncertainty":
+        if name == "effects":
+            value = {**config.effects, **value}
+        elif isinstance(value, dict) and name != "uncertainty":
             value = dataclasses.replace(getattr(config, name), **value)
         changes[name] = value
     return dataclasses.replace(config, **changes)

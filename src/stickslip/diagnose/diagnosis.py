@@ -52,10 +52,11 @@ from pathlib import Path
 import numpy as np
 from scipy import optimize, signal
 
-from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
+from stickslip.model.bitrock import reversible_torque
+from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
 from stickslip.cycles.segmentation import segment, sliding_window_average
 from stickslip.errors import check
-from stickslip.identify.least_squares import HELD_A1, SEED_G1, reversible_torque
+from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
 
 # calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
@@ -70,7 +71,11 @@ SWA_WIDTH = 0.5
 REFINE = np.array([0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4])  # around a slip-fitted law effect
 SHAPE = np.array([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6])  # a2, a3 scale factors
 NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
-LAW_EFFECTS = ("hysteresis", "viscous_friction", "frictional_memory")
+
+
+def law_effects() -> tuple[str, ...]:
+    """The catalogued effects that show in the slip-phase law, in catalogue order."""
+    return tuple(n for n, e in EFFECTS.items() if e.level == "law")
 
 
 @dataclass
@@ -80,18 +85,13 @@ class ModelState:
     law: dict
     effects: dict = field(default_factory=dict)  # effect name -> parameter value
 
-    def kernel(self) -> tuple[dict, dict]:
-        """(law parameters a0..g2, solver effects) of this model."""
-        k = self.effects.get("hysteresis", 0.0)
-        law = {**self.law, "g1": SEED_G1 if k > 0 else 0.0, "g2": max(k, 0.0) / SEED_G1}
-        eff = {}
-        if "viscous_friction" in self.effects:
-            eff["viscous"] = self.effects["viscous_friction"]
-        if "frictional_memory" in self.effects:
-            eff["memory_time"] = self.effects["frictional_memory"]
-        if "static_friction" in self.effects:
-            eff["static_ratio"] = self.effects["static_friction"]
-        return law, eff
+    def kernel(self, model=None, top_speed: float = 0.0):
+        """(law parameters a0..g2, :class:`SolverEffects`) of this model; every effect adds its
+        law parameters and solver terms (its values scalars or arrays over realizations)."""
+        law = {**self.law, "g1": 0.0, "g2": 0.0}
+        for name, value in self.effects.items():
+            law.update(EFFECTS[name].law_parameters(value))
+        return law, solver_effects(self.effects, model=model, top_speed=top_speed)
 
 
 def _runs(mask):
@@ -106,38 +106,21 @@ def _law_torque(p, names, w, a, rate, measured=None, runs=None):
     restarts at each run from the ``measured`` torque, so the stick phase (where the law
     of a noisy speed near zero is meaningless) does not leak into the slip."""
     a0, a2, a3 = p[:3]
-    rest = dict(zip(names, p[3:]))
     t = reversible_torque(w, a0, HELD_A1, a2, a3)
-    if "hysteresis" in rest:
-        t = t * np.maximum(0.0, 1 + np.sign(w) * rest["hysteresis"] * a)
-    if "viscous_friction" in rest:
-        t = t + rest["viscous_friction"] * w
-    tau = rest.get("frictional_memory", 0.0)
-    if tau > 0:
-        beta = 1 - math.exp(-1.0 / (rate * tau))
-        if runs is None:
-            return signal.lfilter([beta], [1, beta - 1], t, zi=[t[0] * (1 - beta)])[0]
-        out = t.copy()
-        for s0, s1 in zip(*runs):
-            out[s0:s1] = signal.lfilter([beta], [1, beta - 1], t[s0:s1],
-                                        zi=[measured[s0] * (1 - beta)])[0]
-        return out
+    for name, value in zip(names, p[3:]):
+        t = EFFECTS[name].slip_torque(t, w, a, value, rate=rate, measured=measured, runs=runs)
     return t
-
-
-BOUNDS = {"hysteresis": (-0.05, 0.05), "viscous_friction": (0.0, 2e3), "frictional_memory": (0.0, 2.0)}
-STARTS = {"hysteresis": 1e-3, "viscous_friction": 10.0, "frictional_memory": 0.05}
 
 
 def fit_law(record_arrays, mask, names, start_law=None):
     """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
     samples in ``mask``; returns (law dict, effect dict, residual series)."""
     w, a, t, rate = record_arrays
-    names = [n for n in LAW_EFFECTS if n in names]
+    names = [n for n in law_effects() if n in names]
     start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
-    x0 = [start["a0"], start["a2"], start["a3"]] + [STARTS[n] for n in names]
-    lo = [1e-9, 0.0, 0.0] + [BOUNDS[n][0] for n in names]
-    hi = [np.inf, 1e3, 1e3] + [BOUNDS[n][1] for n in names]
+    x0 = [start["a0"], start["a2"], start["a3"]] + [EFFECTS[n].fit_start for n in names]
+    lo = [1e-9, 0.0, 0.0] + [EFFECTS[n].fit_bounds[0] for n in names]
+    hi = [np.inf, 1e3, 1e3] + [EFFECTS[n].fit_bounds[1] for n in names]
     x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     scale = float(np.std(t[mask])) or 1.0
 
@@ -211,7 +194,6 @@ class Diagnosis:
                        for k in DYNAMIC}
         self.model = self.config.modal_model()
         self.duration = float(t[-1] - t[0]) + TRANSIENT
-        self.mud_unit = mud_damping_terms(self.model, 1.0, self.omega)
         from stickslip.comparison.report import sensor_noise
 
         # the simulations are seen through the record's sensors (as in the report): extremes
@@ -230,28 +212,19 @@ class Diagnosis:
         from stickslip.model.bitrock import law_from_parameters
         from stickslip.solver.scheme import integrate
 
-        law, eff = state.kernel()
-        n = 1
-        mud = state.effects.get("mud_damping", 0.0)
-        law = {k: np.full(1, v) for k, v in law.items()}
+        values, law, n = dict(state.effects), dict(state.law), 1
         if batch:
-            (name, values), = batch.items()
-            n = len(values)
-            law = {k: np.full(n, v[0]) for k, v in law.items()}
-            values = np.asarray(values, float)
-            if name == "mud_damping":
-                mud = values
-            elif name == "shape":
-                law["a2"] = law["a2"] * values
-                law["a3"] = law["a3"] * values
-            elif name == "hysteresis":
-                law["g1"] = np.where(values > 0, SEED_G1, 0.0)
-                law["g2"] = np.maximum(values, 0.0) / SEED_G1
+            (name, grid), = batch.items()
+            grid = np.asarray(grid, float)
+            n = grid.size
+            if name == "shape":  # a2 and a3 scaled together: the law's low-speed shape
+                law = {**law, "a2": law["a2"] * grid, "a3": law["a3"] * grid}
             else:
-                eff[EFFECTS[name].parameter] = values
-        if np.any(np.asarray(mud) > 0):
-            eff["extra_damping"], eff["extra_force"] = self.mud_unit
-            eff["extra_scale"] = np.broadcast_to(np.asarray(mud, float), (n,))
+                values[name] = grid
+        # one value a realization for every effect (a distributed effect scales unit terms)
+        values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
+        law, eff = ModelState(law=law, effects=values).kernel(self.model, self.omega)
+        law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
         out = integrate(self.model, law_from_parameters("hysteretic", **law), top_speed=self.omega,
             duration=self.duration, output_rate=self.rate, n_realizations=n, effects=eff)
         keep = out["time"] >= TRANSIENT
@@ -307,7 +280,7 @@ class Diagnosis:
         train_s, held_s, train_c, held_c = self._fold_masks(fold)
         wanted = list(names) + ([extra] if extra else [])
         law, law_eff, residual = fit_law(self.arrays, train_s, wanted, start)
-        fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in LAW_EFFECTS}
+        fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in law_effects()}
         state = ModelState(law=law, effects={**law_eff, **fixed})
         if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
             state = self._refine_shape(state, residual, train_s, train_c)
@@ -423,15 +396,14 @@ class Diagnosis:
         from stickslip.config.parse import BitSettings
         from stickslip.config.write import replace, write_config
 
-        law, _ = self.state_.kernel()
-        bit = {k: float(v) for k, v in law.items()}
-        bit.update({EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
-                    if k not in ("hysteresis", "mud_damping")})
-        operation = {"top_speed": float(self.omega),
-                     "mud_damping": float(self.state_.effects.get("mud_damping", 0.0))}
-        config = replace(self.config, bit=BitSettings(law="hysteretic", **bit),
-                         operation=operation, simulation={"duration": float(self.duration)},
-                         uncertainty={})
+        law, _ = self.state_.kernel(self.model, self.omega)
+        # effects without a config key of their own (hysteresis) are in the law's parameters
+        effects = {EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
+                   if EFFECTS[k].table is not None}
+        config = replace(self.config, bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
+                         operation={"top_speed": float(self.omega)},
+                         effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
+                         simulation={"duration": float(self.duration)}, uncertainty={})
         return write_config(config, "augmented model found by `stickslip diagnose`")
 
 
@@ -471,7 +443,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stickslip.comparison.report import _img
+    from stickslip.comparison.htmlpage import image
 
     d = diagnosis
     out = Path(out_dir)
@@ -548,8 +520,8 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             + 
             "<h2>Candidates (first search)</h2><table><tr><th>effect</th><th>held-out gap</th>"
             f"<th>improvement</th><th>fitted</th></tr>{rows}</table>"
-            f"<h2>Where the baseline disagrees</h2>{_img(out / 'residuals.png')}"
-            f"<h2>Before and after</h2>{_img(out / 'before_after.png')}"
+            f"<h2>Where the baseline disagrees</h2>{image(out / 'residuals.png')}"
+            f"<h2>Before and after</h2>{image(out / 'before_after.png')}"
             "<p>The augmented model: <code>augmented.toml</code> (runs with <code>stickslip simulate</code>).</p>"
             "</body></html>")
     index = out / "index.html"

@@ -110,10 +110,10 @@ EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static
 
 def config_effects(config) -> dict:
     """The named effects a config switches on, with their values (calibrated jointly)."""
-    values = {"viscous": config.bit.viscous, "static_ratio": config.bit.static_ratio,
-              "memory_time": config.bit.memory_time, "mud_damping": config.operation.mud_damping}
-    neutral = {"static_ratio": 1.0}
-    return {k: float(v) for k, v in values.items() if v != neutral.get(k, 0.0)}
+    from stickslip.model.bitrock.effects import configurable
+
+    by_key = configurable()
+    return {k: float(v) for k, v in config.effects.items() if by_key[k].is_on(v)}
 
 
 def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None) -> Prior:
@@ -317,12 +317,12 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     from stickslip.solver.scheme import integrate
     from stickslip.cycles.indicators import indicators
 
-    from stickslip.config.parse import EFFECT_PARAMETERS, effects_of
+    from stickslip.config.parse import effect_parameters
 
     config, model = _model(setup.config_text)
     n = theta.shape[0]
     values = {name: theta[:, i] for i, name in enumerate(setup.names)}
-    effects = config.solver_effects({k: v for k, v in values.items() if k in EFFECT_PARAMETERS})
+    effects = config.solver_effects({k: v for k, v in values.items() if k in effect_parameters()})
     rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
     n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
@@ -339,7 +339,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
                 res = integrate(model, law, top_speed=config.operation.top_speed,
                                 duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
                                 n_realizations=rows.size, torque_factor=factor[rows],
-                                effects=effects_of(effects, rows))
+                                effects=effects.rows(rows))
             except (StickslipError, FloatingPointError, ValueError):
                 failed.append(rows)
                 continue
@@ -751,7 +751,7 @@ class Calibration:
                                       for i, a in enumerate(self.names_)}}
 
     def _predictive(self, record, setup, rng):
-        from stickslip.comparison.report import _percentile, verdict
+        from stickslip.comparison.report import percentile_rank, verdict
         from stickslip.cycles.indicators import INDICATORS, indicators
 
         rows = rng.choice(self.samples_.shape[0], size=self.predictive, replace=True)
@@ -765,7 +765,7 @@ class Calibration:
         for name, (unit, label) in INDICATORS.items():
             sim = ind[name][np.isfinite(ind[name])]
             m = float(measured[name][0])
-            pct = _percentile(sim, m)
+            pct = percentile_rank(sim, m)
             qs = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
             check_rows.append({"indicator": name, "unit": unit, "measured": m,
                                "predictive_q025": float(qs[0]), "predictive_median": float(qs[1]),
@@ -833,12 +833,10 @@ class Calibration:
         if "g1g2" in med:
             g1 = float(self.config.bit.g1) or SEED_VALUES["g1"]
             bit.update(g1=g1, g2=med["g1g2"] / g1)
-        bit.update({k: med[k] for k in ("viscous", "static_ratio", "memory_time") if k in med})
         bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
-                                ("law", "a0", "a1", "a2", "a3", "g1", "g2", "viscous",
-                                 "static_ratio", "memory_time")}, **bit})
-        operation = {"mud_damping": med["mud_damping"]} if "mud_damping" in med else {}
-        return replace(self.config, bit=bit, operation=operation,
+                                ("law", "a0", "a1", "a2", "a3", "g1", "g2")}, **bit})
+        effects = {k: med[k] for k in self.config.effects if k in med}
+        return replace(self.config, bit=bit, effects=effects,
                        simulation={"duration": round(TRANSIENT + self.record_length_, 6),
                                    "output_rate": self.rate_},
                        uncertainty={"posterior": {"samples": samples_name}})

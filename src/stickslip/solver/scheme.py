@@ -57,6 +57,7 @@ import numpy as np
 from stickslip import __version__
 from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
+from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
 from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SERIES_ATTRS, Status
@@ -120,7 +121,7 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
 
 
-def _grid(duration: float, dt: float, output_rate: float, n_realizations: int = 1):
+def step_counts(duration: float, dt: float, output_rate: float, n_realizations: int = 1):
     """Step and output counts (Python ints, so no wrap-around), refused beyond
     :data:`MAX_STEPS` steps or :data:`MAX_OUTPUT_VALUES` output values."""
     check(_is_number(dt) and math.isfinite(dt) and dt > 0, "dt", dt, "be a finite number > 0 s")
@@ -161,14 +162,14 @@ def _torque_factor(torque_factor, n, rate):
 def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
-              factor_rate: float | None = None, effects: dict | None = None,
+              factor_rate: float | None = None, effects: SolverEffects | dict | None = None,
               lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
-    ``effects`` (see :mod:`stickslip.model.bitrock.effects`) may hold per-realization arrays or
-    scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
-    and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
-    scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
+    ``effects``: the solver terms of named effects, a
+    :class:`~stickslip.model.bitrock.effects.SolverEffects` (or a dict of its fields):
+    per-realization ``viscous``, ``static_ratio``, ``memory_time`` and modal ``extra_damping``,
+    ``extra_force`` scaled by ``extra_scale`` (``top_torque`` is then NaN: its formula does
     not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
     width (default :data:`stickslip.solver.kernel.BLOCK_LANES` from :data:`stickslip.solver.kernel.LANES_FROM`
     realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
@@ -178,29 +179,21 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
     check(len(sizes) <= 1, "law parameters", sorted(sizes), "be scalars or arrays of one length")
     n = n_realizations or (sizes.pop() if sizes else 1)
-    n_steps, n_out = _grid(duration, dt, output_rate, n)
+    n_steps, n_out = step_counts(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
     check_time_step(model, dt, params)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
-    effects = effects or {}
-    unknown = set(effects) - {"viscous", "static_ratio", "memory_time", "extra_damping",
-                              "extra_force", "extra_scale"}
-    check(not unknown, "effects", sorted(unknown), "name only viscous, static_ratio, memory_time, "
-          "extra_damping, extra_force, extra_scale")
-    per = {}
-    for key, default, rule in (("viscous", 0.0, "be >= 0"), ("static_ratio", 1.0, "be >= 1"),
-                               ("memory_time", 0.0, "be >= 0")):
-        values = np.broadcast_to(np.asarray(effects.get(key, default), float), (n,)).copy()
-        ok = values >= (1.0 if key == "static_ratio" else 0.0)
-        check(bool(np.all(ok & np.isfinite(values))), key, values[~ok][:1].tolist() or values[:1].tolist(), rule)
-        per[key] = values
-    has_extra = "extra_damping" in effects or "extra_force" in effects
-    extra_damping = np.ascontiguousarray(effects.get("extra_damping", np.zeros((model.modes, model.modes))),
-                                         dtype=float)
-    extra_force = np.ascontiguousarray(effects.get("extra_force", np.zeros(model.modes)), dtype=float)
-    extra_scale = np.broadcast_to(np.asarray(effects.get("extra_scale", 1.0), float), (n,)).copy()
+    effects = SolverEffects.from_mapping(effects)
+    per = effects.per_realization(n)
+    has_extra = effects.has_extra
+    zero = np.zeros((model.modes, model.modes)), np.zeros(model.modes)
+    extra_damping = np.ascontiguousarray(zero[0] if effects.extra_damping is None
+                                         else effects.extra_damping, dtype=float)
+    extra_force = np.ascontiguousarray(zero[1] if effects.extra_force is None
+                                       else effects.extra_force, dtype=float)
+    extra_scale = per["extra_scale"]
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)

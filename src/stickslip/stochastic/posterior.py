@@ -9,11 +9,12 @@ import math
 import numpy as np
 
 from stickslip.model.bitrock import BitRockLaw, law_from_parameters
+from stickslip.model.bitrock.effects import configurable
 from stickslip.errors import StickslipError
+from stickslip.schema import PARAMETER_NAMES
 
-LAW_COLUMNS = ("a0", "a1", "a2", "a3", "g1", "g2")
+LAW_COLUMNS = PARAMETER_NAMES
 FLUCTUATION_COLUMNS = ("torque_std", "torque_correlation_time")
-EFFECT_COLUMNS = ("viscous", "static_ratio", "memory_time", "mud_damping")  # optional
 
 
 def lognormal_ou_paths(std, correlation_time, n_times: int, rate: float, rngs) -> np.ndarray:
@@ -66,7 +67,7 @@ class PosteriorBitModel:
         if np.any(values[:, needed.index("torque_std")] <= 0) or \
                 np.any(values[:, needed.index("torque_correlation_time")] <= 0):
             raise StickslipError(f"{source}: torque_std and torque_correlation_time must be > 0")
-        effects = tuple(c for c in EFFECT_COLUMNS if c in samples.columns)
+        effects = tuple(c for c in configurable() if c in samples.columns)  # optional columns
         if effects:
             values = np.column_stack([values, samples[list(effects)].to_numpy(float)])
             needed = needed + effects
