@@ -29,8 +29,17 @@ def resolve_backend(name: str) -> str:
     return "multiprocessing" if forkable and threading.active_count() == 1 else "loky"
 
 
+# what a batch needs, imported by each worker as it starts (the modules below the campaign:
+# naming the campaign here would be an import cycle)
+WARM_MODULES = ("stickslip.config.parse", "stickslip.solver.scheme", "stickslip.cycles.indicators",
+                "stickslip.stochastic")
+
+
 def _warm() -> None:
-    import stickslip.campaign.runner  # noqa: F401  (what a batch needs)
+    import importlib
+
+    for name in WARM_MODULES:
+        importlib.import_module(name)
 
 
 def _start(n: int) -> concurrent.futures.Future:
