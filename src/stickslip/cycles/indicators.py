@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from stickslip.arrays import transitions
 from stickslip.cycles.phases import stick_mask
 
 INDICATORS = {
@@ -56,10 +57,7 @@ def cycle_indicators(time, speed, torque, omega: float, stick_level: float = 0.0
     time = np.asarray(time, float)
     speed = np.asarray(speed, float)
     torque = np.asarray(torque, float)
-    stick = stick_mask(speed, omega, stick_level, slip_level)
-    change = np.diff(stick.astype(np.int8))
-    starts = np.nonzero(change == -1)[0] + 1
-    onsets = np.nonzero(change == 1)[0] + 1
+    starts, onsets = transitions(stick_mask(speed, omega, stick_level, slip_level))
     out = {k: [] for k in CYCLE_INDICATORS}
     for a, b in zip(starts[:-1], starts[1:]):
         inside = onsets[(onsets > a) & (onsets < b)]
@@ -95,8 +93,7 @@ def indicators(time, speed, torque, omega: float, transient: float = 10.0) -> di
         cyc = cycle_indicators(t, w, q, omega)
         if cyc["period"].size == 0:
             continue
-        stick = stick_mask(w, omega)
-        starts = np.nonzero(np.diff(stick.astype(np.int8)) == -1)[0] + 1
+        starts, _ = transitions(stick_mask(w, omega))
         whole = slice(starts[0], starts[-1])
         out["period"][r] = np.median(cyc["period"])
         for name in ("speed_max", "speed_min", "torque_range", "breakaway_torque"):

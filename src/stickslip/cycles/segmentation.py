@@ -23,6 +23,7 @@ import numpy as np
 import xarray as xr
 
 from stickslip.errors import StickslipError, check
+from stickslip.arrays import transitions
 from stickslip.cycles.phases import stick_mask
 from stickslip.records.read import RECORD_ATTRS
 
@@ -91,9 +92,7 @@ def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: floa
         check(np.isfinite(level) and 0 <= level <= 1, name, level,
               "be a fraction of the top speed in [0, 1]")
     stick = stick_mask(speed, omega, stick_level, slip_level)
-    change = np.diff(stick.astype(np.int8))
-    breakaways = np.nonzero(change == -1)[0] + 1  # stick -> slip
-    onsets = np.nonzero(change == 1)[0] + 1  # slip -> stick
+    breakaways, onsets = transitions(stick)  # stick -> slip, slip -> stick
     if breakaways.size - 1 < min_cycles:
         raise StickslipError(f"{source}: too short: {max(breakaways.size - 1, 0)} complete "
                              f"stick-slip cycles found, need at least {min_cycles} (top speed "

@@ -16,7 +16,7 @@ On a set of measured cycles, a model (law + effects, on the config's drillstring
   windows), divided by the same torque std.
 
 The simulations are seen through the record's sensors: white noise of the std estimated from
-the record (:func:`stickslip.comparison.report.sensor_noise`) is added to the simulated speed and torque
+the record (:func:`stickslip.cycles.noise.sensor_noise`) is added to the simulated speed and torque
 (one fixed draw for every candidate), since extremes such as the breakaway torque and the peak
 speed are biased upward by noise.
 
@@ -55,6 +55,7 @@ from scipy import optimize, signal
 from stickslip.model.bitrock import reversible_torque
 from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
 from stickslip.cycles.segmentation import segment, sliding_window_average
+from stickslip.arrays import runs
 from stickslip.errors import check
 from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
@@ -94,12 +95,6 @@ class ModelState:
         return law, solver_effects(self.effects, model=model, top_speed=top_speed)
 
 
-def _runs(mask):
-    """(start, stop) of the contiguous runs of True in ``mask``."""
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-
-
 def _law_torque(p, names, w, a, rate, measured=None, runs=None):
     """Law torque over a whole series for parameters ``p`` (a0, a2, a3, then one per name).
     Frictional memory filters the law torque; with ``runs`` (slip-phase runs) the filter
@@ -124,16 +119,16 @@ def fit_law(record_arrays, mask, names, start_law=None):
     x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     scale = float(np.std(t[mask])) or 1.0
 
-    runs = _runs(mask)
+    slip_runs = runs(mask)
 
     def residual(p):
-        return (_law_torque(p, names, w, a, rate, t, runs) - t)[mask]
+        return (_law_torque(p, names, w, a, rate, t, slip_runs) - t)[mask]
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
     p = res.x
     law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
     return (law, {n: float(v) for n, v in zip(names, p[3:])},
-            _law_torque(p, names, w, a, rate, t, _runs(np.isfinite(w) & np.isfinite(a))) - t)
+            _law_torque(p, names, w, a, rate, t, runs(np.isfinite(w) & np.isfinite(a))) - t)
 
 
 class Diagnosis:
@@ -194,7 +189,7 @@ class Diagnosis:
                        for k in DYNAMIC}
         self.model = self.config.modal_model()
         self.duration = float(t[-1] - t[0]) + TRANSIENT
-        from stickslip.comparison.report import sensor_noise
+        from stickslip.cycles.noise import sensor_noise
 
         # the simulations are seen through the record's sensors (as in the report): extremes
         # such as the breakaway torque and the peak speed are biased upward by white noise

@@ -584,7 +584,7 @@ class Calibration:
               "be an integer >= 0")
 
     def _setup(self, record):
-        from stickslip.comparison.report import sensor_noise
+        from stickslip.cycles.noise import sensor_noise
 
         from stickslip.cycles.segmentation import segment
 

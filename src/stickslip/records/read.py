@@ -19,6 +19,7 @@ import xarray as xr
 from scipy.ndimage import median_filter, uniform_filter1d
 from scipy.signal import savgol_filter
 
+from stickslip.arrays import runs
 from stickslip.errors import StickslipError
 from stickslip.schema import SERIES_ATTRS
 
@@ -123,8 +124,7 @@ def _fill_short_gaps(path, column, values, max_gap) -> tuple[np.ndarray, int]:
     bad = ~np.isfinite(values)
     if not bad.any():
         return values, 0
-    edges = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
-    starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    starts, stops = runs(bad)
     long = (stops - starts) > max_gap
     if long.any() or starts[0] == 0 or stops[-1] == values.size:
         i = starts[long][0] if long.any() else starts[0]
@@ -171,24 +171,23 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
         centre = float(np.nanmedian(values))
         spikes |= values * np.sign(centre) < -0.1 * abs(centre)
 
-    def runs(mask, min_length):
-        edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-        starts, stops = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    def long_runs(mask, min_length):
+        starts, stops = runs(mask)
         keep = (stops - starts) >= min_length
         return [[int(a), int(b)] for a, b in zip(starts[keep], stops[keep])]
 
     dense_window = max(3, int(round(dense_s * rate)))
     density = uniform_filter1d(spikes.astype(float), dense_window, mode="nearest")
-    garbage = runs(density > dense_fraction, dense_window)
+    garbage = long_runs(density > dense_fraction, dense_window)
     repeated = np.concatenate([[False], (np.diff(values) == 0) & (values[1:] != 0)])
-    stuck = runs(repeated, max(10, int(round(stuck_s * rate))))
+    stuck = long_runs(repeated, max(10, int(round(stuck_s * rate))))
     mask = spikes.copy()
     for a, b in garbage + stuck:
         mask[a:b] = True
     isolated = spikes.copy()
     for a, b in garbage:
         isolated[a:b] = False
-    return {"spikes": runs(isolated, 1), "garbage": garbage, "stuck": stuck, "mask": mask}
+    return {"spikes": long_runs(isolated, 1), "garbage": garbage, "stuck": stuck, "mask": mask}
 
 
 def savgol_window(rate: float, window_s: float | None = None) -> int:

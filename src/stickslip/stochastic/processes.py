@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from stickslip.arrays import runs
 from stickslip.errors import StickslipError, check
 
 
@@ -267,8 +268,7 @@ def estimate_torque_fluctuation(statistics, max_lag: float | None = None) -> Tor
     counts = np.zeros(n_lag)
     for row in rel:
         finite = np.isfinite(row)
-        edges = np.diff(np.concatenate([[0], finite.astype(np.int8), [0]]))
-        for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+        for a, b in zip(*runs(finite)):
             x = row[a:b] - centre  # lags within contiguous runs only (slip phases)
             for k in range(min(n_lag, x.size)):
                 acf[k] += np.sum(x[: x.size - k] * x[k:])

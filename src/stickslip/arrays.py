@@ -1,0 +1,18 @@
+"""Small array helpers that several rooms use (NumPy only)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def runs(mask) -> tuple[np.ndarray, np.ndarray]:
+    """(starts, stops) of the contiguous runs of True in ``mask`` (``mask[start:stop]`` True)."""
+    edges = np.diff(np.concatenate(([0], np.asarray(mask).astype(np.int8), [0])))
+    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+
+
+def transitions(stick) -> tuple[np.ndarray, np.ndarray]:
+    """(breakaways, onsets) of a stick mask: the first slip sample after each stick phase and
+    the first stick sample after each slip phase."""
+    change = np.diff(np.asarray(stick).astype(np.int8))
+    return np.nonzero(change == -1)[0] + 1, np.nonzero(change == 1)[0] + 1
