@@ -26,6 +26,7 @@ from __future__ import annotations
 import html
 import json
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -118,7 +119,27 @@ def _swa_curve(speed, torque, grid):
     return mean
 
 
-def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
+@dataclass
+class Comparison:
+    """A campaign against a record: ``summary`` (what ``comparison.json`` holds: ``indicators``,
+    ``cycle_distances``, ``coverage``, ``swa_distance_relative``, ``sensor_noise``, counts) and
+    the arrays the figures draw (``swa`` curves, per-cycle indicators, ``cycle_bands``)."""
+
+    summary: dict
+    swa: dict
+    measured_cycles: dict
+    simulated_cycles: dict
+    cycle_bands: dict | None
+
+    def __getitem__(self, key):
+        return self.summary[key]
+
+    def to_json(self) -> dict:
+        """The summary with plain numbers (NaN as ``None``)."""
+        return public(self)
+
+
+def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
     """The comparison table and distances (see module doc)."""
     from scipy import stats
 
@@ -164,15 +185,15 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
     both = np.isfinite(swa_meas) & np.isfinite(swa_sim_median)
     swa_distance = (float(np.sqrt(np.mean((swa_meas[both] - swa_sim_median[both]) ** 2))
                          / np.mean(np.abs(q_meas))) if both.any() else np.nan)
-    coverage = _cycle_coverage(campaign, record, omega)
-    return {"omega": omega, "indicators": rows, "cycle_distances": distances,
+    coverage, bands = _cycle_coverage(campaign, record, omega)
+    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
             "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
             "swa_distance_relative": swa_distance, "coverage": coverage,
             "realizations": campaign.n, "realizations_ok": campaign.n_ok,
             "realizations_not_run": getattr(campaign, "n_not_run", 0),
-            "measured_cycles": int(measured_cycles["period"].size),
-            "_swa": {"grid": grid, "measured": swa_meas, "simulated": swa_sim},
-            "_measured_cycles": measured_cycles, "_simulated_cycles": sim_cycles}
+            "measured_cycles": int(measured_cycles["period"].size)}
+    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
+                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
 
 
 def _cycle_envelopes(campaign, omega, duration):
@@ -210,7 +231,7 @@ def _cycle_coverage(campaign, record, omega):
     measured = cycle_grids(record, seg, duration=duration, variables=("bit_speed", "bit_torque"))
     env = _cycle_envelopes(campaign, omega, duration)
     if env is None:
-        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}
+        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}, None
     out = {}
     for key, name in (("speed", "bit_speed"), ("torque", "bit_torque")):
         lo, _, hi = env[key]
@@ -220,9 +241,7 @@ def _cycle_coverage(campaign, record, omega):
         frac = np.where(valid.any(axis=1), np.sum(inside & valid, axis=1) / np.maximum(valid.sum(axis=1), 1), np.nan)
         out[key] = frac.tolist()
         out[f"{key}_mean"] = float(np.nanmean(frac))
-    out["_envelope"] = env
-    out["_measured"] = measured
-    return out
+    return out, {"envelope": env, "measured": measured}
 
 
 # ---------------------------------------------------------------------------------- figures
@@ -262,7 +281,7 @@ def figure_time(campaign, record, path, window=60.0):
 
 def figure_torque_speed(comparison, record, path):
     plt = _plt()
-    swa = comparison["_swa"]
+    swa = comparison.swa
     fig, ax = plt.subplots(figsize=(8, 5))
     ax.plot(record.bit_speed.values, record.bit_torque.values, ".", ms=1.5, color="0.7",
             label="measured samples")
@@ -284,9 +303,10 @@ def figure_torque_speed(comparison, record, path):
 def figure_cycles(comparison, path):
     plt = _plt()
     cov = comparison["coverage"]
+    bands = comparison.cycle_bands
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    if "_envelope" in cov:
-        measured, env = cov["_measured"], cov["_envelope"]
+    if bands is not None:
+        measured, env = bands["measured"], bands["envelope"]
         ct = measured.cycle_time.values
         for ax, key, name, label in ((axes[0], "speed", "bit_speed", "bit speed (rad/s)"),
                                      (axes[1], "torque", "bit_torque", "torque on bit (N m)")):
@@ -367,11 +387,11 @@ def _fmt(x):
     return f"{x:.4g}"
 
 
-def public(comparison: dict) -> dict:
-    """The comparison without its private plotting arrays (JSON-ready)."""
+def public(comparison) -> dict:
+    """The JSON-ready summary of a :class:`Comparison` (or of its summary dict)."""
     def clean(v):
         if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items() if not str(k).startswith("_")}
+            return {k: clean(x) for k, x in v.items()}
         if isinstance(v, (list, tuple)):
             return [clean(x) for x in v]
         if isinstance(v, (np.floating, float)):
@@ -379,7 +399,7 @@ def public(comparison: dict) -> dict:
         if isinstance(v, np.integer):
             return int(v)
         return v
-    return clean(comparison)
+    return clean(comparison.summary if isinstance(comparison, Comparison) else comparison)
 
 
 def _appendix(pages, out: Path) -> str:
@@ -459,6 +479,7 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         f"<td>{_fmt(v['ks_pvalue'])}</td></tr>" for k, v in comparison["cycle_distances"].items())
     n_ok = sum(r["verdict"] == "consistent" for r in comparison["indicators"])
     cov = comparison["coverage"]
+    bands = comparison.cycle_bands
     unfinished = (f"; <b>unfinished campaign: {campaign.n_not_run} realizations have not run</b>"
                   if campaign.n_not_run else "")
     body = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>

@@ -46,7 +46,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,44 @@ def _law_torque(p, names, w, a, rate, measured=None, runs=None):
     for name, value in zip(names, p[3:]):
         t = EFFECTS[name].slip_torque(t, w, a, value, rate=rate, measured=measured, runs=runs)
     return t
+
+
+class SlipData(NamedTuple):
+    """The record's series the law fits read (speed rad/s, acceleration rad/s^2, torque N m)."""
+
+    speed: np.ndarray
+    acceleration: np.ndarray
+    torque: np.ndarray
+    rate: float
+
+
+@dataclass(frozen=True)
+class DiagnosisResult:
+    """What :meth:`Diagnosis.fit` found; :meth:`to_json` is the JSON of ``stickslip diagnose``."""
+
+    missing_effect: str | None
+    effects: list
+    explained: bool
+    unexplained: str | None
+    gap_floor: float
+    gap_before: float
+    gap_after: float
+    where: str
+    candidates: list
+    parameters: dict
+    gap_parts_before: dict
+    baseline: str
+    significance: float
+    law_significance: float
+
+    GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
+                  "torque std, (simulated - measured) / cycle std of period, peak speed, "
+                  "stick duration, breakaway torque, and SWA distance / torque std")
+
+    def to_json(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["gap_metric"] = self.GAP_METRIC
+        return out
 
 
 def fit_law(record_arrays, mask, names, start_law=None):
@@ -174,17 +213,17 @@ class Diagnosis:
         self.omega = self.seg.omega
         self.rate = float(record.attrs.get("sampling_rate", 1 / np.median(np.diff(record.time.values))))
         t = record.time.values
-        self.arrays = (record.bit_speed.values, record.bit_acceleration.values,
-                       record.bit_torque.values, self.rate)
-        self.cycles = cycle_indicators(t, self.arrays[0], self.arrays[2], self.omega)
+        self.arrays = SlipData(record.bit_speed.values, record.bit_acceleration.values,
+                               record.bit_torque.values, self.rate)
+        self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
         n = self.seg.n_cycles
         check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
               "for cross-validation")
         self.cycle_of_sample = np.full(t.size, -1)
         for c in range(n):
             self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
-        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays[1])
-        self.torque_scale = float(np.std(self.arrays[2][self.slip]))
+        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays.acceleration)
+        self.torque_scale = float(np.std(self.arrays.torque[self.slip]))
         self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
                        for k in DYNAMIC}
         self.model = self.config.modal_model()
@@ -248,7 +287,7 @@ class Diagnosis:
             else:
                 parts[k] = float((np.median(sim["cycles"][k]) - np.median(self.cycles[k][cycle_mask]))
                                  / self.spread[k])
-        w, t = self.arrays[0], self.arrays[2]
+        w, t = self.arrays.speed, self.arrays.torque
         sel = np.isin(self.cycle_of_sample, np.nonzero(cycle_mask)[0])
         grid = np.arange(0.25 * self.omega, np.percentile(w[sel], 99), SWA_WIDTH)
         _, m_meas, _ = sliding_window_average(w[sel], t[sel], SWA_WIDTH, grid=grid, min_count=3)
@@ -368,23 +407,24 @@ class Diagnosis:
         self.names_ = names
         return self
 
-    def summary(self) -> dict:
-        """The JSON of ``stickslip diagnose``."""
-        clean = [{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])]
+    def result(self) -> DiagnosisResult:
+        """The named result of :meth:`fit`."""
         unexplained = None if self.explained_ else (
             f"a disagreement remains unexplained: the final gap {self.gap_after_:.3g} is "
             f"{self.gap_after_ / self.gap_floor:.3g} times the level of records without a missing "
             f"effect ({self.gap_floor:g}); it lies in {self.where_}")
-        return {"missing_effect": self.missing_effect_, "effects": self.effects_,
-                "explained": self.explained_, "unexplained": unexplained,
-                "gap_floor": self.gap_floor,
-                "gap_before": self.gap_before_, "gap_after": self.gap_after_,
-                "gap_metric": "cross-validated sqrt(mean of squared parts): slip-torque residual / "
-                              "torque std, (simulated - measured) / cycle std of period, peak speed, "
-                              "stick duration, breakaway torque, and SWA distance / torque std",
-                "where": self.where_, "candidates": clean, "parameters": self.parameters_,
-                "gap_parts_before": self.parts_before_, "baseline": self.baseline,
-                "significance": self.significance, "law_significance": self.law_significance}
+        return DiagnosisResult(
+            missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
+            unexplained=unexplained, gap_floor=self.gap_floor, gap_before=self.gap_before_,
+            gap_after=self.gap_after_, where=self.where_,
+            candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
+            parameters=self.parameters_, gap_parts_before=self.parts_before_,
+            baseline=self.baseline, significance=self.significance,
+            law_significance=self.law_significance)
+
+    def summary(self) -> dict:
+        """The JSON of ``stickslip diagnose``."""
+        return self.result().to_json()
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
