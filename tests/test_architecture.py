@@ -8,7 +8,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src"
 COMPILED = {"stickslip.solver._kernel"}  # the C kernel's extension module (its bridge imports it)
 LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
-    "campaign/runner.py:Campaign", "campaign/runner.py:_shared_pool", "campaign/runner.py:run_batch",
+    "campaign/runner.py:Campaign", "campaign/runner.py:run_batch",
     "identify/calibration.py:Calibration", "identify/calibration.py:summaries",
     "diagnose/diagnosis.py:Diagnosis", "diagnose/diagnosis.py:write_report",
     "diagnose/diagnosis.py:fit", "records/read.py:load_record",

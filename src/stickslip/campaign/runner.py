@@ -29,14 +29,11 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import hashlib
 import json
 import math
 import os
-import queue
-import threading
 import time as _time
 from datetime import datetime, timezone
 from functools import lru_cache
@@ -53,11 +50,11 @@ from stickslip.solver.scheme import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
 from stickslip.cycles.indicators import INDICATORS, envelope, indicators
 from stickslip.stochastic import StochasticBitModel, from_spec
 from stickslip.stochastic.processes import TorqueFluctuation
+from stickslip.campaign.scheduler import SharedBatches
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 QUANTILES = (0.025, 0.5, 0.975)
-SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
 LOCK = f"{BOOKKEEPING}/stickslip.lock"  # flock'ed by the command that runs the campaign
@@ -538,91 +535,18 @@ class Campaign:
                                        else "generator")(tasks)
 
     def _shared_pool(self, pending, pool, root):
-        """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` local workers
-        (forked or loky, from the future ``pool``; none for one job) and this process.
-        The workers take batches from the front, each fed the next as it finishes; this
-        process takes them from the back. Whoever takes the last batch left splits it in two
-        and leaves the other half (down to :data:`SMALLEST_SPLIT` realizations), so the cores
-        finish together. A half, or a batch run before the store (the future ``root``) is
-        open, comes back whole and is written here. Who computes a realization, and with
-        which others, does not change its bits."""
-        todo = collections.deque((a, b, a, b) for a, b in pending)  # (start, stop) of batch
-        lock = threading.Lock()
-        finished = queue.Queue()
+        """Results of the pending batches shared by the local workers and this process
+        (:class:`stickslip.campaign.scheduler.SharedBatches`)."""
         args = (self.config.text, self.config.source, self.seed)
-        count = {"tasks": len(todo)}  # tasks not yet back (a split makes one more)
-        halves: dict = {}
 
-        def store(task):
-            whole = task[:2] == task[2:]
-            return (str(self.store) if whole and root.done() and root.exception() is None
-                    else None)
+        def run(a, b, store):
+            return run_batch(*args, a, b, self.speed_limit, store=store)
 
-        def take(front: bool):
-            with lock:
-                if not todo:
-                    return None
-                a, b, a0, b0 = todo.popleft() if front else todo.pop()
-                if todo or pool is None or b - a < 2 * SMALLEST_SPLIT:
-                    return a, b, a0, b0
-                m = (a + b) // 2
-                first, second = (a, m, a0, b0), (m, b, a0, b0)
-                todo.append(second if front else first)
-                count["tasks"] += 1
-                return first if front else second
+        def submit(executor, a, b, store):
+            return executor.submit(run_batch, *args, a, b, self.speed_limit, store=store)
 
-        def back(task, result):
-            """The batch's result once all its parts are back (else None)."""
-            with lock:
-                count["tasks"] -= 1
-            if task[:2] == task[2:]:
-                return result
-            parts = halves.setdefault(task[2], [])
-            parts.append(result)
-            if sum(r["stop"] - r["start"] for r in parts) < task[3] - task[2]:
-                return None
-            return _merge(sorted(halves.pop(task[2]), key=lambda r: r["start"]))
-
-        def feed(_=None):
-            task = take(front=True)
-            if task is not None:
-                future = pool.result().submit(run_batch, *args, *task[:2], self.speed_limit,
-                                              store=store(task))
-                # the next task only after a success: a failed pool fails every later task
-                future.add_done_callback(lambda f: (finished.put((task, f)),
-                                                    f.exception() is None and feed()))
-
-        def start_workers(started):
-            if started.exception() is None:  # else it is raised where the pool is awaited
-                for _ in range(self.n_jobs - 1):
-                    feed()
-
-        if pool is not None:
-            pool.add_done_callback(start_workers)
-        while True:
-            with lock:
-                if not count["tasks"]:
-                    break
-            while not finished.empty():
-                task, future = finished.get()
-                if (result := back(task, future.result())) is not None:
-                    yield result
-            task = take(front=False)
-            if task is not None:
-                result = run_batch(*args, *task[:2], self.speed_limit, store=store(task))
-            else:
-                with lock:
-                    if not count["tasks"]:  # the last one came back above
-                        break
-                try:
-                    task, future = finished.get(timeout=1.0)
-                except queue.Empty:
-                    if pool is not None and pool.done() and hasattr(pool.result(), "check"):
-                        pool.result().check()  # a dead worker's batch would never come back
-                    continue
-                result = future.result()
-            if (result := back(task, result)) is not None:
-                yield result
+        yield from SharedBatches(pending, pool=pool, root=root, n_jobs=self.n_jobs, run=run,
+                                 submit=submit, merge=_merge, store=str(self.store)).results()
 
     def _write(self, result):
         a, b = result["start"], result["stop"]
