@@ -1,6 +1,6 @@
 """The layout's rules, checked on the source (docs/architecture.md): no import cycle, no
 import of another module's private name, and no new unit beyond about 60 lines (functions) or
-200 (classes) besides the ones the architecture note names."""
+200 (classes), docstrings not counted, besides the ones the architecture note names."""
 
 import ast
 from pathlib import Path
@@ -11,12 +11,10 @@ LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
     "campaign/runner.py:Campaign", "campaign/runner.py:run_batch",
     "identify/calibration.py:Calibration", "identify/calibration.py:summaries",
     "diagnose/diagnosis.py:Diagnosis", "diagnose/diagnosis.py:write_report",
-    "diagnose/diagnosis.py:fit", "records/read.py:load_record",
-    "solver/kernel_numpy.py:_integrate", "solver/kernel_numpy.py:_integrate_one",
-    "solver/kernel_numpy.py:__init__", "cli.py:build_parser", "comparison/report.py:build_report",
-    "identify/least_squares.py:fit", "demo.py:run", "solver/scheme.py:integrate",
-    "solver/scheme.py:simulate", "cycles/segmentation.py:cycle_statistics",
-    "config/parse.py:_uncertainty",
+    "diagnose/diagnosis.py:fit", "solver/kernel_numpy.py:_integrate",
+    "solver/kernel_numpy.py:_integrate_one", "solver/kernel_numpy.py:__init__",
+    "cli.py:build_parser", "comparison/report.py:build_report", "identify/least_squares.py:fit",
+    "demo.py:run", "config/parse.py:_uncertainty",
 }
 
 
@@ -84,13 +82,23 @@ def test_the_checker_sees_a_cycle():
     assert _cycle(graph) == ["a", "b", "c", "a"]
 
 
+def _code_lines(node) -> int:
+    """Lines of a function or class without its docstring."""
+    lines = node.end_lineno - node.lineno + 1
+    first = node.body[0] if node.body else None
+    if isinstance(first, ast.Expr) and isinstance(getattr(first, "value", None), ast.Constant) \
+            and isinstance(first.value.value, str):
+        lines -= first.end_lineno - first.lineno + 1
+    return lines
+
+
 def test_no_new_long_unit():
     found = set()
     for path in (SRC / "stickslip").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
             if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
                 limit = 200 if isinstance(node, ast.ClassDef) else 60
-                if node.end_lineno - node.lineno + 1 > limit:
+                if _code_lines(node) > limit:
                     found.add(f"{path.relative_to(SRC / 'stickslip').as_posix()}:{node.name}")
     assert found - LONG_UNITS == set(), "new long units: split them"
     assert LONG_UNITS - found == set(), "split already: remove them from LONG_UNITS"

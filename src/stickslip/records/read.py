@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -250,6 +251,59 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
                              f"got {speed_unit!r}")
     if nan not in NAN_POLICIES:
         raise StickslipError(f"--nan must be one of {', '.join(NAN_POLICIES)}, got {nan!r}")
+    reading = _Reading(path, mapping, _columns(path, mapping))
+    factor = SPEED_FACTORS[speed_unit.lower()]
+    if factor != 1.0:
+        for name in SPEEDS:
+            if name in reading.columns:
+                reading.columns[name] = reading.columns[name] * factor
+        reading.cleaning.append(f"speeds converted from {speed_unit} to rad/s")
+    _window(reading, start, end)
+    dropped = _non_finite(reading, nan)
+    time, step = _uniform_time(reading, resample, dropped)
+    rate = 1.0 / step
+    warned = _rpm_warning(path, reading.columns, speed_unit)
+    glitches = _glitches(reading, time, rate, clean)
+    columns = reading.columns
+    data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
+    data_vars["bit_acceleration"] = ("time", bit_acceleration(columns["bit_speed"], rate),
+                                     {**RECORD_ATTRS["bit_acceleration"],
+                                      "method": f"Savitzky-Golay derivative, cubic, "
+                                                f"{savgol_window(rate)} samples"})
+    return xr.Dataset(data_vars, coords={"time": ("time", time, {"units": "s", "long_name": "time"})},
+                      attrs={"source": str(path), "sampling_rate": rate,
+                             "speed_unit_in_file": speed_unit,
+                             "glitches": json.dumps(glitches),
+                             "cleaning": json.dumps(reading.cleaning),
+                             "warnings": json.dumps(warned)})
+
+
+@dataclass
+class _Reading:
+    """A record being read: its columns (record names), the file rows they came from and what
+    was done to them (the ``cleaning`` attribute)."""
+
+    path: Path
+    mapping: dict
+    columns: dict
+    rows: np.ndarray = None
+    cleaning: list = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.rows is None:
+            self.rows = np.arange(self.columns["time"].size)
+
+    def source_of(self, name: str) -> str:
+        """The file's name of record column ``name``."""
+        return self.mapping.get(name, name)
+
+    def keep(self, mask) -> None:
+        self.rows = self.rows[mask]
+        self.columns = {k: v[mask] for k, v in self.columns.items()}
+
+
+def _columns(path, mapping) -> dict:
+    """The record's columns (required and present optional ones) as checked float arrays."""
     raw = _read_columns(path)
     columns = {}
     for name in REQUIRED + OPTIONAL:
@@ -273,25 +327,18 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
             raise RecordError(f"{path}: column {mapping.get(name, name)!r} row {i + 1}: value "
                               f"{values[i]:.6g} is beyond any physical range (|value| <= "
                               f"{MAX_MAGNITUDE:g})")
-    n = columns["time"].size
-    if n == 0:
+    if columns["time"].size == 0:
         raise RecordError(f"{path}: no data rows")
-    cleaning = []
-    factor = SPEED_FACTORS[speed_unit.lower()]
-    if factor != 1.0:
-        for name in SPEEDS:
-            if name in columns:
-                columns[name] = columns[name] * factor
-        cleaning.append(f"speeds converted from {speed_unit} to rad/s")
+    return columns
 
-    def source_of(name):
-        return mapping.get(name, name)
 
-    time = columns["time"]
+def _window(reading: _Reading, start, end) -> None:
+    """Keep ``start <= time <= end`` (a finite time axis is required)."""
+    path, time = reading.path, reading.columns["time"]
     if not np.all(np.isfinite(time)):
         i = _first(~np.isfinite(time))
-        raise RecordError(f"{path}: column {source_of('time')!r} row {i + 1}: time is {time[i]}")
-    keep = np.ones(n, dtype=bool)
+        raise RecordError(f"{path}: column {reading.source_of('time')!r} row {i + 1}: time is {time[i]}")
+    keep = np.ones(time.size, dtype=bool)
     if start is not None:
         keep &= time >= start
     if end is not None:
@@ -299,33 +346,43 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     if (start is not None or end is not None) and not keep.any():
         raise RecordError(f"{path}: window --start {start} --end {end} holds no samples "
                           f"(time runs {time.min():g} to {time.max():g} s)")
-    rows = np.nonzero(keep)[0]
-    columns = {k: v[keep] for k, v in columns.items()}
+    reading.keep(keep)
     if start is not None or end is not None:
-        cleaning.append(f"window {columns['time'][0]:g} to {columns['time'][-1]:g} s")
+        reading.cleaning.append(f"window {reading.columns['time'][0]:g} to "
+                                f"{reading.columns['time'][-1]:g} s")
 
-    for name in list(columns):
-        values = columns[name]
+
+def _non_finite(reading: _Reading, nan: str) -> int:
+    """Apply the NaN policy; the number of rows dropped."""
+    for name in list(reading.columns):
+        values = reading.columns[name]
         bad = ~np.isfinite(values)
         if not bad.any():
             continue
         i = _first(bad)
         if nan == "error":
-            raise RecordError(f"{path}: column {source_of(name)!r} row {rows[i] + 1}: value is "
-                              f"{values[i]} (use --nan drop or --nan interpolate)")
+            raise RecordError(f"{reading.path}: column {reading.source_of(name)!r} row "
+                              f"{reading.rows[i] + 1}: value is {values[i]} (use --nan drop or "
+                              "--nan interpolate)")
         if nan == "interpolate":
-            columns[name], count = _fill_short_gaps(path, source_of(name), values,
-                                                    MAX_INTERPOLATED_GAP)
-            cleaning.append(f"{name}: {count} non-finite values interpolated")
-    dropped = 0
-    if nan == "drop":
-        finite = np.all([np.isfinite(v) for v in columns.values()], axis=0)
-        dropped = int((~finite).sum())
-        if not finite.all():
-            cleaning.append(f"{int((~finite).sum())} rows with non-finite values dropped")
-            rows = rows[finite]
-            columns = {k: v[finite] for k, v in columns.items()}
+            reading.columns[name], count = _fill_short_gaps(reading.path, reading.source_of(name),
+                                                            values, MAX_INTERPOLATED_GAP)
+            reading.cleaning.append(f"{name}: {count} non-finite values interpolated")
+    if nan != "drop":
+        return 0
+    finite = np.all([np.isfinite(v) for v in reading.columns.values()], axis=0)
+    dropped = int((~finite).sum())
+    if dropped:
+        reading.cleaning.append(f"{dropped} rows with non-finite values dropped")
+        reading.keep(finite)
+    return dropped
 
+
+def _uniform_time(reading: _Reading, resample: bool, dropped: int) -> tuple[np.ndarray, float]:
+    """Check the time axis (strictly increasing, a plausible and uniform step; resampled onto
+    a uniform grid with ``resample``); the time axis and its step."""
+    path, rows, columns = reading.path, reading.rows, reading.columns
+    where = f"{path}: column {reading.source_of('time')!r}"
     time = columns["time"]
     if time.size < 10:
         raise RecordError(f"{path}: too short: {time.size} samples (need at least 10 and two "
@@ -334,73 +391,69 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     if np.any(steps <= 0):
         i = _first(steps <= 0) + 1
         what = "duplicated" if steps[i - 1] == 0 else "decreasing"
-        raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: time "
-                          f"{what} ({time[i - 1]:g} then {time[i]:g} s); time must be strictly "
-                          "increasing")
+        raise RecordError(f"{where} row {rows[i] + 1}: time {what} ({time[i - 1]:g} then "
+                          f"{time[i]:g} s); time must be strictly increasing")
     step = float(np.median(steps))
     if not STEP_RANGE[0] <= step <= STEP_RANGE[1]:
-        raise RecordError(f"{path}: column {source_of('time')!r}: sampling interval {step:.6g} s "
-                          f"must lie in [{STEP_RANGE[0]:g}, {STEP_RANGE[1]:g}] s (is the time in "
-                          "seconds?)")
+        raise RecordError(f"{where}: sampling interval {step:.6g} s must lie in "
+                          f"[{STEP_RANGE[0]:g}, {STEP_RANGE[1]:g}] s (is the time in seconds?)")
     irregular = np.abs(steps - step) > 0.01 * step
-    if irregular.any():
-        i = _first(irregular) + 1
-        if not resample:
-            after = f" after dropping {dropped} rows" if dropped else ""
-            raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: "
-                              f"non-uniform sampling{after} (step {steps[i - 1]:g} s, median "
-                              f"{step:g} s); pass --resample to interpolate onto a uniform grid")
-        holes = steps > (MAX_INTERPOLATED_GAP + 1) * step
-        if holes.any():  # resampling would invent data across it
-            i = _first(holes) + 1
-            raise RecordError(f"{path}: column {source_of('time')!r} row {rows[i] + 1}: a hole of "
-                              f"{steps[i - 1]:g} s ({time[i - 1]:g} to {time[i]:g} s) is too long "
-                              f"to resample (at most {MAX_INTERPOLATED_GAP} missing samples); cut "
-                              "the record there with --start/--end")
-        grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step + 1e-9)) + 1)
-        columns = {k: (grid if k == "time" else np.interp(grid, time, v)) for k, v in columns.items()}
-        longest = float(steps.max())
-        cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation; "
-                        f"{int(irregular.sum())} irregular steps, the longest {longest:g} s)")
-        time = grid
-    rate = 1.0 / step
+    if not irregular.any():
+        return time, step
+    i = _first(irregular) + 1
+    if not resample:
+        after = f" after dropping {dropped} rows" if dropped else ""
+        raise RecordError(f"{where} row {rows[i] + 1}: non-uniform sampling{after} (step "
+                          f"{steps[i - 1]:g} s, median {step:g} s); pass --resample to "
+                          "interpolate onto a uniform grid")
+    holes = steps > (MAX_INTERPOLATED_GAP + 1) * step
+    if holes.any():  # resampling would invent data across it
+        i = _first(holes) + 1
+        raise RecordError(f"{where} row {rows[i] + 1}: a hole of {steps[i - 1]:g} s "
+                          f"({time[i - 1]:g} to {time[i]:g} s) is too long to resample (at most "
+                          f"{MAX_INTERPOLATED_GAP} missing samples); cut the record there with "
+                          "--start/--end")
+    grid = time[0] + step * np.arange(int(math.floor((time[-1] - time[0]) / step + 1e-9)) + 1)
+    reading.columns = {k: (grid if k == "time" else np.interp(grid, time, v))
+                       for k, v in columns.items()}
+    reading.cleaning.append(f"resampled to a uniform {1 / step:g} Hz grid (linear interpolation; "
+                            f"{int(irregular.sum())} irregular steps, the longest "
+                            f"{float(steps.max()):g} s)")
+    return grid, step
 
-    warned = []
-    if speed_unit == "rad/s":
-        top = np.nanmax(np.abs(columns["bit_speed"]))
-        if top > RPM_SUSPICION:
-            message = (f"{path}: bit_speed reaches {top:.4g} 'rad/s' ({top * 30 / math.pi:.0f} rpm)"
-                       "; it looks like rpm: pass --speed-unit rpm if so")
-            warnings.warn(message, stacklevel=2)
-            warned.append(message)
 
+def _rpm_warning(path, columns, speed_unit) -> list[str]:
+    """A warning when a speed said to be in rad/s looks like rpm."""
+    if speed_unit != "rad/s":
+        return []
+    top = np.nanmax(np.abs(columns["bit_speed"]))
+    if top <= RPM_SUSPICION:
+        return []
+    message = (f"{path}: bit_speed reaches {top:.4g} 'rad/s' ({top * 30 / math.pi:.0f} rpm)"
+               "; it looks like rpm: pass --speed-unit rpm if so")
+    warnings.warn(message, stacklevel=3)
+    return [message]
+
+
+def _glitches(reading: _Reading, time, rate, clean: bool) -> dict:
+    """Detected glitches per column (replaced by interpolation with ``clean``)."""
     glitches = {}
     for name in ("bit_speed", "bit_torque", "top_speed", "wob"):
-        if name not in columns:
+        if name not in reading.columns:
             continue
-        found = detect_glitches(columns[name], rate, one_way=name == "top_speed")
+        found = detect_glitches(reading.columns[name], rate, one_way=name == "top_speed")
         mask = found.pop("mask")
-        found = {"spikes": len(found["spikes"]),
-                 "garbage_s": [[float(time[a]), float(time[b - 1])] for a, b in found["garbage"]],
-                 "stuck_s": [[float(time[a]), float(time[b - 1])] for a, b in found["stuck"]],
-                 "flagged_samples": int(mask.sum())}
-        glitches[name] = found
+        glitches[name] = {"spikes": len(found["spikes"]),
+                          "garbage_s": [[float(time[a]), float(time[b - 1])] for a, b in found["garbage"]],
+                          "stuck_s": [[float(time[a]), float(time[b - 1])] for a, b in found["stuck"]],
+                          "flagged_samples": int(mask.sum())}
         if clean and mask.any() and not mask.all():
-            values = columns[name].copy()
+            values = reading.columns[name].copy()
             values[mask] = np.interp(time[mask], time[~mask], values[~mask])
-            columns[name] = values
-            cleaning.append(f"{name}: {int(mask.sum())} glitch samples replaced by interpolation")
-
-    data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
-    data_vars["bit_acceleration"] = ("time", bit_acceleration(columns["bit_speed"], rate),
-                                     {**RECORD_ATTRS["bit_acceleration"],
-                                      "method": f"Savitzky-Golay derivative, cubic, "
-                                                f"{savgol_window(rate)} samples"})
-    return xr.Dataset(data_vars, coords={"time": ("time", time, {"units": "s", "long_name": "time"})},
-                      attrs={"source": str(path), "sampling_rate": rate,
-                             "speed_unit_in_file": speed_unit,
-                             "glitches": json.dumps(glitches), "cleaning": json.dumps(cleaning),
-                             "warnings": json.dumps(warned)})
+            reading.columns[name] = values
+            reading.cleaning.append(f"{name}: {int(mask.sum())} glitch samples replaced by "
+                                    "interpolation")
+    return glitches
 
 
 def record_from_arrays(time, bit_speed, bit_torque, top_speed=None, source="<arrays>") -> xr.Dataset:
