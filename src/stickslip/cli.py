@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from stickslip.errors import StickslipError, check
-from stickslip.schema import SEED_VALUES
+from stickslip.schema import SEED_VALUES, Status
 from stickslip.campaign.workers import BACKENDS, WorkerDied
 
 REPLACED = " (replaced if it exists)"
@@ -120,7 +120,7 @@ def cmd_simulate(args) -> None:
     out = Path(args.out)
     _to_netcdf(ds, out)
     w = ds.bit_speed.values
-    status = "ok" if int(ds.status) == 0 else "diverged"
+    status = Status(int(ds.status)).name.lower()
     finite = w[np.isfinite(w)]
     shown = f"{finite.min():.3g} to {finite.max():.3g}" if finite.size else "non-finite"
     print(f"wrote {out}: {duration:g} s at {sim.output_rate:g} Hz ({ds.sizes['time']} samples), "

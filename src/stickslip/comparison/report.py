@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from stickslip.comparison.htmlpage import image
+from stickslip.schema import Status
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
 from stickslip.records.read import record_from_arrays
@@ -69,8 +70,8 @@ class CampaignData:
         self.attrs = dict(ds.attrs)
         self.time = ds.time.values
         status = ds.status.values
-        ok = status == 0
-        self.n_not_run = int(np.sum(status == -1))  # an unfinished store: left out, not "not ok"
+        ok = status == Status.OK
+        self.n_not_run = int(np.sum(status == Status.NOT_RUN))  # an unfinished store: left out, not "not ok"
         self.n = int(ds.sizes["realization"]) - self.n_not_run
         self.n_ok = int(ok.sum())
         self.indicators = {k: ds[k].values[ok] for k in INDICATORS if k in ds}

@@ -58,6 +58,7 @@ from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effect
 from stickslip.cycles.segmentation import segment, sliding_window_average
 from stickslip.arrays import runs
 from stickslip.errors import check
+from stickslip.schema import Status
 from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
 
@@ -269,7 +270,7 @@ class Diagnosis:
         for r in range(n):
             w = out["bit_speed"][r, keep] + noise_w
             q = out["bit_torque"][r, keep] + noise_q
-            if out["status"][r] != 0 or not np.all(np.isfinite(w)):
+            if out["status"][r] != Status.OK or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
             sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.omega),

@@ -38,7 +38,7 @@ from functools import lru_cache
 import numpy as np
 
 from stickslip.errors import StickslipError, check
-from stickslip.schema import SEED_VALUES
+from stickslip.schema import SEED_VALUES, Status
 from stickslip.stochastic.posterior import lognormal_ou_paths
 
 # prior half-widths around the config's starting values (log-uniform between v/f and v f)
@@ -356,11 +356,11 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     d = len(setup.spec.names)
     out = np.full((n, d), np.nan)
     for i in range(n):
-        if status[i] == 0 and np.all(np.isfinite(noisy_w[i])):
+        if status[i] == Status.OK and np.all(np.isfinite(noisy_w[i])):
             out[i] = summaries(noisy_w[i], noisy_q[i], setup.spec)
     t = np.arange(noisy_w.shape[1]) / setup.rate
     ind = indicators(t, noisy_w, noisy_q, config.operation.top_speed, transient=0.0)
-    bad = status != 0
+    bad = status != Status.OK
     for k in ind:
         ind[k][bad] = np.nan
     return out, ind, ((noisy_w, noisy_q) if want_series else None)
