@@ -73,7 +73,7 @@ def draw_truth(prior, rng) -> dict:
 def make_record(config, truth: dict, duration: float, seed: int):
     """A record of ``config``'s well with the truth's law and fluctuation (Dataset)."""
     from stickslip.model.bitrock import law_from_parameters
-    from stickslip.identify.calibration import law_parameters
+    from stickslip.identify.calibration_result import law_parameters
     from stickslip.records.read import record_from_arrays
     from stickslip.reference import synthetic_record
 

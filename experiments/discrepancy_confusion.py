@@ -41,6 +41,14 @@ MAGNITUDES = {
     "static_friction": ({"static_ratio": 1.3}, {"static_ratio": 1.15}),
     "mud_damping": ({"mud": 0.01}, {"mud": 0.005}),
 }
+# effects outside the catalogue (the diagnosis must say it cannot explain them): kinds that no
+# catalogued effect makes, written as what the record's simulator does differently
+UNKNOWN = {
+    "bit bounce (2 Hz torque)": {"factor": ("sine", 0.3, 2.0)},
+    "rock change (a0 ramp)": {"factor": ("ramp", 0.75, 1.25)},
+    "stiffer string (G x 1.3)": {"shear_scale": 1.3},
+    "damped mode 1 (xi x 8)": {"damping_ratios": (0.04, 0.03, 0.03, 0.005)},
+}
 NOISE = ((0.05, 30.0), (0.15, 100.0))
 MARGIN = 1.25  # threshold and floor: this much above the largest value on the calibration controls
 CONTROL_REPEATS = 2  # controls per (well, noise, role): 8 calibrate the threshold, 8 test it
@@ -54,15 +62,29 @@ def config_for(well):
 def make_record(well, hidden: dict, noise, seed, duration=300.0):
     from stickslip.model.modal import modal_model
 
+    import dataclasses
+
+    from stickslip.model.modal import DEFAULT_DAMPING_RATIOS
+
     drillstring, omega, a0 = WELLS[well]
-    model = modal_model(drillstring)
     hidden = dict(hidden)
+    if "shear_scale" in hidden:
+        drillstring = dataclasses.replace(drillstring, shear_modulus=drillstring.shear_modulus
+                                          * hidden.pop("shear_scale"))
+    model = modal_model(drillstring, damping_ratios=hidden.pop("damping_ratios", DEFAULT_DAMPING_RATIOS))
+    factor = None
+    if "factor" in hidden:
+        kind, x, y = hidden.pop("factor")
+        t = np.arange(int((duration + 20.0) * 50) + 1) / 50.0
+        factor = (1.0 + x * np.sin(2 * np.pi * y * t) if kind == "sine"
+                  else np.interp(t, [20.0, duration + 20.0], [x, y]))
     law_kw = {k: hidden.pop(k) for k in ("g1", "g2") if k in hidden}
     law = hysteretic_law(a0=a0, **law_kw) if law_kw else ReversibleLaw(a0=a0)
     if "mud" in hidden:
         damping, force = mud_damping_terms(model, hidden.pop("mud"), omega)
         hidden.update(extra_damping=damping, extra_force=force)
-    out = integrate(model, law, top_speed=omega, duration=duration + 20.0, effects=hidden)
+    out = integrate(model, law, top_speed=omega, duration=duration + 20.0, effects=hidden,
+                    torque_factor=factor, factor_rate=50.0)
     rng = np.random.default_rng(seed)
     keep = out["time"] >= 20.0
     n = int(keep.sum())
@@ -80,6 +102,7 @@ def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE
                   law_significance=law_significance).fit(record)
     best = d.candidates_[0] if d.candidates_ else {"effect": None, "improvement": np.nan}
     return {"label": label, "well": well, "truth": truth, "named": d.effects_,
+            "explained": d.explained_,
             "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
             "best_improvement": best["improvement"], "seconds": time.perf_counter() - start,
             "first_round": {c["effect"]: c["improvement"] for c in d.candidates_ or []},
@@ -90,7 +113,9 @@ def cases(tiny=False):
     out = []
     if tiny:
         return [("static 1.3", "field", ["static_friction"], {"static_ratio": 1.3}, NOISE[0], 1),
-                ("control (test)", "field", [], {}, NOISE[0], 2)]
+                ("control (test)", "field", [], {}, NOISE[0], 2),
+                ("bit bounce (2 Hz torque)", "field", ["unknown"], UNKNOWN["bit bounce (2 Hz torque)"],
+                 NOISE[0], 3)]
     seed = 10
     for effect, magnitudes in MAGNITUDES.items():
         for m, hidden in enumerate(magnitudes):
@@ -102,6 +127,9 @@ def cases(tiny=False):
             for role in ("calibration", "test") * CONTROL_REPEATS:
                 seed += 1
                 out.append((f"control ({role})", well, [], {}, noise, seed))
+    for k, (name, hidden) in enumerate(UNKNOWN.items()):
+        for w, well in enumerate(WELLS):
+            out.append((name, well, ["unknown"], hidden, NOISE[0], 101 + 2 * k + w))
     out.append(("static 1.3 + viscous 20", "field", ["static_friction", "viscous_friction"],
                 {"static_ratio": 1.3, "viscous": 20.0}, NOISE[0], 91))
     out.append(("memory 0.2 + mud 0.005", "short", ["frictional_memory", "mud_damping"],
@@ -132,21 +160,23 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
               f"law significance by the rule {MARGIN * law_worst:.3f}, in use {law_significance:.3f}")
         print(f"  gap floor in use {GAP_FLOOR:.3f}")
     print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
-          f"{'after':>7s} {'s':>5s}")
+          f"{'after':>7s} {'explained':>9s} {'s':>5s}")
     for r in results:
         print(f"{r['label']:28s} {r['well']:6s} {','.join(r['truth']) or '-':38s} "
               f"{','.join(r['named']) or '-':38s} {r['gap_before']:10.3f} {r['gap_after']:7.3f} "
-              f"{r['seconds']:5.0f}")
+              f"{str(r['explained']):>9s} {r['seconds']:5.0f}")
     names = list(EFFECTS) + ["none"]
     table = Counter()
     for r in results:
-        if len(r["truth"]) <= 1:
+        if len(r["truth"]) <= 1 and r["truth"] != ["unknown"]:
             table[(r["truth"][0] if r["truth"] else "none", r["named"][0] if r["named"] else "none")] += 1
     print("\nconfusion (rows hidden, columns named first; single-effect records and controls)")
     print(" " * 18 + "".join(f"{n[:10]:>11s}" for n in names))
     for h in names:
         print(f"{h[:18]:18s}" + "".join(f"{table[(h, n)]:11d}" for n in names))
-    single = [r for r in results if len(r["truth"]) == 1]
+    unknown = [r for r in results if r["truth"] == ["unknown"]]
+    results_known = [r for r in results if r["truth"] != ["unknown"]]
+    single = [r for r in results_known if len(r["truth"]) == 1]
     correct = sum(r["named"][:1] == r["truth"] for r in single)
     controls = [r for r in results if not r["truth"] and "test" in r["label"]]
     false_pos = sum(bool(r["named"]) for r in controls)
@@ -159,7 +189,13 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
           f"{sum(set(r['named']) == set(r['truth']) for r in pairs)}/{len(pairs)}; "
           f"time per 300 s record: median {np.median([r['seconds'] for r in results]):.0f} s, "
           f"max {max(r['seconds'] for r in results):.0f} s (1 core each)")
-    return {"results": results, "correct": correct, "single": len(single), "false_positives": false_pos}
+    said = sum(not r["explained"] for r in unknown)
+    print(f"effects outside the catalogue: explained = false on {said}/{len(unknown)} records "
+          f"(named anyway: {sum(bool(r['named']) for r in unknown)}); single-effect and control "
+          f"records with explained = true: {sum(r['explained'] for r in single + controls)}/"
+          f"{len(single) + len(controls)}")
+    return {"results": results, "correct": correct, "single": len(single), "false_positives": false_pos,
+            "unknown_unexplained": said, "unknown": len(unknown)}
 
 
 if __name__ == "__main__":

@@ -92,6 +92,7 @@ def test_discrepancy_confusion_main_tiny():
     finally:
         sys.path.remove(str(EXPERIMENTS))
     assert result["single"] == 1 and result["correct"] == 1 and result["false_positives"] == 0
+    assert result["unknown"] == 1 and result["unknown_unexplained"] == 1
 
 
 @pytest.mark.slow

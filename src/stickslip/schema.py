@@ -79,27 +79,30 @@ class Status(IntEnum):
                 "long_name": "realization status"}
 
 
-def finite_json(payload, indent: int | None = 2) -> str:
-    """``payload`` as strict JSON text: NaN and infinities become ``null`` (JSON has no NaN),
-    NumPy scalars and arrays plain numbers and lists."""
-    import json
+def finite(payload):
+    """``payload`` with plain Python numbers: NaN and infinities become ``None`` (JSON has no
+    NaN), NumPy scalars and arrays plain numbers and lists."""
     import math
 
     import numpy as np
 
-    def clean(v):
-        if isinstance(v, dict):
-            return {str(k): clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, np.ndarray):
-            return clean(v.tolist())
-        if isinstance(v, (bool, np.bool_)):
-            return bool(v)
-        if isinstance(v, (np.integer,)):
-            return int(v)
-        if isinstance(v, (float, np.floating)):
-            return float(v) if math.isfinite(v) else None
-        return v
+    if isinstance(payload, dict):
+        return {str(k): finite(x) for k, x in payload.items()}
+    if isinstance(payload, (list, tuple)):
+        return [finite(x) for x in payload]
+    if isinstance(payload, np.ndarray):
+        return finite(payload.tolist())
+    if isinstance(payload, (bool, np.bool_)):
+        return bool(payload)
+    if isinstance(payload, np.integer):
+        return int(payload)
+    if isinstance(payload, (float, np.floating)):
+        return float(payload) if math.isfinite(payload) else None
+    return payload
 
-    return json.dumps(clean(payload), indent=indent, allow_nan=False, default=str)
+
+def finite_json(payload, indent: int | None = 2) -> str:
+    """``payload`` as strict JSON text (see :func:`finite`)."""
+    import json
+
+    return json.dumps(finite(payload), indent=indent, allow_nan=False, default=str)

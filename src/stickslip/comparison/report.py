@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from stickslip.comparison.htmlpage import image
-from stickslip.schema import Status
+from stickslip.schema import Status, finite
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
 from stickslip.records.read import record_from_arrays
@@ -390,17 +390,7 @@ def _fmt(x):
 
 def public(comparison) -> dict:
     """The JSON-ready summary of a :class:`Comparison` (or of its summary dict)."""
-    def clean(v):
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, (np.floating, float)):
-            return float(v) if np.isfinite(v) else None
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-    return clean(comparison.summary if isinstance(comparison, Comparison) else comparison)
+    return finite(comparison.summary if isinstance(comparison, Comparison) else comparison)
 
 
 def _appendix(pages, out: Path) -> str:

@@ -40,13 +40,13 @@ import numpy as np
 from stickslip.errors import StickslipError, check
 from stickslip.schema import SEED_VALUES, Status
 from stickslip.stochastic.posterior import lognormal_ou_paths
+from stickslip.identify.calibration_result import TRANSIENT, CalibrationResult, law_parameters
 
 # prior half-widths around the config's starting values (log-uniform between v/f and v f)
 PRIOR_FACTORS = {"a0": 2.0, "a2": 2.0, "a3": 2.0}
 G1G2_PRIOR_MAX = 2.0  # g1g2 uniform on [0, 2 x the config's g1 g2]
 FLUCTUATION_PRIOR = {"torque_std": (0.01, 0.25, False),  # (lower, upper, log-uniform)
                      "torque_correlation_time": (0.05, 3.0, True)}
-TRANSIENT = 10.0  # s cut at the start of every simulation (the report's transient)
 LAGS = (0.1, 0.4, 1.2)  # s: autocorrelation lags of the relative torque fluctuation
 SWA_BINS = 6
 
@@ -299,15 +299,6 @@ def _model(config_text: str):
     return config, config.modal_model()
 
 
-def law_parameters(theta: dict, law: str, held: dict) -> dict:
-    """Kernel law parameters from calibrated values (``g1g2`` split as ``g1`` held)."""
-    out = {"a0": theta["a0"], "a1": held["a1"], "a2": theta["a2"], "a3": theta["a3"]}
-    if law == "hysteretic":
-        out["g1"] = np.full_like(np.asarray(theta["a0"], float), held["g1"])
-        out["g2"] = np.asarray(theta["g1g2"], float) / held["g1"]
-    return out
-
-
 def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys,
                    want_series: bool = False):
     """Summaries (n, d), report indicators and (optionally) noisy series of the simulated
@@ -515,6 +506,45 @@ def _emulated_posterior(z, s, weights, prior: Prior, s_obs, rng, chains: int = 3
     return emulator, draws, acceptance
 
 
+def describe(x, z_post, names, held, acceleration):
+    """(posterior quantiles, correlation on the sampled scale, identifiability) of the draws
+    ``x`` (their sampled-scale values ``z_post``) of parameters ``names``; ``held`` the held
+    a1 and g1, ``acceleration`` the record's bit acceleration (the linear range of tanh)."""
+    q = np.quantile(x, [0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975], axis=0)
+    posterior = {n: {"mean": float(x[:, i].mean()), "median": float(q[3, i]),
+                     "q025": float(q[0, i]), "q975": float(q[6, i]),
+                     "q05": float(q[1, i]), "q25": float(q[2, i]),
+                     "q75": float(q[4, i]), "q95": float(q[5, i])}
+                 for i, n in enumerate(names)}
+    correlation = np.corrcoef(z_post.T)
+    ident = {}
+    prior_sd = math.pi / math.sqrt(3.0)  # sd of the logistic prior on z
+    for i, name in enumerate(names):
+        ratio = float(np.std(z_post[:, i]) / prior_sd)
+        ident[name] = ("identified" if ratio < 0.3 else
+                       "weakly identified" if ratio < 0.7 else "not identified (posterior ~ prior)")
+        ident[name] += f": posterior sd {100 * ratio:.0f} % of the prior's (on its sampled scale)"
+    if "g1g2" in names:
+        g2 = posterior["g1g2"]["median"] / held["g1"]
+        g2a = float(np.percentile(np.abs(g2 * acceleration), 95))
+        ident["g1g2"] += (f"; only the product g1*g2 is calibrated (g1 held at "
+                          f"{held['g1']:g}, g2 = g1g2/g1): the 95th percentile of |g2 a| "
+                          f"is {g2a:.3g} at the posterior median")
+        ident["g1g2"] += (", so tanh is linear there and the record determines only the product"
+                          if g2a < 0.3 else ", beyond tanh's linear range: g1 and g2 might be "
+                          "separable, which this version does not calibrate")
+    pairs = [{"a": a, "b": b, "correlation": float(correlation[i, j])}
+             for i, a in enumerate(names) for j, b in enumerate(names)
+             if i < j and abs(correlation[i, j]) > 0.8]
+    identifiability = {"parameters": ident, "held": {
+        "a1": f"held at {held['a1']:g} s/rad (tanh(a1 w) = 1 over the slip phase)"},
+        "strongly_correlated_pairs": pairs,
+        "posterior_correlation": {a: {b: float(correlation[i, j])
+                                      for j, b in enumerate(names)}
+                                  for i, a in enumerate(names)}}
+    return posterior, correlation, identifiability
+
+
 class Calibration:
     """Calibrate the stochastic bit model of ``config`` on a record (see module doc).
 
@@ -660,12 +690,20 @@ class Calibration:
         self.names_, self.prior_, self.start_ = prior.names, prior, start
         self.samples_ = prior.from_z(z_post)
         self.summary_names_, self.observed_summaries_ = setup.spec.names, s_obs
-        self._describe(z_post, record, setup)
+        self.posterior_, self.correlation_, self.identifiability_ = describe(
+            self.samples_, z_post, self.names_, setup.held, record.bit_acceleration.values)
         self._predictive(record, setup, rng)
         self.record_length_ = setup.duration - TRANSIENT
         self.rate_ = setup.rate
         self.sensor_noise_ = {"speed_std": setup.speed_noise, "torque_std": setup.torque_noise}
         self.wall_time_s_ = _time.perf_counter() - started
+        self.result_ = CalibrationResult(
+            config=self.config, names=self.names_, samples=self.samples_, posterior=self.posterior_,
+            identifiability=self.identifiability_, prior=self.prior_, start=self.start_,
+            rounds=self.rounds_, simulations=self.simulations_ + self.predictive,
+            wall_time_s=self.wall_time_s_, record_length=self.record_length_,
+            record_step=self.record_step_, rate=self.rate_, sensor_noise=self.sensor_noise_,
+            predictive_check=self.predictive_check_, seed=self.seed)
         return self
 
     def _rounds(self, setup, prior, start, s_obs, rng, say):
@@ -715,41 +753,6 @@ class Calibration:
         self.simulations_ = int(sum(len(x) for x in z_all))
         return flat
 
-    def _describe(self, z_post, record, setup):
-        x = self.samples_
-        q = np.quantile(x, [0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975], axis=0)
-        self.posterior_ = {n: {"mean": float(x[:, i].mean()), "median": float(q[3, i]),
-                               "q025": float(q[0, i]), "q975": float(q[6, i]),
-                               "q05": float(q[1, i]), "q25": float(q[2, i]),
-                               "q75": float(q[4, i]), "q95": float(q[5, i])}
-                           for i, n in enumerate(self.names_)}
-        self.correlation_ = np.corrcoef(z_post.T)
-        ident = {}
-        prior_sd = math.pi / math.sqrt(3.0)  # sd of the logistic prior on z
-        for i, name in enumerate(self.names_):
-            ratio = float(np.std(z_post[:, i]) / prior_sd)
-            ident[name] = ("identified" if ratio < 0.3 else
-                           "weakly identified" if ratio < 0.7 else "not identified (posterior ~ prior)")
-            ident[name] += f": posterior sd {100 * ratio:.0f} % of the prior's (on its sampled scale)"
-        if "g1g2" in self.names_:
-            g2 = self.posterior_["g1g2"]["median"] / setup.held["g1"]
-            g2a = float(np.percentile(np.abs(g2 * record.bit_acceleration.values), 95))
-            ident["g1g2"] += (f"; only the product g1*g2 is calibrated (g1 held at "
-                              f"{setup.held['g1']:g}, g2 = g1g2/g1): the 95th percentile of |g2 a| "
-                              f"is {g2a:.3g} at the posterior median")
-            ident["g1g2"] += (", so tanh is linear there and the record determines only the product"
-                              if g2a < 0.3 else ", beyond tanh's linear range: g1 and g2 might be "
-                              "separable, which this version does not calibrate")
-        pairs = [{"a": a, "b": b, "correlation": float(self.correlation_[i, j])}
-                 for i, a in enumerate(self.names_) for j, b in enumerate(self.names_)
-                 if i < j and abs(self.correlation_[i, j]) > 0.8]
-        self.identifiability_ = {"parameters": ident, "held": {
-            "a1": f"held at {setup.held['a1']:g} s/rad (tanh(a1 w) = 1 over the slip phase)"},
-            "strongly_correlated_pairs": pairs,
-            "posterior_correlation": {a: {b: float(self.correlation_[i, j])
-                                          for j, b in enumerate(self.names_)}
-                                      for i, a in enumerate(self.names_)}}
-
     def _predictive(self, record, setup, rng):
         from stickslip.comparison.report import percentile_rank, verdict
         from stickslip.cycles.indicators import INDICATORS, indicators
@@ -776,101 +779,19 @@ class Calibration:
         self.predictive_indicators_ = ind
 
     # -- outputs ---------------------------------------------------------------------------
+    # -- outputs (identify/calibration_result.py) -----------------------------------------
     def summary(self) -> dict:
         """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
-        def clean(v):
-            if isinstance(v, dict):
-                return {k: clean(x) for k, x in v.items()}
-            if isinstance(v, (list, tuple)):
-                return [clean(x) for x in v]
-            if isinstance(v, float) and not math.isfinite(v):
-                return None
-            return v
-
-        consistent = sum(r["verdict"] == "consistent" for r in self.predictive_check_)
-        return clean({
-            "law": self.config.bit.law,
-            "method": "Bayesian synthetic likelihood with a local quadratic emulator "
-                      "(docs/calibration.md)",
-            "posterior": self.posterior_,
-            "identifiability": self.identifiability_,
-            "prior": self.prior_.table(),
-            "start": self.start_,
-            "simulations": self.simulations_ + self.predictive,
-            "rounds": self.rounds_,
-            "wall_time_s": self.wall_time_s_,
-            "record_length_s": self.record_length_,
-            "sampling_rate": self.rate_,
-            "record_read_every": self.record_step_,
-            "sensor_noise": self.sensor_noise_,
-            "predictive_check": self.predictive_check_,
-            "predictive_consistent": f"{consistent} of {len(self.predictive_check_)}",
-        })
+        return self.result_.summary()
 
     def posterior_table(self):
-        """Posterior draws as a DataFrame with every kernel parameter (a1, g1, g2 held/split)."""
-        import pandas as pd
-
-        x = {n: self.samples_[:, i] for i, n in enumerate(self.names_)}
-        held = {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or SEED_VALUES["g1"]}
-        law = law_parameters(x, self.config.bit.law, held)
-        cols = {k: np.broadcast_to(np.asarray(v, float), (self.samples_.shape[0],))
-                for k, v in law.items()}
-        for name in self.names_:
-            if name not in ("a0", "a2", "a3", "g1g2"):
-                cols[name] = x[name]  # the fluctuation and any calibrated effect
-        return pd.DataFrame(cols)
+        return self.result_.posterior_table()
 
     def model_config(self, samples_name: str):
-        """The posterior-predictive config: the well of ``config``, ``[bit]`` at the posterior
-        medians, ``[simulation]`` as long as the record after the start-up, at its rate, and
-        ``[uncertainty.posterior]`` naming the samples file ``samples_name``."""
-        from stickslip.config.parse import BitSettings
-        from stickslip.config.write import replace
-
-        med = {n: v["median"] for n, v in self.posterior_.items()}
-        bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
-        if "g1g2" in med:
-            g1 = float(self.config.bit.g1) or SEED_VALUES["g1"]
-            bit.update(g1=g1, g2=med["g1g2"] / g1)
-        bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
-                                ("law", "a0", "a1", "a2", "a3", "g1", "g2")}, **bit})
-        effects = {k: med[k] for k in self.config.effects if k in med}
-        return replace(self.config, bit=bit, effects=effects,
-                       simulation={"duration": round(TRANSIENT + self.record_length_, 6),
-                                   "output_rate": self.rate_},
-                       uncertainty={"posterior": {"samples": samples_name}})
+        return self.result_.model_config(samples_name)
 
     def write_model(self, path) -> tuple:
-        """Write MODEL.toml and its samples file ``<stem>.posterior.csv`` beside it; returns
-        both paths. ``stickslip campaign MODEL.toml`` then runs the posterior predictive."""
-        from pathlib import Path
-
-        from stickslip.config.write import write_config
-
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        samples = path.with_name(path.stem + ".posterior.csv")
-        self.posterior_table().to_csv(samples, index=False, float_format="%.17g")
-        config = self.model_config(samples.name)
-        header = (f"made by `stickslip calibrate` ({self.config.bit.law} law, "
-                  f"{self.simulations_ + self.predictive} simulations); each realization of a "
-                  f"campaign draws one row of {samples.name}")
-        path.write_text(write_config(config, header), encoding="utf-8")
-        return path, samples
+        return self.result_.write_model(path)
 
     def posterior_dataset(self):
-        """The posterior draws as an xarray Dataset over ``draw`` (for ``--posterior``)."""
-        import xarray as xr
-
-        table = self.posterior_table()
-        units = {"a0": "N m", "a1": "s rad-1", "a2": "s rad-1", "a3": "s2 rad-2", "g1": "1",
-                 "g2": "s2 rad-1", "torque_std": "1", "torque_correlation_time": "s"}
-        ds = xr.Dataset({c: ("draw", table[c].to_numpy(), {"units": units.get(c, "1"),
-                                                           "long_name": f"posterior draws of {c}"})
-                         for c in table.columns},
-                        coords={"draw": np.arange(len(table))})
-        ds.attrs.update({"method": "Bayesian synthetic likelihood, local quadratic emulator",
-                         "simulations": self.simulations_ + self.predictive,
-                         "seed_entropy": str(self.seed), "config": self.config.text})
-        return ds
+        return self.result_.posterior_dataset()

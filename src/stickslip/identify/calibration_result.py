@@ -1,0 +1,136 @@
+"""What a calibration leaves: the posterior draws and their description, and the outputs made
+from them (the JSON summary, the draws' table, the posterior-predictive MODEL.toml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stickslip.model.bitrock.effects import configurable
+from stickslip.schema import BIT_PARAMETERS, SEED_VALUES, finite
+
+TRANSIENT = 10.0  # s cut at the start of every simulation (the report's transient)
+FLUCTUATION_UNITS = {"torque_std": "1", "torque_correlation_time": "s"}
+
+
+def law_parameters(theta: dict, law: str, held: dict) -> dict:
+    """Kernel law parameters from calibrated values (``g1g2`` split as ``g1`` held)."""
+    out = {"a0": theta["a0"], "a1": held["a1"], "a2": theta["a2"], "a3": theta["a3"]}
+    if law == "hysteretic":
+        out["g1"] = np.full_like(np.asarray(theta["a0"], float), held["g1"])
+        out["g2"] = np.asarray(theta["g1g2"], float) / held["g1"]
+    return out
+
+
+@dataclass
+class CalibrationResult:
+    """The result of :meth:`stickslip.identify.calibration.Calibration.fit`."""
+
+    config: object
+    names: tuple
+    samples: np.ndarray  # (draw, parameter), in ``names`` order
+    posterior: dict
+    identifiability: dict
+    prior: object
+    start: dict
+    rounds: list
+    simulations: int  # the rounds' and the predictive check's
+    wall_time_s: float
+    record_length: float
+    record_step: int
+    rate: float
+    sensor_noise: dict
+    predictive_check: list
+    seed: int
+
+    def summary(self) -> dict:
+        """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
+        consistent = sum(r["verdict"] == "consistent" for r in self.predictive_check)
+        return finite({
+            "law": self.config.bit.law,
+            "method": "Bayesian synthetic likelihood with a local quadratic emulator "
+                      "(docs/calibration.md)",
+            "posterior": self.posterior,
+            "identifiability": self.identifiability,
+            "prior": self.prior.table(),
+            "start": self.start,
+            "simulations": self.simulations,
+            "rounds": self.rounds,
+            "wall_time_s": self.wall_time_s,
+            "record_length_s": self.record_length,
+            "sampling_rate": self.rate,
+            "record_read_every": self.record_step,
+            "sensor_noise": self.sensor_noise,
+            "predictive_check": self.predictive_check,
+            "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
+        })
+
+    def _held(self) -> dict:
+        return {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or SEED_VALUES["g1"]}
+
+    def posterior_table(self):
+        """Posterior draws as a DataFrame with every kernel parameter (a1, g1, g2 held/split)."""
+        import pandas as pd
+
+        x = {n: self.samples[:, i] for i, n in enumerate(self.names)}
+        law = law_parameters(x, self.config.bit.law, self._held())
+        cols = {k: np.broadcast_to(np.asarray(v, float), (self.samples.shape[0],))
+                for k, v in law.items()}
+        for name in self.names:
+            if name not in ("a0", "a2", "a3", "g1g2"):
+                cols[name] = x[name]  # the fluctuation and any calibrated effect
+        return pd.DataFrame(cols)
+
+    def model_config(self, samples_name: str):
+        """The posterior-predictive config: the well of ``config``, ``[bit]`` at the posterior
+        medians, ``[simulation]`` as long as the record after the start-up, at its rate, and
+        ``[uncertainty.posterior]`` naming the samples file ``samples_name``."""
+        from stickslip.config.parse import BitSettings
+        from stickslip.config.write import replace
+
+        med = {n: v["median"] for n, v in self.posterior.items()}
+        bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
+        if "g1g2" in med:
+            g1 = self._held()["g1"]
+            bit.update(g1=g1, g2=med["g1g2"] / g1)
+        bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
+                                ("law", "a0", "a1", "a2", "a3", "g1", "g2")}, **bit})
+        effects = {k: med[k] for k in self.config.effects if k in med}
+        return replace(self.config, bit=bit, effects=effects,
+                       simulation={"duration": round(TRANSIENT + self.record_length, 6),
+                                   "output_rate": self.rate},
+                       uncertainty={"posterior": {"samples": samples_name}})
+
+    def write_model(self, path) -> tuple:
+        """Write MODEL.toml and its samples file ``<stem>.posterior.csv`` beside it; returns
+        both paths. ``stickslip campaign MODEL.toml`` then runs the posterior predictive."""
+        from stickslip.config.write import write_config
+
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        samples = path.with_name(path.stem + ".posterior.csv")
+        self.posterior_table().to_csv(samples, index=False, float_format="%.17g")
+        config = self.model_config(samples.name)
+        header = (f"made by `stickslip calibrate` ({self.config.bit.law} law, "
+                  f"{self.simulations} simulations); each realization of a "
+                  f"campaign draws one row of {samples.name}")
+        path.write_text(write_config(config, header), encoding="utf-8")
+        return path, samples
+
+    def posterior_dataset(self):
+        """The posterior draws as an xarray Dataset over ``draw`` (for ``--posterior``)."""
+        import xarray as xr
+
+        table = self.posterior_table()
+        units = {**{n: p.unit for n, p in BIT_PARAMETERS.items()}, **FLUCTUATION_UNITS,
+                 **{k: e.unit for k, e in configurable().items()}}
+        ds = xr.Dataset({c: ("draw", table[c].to_numpy(), {"units": units.get(c, "1"),
+                                                           "long_name": f"posterior draws of {c}"})
+                         for c in table.columns},
+                        coords={"draw": np.arange(len(table))})
+        ds.attrs.update({"method": "Bayesian synthetic likelihood, local quadratic emulator",
+                         "simulations": self.simulations,
+                         "seed_entropy": str(self.seed), "config": self.config.text})
+        return ds
