@@ -87,3 +87,20 @@ def test_simulate_refuses_an_unstable_dt_in_one_line(tmp_path, capsys):
                  "--dt", "0.0195"])
     err = capsys.readouterr().err
     assert code == 2 and "stability limit" in err and err.count("\n") == 1
+
+
+def test_lumped_parts_are_read_checked_and_written():
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import write_config
+
+    text = ("[drillstring]\nbit_inertia = 2.5\n[[drillstring.sections]]\nlength = 2.0\n"
+            "outer_diameter = 0.02\ninner_diameter = 0.0\nshear_modulus = 26e9\ndensity = 2700.0\n")
+    config = parse_config(text, "rig.toml")
+    assert config.drillstring.bit_inertia == 2.5
+    assert config.drillstring.sections[0].shear_modulus == 26e9
+    again = parse_config(write_config(config), "written")
+    assert again.drillstring == config.drillstring
+    with pytest.raises(ValueError, match=r"rig.toml: \[drillstring\] bit_inertia must be a number in \[0, 1e9\] kg m\^2, got -1"):
+        parse_config("[drillstring]\nbit_inertia = -1\n", "rig.toml")
+    with pytest.raises(ValueError, match=r"density must be a number in \[1, 1e\+06\] kg/m\^3, got 0"):
+        parse_config(text.replace("density = 2700.0", "density = 0"), "rig.toml")

@@ -102,3 +102,37 @@ def test_bad_sections_name_the_key_value_and_rule(kwargs, fragment):
 def test_more_modes_than_degrees_of_freedom_is_refused():
     with pytest.raises(ValueError, match=r"modes must be an integer in \[1, 10\]"):
         modal_model(field_case(), elements=10, modes=11)
+
+
+def test_a_disc_at_the_bit_and_sections_of_other_materials_against_transfer_matrices():
+    from stickslip.model.drillstring import Drillstring, Section
+    from stickslip.model.modal import modal_model
+
+    from .reference.transfer_matrix import frequencies_with_materials_hz
+
+    # a lab-like shaft of aluminium over a steel collar, with a 2 kg m^2 disc at the bit
+    shaft = Section(name="shaft", length=2.0, outer_diameter=0.02, inner_diameter=0.0,
+                    shear_modulus=26e9, density=2700.0)
+    collar = Section(name="collar", length=0.5, outer_diameter=0.05, inner_diameter=0.02)
+    string = Drillstring(sections=(shaft, collar), density=7850.0, shear_modulus=80e9,
+                         bit_inertia=2.0)
+    model = modal_model(string, elements=400, modes=3)
+    reference = [(2.0, 0.02, 0.0, 26e9, 2700.0), (0.5, 0.05, 0.02, 80e9, 7850.0)]
+    exact = frequencies_with_materials_hz(reference, 2.0, 3, f_max_hz=4000.0)
+    np.testing.assert_allclose(model.frequencies_hz, exact, rtol=2e-3)
+    # the disc dominates the first mode: near the one-degree-of-freedom sqrt(k / J) / (2 pi)
+    k = 1.0 / (2.0 / (26e9 * shaft.polar_moment) + 0.5 / (80e9 * collar.polar_moment))
+    assert model.frequencies_hz[0] == pytest.approx(np.sqrt(k / 2.0) / (2 * np.pi), rel=0.02)
+
+
+def test_per_section_materials_equal_to_the_strings_change_nothing():
+    from stickslip.model.drillstring import Section, field_case
+    from stickslip.model.modal import modal_model
+
+    base = field_case()
+    same = type(base)(sections=tuple(Section(**{**s.__dict__, "shear_modulus": base.shear_modulus,
+                                                 "density": base.density}) for s in base.sections),
+                      density=base.density, shear_modulus=base.shear_modulus)
+    a, b = modal_model(base), modal_model(same)
+    np.testing.assert_array_equal(a.omega, b.omega)
+    np.testing.assert_array_equal(a.phi_bit, b.phi_bit)

@@ -41,3 +41,31 @@ def exact_frequencies_hz(sections, density, shear_modulus, count, f_max_hz=None,
         if len(roots) == count:
             break
     return np.array(roots) / (2 * np.pi)
+
+
+def bit_residual(omega, sections, tip_inertia=0.0):
+    """``T(L) - J omega^2 theta(L)`` of the clamped bar of ``sections`` (length, outer, inner,
+    shear modulus, density) with a disc of inertia ``J`` at the bit (its equation
+    ``J theta'' = -T(L)``); zero at a natural frequency."""
+    state = np.array([0.0, 1.0])
+    for length, outer, inner, shear_modulus, density in sections:
+        gip = shear_modulus * np.pi / 32 * (outer**4 - inner**4)
+        k = omega / np.sqrt(shear_modulus / density)
+        ck, sk = np.cos(k * length), np.sin(k * length)
+        state = np.array([[ck, sk / (gip * k)], [-gip * k * sk, ck]]) @ state
+    return state[1] - tip_inertia * omega**2 * state[0]
+
+
+def frequencies_with_materials_hz(sections, tip_inertia, count, f_max_hz, grid=40000):
+    """First ``count`` natural frequencies (Hz) of :func:`bit_residual`'s bar."""
+    omegas = np.linspace(1e-6, 2 * np.pi * f_max_hz, grid)
+    values = np.array([bit_residual(w, sections, tip_inertia) for w in omegas])
+    roots = []
+    for i in np.nonzero(np.sign(values[:-1]) != np.sign(values[1:]))[0]:
+        a, b = omegas[i], omegas[i + 1]
+        if abs(values[i]) + abs(values[i + 1]) > 1e6 * (abs(values).mean() + 1):
+            continue  # a pole of the residual (theta(L) and T(L) both large), not a root
+        roots.append(brentq(bit_residual, a, b, args=(sections, tip_inertia), xtol=1e-14))
+        if len(roots) == count:
+            break
+    return np.array(roots) / (2 * np.pi)

@@ -216,7 +216,7 @@ def _build(cls, table: dict, where: str, source: str, effects: dict):
 
 
 def _drillstring(table: dict, source: str) -> Drillstring:
-    _unknown(table, {"density", "shear_modulus", "sections"}, "[drillstring]", source)
+    _unknown(table, {"density", "shear_modulus", "sections", "bit_inertia"}, "[drillstring]", source)
     raw_sections = table.get("sections")
     if raw_sections is None:
         sections = FIELD_CASE_SECTIONS
@@ -236,7 +236,7 @@ def _drillstring(table: dict, source: str) -> Drillstring:
                 sections.append(Section(**sec))
             except (StickslipError, TypeError) as err:
                 raise StickslipError(f"{source}: {where} {str(err).split(': ', 1)[-1]}") from None
-    kwargs = {k: table[k] for k in ("density", "shear_modulus") if k in table}
+    kwargs = {k: table[k] for k in ("density", "shear_modulus", "bit_inertia") if k in table}
     try:
         for key, value in kwargs.items():
             _number(value, key)

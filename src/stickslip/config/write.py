@@ -39,11 +39,15 @@ def write_config(config, header: str = "") -> str:
     lines = [f"# {line}" for line in header.splitlines()] if header else []
     lines += ["[drillstring]", f"density = {toml_value(float(ds.density))}",
               f"shear_modulus = {toml_value(float(ds.shear_modulus))}"]
+    if ds.bit_inertia:
+        lines.append(f"bit_inertia = {toml_value(float(ds.bit_inertia))}")
     for sec in ds.sections:
         lines += ["", "[[drillstring.sections]]", f"name = {toml_value(sec.name)}",
                   f"length = {toml_value(float(sec.length))}",
                   f"outer_diameter = {toml_value(float(sec.outer_diameter))}",
                   f"inner_diameter = {toml_value(float(sec.inner_diameter))}"]
+        lines += [f"{key} = {toml_value(float(getattr(sec, key)))}"
+                  for key in ("shear_modulus", "density") if getattr(sec, key) is not None]
     for name in TABLE_ORDER:
         settings = getattr(config, name)
         values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}

@@ -35,12 +35,17 @@ class Section:
         Inner diameter, m (0 <= inner < outer).
     name : str
         A label ("drill pipe", "BHA 1", ...).
+    shear_modulus, density : float, optional
+        This section's material (Pa, kg/m^3), where it differs from the string's (a lab shaft,
+        collars of another steel); ``None``: the :class:`Drillstring`'s.
     """
 
     length: float
     outer_diameter: float
     inner_diameter: float
     name: str = ""
+    shear_modulus: float | None = None
+    density: float | None = None
 
     def __post_init__(self):
         where = f"section {self.name!r}" if self.name else None
@@ -58,6 +63,13 @@ class Section:
               f"lie in [{lo:g}, {hi:g}] m", where)
         check(self.inner_diameter < self.outer_diameter, "inner_diameter", self.inner_diameter,
               f"be < outer_diameter ({self.outer_diameter:g} m)", where)
+        for key, (lo, hi), unit in (("density", DENSITY_RANGE, "kg/m^3"),
+                                    ("shear_modulus", SHEAR_MODULUS_RANGE, "Pa")):
+            value = getattr(self, key)
+            if value is not None:
+                check(isinstance(value, (int, float)) and not isinstance(value, bool)
+                      and math.isfinite(value) and lo <= value <= hi, key, value,
+                      f"be a number in [{lo:g}, {hi:g}] {unit}", where)
 
     @property
     def polar_moment(self) -> float:
@@ -77,11 +89,14 @@ class Drillstring:
         Steel density rho, kg/m^3.
     shear_modulus : float
         Shear modulus G, Pa.
+    bit_inertia : float
+        A lumped inertia at the bit (a disc, a motor or bit sub), kg m^2 (>= 0, default 0).
     """
 
     sections: tuple[Section, ...]
     density: float = 7800.0
     shear_modulus: float = 85.3e9
+    bit_inertia: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "sections", tuple(self.sections))
@@ -94,6 +109,14 @@ class Drillstring:
             check(isinstance(value, (int, float)) and not isinstance(value, bool)
                   and math.isfinite(value) and value > 0, key, value, f"be a finite number > 0 {unit}")
             check(lo <= value <= hi, key, value, f"lie in [{lo:g}, {hi:g}] {unit}")
+        check(isinstance(self.bit_inertia, (int, float)) and not isinstance(self.bit_inertia, bool)
+              and math.isfinite(self.bit_inertia) and 0 <= self.bit_inertia <= 1e9, "bit_inertia",
+              self.bit_inertia, "be a number in [0, 1e9] kg m^2")
+
+    def material(self, section: Section) -> tuple[float, float]:
+        """(shear modulus Pa, density kg/m^3) of ``section``."""
+        return (self.shear_modulus if section.shear_modulus is None else section.shear_modulus,
+                self.density if section.density is None else section.density)
 
     @property
     def length(self) -> float:

@@ -20,12 +20,16 @@ MAX_ELEMENTS = 200_000  # the banded modal solve: about 4 s and 0.4 kB a retaine
 
 @dataclass(frozen=True, kw_only=True)
 class Mesh:
-    """Element lengths ``h`` (m), polar moments ``polar_moment`` (m^4) and node depths ``x`` (m)."""
+    """Element lengths ``h`` (m), polar moments ``polar_moment`` (m^4), shear moduli (Pa) and
+    densities (kg/m^3), node depths ``x`` (m), and the lumped inertia at the bit (kg m^2)."""
 
     h: np.ndarray
     polar_moment: np.ndarray
     x: np.ndarray
     elements_per_section: tuple[int, ...]
+    shear_modulus: np.ndarray = None
+    density: np.ndarray = None
+    bit_inertia: float = 0.0
 
 
 def elements_per_section(drillstring: Drillstring, elements: int) -> list[int]:
@@ -50,13 +54,24 @@ def elements_per_section(drillstring: Drillstring, elements: int) -> list[int]:
 def build_mesh(drillstring: Drillstring, elements: int) -> Mesh:
     """Mesh ``drillstring`` with ``elements`` linear elements that respect section boundaries."""
     counts = elements_per_section(drillstring, elements)
-    h, ip = [], []
+    h, ip, g, rho = [], [], [], []
     for section, count in zip(drillstring.sections, counts):
         h += [section.length / count] * count
         ip += [section.polar_moment] * count
+        shear, density = drillstring.material(section)
+        g += [shear] * count
+        rho += [density] * count
     h = np.array(h)
     return Mesh(h=h, polar_moment=np.array(ip), x=np.concatenate([[0.0], np.cumsum(h)]),
-                elements_per_section=tuple(counts))
+                elements_per_section=tuple(counts), shear_modulus=np.array(g),
+                density=np.array(rho), bit_inertia=float(drillstring.bit_inertia))
+
+
+def element_matrices(drillstring: Drillstring, mesh: Mesh):
+    """Element mass ``rho Ip h / 6`` and stiffness ``G Ip / h`` factors (per element)."""
+    density = drillstring.density if mesh.density is None else mesh.density
+    shear = drillstring.shear_modulus if mesh.shear_modulus is None else mesh.shear_modulus
+    return density * mesh.polar_moment * mesh.h / 6.0, shear * mesh.polar_moment / mesh.h
 
 
 def assemble_banded(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):
@@ -68,10 +83,11 @@ def assemble_banded(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True
         Main and first off-diagonals, n the number of nodes (the top node removed with
         ``clamp_top``); the same values, summed in the same order, as :func:`assemble`.
     """
-    me = drillstring.density * mesh.polar_moment * mesh.h / 6.0
-    ke = drillstring.shear_modulus * mesh.polar_moment / mesh.h
+    me, ke = element_matrices(drillstring, mesh)
     zero = np.zeros(1)
     mass_diag = np.concatenate([2 * me, zero]) + np.concatenate([zero, 2 * me])
+    if mesh.bit_inertia:
+        mass_diag[-1] += mesh.bit_inertia
     stiff_diag = np.concatenate([ke, zero]) + np.concatenate([zero, ke])
     mass_off, stiff_off = me.copy(), -ke
     if clamp_top:
@@ -93,7 +109,8 @@ def banded_product(diag: np.ndarray, off: np.ndarray, x: np.ndarray) -> np.ndarr
 def assemble(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):
     """Global mass ``M`` (kg m^2) and stiffness ``K`` (N m/rad) of the torsion bar.
 
-    Element matrices: ``rho Ip h / 6 [[2, 1], [1, 2]]`` and ``G Ip / h [[1, -1], [-1, 1]]``.
+    Element matrices: ``rho Ip h / 6 [[2, 1], [1, 2]]`` and ``G Ip / h [[1, -1], [-1, 1]]``;
+    a lumped ``bit_inertia`` adds to the bit node's mass.
     With ``clamp_top`` the top node (driven at constant speed, rotating frame) is removed,
     so the last row/column is the bit node.
 
@@ -104,8 +121,7 @@ def assemble(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):
     n = mesh.h.size
     mass = np.zeros((n + 1, n + 1))
     stiff = np.zeros((n + 1, n + 1))
-    me = drillstring.density * mesh.polar_moment * mesh.h / 6.0
-    ke = drillstring.shear_modulus * mesh.polar_moment / mesh.h
+    me, ke = element_matrices(drillstring, mesh)
     e = np.arange(n)
     mass[e, e] += 2 * me
     mass[e + 1, e + 1] += 2 * me
@@ -115,6 +131,7 @@ def assemble(drillstring: Drillstring, mesh: Mesh, clamp_top: bool = True):
     stiff[e + 1, e + 1] += ke
     stiff[e, e + 1] -= ke
     stiff[e + 1, e] -= ke
+    mass[n, n] += mesh.bit_inertia
     if clamp_top:
         return mass[1:, 1:], stiff[1:, 1:]
     return mass, stiff
