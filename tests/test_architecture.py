@@ -10,7 +10,7 @@ COMPILED = {"stickslip.solver._kernel"}  # the C kernel's extension module (its 
 LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
     "campaign/runner.py:Campaign", "campaign/runner.py:run_batch",
     "identify/calibration.py:Calibration", "identify/calibration.py:summaries",
-    "diagnose/diagnosis.py:Diagnosis", "diagnose/diagnosis.py:write_report",
+    "diagnose/diagnosis.py:write_report",
     "diagnose/diagnosis.py:fit", "solver/kernel_numpy.py:_integrate",
     "solver/kernel_numpy.py:_integrate_one", "solver/kernel_numpy.py:__init__",
     "cli.py:build_parser", "comparison/report.py:build_report", "identify/least_squares.py:fit",

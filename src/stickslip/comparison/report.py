@@ -24,14 +24,13 @@ from __future__ import annotations
 
 
 import html
-import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from stickslip.comparison.htmlpage import image
+from stickslip.comparison.htmlpage import image, page
 from stickslip.schema import Status, finite
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
@@ -470,16 +469,9 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         f"<td>{_fmt(v['ks_pvalue'])}</td></tr>" for k, v in comparison["cycle_distances"].items())
     n_ok = sum(r["verdict"] == "consistent" for r in comparison["indicators"])
     cov = comparison["coverage"]
-    bands = comparison.cycle_bands
     unfinished = (f"; <b>unfinished campaign: {campaign.n_not_run} realizations have not run</b>"
                   if campaign.n_not_run else "")
-    body = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
-<style>body{{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}}
-table{{border-collapse:collapse;margin:1em 0}}td,th{{border:1px solid #bbb;padding:4px 8px;font-size:14px}}
-th{{background:#eee}}tr.bad td{{background:#fde2e2}}tr.ok td{{background:#e6f4e6}}img{{max-width:100%}}
-.summary{{font-size:16px;background:#f4f4f8;padding:0.8em 1em;border-radius:6px}}</style></head><body>
-<h1>{html.escape(title)}</h1>
-<p class="summary">Record <code>{html.escape(str(record.attrs.get('source', '')))}</code>
+    body = f"""<p class="summary">Record <code>{html.escape(str(record.attrs.get('source', '')))}</code>
 ({comparison['measured_cycles']} complete cycles, top speed {comparison['omega']:.4g} rad/s) against
 campaign <code>{html.escape(str(store))}</code> ({comparison['realizations_ok']} of
 {comparison['realizations']} realizations ok{unfinished}). <b>{n_ok} of {len(comparison['indicators'])}</b>
@@ -495,7 +487,7 @@ noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['se
 <th>Wasserstein</th><th>Wasserstein / measured std</th><th>KS statistic</th><th>KS p-value</th></tr>
 {drows}</table>
 """ + "".join(f"<h2>{html.escape(caption)}</h2>{image(paths[key])}"
-              for key, (caption, _, _) in figures.items()) + _appendix(appendix, out) + "</body></html>"
+              for key, (caption, _, _) in figures.items()) + _appendix(appendix, out)
     index = out / "index.html"
-    index.write_text(body, encoding="utf-8")
+    index.write_text(page(title, body), encoding="utf-8")
     return index

@@ -44,21 +44,19 @@ floor.
 
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass, field, fields
-from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from stickslip.model.bitrock import reversible_torque
 from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
-from stickslip.cycles.segmentation import segment, sliding_window_average
+from stickslip.cycles.segmentation import segment
 from stickslip.arrays import runs
 from stickslip.errors import check
 from stickslip.schema import Status
+from stickslip.diagnose.target import FOLDS, TRANSIENT, RecordTarget
 from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
 
@@ -67,13 +65,8 @@ from stickslip.cycles.indicators import cycle_indicators
 SIGNIFICANCE = 0.42  # relative gap improvement
 LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
 GAP_FLOOR = 0.54  # below it a model is as close as models without a missing effect
-DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
-TRANSIENT = 20.0
-FOLDS = 3
-SWA_WIDTH = 0.5
 REFINE = np.array([0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4])  # around a slip-fitted law effect
 SHAPE = np.array([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6])  # a2, a3 scale factors
-NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
 
 
 def law_effects() -> tuple[str, ...]:
@@ -107,15 +100,6 @@ def _law_torque(p, names, w, a, rate, measured=None, runs=None):
     for name, value in zip(names, p[3:]):
         t = EFFECTS[name].slip_torque(t, w, a, value, rate=rate, measured=measured, runs=runs)
     return t
-
-
-class SlipData(NamedTuple):
-    """The record's series the law fits read (speed rad/s, acceleration rad/s^2, torque N m)."""
-
-    speed: np.ndarray
-    acceleration: np.ndarray
-    torque: np.ndarray
-    rate: float
 
 
 @dataclass(frozen=True)
@@ -209,37 +193,7 @@ class Diagnosis:
     def _prepare(self, record):
         check(self.baseline in ("reversible", "hysteretic"), "baseline", self.baseline,
               "be 'reversible' or 'hysteretic'")
-        self.record = record
-        self.seg = segment(record, omega=self.top_speed)
-        self.omega = self.seg.omega
-        self.rate = float(record.attrs.get("sampling_rate", 1 / np.median(np.diff(record.time.values))))
-        t = record.time.values
-        self.arrays = SlipData(record.bit_speed.values, record.bit_acceleration.values,
-                               record.bit_torque.values, self.rate)
-        self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
-        n = self.seg.n_cycles
-        check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
-              "for cross-validation")
-        self.cycle_of_sample = np.full(t.size, -1)
-        for c in range(n):
-            self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
-        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays.acceleration)
-        self.torque_scale = float(np.std(self.arrays.torque[self.slip]))
-        self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
-                       for k in DYNAMIC}
-        self.model = self.config.modal_model()
-        self.duration = float(t[-1] - t[0]) + TRANSIENT
-        from stickslip.cycles.noise import sensor_noise
-
-        # the simulations are seen through the record's sensors (as in the report): extremes
-        # such as the breakaway torque and the peak speed are biased upward by white noise
-        self.noise = sensor_noise(record, self.omega)
-
-    def _fold_masks(self, fold):
-        cycles = np.arange(self.seg.n_cycles)
-        held = cycles % FOLDS == fold
-        in_held = np.isin(self.cycle_of_sample, cycles[held])
-        return (self.slip & ~in_held & (self.cycle_of_sample >= 0), self.slip & in_held, ~held, held)
+        self.target = RecordTarget(record, self.config, self.top_speed)
 
     # -- simulation and gap ----------------------------------------------------------------
     def _simulate(self, state: ModelState, batch: dict | None = None):
@@ -258,63 +212,40 @@ class Diagnosis:
                 values[name] = grid
         # one value a realization for every effect (a distributed effect scales unit terms)
         values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
-        law, eff = ModelState(law=law, effects=values).kernel(self.model, self.omega)
+        law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
         law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
-        out = integrate(self.model, law_from_parameters("hysteretic", **law), top_speed=self.omega,
-            duration=self.duration, output_rate=self.rate, n_realizations=n, effects=eff)
+        out = integrate(self.target.model, law_from_parameters("hysteretic", **law), top_speed=self.target.omega,
+            duration=self.target.duration, output_rate=self.target.rate, n_realizations=n, effects=eff)
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
-        noise_w = self.noise[0] * rng.standard_normal(int(keep.sum()))
-        noise_q = self.noise[1] * rng.standard_normal(int(keep.sum()))
+        noise_w = self.target.noise[0] * rng.standard_normal(int(keep.sum()))
+        noise_q = self.target.noise[1] * rng.standard_normal(int(keep.sum()))
         for r in range(n):
             w = out["bit_speed"][r, keep] + noise_w
             q = out["bit_torque"][r, keep] + noise_q
             if out["status"][r] != Status.OK or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
-            sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.omega),
+            sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.target.omega),
                          "speed": w, "torque": q})
         return sims
-
-    def _gap(self, sim, residual, sample_mask, cycle_mask):
-        law_part = float(np.sqrt(np.mean(residual[sample_mask] ** 2))) / self.torque_scale
-        parts = {"law": law_part}
-        if sim is None:  # diverged: as far as a model can be
-            return NO_STICK_SLIP, {**parts, **{k: NO_STICK_SLIP for k in DYNAMIC}, "swa": NO_STICK_SLIP}
-        for k in DYNAMIC:
-            if sim["cycles"]["period"].size < 2:  # the model does not stick and slip at all
-                parts[k] = NO_STICK_SLIP
-            else:
-                parts[k] = float((np.median(sim["cycles"][k]) - np.median(self.cycles[k][cycle_mask]))
-                                 / self.spread[k])
-        w, t = self.arrays.speed, self.arrays.torque
-        sel = np.isin(self.cycle_of_sample, np.nonzero(cycle_mask)[0])
-        grid = np.arange(0.25 * self.omega, np.percentile(w[sel], 99), SWA_WIDTH)
-        _, m_meas, _ = sliding_window_average(w[sel], t[sel], SWA_WIDTH, grid=grid, min_count=3)
-        _, m_sim, _ = sliding_window_average(sim["speed"], sim["torque"], SWA_WIDTH, grid=grid,
-                                             min_count=3)
-        both = np.isfinite(m_meas) & np.isfinite(m_sim)
-        parts["swa"] = (float(np.sqrt(np.mean((m_meas[both] - m_sim[both]) ** 2))) / self.torque_scale
-                        if both.any() else 1.0)
-        values = np.array(list(parts.values()))
-        return float(np.sqrt(np.mean(values**2))), parts
 
     # -- one model on one fold -------------------------------------------------------------
     def _refine_shape(self, state, residual, train_s, train_c):
         """Scale a2 and a3 together (the slip tail a2/(a3 w) stays, the low-speed peak moves)
         to the factor that best matches the training cycles' dynamics."""
         sims = self._simulate(state, {"shape": SHAPE})
-        gaps = [self._gap(sim, residual, train_s, train_c)[0] for sim in sims]
+        gaps = [self.target.gap(sim, residual, train_s, train_c)[0] for sim in sims]
         f = float(SHAPE[int(np.argmin(gaps))])
         state.law = {**state.law, "a2": state.law["a2"] * f, "a3": state.law["a3"] * f}
         return state
 
     def _fit_and_score(self, names, extra, fold, start=None):
         """Fit the model ``names + [extra]`` on the training cycles of ``fold``; held-out gap."""
-        train_s, held_s, train_c, held_c = self._fold_masks(fold)
+        train_s, held_s, train_c, held_c = self.target.fold_masks(fold)
         wanted = list(names) + ([extra] if extra else [])
-        law, law_eff, residual = fit_law(self.arrays, train_s, wanted, start)
+        law, law_eff, residual = fit_law(self.target.arrays, train_s, wanted, start)
         fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in law_effects()}
         state = ModelState(law=law, effects={**law_eff, **fixed})
         if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
@@ -325,13 +256,13 @@ class Diagnosis:
             else:
                 grid = np.asarray(EFFECTS[extra].grid)
             sims = self._simulate(state, {extra: grid})
-            train_gaps = [self._gap(s, residual, train_s, train_c)[0] for s in sims]
+            train_gaps = [self.target.gap(s, residual, train_s, train_c)[0] for s in sims]
             best = int(np.argmin(train_gaps))
             state.effects[extra] = float(grid[best])
             sim = sims[best]
         else:
             sim = self._simulate(state)[0]
-        gap, parts = self._gap(sim, residual, held_s, held_c)
+        gap, parts = self.target.gap(sim, residual, held_s, held_c)
         return gap, parts, state
 
     def _cv(self, names, extra=None):
@@ -402,7 +333,7 @@ class Diagnosis:
         self.explained_ = bool(current_gap < self.gap_floor)
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
-        law, law_eff, residual = fit_law(self.arrays, self.slip, names)
+        law, law_eff, residual = fit_law(self.target.arrays, self.target.slip, names)
         self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
         self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
         self.names_ = names
@@ -432,14 +363,14 @@ class Diagnosis:
         from stickslip.config.parse import BitSettings
         from stickslip.config.write import replace, write_config
 
-        law, _ = self.state_.kernel(self.model, self.omega)
+        law, _ = self.state_.kernel(self.target.model, self.target.omega)
         # effects without a config key of their own (hysteresis) are in the law's parameters
         effects = {EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
                    if EFFECTS[k].table is not None}
         config = replace(self.config, bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
-                         operation={"top_speed": float(self.omega)},
+                         operation={"top_speed": float(self.target.omega)},
                          effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
-                         simulation={"duration": float(self.duration)}, uncertainty={})
+                         simulation={"duration": float(self.target.duration)}, uncertainty={})
         return write_config(config, "augmented model found by `stickslip diagnose`")
 
 
@@ -479,23 +410,23 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stickslip.comparison.htmlpage import image
+    from stickslip.comparison.htmlpage import image, page
 
     d = diagnosis
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    w, a, t, rate = d.arrays
+    w, a, t, rate = d.target.arrays
     base_names = ["hysteresis"] if d.baseline == "hysteretic" else []
-    _, _, residual = fit_law(d.arrays, d.slip, base_names)
+    _, _, residual = fit_law(d.target.arrays, d.target.slip, base_names)
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-    lim = np.percentile(np.abs(residual[d.slip]), 98)
-    sc = ax[0].scatter(w[d.slip], a[d.slip], c=residual[d.slip], s=3, cmap="coolwarm", vmin=-lim, vmax=lim)
+    lim = np.percentile(np.abs(residual[d.target.slip]), 98)
+    sc = ax[0].scatter(w[d.target.slip], a[d.target.slip], c=residual[d.target.slip], s=3, cmap="coolwarm", vmin=-lim, vmax=lim)
     fig.colorbar(sc, ax=ax[0], label="torque residual, baseline law (N m)")
     ax[0].set(xlabel="bit speed (rad/s)", ylabel="bit acceleration (rad/s²)",
               title="baseline residual over the (speed, acceleration) plane")
     phase = np.full(w.size, np.nan)
-    for c in range(d.seg.n_cycles):
-        s0, s1 = d.seg.starts[c], d.seg.starts[c + 1]
+    for c in range(d.target.seg.n_cycles):
+        s0, s1 = d.target.seg.starts[c], d.target.seg.starts[c + 1]
         phase[s0:s1] = np.linspace(0, 1, s1 - s0, endpoint=False)
     bins = np.linspace(0, 1, 41)
     idx = np.digitize(phase, bins) - 1
@@ -509,12 +440,12 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     fig.tight_layout()
     fig.savefig(out / "residuals.png", dpi=110)
     plt.close(fig)
-    duration = float(np.max(d.cycles["period"]))
+    duration = float(np.max(d.target.cycles["period"]))
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-    ct, ms, mt = _mean_cycle(d.record.time.values, w, t, d.omega, rate, duration)
+    ct, ms, mt = _mean_cycle(d.target.record.time.values, w, t, d.target.omega, rate, duration)
     ax[0].plot(ct, ms, "k", lw=2, label="measured mean cycle")
     ax[1].plot(ct, mt, "k", lw=2, label="measured mean cycle")
-    base_law, base_eff, _ = fit_law(d.arrays, d.slip, base_names)
+    base_law, base_eff, _ = fit_law(d.target.arrays, d.target.slip, base_names)
     for label, state, color in (("before (baseline)", ModelState(law=base_law, effects=base_eff), "C0"),
                                 (f"after (+ {', '.join(d.effects_) or 'nothing'})", d.state_, "C3")):
         sim = d._simulate(state)[0]
@@ -522,7 +453,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             continue
         tt = np.arange(sim["speed"].size) / rate
         try:
-            c2, s2, t2 = _mean_cycle(tt, sim["speed"], sim["torque"], d.omega, rate, duration)
+            c2, s2, t2 = _mean_cycle(tt, sim["speed"], sim["torque"], d.target.omega, rate, duration)
         except ValueError:
             continue
         ax[0].plot(c2, s2, color=color, label=label)
@@ -543,10 +474,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     rows = "".join(f"<tr><td>{c['effect']}</td><td>{c['score']:.4g}</td><td>{100 * c['improvement']:.1f} %</td>"
                    f"<td>{c['parameter']} = {c['value']:.4g}</td></tr>" for c in summary["candidates"])
     found = summary["missing_effect"] or "none (no candidate improves the gap significantly)"
-    body = (f"<!doctype html><html><head><meta charset='utf-8'><title>stickslip diagnose</title>"
-            "<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto}td,th{border:1px solid #bbb;"
-            "padding:4px 8px}table{border-collapse:collapse}img{max-width:100%}</style></head><body>"
-            f"<h1>Discrepancy diagnosis</h1><p>Record <code>{html.escape(str(d.record.attrs.get('source', '')))}</code>,"
+    body = (f"<p>Record <code>{html.escape(str(d.target.record.attrs.get('source', '')))}</code>,"
             f" baseline <b>{d.baseline}</b>. Missing effect: <b>{html.escape(found)}</b>; effects found in order: "
             f"{html.escape(', '.join(summary['effects']) or '-')}. Gap {summary['gap_before']:.3g} before, "
             f"{summary['gap_after']:.3g} after (cross-validated over cycles). {html.escape(summary['where'])}.</p>"
@@ -558,8 +486,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             f"<th>improvement</th><th>fitted</th></tr>{rows}</table>"
             f"<h2>Where the baseline disagrees</h2>{image(out / 'residuals.png')}"
             f"<h2>Before and after</h2>{image(out / 'before_after.png')}"
-            "<p>The augmented model: <code>augmented.toml</code> (runs with <code>stickslip simulate</code>).</p>"
-            "</body></html>")
+            "<p>The augmented model: <code>augmented.toml</code> (runs with <code>stickslip simulate</code>).</p>")
     index = out / "index.html"
-    index.write_text(body, encoding="utf-8")
+    index.write_text(page("Discrepancy diagnosis", body), encoding="utf-8")
     return index

@@ -1,0 +1,88 @@
+"""The measured side of a diagnosis: the record's cycles, slip samples, folds and sensor
+noise, and the gap of a simulation to it."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from stickslip.cycles.indicators import cycle_indicators
+from stickslip.cycles.noise import sensor_noise
+from stickslip.cycles.segmentation import segment, sliding_window_average
+from stickslip.errors import check
+
+DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
+TRANSIENT = 20.0
+FOLDS = 3
+SWA_WIDTH = 0.5
+NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
+
+
+class SlipData(NamedTuple):
+    """The record's series the law fits read (speed rad/s, acceleration rad/s^2, torque N m)."""
+
+    speed: np.ndarray
+    acceleration: np.ndarray
+    torque: np.ndarray
+    rate: float
+
+
+class RecordTarget:
+    """A record prepared for diagnosis against ``config``'s drillstring."""
+
+    def __init__(self, record, config, top_speed=None):
+        self.record = record
+        self.seg = segment(record, omega=top_speed)
+        self.omega = self.seg.omega
+        self.rate = float(record.attrs.get("sampling_rate", 1 / np.median(np.diff(record.time.values))))
+        t = record.time.values
+        self.arrays = SlipData(record.bit_speed.values, record.bit_acceleration.values,
+                               record.bit_torque.values, self.rate)
+        self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
+        n = self.seg.n_cycles
+        check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
+              "for cross-validation")
+        self.cycle_of_sample = np.full(t.size, -1)
+        for c in range(n):
+            self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
+        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays.acceleration)
+        self.torque_scale = float(np.std(self.arrays.torque[self.slip]))
+        self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
+                       for k in DYNAMIC}
+        self.model = config.modal_model()
+        self.duration = float(t[-1] - t[0]) + TRANSIENT
+        # the simulations are seen through the record's sensors (as in the report): extremes
+        # such as the breakaway torque and the peak speed are biased upward by white noise
+        self.noise = sensor_noise(record, self.omega)
+
+    def fold_masks(self, fold):
+        cycles = np.arange(self.seg.n_cycles)
+        held = cycles % FOLDS == fold
+        in_held = np.isin(self.cycle_of_sample, cycles[held])
+        return (self.slip & ~in_held & (self.cycle_of_sample >= 0), self.slip & in_held, ~held, held)
+
+    def gap(self, sim, residual, sample_mask, cycle_mask):
+        """The gap of simulation ``sim`` (None: diverged) and the law ``residual`` on the
+        samples and cycles of the masks, and its parts."""
+        law_part = float(np.sqrt(np.mean(residual[sample_mask] ** 2))) / self.torque_scale
+        parts = {"law": law_part}
+        if sim is None:  # diverged: as far as a model can be
+            return NO_STICK_SLIP, {**parts, **{k: NO_STICK_SLIP for k in DYNAMIC}, "swa": NO_STICK_SLIP}
+        for k in DYNAMIC:
+            if sim["cycles"]["period"].size < 2:  # the model does not stick and slip at all
+                parts[k] = NO_STICK_SLIP
+            else:
+                parts[k] = float((np.median(sim["cycles"][k]) - np.median(self.cycles[k][cycle_mask]))
+                                 / self.spread[k])
+        w, t = self.arrays.speed, self.arrays.torque
+        sel = np.isin(self.cycle_of_sample, np.nonzero(cycle_mask)[0])
+        grid = np.arange(0.25 * self.omega, np.percentile(w[sel], 99), SWA_WIDTH)
+        _, m_meas, _ = sliding_window_average(w[sel], t[sel], SWA_WIDTH, grid=grid, min_count=3)
+        _, m_sim, _ = sliding_window_average(sim["speed"], sim["torque"], SWA_WIDTH, grid=grid,
+                                             min_count=3)
+        both = np.isfinite(m_meas) & np.isfinite(m_sim)
+        parts["swa"] = (float(np.sqrt(np.mean((m_meas[both] - m_sim[both]) ** 2))) / self.torque_scale
+                        if both.any() else 1.0)
+        values = np.array(list(parts.values()))
+        return float(np.sqrt(np.mean(values**2))), parts
