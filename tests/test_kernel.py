@@ -208,7 +208,7 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
     lib = tmp_path / f"_kernel_{build}.so"
     subprocess.run([compiler, "-O3", "-ffp-contract=off", "-fno-math-errno", "-march=native",
                     *defines, "-shared", "-fPIC", f"-I{sysconfig.get_paths()['include']}",
-                    str(ROOT / "src" / "stickslip" / "csrc" / "kernel.c"), "-o", str(lib)],
+                    str(ROOT / "src" / "stickslip" / "solver" / "csrc" / "kernel.c"), "-o", str(lib)],
                    check=True, capture_output=True)
     env = {k: v for k, v in os.environ.items() if k != "STICKSLIP_KERNEL"}
     env["STICKSLIP_KERNEL_LIB"] = str(lib)

@@ -25,10 +25,11 @@ import numpy as np
 from stickslip.errors import StickslipError
 
 KERNELS = ("c", "numpy")
-_INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra")
+_INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra", "modal_per_real")
 _SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma", "delta")
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
-            "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale")
+            "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale",
+            "top_bits")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top")
 # what the NumPy kernel costs, measured by experiments/bench_solver.py on the project's 2-core
 # machine (field case, 60 s realizations): the notice quotes it
@@ -104,6 +105,11 @@ def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
     ``lanes`` caps the C kernel's block width (1, 8, 16, 24 or 32; default from the batch
     size), the bits being the same. Returns the kernel's name."""
     name = resolve(kernel)
+    # per-realization modal data (omega, damping_ratio, phi, top_row of shape (n_real, m) and
+    # top_bits (n_real,)) with modal_per_real=1; without it one modal model for all
+    arrays.setdefault("modal_per_real", 0)
+    if "top_bits" not in arrays:
+        arrays["top_bits"] = np.full(1, float(arrays["top_bit"]))
     for key in _DOUBLES + _OUTPUTS:  # the arrays stay alive in ``arrays`` during the call
         a = arrays[key]
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):

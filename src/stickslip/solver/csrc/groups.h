@@ -21,8 +21,6 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
-    const VD cg = BCAST(C->cg), inv_cg = BCAST(1.0 / C->cg);
-    const VD beta2 = BCAST(C->beta2), beta3 = BCAST(C->beta3);
     SUFFIX(lanes_t) L[G];
     int failed = 0;
     UNROLL_G for (int g = 0; g < G; g++) {
@@ -34,7 +32,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
     if (scratch == NULL) {
         for (int64_t r = r0; r < r0 + W * G; r++) A->status[r] = 1;
-        UNROLL_G for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
+        UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
         return;
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
@@ -49,8 +47,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     int live[G];
     UNROLL_G for (int g = 0; g < G; g++) {
         for (int i = 0; i < m; i++) Q[g * m + i] = VP[g * m + i] = zero;
-        k2[g] = (beta2 - cg * (one - L[g].mu2)) * inv_cg;
-        k3[g] = (beta3 - cg * (one - L[g].mu3)) * inv_cg;
+        k2[g] = (L[g].beta2 - L[g].cg * (one - L[g].mu2)) * L[g].inv_cg;
+        k3[g] = (L[g].beta3 - L[g].cg * (one - L[g].mu3)) * L[g].inv_cg;
         slope2[g] = k2[g] * L[g].inv2;
         slope3[g] = k3[g] * L[g].inv3;
         alpha2[g] = p2[g] = zero;
@@ -79,22 +77,22 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
             VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
             fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
-            for (int i = 0; i < m; i++) v[i] = FMA(BCAST(-C->kick[i]), kicked[g], vp[i]);
+            for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
             if (n == 0) {
-                for (int i = 0; i < m; i++) terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
+                for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
                 alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             }
-            VD wb = alpha2[g] + beta2 * kicked[g];
-            VD wbe = n == 0 ? (wb - cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
+            VD wb = alpha2[g] + Lg->beta2 * kicked[g];
+            VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
             for (int i = 0; i < m; i++) {
-                base[i] = FMA(BCAST(C->bq[i]), q[i], BCAST(C->bv[i]) * v[i]);
-                qb[i] = FMA(BCAST(C->qq[i]), q[i], BCAST(C->qv[i]) * v[i]);
-                terms3[i] = BCAST(C->phi[i]) * base[i];
+                base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
+                qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
+                terms3[i] = Lg->phi[i] * base[i];
             }
             alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
-            SUFFIX(stage_begin)(&S[g], wb, wbe, cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
+            SUFFIX(stage_begin)(&S[g], wb, wbe, Lg->cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
                            Lg->t_static, &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
@@ -112,16 +110,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
             VD *base = BASE + g * m, *qb = QB + g * m;
-            VD torque2 = SUFFIX(stage_end)(&S[g], inv_cg, alive[g], &w2[g], &last[g]);
-            wb3[g] = alpha3[g] + beta3 * torque2;
+            VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
+            wb3[g] = alpha3[g] + Lg->beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
             for (int i = 0; i < m; i++) {
-                vp[i] = FMA(BCAST(C->cv[i]), torque2, base[i]);
-                q[i] = FMA(BCAST(C->cq[i]), torque2, qb[i]);
-                terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
+                vp[i] = FMA(Lg->cv[i], torque2, base[i]);
+                q[i] = FMA(Lg->cq[i], torque2, qb[i]);
+                terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
             }
             alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
-            SUFFIX(stage_begin)(&S[g], wb3[g], wbe3, cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
+            SUFFIX(stage_begin)(&S[g], wb3[g], wbe3, Lg->cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
                            Lg->t_static, &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {
@@ -139,11 +137,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (!live[g]) continue;
             SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
-            torque3[g] = SUFFIX(stage_end)(&S[g], inv_cg, alive[g], &w3[g], &last[g]);
+            torque3[g] = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w3[g], &last[g]);
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
-            for (int i = 0; i < m; i++) terms[i] = BCAST(C->top_row[i]) * q[i];
-            VD top_acc = BCAST(A->top_bit) * torque3[g] + SUFFIX(sum)(terms, m);
+            for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
+            VD top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
             VL bad = SUFFIX(record)(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {
                 torque3[g] = SEL(bad, zero, torque3[g]);
@@ -161,7 +159,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         }
     }
     aligned_free_(scratch);
-    UNROLL_G for (int g = 0; g < G; g++) aligned_free_(L[g].factor);
+    UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
 }
 #undef BLOCK_G
 #undef UNROLL_G

@@ -15,12 +15,18 @@ typedef struct {
     int padded;
     double *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
     double cg, beta2, beta3;  /* gamma dt phi.phi; the betas of lanes.h's block */
+    double top_bit;           /* T_top's share of T_bit */
     double *memory;
 } modal_coefs;
 
-static int modal_coefs_init(const kernel_args *A, modal_coefs *C)
+/* realization r's modal constants (r = 0 without per-realization modal data) */
+static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 {
     const int m = (int)A->m, mp = 4 * ((m + 3) / 4);
+    const int64_t o = A->modal_per_real ? r * A->m : 0;
+    const double *omega = A->omega + o, *ratio = A->damping_ratio + o, *phis = A->phi + o;
+    const double *top_row = A->top_row + o;
+    C->top_bit = A->modal_per_real ? A->top_bits[r] : A->top_bit;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta, gdt = gamma * dt;
     C->padded = mp;
     C->memory = aligned_malloc_(64, sizeof(double) * 14 * (size_t)mp);
@@ -31,10 +37,10 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C)
     for (int f = 0; f < 14; f++) *fields[f] = C->memory + (size_t)f * mp;
     double bit_compliance = 0.0, beta2 = 0.0, beta3 = 0.0;
     for (int i = 0; i < m; i++) {
-        const double phi = A->phi[i], om2 = A->omega[i] * A->omega[i];
-        const double txo = 2.0 * A->damping_ratio[i] * A->omega[i];
+        const double phi = phis[i], om2 = omega[i] * omega[i];
+        const double txo = 2.0 * ratio[i] * omega[i];
         C->phi[i] = phi;
-        C->top_row[i] = A->top_row[i];
+        C->top_row[i] = top_row[i];
         C->om2[i] = om2;
         C->txo[i] = txo;
         C->kick[i] = gdt * phi;                  /* v -= kick T after a stage */
@@ -124,8 +130,16 @@ typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
  * every block is one lane. */
 int stickslip_integrate(const kernel_args *A, int lanes)
 {
-    modal_coefs C;
-    if (modal_coefs_init(A, &C) != 0) {
+    /* one set of modal constants, or one a realization (per-realization modal data) */
+    const int64_t n_coefs = A->modal_per_real ? A->n_real : 1;
+    modal_coefs *C = malloc(sizeof(modal_coefs) * (size_t)n_coefs);
+    int64_t made = 0;
+    if (C != NULL)
+        for (; made < n_coefs; made++)
+            if (modal_coefs_init(A, &C[made], made) != 0) break;
+    if (made < n_coefs) {
+        for (int64_t c = 0; c < made; c++) aligned_free_(C[c].memory);
+        free(C);
         for (int64_t r = 0; r < A->n_real; r++) A->status[r] = 1;
         return -1;
     }
@@ -143,18 +157,19 @@ int stickslip_integrate(const kernel_args *A, int lanes)
     if (lanes >= 8 && !A->has_extra)
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
-                for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, &C, r0);
+                for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
-        for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, &C, r0);
+        for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, C, r0);
     for (; r0 < n; r0++) {
-        if (A->has_extra) block_w1(A, &C, r0);
-        else block_w1v(A, &C, r0);
+        if (A->has_extra) block_w1(A, C, r0);
+        else block_w1v(A, C, r0);
     }
 #else
     (void)lanes;
-    for (; r0 < n; r0++) block_w1(A, &C, r0);
+    for (; r0 < n; r0++) block_w1(A, C, r0);
 #endif
-    aligned_free_(C.memory);
+    for (int64_t c = 0; c < n_coefs; c++) aligned_free_(C[c].memory);
+    free(C);
     return 0;
 }
 

@@ -5,12 +5,14 @@
 /* counts are 64-bit: a long run at a fine step has more than 2^31 steps */
 typedef struct {
     int64_t m, n_real, n_steps, n_out, n_factor, has_extra;
+    int64_t modal_per_real;  /* 1: omega, damping_ratio, phi, top_row are (n_real, m), top_bits (n_real,) */
     double top_speed, dt, out_dt, factor_dt, speed_limit, top_bit, gamma, delta;
     const double *omega, *damping_ratio, *phi, *top_row;
     const double *a0, *a1, *a2, *a3, *g1, *g2;
     const double *factor;                     /* (n_real, n_factor) */
     const double *visc, *static_ratio, *tau;  /* (n_real,) */
     const double *extra_damping, *extra_force, *extra_scale;  /* (m, m), (m,), (n_real,) */
+    const double *top_bits;                   /* (n_real,) with modal_per_real, else unused */
     double *out_speed, *out_torque, *out_acc, *out_top;       /* (n_real, n_out) */
     signed char *status;                                       /* (n_real,) */
 } kernel_args;

@@ -246,7 +246,20 @@ typedef struct {
     VL static_lane, hyst_on;
     VD *factor;  /* (n_factor, W) */
     VD w_old, t_old, a_old, top_old;
+    /* the modal coefficients of each lane (modal_coefs's, per realization or shared: the same
+     * doubles either way, so the same bits), 14 arrays of m; cg, 1 / cg, the betas, top_bit */
+    VD *modal;
+    VD *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
+    VD cg, inv_cg, beta2, beta3, top_bit;
 } SUFFIX(lanes_t);
+
+static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
+{
+    aligned_free_(L->factor);
+    aligned_free_(L->modal);
+    L->factor = NULL;
+    L->modal = NULL;
+}
 
 #define LOAD(dst, src) for (int l = 0; l < W; l++) LANE(dst, l) = (src)[ridx[l]]
 
@@ -269,7 +282,29 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     }
     L->static_lane = GT(ratio, one);
     L->hyst_on = ~EQ(L->g1, zero);
-    const VD cg = BCAST(C->cg), gdt = BCAST(A->gamma * dt);
+    const int m = (int)A->m;
+    L->factor = NULL;
+    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
+    if (L->modal == NULL) {
+        for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
+        return -1;
+    }
+    VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
+                     &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
+    for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
+    for (int l = 0; l < W; l++) {
+        const modal_coefs *Cl = C + (A->modal_per_real ? ridx[l] : 0);
+        const double *src[] = {Cl->phi, Cl->top_row, Cl->om2, Cl->txo, Cl->kick, Cl->kick3,
+                               Cl->c1, Cl->c2, Cl->bq, Cl->bv, Cl->qq, Cl->qv, Cl->cv, Cl->cq};
+        for (int f = 0; f < 14; f++)
+            for (int i = 0; i < m; i++) LANE((*fields[f])[i], l) = src[f][i];
+        LANE(L->cg, l) = Cl->cg;
+        LANE(L->inv_cg, l) = 1.0 / Cl->cg;
+        LANE(L->beta2, l) = Cl->beta2;
+        LANE(L->beta3, l) = Cl->beta3;
+        LANE(L->top_bit, l) = Cl->top_bit;
+    }
+    const VD cg = L->cg, gdt = BCAST(A->gamma * dt);
     L->mu2 = gdt / (tau + gdt);
     L->mu3 = (BCAST(dt) - gdt) / (tau + BCAST(dt) - gdt);
     L->inv2 = one / (one + cg * L->mu2 * L->visc);
@@ -277,13 +312,14 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     L->factor = aligned_malloc_(sizeof(VD), sizeof(VD) * (size_t)A->n_factor);
     if (L->factor == NULL) {
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
+        SUFFIX(lanes_free)(L);
         return -1;
     }
     for (int64_t j = 0; j < A->n_factor; j++)
         for (int l = 0; l < W; l++) LANE(L->factor[j], l) = A->factor[ridx[l] * A->n_factor + j];
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
-    L->top_old = BCAST(A->top_bit) * L->t_old;
+    L->top_old = L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
     for (int l = 0; l < L->n_valid; l++) {
@@ -348,8 +384,8 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     SUFFIX(lanes_t) L;
     if (SUFFIX(lanes_init)(A, C, r0, &L) != 0) return;
     const VD dt_delta = BCAST(dt * delta), dt_rest = BCAST(dt * (1.0 - delta));
-    const VD cg = BCAST(C->cg), gdt = BCAST(gamma * dt), inv_cg = BCAST(1.0 / C->cg);
-    const VD beta2 = BCAST(C->beta2), beta3 = BCAST(C->beta3), one = BCAST(1.0);
+    const VD cg = L.cg, gdt = BCAST(gamma * dt), inv_cg = L.inv_cg;
+    const VD beta2 = L.beta2, beta3 = L.beta3, one = BCAST(1.0);
     /* wbe, the bit speed an implicit stage solves for, is affine in the last stage's root:
      * T = (wb - w) / cg, so wbe2 = (alpha2 + (beta2 - cg (1 - mu2)) T3) inv2 = p2 - q2 w3 and
      * wbe3 = p3 - q3 w2 with p computed before that root is known */
@@ -361,7 +397,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 12 * (size_t)m);
     if (scratch == NULL) {
         for (int l = 0; l < L.n_valid; l++) A->status[r0 + l] = 1;
-        aligned_free_(L.factor);
+        SUFFIX(lanes_free)(&L);
         return;
     }
     VD *q = scratch, *vp = q + m, *v = vp + m, *q2 = v + m, *v2 = q2 + m, *e1v = v2 + m;
@@ -381,17 +417,17 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         VD fac3 = SUFFIX(factor_at)(A, L.factor, (n + 1) * dt);
         if (!extra) {
             /* the end-of-step states are linear in T2: vp = base + cv T2, q = qb + cq T2 */
-            for (int i = 0; i < m; i++) v[i] = FMA(BCAST(-C->kick[i]), kicked, vp[i]);
+            for (int i = 0; i < m; i++) v[i] = FMA(-L.kick[i], kicked, vp[i]);
             if (n == 0) {
-                for (int i = 0; i < m; i++) terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
+                for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
                 alpha2 = top_speed + SUFFIX(sum)(terms, m);
             }
             wb = alpha2 + beta2 * kicked;
             VD wbe = n == 0 ? (wb - cg * (one - L.mu2) * torque3) * L.inv2 : SEL(alive, p2 - slope2 * w3, zero);
             for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
-                base[i] = FMA(BCAST(C->bq[i]), q[i], BCAST(C->bv[i]) * v[i]);
-                qb[i] = FMA(BCAST(C->qq[i]), q[i], BCAST(C->qv[i]) * v[i]);
-                terms3[i] = BCAST(C->phi[i]) * base[i];
+                base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
+                qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
+                terms3[i] = L.phi[i] * base[i];
             }
             VD alpha3 = top_speed + SUFFIX(sum)(terms3, m);
             VD p3 = (alpha3 + k3 * wb) * L.inv3;
@@ -400,31 +436,31 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
             wb = alpha3 + beta3 * torque2;
             wbe3 = SEL(alive, p3 - slope3 * w2, zero);
             for (int i = 0; i < m; i++) {
-                vp[i] = FMA(BCAST(C->cv[i]), torque2, base[i]);
-                q[i] = FMA(BCAST(C->cq[i]), torque2, qb[i]);
-                terms[i] = FMA(BCAST(C->c1[i]), vp[i], BCAST(C->c2[i]) * q[i]);
+                vp[i] = FMA(L.cv[i], torque2, base[i]);
+                q[i] = FMA(L.cq[i], torque2, qb[i]);
+                terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
             }
             alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
         } else {  /* mud damping: a full damping matrix couples the modes; sum wb directly */
-            for (int i = 0; i < m; i++) v[i] = vp[i] - BCAST(C->kick[i]) * kicked;
+            for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * kicked;
             SUFFIX(extra_terms)(A, e1x, v, L.escale);
             for (int i = 0; i < m; i++) {
-                e1v[i] = BCAST(-C->om2[i]) * q[i] - BCAST(C->txo[i]) * v[i] - e1x[i];
+                e1v[i] = -L.om2[i] * q[i] - L.txo[i] * v[i] - e1x[i];
                 q2[i] = q[i] + gdt * v[i];
                 v2[i] = v[i] + gdt * e1v[i];
-                terms[i] = BCAST(C->phi[i]) * v2[i];
+                terms[i] = L.phi[i] * v2[i];
             }
             wb = top_speed + SUFFIX(sum)(terms, m);
             torque2 = SUFFIX(stage)(wb, (wb - cg * (one - L.mu2) * torque3) * L.inv2, cg, inv_cg,
                                     L.mu2, L.inv2, hyst, fac2, L.a0, L.a1, L.a2, L.a3, L.t_static,
                                     &stuck, alive, &w2, &last);
-            for (int i = 0; i < m; i++) v2[i] = v2[i] - BCAST(C->kick[i]) * torque2;
+            for (int i = 0; i < m; i++) v2[i] = v2[i] - L.kick[i] * torque2;
             SUFFIX(extra_terms)(A, e2x, v2, L.escale);
             for (int i = 0; i < m; i++) {
-                VD e2v = BCAST(-C->om2[i]) * q2[i] - BCAST(C->txo[i]) * v2[i] - e2x[i];
+                VD e2v = -L.om2[i] * q2[i] - L.txo[i] * v2[i] - e2x[i];
                 q[i] = q[i] + (dt_delta * v[i] + dt_rest * v2[i]);
-                vp[i] = (v[i] + (dt_delta * e1v[i] + dt_rest * e2v)) - BCAST(C->kick3[i]) * torque2;
-                terms[i] = BCAST(C->phi[i]) * vp[i];
+                vp[i] = (v[i] + (dt_delta * e1v[i] + dt_rest * e2v)) - L.kick3[i] * torque2;
+                terms[i] = L.phi[i] * vp[i];
             }
             wb = top_speed + SUFFIX(sum)(terms, m);
             wbe3 = (wb - cg * (one - L.mu3) * torque2) * L.inv3;
@@ -436,8 +472,8 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         /* static friction: a bit slowing to (nearly) rest is held there while the holding
          * torque stays below T_s; it breaks away when the string's torque exceeds T_s */
         stuck |= alive & L.static_lane & LT(VABS(w3), BCAST(1e-3));
-        for (int i = 0; i < m; i++) terms[i] = BCAST(C->top_row[i]) * q[i];
-        VD top_acc = BCAST(A->top_bit) * torque3 + SUFFIX(sum)(terms, m);
+        for (int i = 0; i < m; i++) terms[i] = L.top_row[i] * q[i];
+        VD top_acc = L.top_bit * torque3 + SUFFIX(sum)(terms, m);
         VL bad = SUFFIX(record)(A, &L, n, &k, &alive, w3, torque3, top_acc);
         if (ANY(bad)) {  /* a diverged lane restarts from rest, its outputs no longer written */
             torque3 = SEL(bad, zero, torque3);
@@ -453,5 +489,5 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         kicked = torque3;
     }
     aligned_free_(scratch);
-    aligned_free_(L.factor);
+    SUFFIX(lanes_free)(&L);
 }

@@ -11,12 +11,13 @@ ALWAYS double sum_modes(const VD4 *x, int blocks)
     return (y[0] + y[2]) + (y[1] + y[3]);
 }
 
-static void block_w1v(const kernel_args *A, const modal_coefs *C, int64_t r0)
+static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
 {
+    const modal_coefs *C = Cs + (A->modal_per_real ? r0 : 0);  /* this realization's modes */
     const int nb = C->padded / 4;
     const double dt = A->dt, gamma = A->gamma, top_speed = A->top_speed;
     lanes_t_w1 L;
-    if (lanes_init_w1(A, C, r0, &L) != 0) return;
+    if (lanes_init_w1(A, Cs, r0, &L) != 0) return;
     const double cg = C->cg, inv_cg = 1.0 / C->cg, beta2 = C->beta2, beta3 = C->beta3;
     /* wbe of the next stage, affine in this stage's root: see lanes.h's block */
     const VD4 *kick = (const VD4 *)C->kick, *c1 = (const VD4 *)C->c1, *c2 = (const VD4 *)C->c2;
@@ -26,7 +27,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *C, int64_t r0)
     VD4 *scratch = aligned_malloc_(sizeof(VD4), sizeof(VD4) * 7 * (size_t)nb);
     if (scratch == NULL) {
         A->status[r0] = 1;
-        aligned_free_(L.factor);
+        lanes_free_w1(&L);
         return;
     }
     VD4 *q = scratch, *vp = q + nb, *v = vp + nb, *terms = v + nb, *terms3 = terms + nb;
@@ -75,11 +76,11 @@ static void block_w1v(const kernel_args *A, const modal_coefs *C, int64_t r0)
         p2 = (alpha2 + k2 * wb) * L.inv2;
         stuck |= alive & L.static_lane & -(long long)(fabs(w3) < 1e-3);
         for (int b = 0; b < nb; b++) terms[b] = top_row[b] * q[b];
-        double top_acc = A->top_bit * torque3 + sum_modes(terms, nb);
+        double top_acc = C->top_bit * torque3 + sum_modes(terms, nb);
         if (record_w1(A, &L, n, &k, &alive, w3, torque3, top_acc))
             break;  /* diverged: nothing more of this realization is written */
         kicked = torque3;
     }
     aligned_free_(scratch);
-    aligned_free_(L.factor);
+    lanes_free_w1(&L);
 }
