@@ -54,6 +54,7 @@ from stickslip.stochastic import StochasticBitModel, from_spec
 from stickslip.stochastic.bitmodel import PARAMETER_ORDER
 from stickslip.stochastic.processes import TorqueFluctuation
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
+from stickslip.campaign import structure as structural
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
 STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
@@ -65,7 +66,8 @@ LOCK = f"{BOOKKEEPING}/stickslip.lock"  # flock'ed by the command that runs the 
 CHECKED = (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")  # a checksum per chunk of each
 ENVELOPES = ("bit_speed_envelope", "bit_torque_envelope")
 # what a store's creation makes at its top level: only these may be wiped by a rerun
-STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *CHECKED, *ENVELOPES}
+STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *CHECKED, *ENVELOPES,
+                 *structural.STRUCTURE_ENTRIES}
 
 
 def config_fingerprint(config: Config) -> str:
@@ -117,6 +119,8 @@ def stochastic_model(config: Config) -> StochasticBitModel:
     fluctuation = None
     for name, spec in config.uncertainty.items():
         where = f"{config.source}: [uncertainty.{name}]"
+        if name in structural.STRUCTURE_TABLES:  # the structure: drawn by campaign/structure.py
+            continue
         if name == "torque_factor":
             for key in ("dispersion", "correlation_length"):
                 if key not in spec:
@@ -172,6 +176,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     from stickslip.config.parse import effects_of
 
     effects = config.solver_effects(drawn_effects)
+    structure = structural.draw(structural.structure_for(config_text, source), seed, start, stop)
+    modal_batch = None if structure is None else structure["batch"]
 
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
     status = np.full(n, STATUS_FAILED, dtype=np.int8)
@@ -186,7 +192,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                                 duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
                                 n_realizations=group.size, speed_limit=speed_limit,
                                 torque_factor=None if factors is None else factors[group],
-                                effects=effects_of(effects, group))
+                                effects=effects_of(effects, group),
+                                modal_batch=None if modal_batch is None else modal_batch.rows(group))
             except (StickslipError, FloatingPointError, ValueError) as err:
                 if attempt == 0:
                     next_groups += [np.array([g]) for g in group]
@@ -199,6 +206,13 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
         groups = next_groups
         if not groups:
             break
+    if structure is not None and not structure["valid"].all():  # e.g. an outer diameter worn through
+        for j in np.flatnonzero(~structure["valid"]):
+            status[j] = STATUS_FAILED
+            errors.append(f"realization {start + int(j)}: a sampled outer diameter is not above "
+                          "the inner one (or a damping ratio not below 1)")
+            for name in SERIES:
+                out[name][j] = np.nan
     time = np.arange(n_time) / sim.output_rate
     omega = config.operation.top_speed
     if transient is None:
@@ -209,6 +223,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     result = {"start": start, "stop": stop, "series": out, "status": status, "params": params,
               "indicators": ind, "errors": errors, "worker_peak_mb": peak_mb}
+    if structure is not None:
+        result["structure"] = structure["values"]
     if store is not None:
         result["checksums"] = write_result(store_arrays(store), result)
         result["series"] = None  # on disk already: do not send 6 MB a batch back
@@ -230,6 +246,8 @@ def store_arrays(store: str) -> dict:
         _STORE_ARRAYS.clear()
         _STORE_ARRAYS[key] = {name: root[name] for name in
                               (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")}
+        _STORE_ARRAYS[key].update({name: root[name] for name in structural.STRUCTURE_ENTRIES
+                                   if name in root and name not in ("x", "mode")})
     return _STORE_ARRAYS[key]
 
 
@@ -242,7 +260,9 @@ def _merge(parts: list) -> dict:
             "indicators": {k: np.concatenate([p["indicators"][k] for p in parts])
                            for k in parts[0]["indicators"]},
             "errors": [e for p in parts for e in p["errors"]],
-            "worker_peak_mb": max(p["worker_peak_mb"] for p in parts)}
+            "worker_peak_mb": max(p["worker_peak_mb"] for p in parts),
+            **({"structure": {k: np.concatenate([p["structure"][k] for p in parts])
+                              for k in parts[0]["structure"]}} if "structure" in parts[0] else {})}
 
 
 def envelope_of_store(store, name: str, block: int) -> np.ndarray:
@@ -281,6 +301,10 @@ def write_result(root, result) -> dict:
         array = root[name]
         array[a:b] = values[name]
         sums[name] = checksum(values[name], array.dtype)
+    for name, value in result.get("structure", {}).items():  # fields, natural frequencies
+        array = root[name]
+        array[a:b] = value
+        sums[name] = checksum(value, array.dtype)
     return sums
 
 
@@ -418,6 +442,8 @@ class Campaign:
         for name, (unit, label) in INDICATORS.items():
             array(name, (n,), ("realization",), "float64", {"units": unit, "long_name": label},
                   np.nan, chunk)
+        structural.create_arrays(array, structural.structure_for(self.config.text, self.config.source),
+                                 n, self.batch_size)
         root.attrs.update({"stickslip_version": __version__,
                            "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                            "seed_entropy": str(self.seed), "config": self.config.text,
@@ -807,7 +833,7 @@ def verify_chunks(store, batches, root=None) -> list[tuple[int, int, str]]:
         sums = _marker_checksums(store, a)
         if sums is None:
             continue
-        for name in CHECKED:
+        for name in (*CHECKED, *(k for k in structural.STRUCTURE_ENTRIES if k in sums)):
             try:
                 array = root[name]
                 ok = sums.get(name) == checksum(array[a:b], array.dtype)

@@ -269,8 +269,10 @@ def _uncertainty(table: dict, source: str) -> dict:
     if not isinstance(table, dict):
         raise StickslipError(f"{source}: [uncertainty] must be a table of tables, got "
                              f"{type(table).__name__}")
+    from stickslip.model.random_structure import STRUCTURE_TABLES, structure_table
+
     if "posterior" in table:
-        clash = sorted(set(table) - {"posterior"})
+        clash = sorted(set(table) - {"posterior", *STRUCTURE_TABLES})
         if clash:
             raise StickslipError(f"{source}: [uncertainty.posterior] draws every law parameter "
                                  "and the torque fluctuation jointly; remove "
@@ -302,9 +304,13 @@ def _uncertainty(table: dict, source: str) -> dict:
                     raise StickslipError(f"{source}: {where} {err}") from None
             out[name] = dict(spec)
             continue
+        if name in STRUCTURE_TABLES:  # fields along the string, random matrices, damping
+            out[name] = structure_table(name, spec, f"{source}: {where}")
+            continue
         if name not in RANDOM_PARAMETERS:
             raise StickslipError(f"{source}: {where} unknown parameter {name!r}; allowed: "
-                                 + ", ".join(RANDOM_PARAMETERS + ("torque_factor", "posterior")))
+                                 + ", ".join(RANDOM_PARAMETERS + ("torque_factor", "posterior")
+                                             + STRUCTURE_TABLES))
         if not isinstance(spec, dict):
             raise StickslipError(f"{source}: {where} must be a table")
         _unknown(spec, UNCERTAINTY_KEYS, where, source)
@@ -349,6 +355,11 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if config.model.modes > config.model.elements:
         raise StickslipError(f"{source}: [model] modes must be <= elements ({config.model.elements}"
                              f", the degrees of freedom with the top clamped), got {config.model.modes}")
+    if "matrices" in config.uncertainty:
+        from stickslip.model.random_structure import check_matrix_dispersions
+
+        check_matrix_dispersions(config.uncertainty["matrices"], config.model.modes,
+                                 f"{source}: [uncertainty.matrices]")
     return config
 
 

@@ -110,6 +110,13 @@ def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
     arrays.setdefault("modal_per_real", 0)
     if "top_bits" not in arrays:
         arrays["top_bits"] = np.full(1, float(arrays["top_bit"]))
+    if arrays["modal_per_real"]:
+        n_real, m = int(arrays["n_real"]), int(arrays["m"])
+        for key, size in (("omega", n_real * m), ("damping_ratio", n_real * m), ("phi", n_real * m),
+                          ("top_row", n_real * m), ("top_bits", n_real)):
+            if np.size(arrays[key]) != size:
+                raise ValueError(f"kernel argument {key} must hold {size} values with "
+                                 f"per-realization modes, got {np.size(arrays[key])}")
     for key in _DOUBLES + _OUTPUTS:  # the arrays stay alive in ``arrays`` during the call
         a = arrays[key]
         if not (isinstance(a, np.ndarray) and a.dtype == np.float64 and a.flags.c_contiguous):

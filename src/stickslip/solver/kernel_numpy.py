@@ -122,9 +122,14 @@ class _Run:
         dt, gamma, delta = a["dt"], a["gamma"], a["delta"]
         gdt = gamma * dt
         self.a, self.m, self.n, self.dt = a, m, n, dt
-        phi, omega = a["phi"], a["omega"]
+        per_real = bool(a.get("modal_per_real", 0))
+        if per_real:  # each realization its own modes: (mode, realization) arrays
+            tr = lambda x: np.ascontiguousarray(np.asarray(x, float).reshape(n, m).T)  # noqa: E731
+            phi, omega, ratio, top_row = (tr(a[k]) for k in ("phi", "omega", "damping_ratio", "top_row"))
+        else:
+            phi, omega, ratio, top_row = a["phi"], a["omega"], a["damping_ratio"], a["top_row"]
         om2 = omega * omega
-        txo = 2.0 * a["damping_ratio"] * omega
+        txo = 2.0 * ratio * omega
         kick = gdt * phi
         kick3 = dt * (1.0 - gamma) * phi
         c1 = phi * (1.0 - gdt * txo)
@@ -133,9 +138,9 @@ class _Run:
         e1q, e1v = -om2, -txo
         v2q, v2v = gdt * e1q, 1.0 + gdt * e1v
         e2q, e2v = -om2 - txo * v2q, -om2 * gdt - txo * v2v
-        col = lambda x: np.ascontiguousarray(x, dtype=float).reshape(m, 1)  # noqa: E731
+        col = lambda x: np.ascontiguousarray(x, dtype=float).reshape(m, -1 if per_real else 1)  # noqa: E731
         self.phi, self.kick, self.kick3, self.c1, self.c2 = map(col, (phi, kick, kick3, c1, c2))
-        self.om2, self.txo, self.top_row = col(om2), col(txo), col(a["top_row"])
+        self.om2, self.txo, self.top_row = col(om2), col(txo), col(top_row)
         self.bq, self.bv = col(dd * e1q + dr * e2q), col(1.0 + dd * e1v + dr * e2v)
         self.qq, self.qv = col(1.0 + dr * v2q), col(dd + dr * v2v)
         cv = dt * (1.0 - delta) * txo * kick - kick3
@@ -146,10 +151,17 @@ class _Run:
             # (mode, realization) arrays runs at about twice the speed of a broadcast one
             for key in ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2", "top_row"):
                 setattr(self, key, np.ascontiguousarray(np.broadcast_to(getattr(self, key), (m, n))))
-        self.cg = gdt * float(np.sum(phi * phi))
+        if per_real:  # the sums of the shared case, one realization (column) at a time
+            self.cg = gdt * np.array([np.sum(phi[:, r] * phi[:, r]) for r in range(n)])
+            self.beta2 = -np.array([np.sum(kick[:, r] * c1[:, r]) for r in range(n)])
+            self.beta3 = np.array([np.sum(phi[:, r] * cv[:, r]) for r in range(n)])
+            self.top_bit = np.asarray(a["top_bits"], float).reshape(n)
+        else:
+            self.cg = gdt * float(np.sum(phi * phi))
+            self.beta2 = -float(np.sum(kick * c1))
+            self.beta3 = float(np.sum(phi * cv))
+            self.top_bit = float(a["top_bit"])
         self.inv_cg = 1.0 / self.cg
-        self.beta2 = -float(np.sum(kick * c1))
-        self.beta3 = float(np.sum(phi * cv))
         # the lanes' parameters
         self.a0, self.a1, self.a2, self.a3 = (np.asarray(a[k], float) for k in ("a0", "a1", "a2", "a3"))
         self.g1, self.g2, self.visc = np.asarray(a["g1"], float), np.asarray(a["g2"], float), np.asarray(a["visc"], float)
@@ -255,7 +267,7 @@ def _integrate(a) -> None:
     R = _Run(a)
     m, n, dt = R.m, R.n, R.dt
     n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
-    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), float(a["top_bit"])
+    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), R.top_bit
     extra = bool(a["has_extra"])
     outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
     status = a["status"]
@@ -441,14 +453,14 @@ def _integrate_one(a) -> None:
     R = _Run(a)
     m, dt = R.m, R.dt
     n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
-    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), float(a["top_bit"])
+    gamma, top = float(a["gamma"]), float(a["top_speed"])
     outs = [o[0] for o in (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])]
     status = a["status"]
-    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    one = lambda x: float(np.asarray(x).reshape(-1)[0])  # noqa: E731
+    cg, inv_cg, beta2, beta3, top_bit = map(one, (R.cg, R.inv_cg, R.beta2, R.beta3, R.top_bit))
     col = lambda x: [float(v) for v in np.asarray(x)[:, 0]]  # noqa: E731
     kick, bq, bv, qq, qv = map(col, (R.kick, R.bq, R.bv, R.qq, R.qv))
     phi, cv, cq, c1, c2, top_row = map(col, (R.phi, R.cv, R.cq, R.c1, R.c2, R.top_row))
-    one = lambda x: float(np.asarray(x).reshape(-1)[0])  # noqa: E731
     a0, a1, a2, a3, g1, g2 = map(one, (R.a0, R.a1, R.a2, R.a3, R.g1, R.g2))
     mu2, mu3, inv2, inv3, visc = map(one, (R.mu2, R.mu3, R.inv2, R.inv3, R.visc))
     t_static, static_lane = one(R.t_static), bool(R.static_lane[0])

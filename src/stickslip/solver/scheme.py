@@ -164,7 +164,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: dict | None = None,
-              lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
+              lanes: int | None = None, kernel_name: str | None = None,
+              modal_batch=None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects`` (see :mod:`stickslip.model.bitrock.effects`) may hold per-realization arrays or
@@ -174,7 +175,10 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
     width (default :data:`stickslip.solver.kernel.BLOCK_LANES` from :data:`stickslip.solver.kernel.LANES_FROM`
     realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
-    :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
+    :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``.
+    ``modal_batch`` (a :class:`stickslip.model.random_structure.ModalBatch` of ``n``
+    realizations and ``model.modes`` modes) gives each realization its own modes (structural
+    uncertainty); ``model`` then only names the mode count."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
@@ -182,7 +186,15 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     n = n_realizations or (sizes.pop() if sizes else 1)
     n_steps, n_out = _grid(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
-    check_time_step(model, dt, params)
+    if modal_batch is None:
+        check_time_step(model, dt, params)
+    else:
+        from stickslip.model.random_structure import check_batch_time_step
+
+        check(modal_batch.realizations == n and modal_batch.modes == model.modes, "modal_batch",
+              (modal_batch.realizations, modal_batch.modes), f"hold ({n}, {model.modes}) "
+              "(realizations, modes)")
+        check_batch_time_step(modal_batch, dt, params, GAMMA)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
@@ -199,6 +211,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
         check(bool(np.all(ok & np.isfinite(values))), key, values[~ok][:1].tolist() or values[:1].tolist(), rule)
         per[key] = values
     has_extra = "extra_damping" in effects or "extra_force" in effects
+    check(not (has_extra and modal_batch is not None), "effects", "mud damping",
+          "not be combined with per-realization modes (its modal matrix is the nominal model's)")
     extra_damping = np.ascontiguousarray(effects.get("extra_damping", np.zeros((model.modes, model.modes))),
                                          dtype=float)
     extra_force = np.ascontiguousarray(effects.get("extra_force", np.zeros(model.modes)), dtype=float)
@@ -207,20 +221,25 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
+    modal = {"omega": np.ascontiguousarray(model.omega, dtype=float),
+             "damping_ratio": np.ascontiguousarray(model.damping_ratio, dtype=float),
+             "phi": np.ascontiguousarray(model.phi_bit, dtype=float),
+             "top_row": np.ascontiguousarray(model.top_torque_row, dtype=float)}
+    if modal_batch is not None:  # (realization, mode) arrays in the kernel's lanes
+        modal = {"modal_per_real": 1, "top_bits": np.ascontiguousarray(modal_batch.top_torque_bit, dtype=float),
+                 **{key: np.ascontiguousarray(getattr(modal_batch, name), dtype=float) for key, name in
+                    (("omega", "omega"), ("damping_ratio", "damping_ratio"), ("phi", "phi_bit"),
+                     ("top_row", "top_torque_row"))}}
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
                speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
                gamma=GAMMA, delta=DELTA,
-               omega=np.ascontiguousarray(model.omega, dtype=float),
-               damping_ratio=np.ascontiguousarray(model.damping_ratio, dtype=float),
-               phi=np.ascontiguousarray(model.phi_bit, dtype=float),
-               top_row=np.ascontiguousarray(model.top_torque_row, dtype=float),
                **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
                tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
                extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
-               kernel=kernel_name)
+               kernel=kernel_name, **modal)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
