@@ -48,7 +48,7 @@ from threadpoolctl import threadpool_limits
 from stickslip.errors import StickslipError, check
 from stickslip.model.fem import build_mesh
 from stickslip.model.modal import ModalModel, expand_damping_ratios
-from stickslip.stochastic.matrices import germ_matrices
+from stickslip.stochastic.matrices import germ_draws, germs_from_draws
 
 FIELD_PROPERTIES = ("shear_modulus", "density", "outer_diameter")
 FIELD_KEYS = ("field", "dispersion", "correlation_length")
@@ -282,6 +282,17 @@ def check_batch_time_step(batch: ModalBatch, dt: float, law_parameters: dict | N
                                  f"slope of this law (realization {worst}), got {dt:.4g} s")
 
 
+def lognormal_values(field, xi) -> np.ndarray:
+    """A :class:`stickslip.stochastic.processes.LognormalField`'s values for the standard
+    normal Karhunen-Loeve coordinates ``xi`` (n, n_modes): ``mean exp(G - s^2 / 2)`` with
+    ``G = scale sum_k xi_k phi_k``, summed in einsum's fixed order (each row's bits its own,
+    whatever the batch), the point scale making the marginal variance exact."""
+    basis = field.gaussian.basis
+    scale = field.gaussian.std / np.sqrt(np.sum(basis**2, axis=1))
+    g = np.einsum("rk,nk->rn", xi, basis)  # einsum's own loop (no BLAS): one order a row
+    return field.mean * np.exp(g * scale - 0.5 * field.log_std**2)
+
+
 # -- the sampled structure of a config ---------------------------------------------------------
 
 def structure_rng(seed: int, index: int) -> np.random.Generator:
@@ -340,18 +351,26 @@ class Structure:
         ratios = np.broadcast_to(self.damping_ratios, (n, self.modes)).copy()
         m_germ = np.broadcast_to(np.eye(self.modes), (n, self.modes, self.modes)).copy()
         k_germ = m_germ.copy()
-        for j in range(n):
+        xi = {name: np.empty((n, field.gaussian.n_modes)) for name, field in self.fields.items()}
+        m_draws = [np.zeros((n, self.modes, self.modes)), np.ones((n, self.modes))]
+        k_draws = [np.zeros((n, self.modes, self.modes)), np.ones((n, self.modes))]
+        for j in range(n):  # realization j's draws from its own generator, in a fixed order
             rng = structure_rng(seed, start + j)
-            for name in FIELD_PROPERTIES:  # a fixed order of draws
+            for name in FIELD_PROPERTIES:
                 if name in self.fields:
-                    values[name][j] = self.nominal[name] * self.fields[name].sample(1, rng)[0]
+                    xi[name][j] = rng.standard_normal(self.fields[name].gaussian.n_modes)
             if self.damping_dispersion > 0:  # Gamma, mean the nominal ratio, cv the dispersion
                 shape = 1.0 / self.damping_dispersion**2
                 ratios[j] = rng.gamma(shape, self.damping_ratios / shape)
-            if self.mass_dispersion > 0:
-                m_germ[j] = germ_matrices(self.modes, self.mass_dispersion, 1, rng)[0]
-            if self.stiffness_dispersion > 0:
-                k_germ[j] = germ_matrices(self.modes, self.stiffness_dispersion, 1, rng)[0]
+            for disp, draws in ((self.mass_dispersion, m_draws), (self.stiffness_dispersion, k_draws)):
+                if disp > 0:
+                    draws[0][j], draws[1][j] = germ_draws(self.modes, disp, rng)
+        for name, field in self.fields.items():  # the lognormal factor, mean 1
+            values[name] = self.nominal[name] * lognormal_values(field, xi[name])
+        if self.mass_dispersion > 0:
+            m_germ = germs_from_draws(*m_draws, self.mass_dispersion)
+        if self.stiffness_dispersion > 0:
+            k_germ = germs_from_draws(*k_draws, self.stiffness_dispersion)
         outer = values["outer_diameter"]
         valid = np.all(outer > self.inner_diameter, axis=1) & np.all(ratios < 1, axis=1)
         ip = np.pi / 32 * (outer**4 - self.inner_diameter**4)

@@ -60,15 +60,29 @@ def germ_matrices(n: int, dispersion: float, count: int, rng=None) -> np.ndarray
     rng = np.random.default_rng(rng)
     if dispersion == 0:
         return np.broadcast_to(np.eye(n), (count, n, n)).copy()
-    sigma = dispersion / math.sqrt(n + 1)
+    draws = [germ_draws(n, dispersion, rng) for _ in range(count)]  # one draw after the other
+    return germs_from_draws(np.array([d[0] for d in draws]), np.array([d[1] for d in draws]),
+                            dispersion)
+
+
+def germ_draws(n: int, dispersion: float, rng) -> tuple[np.ndarray, np.ndarray]:
+    """The random numbers of one germ: n x n standard normals (the strict upper triangle is
+    used) and the n Gamma variates ``V_j`` of the diagonal, drawn from ``rng`` in this order."""
     j = np.arange(1, n + 1)
-    shape = (n + 1) / (2 * dispersion**2) + (1 - j) / 2
-    lower = np.zeros((count, n, n))
-    for c in range(count):  # one draw after the other: a draw's values do not depend on count
-        upper = np.triu(rng.standard_normal((n, n)), 1) * sigma
-        upper[j - 1, j - 1] = sigma * np.sqrt(2 * rng.gamma(shape))
-        lower[c] = upper
-    return np.swapaxes(lower, 1, 2) @ lower
+    normals = rng.standard_normal((n, n))
+    gammas = rng.standard_gamma((n + 1) / (2 * dispersion**2) + (1 - j) / 2)
+    return normals, gammas
+
+
+def germs_from_draws(normals, gammas, dispersion: float) -> np.ndarray:
+    """Germs ``L^T L`` of a stack of draws (:func:`germ_draws`): normals (count, n, n), gammas
+    (count, n). Each germ's values depend on its own draws only."""
+    count, n = gammas.shape
+    sigma = dispersion / math.sqrt(n + 1)
+    upper = np.triu(normals, 1) * sigma
+    idx = np.arange(n)
+    upper[:, idx, idx] = sigma * np.sqrt(2 * gammas)
+    return np.swapaxes(upper, 1, 2) @ upper
 
 
 def random_matrix(nominal, dispersion: float, count: int, rng=None) -> np.ndarray:
