@@ -313,3 +313,47 @@ def test_structural_campaign_keeps_its_draws_and_does_not_depend_on_batching(tmp
         assert ds["shear_modulus"].dims == ("realization", "x")
         assert ds["natural_frequency"].dims == ("realization", "mode")
         assert ds["x"].attrs["units"] == "m" and ds["natural_frequency"].attrs["units"] == "Hz"
+
+
+def test_report_shows_the_frequency_spread_and_the_indicators_against_it(tmp_path):
+    import json
+
+    from stickslip.comparison.report import build_report
+    from stickslip.records.read import load_record
+
+    store = tmp_path / "s.zarr"
+    values = campaign(BASE.replace("duration = 12.0", "duration = 40.0") + FIELDS, store, samples=16)
+    record = load_record(__import__("pathlib").Path(__file__).resolve().parents[1] / "data"
+                         / "field_reference_120rpm.csv")
+    build_report(store, record, tmp_path / "report")
+    section = json.loads((tmp_path / "report" / "comparison.json").read_text())["structure"]
+    ok = values["status"] == 0
+    f1 = values["natural_frequency"][ok, 0]
+    assert section["natural_frequency_hz"]["1"]["median"] == pytest.approx(np.median(f1))
+    assert section["natural_frequency_hz"]["1"]["q975"] == pytest.approx(np.quantile(f1, 0.975))
+    # a stiffer string (higher first frequency) sticks and slips faster
+    assert section["spearman_with_first_frequency"]["period"] < -0.5
+    assert (tmp_path / "report" / "structure.png").stat().st_size > 0
+
+
+def load_experiment(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bench_structure_main_tiny():
+    out = load_experiment("bench_structure").main(duration=1.0, batch=8, repeat=1)
+    assert out["ok"] == 8 and out["reduction_ms"] > 0 and out["ratio"] > 0
+
+
+def test_structure_bands_main_tiny(tmp_path):
+    out = load_experiment("structure_bands").main(samples=8, duration=15.0, out=str(tmp_path), jobs=1)
+    assert set(out["cases"]) == {"bit law", "+ fields", "+ matrices", "+ both"}
+    assert out["cases"]["+ both"]["f1_hz"]["cv"] > 0
+    assert (tmp_path / "structure_bands.png").exists()

@@ -92,6 +92,8 @@ class CampaignData:
         self.n = int(ds.sizes["realization"]) - self.n_not_run
         self.n_ok = int(ok.sum())
         self.indicators = {k: ds[k].values[ok] for k in INDICATORS if k in ds}
+        # structural uncertainty: the sampled natural frequencies (Hz) of the ok realizations
+        self.natural_frequency = ds["natural_frequency"].values[ok] if "natural_frequency" in ds else None
         keep = np.nonzero(ok)[0][:max_series]
         self.speed = ds.bit_speed.values[keep] if keep.size else np.empty((0, self.time.size))
         self.torque = ds.bit_torque.values[keep] if keep.size else np.empty((0, self.time.size))
@@ -459,6 +461,12 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         "histograms": ("Indicator histograms with the measured value", figure_histograms,
                        (comparison, campaign)),
     }
+    if campaign.natural_frequency is not None:
+        from stickslip.comparison.structure import figure_structure
+
+        figures["structure"] = ("Structural uncertainty: the sampled natural frequencies and the "
+                                "indicators against the first", figure_structure,
+                                (campaign.natural_frequency, campaign.indicators))
     paths = {}
     for key, (_, fn, args) in figures.items():
         paths[key] = out / f"{key}.png"
@@ -468,6 +476,10 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
     figures["convergence"] = ("Monte Carlo convergence of means and quantiles", None, None)
     payload = public(comparison)
     payload["convergence"] = tables
+    if campaign.natural_frequency is not None:
+        from stickslip.comparison.structure import structure_summary
+
+        payload["structure"] = structure_summary(campaign.natural_frequency, campaign.indicators)
     from stickslip.schema import finite_json
 
     (out / "comparison.json").write_text(finite_json(payload))
