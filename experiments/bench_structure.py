@@ -85,7 +85,9 @@ def main(duration: float = 60.0, batch: int = 64, repeat: int = 3) -> dict:
     print(f"  integration, one shared model:                   {out['integrate_shared_model_ms']:.3f} ms")
     print(f"  reduction (fields, FEM, Lanczos, matrices, damping): {out['reduction_ms']:.3f} ms "
           f"(of which the Lanczos modes {out['lanczos_ms']:.3f} ms)")
-    print(f"  ratio reduction / integration: {100 * out['ratio']:.1f} % (budget 10 %)")
+    out["ratio_shared"] = t_sample / t_shared
+    print(f"  ratio reduction / integration: {100 * out['ratio']:.1f} % (budget 10 %); against "
+          f"the shared model's integration {100 * out['ratio_shared']:.1f} %")
     return out
 
 

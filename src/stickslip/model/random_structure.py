@@ -323,6 +323,7 @@ class Structure:
     mass_dispersion: float
     stiffness_dispersion: float
     nominal_model: ModalModel
+    tables: tuple[str, ...] = ()       # the config's structural tables
 
     @property
     def active(self) -> bool:
@@ -331,15 +332,9 @@ class Structure:
             or self.stiffness_dispersion > 0
 
     @property
-    def field_names(self) -> tuple[str, ...]:
-        return tuple(self.nominal_fields)
-
-    @property
     def nominal_fields(self) -> dict:
         """The properties that have a field table (stored over (realization, x))."""
         return {k: v for k, v in self.nominal.items() if k in self.tables}
-
-    tables: tuple[str, ...] = ()
 
     def sample(self, seed: int, start: int, stop: int) -> dict:
         """Realizations ``start..stop-1``: ``fields`` (property -> (n, n_el)), ``batch`` (a
@@ -361,7 +356,7 @@ class Structure:
                     xi[name][j] = rng.standard_normal(self.fields[name].gaussian.n_modes)
             if self.damping_dispersion > 0:  # Gamma, mean the nominal ratio, cv the dispersion
                 shape = 1.0 / self.damping_dispersion**2
-                ratios[j] = rng.gamma(shape, self.damping_ratios / shape)
+                ratios[j] = rng.standard_gamma(shape, self.modes) * (self.damping_ratios / shape)
             for disp, draws in ((self.mass_dispersion, m_draws), (self.stiffness_dispersion, k_draws)):
                 if disp > 0:
                     draws[0][j], draws[1][j] = germ_draws(self.modes, disp, rng)
