@@ -44,6 +44,7 @@ distribution = "gamma"
 dispersion = 0.2
 """
 KERNELS = kernel.available()
+NUMPY = kernel.resolve() == "numpy"  # the default kernel is the NumPy one: shorter campaigns
 
 
 # -- config -------------------------------------------------------------------------------------
@@ -269,9 +270,9 @@ def test_stability_limits_vectorised_equal_the_scalar_bisection():
 
 # -- campaigns ------------------------------------------------------------------------------------
 
-BASE = """
+BASE = f"""
 [simulation]
-duration = 12.0
+duration = {6.0 if NUMPY else 12.0}
 [uncertainty.a0]
 distribution = "gamma"
 mean = 4705.80
@@ -315,6 +316,7 @@ def test_structural_campaign_keeps_its_draws_and_does_not_depend_on_batching(tmp
         assert ds["x"].attrs["units"] == "m" and ds["natural_frequency"].attrs["units"] == "Hz"
 
 
+@pytest.mark.slow  # 6 s with the C kernel, 35 s with the NumPy one
 def test_report_shows_the_frequency_spread_and_the_indicators_against_it(tmp_path):
     import json
 
@@ -322,7 +324,8 @@ def test_report_shows_the_frequency_spread_and_the_indicators_against_it(tmp_pat
     from stickslip.records.read import load_record
 
     store = tmp_path / "s.zarr"
-    values = campaign(BASE.replace("duration = 12.0", "duration = 40.0") + FIELDS, store, samples=16)
+    text = BASE.replace("duration = 6.0", "duration = 40.0").replace("duration = 12.0", "duration = 40.0")
+    values = campaign(text + FIELDS, store, samples=16)
     record = load_record(__import__("pathlib").Path(__file__).resolve().parents[1] / "data"
                          / "field_reference_120rpm.csv")
     build_report(store, record, tmp_path / "report")
@@ -353,7 +356,8 @@ def test_bench_structure_main_tiny():
 
 
 def test_structure_bands_main_tiny(tmp_path):
-    out = load_experiment("structure_bands").main(samples=8, duration=15.0, out=str(tmp_path), jobs=1)
+    out = load_experiment("structure_bands").main(samples=8, duration=6.0 if NUMPY else 15.0,
+                                                  out=str(tmp_path), jobs=1)
     assert set(out["cases"]) == {"bit law", "+ fields", "+ matrices", "+ both"}
     assert out["cases"]["+ both"]["f1_hz"]["cv"] > 0
     assert (tmp_path / "structure_bands.png").exists()
