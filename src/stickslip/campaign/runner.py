@@ -29,14 +29,11 @@ region writes of whole chunks, so the campaign streams to disk with flat memory)
 
 from __future__ import annotations
 
-import collections
 import concurrent.futures
 import hashlib
 import json
 import math
 import os
-import queue
-import threading
 import time as _time
 from datetime import datetime, timezone
 from functools import lru_cache
@@ -47,23 +44,22 @@ import numpy as np
 from stickslip import __version__
 from stickslip.config.parse import Config, parse_config
 from stickslip.errors import StickslipError, check
+from stickslip.schema import PARAMETER_NAMES, Status, law_parameter_names
 from stickslip.solver.kernel import resolve as resolve_kernel
 from stickslip.solver.scheme import PARAMETER_ATTRS, VARIABLE_ATTRS, integrate
 from stickslip.cycles.indicators import INDICATORS, envelope, indicators
 from stickslip.stochastic import StochasticBitModel, from_spec
-from stickslip.stochastic.bitmodel import PARAMETER_ORDER
 from stickslip.stochastic.processes import TorqueFluctuation
+from stickslip.campaign.scheduler import SharedBatches
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 from stickslip.campaign import structure as structural
 
 SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
-STATUS_NOT_RUN, STATUS_OK, STATUS_DIVERGED, STATUS_FAILED = -1, 0, 1, 2
 QUANTILES = (0.025, 0.5, 0.975)
-SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"
 LOCK = f"{BOOKKEEPING}/stickslip.lock"  # flock'ed by the command that runs the campaign
-CHECKED = (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")  # a checksum per chunk of each
+CHECKED = (*SERIES, *PARAMETER_NAMES, *INDICATORS, "status")  # a checksum per chunk of each
 ENVELOPES = ("bit_speed_envelope", "bit_torque_envelope")
 # what a store's creation makes at its top level: only these may be wiped by a rerun
 STORE_ENTRIES = {"zarr.json", BOOKKEEPING, "realization", "time", "quantile", *CHECKED, *ENVELOPES,
@@ -115,7 +111,7 @@ def stochastic_model(config: Config) -> StochasticBitModel:
         except (OSError, ValueError) as err:
             raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
         return PosteriorBitModel(config.bit.law, table, str(path))
-    parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_ORDER}
+    parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_NAMES}
     fluctuation = None
     for name, spec in config.uncertainty.items():
         where = f"{config.source}: [uncertainty.{name}]"
@@ -158,29 +154,28 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     sim = config.simulation
     effect_columns = getattr(stochastic, "effect_columns", ())
     n = stop - start
-    params = {k: np.empty(n) for k in PARAMETER_ORDER}
+    params = {k: np.empty(n) for k in PARAMETER_NAMES}
     drawn_effects = {k: np.empty(n) for k in effect_columns}
     factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
     for j in range(n):
         rng = realization_rng(seed, start + j)
         drawn = stochastic.sample_parameters(1, rng)
-        for k in PARAMETER_ORDER:
+        for k in PARAMETER_NAMES:
             params[k][j] = drawn[k][0]
         for k in effect_columns:
             drawn_effects[k][j] = drawn[k][0]
         if factors is not None:
             factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
                                                        parameters=drawn)[0]
-    law_keys = PARAMETER_ORDER if config.bit.law == "hysteretic" else PARAMETER_ORDER[:4]
+    law_keys = law_parameter_names(config.bit.law)
     from stickslip.model.bitrock import law_from_parameters
-    from stickslip.config.parse import effects_of
 
     effects = config.solver_effects(drawn_effects)
     structure = structural.draw(structural.structure_for(config_text, source), seed, start, stop)
     modal_batch = None if structure is None else structure["batch"]
 
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
-    status = np.full(n, STATUS_FAILED, dtype=np.int8)
+    status = np.full(n, Status.FAILED, dtype=np.int8)
     errors = []
     groups = [np.arange(n)]
     for attempt in range(2):  # the batch at once; on an error, each realization alone
@@ -192,7 +187,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
                                 duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
                                 n_realizations=group.size, speed_limit=speed_limit,
                                 torque_factor=None if factors is None else factors[group],
-                                effects=effects_of(effects, group),
+                                effects=effects.rows(group),
                                 modal_batch=None if modal_batch is None else modal_batch.rows(group))
             except (StickslipError, FloatingPointError, ValueError) as err:
                 if attempt == 0:
@@ -245,7 +240,7 @@ def store_arrays(store: str) -> dict:
         root = zarr.open_group(store, mode="r+")
         _STORE_ARRAYS.clear()
         _STORE_ARRAYS[key] = {name: root[name] for name in
-                              (*SERIES, *PARAMETER_ORDER, *INDICATORS, "status")}
+                              (*SERIES, *PARAMETER_NAMES, *INDICATORS, "status")}
         _STORE_ARRAYS[key].update({name: root[name] for name in structural.STRUCTURE_ENTRIES
                                    if name in root and name not in ("x", "mode")})
     return _STORE_ARRAYS[key]
@@ -293,7 +288,7 @@ def write_result(root, result) -> dict:
     the checksum of each chunk written (for the batch's done-marker)."""
     a, b = result["start"], result["stop"]
     values = {**{name: result["series"][name] for name in SERIES},
-              **{name: result["params"][name] for name in PARAMETER_ORDER},
+              **{name: result["params"][name] for name in PARAMETER_NAMES},
               **{name: result["indicators"][name] for name in INDICATORS},
               "status": result["status"]}
     sums = {}
@@ -434,11 +429,10 @@ class Campaign:
             array(name, (n, n_time), ("realization", "time"), "float64", VARIABLE_ATTRS[name],
                   np.nan, chunks=(min(self.batch_size, n), n_time))
         chunk = (min(self.batch_size, n),)
-        for name in PARAMETER_ORDER:
+        for name in PARAMETER_NAMES:
             array(name, (n,), ("realization",), "float64", PARAMETER_ATTRS[name], np.nan, chunk)
         array("status", (n,), ("realization",), "int8",
-              {"long_name": "realization status", "flag_values": [-1, 0, 1, 2],
-               "flag_meanings": "not_run ok diverged failed"}, STATUS_NOT_RUN, chunk)
+              {**Status.attrs(), "flag_values": [int(s) for s in Status]}, Status.NOT_RUN, chunk)
         for name, (unit, label) in INDICATORS.items():
             array(name, (n,), ("realization",), "float64", {"units": unit, "long_name": label},
                   np.nan, chunk)
@@ -476,10 +470,10 @@ class Campaign:
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _, model, _, n_time, _ = _prepared(self.config.text, self.config.source)  # config errors first
-        from stickslip.solver.scheme import _grid, check_time_step
+        from stickslip.solver.scheme import check_time_step, step_counts
 
         sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
-        _grid(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
+        step_counts(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
         check_time_step(model, sim.dt)
         if not (self.store / MANIFEST).exists():
             _check_room(self.store, self.samples, n_time)
@@ -538,9 +532,9 @@ class Campaign:
                 pool.result().shutdown(kill_workers=True)  # idle, or an error is on its way
         status = np.asarray(root["status"][:])
         return {"store": str(self.store), "samples": self.samples,
-                "ok": int(np.sum(status == STATUS_OK)),
-                "diverged": int(np.sum(status == STATUS_DIVERGED)),
-                "failed": int(np.sum(status == STATUS_FAILED)),
+                "ok": int(np.sum(status == Status.OK)),
+                "diverged": int(np.sum(status == Status.DIVERGED)),
+                "failed": int(np.sum(status == Status.FAILED)),
                 "resumed_with": done_before, "computed": self.samples - done_before,
                 "errors": errors, "repaired": self.repaired, "worker_peak_mb": worker_peak,
                 "wall_time_s": _time.perf_counter() - started}
@@ -567,91 +561,18 @@ class Campaign:
                                        else "generator")(tasks)
 
     def _shared_pool(self, pending, pool, root):
-        """Results of the pending batches on ``n_jobs`` cores: ``n_jobs - 1`` local workers
-        (forked or loky, from the future ``pool``; none for one job) and this process.
-        The workers take batches from the front, each fed the next as it finishes; this
-        process takes them from the back. Whoever takes the last batch left splits it in two
-        and leaves the other half (down to :data:`SMALLEST_SPLIT` realizations), so the cores
-        finish together. A half, or a batch run before the store (the future ``root``) is
-        open, comes back whole and is written here. Who computes a realization, and with
-        which others, does not change its bits."""
-        todo = collections.deque((a, b, a, b) for a, b in pending)  # (start, stop) of batch
-        lock = threading.Lock()
-        finished = queue.Queue()
+        """Results of the pending batches shared by the local workers and this process
+        (:class:`stickslip.campaign.scheduler.SharedBatches`)."""
         args = (self.config.text, self.config.source, self.seed)
-        count = {"tasks": len(todo)}  # tasks not yet back (a split makes one more)
-        halves: dict = {}
 
-        def store(task):
-            whole = task[:2] == task[2:]
-            return (str(self.store) if whole and root.done() and root.exception() is None
-                    else None)
+        def run(a, b, store):
+            return run_batch(*args, a, b, self.speed_limit, store=store)
 
-        def take(front: bool):
-            with lock:
-                if not todo:
-                    return None
-                a, b, a0, b0 = todo.popleft() if front else todo.pop()
-                if todo or pool is None or b - a < 2 * SMALLEST_SPLIT:
-                    return a, b, a0, b0
-                m = (a + b) // 2
-                first, second = (a, m, a0, b0), (m, b, a0, b0)
-                todo.append(second if front else first)
-                count["tasks"] += 1
-                return first if front else second
+        def submit(executor, a, b, store):
+            return executor.submit(run_batch, *args, a, b, self.speed_limit, store=store)
 
-        def back(task, result):
-            """The batch's result once all its parts are back (else None)."""
-            with lock:
-                count["tasks"] -= 1
-            if task[:2] == task[2:]:
-                return result
-            parts = halves.setdefault(task[2], [])
-            parts.append(result)
-            if sum(r["stop"] - r["start"] for r in parts) < task[3] - task[2]:
-                return None
-            return _merge(sorted(halves.pop(task[2]), key=lambda r: r["start"]))
-
-        def feed(_=None):
-            task = take(front=True)
-            if task is not None:
-                future = pool.result().submit(run_batch, *args, *task[:2], self.speed_limit,
-                                              store=store(task))
-                # the next task only after a success: a failed pool fails every later task
-                future.add_done_callback(lambda f: (finished.put((task, f)),
-                                                    f.exception() is None and feed()))
-
-        def start_workers(started):
-            if started.exception() is None:  # else it is raised where the pool is awaited
-                for _ in range(self.n_jobs - 1):
-                    feed()
-
-        if pool is not None:
-            pool.add_done_callback(start_workers)
-        while True:
-            with lock:
-                if not count["tasks"]:
-                    break
-            while not finished.empty():
-                task, future = finished.get()
-                if (result := back(task, future.result())) is not None:
-                    yield result
-            task = take(front=False)
-            if task is not None:
-                result = run_batch(*args, *task[:2], self.speed_limit, store=store(task))
-            else:
-                with lock:
-                    if not count["tasks"]:  # the last one came back above
-                        break
-                try:
-                    task, future = finished.get(timeout=1.0)
-                except queue.Empty:
-                    if pool is not None and pool.done() and hasattr(pool.result(), "check"):
-                        pool.result().check()  # a dead worker's batch would never come back
-                    continue
-                result = future.result()
-            if (result := back(task, result)) is not None:
-                yield result
+        yield from SharedBatches(pending, pool=pool, root=root, n_jobs=self.n_jobs, run=run,
+                                 submit=submit, merge=_merge, store=str(self.store)).results()
 
     def _write(self, result):
         a, b = result["start"], result["stop"]

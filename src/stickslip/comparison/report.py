@@ -22,14 +22,18 @@ without it, noise-sensitive indicators (the minimum speed in the stick phase) co
 
 from __future__ import annotations
 
-import base64
+
 import html
 import json
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from stickslip.comparison.htmlpage import image
+from stickslip.schema import Status, finite
+from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
 from stickslip.records.read import record_from_arrays
 from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
@@ -39,7 +43,8 @@ MAX_CYCLE_REALIZATIONS = 200  # realizations read for cycle envelopes and SWA ba
 SWA_WIDTH = 0.05  # rad/s; wider than the seed's 0.01 so that each realization's curve is smooth
 
 
-def _percentile(values, x):
+def percentile_rank(values, x):
+    """The percentile (0-100, ties counted half) of ``x`` among the finite ``values``."""
     v = values[np.isfinite(values)]
     if v.size == 0 or not np.isfinite(x):
         return np.nan
@@ -56,28 +61,6 @@ def verdict(percentile: float) -> str:
     return "consistent"
 
 
-def sensor_noise(record, omega: float) -> tuple[float, float]:
-    """Robust white-noise std of a record's bit speed and torque: ``1.4826 MAD`` of the
-    fourth differences divided by ``sqrt(70)`` (their variance is 70 sigma^2 for white noise,
-    while a signal smooth on the sampling scale nearly cancels), taken where the bit sticks
-    well below the stick level (true speed ~0) when at least 50 such runs of five samples
-    exist, else over the whole record."""
-    from stickslip.cycles.phases import stick_mask
-
-    w, q = record.bit_speed.values, record.bit_torque.values
-    inner = stick_mask(w, omega) & (np.abs(w) < 0.05 * abs(omega))
-    order = 4
-    n = w.size - order
-    ok = np.ones(max(n, 0), dtype=bool)
-    for j in range(order + 1):
-        ok &= inner[j:j + n]
-    if ok.sum() < 50:
-        ok = np.ones(max(n, 0), dtype=bool)
-    mad = lambda x: 1.4826 * np.median(np.abs(x - np.median(x))) if x.size else 0.0  # noqa: E731
-    scale = np.sqrt(70.0)
-    return (float(mad(np.diff(w, order)[ok]) / scale), float(mad(np.diff(q, order)[ok]) / scale))
-
-
 class CampaignData:
     """What the report reads from a store: indicators of all realizations, series of a few."""
 
@@ -87,8 +70,8 @@ class CampaignData:
         self.attrs = dict(ds.attrs)
         self.time = ds.time.values
         status = ds.status.values
-        ok = status == 0
-        self.n_not_run = int(np.sum(status == -1))  # an unfinished store: left out, not "not ok"
+        ok = status == Status.OK
+        self.n_not_run = int(np.sum(status == Status.NOT_RUN))  # an unfinished store: left out, not "not ok"
         self.n = int(ds.sizes["realization"]) - self.n_not_run
         self.n_ok = int(ok.sum())
         self.indicators = {k: ds[k].values[ok] for k in INDICATORS if k in ds}
@@ -139,7 +122,27 @@ def _swa_curve(speed, torque, grid):
     return mean
 
 
-def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
+@dataclass
+class Comparison:
+    """A campaign against a record: ``summary`` (what ``comparison.json`` holds: ``indicators``,
+    ``cycle_distances``, ``coverage``, ``swa_distance_relative``, ``sensor_noise``, counts) and
+    the arrays the figures draw (``swa`` curves, per-cycle indicators, ``cycle_bands``)."""
+
+    summary: dict
+    swa: dict
+    measured_cycles: dict
+    simulated_cycles: dict
+    cycle_bands: dict | None
+
+    def __getitem__(self, key):
+        return self.summary[key]
+
+    def to_json(self) -> dict:
+        """The summary with plain numbers (NaN as ``None``)."""
+        return public(self)
+
+
+def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
     """The comparison table and distances (see module doc)."""
     from scipy import stats
 
@@ -151,7 +154,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
         sim = sim[np.isfinite(sim)]
-        pct = _percentile(sim, measured[name])
+        pct = percentile_rank(sim, measured[name])
         q = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
         rows.append({"indicator": name, "label": label, "unit": unit, "measured": measured[name],
                      "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
@@ -185,15 +188,15 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> dict:
     both = np.isfinite(swa_meas) & np.isfinite(swa_sim_median)
     swa_distance = (float(np.sqrt(np.mean((swa_meas[both] - swa_sim_median[both]) ** 2))
                          / np.mean(np.abs(q_meas))) if both.any() else np.nan)
-    coverage = _cycle_coverage(campaign, record, omega)
-    return {"omega": omega, "indicators": rows, "cycle_distances": distances,
+    coverage, bands = _cycle_coverage(campaign, record, omega)
+    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
             "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
             "swa_distance_relative": swa_distance, "coverage": coverage,
             "realizations": campaign.n, "realizations_ok": campaign.n_ok,
             "realizations_not_run": getattr(campaign, "n_not_run", 0),
-            "measured_cycles": int(measured_cycles["period"].size),
-            "_swa": {"grid": grid, "measured": swa_meas, "simulated": swa_sim},
-            "_measured_cycles": measured_cycles, "_simulated_cycles": sim_cycles}
+            "measured_cycles": int(measured_cycles["period"].size)}
+    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
+                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
 
 
 def _cycle_envelopes(campaign, omega, duration):
@@ -231,7 +234,7 @@ def _cycle_coverage(campaign, record, omega):
     measured = cycle_grids(record, seg, duration=duration, variables=("bit_speed", "bit_torque"))
     env = _cycle_envelopes(campaign, omega, duration)
     if env is None:
-        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}
+        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}, None
     out = {}
     for key, name in (("speed", "bit_speed"), ("torque", "bit_torque")):
         lo, _, hi = env[key]
@@ -241,9 +244,7 @@ def _cycle_coverage(campaign, record, omega):
         frac = np.where(valid.any(axis=1), np.sum(inside & valid, axis=1) / np.maximum(valid.sum(axis=1), 1), np.nan)
         out[key] = frac.tolist()
         out[f"{key}_mean"] = float(np.nanmean(frac))
-    out["_envelope"] = env
-    out["_measured"] = measured
-    return out
+    return out, {"envelope": env, "measured": measured}
 
 
 # ---------------------------------------------------------------------------------- figures
@@ -283,7 +284,7 @@ def figure_time(campaign, record, path, window=60.0):
 
 def figure_torque_speed(comparison, record, path):
     plt = _plt()
-    swa = comparison["_swa"]
+    swa = comparison.swa
     fig, ax = plt.subplots(figsize=(8, 5))
     ax.plot(record.bit_speed.values, record.bit_torque.values, ".", ms=1.5, color="0.7",
             label="measured samples")
@@ -305,9 +306,10 @@ def figure_torque_speed(comparison, record, path):
 def figure_cycles(comparison, path):
     plt = _plt()
     cov = comparison["coverage"]
+    bands = comparison.cycle_bands
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    if "_envelope" in cov:
-        measured, env = cov["_measured"], cov["_envelope"]
+    if bands is not None:
+        measured, env = bands["measured"], bands["envelope"]
         ct = measured.cycle_time.values
         for ax, key, name, label in ((axes[0], "speed", "bit_speed", "bit speed (rad/s)"),
                                      (axes[1], "torque", "bit_torque", "torque on bit (N m)")):
@@ -380,11 +382,6 @@ def figure_convergence(campaign, path):
 
 
 # ---------------------------------------------------------------------------------- report
-def _img(path: Path) -> str:
-    data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(path.stem)}" src="data:image/png;base64,{data}">'
-
-
 def _fmt(x):
     if isinstance(x, str):
         return html.escape(x)
@@ -393,19 +390,9 @@ def _fmt(x):
     return f"{x:.4g}"
 
 
-def public(comparison: dict) -> dict:
-    """The comparison without its private plotting arrays (JSON-ready)."""
-    def clean(v):
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items() if not str(k).startswith("_")}
-        if isinstance(v, (list, tuple)):
-            return [clean(x) for x in v]
-        if isinstance(v, (np.floating, float)):
-            return float(v) if np.isfinite(v) else None
-        if isinstance(v, np.integer):
-            return int(v)
-        return v
-    return clean(comparison)
+def public(comparison) -> dict:
+    """The JSON-ready summary of a :class:`Comparison` (or of its summary dict)."""
+    return finite(comparison.summary if isinstance(comparison, Comparison) else comparison)
 
 
 def _appendix(pages, out: Path) -> str:
@@ -417,7 +404,7 @@ def _appendix(pages, out: Path) -> str:
         link = os.path.relpath(page_path, out)
         parts.append(f"<h2>{html.escape(caption)}</h2><p>The whole page: <a href='{html.escape(link)}'>"
                      f"{html.escape(link)}</a></p>"
-                     + "".join(_img(png) for png in sorted(page_path.parent.glob("*.png"))))
+                     + "".join(image(png) for png in sorted(page_path.parent.glob("*.png"))))
     return "".join(parts)
 
 
@@ -495,6 +482,7 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         f"<td>{_fmt(v['ks_pvalue'])}</td></tr>" for k, v in comparison["cycle_distances"].items())
     n_ok = sum(r["verdict"] == "consistent" for r in comparison["indicators"])
     cov = comparison["coverage"]
+    bands = comparison.cycle_bands
     unfinished = (f"; <b>unfinished campaign: {campaign.n_not_run} realizations have not run</b>"
                   if campaign.n_not_run else "")
     body = f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
@@ -518,7 +506,7 @@ noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['se
 <h2>Distances between per-cycle distributions</h2><table><tr><th>per-cycle indicator</th>
 <th>Wasserstein</th><th>Wasserstein / measured std</th><th>KS statistic</th><th>KS p-value</th></tr>
 {drows}</table>
-""" + "".join(f"<h2>{html.escape(caption)}</h2>{_img(paths[key])}"
+""" + "".join(f"<h2>{html.escape(caption)}</h2>{image(paths[key])}"
               for key, (caption, _, _) in figures.items()) + _appendix(appendix, out) + "</body></html>"
     index = out / "index.html"
     index.write_text(body, encoding="utf-8")

@@ -16,7 +16,7 @@ On a set of measured cycles, a model (law + effects, on the config's drillstring
   windows), divided by the same torque std.
 
 The simulations are seen through the record's sensors: white noise of the std estimated from
-the record (:func:`stickslip.comparison.report.sensor_noise`) is added to the simulated speed and torque
+the record (:func:`stickslip.cycles.noise.sensor_noise`) is added to the simulated speed and torque
 (one fixed draw for every candidate), since extremes such as the breakaway torque and the peak
 speed are biased upward by noise.
 
@@ -46,16 +46,20 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 from pathlib import Path
 
 import numpy as np
 from scipy import optimize, signal
 
-from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
+from stickslip.model.bitrock import reversible_torque
+from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
 from stickslip.cycles.segmentation import segment, sliding_window_average
+from stickslip.arrays import runs
 from stickslip.errors import check
-from stickslip.identify.least_squares import HELD_A1, SEED_G1, reversible_torque
+from stickslip.schema import Status
+from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
 
 # calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
@@ -70,7 +74,11 @@ SWA_WIDTH = 0.5
 REFINE = np.array([0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4])  # around a slip-fitted law effect
 SHAPE = np.array([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6])  # a2, a3 scale factors
 NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
-LAW_EFFECTS = ("hysteresis", "viscous_friction", "frictional_memory")
+
+
+def law_effects() -> tuple[str, ...]:
+    """The catalogued effects that show in the slip-phase law, in catalogue order."""
+    return tuple(n for n, e in EFFECTS.items() if e.level == "law")
 
 
 @dataclass
@@ -80,24 +88,13 @@ class ModelState:
     law: dict
     effects: dict = field(default_factory=dict)  # effect name -> parameter value
 
-    def kernel(self) -> tuple[dict, dict]:
-        """(law parameters a0..g2, solver effects) of this model."""
-        k = self.effects.get("hysteresis", 0.0)
-        law = {**self.law, "g1": SEED_G1 if k > 0 else 0.0, "g2": max(k, 0.0) / SEED_G1}
-        eff = {}
-        if "viscous_friction" in self.effects:
-            eff["viscous"] = self.effects["viscous_friction"]
-        if "frictional_memory" in self.effects:
-            eff["memory_time"] = self.effects["frictional_memory"]
-        if "static_friction" in self.effects:
-            eff["static_ratio"] = self.effects["static_friction"]
-        return law, eff
-
-
-def _runs(mask):
-    """(start, stop) of the contiguous runs of True in ``mask``."""
-    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    def kernel(self, model=None, top_speed: float = 0.0):
+        """(law parameters a0..g2, :class:`SolverEffects`) of this model; every effect adds its
+        law parameters and solver terms (its values scalars or arrays over realizations)."""
+        law = {**self.law, "g1": 0.0, "g2": 0.0}
+        for name, value in self.effects.items():
+            law.update(EFFECTS[name].law_parameters(value))
+        return law, solver_effects(self.effects, model=model, top_speed=top_speed)
 
 
 def _law_torque(p, names, w, a, rate, measured=None, runs=None):
@@ -106,51 +103,72 @@ def _law_torque(p, names, w, a, rate, measured=None, runs=None):
     restarts at each run from the ``measured`` torque, so the stick phase (where the law
     of a noisy speed near zero is meaningless) does not leak into the slip."""
     a0, a2, a3 = p[:3]
-    rest = dict(zip(names, p[3:]))
     t = reversible_torque(w, a0, HELD_A1, a2, a3)
-    if "hysteresis" in rest:
-        t = t * np.maximum(0.0, 1 + np.sign(w) * rest["hysteresis"] * a)
-    if "viscous_friction" in rest:
-        t = t + rest["viscous_friction"] * w
-    tau = rest.get("frictional_memory", 0.0)
-    if tau > 0:
-        beta = 1 - math.exp(-1.0 / (rate * tau))
-        if runs is None:
-            return signal.lfilter([beta], [1, beta - 1], t, zi=[t[0] * (1 - beta)])[0]
-        out = t.copy()
-        for s0, s1 in zip(*runs):
-            out[s0:s1] = signal.lfilter([beta], [1, beta - 1], t[s0:s1],
-                                        zi=[measured[s0] * (1 - beta)])[0]
-        return out
+    for name, value in zip(names, p[3:]):
+        t = EFFECTS[name].slip_torque(t, w, a, value, rate=rate, measured=measured, runs=runs)
     return t
 
 
-BOUNDS = {"hysteresis": (-0.05, 0.05), "viscous_friction": (0.0, 2e3), "frictional_memory": (0.0, 2.0)}
-STARTS = {"hysteresis": 1e-3, "viscous_friction": 10.0, "frictional_memory": 0.05}
+class SlipData(NamedTuple):
+    """The record's series the law fits read (speed rad/s, acceleration rad/s^2, torque N m)."""
+
+    speed: np.ndarray
+    acceleration: np.ndarray
+    torque: np.ndarray
+    rate: float
+
+
+@dataclass(frozen=True)
+class DiagnosisResult:
+    """What :meth:`Diagnosis.fit` found; :meth:`to_json` is the JSON of ``stickslip diagnose``."""
+
+    missing_effect: str | None
+    effects: list
+    explained: bool
+    unexplained: str | None
+    gap_floor: float
+    gap_before: float
+    gap_after: float
+    where: str
+    candidates: list
+    parameters: dict
+    gap_parts_before: dict
+    baseline: str
+    significance: float
+    law_significance: float
+
+    GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
+                  "torque std, (simulated - measured) / cycle std of period, peak speed, "
+                  "stick duration, breakaway torque, and SWA distance / torque std")
+
+    def to_json(self) -> dict:
+        out = {f.name: getattr(self, f.name) for f in fields(self)}
+        out["gap_metric"] = self.GAP_METRIC
+        return out
 
 
 def fit_law(record_arrays, mask, names, start_law=None):
     """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
     samples in ``mask``; returns (law dict, effect dict, residual series)."""
     w, a, t, rate = record_arrays
-    names = [n for n in LAW_EFFECTS if n in names]
+    names = [n for n in law_effects() if n in names]
     start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
-    x0 = [start["a0"], start["a2"], start["a3"]] + [STARTS[n] for n in names]
-    lo = [1e-9, 0.0, 0.0] + [BOUNDS[n][0] for n in names]
-    hi = [np.inf, 1e3, 1e3] + [BOUNDS[n][1] for n in names]
+    x0 = [start["a0"], start["a2"], start["a3"]] + [EFFECTS[n].fit_start for n in names]
+    lo = [1e-9, 0.0, 0.0] + [EFFECTS[n].fit_bounds[0] for n in names]
+    hi = [np.inf, 1e3, 1e3] + [EFFECTS[n].fit_bounds[1] for n in names]
     x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     scale = float(np.std(t[mask])) or 1.0
 
-    runs = _runs(mask)
+    slip_runs = runs(mask)
 
     def residual(p):
-        return (_law_torque(p, names, w, a, rate, t, runs) - t)[mask]
+        return (_law_torque(p, names, w, a, rate, t, slip_runs) - t)[mask]
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
     p = res.x
     law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
     return (law, {n: float(v) for n, v in zip(names, p[3:])},
-            _law_torque(p, names, w, a, rate, t, _runs(np.isfinite(w) & np.isfinite(a))) - t)
+            _law_torque(p, names, w, a, rate, t, runs(np.isfinite(w) & np.isfinite(a))) - t)
 
 
 class Diagnosis:
@@ -196,23 +214,22 @@ class Diagnosis:
         self.omega = self.seg.omega
         self.rate = float(record.attrs.get("sampling_rate", 1 / np.median(np.diff(record.time.values))))
         t = record.time.values
-        self.arrays = (record.bit_speed.values, record.bit_acceleration.values,
-                       record.bit_torque.values, self.rate)
-        self.cycles = cycle_indicators(t, self.arrays[0], self.arrays[2], self.omega)
+        self.arrays = SlipData(record.bit_speed.values, record.bit_acceleration.values,
+                               record.bit_torque.values, self.rate)
+        self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
         n = self.seg.n_cycles
         check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
               "for cross-validation")
         self.cycle_of_sample = np.full(t.size, -1)
         for c in range(n):
             self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
-        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays[1])
-        self.torque_scale = float(np.std(self.arrays[2][self.slip]))
+        self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays.acceleration)
+        self.torque_scale = float(np.std(self.arrays.torque[self.slip]))
         self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
                        for k in DYNAMIC}
         self.model = self.config.modal_model()
         self.duration = float(t[-1] - t[0]) + TRANSIENT
-        self.mud_unit = mud_damping_terms(self.model, 1.0, self.omega)
-        from stickslip.comparison.report import sensor_noise
+        from stickslip.cycles.noise import sensor_noise
 
         # the simulations are seen through the record's sensors (as in the report): extremes
         # such as the breakaway torque and the peak speed are biased upward by white noise
@@ -230,28 +247,19 @@ class Diagnosis:
         from stickslip.model.bitrock import law_from_parameters
         from stickslip.solver.scheme import integrate
 
-        law, eff = state.kernel()
-        n = 1
-        mud = state.effects.get("mud_damping", 0.0)
-        law = {k: np.full(1, v) for k, v in law.items()}
+        values, law, n = dict(state.effects), dict(state.law), 1
         if batch:
-            (name, values), = batch.items()
-            n = len(values)
-            law = {k: np.full(n, v[0]) for k, v in law.items()}
-            values = np.asarray(values, float)
-            if name == "mud_damping":
-                mud = values
-            elif name == "shape":
-                law["a2"] = law["a2"] * values
-                law["a3"] = law["a3"] * values
-            elif name == "hysteresis":
-                law["g1"] = np.where(values > 0, SEED_G1, 0.0)
-                law["g2"] = np.maximum(values, 0.0) / SEED_G1
+            (name, grid), = batch.items()
+            grid = np.asarray(grid, float)
+            n = grid.size
+            if name == "shape":  # a2 and a3 scaled together: the law's low-speed shape
+                law = {**law, "a2": law["a2"] * grid, "a3": law["a3"] * grid}
             else:
-                eff[EFFECTS[name].parameter] = values
-        if np.any(np.asarray(mud) > 0):
-            eff["extra_damping"], eff["extra_force"] = self.mud_unit
-            eff["extra_scale"] = np.broadcast_to(np.asarray(mud, float), (n,))
+                values[name] = grid
+        # one value a realization for every effect (a distributed effect scales unit terms)
+        values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
+        law, eff = ModelState(law=law, effects=values).kernel(self.model, self.omega)
+        law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
         out = integrate(self.model, law_from_parameters("hysteretic", **law), top_speed=self.omega,
             duration=self.duration, output_rate=self.rate, n_realizations=n, effects=eff)
         keep = out["time"] >= TRANSIENT
@@ -262,7 +270,7 @@ class Diagnosis:
         for r in range(n):
             w = out["bit_speed"][r, keep] + noise_w
             q = out["bit_torque"][r, keep] + noise_q
-            if out["status"][r] != 0 or not np.all(np.isfinite(w)):
+            if out["status"][r] != Status.OK or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
             sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.omega),
@@ -280,7 +288,7 @@ class Diagnosis:
             else:
                 parts[k] = float((np.median(sim["cycles"][k]) - np.median(self.cycles[k][cycle_mask]))
                                  / self.spread[k])
-        w, t = self.arrays[0], self.arrays[2]
+        w, t = self.arrays.speed, self.arrays.torque
         sel = np.isin(self.cycle_of_sample, np.nonzero(cycle_mask)[0])
         grid = np.arange(0.25 * self.omega, np.percentile(w[sel], 99), SWA_WIDTH)
         _, m_meas, _ = sliding_window_average(w[sel], t[sel], SWA_WIDTH, grid=grid, min_count=3)
@@ -307,7 +315,7 @@ class Diagnosis:
         train_s, held_s, train_c, held_c = self._fold_masks(fold)
         wanted = list(names) + ([extra] if extra else [])
         law, law_eff, residual = fit_law(self.arrays, train_s, wanted, start)
-        fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in LAW_EFFECTS}
+        fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in law_effects()}
         state = ModelState(law=law, effects={**law_eff, **fixed})
         if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
             state = self._refine_shape(state, residual, train_s, train_c)
@@ -400,38 +408,38 @@ class Diagnosis:
         self.names_ = names
         return self
 
-    def summary(self) -> dict:
-        """The JSON of ``stickslip diagnose``."""
-        clean = [{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])]
+    def result(self) -> DiagnosisResult:
+        """The named result of :meth:`fit`."""
         unexplained = None if self.explained_ else (
             f"a disagreement remains unexplained: the final gap {self.gap_after_:.3g} is "
             f"{self.gap_after_ / self.gap_floor:.3g} times the level of records without a missing "
             f"effect ({self.gap_floor:g}); it lies in {self.where_}")
-        return {"missing_effect": self.missing_effect_, "effects": self.effects_,
-                "explained": self.explained_, "unexplained": unexplained,
-                "gap_floor": self.gap_floor,
-                "gap_before": self.gap_before_, "gap_after": self.gap_after_,
-                "gap_metric": "cross-validated sqrt(mean of squared parts): slip-torque residual / "
-                              "torque std, (simulated - measured) / cycle std of period, peak speed, "
-                              "stick duration, breakaway torque, and SWA distance / torque std",
-                "where": self.where_, "candidates": clean, "parameters": self.parameters_,
-                "gap_parts_before": self.parts_before_, "baseline": self.baseline,
-                "significance": self.significance, "law_significance": self.law_significance}
+        return DiagnosisResult(
+            missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
+            unexplained=unexplained, gap_floor=self.gap_floor, gap_before=self.gap_before_,
+            gap_after=self.gap_after_, where=self.where_,
+            candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
+            parameters=self.parameters_, gap_parts_before=self.parts_before_,
+            baseline=self.baseline, significance=self.significance,
+            law_significance=self.law_significance)
+
+    def summary(self) -> dict:
+        """The JSON of ``stickslip diagnose``."""
+        return self.result().to_json()
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
         from stickslip.config.parse import BitSettings
         from stickslip.config.write import replace, write_config
 
-        law, _ = self.state_.kernel()
-        bit = {k: float(v) for k, v in law.items()}
-        bit.update({EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
-                    if k not in ("hysteresis", "mud_damping")})
-        operation = {"top_speed": float(self.omega),
-                     "mud_damping": float(self.state_.effects.get("mud_damping", 0.0))}
-        config = replace(self.config, bit=BitSettings(law="hysteretic", **bit),
-                         operation=operation, simulation={"duration": float(self.duration)},
-                         uncertainty={})
+        law, _ = self.state_.kernel(self.model, self.omega)
+        # effects without a config key of their own (hysteresis) are in the law's parameters
+        effects = {EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
+                   if EFFECTS[k].table is not None}
+        config = replace(self.config, bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
+                         operation={"top_speed": float(self.omega)},
+                         effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
+                         simulation={"duration": float(self.duration)}, uncertainty={})
         return write_config(config, "augmented model found by `stickslip diagnose`")
 
 
@@ -471,7 +479,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stickslip.comparison.report import _img
+    from stickslip.comparison.htmlpage import image
 
     d = diagnosis
     out = Path(out_dir)
@@ -548,8 +556,8 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             + 
             "<h2>Candidates (first search)</h2><table><tr><th>effect</th><th>held-out gap</th>"
             f"<th>improvement</th><th>fitted</th></tr>{rows}</table>"
-            f"<h2>Where the baseline disagrees</h2>{_img(out / 'residuals.png')}"
-            f"<h2>Before and after</h2>{_img(out / 'before_after.png')}"
+            f"<h2>Where the baseline disagrees</h2>{image(out / 'residuals.png')}"
+            f"<h2>Before and after</h2>{image(out / 'before_after.png')}"
             "<p>The augmented model: <code>augmented.toml</code> (runs with <code>stickslip simulate</code>).</p>"
             "</body></html>")
     index = out / "index.html"

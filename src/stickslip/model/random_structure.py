@@ -115,6 +115,54 @@ def _bands(h, density, shear_modulus, polar_moment):
     return md, mo, ke
 
 
+def _lanczos(md, mo, ke, k):
+    """``k`` Lanczos steps on ``K^-1 M`` in the M inner product, full reorthogonalisation,
+    from ``K^-1 e_bit``: the tridiagonal's ``alpha``, ``beta`` (R, k) and the basis (R, k, n)."""
+    r, n = md.shape
+    mdc, moc, kec = md[:, None, :], mo[:, None, :], ke[:, None, :]
+
+    def mass(x):  # x (R, j, n)
+        y = mdc * x
+        y[..., :-1] += moc * x[..., 1:]
+        y[..., 1:] += moc * x[..., :-1]
+        return y
+
+    def flex(f):  # K^-1 f: element torques (loads below), then twists summed from the top
+        t = np.cumsum(f[..., ::-1], axis=-1)[..., ::-1]
+        return np.cumsum(t / kec, axis=-1)
+
+    v, mv = np.zeros((r, k, n)), np.zeros((r, k, n))
+    alpha, beta = np.zeros((r, k)), np.zeros((r, k))
+    e = np.zeros((r, 1, n))
+    e[..., -1] = 1.0
+    w = flex(e)
+    mw = mass(w)
+    norm = np.sqrt(np.sum(w * mw, axis=-1, keepdims=True))
+    v[:, :1], mv[:, :1] = w / norm, mw / norm
+    for j in range(k):
+        w = flex(mv[:, j:j + 1])
+        alpha[:, j] = np.sum(w[:, 0] * mv[:, j], axis=-1)
+        for _ in range(REORTHOGONALISE):  # full reorthogonalisation (classical Gram-Schmidt)
+            c = np.einsum("rjn,rn->rj", mv[:, :j + 1], w[:, 0])  # v_i^T M w
+            w = w - np.einsum("rj,rjn->rn", c, v[:, :j + 1])[:, None]
+        mw = mass(w)
+        b = np.sqrt(np.sum(w * mw, axis=-1))[:, 0]
+        beta[:, j] = b
+        if j + 1 < k:
+            v[:, j + 1], mv[:, j + 1] = w[:, 0] / b[:, None], mw[:, 0] / b[:, None]
+    return alpha, beta, v
+
+
+def _dense_modes(md, mo, ke, modes):
+    """One string's lowest modes by a dense generalized solve (Cholesky reduction)."""
+    kd = ke + np.concatenate([ke[1:], [0.0]])
+    kk = np.diag(kd) - np.diag(ke[1:], 1) - np.diag(ke[1:], -1)
+    mm = np.diag(md) + np.diag(mo, 1) + np.diag(mo, -1)
+    inv_l = np.linalg.inv(np.linalg.cholesky(mm))
+    lam, y = np.linalg.eigh(inv_l @ kk @ inv_l.T)
+    return lam[:modes], (inv_l.T @ y)[:, :modes]
+
+
 def lanczos_modes(h, density, shear_modulus, polar_moment, modes: int, steps: int | None = None,
                   tol: float = 1e-7):
     """The lowest ``modes`` modes of strings given element by element, by the Lanczos method
@@ -153,39 +201,9 @@ def lanczos_modes(h, density, shear_modulus, polar_moment, modes: int, steps: in
     r, n = density.shape
     k = min(n, steps or modes + 16)
     md, mo, ke = _bands(np.asarray(h, float), density, shear_modulus, polar_moment)
-    mdc, moc, kec = md[:, None, :], mo[:, None, :], ke[:, None, :]
 
-    def mass(x):  # x (R, j, n)
-        y = mdc * x
-        y[..., :-1] += moc * x[..., 1:]
-        y[..., 1:] += moc * x[..., :-1]
-        return y
-
-    def flex(f):
-        t = np.cumsum(f[..., ::-1], axis=-1)[..., ::-1]
-        return np.cumsum(t / kec, axis=-1)
-
-    v = np.zeros((r, k, n))
-    mv = np.zeros((r, k, n))
-    alpha, beta = np.zeros((r, k)), np.zeros((r, k))
     with threadpool_limits(limits=1), np.errstate(all="ignore"):
-        e = np.zeros((r, 1, n))
-        e[..., -1] = 1.0
-        w = flex(e)
-        mw = mass(w)
-        norm = np.sqrt(np.sum(w * mw, axis=-1, keepdims=True))
-        v[:, :1], mv[:, :1] = w / norm, mw / norm
-        for j in range(k):
-            w = flex(mv[:, j:j + 1])
-            alpha[:, j] = np.sum(w[:, 0] * mv[:, j], axis=-1)
-            for _ in range(REORTHOGONALISE):  # full reorthogonalisation (classical Gram-Schmidt)
-                c = np.einsum("rjn,rn->rj", mv[:, :j + 1], w[:, 0])  # v_i^T M w
-                w = w - np.einsum("rj,rjn->rn", c, v[:, :j + 1])[:, None]
-            mw = mass(w)
-            b = np.sqrt(np.sum(w * mw, axis=-1))[:, 0]
-            beta[:, j] = b
-            if j + 1 < k:
-                v[:, j + 1], mv[:, j + 1] = w[:, 0] / b[:, None], mw[:, 0] / b[:, None]
+        alpha, beta, v = _lanczos(md, mo, ke, k)
         t = np.zeros((r, k, k))
         idx = np.arange(k)
         t[:, idx, idx] = alpha
@@ -197,14 +215,8 @@ def lanczos_modes(h, density, shear_modulus, polar_moment, modes: int, steps: in
         lam = 1.0 / theta
         shapes = np.swapaxes(v, 1, 2) @ s
         refined = ~np.all(residual < tol, axis=1) | ~np.all(np.isfinite(lam), axis=1)
-        for i in np.flatnonzero(refined):  # a dense generalized solve
-            kd = ke[i] + np.concatenate([ke[i, 1:], [0.0]])
-            kk = np.diag(kd) - np.diag(ke[i, 1:], 1) - np.diag(ke[i, 1:], -1)
-            mm = np.diag(md[i]) + np.diag(mo[i], 1) + np.diag(mo[i], -1)
-            chol = np.linalg.cholesky(mm)
-            inv_l = np.linalg.inv(chol)
-            lam_i, y = np.linalg.eigh(inv_l @ kk @ inv_l.T)
-            lam[i], shapes[i] = lam_i[:modes], (inv_l.T @ y)[:, :modes]
+        for i in np.flatnonzero(refined):
+            lam[i], shapes[i] = _dense_modes(md[i], mo[i], ke[i], modes)
     shapes = shapes * np.where(shapes[:, -1:, :] < 0, -1.0, 1.0)
     column_sums = md.copy()
     column_sums[:, :-1] += mo
@@ -472,3 +484,20 @@ def check_matrix_dispersions(spec: dict, modes: int, where: str) -> None:
             raise StickslipError(f"{where} {key} must be < {limit:.4g} (sqrt((m+1)/(m+5)) for "
                                  f"m = {modes} modes, the positive-definite ensemble's limit), "
                                  f"got {spec[key]:.6g}")
+
+
+def kernel_modes(model: ModalModel, batch: ModalBatch | None, n: int, dt: float,
+                 law_parameters: dict, gamma: float) -> dict:
+    """The kernel's modal arguments (:func:`stickslip.solver.kernel.run`): the shared model's
+    vectors, or, with a ``batch`` of ``n`` realizations (checked: its shape, and ``dt`` against
+    every realization's stability limit), its (realization, mode) arrays in the lanes."""
+    contiguous = lambda x: np.ascontiguousarray(x, dtype=float)  # noqa: E731
+    if batch is None:
+        return {"omega": contiguous(model.omega), "damping_ratio": contiguous(model.damping_ratio),
+                "phi": contiguous(model.phi_bit), "top_row": contiguous(model.top_torque_row)}
+    check(batch.realizations == n and batch.modes == model.modes, "modal_batch",
+          (batch.realizations, batch.modes), f"hold ({n}, {model.modes}) (realizations, modes)")
+    check_batch_time_step(batch, dt, law_parameters, gamma)
+    return {"modal_per_real": 1, "top_bits": contiguous(batch.top_torque_bit),
+            "omega": contiguous(batch.omega), "damping_ratio": contiguous(batch.damping_ratio),
+            "phi": contiguous(batch.phi_bit), "top_row": contiguous(batch.top_torque_row)}

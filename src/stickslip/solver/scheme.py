@@ -57,15 +57,15 @@ import numpy as np
 from stickslip import __version__
 from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
+from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
-from stickslip.schema import SERIES_ATTRS
+from stickslip.model.random_structure import kernel_modes
+from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SERIES_ATTRS, Status
 
 GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
 DELTA = 1.0 - 1.0 / (2.0 * GAMMA)
-STATUS_OK, STATUS_DIVERGED = 0, 1
-STATUS_ATTRS = {"flag_values": np.array([0, 1], dtype=np.int8), "flag_meanings": "ok diverged",
-                "long_name": "realization status"}
+STATUS_ATTRS = Status.attrs(Status.OK, Status.DIVERGED)
 MAX_STEPS = 10**9  # time steps of one run: about 75 s of kernel time a realization
 MAX_OUTPUT_VALUES = 2 * 10**8  # realizations x output samples: 6.4 GB of the four series
 
@@ -122,7 +122,7 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
 
 
-def _grid(duration: float, dt: float, output_rate: float, n_realizations: int = 1):
+def step_counts(duration: float, dt: float, output_rate: float, n_realizations: int = 1):
     """Step and output counts (Python ints, so no wrap-around), refused beyond
     :data:`MAX_STEPS` steps or :data:`MAX_OUTPUT_VALUES` output values."""
     check(_is_number(dt) and math.isfinite(dt) and dt > 0, "dt", dt, "be a finite number > 0 s")
@@ -163,15 +163,15 @@ def _torque_factor(torque_factor, n, rate):
 def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: float,
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
-              factor_rate: float | None = None, effects: dict | None = None,
+              factor_rate: float | None = None, effects: SolverEffects | dict | None = None,
               lanes: int | None = None, kernel_name: str | None = None,
               modal_batch=None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
-    ``effects`` (see :mod:`stickslip.model.bitrock.effects`) may hold per-realization arrays or
-    scalars ``viscous`` (N m s/rad), ``static_ratio`` (T_s / a0 >= 1), ``memory_time`` (s)
-    and model-level ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates,
-    scaled per realization by ``extra_scale`` (``top_torque`` is then NaN: its formula does
+    ``effects``: the solver terms of named effects, a
+    :class:`~stickslip.model.bitrock.effects.SolverEffects` (or a dict of its fields):
+    per-realization ``viscous``, ``static_ratio``, ``memory_time`` and modal ``extra_damping``,
+    ``extra_force`` scaled by ``extra_scale`` (``top_torque`` is then NaN: its formula does
     not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
     width (default :data:`stickslip.solver.kernel.BLOCK_LANES` from :data:`stickslip.solver.kernel.LANES_FROM`
     realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
@@ -184,52 +184,29 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
     check(len(sizes) <= 1, "law parameters", sorted(sizes), "be scalars or arrays of one length")
     n = n_realizations or (sizes.pop() if sizes else 1)
-    n_steps, n_out = _grid(duration, dt, output_rate, n)
+    n_steps, n_out = step_counts(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
     if modal_batch is None:
         check_time_step(model, dt, params)
-    else:
-        from stickslip.model.random_structure import check_batch_time_step
-
-        check(modal_batch.realizations == n and modal_batch.modes == model.modes, "modal_batch",
-              (modal_batch.realizations, modal_batch.modes), f"hold ({n}, {model.modes}) "
-              "(realizations, modes)")
-        check_batch_time_step(modal_batch, dt, params, GAMMA)
+    modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
-    effects = effects or {}
-    unknown = set(effects) - {"viscous", "static_ratio", "memory_time", "extra_damping",
-                              "extra_force", "extra_scale"}
-    check(not unknown, "effects", sorted(unknown), "name only viscous, static_ratio, memory_time, "
-          "extra_damping, extra_force, extra_scale")
-    per = {}
-    for key, default, rule in (("viscous", 0.0, "be >= 0"), ("static_ratio", 1.0, "be >= 1"),
-                               ("memory_time", 0.0, "be >= 0")):
-        values = np.broadcast_to(np.asarray(effects.get(key, default), float), (n,)).copy()
-        ok = values >= (1.0 if key == "static_ratio" else 0.0)
-        check(bool(np.all(ok & np.isfinite(values))), key, values[~ok][:1].tolist() or values[:1].tolist(), rule)
-        per[key] = values
-    has_extra = "extra_damping" in effects or "extra_force" in effects
+    effects = SolverEffects.from_mapping(effects)
+    per = effects.per_realization(n)
+    has_extra = effects.has_extra
     check(not (has_extra and modal_batch is not None), "effects", "mud damping",
           "not be combined with per-realization modes (its modal matrix is the nominal model's)")
-    extra_damping = np.ascontiguousarray(effects.get("extra_damping", np.zeros((model.modes, model.modes))),
-                                         dtype=float)
-    extra_force = np.ascontiguousarray(effects.get("extra_force", np.zeros(model.modes)), dtype=float)
-    extra_scale = np.broadcast_to(np.asarray(effects.get("extra_scale", 1.0), float), (n,)).copy()
+    zero = np.zeros((model.modes, model.modes)), np.zeros(model.modes)
+    extra_damping = np.ascontiguousarray(zero[0] if effects.extra_damping is None
+                                         else effects.extra_damping, dtype=float)
+    extra_force = np.ascontiguousarray(zero[1] if effects.extra_force is None
+                                       else effects.extra_force, dtype=float)
+    extra_scale = per["extra_scale"]
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
     status = np.zeros(n, dtype=np.int8)
-    p = {k: np.ascontiguousarray(params[k], dtype=float) for k in ("a0", "a1", "a2", "a3", "g1", "g2")}
-    modal = {"omega": np.ascontiguousarray(model.omega, dtype=float),
-             "damping_ratio": np.ascontiguousarray(model.damping_ratio, dtype=float),
-             "phi": np.ascontiguousarray(model.phi_bit, dtype=float),
-             "top_row": np.ascontiguousarray(model.top_torque_row, dtype=float)}
-    if modal_batch is not None:  # (realization, mode) arrays in the kernel's lanes
-        modal = {"modal_per_real": 1, "top_bits": np.ascontiguousarray(modal_batch.top_torque_bit, dtype=float),
-                 **{key: np.ascontiguousarray(getattr(modal_batch, name), dtype=float) for key, name in
-                    (("omega", "omega"), ("damping_ratio", "damping_ratio"), ("phi", "phi_bit"),
-                     ("top_row", "top_torque_row"))}}
+    p = {k: np.ascontiguousarray(params[k], dtype=float) for k in PARAMETER_NAMES}
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
@@ -245,7 +222,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
     checked = ("bit_speed", "bit_torque", "bit_acceleration") + (() if has_extra else ("top_torque",))
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
-    status[~finite] = STATUS_DIVERGED
+    status[~finite] = Status.DIVERGED
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
@@ -255,14 +232,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
 
 VARIABLE_ATTRS = {k: SERIES_ATTRS[k] for k in ("bit_speed", "bit_torque", "bit_acceleration",
                                                "top_torque")}
-PARAMETER_ATTRS = {
-    "a0": {"units": "N m", "long_name": "bit torque scale a0"},
-    "a1": {"units": "s rad-1", "long_name": "Coulomb regularisation a1"},
-    "a2": {"units": "s rad-1", "long_name": "Stribeck slope a2"},
-    "a3": {"units": "s2 rad-2", "long_name": "Stribeck decay a3"},
-    "g1": {"units": "1", "long_name": "hysteresis amplitude g1"},
-    "g2": {"units": "s2 rad-1", "long_name": "hysteresis acceleration scale g2"},
-}
+PARAMETER_ATTRS = {name: p.attrs for name, p in BIT_PARAMETERS.items()}
 
 
 def provenance(config_text: str = "", seed_entropy: str = "none") -> dict:
