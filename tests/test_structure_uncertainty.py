@@ -132,6 +132,19 @@ def test_lanczos_modes_equal_a_dense_solve_and_do_not_depend_on_the_batch():
     assert np.array_equal(alone[0][0], lam[4]) and np.array_equal(alone[1][0], shapes[4])
 
 
+def test_too_few_lanczos_steps_fall_back_to_the_dense_solve():
+    _, structure, drawn = sampled(n=3)
+    f = drawn["fields"]
+    ip = np.pi / 32 * (f["outer_diameter"]**4 - structure.inner_diameter**4)
+    lam, shapes, _, refined = lanczos_modes(structure.h, f["density"], f["shear_modulus"], ip, 10,
+                                            steps=12)
+    assert refined.all()  # 12 steps leave the 10th pair's residual far above the tolerance
+    for j in range(3):
+        ref_lam, ref_shapes = dense_modes(structure.h, f["density"][j], f["shear_modulus"][j], ip[j], 10)
+        np.testing.assert_allclose(lam[j], ref_lam, rtol=1e-9)
+        np.testing.assert_allclose(shapes[j], ref_shapes, atol=1e-6 * np.abs(ref_shapes).max())
+
+
 def test_zero_dispersion_samples_the_nominal_model():
     config, structure, drawn = sampled(FIELDS.replace("0.1\n", "0.0\n").replace("0.05\n", "0.0\n")
                                        .replace("0.02\n", "0.0\n"))
