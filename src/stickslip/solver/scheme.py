@@ -60,6 +60,7 @@ from stickslip.model.bitrock import BitRockLaw
 from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
+from stickslip.model.random_structure import kernel_modes
 from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES, SERIES_ATTRS, Status
 
 GAMMA = 1.0 - 1.0 / math.sqrt(2.0)
@@ -163,7 +164,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               dt: float = 0.512e-3, output_rate: float = 50.0, n_realizations: int | None = None,
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: SolverEffects | dict | None = None,
-              lanes: int | None = None, kernel_name: str | None = None) -> dict[str, np.ndarray]:
+              lanes: int | None = None, kernel_name: str | None = None,
+              modal_batch=None) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects``: the solver terms of named effects, a
@@ -173,7 +175,10 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     not include distributed torques). ``lanes`` (1, 8, 16, 24 or 32) caps the C kernel's block
     width (default :data:`stickslip.solver.kernel.BLOCK_LANES` from :data:`stickslip.solver.kernel.LANES_FROM`
     realizations on); the bits are the same. ``kernel_name`` (``"c"`` or ``"numpy"``, default
-    :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``."""
+    :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``.
+    ``modal_batch`` (a :class:`stickslip.model.random_structure.ModalBatch` of ``n``
+    realizations and ``model.modes`` modes) gives each realization its own modes (structural
+    uncertainty); ``model`` then only names the mode count."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
@@ -181,13 +186,17 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     n = n_realizations or (sizes.pop() if sizes else 1)
     n_steps, n_out = step_counts(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
-    check_time_step(model, dt, params)
+    if modal_batch is None:
+        check_time_step(model, dt, params)
+    modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
     effects = SolverEffects.from_mapping(effects)
     per = effects.per_realization(n)
     has_extra = effects.has_extra
+    check(not (has_extra and modal_batch is not None), "effects", "mud damping",
+          "not be combined with per-realization modes (its modal matrix is the nominal model's)")
     zero = np.zeros((model.modes, model.modes)), np.zeros(model.modes)
     extra_damping = np.ascontiguousarray(zero[0] if effects.extra_damping is None
                                          else effects.extra_damping, dtype=float)
@@ -203,15 +212,11 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
                speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
                gamma=GAMMA, delta=DELTA,
-               omega=np.ascontiguousarray(model.omega, dtype=float),
-               damping_ratio=np.ascontiguousarray(model.damping_ratio, dtype=float),
-               phi=np.ascontiguousarray(model.phi_bit, dtype=float),
-               top_row=np.ascontiguousarray(model.top_torque_row, dtype=float),
                **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
                tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
                extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
-               kernel=kernel_name)
+               kernel=kernel_name, **modal)
     if has_extra:  # the mode-acceleration top torque does not include distributed drag
         out["top_torque"][:] = np.nan
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
