@@ -374,3 +374,21 @@ def test_structure_bands_main_tiny(tmp_path):
     assert set(out["cases"]) == {"bit law", "+ fields", "+ matrices", "+ both"}
     assert out["cases"]["+ both"]["f1_hz"]["cv"] > 0
     assert (tmp_path / "structure_bands.png").exists()
+
+
+def test_lumped_parts_enter_the_sampled_structures():
+    """A disc at the bit and a section of another material: the realizations of a vanishing
+    field are the nominal modal model (which the FEM tests check against transfer matrices)."""
+    text = ("[drillstring]\nbit_inertia = 3.0e4\n[[drillstring.sections]]\nlength = 3000.0\n"
+            "outer_diameter = 0.127\ninner_diameter = 0.108\n[[drillstring.sections]]\n"
+            "length = 300.0\nouter_diameter = 0.171\ninner_diameter = 0.071\n"
+            "shear_modulus = 70e9\ndensity = 8200.0\n[uncertainty.shear_modulus]\n"
+            "field = \"lognormal\"\ndispersion = 1e-9\ncorrelation_length = 500.0\n")
+    config, structure, drawn = sampled(text, n=2)
+    nominal = config.modal_model()
+    np.testing.assert_allclose(drawn["natural_frequency"], np.tile(nominal.frequencies_hz, (2, 1)),
+                               rtol=1e-6)
+    assert structure.nominal["density"][-1] == 8200.0 and structure.nominal["density"][0] == 7800.0
+    # without the disc the first mode is higher: the disc is in the model
+    free = parse_config(text.replace("bit_inertia = 3.0e4", "bit_inertia = 0.0")).modal_model()
+    assert free.frequencies_hz[0] > 1.05 * nominal.frequencies_hz[0]

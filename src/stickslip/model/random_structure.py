@@ -105,12 +105,15 @@ class ModalBatch:
 
 # -- the reduction ---------------------------------------------------------------------------
 
-def _bands(h, density, shear_modulus, polar_moment):
-    """Tridiagonal mass and stiffness of the clamped string, over (realization, node)."""
+def _bands(h, density, shear_modulus, polar_moment, tip_inertia=0.0):
+    """Tridiagonal mass and stiffness of the clamped string, over (realization, node), with a
+    lumped ``tip_inertia`` (kg m^2) at the bit node."""
     me = density * polar_moment * h / 6.0
     ke = shear_modulus * polar_moment / h
     zero = np.zeros(me.shape[:-1] + (1,))
     md = 2 * me + np.concatenate([2 * me[..., 1:], zero], axis=-1)
+    if tip_inertia:
+        md[..., -1] += tip_inertia
     mo = me[..., 1:]
     return md, mo, ke
 
@@ -164,7 +167,7 @@ def _dense_modes(md, mo, ke, modes):
 
 
 def lanczos_modes(h, density, shear_modulus, polar_moment, modes: int, steps: int | None = None,
-                  tol: float = 1e-7):
+                  tol: float = 1e-7, tip_inertia: float = 0.0):
     """The lowest ``modes`` modes of strings given element by element, by the Lanczos method
     on ``K^-1 M`` (self-adjoint in the M inner product) with full reorthogonalisation, started
     from the static twist under a unit bit torque (``K^-1 e_bit``, Wilson's load-dependent
@@ -200,7 +203,7 @@ def lanczos_modes(h, density, shear_modulus, polar_moment, modes: int, steps: in
                                             (density, shear_modulus, polar_moment))
     r, n = density.shape
     k = min(n, steps or modes + 16)
-    md, mo, ke = _bands(np.asarray(h, float), density, shear_modulus, polar_moment)
+    md, mo, ke = _bands(np.asarray(h, float), density, shear_modulus, polar_moment, tip_inertia)
 
     with threadpool_limits(limits=1), np.errstate(all="ignore"):
         alpha, beta, v = _lanczos(md, mo, ke, k)
@@ -336,6 +339,7 @@ class Structure:
     stiffness_dispersion: float
     nominal_model: ModalModel
     tables: tuple[str, ...] = ()       # the config's structural tables
+    bit_inertia: float = 0.0           # kg m^2, lumped at the bit
 
     @property
     def active(self) -> bool:
@@ -383,7 +387,8 @@ class Structure:
         ip = np.pi / 32 * (outer**4 - self.inner_diameter**4)
         ip[~valid] = np.pi / 32 * (self.nominal["outer_diameter"]**4 - self.inner_diameter**4)
         lam, shapes, column_sums, _ = lanczos_modes(self.h, values["density"],
-                                                    values["shear_modulus"], ip, self.modes)
+                                                    values["shear_modulus"], ip, self.modes,
+                                                    tip_inertia=self.bit_inertia)
         participation = (column_sums[:, None, :] @ shapes)[:, 0, :]
         phi = shapes[:, -1, :].copy()
         omega = np.sqrt(lam)
@@ -413,8 +418,8 @@ def structure_of(config) -> Structure | None:
     outer = np.repeat([s.outer_diameter for s in ds.sections], counts)
     inner = np.repeat([s.inner_diameter for s in ds.sections], counts)
     x = 0.5 * (mesh.x[:-1] + mesh.x[1:])
-    nominal = {"shear_modulus": np.full(mesh.h.size, float(ds.shear_modulus)),
-               "density": np.full(mesh.h.size, float(ds.density)), "outer_diameter": outer}
+    nominal = {"shear_modulus": np.asarray(mesh.shear_modulus, float),
+               "density": np.asarray(mesh.density, float), "outer_diameter": outer}
     fields = {}
     for name in FIELD_PROPERTIES:
         spec = unc.get(name)
@@ -430,7 +435,8 @@ def structure_of(config) -> Structure | None:
                      damping_dispersion=float(unc.get("damping_ratios", {}).get("dispersion", 0.0)),
                      mass_dispersion=float(mat.get("mass_dispersion", 0.0)),
                      stiffness_dispersion=float(mat.get("stiffness_dispersion", 0.0)),
-                     nominal_model=model, tables=tuple(k for k in STRUCTURE_TABLES if k in unc))
+                     nominal_model=model, tables=tuple(k for k in STRUCTURE_TABLES if k in unc),
+                     bit_inertia=float(ds.bit_inertia))
 
 
 def structure_table(name: str, spec, where: str) -> dict:
