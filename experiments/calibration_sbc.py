@@ -122,7 +122,8 @@ def least_squares_config(config, record, duration: float):
 def held_out_coverage(config, record, store: Path, samples: int, seed: int) -> dict:
     """Indicators of ``record`` inside the 95 % bands of ``config``'s campaign (the report's
     comparison, sensor noise included)."""
-    from stickslip.campaign.runner import Campaign, open_store
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
     from stickslip.comparison.report import CampaignData, compare
 
     Campaign(config, store, samples=samples, seed=seed, n_jobs=2, progress=False).run()

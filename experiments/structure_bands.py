@@ -27,7 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
-from stickslip.campaign.runner import Campaign, open_store
+from stickslip.campaign.runner import Campaign
+from stickslip.campaign.store import open_store
 from stickslip.config.parse import example_config_path, parse_config
 
 FIELDS = """

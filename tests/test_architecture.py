@@ -8,7 +8,7 @@ from pathlib import Path
 SRC = Path(__file__).resolve().parents[1] / "src"
 COMPILED = {"stickslip.solver._kernel"}  # the C kernel's extension module (its bridge imports it)
 LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
-    "campaign/runner.py:Campaign", "campaign/runner.py:run_batch",
+    "campaign/runner.py:Campaign", "campaign/batches.py:run_batch",
     "identify/calibration.py:Calibration", "identify/calibration.py:summaries",
     "diagnose/diagnosis.py:write_report",
     "diagnose/diagnosis.py:fit", "solver/kernel_numpy.py:_integrate",

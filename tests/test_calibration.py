@@ -125,7 +125,8 @@ def _truth_record(duration, seed, torque_std=0.08):
 
 @pytest.mark.slow
 def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_path):
-    from stickslip.campaign.runner import Campaign, open_store
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
 
     config = load_config(example_config_path())
     record = _truth_record(80.0, seed=11)
@@ -190,7 +191,8 @@ def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path, capsys):
 
 def test_calibration_takes_the_config_effects_along(tmp_path):
     from stickslip.model.bitrock import hysteretic_law
-    from stickslip.campaign.runner import Campaign, open_store
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
 
     config = parse_config("[bit]\nviscous = 20.0\n[operation]\nmud_damping = 0.01\n", "eff.toml")
     df = synthetic_record(config.modal_model(), hysteretic_law(), duration=30.0, seed=3,

@@ -7,7 +7,9 @@ import time
 import numpy as np
 import pytest
 
-from stickslip.campaign.runner import Campaign, open_store, realization_rng, stochastic_model
+from stickslip.campaign.runner import Campaign
+from stickslip.campaign.store import open_store
+from stickslip.campaign.batches import realization_rng, stochastic_model
 from stickslip.config.parse import parse_config
 from stickslip.errors import StickslipError
 
@@ -99,7 +101,7 @@ def test_auto_backend_forks_only_without_other_threads():
     import sys
     import threading
 
-    from stickslip.campaign.runner import resolve_backend
+    from stickslip.campaign.workers import resolve_backend
 
     if not sys.platform.startswith("linux"):
         assert resolve_backend("auto") == "loky"
@@ -180,7 +182,8 @@ def test_a_forked_worker_that_dies_is_found_not_waited_for():
 
 
 def test_merged_parts_are_the_batch_in_order():
-    from stickslip.campaign.runner import SERIES, _merge
+    from stickslip.campaign.store import SERIES
+    from stickslip.campaign.batches import merge_results
 
     def part(a, b):
         rows = np.arange(a, b, dtype=float)[:, None] * np.ones((1, 3))
@@ -188,7 +191,7 @@ def test_merged_parts_are_the_batch_in_order():
                 "status": np.zeros(b - a, np.int8), "params": {"a0": rows[:, 0]},
                 "indicators": {"period": rows[:, 0]}, "errors": [f"e{a}"], "worker_peak_mb": a}
 
-    merged = _merge([part(0, 3), part(3, 5)])
+    merged = merge_results([part(0, 3), part(3, 5)])
     assert (merged["start"], merged["stop"]) == (0, 5)
     np.testing.assert_array_equal(merged["series"]["bit_speed"][:, 0], np.arange(5))
     np.testing.assert_array_equal(merged["params"]["a0"], np.arange(5))
@@ -224,7 +227,7 @@ def test_store_from_another_config_or_seed_is_refused(tmp_path):
 def test_store_made_by_the_other_kernel_is_refused_not_mixed(tmp_path):
     import json
 
-    from stickslip.campaign.runner import MANIFEST
+    from stickslip.campaign.store import MANIFEST
     from stickslip.solver.kernel import resolve
 
     store = tmp_path / "kern.zarr"

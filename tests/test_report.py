@@ -3,7 +3,8 @@ import re
 
 import pytest
 
-from stickslip.campaign.runner import Campaign, open_store
+from stickslip.campaign.runner import Campaign
+from stickslip.campaign.store import open_store
 from stickslip.config.parse import parse_config
 from stickslip.records.read import record_from_arrays
 from stickslip.reference import make_record

@@ -13,7 +13,8 @@ import time
 import numpy as np
 import pytest
 
-from stickslip.campaign.runner import Campaign, check_store
+from stickslip.campaign.runner import Campaign
+from stickslip.campaign.store import check_store
 from stickslip.errors import StickslipError
 
 from .test_campaign import _campaign_command, _wait_for_markers, assert_same, config, load
@@ -258,7 +259,7 @@ def test_sigterm_and_ctrl_c_end_the_command_with_one_line_and_a_resumable_store(
 def test_report_of_an_unfinished_store_warns_and_leaves_the_unrun_out(tmp_path, monkeypatch,
                                                                       capsys):
     import stickslip.campaign.runner as campaign_module
-    from stickslip.campaign.runner import open_store
+    from stickslip.campaign.store import open_store
     from stickslip.cli import main
     from stickslip.comparison.report import CampaignData
 

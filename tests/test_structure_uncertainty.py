@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from .reference.transfer_matrix_elements import exact_frequencies_hz
-from stickslip.campaign.runner import Campaign, open_store
+from stickslip.campaign.runner import Campaign
+from stickslip.campaign.store import open_store
 from stickslip.config.parse import parse_config
 from stickslip.config.write import write_config
 from stickslip.errors import StickslipError

@@ -54,7 +54,8 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     """Run the main job; ``duration`` (s) keeps only the record's first seconds (default: all)."""
     from stickslip.identify.calibration import Calibration
     from stickslip.identify.calibration_report import write_report
-    from stickslip.campaign.runner import Campaign, model_fingerprint
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.batches import model_fingerprint
     from stickslip.config.parse import example_config_path, load_config, parse_config
     from stickslip.config.write import write_config
     from stickslip.cycles.segmentation import segment

@@ -411,10 +411,10 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
                  omega: float | None = None, appendix: list | None = None) -> Path:
     """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``;
     ``appendix`` lists (caption, path of another page) to link, with that page's figures."""
-    from stickslip.campaign.runner import open_store
+    from stickslip.campaign.store import open_store
 
     out = Path(out_dir)
-    from stickslip.campaign.runner import check_store, lock_store
+    from stickslip.campaign.store import check_store, lock_store
 
     lock = lock_store(Path(store), exclusive=False)  # refused while a campaign writes it
     try:
