@@ -393,3 +393,19 @@ def test_lumped_parts_enter_the_sampled_structures():
     # without the disc the first mode is higher: the disc is in the model
     free = parse_config(text.replace("bit_inertia = 3.0e4", "bit_inertia = 0.0")).modal_model()
     assert free.frequencies_hz[0] > 1.05 * nominal.frequencies_hz[0]
+
+
+def test_a_worn_through_draw_is_a_failed_realization_not_a_crash(tmp_path):
+    text = ("[[drillstring.sections]]\nlength = 3000.0\nouter_diameter = 0.130\n"
+            "inner_diameter = 0.128\n[simulation]\nduration = 5.0\n[uncertainty.outer_diameter]\n"
+            "field = \"lognormal\"\ndispersion = 0.5\ncorrelation_length = 200.0\n")
+    config = parse_config(text)
+    drawn = structure_of(config).sample(1, 0, 8)
+    assert not drawn["valid"].all()  # the sampled wall thickness goes below zero somewhere
+    Campaign(config, tmp_path / "worn.zarr", samples=8, seed=1, backend="sequential",
+             progress=False).run()
+    with open_store(tmp_path / "worn.zarr") as ds:
+        status = ds.status.values
+        failed = status == 2
+        assert failed.any() and np.array_equal(failed, ~structure_of(config).sample(1, 0, 8)["valid"])
+        assert np.isnan(ds.bit_speed.values[failed]).all()
