@@ -222,3 +222,22 @@ def test_calibration_step_reads_fast_records_coarser():
     assert calibration_step(1000.0, 0.512e-3, 8.0) == 10  # 1 kHz, slow cycles: 100 Hz
     assert calibration_step(1000.0, 0.512e-3, 0.37) == 1  # rig cycles: 540 Hz wanted
     assert calibration_step(5000.0, 0.512e-3, 0.37) == 9  # beyond 1/dt, and 200 a cycle
+
+
+def test_structural_unknowns_scale_the_modes_as_a_reassembled_string_would():
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import replace
+    from stickslip.identify.calibration_result import structure_at
+    from stickslip.model.random_structure import scaled_batch
+
+    config = parse_config("[drillstring]\nbit_inertia = 500.0\n")
+    batch = scaled_batch(config.modal_model(), np.array([1.3]), np.array([0.8]), np.array([0.01]))
+    values = {"stiffness_scale": 1.3, "inertia_scale": 0.8, "damping_ratio_1": 0.01}
+    # an independent model: the FEM of the string with scaled materials and disc, reduced again
+    again = replace(config, **structure_at(config, values)).modal_model()
+    np.testing.assert_allclose(batch.omega[0], again.omega, rtol=1e-10)
+    np.testing.assert_allclose(batch.phi_bit[0], again.phi_bit, rtol=1e-10)
+    np.testing.assert_allclose(batch.top_torque_row[0], again.top_torque_row, rtol=1e-10)
+    np.testing.assert_allclose(batch.damping_ratio[0], again.damping_ratio, rtol=0)
+    with pytest.raises(ValueError, match="structure must name only stiffness, inertia, damping"):
+        Calibration(config, structure=("mass",))._check()

@@ -303,3 +303,50 @@ def test_identify_on_a_long_fast_record_scales_like_segment():
     assert ident.parameters_["a0"] == pytest.approx(4705.8, rel=0.01)
     assert elapsed < 60, elapsed  # 3.6 M rows: 236 s before the thinning, 6.9 s after
     assert MAX_CYCLE_SAMPLES < 160 * 1000 / seg.n_cycles  # the per-cycle fits were thinned too
+
+
+# 6. found by the fuzz run after the layout change ----------------------------------------
+@pytest.mark.parametrize("toml, fragment", [
+    ("[[drillstring.sections]]\nname = nan\nlength = 100.0\nouter_diameter = 0.1\n"
+     "inner_diameter = 0.05\n", "name must be a string, got nan"),
+    ("[uncertainty.a0]\ndistribution = 'gamma'\nmean = 4705.8\ndispersion = 1e300\n",
+     "dispersion must be a number of magnitude <= 10 (a coefficient of variation), got 1e+300"),
+    ("[uncertainty.a0]\ndistribution = 'gamma'\nmean = 1e300\ndispersion = 0.1\n",
+     "mean must be a number of magnitude <= 1e+08 (the limit of a0), got 1e+300"),
+    ("[uncertainty.torque_factor]\ndispersion = 0.1\ncorrelation_length = 1e-300\n",
+     "correlation_length must be a number in (0.0001, 1e+06] s, got 1e-300"),
+    ("[bit]\nviscous = 1e300\n", "viscous must be <= 1e+06 N m s rad-1, got 1e+300"),
+    ("[operation]\nmud_damping = 1e3\n", "mud_damping must be <= 10 N m s rad-1 m-1, got 1000"),
+])
+def test_values_beyond_any_physical_range_are_refused_in_the_config(capsys, tmp_path, toml, fragment):
+    path = tmp_path / "c.toml"
+    path.write_text(toml)
+    refused(capsys, fragment, "modes", path, "--json", tmp_path / "m.json")
+
+
+def test_a_config_with_a_byte_order_mark_is_read(capsys, tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf" + b"[operation]\ntop_speed = 10.0\n")
+    assert main(["modes", str(path), "--json", str(tmp_path / "m.json")]) == 0
+
+
+def test_a_duplicated_column_and_a_sign_flipped_torque_are_refused(capsys, tmp_path):
+    lines = RECORD.read_text().splitlines()
+    twice = tmp_path / "twice.csv"
+    twice.write_text("\n".join([lines[0] + ",bit_speed"] + [l + ",0" for l in lines[1:]]) + "\n")
+    refused(capsys, "column 'bit_speed' appears 2 times in the header",
+            "segment", twice, "--json", tmp_path / "s.json")
+    import pandas as pd
+
+    frame = pd.read_csv(RECORD)
+    frame["bit_torque"] = -frame["bit_torque"]
+    flipped = tmp_path / "flipped.csv"
+    frame.to_csv(flipped, index=False)
+    refused(capsys, "is its sign flipped?", "identify", flipped, "--json", tmp_path / "i.json")
+
+
+def test_a_time_step_beyond_the_stability_limit_names_the_config(capsys, tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text("[simulation]\ndt = 0.05\nduration = 5.0\noutput_rate = 10.0\n")
+    err = refused(capsys, "dt must be <=", "simulate", path, "--out", tmp_path / "r.nc")
+    assert err.split(": ")[1].endswith("c.toml") or f"{path}: [simulation]" in err, err

@@ -114,9 +114,12 @@ def cmd_simulate(args) -> None:
     sim = config.simulation
     duration = sim.duration if args.duration is None else args.duration
     dt = sim.dt if args.dt is None else args.dt
-    ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
-                  duration=duration, dt=dt, output_rate=sim.output_rate, config_text=config.text,
-                  effects=config.solver_effects())
+    try:
+        ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
+                      duration=duration, dt=dt, output_rate=sim.output_rate,
+                      config_text=config.text, effects=config.solver_effects())
+    except StickslipError as err:  # the time grid's and the stability limit's rules
+        raise StickslipError(f"{config.source}: [simulation] {err}") from None
     out = Path(args.out)
     _to_netcdf(ds, out)
     w = ds.bit_speed.values
@@ -335,7 +338,9 @@ def cmd_calibrate(args) -> None:
               "config's (set --top-speed or [operation] top_speed)", file=sys.stderr)
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
-                      max_rounds=args.max_rounds, progress=not args.quiet).fit(record)
+                      max_rounds=args.max_rounds, progress=not args.quiet,
+                      structure=tuple(k.strip() for k in args.structure.split(",") if k.strip())
+                      ).fit(record)
     model, samples = cal.write_model(args.out)
     summary = {**cal.summary(), "record": str(args.record), "model": str(model),
                "posterior_samples": str(samples)}
@@ -473,6 +478,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--simulations-per-round", type=int, default=384,
                    help="simulated records per round (default 384)")
     p.add_argument("--max-rounds", type=int, default=6, help="at most this many rounds (default 6)")
+    p.add_argument("--structure", default="",
+                   help="structural unknowns calibrated with the law, comma-separated: stiffness "
+                        "(a scale on every shear modulus), inertia (on every density and the bit "
+                        "inertia), damping (the first mode's ratio); for a well or rig whose "
+                        "geometry is not known exactly (docs/calibration.md)")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 

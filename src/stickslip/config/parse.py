@@ -43,6 +43,7 @@ def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
 # beyond these no bit-rock law is physical, and the solver's products overflow
 PARAMETER_LIMIT = {name: p.limit for name, p in BIT_PARAMETERS.items()}
 MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
+MAX_DISPERSION = 10.0  # coefficient of variation of a random parameter or process
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -281,11 +282,13 @@ def _uncertainty(table: dict, source: str) -> dict:
             if spec.get("distribution", "gamma") != "gamma":
                 raise StickslipError(f"{source}: {where} distribution must be 'gamma', got "
                                      f"{spec.get('distribution')!r}")
-            for key in ("dispersion", "correlation_length"):
+            for key, (lo, hi, unit) in (("dispersion", (0.0, MAX_DISPERSION, "")),
+                                        ("correlation_length", (1e-4, 1e6, " s"))):
                 if key not in spec:
                     raise StickslipError(f"{source}: {where} missing key {key!r}")
                 try:
-                    _number(spec[key], key, lambda v: v > 0, "be a number > 0")
+                    _number(spec[key], key, lambda v, lo=lo, hi=hi: lo < v <= hi,
+                            f"be a number in ({lo:g}, {hi:g}]{unit}")
                 except StickslipError as err:
                     raise StickslipError(f"{source}: {where} {err}") from None
             out[name] = dict(spec)
@@ -303,10 +306,15 @@ def _uncertainty(table: dict, source: str) -> dict:
         if spec.get("distribution") not in DISTRIBUTIONS:
             raise StickslipError(f"{source}: {where} distribution must be one of "
                                  f"{', '.join(DISTRIBUTIONS)}, got {spec.get('distribution')!r}")
+        limit = BIT_PARAMETERS[name].limit
         for key in ("mean", "dispersion", "lower", "upper"):
             if key in spec:
+                bound = MAX_DISPERSION if key == "dispersion" else limit
                 try:
-                    _number(spec[key], key)
+                    _number(spec[key], key, lambda v, b=bound: abs(v) <= b,
+                            f"be a number of magnitude <= {bound:g}"
+                            + (" (a coefficient of variation)" if key == "dispersion" else
+                               f" (the limit of {name})"))
                 except StickslipError as err:
                     raise StickslipError(f"{source}: {where} {err}") from None
         minimum, rule = PARAMETER_MINIMUM[name]
@@ -354,7 +362,7 @@ def load_config(path) -> Config:
     """Read and check the TOML file at ``path``."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not TOML
     except FileNotFoundError:
         raise StickslipError(f"{path}: config file not found") from None
     except (OSError, UnicodeDecodeError) as err:

@@ -54,7 +54,7 @@ from stickslip.model.bitrock import reversible_torque
 from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
 from stickslip.cycles.segmentation import segment
 from stickslip.arrays import runs
-from stickslip.errors import check
+from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
 from stickslip.diagnose.target import FOLDS, TRANSIENT, RecordTarget
 from stickslip.identify.least_squares import HELD_A1
@@ -214,8 +214,17 @@ class Diagnosis:
         values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
         law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
         law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
-        out = integrate(self.target.model, law_from_parameters("hysteretic", **law), top_speed=self.target.omega,
-            duration=self.target.duration, output_rate=self.target.rate, n_realizations=n, effects=eff)
+        try:
+            out = integrate(self.target.model, law_from_parameters("hysteretic", **law),
+                            top_speed=self.target.omega, duration=self.target.duration,
+                            dt=self.config.simulation.dt, output_rate=self.target.rate,
+                            n_realizations=n, effects=eff)
+        except StickslipError as err:
+            if not str(err).startswith("dt must be"):
+                raise
+            shown = ", ".join(f"{k} {float(np.max(v)):.4g}" for k, v in law.items() if k != "a1")
+            raise StickslipError(f"{self.config.source}: [simulation] {err}, for the law identified "
+                                 f"from the record ({shown}); set a smaller dt in the config") from None
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)

@@ -106,6 +106,11 @@ class Prior:
 
 
 EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static_ratio - 1 alike)
+# structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
+# stiffness and inertia, and the first mode's damping ratio within a factor of the config's
+STRUCTURE = {"stiffness": "stiffness_scale", "inertia": "inertia_scale", "damping": "damping_ratio_1"}
+STRUCTURE_SCALE = 2.0
+STRUCTURE_DAMPING_FACTOR = 4.0
 
 
 def config_effects(config) -> dict:
@@ -116,7 +121,8 @@ def config_effects(config) -> dict:
     return {k: float(v) for k, v in config.effects.items() if by_key[k].is_on(v)}
 
 
-def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None) -> Prior:
+def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None,
+                  structure: tuple = (), damping_1: float = 0.005) -> Prior:
     """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
     the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
     ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
@@ -138,6 +144,11 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
             lower.append(1.0 + (v - 1.0) / f), upper.append(1.0 + (v - 1.0) * f)
         else:
             lower.append(v / f), upper.append(v * f)
+    for kind in structure:
+        names.append(STRUCTURE[kind]), log.append(True)
+        f = STRUCTURE_DAMPING_FACTOR if kind == "damping" else STRUCTURE_SCALE
+        v = damping_1 if kind == "damping" else 1.0
+        lower.append(v / f), upper.append(min(v * f, 0.5) if kind == "damping" else v * f)
     lower, upper = np.array(lower), np.array(upper)
     for i, name in enumerate(names):
         v = (start or {}).get(name)
@@ -314,6 +325,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     n = theta.shape[0]
     values = {name: theta[:, i] for i, name in enumerate(setup.names)}
     effects = config.solver_effects({k: v for k, v in values.items() if k in effect_parameters()})
+    modal = _structure_batch(model, values, n)
     rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
     n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
@@ -330,7 +342,8 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
                 res = integrate(model, law, top_speed=config.operation.top_speed,
                                 duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
                                 n_realizations=rows.size, torque_factor=factor[rows],
-                                effects=effects.rows(rows))
+                                effects=effects.rows(rows),
+                                modal_batch=None if modal is None else modal.rows(rows))
             except (StickslipError, FloatingPointError, ValueError):
                 failed.append(rows)
                 continue
@@ -355,6 +368,17 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     for k in ind:
         ind[k][bad] = np.nan
     return out, ind, ((noisy_w, noisy_q) if want_series else None)
+
+
+def _structure_batch(model, values: dict, n: int):
+    """Per-row modes for calibrated structural unknowns (None without any)."""
+    if not any(name in values for name in STRUCTURE.values()):
+        return None
+    from stickslip.model.random_structure import scaled_batch
+
+    one = np.ones(n)
+    return scaled_batch(model, values.get("stiffness_scale", one), values.get("inertia_scale", one),
+                        values.get("damping_ratio_1"))
 
 
 # ------------------------------------------------------------------------- emulator
@@ -593,8 +617,9 @@ class Calibration:
 
     def __init__(self, config, *, simulations_per_round: int = 384, max_rounds: int = 6,
                  predictive: int = 200, posterior_size: int = 4000, n_jobs: int = 1,
-                 seed: int = 0, progress: bool = True):
+                 seed: int = 0, progress: bool = True, structure: tuple = ()):
         self.config = config
+        self.structure = tuple(structure)
         self.simulations_per_round = simulations_per_round
         self.max_rounds = max_rounds
         self.predictive = predictive
@@ -612,6 +637,8 @@ class Calibration:
                   and value >= low, name, value, f"be an integer >= {low}")
         check(isinstance(self.seed, (int, np.integer)) and self.seed >= 0, "seed", self.seed,
               "be an integer >= 0")
+        unknown = [k for k in self.structure if k not in STRUCTURE]
+        check(not unknown, "structure", ",".join(unknown), f"name only {', '.join(STRUCTURE)}")
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise
@@ -639,7 +666,8 @@ class Calibration:
         spec = summary_spec(record, omega)
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}
         names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
-            tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config))
+            tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + \
+            tuple(STRUCTURE[k] for k in self.structure)
         setup = SimulationSetup(config_text=config.text, law=config.bit.law, names=names,
                                 held=held, duration=TRANSIENT + length, transient=TRANSIENT,
                                 dt=sim.dt, rate=rate, speed_noise=speed_noise,
@@ -676,7 +704,8 @@ class Calibration:
         record, setup = self._setup(record)
         start = self._start(record, self.config.bit.law)
         bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
-        prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config))
+        prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
+                              self.structure, float(self.config.modal_model().damping_ratio[0]))
         need = 3 * _features(np.zeros((1, len(prior.names)))).shape[1]
         check(self.simulations_per_round >= need, "simulations_per_round",
               self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "

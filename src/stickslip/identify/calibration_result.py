@@ -98,7 +98,8 @@ class CalibrationResult:
         bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
                                 ("law", "a0", "a1", "a2", "a3", "g1", "g2")}, **bit})
         effects = {k: med[k] for k in self.config.effects if k in med}
-        return replace(self.config, bit=bit, effects=effects,
+        structure = structure_at(self.config, med)
+        return replace(self.config, bit=bit, effects=effects, **structure,
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate},
                        uncertainty={"posterior": {"samples": samples_name}})
@@ -134,3 +135,30 @@ class CalibrationResult:
                          "simulations": self.simulations,
                          "seed_entropy": str(self.seed), "config": self.config.text})
         return ds
+
+
+def structure_at(config, values: dict) -> dict:
+    """``drillstring`` and ``model`` settings of ``config`` with calibrated structural unknowns
+    applied (``stiffness_scale`` on every shear modulus, ``inertia_scale`` on every density and
+    the bit inertia, ``damping_ratio_1`` as the first mode's ratio); {} without any."""
+    import dataclasses
+
+    out = {}
+    s_k, s_j = values.get("stiffness_scale"), values.get("inertia_scale")
+    if s_k is not None or s_j is not None:
+        s_k, s_j = float(s_k or 1.0), float(s_j or 1.0)
+        ds = config.drillstring
+        sections = tuple(dataclasses.replace(
+            sec, shear_modulus=None if sec.shear_modulus is None else sec.shear_modulus * s_k,
+            density=None if sec.density is None else sec.density * s_j) for sec in ds.sections)
+        out["drillstring"] = dataclasses.replace(ds, sections=sections,
+                                                 shear_modulus=ds.shear_modulus * s_k,
+                                                 density=ds.density * s_j,
+                                                 bit_inertia=ds.bit_inertia * s_j)
+    if "damping_ratio_1" in values:
+        ratios = list(config.model.damping_ratios)
+        if len(ratios) == 1:
+            ratios = ratios * 2  # the rest keep the one value
+        ratios[0] = float(values["damping_ratio_1"])
+        out["model"] = {"damping_ratios": tuple(ratios)}
+    return out

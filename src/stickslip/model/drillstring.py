@@ -48,6 +48,7 @@ class Section:
     density: float | None = None
 
     def __post_init__(self):
+        check(isinstance(self.name, str), "name", self.name, "be a string")
         where = f"section {self.name!r}" if self.name else None
         for key in ("length", "outer_diameter", "inner_diameter"):
             value = getattr(self, key)

@@ -103,6 +103,25 @@ class ModalBatch:
                    top_torque_bit=np.full(n, float(model.top_torque_bit)))
 
 
+def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> ModalBatch:
+    """The modes of ``model`` with every stiffness scaled by ``stiffness`` and every inertia by
+    ``inertia`` (arrays over realizations): ``omega sqrt(s_k / s_j)``, mass-normalised shapes
+    ``phi / sqrt(s_j)``, participations ``sqrt(s_j) Gamma``; ``damping_1`` replaces the first
+    mode's damping ratio. Exact for a uniform scaling of G (and of the densities and the
+    bit inertia), the equivalent stiffness and inertia a calibration identifies."""
+    s_k, s_j = (np.asarray(v, float)[:, None] for v in (stiffness, inertia))
+    n = s_k.shape[0]
+    base = ModalBatch.repeat(model, n)
+    ratio = base.damping_ratio.copy()
+    if damping_1 is not None:
+        ratio[:, 0] = np.asarray(damping_1, float)
+    omega = base.omega * np.sqrt(s_k / s_j)
+    participation = -base.top_torque_row / (base.omega * base.omega) * np.sqrt(s_j)
+    return ModalBatch(omega=omega, damping_ratio=ratio, phi_bit=base.phi_bit / np.sqrt(s_j),
+                      top_torque_row=-participation * omega * omega,
+                      top_torque_bit=base.top_torque_bit.copy())
+
+
 # -- the reduction ---------------------------------------------------------------------------
 
 def _bands(h, density, shear_modulus, polar_moment, tip_inertia=0.0):

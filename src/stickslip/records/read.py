@@ -94,8 +94,14 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
             raise RecordError(f"{path}: not a readable netCDF file ({err})") from None
         return out
     try:
+        header = pd.read_csv(path, skipinitialspace=True, nrows=1, header=None).iloc[0]
+        names = [str(c).strip() for c in header]
+        twice = sorted({c for c in names if names.count(c) > 1})
+        if twice:
+            raise RecordError(f"{path}: column {twice[0]!r} appears {names.count(twice[0])} times "
+                              "in the header; each column must be named once")
         frame = pd.read_csv(path, skipinitialspace=True)
-    except pd.errors.EmptyDataError:
+    except (pd.errors.EmptyDataError, IndexError):
         raise RecordError(f"{path}: empty file") from None
     except (pd.errors.ParserError, UnicodeDecodeError) as err:
         raise RecordError(f"{path}: not a readable CSV file ({str(err).splitlines()[0]})") from None

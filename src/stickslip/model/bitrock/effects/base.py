@@ -110,6 +110,7 @@ class Effect:
     table: str | None = "bit"
     neutral: float = 0.0
     minimum: float = 0.0
+    maximum: float = 1e6  # beyond it no value is physical (and the solver's products overflow)
     rule: str = "be a number >= 0"
     grid: tuple = ()
     fit_bounds: tuple = (0.0, math.inf)
@@ -121,6 +122,7 @@ class Effect:
         ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
               and math.isfinite(value) and value >= self.minimum)
         check(ok, self.parameter, value, self.rule)
+        check(value <= self.maximum, self.parameter, value, f"be <= {self.maximum:g} {self.unit}")
         return float(value)
 
     def is_on(self, value) -> bool:

@@ -20,6 +20,7 @@ class FrictionalMemory(Effect):
     level: str = "law"
     description: str = "the torque lags the steady law by a time constant"
     rule: str = "be a number >= 0 s"
+    maximum: float = 100.0
     fit_bounds: tuple = (0.0, 2.0)
     fit_start: float = 0.05
 

@@ -22,6 +22,7 @@ class MudDamping(Effect):
     description: str = "viscous drag of the mud along the string"
     table: str | None = "operation"
     rule: str = "be a number >= 0 N m s/rad/m"
+    maximum: float = 10.0
     grid: tuple = (0.0,) + tuple(np.geomspace(2e-4, 0.1, 16))
     needs_model: bool = True
 

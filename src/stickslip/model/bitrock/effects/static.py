@@ -22,6 +22,7 @@ class StaticFriction(Effect):
     neutral: float = 1.0
     minimum: float = 1.0
     rule: str = "be a number >= 1"
+    maximum: float = 20.0
     grid: tuple = tuple(np.round(np.linspace(1.0, 2.6, 17), 3))
 
     def solver_terms(self, value, *, model=None, top_speed=0.0) -> SolverEffects:
