@@ -137,3 +137,10 @@ def test_calibration_mismatch_main_tiny(tmp_path):
     result = load("calibration_mismatch").main(records=1, duration=40.0, out=str(tmp_path),
                                                samples=16, simulations_per_round=96, max_rounds=1)
     assert result["records"] == 1 and result["calibrated_total"] == 10
+
+
+@pytest.mark.slow
+def test_calibration_structure_main_tiny():
+    result = load("calibration_structure").main(duration=60.0, n_jobs=2, rounds=1, per_round=200)
+    assert set(result["rows"]) == {"stiffness_scale", "inertia_scale", "damping_ratio_1"}
+    assert all(r["q025"] <= r["median"] <= r["q975"] for r in result["rows"].values())

@@ -686,6 +686,9 @@ class Calibration:
         p = ident.parameters_
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values
+        for kind in self.structure:  # the structure at the config's
+            start[STRUCTURE[kind]] = (float(self.config.modal_model().damping_ratio[0])
+                                      if kind == "damping" else 1.0)
         if law == "hysteretic":
             start["g1g2"] = p["g1g2"] if "g1g2" in p else p["g1"] * p["g2"]
         try:
