@@ -109,7 +109,7 @@ def test_bench_diagnose_main_tiny():
 
 @pytest.mark.slow
 def test_diagnose_rig_runs_or_skips():
-    result = load("diagnose_rig").main(baselines=("reversible",))
+    result = load("rig/diagnose_rig").main(baselines=("reversible",))
     rig = EXPERIMENTS.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"
     if not rig.exists():
         pytest.skip(f"test-rig record not found at {rig}")
@@ -144,3 +144,13 @@ def test_calibration_structure_main_tiny():
     result = load("calibration_structure").main(duration=60.0, n_jobs=2, rounds=1, per_round=200)
     assert set(result["rows"]) == {"stiffness_scale", "inertia_scale", "damping_ratio_1"}
     assert all(r["q025"] <= r["median"] <= r["q975"] for r in result["rows"].values())
+
+
+@pytest.mark.slow
+def test_rig_pipeline_leaves_the_model_and_the_store_or_skips(tmp_path):
+    rig = EXPERIMENTS.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"
+    if not rig.exists():
+        pytest.skip(f"test-rig record not found at {rig}")
+    result = load("rig/run_rig").main(out=tmp_path, samples=16, rounds=1, per_round=200)
+    assert (tmp_path / "model.toml").exists() and (tmp_path / "predictive.zarr").is_dir()
+    assert result["indicators"] == 10 and 0 <= result["inside"] <= 10

@@ -109,7 +109,7 @@ EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static
 # structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
 # stiffness and inertia, and the first mode's damping ratio within a factor of the config's
 STRUCTURE = {"stiffness": "stiffness_scale", "inertia": "inertia_scale", "damping": "damping_ratio_1"}
-STRUCTURE_SCALE = 2.0
+STRUCTURE_SCALE = 4.0
 STRUCTURE_DAMPING_FACTOR = 4.0
 
 

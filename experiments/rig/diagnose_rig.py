@@ -11,7 +11,7 @@ from stickslip.diagnose.diagnosis import Diagnosis
 from stickslip.records.read import load_record
 
 HERE = Path(__file__).resolve().parent
-RIG = HERE.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"
+RIG = HERE.parents[2] / "shared" / "data" / "rig" / "175_completo_1.mat"
 MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_complete",
        "bit_torque": "Bit_Torque_Sample_175_complete", "top_speed": "Top_Speed_Sample_175_complete"}
 

@@ -1,0 +1,90 @@
+"""The laboratory record end to end (issue 13): the test-rig record of ``../shared/data/rig``
+calibrated on 30-39 s (law, torque fluctuation and the rig's equivalent stiffness, inertia and
+first-mode damping: its geometry is not published), its posterior-predictive campaign over the
+held-out 39-48 s, the comparison report against that window and its diagnosis.
+
+    python experiments/rig/run_rig.py --out DIR        # about 2-4 minutes on 2 cores
+
+leaves ``DIR/model.toml`` (the calibrated model) and ``DIR/predictive.zarr`` (its campaign for
+the held-out window), so that anyone can run::
+
+    stickslip report DIR/predictive.zarr ../shared/data/rig/175_completo_1.mat --speed-unit rpm \\
+        --start 39 --end 48 --map time=Time_Sample_175_complete ... --out DIR/report
+
+The rig's motor is no stiff speed source (its speed swings within every cycle); this model
+holds the top at the record's mean top speed, which is what it can and cannot fit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+RIG = HERE.parents[2] / "shared" / "data" / "rig" / "175_completo_1.mat"
+MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_complete",
+       "bit_torque": "Bit_Torque_Sample_175_complete", "top_speed": "Top_Speed_Sample_175_complete"}
+CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
+
+
+def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
+         per_round: int = 384) -> dict:
+    import numpy as np
+
+    from stickslip.campaign.runner import Campaign
+    from stickslip.comparison.report import build_report
+    from stickslip.config.parse import load_config
+    from stickslip.config.write import replace
+    from stickslip.identify.calibration import Calibration
+    from stickslip.records.read import load_record
+
+    if not RIG.exists():
+        print(f"rig record not found at {RIG}: skipped (the pipeline needs ../shared/data/rig)")
+        return {}
+    started = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    fit = load_record(RIG, mapping=MAP, speed_unit="rpm", start=CALIBRATE[0], end=CALIBRATE[1])
+    test = load_record(RIG, mapping=MAP, speed_unit="rpm", start=HELD_OUT[0], end=HELD_OUT[1])
+    stand_in = load_config(HERE / "rig_standin.toml")
+    top = float(np.median(fit.top_speed.values))
+    config = replace(stand_in, operation={"top_speed": top})
+    cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
+                      simulations_per_round=per_round, progress=False,
+                      structure=("stiffness", "inertia", "damping")).fit(fit)
+    model_path, _ = cal.write_model(out / "model.toml")
+    (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
+    store = out / "predictive.zarr"
+    Campaign(load_config(model_path), store, samples=samples, seed=seed, n_jobs=n_jobs,
+             progress=False).run()
+    build_report(store, test, out / "report", title="Test rig: held-out 39-48 s against the "
+                 "model calibrated on 30-39 s")
+    comparison = json.loads((out / "report" / "comparison.json").read_text())
+    rows = {r["indicator"]: r for r in comparison["indicators"]}
+    inside = [n for n, r in rows.items() if r["verdict"] == "consistent"]
+    period, peak = rows["period"], rows["speed_max"]
+    result = {
+        "inside": len(inside), "indicators": len(rows), "outside": sorted(set(rows) - set(inside)),
+        "period_error": period["simulated_median"] / period["measured"] - 1,
+        "peak_speed_error": peak["simulated_median"] / peak["measured"] - 1,
+        "top_speed": top, "posterior": {k: cal.posterior_[k]["median"] for k in cal.posterior_},
+        "wall_s": time.perf_counter() - started}
+    print(f"rig, held-out 39-48 s: {result['inside']} of {result['indicators']} indicators inside "
+          f"the 95 % bands; outside: {', '.join(result['outside']) or '-'}")
+    print(f"  period {period['measured']:.4g} s measured, {period['simulated_median']:.4g} s simulated "
+          f"median ({100 * result['period_error']:+.1f} %); peak bit speed {peak['measured']:.4g} "
+          f"measured, {peak['simulated_median']:.4g} rad/s simulated ({100 * result['peak_speed_error']:+.1f} %)")
+    print("  posterior medians: " + ", ".join(f"{k} {v:.4g}" for k, v in result["posterior"].items()))
+    print(f"  top held at {top:.3g} rad/s (the record's median top speed); {result['wall_s']:.0f} s; "
+          f"outputs in {out}")
+    return result
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="rig-out")
+    parser.add_argument("--jobs", type=int, default=2)
+    args = parser.parse_args()
+    main(out=args.out, n_jobs=args.jobs)
