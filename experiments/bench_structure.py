@@ -17,7 +17,9 @@ The issue's budget: the reduction at most 10 % of the integration.
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -26,26 +28,10 @@ from stickslip.model.random_structure import lanczos_modes, structure_of
 from stickslip.solver import kernel
 from stickslip.solver.scheme import integrate
 
-TABLES = """
-[uncertainty.shear_modulus]
-field = "lognormal"
-dispersion = 0.1
-correlation_length = 500.0
-[uncertainty.density]
-field = "lognormal"
-dispersion = 0.05
-correlation_length = 300.0
-[uncertainty.outer_diameter]
-field = "lognormal"
-dispersion = 0.02
-correlation_length = 1000.0
-[uncertainty.matrices]
-mass_dispersion = 0.1
-stiffness_dispersion = 0.1
-[uncertainty.damping_ratios]
-distribution = "gamma"
-dispersion = 0.2
-"""
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from structure_bands import FIELDS, MATRICES  # noqa: E402  (the same tables as the results figure)
+
+TABLES = FIELDS + MATRICES
 
 
 def best(fn, repeat):
