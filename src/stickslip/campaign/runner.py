@@ -42,13 +42,12 @@ from stickslip.config.parse import Config
 from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
 from stickslip.solver.kernel import resolve as resolve_kernel
-from stickslip.solver.scheme import VARIABLE_ATTRS
 from stickslip.campaign.scheduler import SharedBatches
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 from stickslip.campaign import structure as structural
 from stickslip.campaign.batches import (config_fingerprint, merge_results, posterior_fingerprint,
                                         prepared_config, run_batch)
-from stickslip.campaign.store import (BOOKKEEPING, create_store, MANIFEST, QUANTILES, atomic_write, check_room, checksum, config_fingerprint_of_text, consolidate, envelope_of_store, lock_store, read_manifest, refuse_foreign, store_arrays, verify_chunks, verify_envelopes, write_result)
+from stickslip.campaign.store import (BOOKKEEPING, create_store, matching_manifest, write_envelopes, MANIFEST, atomic_write, check_room, config_fingerprint_of_text, consolidate, lock_store, read_manifest, refuse_foreign, store_arrays, verify_chunks, verify_envelopes, write_result)
 
 
 
@@ -99,28 +98,11 @@ class Campaign:
     def _check_store(self) -> bool:
         """Refuse a store made otherwise (the store's batch size then holds); True if the
         store is still to be made. Only files are read: zarr is not needed yet."""
-        manifest_path = self.store / MANIFEST
-        wanted = self._manifest()
-        if manifest_path.exists():
-            found = read_manifest(self.store)
-            for key, label in (("config_fingerprint", "another config"),
-                               ("posterior_samples_sha256", "other posterior samples"),
-                               ("seed", "another seed"),
-                               ("samples", "another number of samples"),
-                               ("speed_limit", "another speed limit")):
-                if found.get(key) != wanted[key]:
-                    raise StickslipError(
-                        f"{self.store}: store was made with {label} ({key} {found.get(key)!r}, "
-                        f"this run {wanted[key]!r}); use a new --out or delete the store")
-            made_by = found.get("kernel", "c")  # stores from before the NumPy kernel: C
-            if made_by != wanted["kernel"]:  # their bits differ: a resume would mix them
-                raise StickslipError(
-                    f"{self.store}: store was made with the {made_by} kernel, this run uses the "
-                    f"{wanted['kernel']} kernel; resume with STICKSLIP_KERNEL={made_by} or use a new --out")
-            self.batch_size = found["batch_size"]  # the store's chunking holds
-            return False
-        refuse_foreign(self.store)
-        return True
+        found = matching_manifest(self.store, self._manifest())
+        if found is None:
+            return True
+        self.batch_size = found["batch_size"]  # the store's chunking holds
+        return False
 
     def _lock(self) -> None:
         """Take the store's exclusive lock (made if missing), or refuse at once: a second
@@ -297,36 +279,8 @@ class Campaign:
                                                    "errors": result["errors"],
                                                    "checksums": sums}))
 
-    def _finish(self, root, executor=None, block_bytes: float = 64e6):
-        """Envelopes over realizations, in blocks of time columns of at most ``block_bytes``
-        (flat memory; each pass reads every chunk, so the blocks are as wide as allowed). With
-        a local ``executor``, a worker computes the torque envelope while this process does
-        the speed's."""
-        n_time = root["time"].shape[0]
-        block = max(64, int(block_bytes / (8 * max(self.samples, 1))))
-        if (self.store / BOOKKEEPING / "done-envelopes").exists():
-            return
-        q = np.asarray(QUANTILES)
-        arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
-                                fill_value=0.0, dimension_names=("quantile",), overwrite=True)
-        arr[:] = q
-        names = ("bit_speed", "bit_torque")
-        sums = {}
-        elsewhere = (executor.submit(envelope_of_store, str(self.store), names[1], block)
-                     if executor is not None else None)
-        for name in names:
-            key = f"{name}_envelope"
-            env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
-                                    chunks=(q.size, n_time), fill_value=np.nan,
-                                    dimension_names=("quantile", "time"), overwrite=True)
-            env.attrs.update({**VARIABLE_ATTRS[name],
-                              "long_name": f"quantiles over realizations of {name}"})
-            values = (elsewhere.result() if name == names[1] and elsewhere is not None
-                      else envelope_of_store(root, name, block))
-            env[:] = values
-            sums[key] = checksum(values, "float64")
-        consolidate(self.store)
-        atomic_write(self.store / BOOKKEEPING / "done-envelopes", json.dumps({"checksums": sums}))
+    def _finish(self, root, executor=None):
+        write_envelopes(self.store, root, self.samples, executor)
 
 
 class _NoBar:

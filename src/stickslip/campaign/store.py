@@ -369,3 +369,62 @@ def create_store(store, manifest: dict, *, samples: int, batch_size: int, n_time
     consolidate(store)  # xarray.open_zarr then reads one file, without a warning
     atomic_write(store / MANIFEST, json.dumps(manifest, indent=2))  # made: last
     return root
+
+
+def write_envelopes(store, root, samples: int, executor=None, block_bytes: float = 64e6) -> None:
+    """Envelopes over realizations, in blocks of time columns of at most ``block_bytes``
+    (flat memory; each pass reads every chunk, so the blocks are as wide as allowed). With a
+    local ``executor``, a worker computes the torque envelope while this process does the
+    speed's. Done once: a marker with their checksums is written last."""
+    store = Path(store)
+    n_time = root["time"].shape[0]
+    block = max(64, int(block_bytes / (8 * max(samples, 1))))
+    if (store / BOOKKEEPING / "done-envelopes").exists():
+        return
+    q = np.asarray(QUANTILES)
+    arr = root.create_array("quantile", shape=(q.size,), dtype="float64", chunks=(q.size,),
+                            fill_value=0.0, dimension_names=("quantile",), overwrite=True)
+    arr[:] = q
+    names = ("bit_speed", "bit_torque")
+    sums = {}
+    elsewhere = (executor.submit(envelope_of_store, str(store), names[1], block)
+                 if executor is not None else None)
+    for name in names:
+        key = f"{name}_envelope"
+        env = root.create_array(key, shape=(q.size, n_time), dtype="float64",
+                                chunks=(q.size, n_time), fill_value=np.nan,
+                                dimension_names=("quantile", "time"), overwrite=True)
+        env.attrs.update({**VARIABLE_ATTRS[name],
+                          "long_name": f"quantiles over realizations of {name}"})
+        values = (elsewhere.result() if name == names[1] and elsewhere is not None
+                  else envelope_of_store(root, name, block))
+        env[:] = values
+        sums[key] = checksum(values, "float64")
+    consolidate(store)
+    atomic_write(store / BOOKKEEPING / "done-envelopes", json.dumps({"checksums": sums}))
+
+
+def matching_manifest(store, wanted: dict) -> dict | None:
+    """The manifest of ``store`` if it was made as ``wanted`` says (config, posterior samples,
+    seed, samples, speed limit, kernel), else a one-line error; None if no store is there yet
+    (a folder holding anything else is refused)."""
+    store = Path(store)
+    if not (store / MANIFEST).exists():
+        refuse_foreign(store)
+        return None
+    found = read_manifest(store)
+    for key, label in (("config_fingerprint", "another config"),
+                       ("posterior_samples_sha256", "other posterior samples"),
+                       ("seed", "another seed"),
+                       ("samples", "another number of samples"),
+                       ("speed_limit", "another speed limit")):
+        if found.get(key) != wanted[key]:
+            raise StickslipError(
+                f"{store}: store was made with {label} ({key} {found.get(key)!r}, "
+                f"this run {wanted[key]!r}); use a new --out or delete the store")
+    made_by = found.get("kernel", "c")  # stores from before the NumPy kernel: C
+    if made_by != wanted["kernel"]:  # their bits differ: a resume would mix them
+        raise StickslipError(
+            f"{store}: store was made with the {made_by} kernel, this run uses the "
+            f"{wanted['kernel']} kernel; resume with STICKSLIP_KERNEL={made_by} or use a new --out")
+    return found

@@ -131,6 +131,25 @@ class DiagnosisResult:
         return out
 
 
+def run_candidates(target, config, law: dict, effects, n: int) -> dict:
+    """The kernel run of ``n`` candidate models (law parameter arrays, solver effects) over
+    the record's duration; a time step the identified law cannot take names the config."""
+    from stickslip.model.bitrock import law_from_parameters
+    from stickslip.solver.scheme import integrate
+
+    try:
+        return integrate(target.model, law_from_parameters("hysteretic", **law),
+                         top_speed=target.omega, duration=target.duration,
+                         dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
+                         effects=effects)
+    except StickslipError as err:
+        if not str(err).startswith("dt must be"):
+            raise
+        shown = ", ".join(f"{k} {float(np.max(v)):.4g}" for k, v in law.items() if k != "a1")
+        raise StickslipError(f"{config.source}: [simulation] {err}, for the law identified from "
+                             f"the record ({shown}); set a smaller dt in the config") from None
+
+
 def fit_law(record_arrays, mask, names, start_law=None):
     """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
     samples in ``mask``; returns (law dict, effect dict, residual series)."""
@@ -198,9 +217,6 @@ class Diagnosis:
     # -- simulation and gap ----------------------------------------------------------------
     def _simulate(self, state: ModelState, batch: dict | None = None):
         """Simulate ``state`` (batch: effect name -> array of values, one realization each)."""
-        from stickslip.model.bitrock import law_from_parameters
-        from stickslip.solver.scheme import integrate
-
         values, law, n = dict(state.effects), dict(state.law), 1
         if batch:
             (name, grid), = batch.items()
@@ -214,17 +230,7 @@ class Diagnosis:
         values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
         law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
         law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
-        try:
-            out = integrate(self.target.model, law_from_parameters("hysteretic", **law),
-                            top_speed=self.target.omega, duration=self.target.duration,
-                            dt=self.config.simulation.dt, output_rate=self.target.rate,
-                            n_realizations=n, effects=eff)
-        except StickslipError as err:
-            if not str(err).startswith("dt must be"):
-                raise
-            shown = ", ".join(f"{k} {float(np.max(v)):.4g}" for k, v in law.items() if k != "a1")
-            raise StickslipError(f"{self.config.source}: [simulation] {err}, for the law identified "
-                                 f"from the record ({shown}); set a smaller dt in the config") from None
+        out = run_candidates(self.target, self.config, law, eff, n)
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
