@@ -505,7 +505,110 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True,
                    help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}" + REPLACED)
     p.set_defaults(run=cmd_identify)
+    _add_map_verbs(sub)
     return parser
+
+
+# -- map and sensitivity (issue 14) ---------------------------------------------------------
+def cmd_map(args) -> None:
+    from stickslip.config.parse import load_config
+    from stickslip.maps.figures import MAP_FILES, map_summary, write_map_report
+    from stickslip.maps.grid import Grid, parse_vary
+    from stickslip.maps.map import StabilityMap
+
+    _guard_outputs(args, [("--out", args.out), ("--json", args.json), ("--report/", args.report)],
+                   MAP_FILES)
+    check(args.samples >= 2, "--samples", args.samples, "be an integer >= 2 (realizations a point)")
+    check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0 (a SeedSequence entropy)")
+    check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
+    _finite("--transient", args.transient, lambda v: v >= 0, "be a finite number >= 0 s")
+    axes = [parse_vary(v) for v in args.vary]
+    config = load_config(args.config)
+    grid = Grid(config, axes)
+    print(f"map: {' x '.join(str(n) for n in grid.shape)} points x {args.samples} realizations "
+          f"of {config.simulation.duration:g} s on {args.jobs} job(s)", file=sys.stderr)
+    ds = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
+                      n_jobs=args.jobs, backend=args.backend, transient=args.transient,
+                      progress=not args.no_progress).run()
+    if args.json:
+        _write_json(args.json, map_summary(ds))
+    if args.report:
+        write_map_report(ds, args.report)
+    p = ds.probability.values
+    found = f", {grid.size - ds.attrs['computed_points']} points found done" \
+        if ds.attrs["computed_points"] < grid.size else ""
+    print(f"map {args.out}: P(stick-slip) from {p.min():.2f} to {p.max():.2f} over "
+          f"{grid.size} points ({int((ds.stability_class.values == 1).sum())} linearly unstable, "
+          f"{int((ds.stability_class.values == 2).sum())} bistable{found}) in "
+          f"{ds.attrs['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})"
+          + (f"; report {Path(args.report) / 'index.html'}" if args.report else ""))
+
+
+def cmd_sensitivity(args) -> None:
+    from stickslip.config.parse import load_config
+    from stickslip.maps.figures import SENSITIVITY_FILES, write_sensitivity_report
+    from stickslip.maps.sensitivity import sensitivity
+
+    _guard_outputs(args, [("--out", args.out), ("--report/", args.report)], SENSITIVITY_FILES)
+    check(args.samples >= 4 and args.samples & (args.samples - 1) == 0, "--samples",
+          args.samples, "be a power of 2 >= 4 (the Sobol' base sample)")
+    check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0")
+    check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
+    check(args.resamples >= 10, "--resamples", args.resamples, "be an integer >= 10")
+    config = load_config(args.config)
+    ds = sensitivity(config, samples=args.samples, seed=args.seed, n_jobs=args.jobs,
+                     resamples=args.resamples, backend=args.backend,
+                     progress=not args.no_progress)
+    _to_netcdf(ds, args.out)
+    if args.report:
+        write_sensitivity_report(ds, args.report)
+    st = ds.total_order.max("indicator").values
+    lead = ", ".join(f"{p} {v:.2f}" for p, v in zip(ds.parameter.values, st))
+    print(f"sensitivity {args.out}: {ds.attrs['runs']} runs in {ds.attrs['wall_time_s']:.1f} s; "
+          f"largest total index per input: {lead}")
+
+
+def _add_map_verbs(sub) -> None:
+    p = sub.add_parser("map", help="probability of stick-slip over one or two config keys "
+                                   "(a stochastic stability map) -> zarr store (rerun = resume)")
+    p.add_argument("config", help="TOML config: its [uncertainty] tables are the stochastic model")
+    p.add_argument("--vary", action="append", required=True, metavar="KEY=START:STOP:N",
+                   help="a dotted config key (operation.top_speed, uncertainty.a0.mean, "
+                        "drillstring.sections.0.length, ...) and N evenly spaced values; once "
+                        "(a curve) or twice (a plane)")
+    p.add_argument("--samples", type=int, required=True, help="realizations a point (>= 2)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
+    p.add_argument("--seed", type=int, required=True, help="seed of the realizations (the same "
+                                                           "draws at every point)")
+    p.add_argument("--out", required=True, help="map store (zarr); rerun to resume; locked while "
+                                                "a command runs on it")
+    p.add_argument("--json", help="output JSON summary (keys, probabilities, boundary)" + REPLACED)
+    p.add_argument("--report", help="output folder: index.html, PNG figures, map.json (those "
+                                    "are replaced if they exist, other files are left alone)")
+    p.add_argument("--transient", type=float, help="start-up left out of the regimes, s "
+                                                   "(default min(10 s, duration / 4))")
+    p.add_argument("--backend", default="auto", choices=BACKENDS,
+                   help="backend (default auto: workers forked from this process on Linux)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_map)
+
+    p = sub.add_parser("sensitivity", help="first-order and total Sobol indices of the indicators "
+                                           "to each uncertain input -> netCDF")
+    p.add_argument("config", help="TOML config with [uncertainty.<param>] tables (and optionally "
+                                  "[uncertainty.torque_factor], ranked as one group)")
+    p.add_argument("--samples", type=int, required=True,
+                   help="Sobol' base samples N, a power of 2 (N (D + 2) runs for D inputs)")
+    p.add_argument("--out", required=True, help="output netCDF (first_order, total_order, their "
+                                                "bootstrap bounds, the design)" + REPLACED)
+    p.add_argument("--report", help="output folder: index.html and sensitivity.png (replaced if "
+                                    "they exist)")
+    p.add_argument("--jobs", type=int, default=2, help="parallel jobs (default 2)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the design, the fluctuation "
+                                                       "paths and the bootstrap (default 0)")
+    p.add_argument("--resamples", type=int, default=200, help="bootstrap resamples (default 200)")
+    p.add_argument("--backend", default="auto", choices=BACKENDS, help="backend (default auto)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=cmd_sensitivity)
 
 
 def _sigterm(signum, frame):
@@ -526,7 +629,7 @@ def main(argv=None) -> int:
         if args.debug:
             raise
         how = "SIGTERM" if str(err) == "SIGTERM" else "Ctrl-C (SIGINT)"
-        hint = "; rerun the command to resume" if args.verb in ("campaign", "demo") else ""
+        hint = "; rerun the command to resume" if args.verb in ("campaign", "demo", "map") else ""
         print(f"stickslip {args.verb}: interrupted by {how}{hint}", file=sys.stderr)
         return 130
     except (StickslipError, OSError, WorkerDied, MemoryError) as err:

@@ -45,7 +45,7 @@ import numpy as np
 from stickslip import __version__
 from stickslip.campaign.runner import (BOOKKEEPING, config_fingerprint, consolidate, lock_store,
                                        run_batch)
-from stickslip.campaign.workers import BACKENDS, resolve_backend
+from stickslip.campaign.workers import BACKENDS
 from stickslip.config.parse import Config, RANDOM_PARAMETERS
 from stickslip.config.write import write_config
 from stickslip.cycles.indicators import INDICATORS
@@ -53,6 +53,7 @@ from stickslip.cycles.phases import stick_mask
 from stickslip.errors import StickslipError, check
 from stickslip.maps.grid import Grid
 from stickslip.maps.stability import linear_stability, mean_config
+from stickslip.maps.tasks import run_tasks
 from stickslip.solver.kernel import resolve as resolve_kernel
 from stickslip.solver.scheme import PARAMETER_ATTRS
 
@@ -230,8 +231,6 @@ class StabilityMap:
 
     def run(self):
         """Run (or resume) the map; returns the map Dataset (also written to the store)."""
-        import joblib
-
         self._check()
         started = _time.perf_counter()
         grid = Grid(self.config, self.vary)
@@ -246,19 +245,18 @@ class StabilityMap:
             self._prepare_store(manifest)
             folder = self.store / POINTS
             pending = [i for i in range(grid.size) if not (folder / f"{i:06d}.npz").exists()]
-            bar = _bar(grid.size * self.samples, (grid.size - len(pending)) * self.samples,
-                       self.progress)
+            done_before = (grid.size - len(pending)) * self.samples
             args = (self.config.source, int(self.seed), self.samples, self.transient_,
                     float(self.swing_level), self.speed_limit)
-            tasks = (joblib.delayed(run_point)(i, texts[i], means[i], *args) for i in pending)
-            backend = resolve_backend(self.backend)
-            n_jobs = 1 if backend == "sequential" else self.n_jobs
-            if pending:
-                with joblib.parallel_config(backend=backend, n_jobs=n_jobs):
-                    for result in joblib.Parallel(return_as="generator_unordered")(tasks):
-                        _atomic_save(folder / f"{result['index']:06d}.npz", _flatten(result))
-                        bar.update(self.samples)
-            bar.close()
+            tasks = [(i, texts[i], means[i], *args) for i in pending]
+            results = run_tasks(run_point, tasks, backend=self.backend, n_jobs=self.n_jobs)
+            bar = None
+            for result in results:  # the bar's thread starts after the workers are forked
+                bar = bar or _bar(grid.size * self.samples, done_before, self.progress)
+                _atomic_save(folder / f"{result['index']:06d}.npz", _flatten(result))
+                bar.update(self.samples)
+            if bar is not None:
+                bar.close()
             ds = self._assemble(grid)
             ds.attrs["wall_time_s"] = _time.perf_counter() - started
             ds.attrs["computed_points"] = len(pending)
