@@ -251,12 +251,15 @@ class StabilityMap:
             tasks = [(i, texts[i], means[i], *args) for i in pending]
             results = run_tasks(run_point, tasks, backend=self.backend, n_jobs=self.n_jobs)
             bar = None
-            for result in results:  # the bar's thread starts after the workers are forked
-                bar = bar or _bar(grid.size * self.samples, done_before, self.progress)
-                _atomic_save(folder / f"{result['index']:06d}.npz", _flatten(result))
-                bar.update(self.samples)
-            if bar is not None:
-                bar.close()
+            try:
+                for result in results:  # the bar's thread starts after the workers are forked
+                    bar = bar or _bar(grid.size * self.samples, done_before, self.progress)
+                    _atomic_save(folder / f"{result['index']:06d}.npz", _flatten(result))
+                    bar.update(self.samples)
+            finally:
+                results.close()  # on Ctrl-C too: the workers are stopped now
+                if bar is not None:
+                    bar.close()
             ds = self._assemble(grid)
             ds.attrs["wall_time_s"] = _time.perf_counter() - started
             ds.attrs["computed_points"] = len(pending)

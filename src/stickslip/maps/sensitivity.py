@@ -180,15 +180,19 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
              for a, b in zip(edges[:-1], edges[1:])]
     bar = None
     results = []
-    for res in run_tasks(run_rows, tasks, backend=backend, n_jobs=n_jobs):
-        results.append(res)
-        if progress:  # the bar's thread starts after the workers are forked
-            from tqdm import tqdm
+    running = run_tasks(run_rows, tasks, backend=backend, n_jobs=n_jobs)
+    try:
+        for res in running:
+            results.append(res)
+            if progress:  # the bar's thread starts after the workers are forked
+                from tqdm import tqdm
 
-            bar = bar or tqdm(total=design.shape[0], unit="run", desc="sensitivity")
-            bar.update(res["status"].size)
-    if bar is not None:
-        bar.close()
+                bar = bar or tqdm(total=design.shape[0], unit="run", desc="sensitivity")
+                bar.update(res["status"].size)
+    finally:
+        running.close()  # on Ctrl-C too: the workers are stopped now
+        if bar is not None:
+            bar.close()
     results.sort(key=lambda r: r["start"])
     outputs = {k: np.concatenate([r["indicators"][k] for r in results]) for k in INDICATORS}
     status = np.concatenate([r["status"] for r in results])
