@@ -56,9 +56,9 @@ def _plt():
 
 def speed_map(work: Path, jobs: int, tiny: bool) -> dict:
     config = load_config(example_config_path())  # Gamma a0, cv 0.1; hysteretic; 60 s
-    n, m = (3, 8) if tiny else (21, 64)
+    n, m = (2, 4) if tiny else (21, 64)
     if tiny:
-        config = override(config, {"simulation.duration": 10.0})
+        config = override(config, {"simulation.duration": 4.0})
     vary = [f"operation.top_speed=5:45:{n}", f"uncertainty.a0.mean=2500:7500:{n}"]
     started = time.perf_counter()
     ds = StabilityMap(config, vary, work / "speed.zarr", samples=m, seed=1, n_jobs=jobs).run()
@@ -68,7 +68,7 @@ def speed_map(work: Path, jobs: int, tiny: bool) -> dict:
 
 
 def speed_sobol(jobs: int, tiny: bool) -> dict:
-    duration, n = (8.0, 8) if tiny else (60.0, 1024)
+    duration, n = (4.0, 4) if tiny else (60.0, 1024)
     config = parse_config(f"[simulation]\nduration = {duration}\n" + SIX + A1, "<six parameters>")
     started = time.perf_counter()
     ds = sensitivity(config, samples=n, seed=1, n_jobs=jobs)
@@ -82,7 +82,7 @@ def stability_check(tiny: bool) -> dict:
     if tiny:
         base = override(base, {"model.modes": 4})
     model = base.modal_model()
-    speeds = np.arange(26.0, 42.0, 4.0) if tiny else np.arange(20.0, 52.0, 2.0)
+    speeds = np.arange(28.0, 40.0, 4.0) if tiny else np.arange(20.0, 52.0, 2.0)
     linear, direct = [], []
     for speed in speeds:
         cfg = override(base, {"operation.top_speed": float(speed)})
@@ -100,8 +100,8 @@ def stability_check(tiny: bool) -> dict:
 def deterministic_map(work: Path, jobs: int, tiny: bool) -> dict:
     config = replace(load_config(example_config_path()), uncertainty={})
     if tiny:
-        config = override(config, {"simulation.duration": 10.0})
-    n, m = (3, 4) if tiny else (17, 16)
+        config = override(config, {"simulation.duration": 6.0})
+    n, m = (3, 2) if tiny else (17, 16)
     ds = StabilityMap(config, [f"operation.top_speed=5:45:{n}"], work / "det.zarr", samples=m,
                       seed=2, n_jobs=jobs).run()
     clearly = ds.linear_growth_rate.values > 1.0 / 30  # e-fold within 30 s
@@ -115,8 +115,8 @@ def shrinkage(work: Path, jobs: int, tiny: bool) -> dict:
     config = load_config(example_config_path())
     config = override(config, {"uncertainty.a0.dispersion": 0.2})
     if tiny:
-        config = override(config, {"simulation.duration": 10.0})
-    sizes = (8, 32) if tiny else (16, 64, 256)
+        config = override(config, {"simulation.duration": 4.0})
+    sizes = (4, 8) if tiny else (16, 64, 256)
     rows = []
     for m in sizes:
         ds = StabilityMap(config, ["operation.top_speed=22:24:2"], work / f"shrink{m}.zarr",

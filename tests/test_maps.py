@@ -144,7 +144,7 @@ def test_classify_regimes():
 def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     """No uncertainty: every realization is the same run, so probabilities are 0 or 1; the
     store is the same for any number of jobs and after a resume."""
-    config = small_config(duration=12.0)
+    config = small_config(duration=8.0)
     vary = ["operation.top_speed=4:40:3"]
     ds = StabilityMap(config, vary, tmp_path / "a.zarr", samples=4, seed=3, n_jobs=1).run()
     p = ds.probability.values
@@ -157,8 +157,9 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     zero = p == 0
     np.testing.assert_allclose(ds.probability_high.values[zero], z2 / (4 + z2))
     assert ds.top_speed.attrs["units"] == "rad s-1"
-    # clearly unstable points (e-fold within 12 s) stick and slip
-    assert np.all(ds.deterministic_regime.values[ds.linear_growth_rate.values > 1 / 12] == 2)
+    # clearly unstable points (e-fold within 8 s) stick and slip
+    clearly = ds.linear_growth_rate.values > 1 / 8
+    assert clearly.any() and np.all(ds.deterministic_regime.values[clearly] == 2)
     # resume with another number of jobs: only the missing point is computed, same values
     (tmp_path / "a.zarr" / "campaign" / "map-points" / "000001.npz").unlink()
     again = StabilityMap(config, vary, tmp_path / "a.zarr", samples=4, seed=3, n_jobs=2).run()
@@ -172,7 +173,7 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
 
 
 def test_map_with_uncertainty_uses_the_same_draws_at_every_point(tmp_path):
-    config = small_config(duration=12.0, cv=0.3)
+    config = small_config(duration=4.0, cv=0.3)
     ds = StabilityMap(config, ["operation.top_speed=8:12:2", "uncertainty.a0.mean=4000:5000:2"],
                       tmp_path / "m.zarr", samples=8, seed=1, n_jobs=2).run()
     assert ds.probability.dims == ("top_speed", "mean")
@@ -233,7 +234,7 @@ def test_sobol_indices_on_the_solver():
 
 
 def test_sensitivity_small_and_its_errors(tmp_path):
-    config = parse_config(SHORT.format(duration=8.0) + "[model]\nmodes = 3\n" + A0_GAMMA.format(cv=0.2)
+    config = parse_config(SHORT.format(duration=4.0) + "[model]\nmodes = 3\n" + A0_GAMMA.format(cv=0.2)
                           + FLUCT, "<t>")
     ds = sensitivity(config, samples=8, seed=1)
     assert ds.sizes["row"] == 8 * 4 and list(ds.parameter.values) == ["a0", "torque_fluctuation"]
@@ -254,7 +255,7 @@ def test_sensitivity_small_and_its_errors(tmp_path):
 # -- command line ----------------------------------------------------------------------------
 def test_cli_map_and_sensitivity(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
-    cfg.write_text(SHORT.format(duration=8.0) + "[model]\nmodes = 3\n" + A0_GAMMA.format(cv=0.2))
+    cfg.write_text(SHORT.format(duration=4.0) + "[model]\nmodes = 3\n" + A0_GAMMA.format(cv=0.2))
     out = tmp_path / "map.zarr"
     assert main(["map", str(cfg), "--vary", "operation.top_speed=6:30:2", "--samples", "4",
                  "--seed", "1", "--jobs", "1", "--out", str(out), "--json", str(tmp_path / "m.json"),

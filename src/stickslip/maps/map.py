@@ -118,9 +118,13 @@ def run_point(index: int, text: str, mean_text: str, source: str, seed: int, sam
     time = np.arange(batch["series"]["bit_speed"].shape[1]) / config.simulation.output_rate
     regime, severity = classify(time, batch["series"]["bit_speed"], omega, transient, swing_level)
     regime[batch["status"] != 0] = NOT_RUN
-    mean = run_batch(mean_text, source, seed, 0, 1, speed_limit, transient)
-    det_regime, det_severity = classify(time, mean["series"]["bit_speed"], omega, transient,
-                                        swing_level)
+    if config.uncertainty:
+        mean = run_batch(mean_text, source, seed, 0, 1, speed_limit, transient)
+        det_regime, det_severity = classify(time, mean["series"]["bit_speed"], omega, transient,
+                                            swing_level)
+    else:  # every realization is the run at the mean parameters
+        mean = {"errors": []}
+        det_regime, det_severity = regime[:1], severity[:1]
     linear = linear_stability(parse_config(mean_text, source))
     return {"index": index, "regime": regime, "severity": severity,
             "status": batch["status"].astype(np.int8),
