@@ -295,3 +295,21 @@ def test_bench_map_main_tiny():
     assert result["deterministic_probabilities"] <= {0.0, 1.0}
     assert result["stability"]["same_step"]
     assert result["ishigami"]["max_error"] < 0.05
+
+
+def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch):
+    from stickslip.config.write import write_config
+    from stickslip.maps import map as map_module
+
+    config = small_config(duration=4.0, cv=0.2, modes=3)
+    args = (0, write_config(config), write_config(mean_config(config)), "<t>", 1, 20, 1.0, 0.05, None)
+    one = map_module.run_point(*args)
+    monkeypatch.setattr(map_module, "POINT_BATCH", 8)
+    split = map_module.run_point(*args)
+    for name in one["indicators"]:
+        np.testing.assert_array_equal(split["indicators"][name], one["indicators"][name])
+    np.testing.assert_array_equal(split["regime"], one["regime"])
+    np.testing.assert_array_equal(split["params"]["a0"], one["params"]["a0"])
+    with pytest.raises(StickslipError, match=r"points x samples <= 1e\+08"):
+        StabilityMap(config, ["operation.top_speed=5:10:1000"], "unused.zarr", samples=10**6,
+                     seed=0).run()

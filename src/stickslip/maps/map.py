@@ -62,6 +62,8 @@ REGIMES = {"steady": STEADY, "oscillation": OSCILLATION, "stick_slip": STICK_SLI
 MANIFEST = f"{BOOKKEEPING}/map.json"
 POINTS = f"{BOOKKEEPING}/map-points"
 SEVERITY_QUANTILES = (0.05, 0.5, 0.95)
+POINT_BATCH = 256  # realizations a kernel call (the same bits whatever the batch)
+MAX_REALIZATIONS = 10**8  # of a whole map
 Z95 = 1.959963984540054
 UNITS = {"top_speed": "rad s-1", "mud_damping": "N m s rad-1 m-1", "length": "m",
          "outer_diameter": "m", "inner_diameter": "m", "density": "kg m-3",
@@ -114,7 +116,15 @@ def run_point(index: int, text: str, mean_text: str, source: str, seed: int, sam
 
     config = parse_config(text, source)
     omega = config.operation.top_speed
-    batch = run_batch(text, source, seed, 0, samples, speed_limit, transient)
+    parts = [run_batch(text, source, seed, a, min(a + POINT_BATCH, samples), speed_limit,
+                       transient) for a in range(0, samples, POINT_BATCH)]  # flat memory
+    batch = parts[0] if len(parts) == 1 else {
+        "series": {"bit_speed": np.concatenate([p["series"]["bit_speed"] for p in parts])},
+        "status": np.concatenate([p["status"] for p in parts]),
+        "params": {k: np.concatenate([p["params"][k] for p in parts]) for k in parts[0]["params"]},
+        "indicators": {k: np.concatenate([p["indicators"][k] for p in parts])
+                       for k in parts[0]["indicators"]},
+        "errors": [e for p in parts for e in p["errors"]]}
     time = np.arange(batch["series"]["bit_speed"].shape[1]) / config.simulation.output_rate
     regime, severity = classify(time, batch["series"]["bit_speed"], omega, transient, swing_level)
     regime[batch["status"] != 0] = NOT_RUN
@@ -238,6 +248,8 @@ class StabilityMap:
         self._check()
         started = _time.perf_counter()
         grid = Grid(self.config, self.vary)
+        check(grid.size * self.samples <= MAX_REALIZATIONS, "samples", self.samples,
+              f"be such that points x samples <= {MAX_REALIZATIONS:.0e} ({grid.size} points)")
         configs = [grid.point_config(i) for i in range(grid.size)]  # every point's errors first
         texts = [write_config(c) for c in configs]
         means = [write_config(mean_config(c)) for c in configs]
