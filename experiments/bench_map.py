@@ -6,7 +6,8 @@ Prints, and writes figures into ``--out`` (default experiments/results/maps):
    over the top speed and the mean of a0), and a Sobol study of 1,024 base samples of six
    parameters (a0..g2), on ``--jobs`` cores;
 2. the linear stability boundary against the onset of growth in a direct simulation (scipy
-   DOP853 of the nonlinear model with the reversible law, tests/reference/direct_growth.py);
+   DOP853 of the nonlinear model with the reversible law, and with the hysteretic law and its
+   exact acceleration; tests/reference/direct_growth.py);
 3. a deterministic config's map: probabilities 0 or 1 only;
 4. the Wilson intervals of one point as the realizations grow (1/sqrt(M));
 5. Sobol indices of the Ishigami function against their analytic values.
@@ -75,10 +76,10 @@ def speed_sobol(jobs: int, tiny: bool) -> dict:
     return {"ds": ds, "base": n, "runs": int(ds.attrs["runs"]), "wall_s": time.perf_counter() - started}
 
 
-def stability_check(tiny: bool) -> dict:
-    """Eigenvalue boundary vs the growth of a perturbation in a direct simulation (reversible law)."""
+def stability_check(tiny: bool, law: str = "reversible") -> dict:
+    """Eigenvalue boundary vs the growth of a perturbation in a direct simulation."""
     base = load_config(example_config_path())
-    base = replace(base, bit={"law": "reversible"}, uncertainty={})
+    base = replace(base, bit={"law": law}, uncertainty={})
     if tiny:
         base = override(base, {"model.modes": 4})
     model = base.modal_model()
@@ -88,13 +89,14 @@ def stability_check(tiny: bool) -> dict:
         cfg = override(base, {"operation.top_speed": float(speed)})
         linear.append(linear_stability(cfg, model)["growth_rate"])
         direct.append(growth_rate(model, cfg.bit.parameters, float(speed),
-                                  duration=150.0 if tiny else 300.0))
+                                  duration=150.0 if tiny else 300.0,
+                                  hysteretic=law == "hysteretic"))
     return {"speeds": speeds, "linear": np.array(linear), "direct": np.array(direct),
             "linear_onset": [tuple(map(float, p)) for p in onset(speeds, linear)],
             "direct_onset": [tuple(map(float, p)) for p in onset(speeds, direct)],
             "same_step": onset(speeds, linear) == onset(speeds, direct),
             "max_rate_difference": float(np.max(np.abs(np.subtract(linear, direct)))),
-            "modes": model.modes}
+            "modes": model.modes, "law": law}
 
 
 def deterministic_map(work: Path, jobs: int, tiny: bool) -> dict:
@@ -149,13 +151,15 @@ def figures(out: Path, results: dict) -> None:
     plot_severity(results["map"]["ds"], out / "map_severity.png")
     plot_regimes(results["map"]["ds"], out / "map_regimes.png")
     plot_probability(results["deterministic"]["ds"], out / "map_deterministic.png")
-    st = results["stability"]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
-    ax.plot(st["speeds"], st["linear"], "-", label="eigenvalues of the linearised model")
-    ax.plot(st["speeds"], st["direct"], "o", mfc="none", label="direct simulation (DOP853)")
+    for st, style in ((results["stability"], "C0"), (results["stability_hysteretic"], "C1")):
+        ax.plot(st["speeds"], st["linear"], "-", color=style,
+                label=f"{st['law']}: eigenvalues of the linearised model")
+        ax.plot(st["speeds"], st["direct"], "o", color=style, mfc="none",
+                label=f"{st['law']}: direct simulation (DOP853)")
     ax.axhline(0, color="k", lw=0.6)
     ax.set(xlabel="top speed (rad/s)", ylabel="growth rate of a small perturbation (1/s)",
-           title=f"Linear stability of steady rotation, reversible law, {st['modes']} modes")
+           title=f"Linear stability of steady rotation ({st['modes']} modes)")
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "stability_boundary.png", dpi=110)
@@ -213,11 +217,13 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
             print(f"  a1 total index for {name}: {st:.2e}, interval [{lo:.2e}, {hi:.2e}] "
                   f"({'contains' if lo <= 0 <= hi else 'does not contain'} 0)")
         results["stability"] = stability_check(tiny)
-        st = results["stability"]
-        print(f"stability boundary ({st['modes']} modes, reversible law, top speed step "
-              f"{st['speeds'][1] - st['speeds'][0]:g} rad/s): eigenvalues change sign in "
-              f"{st['linear_onset']}, the direct simulation's growth in {st['direct_onset']} "
-              f"(same step: {st['same_step']}); largest rate difference {st['max_rate_difference']:.2e} 1/s")
+        results["stability_hysteretic"] = stability_check(tiny, "hysteretic")
+        for st in (results["stability"], results["stability_hysteretic"]):
+            print(f"stability boundary ({st['modes']} modes, {st['law']} law, top speed step "
+                  f"{st['speeds'][1] - st['speeds'][0]:g} rad/s): eigenvalues change sign in "
+                  f"{st['linear_onset']}, the direct simulation's growth in {st['direct_onset']} "
+                  f"(same step: {st['same_step']}); largest rate difference "
+                  f"{st['max_rate_difference']:.2e} 1/s")
         results["deterministic"] = deterministic_map(work, jobs, tiny)
         d = results["deterministic"]
         print(f"deterministic config (no uncertainty): probabilities found {sorted(d['probabilities'])}; "

@@ -94,17 +94,20 @@ def test_linearised_matrix_is_the_jacobian_of_the_nonlinear_model():
     np.testing.assert_allclose(a, jac, rtol=1e-5, atol=1e-6 * np.abs(jac).max())
 
 
-def test_stability_boundary_matches_the_growth_in_a_direct_simulation():
+@pytest.mark.parametrize("law", ["reversible", "hysteretic"])
+def test_stability_boundary_matches_the_growth_in_a_direct_simulation(law):
     """The eigenvalue boundary over the top speed and the onset of growth of a small
-    perturbation in scipy's DOP853 run of the nonlinear model fall in the same grid step."""
-    base = small_config(law="reversible", modes=4)
+    perturbation in scipy's DOP853 run of the nonlinear model fall in the same grid step
+    (hysteretic: the inertia T(Omega) g1 g2 the factor adds, against the exact acceleration)."""
+    base = small_config(law=law, modes=4)
     model = base.modal_model()
-    speeds = np.arange(26.0, 42.0, 2.0)
+    speeds = np.arange(26.0, 42.0, 2.0) if law == "reversible" else np.arange(30.0, 38.0, 2.0)
     linear, direct = [], []
     for speed in speeds:
         config = override(base, {"operation.top_speed": float(speed)})
         linear.append(linear_stability(config, model)["growth_rate"])
-        direct.append(growth_rate(model, config.bit.parameters, float(speed), duration=200.0))
+        direct.append(growth_rate(model, config.bit.parameters, float(speed), duration=200.0,
+                                  hysteretic=law == "hysteretic"))
     assert onset(speeds, linear) == onset(speeds, direct) and len(onset(speeds, linear)) == 1
     np.testing.assert_allclose(direct, linear, atol=2e-5)  # and the rates themselves
 
@@ -181,6 +184,16 @@ def test_map_with_uncertainty_uses_the_same_draws_at_every_point(tmp_path):
     np.testing.assert_allclose(a0[:, 1] / a0[:, 0], 5000 / 4000, rtol=1e-9)
     np.testing.assert_array_equal(a0[0], a0[1])
     assert np.std(a0[0, 0]) > 0.1 * np.mean(a0[0, 0])
+    # another backend gives the same store; a folder holding other files is refused
+    other = StabilityMap(config, ["operation.top_speed=8:12:2", "uncertainty.a0.mean=4000:5000:2"],
+                         tmp_path / "t.zarr", samples=8, seed=1, n_jobs=2, backend="threading").run()
+    for name in ("speed_max", "regime", "severity", "probability"):
+        np.testing.assert_array_equal(other[name].values, ds[name].values)
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "notes.txt").write_text("mine")
+    with pytest.raises(StickslipError, match="exists and is not a map store"):
+        StabilityMap(config, ["operation.top_speed=8:12:2"], tmp_path / "data", samples=2, seed=1).run()
+    assert [p.name for p in (tmp_path / "data").iterdir()] == ["notes.txt"]
 
 
 # -- Sobol indices ---------------------------------------------------------------------------

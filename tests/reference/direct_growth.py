@@ -19,19 +19,37 @@ def reversible_torque(w, a0, a1, a2, a3):
     return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
 
 
-def growth_rate(model, parameters, top_speed, *, duration=300.0, perturbation=1e-4, rtol=1e-10):
-    """Measured growth rate (1/s) of |w - Omega| from steady rotation at ``top_speed``."""
+def growth_rate(model, parameters, top_speed, *, duration=300.0, perturbation=1e-4, rtol=1e-10,
+                hysteretic=False):
+    """Measured growth rate (1/s) of |w - Omega| from steady rotation at ``top_speed``.
+
+    ``hysteretic``: the torque is ``T(w) (1 + g1 tanh(g2 a))`` (seed Eqs. 12-13, w > 0) with
+    the bit acceleration ``a`` solved exactly at every evaluation (a scalar Newton iteration
+    on ``a = phi . f - B T(w) (1 + g1 tanh(g2 a))``, ``f`` the torque-free modal forces)."""
     omega = np.asarray(model.omega, float)
     xi = np.asarray(model.damping_ratio, float)
     phi = np.asarray(model.phi_bit, float)
     m = omega.size
     p = {k: parameters[k] for k in ("a0", "a1", "a2", "a3")}
+    g1, g2 = (parameters["g1"], parameters["g2"]) if hysteretic else (0.0, 0.0)
+    compliance = phi @ phi
     t0 = reversible_torque(top_speed, **p)
 
     def rhs(_t, y):
         q, v = y[:m], y[m:]
-        torque = reversible_torque(top_speed + phi @ v, **p)
-        return np.concatenate([v, -2 * xi * omega * v - omega**2 * q - phi * torque])
+        base = reversible_torque(top_speed + phi @ v, **p)
+        free = -2 * xi * omega * v - omega**2 * q
+        a = phi @ free - compliance * base
+        for _ in range(50):  # Newton on g(a) = a - phi.free + B base (1 + g1 tanh(g2 a))
+            th = np.tanh(g2 * a)
+            g = a - phi @ free + compliance * base * (1 + g1 * th)
+            a_new = a - g / (1 + compliance * base * g1 * g2 * (1 - th * th))
+            if abs(a_new - a) <= 1e-15 * (1 + abs(a)):
+                a = a_new
+                break
+            a = a_new
+        torque = base * (1 + g1 * np.tanh(g2 * a))
+        return np.concatenate([v, free - phi * torque])
 
     y0 = np.concatenate([-phi * t0 / omega**2, np.zeros(m)])
     y0[m] = perturbation  # mode 1 velocity

@@ -237,11 +237,16 @@ class StabilityMap:
                                          f"({str(found.get(key))[:60]}, this run "
                                          f"{str(manifest[key])[:60]}); use a new --out or delete it")
             return
-        if self.store.exists() and (not self.store.is_dir() or any(
-                p.name != BOOKKEEPING for p in self.store.iterdir())):
-            raise StickslipError(f"{self.store}: exists and is not a map store; use a new --out")
+        self._refuse_foreign()
         (self.store / POINTS).mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps(manifest, indent=2))
+
+    def _refuse_foreign(self) -> None:
+        """A path that is not a map store and not empty is someone's data: never touched."""
+        if (self.store / MANIFEST).exists() or not self.store.exists():
+            return
+        if not self.store.is_dir() or any(p.name != BOOKKEEPING for p in self.store.iterdir()):
+            raise StickslipError(f"{self.store}: exists and is not a map store; use a new --out")
 
     def run(self):
         """Run (or resume) the map; returns the map Dataset (also written to the store)."""
@@ -254,6 +259,7 @@ class StabilityMap:
         texts = [write_config(c) for c in configs]
         means = [write_config(mean_config(c)) for c in configs]
         manifest = self._manifest(grid)
+        self._refuse_foreign()
         self.store.mkdir(parents=True, exist_ok=True)
         (self.store / BOOKKEEPING).mkdir(exist_ok=True)
         fd = lock_store(self.store, exclusive=True)
