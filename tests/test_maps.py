@@ -167,7 +167,7 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     (tmp_path / "a.zarr" / "campaign" / "map-points" / "000001.npz").unlink()
     again = StabilityMap(config, vary, tmp_path / "a.zarr", samples=4, seed=3, n_jobs=2).run()
     assert again.attrs["computed_points"] == 1
-    for name in ("speed_max", "severity", "regime", "a0"):
+    for name in ("speed_max", "severity", "speed_swing", "regime", "a0"):
         np.testing.assert_array_equal(again[name].values, ds[name].values)
     reopened = open_map(tmp_path / "a.zarr")
     np.testing.assert_array_equal(reopened.probability.values, p)
@@ -187,7 +187,7 @@ def test_map_with_uncertainty_uses_the_same_draws_at_every_point(tmp_path):
     # another backend gives the same store; a folder holding other files is refused
     other = StabilityMap(config, ["operation.top_speed=8:12:2", "uncertainty.a0.mean=4000:5000:2"],
                          tmp_path / "t.zarr", samples=8, seed=1, n_jobs=2, backend="threading").run()
-    for name in ("speed_max", "regime", "severity", "probability"):
+    for name in ("speed_max", "regime", "speed_swing", "probability"):
         np.testing.assert_array_equal(other[name].values, ds[name].values)
     (tmp_path / "data").mkdir()
     (tmp_path / "data" / "notes.txt").write_text("mine")
@@ -326,3 +326,17 @@ def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch):
     with pytest.raises(StickslipError, match=r"points x samples <= 1e\+08"):
         StabilityMap(config, ["operation.top_speed=5:10:1000"], "unused.zarr", samples=10**6,
                      seed=0).run()
+
+
+def test_a_map_point_is_the_campaign_of_its_config(tmp_path):
+    """Point k of a map holds what `stickslip campaign` gives for the point's config and seed."""
+    from stickslip.campaign.runner import Campaign, open_store
+
+    config = small_config(duration=4.0, cv=0.3, modes=3)
+    vary = ["operation.top_speed=6:9:2"]
+    ds = StabilityMap(config, vary, tmp_path / "m.zarr", samples=6, seed=7).run()
+    point = Grid(config, vary).point_config(1)
+    Campaign(point, tmp_path / "c.zarr", samples=6, seed=7, progress=False).run()
+    campaign = open_store(tmp_path / "c.zarr")
+    for name in ("a0", "speed_max", "torque_mean", "period"):
+        np.testing.assert_array_equal(ds[name].isel(top_speed=1).values, campaign[name].values)

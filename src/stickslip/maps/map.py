@@ -17,9 +17,10 @@ min(10 s, duration / 4)):
 - ``steady_rotation`` (0): neither.
 
 The probability of stick-slip at a point is the fraction of its (not diverged) realizations
-in ``stick_slip``, with the 95 % Wilson score interval. ``severity`` is
+in ``stick_slip``, with the 95 % Wilson score interval. ``speed_swing`` is
 ``(max - min) / (2 mean)`` of the bit speed over ``time >= transient``, defined for every
-regime (0 for steady rotation). The deterministic answer is one run of the point's config at
+regime (0 for steady rotation; the ``severity`` indicator, a median over stick-slip cycles, is
+NaN without cycles); ``severity_quantile`` holds its quantiles over realizations. The deterministic answer is one run of the point's config at
 the mean parameters (:func:`stickslip.maps.stability.mean_config`); ``stability_class`` sets
 it beside the linear stability of steady rotation: 0 stable (linearly stable, no stick-slip),
 1 unstable (linearly unstable), 2 bistable (steady rotation linearly stable, yet the run from
@@ -314,8 +315,9 @@ class StabilityMap:
             "long_name": "regime of the realization after the start-up",
             "flag_values": [-1, 0, 1, 2],
             "flag_meanings": "diverged_or_failed steady_rotation oscillation_without_stick stick_slip"})
-        data["severity"] = (full, stack("severity"), {
-            "units": "1", "long_name": "bit-speed swing (max - min) / (2 mean) after the start-up"})
+        data["speed_swing"] = (full, stack("severity"), {
+            "units": "1", "long_name": "severity of every run: bit-speed swing (max - min) / "
+                                       "(2 mean) after the start-up"})
         data["status"] = (full, stack("status"), {"long_name": "realization status",
                                                   "flag_values": [0, 1, 2],
                                                   "flag_meanings": "ok diverged failed"})
@@ -335,19 +337,19 @@ class StabilityMap:
                                                            f"lower end of the 95 % Wilson interval of the probability of {long}"})
             data[f"{label}probability_high"] = (dims, high, {"units": "1", "long_name":
                                                              f"upper end of the 95 % Wilson interval of the probability of {long}"})
-        sev = data["severity"][1]
+        sev = data["speed_swing"][1]
         with np.errstate(all="ignore"):
             quant = np.stack([np.nanquantile(sev, q, axis=-1) for q in SEVERITY_QUANTILES], axis=-1) \
                 if np.isfinite(sev).any() else np.full(shape + (len(SEVERITY_QUANTILES),), np.nan)
         data["severity_quantile"] = ((*dims, "quantile"), quant, {
-            "units": "1", "long_name": "quantiles over realizations of the severity"})
+            "units": "1", "long_name": "quantiles over realizations of speed_swing"})
         det = stack("deterministic_regime", False).astype(np.int8)
         growth = stack("growth_rate", False)
         data["deterministic_regime"] = (dims, det, {
             "long_name": "regime of the run at the mean parameters", "flag_values": [-1, 0, 1, 2],
             "flag_meanings": data["regime"][2]["flag_meanings"]})
         data["deterministic_severity"] = (dims, stack("deterministic_severity", False), {
-            "units": "1", "long_name": "severity of the run at the mean parameters"})
+            "units": "1", "long_name": "speed_swing of the run at the mean parameters"})
         data["linear_growth_rate"] = (dims, growth, {
             "units": "s-1", "long_name": "largest real part of the eigenvalues of the model "
                                          "linearised about steady rotation (mean parameters)"})
