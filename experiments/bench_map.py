@@ -112,6 +112,21 @@ def deterministic_map(work: Path, jobs: int, tiny: bool) -> dict:
             "clearly_unstable_all_stick": bool(np.all(ds.deterministic_regime.values[clearly] == 2))}
 
 
+def long_runs(work: Path, jobs: int, tiny: bool) -> dict:
+    """The regimes of the mean-parameter run over the top speed with 60 s and 900 s runs."""
+    base = replace(load_config(example_config_path()), uncertainty={})
+    out = {}
+    for duration in ((4.0, 8.0) if tiny else (60.0, 900.0)):
+        cfg = override(base, {"simulation.duration": duration})
+        ds = StabilityMap(cfg, [f"operation.top_speed=20:50:{3 if tiny else 7}"], work / f"long{duration:g}.zarr",
+                          samples=2, seed=1, n_jobs=jobs, transient=min(100.0, duration / 4)).run()
+        out[duration] = {"top_speed": ds.top_speed.values.tolist(),
+                         "regime": ds.deterministic_regime.values.tolist(),
+                         "swing": ds.deterministic_severity.values.tolist(),
+                         "growth_rate": ds.linear_growth_rate.values.tolist()}
+    return out
+
+
 def shrinkage(work: Path, jobs: int, tiny: bool) -> dict:
     """Wilson interval width at two points near P = 0.5 as M grows."""
     config = load_config(example_config_path())
@@ -229,6 +244,14 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
         print(f"deterministic config (no uncertainty): probabilities found {sorted(d['probabilities'])}; "
               f"{d['clearly_unstable']} points with e-fold growth within 30 s, all stick-slip: "
               f"{d['clearly_unstable_all_stick']}")
+        results["long"] = long_runs(work, jobs, tiny)
+        names = {0: "steady", 1: "oscillation", 2: "stick-slip", -1: "diverged"}
+        for duration, row in results["long"].items():
+            print(f"  runs of {duration:g} s at the mean parameters, top speed "
+                  f"{row['top_speed'][0]:g}..{row['top_speed'][-1]:g} rad/s: "
+                  + ", ".join(f"{names[r]} ({w:.2f})" for r, w in zip(row["regime"], row["swing"]))
+                  + "  [regime (speed swing)]")
+        print("  linear growth rates (1/s): " + ", ".join(f"{g:.1e}" for g in row["growth_rate"]))
         results["shrinkage"] = shrinkage(work, jobs, tiny)
         for row in results["shrinkage"]["rows"]:
             print(f"  M = {row['samples']:4d}: P = {row['probability']}, Wilson widths "

@@ -173,6 +173,11 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     np.testing.assert_array_equal(reopened.probability.values, p)
     with pytest.raises(StickslipError, match="another samples"):
         StabilityMap(config, vary, tmp_path / "a.zarr", samples=5, seed=3).run()
+    # a config changed in memory is another config (its text is not what counts)
+    changed = replace(config, operation={"mud_damping": 0.5})
+    assert changed.text == config.text
+    with pytest.raises(StickslipError, match="another config_fingerprint"):
+        StabilityMap(changed, vary, tmp_path / "a.zarr", samples=4, seed=3).run()
 
 
 def test_map_with_uncertainty_uses_the_same_draws_at_every_point(tmp_path):

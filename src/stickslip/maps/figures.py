@@ -111,7 +111,7 @@ def plot_regimes(ds, path=None):
     if len(dims) == 1:
         return plot_probability(ds, path)
     y, x = ds[dims[0]].values, ds[dims[1]].values
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2), sharey=True)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True, constrained_layout=True)
     for ax, (name, title) in zip(axes, (("steady_probability", "steady rotation"),
                                         ("oscillation_probability", "oscillation without stick"),
                                         ("probability", "stick-slip"))):

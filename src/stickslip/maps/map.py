@@ -44,8 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from stickslip import __version__
-from stickslip.campaign.runner import (BOOKKEEPING, config_fingerprint, consolidate, lock_store,
-                                       run_batch)
+from stickslip.campaign.runner import (BOOKKEEPING, config_fingerprint_of_text, consolidate,
+                                       lock_store, run_batch)
 from stickslip.campaign.workers import BACKENDS
 from stickslip.config.parse import Config, RANDOM_PARAMETERS
 from stickslip.config.write import write_config
@@ -217,7 +217,9 @@ class StabilityMap:
         self.transient_ = float(transient)
 
     def _manifest(self, grid: Grid) -> dict:
-        return {"kind": "stickslip map", "config_fingerprint": config_fingerprint(self.config),
+        # the config's values, written out: a Config changed in memory keeps its old text
+        return {"kind": "stickslip map",
+                "config_fingerprint": config_fingerprint_of_text(write_config(self.config)),
                 "axes": {a.key: list(a.values) for a in grid.axes}, "samples": self.samples,
                 "seed": int(self.seed), "transient": self.transient_,
                 "swing_level": float(self.swing_level), "speed_limit": self.speed_limit,
@@ -369,7 +371,8 @@ class StabilityMap:
         errors = sorted({e for f in loaded for e in json.loads(str(f["errors"]))})
         attrs = {"stickslip_version": __version__,
                  "created_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-                 "seed_entropy": str(self.seed), "config": self.config.text, "Conventions": "CF-1.8",
+                 "seed_entropy": str(self.seed), "config": write_config(self.config),
+                 "Conventions": "CF-1.8",
                  "kernel": resolve_kernel(), "samples_per_point": m,
                  "varied_keys": json.dumps([a.key for a in grid.axes]),
                  "transient_s": self.transient_, "swing_level": float(self.swing_level),

@@ -26,6 +26,7 @@ from functools import lru_cache
 import numpy as np
 
 from stickslip.config.parse import RANDOM_PARAMETERS, Config, parse_config
+from stickslip.config.write import write_config
 from stickslip.cycles.indicators import INDICATORS, indicators
 from stickslip.errors import StickslipError, check
 from stickslip.maps.tasks import run_tasks
@@ -176,7 +177,8 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
     names = tuple(uncertain_inputs(config))
     design = saltelli_design(names, samples, seed)
     edges = list(range(0, design.shape[0], batch_size)) + [design.shape[0]]
-    tasks = [(config.text, config.source, seed, names, design[a:b], transient, a)
+    text = write_config(config)  # its values: a Config changed in memory keeps its old text
+    tasks = [(text, config.source, seed, names, design[a:b], transient, a)
              for a, b in zip(edges[:-1], edges[1:])]
     bar = None
     results = []
@@ -227,7 +229,7 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
                                          "flag_meanings": "ok diverged"})
     from stickslip.solver.scheme import provenance
 
-    attrs = {**provenance(config.text, str(seed)), "base_samples": samples,
+    attrs = {**provenance(text, str(seed)), "base_samples": samples,
              "runs": int(design.shape[0]), "estimator": "SALib sobol.analyze (Saltelli 2010 first "
              "order, Jansen total), 95 % bootstrap intervals", "bootstrap_resamples": resamples,
              "fluctuation_group": FLUCTUATION if FLUCTUATION in names else "",
