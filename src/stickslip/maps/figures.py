@@ -157,19 +157,32 @@ def write_map_report(ds, folder) -> Path:
     dims = _axes_of(ds)
     keys = ", ".join(html.escape(ds[d].attrs.get("long_name", d)) for d in dims)
     m = int(ds.attrs.get("samples_per_point", 0))
+    duration = float(ds.attrs.get("duration_s", float("nan")))
     klass = ds.stability_class.values
+    if len(dims) == 2:
+        how_to_read = (f"Colours: the fraction of the {m} runs that stick and slip. White lines: "
+                       "where that fraction is 5 %, 50 % and 95 %. Red dashed line: the linear "
+                       "stability boundary (unstable below it when the friction's fall feeds "
+                       "the string). Points marked x are bistable.")
+    else:
+        how_to_read = (f"Blue: the fraction of the {m} runs that stick and slip, with its 95 % "
+                       "band; orange and green: the runs that oscillate without sticking and "
+                       "those that rotate smoothly. Black dashed line: the linear stability "
+                       "boundary.")
     body = f"""
-<p class="summary">How likely is stick-slip when {keys} change? Each point of the grid was
+<p class="summary">How likely is stick-slip when {keys} change{"s" if len(dims) == 1 else ""}? Each point of the grid was
 simulated {m} times, each time with other values of the uncertain model parameters drawn from
 their laws (the same draws at every point, so neighbouring points differ only by the varied
 setting). A run counts as <b>stick-slip</b> when the bit stops at least once after the first
-{ds.attrs.get('transient_s', 0):g} s (start-up): its speed falls below 5 % of the top speed.</p>
+{ds.attrs.get('transient_s', 0):g} s (start-up): its speed falls below 5 % of the top speed.
+Each run lasts {duration:g} s: a slowly growing oscillation that has not yet stopped the bit by
+then counts as an oscillation.</p>
 <h2>Probability of stick-slip</h2>
-<p>Colours: the fraction of the {m} runs that stick and slip. White lines: where that fraction
-is 5 %, 50 % and 95 %. Red dashed line: the <b>linear stability boundary</b>: on its side with
-positive growth rate, a small disturbance of smooth rotation grows (the bit-rock friction falls
-with speed and feeds the first torsional mode). A point marked x is <b>bistable</b>: smooth
-rotation would be stable, yet the string started from rest sticks and slips. The 95 % interval of
+<p>{how_to_read} The <b>linear stability boundary</b> separates the settings where a small
+disturbance of smooth rotation grows (the bit-rock friction falls with speed and feeds the
+first torsional mode) from those where it dies out. A <b>bistable</b> setting is one where
+smooth rotation would be stable, yet the string started from rest sticks and slips
+({int(np.sum(klass == 2))} such points here). The 95 % interval of
 each probability (Wilson) is in the store as <code>probability_low</code> /
 <code>probability_high</code>; with {m} runs it is about &plusmn;{100 * 1.96 * 0.5 / max(m, 1) ** 0.5:.0f}
 percentage points wide at 50 %.</p>

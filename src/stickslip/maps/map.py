@@ -376,6 +376,7 @@ class StabilityMap:
                  "kernel": resolve_kernel(), "samples_per_point": m,
                  "varied_keys": json.dumps([a.key for a in grid.axes]),
                  "transient_s": self.transient_, "swing_level": float(self.swing_level),
+                 "duration_s": float(self.config.simulation.duration),
                  "probability_definition": "fraction of the realizations that ran to the end with "
                  "at least one stick phase (bit speed < 0.05 top speed) after the transient",
                  "interval": "95 % Wilson score interval", "errors": json.dumps(errors[:20])}
