@@ -68,9 +68,13 @@ def speed_map(work: Path, jobs: int, tiny: bool) -> dict:
             "duration_s": config.simulation.duration, "wall_s": wall}
 
 
-def speed_sobol(jobs: int, tiny: bool) -> dict:
-    duration, n = (4.0, 4) if tiny else (60.0, 1024)
-    config = parse_config(f"[simulation]\nduration = {duration}\n" + SIX + A1, "<six parameters>")
+FLUCTUATION = "[uncertainty.torque_factor]\ndispersion = 0.1\ncorrelation_length = 0.5\n"
+
+
+def speed_sobol(jobs: int, tiny: bool, fluctuation: bool = False) -> dict:
+    duration, n = (4.0, 4) if tiny else (60.0, 512 if fluctuation else 1024)
+    config = parse_config(f"[simulation]\nduration = {duration}\n" + SIX + A1
+                          + (FLUCTUATION if fluctuation else ""), "<six parameters>")
     started = time.perf_counter()
     ds = sensitivity(config, samples=n, seed=1, n_jobs=jobs)
     return {"ds": ds, "base": n, "runs": int(ds.attrs["runs"]), "wall_s": time.perf_counter() - started}
@@ -231,6 +235,15 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
             st = float(ds.total_order.sel(indicator=name, parameter="a1"))
             print(f"  a1 total index for {name}: {st:.2e}, interval [{lo:.2e}, {hi:.2e}] "
                   f"({'contains' if lo <= 0 <= hi else 'does not contain'} 0)")
+        results["sobol_group"] = speed_sobol(jobs, tiny, fluctuation=True)
+        s = results["sobol_group"]
+        ds = s["ds"]
+        print(f"sobol with the torque fluctuation as a group: {s['base']} base samples x 7 inputs "
+              f"= {s['runs']} runs in {s['wall_s']:.1f} s; total indices of the fluctuation:")
+        print("  " + ", ".join(
+            f"{name} {float(ds.total_order.sel(indicator=name, parameter='torque_fluctuation')):.3f}"
+            f"±{float((ds.total_order_high - ds.total_order).sel(indicator=name, parameter='torque_fluctuation')):.3f}"
+            for name in ds.indicator.values))
         results["stability"] = stability_check(tiny)
         results["stability_hysteretic"] = stability_check(tiny, "hysteretic")
         for st in (results["stability"], results["stability_hysteretic"]):
