@@ -234,7 +234,8 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
             hi = float(ds.total_order_high.sel(indicator=name, parameter="a1"))
             st = float(ds.total_order.sel(indicator=name, parameter="a1"))
             print(f"  a1 total index for {name}: {st:.2e}, interval [{lo:.2e}, {hi:.2e}] "
-                  f"({'contains' if lo <= 0 <= hi else 'does not contain'} 0)")
+                  f"({'contains' if lo <= 0 <= hi else 'does not contain'} 0; upper end "
+                  f"{'<' if hi < 1e-6 else '>='} 1e-6)")
         results["sobol_group"] = speed_sobol(jobs, tiny, fluctuation=True)
         s = results["sobol_group"]
         ds = s["ds"]

@@ -259,6 +259,7 @@ class StabilityMap:
         check(grid.size * self.samples <= MAX_REALIZATIONS, "samples", self.samples,
               f"be such that points x samples <= {MAX_REALIZATIONS:.0e} ({grid.size} points)")
         configs = [grid.point_config(i) for i in range(grid.size)]  # every point's errors first
+        _warm_fluctuation(configs[0])
         texts = [write_config(c) for c in configs]
         means = [write_config(mean_config(c)) for c in configs]
         manifest = self._manifest(grid)
@@ -381,6 +382,18 @@ class StabilityMap:
                  "at least one stick phase (bit speed < 0.05 top speed) after the transient",
                  "interval": "95 % Wilson score interval", "errors": json.dumps(errors[:20])}
         return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _warm_fluctuation(config: Config) -> None:
+    """Decompose the torque fluctuation's covariance here, once: forked workers inherit it
+    (else every point's config would decompose it again, ~7 s for 60 s at 50 Hz)."""
+    from stickslip.campaign.runner import stochastic_model
+
+    fluctuation = stochastic_model(config).fluctuation
+    if fluctuation is not None:
+        sim = config.simulation
+        fluctuation.expansion(int(math.floor(sim.duration * sim.output_rate + 1e-9)) + 1,
+                              sim.output_rate)
 
 
 def _unit(key: str) -> str:

@@ -182,6 +182,7 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
              for a, b in zip(edges[:-1], edges[1:])]
     bar = None
     results = []
+    _prepared(text, config.source)  # the model and the fluctuation's expansion, inherited by forked workers
     running = run_tasks(run_rows, tasks, backend=backend, n_jobs=n_jobs)
     try:
         for res in running:

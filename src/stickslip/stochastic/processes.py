@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -237,8 +238,8 @@ class TorqueFluctuation:
         check(self.correlation_length > 0, "correlation_length", self.correlation_length, "be > 0 s")
 
     def expansion(self, n_times: int, rate: float) -> KarhunenLoeve:
-        return KarhunenLoeve(np.arange(n_times) / rate, 1.0, self.correlation,
-                             self.correlation_length, self.captured_variance)
+        return cached_expansion(self.correlation, self.correlation_length,
+                                self.captured_variance, int(n_times), float(rate))
 
     def sample(self, n: int, n_times: int, rate: float, rng=None, expansion=None) -> np.ndarray:
         """``n`` factor paths on ``n_times`` samples at ``rate`` Hz, shape (n, n_times)."""
@@ -246,6 +247,13 @@ class TorqueFluctuation:
 
         kl = expansion or self.expansion(n_times, rate)
         return translate(kl.sample(n, rng), Gamma(mean=1.0, dispersion=self.dispersion))
+
+
+@functools.lru_cache(maxsize=2)  # a map runs many configs of one fluctuation: decomposed once
+def cached_expansion(correlation, correlation_length, captured_variance, n_times, rate):
+    """The (read-only) Karhunen-Loeve expansion of a :class:`TorqueFluctuation`."""
+    return KarhunenLoeve(np.arange(n_times) / rate, 1.0, correlation, correlation_length,
+                         captured_variance)
 
 
 def estimate_torque_fluctuation(statistics, max_lag: float | None = None) -> TorqueFluctuation:
