@@ -72,7 +72,7 @@ FLUCTUATION = "[uncertainty.torque_factor]\ndispersion = 0.1\ncorrelation_length
 
 
 def speed_sobol(jobs: int, tiny: bool, fluctuation: bool = False) -> dict:
-    duration, n = (4.0, 4) if tiny else (60.0, 512 if fluctuation else 1024)
+    duration, n = (4.0, 4) if tiny else (60.0, 256 if fluctuation else 1024)
     config = parse_config(f"[simulation]\nduration = {duration}\n" + SIX + A1
                           + (FLUCTUATION if fluctuation else ""), "<six parameters>")
     started = time.perf_counter()
@@ -245,6 +245,9 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
             f"{name} {float(ds.total_order.sel(indicator=name, parameter='torque_fluctuation')):.3f}"
             f"±{float((ds.total_order_high - ds.total_order).sel(indicator=name, parameter='torque_fluctuation')):.3f}"
             for name in ds.indicator.values))
+        missing = {str(k): int(v) for k, v in zip(ds.indicator.values, ds.missing_runs.values) if v}
+        print(f"  runs with an undefined indicator (no two breakaways; those indices are NaN): "
+              f"{missing or 'none'}; diverged runs: {int((ds.status.values != 0).sum())}")
         results["stability"] = stability_check(tiny)
         results["stability_hysteretic"] = stability_check(tiny, "hysteretic")
         for st in (results["stability"], results["stability_hysteretic"]):

@@ -337,11 +337,14 @@ def test_a_map_point_is_the_campaign_of_its_config(tmp_path):
     """Point k of a map holds what `stickslip campaign` gives for the point's config and seed."""
     from stickslip.campaign.runner import Campaign, open_store
 
-    config = small_config(duration=4.0, cv=0.3, modes=3)
+    config = parse_config(SHORT.format(duration=4.0) + "[model]\nmodes = 3\n"
+                          + A0_GAMMA.format(cv=0.3) + FLUCT, "<t>")
     vary = ["operation.top_speed=6:9:2"]
-    ds = StabilityMap(config, vary, tmp_path / "m.zarr", samples=6, seed=7).run()
+    ds = StabilityMap(config, vary, tmp_path / "m.zarr", samples=6, seed=7, n_jobs=2).run()
     point = Grid(config, vary).point_config(1)
     Campaign(point, tmp_path / "c.zarr", samples=6, seed=7, progress=False).run()
     campaign = open_store(tmp_path / "c.zarr")
-    for name in ("a0", "speed_max", "torque_mean", "period"):
+    for name in ("a0", "speed_max", "torque_mean", "period", "period_spectrum"):
         np.testing.assert_array_equal(ds[name].isel(top_speed=1).values, campaign[name].values)
+    # the mean-parameter run has no fluctuation: it differs from every realization
+    assert np.all(ds.speed_swing.isel(top_speed=1).values != ds.deterministic_severity.values[1])
