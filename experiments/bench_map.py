@@ -55,17 +55,25 @@ def _plt():
     return plt
 
 
+def cpu_seconds() -> float:
+    """CPU time of this process and its finished children (the forked workers), s."""
+    import resource
+
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
+
+
 def speed_map(work: Path, jobs: int, tiny: bool) -> dict:
     config = load_config(example_config_path())  # Gamma a0, cv 0.1; hysteretic; 60 s
     n, m = (2, 4) if tiny else (21, 64)
     if tiny:
         config = override(config, {"simulation.duration": 4.0})
     vary = [f"operation.top_speed=5:45:{n}", f"uncertainty.a0.mean=2500:7500:{n}"]
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), cpu_seconds()
     ds = StabilityMap(config, vary, work / "speed.zarr", samples=m, seed=1, n_jobs=jobs).run()
     wall = time.perf_counter() - started
     return {"ds": ds, "points": n * n, "samples": m, "realizations": n * n * m,
-            "duration_s": config.simulation.duration, "wall_s": wall}
+            "duration_s": config.simulation.duration, "wall_s": wall, "cpu_s": cpu_seconds() - cpu}
 
 
 FLUCTUATION = "[uncertainty.torque_factor]\ndispersion = 0.1\ncorrelation_length = 0.5\n"
@@ -75,9 +83,10 @@ def speed_sobol(jobs: int, tiny: bool, fluctuation: bool = False) -> dict:
     duration, n = (4.0, 4) if tiny else (60.0, 256 if fluctuation else 1024)
     config = parse_config(f"[simulation]\nduration = {duration}\n" + SIX + A1
                           + (FLUCTUATION if fluctuation else ""), "<six parameters>")
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), cpu_seconds()
     ds = sensitivity(config, samples=n, seed=1, n_jobs=jobs)
-    return {"ds": ds, "base": n, "runs": int(ds.attrs["runs"]), "wall_s": time.perf_counter() - started}
+    return {"ds": ds, "base": n, "runs": int(ds.attrs["runs"]), "wall_s": time.perf_counter() - started,
+            "cpu_s": cpu_seconds() - cpu}
 
 
 def stability_check(tiny: bool, law: str = "reversible") -> dict:
@@ -216,12 +225,14 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
         print(f"map: {r['points']} points x {r['samples']} realizations of {r['duration_s']:g} s "
               f"= {r['realizations']} realizations in {r['wall_s']:.1f} s "
               f"({1e3 * r['wall_s'] / r['realizations']:.2f} ms a realization; goal: 21x21x64 "
-              "in < 120 s)")
+              f"in < 120 s); CPU time {r['cpu_s']:.1f} s, i.e. {r['cpu_s'] / jobs:.1f} s on "
+              f"{jobs} idle cores")
         results["sobol"] = speed_sobol(jobs, tiny)
         s = results["sobol"]
         ds = s["ds"]
         print(f"sobol: {s['base']} base samples x 6 parameters = {s['runs']} runs in "
-              f"{s['wall_s']:.1f} s (goal: 1,024 base samples in < 60 s)")
+              f"{s['wall_s']:.1f} s (goal: 1,024 base samples in < 60 s); CPU time "
+              f"{s['cpu_s']:.1f} s, i.e. {s['cpu_s'] / jobs:.1f} s on {jobs} idle cores")
         print("  total indices (rows: indicators; columns: " + ", ".join(ds.parameter.values) + ")")
         for name in ds.indicator.values:
             st = ds.total_order.sel(indicator=name).values
@@ -240,7 +251,8 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
         s = results["sobol_group"]
         ds = s["ds"]
         print(f"sobol with the torque fluctuation as a group: {s['base']} base samples x 7 inputs "
-              f"= {s['runs']} runs in {s['wall_s']:.1f} s; total indices of the fluctuation:")
+              f"= {s['runs']} runs in {s['wall_s']:.1f} s (CPU {s['cpu_s']:.1f} s); total indices "
+              "of the fluctuation:")
         print("  " + ", ".join(
             f"{name} {float(ds.total_order.sel(indicator=name, parameter='torque_fluctuation')):.3f}"
             f"±{float((ds.total_order_high - ds.total_order).sel(indicator=name, parameter='torque_fluctuation')):.3f}"

@@ -34,7 +34,7 @@ def small_config(duration=12.0, cv=None, law="hysteretic", modes=4):
 
 
 # -- grid -----------------------------------------------------------------------------------
-def test_vary_errors_name_the_argument_value_and_rule():
+def test_vary_errors_name_the_argument_value_and_rule(tmp_path):
     config = field()
     cases = {"operation.top_speed": "KEY=START:STOP:N",
              "operation.top_speed=1:2": "three numbers",
@@ -58,6 +58,12 @@ def test_vary_errors_name_the_argument_value_and_rule():
         Grid(config, ["model.modes=2:5:3"]).point_config(1)
     with pytest.raises(StickslipError, match="top_speed must be a number in"):
         Grid(config, ["operation.top_speed=-5:5:3"]).point_config(0)
+    with pytest.raises(StickslipError, match="dt must be <= .* the stability limit"):
+        StabilityMap(small_config(), ["simulation.dt=0.0005:2.0:2"], tmp_path / "u.zarr", samples=2,
+                     seed=0).run()
+    with pytest.raises(StickslipError, match="dt must be <= 1 / output_rate = 0.02 s, got 0.05"):
+        StabilityMap(small_config(), ["simulation.dt=0.0005:0.05:2"], tmp_path / "u.zarr", samples=2,
+                     seed=0).run()
 
 
 def test_overrides_reach_the_model():
@@ -163,10 +169,13 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     # clearly unstable points (e-fold within 8 s) stick and slip
     clearly = ds.linear_growth_rate.values > 1 / 8
     assert clearly.any() and np.all(ds.deterministic_regime.values[clearly] == 2)
-    # resume with another number of jobs: only the missing point is computed, same values
-    (tmp_path / "a.zarr" / "campaign" / "map-points" / "000001.npz").unlink()
+    # resume with another number of jobs: only the missing and the damaged points are
+    # computed, with the same values
+    points = tmp_path / "a.zarr" / "campaign" / "map-points"
+    (points / "000001.npz").unlink()
+    (points / "000002.npz").write_bytes((points / "000002.npz").read_bytes()[:100])
     again = StabilityMap(config, vary, tmp_path / "a.zarr", samples=4, seed=3, n_jobs=2).run()
-    assert again.attrs["computed_points"] == 1
+    assert again.attrs["computed_points"] == 2
     for name in ("speed_max", "severity", "speed_swing", "regime", "a0"):
         np.testing.assert_array_equal(again[name].values, ds[name].values)
     reopened = open_map(tmp_path / "a.zarr")
@@ -315,7 +324,7 @@ def test_bench_map_main_tiny():
     assert result["ishigami"]["max_error"] < 0.05
 
 
-def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch):
+def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch, tmp_path):
     from stickslip.config.write import write_config
     from stickslip.maps import map as map_module
 
@@ -329,7 +338,7 @@ def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch):
     np.testing.assert_array_equal(split["regime"], one["regime"])
     np.testing.assert_array_equal(split["params"]["a0"], one["params"]["a0"])
     with pytest.raises(StickslipError, match=r"points x samples <= 1e\+08"):
-        StabilityMap(config, ["operation.top_speed=5:10:1000"], "unused.zarr", samples=10**6,
+        StabilityMap(config, ["operation.top_speed=5:10:1000"], tmp_path / "unused.zarr", samples=10**6,
                      seed=0).run()
 
 

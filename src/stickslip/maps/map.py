@@ -56,7 +56,7 @@ from stickslip.maps.grid import Grid
 from stickslip.maps.stability import linear_stability, mean_config
 from stickslip.maps.tasks import run_tasks
 from stickslip.solver.kernel import resolve as resolve_kernel
-from stickslip.solver.scheme import PARAMETER_ATTRS
+from stickslip.solver.scheme import PARAMETER_ATTRS, check_time_step
 
 STEADY, OSCILLATION, STICK_SLIP, NOT_RUN = 0, 1, 2, -1
 REGIMES = {"steady": STEADY, "oscillation": OSCILLATION, "stick_slip": STICK_SLIP}
@@ -149,6 +149,20 @@ def _atomic_save(path: Path, arrays: dict) -> None:
     tmp = path.with_name(path.name + f".tmp{os.getpid()}.npz")
     np.savez(tmp, **arrays)
     os.replace(tmp, path)
+
+
+def _readable(path: Path) -> bool:
+    """Whether a finished point's file is there and whole (a damaged one is removed: its
+    point is computed again)."""
+    if not path.exists():
+        return False
+    try:
+        with np.load(path) as f:
+            f["regime"], f["errors"]
+        return True
+    except Exception:  # noqa: BLE001 - a truncated or foreign file: recompute the point
+        path.unlink(missing_ok=True)
+        return False
 
 
 def _flatten(result: dict) -> dict:
@@ -259,6 +273,12 @@ class StabilityMap:
         check(grid.size * self.samples <= MAX_REALIZATIONS, "samples", self.samples,
               f"be such that points x samples <= {MAX_REALIZATIONS:.0e} ({grid.size} points)")
         configs = [grid.point_config(i) for i in range(grid.size)]  # every point's errors first
+        model_keys = any(a.key.split(".")[0] in ("drillstring", "model", "simulation")
+                         for a in grid.axes)
+        for c in configs if model_keys else configs[:1]:  # a dt no run could take: refused now
+            check_time_step(c.modal_model(), c.simulation.dt)
+            check(c.simulation.dt * c.simulation.output_rate <= 1 + 1e-9, "dt", c.simulation.dt,
+                  f"be <= 1 / output_rate = {1 / c.simulation.output_rate:.6g} s")
         _warm_fluctuation(configs[0])
         texts = [write_config(c) for c in configs]
         means = [write_config(mean_config(c)) for c in configs]
@@ -270,7 +290,7 @@ class StabilityMap:
         try:
             self._prepare_store(manifest)
             folder = self.store / POINTS
-            pending = [i for i in range(grid.size) if not (folder / f"{i:06d}.npz").exists()]
+            pending = [i for i in range(grid.size) if not _readable(folder / f"{i:06d}.npz")]
             done_before = (grid.size - len(pending)) * self.samples
             args = (self.config.source, int(self.seed), self.samples, self.transient_,
                     float(self.swing_level), self.speed_limit)
