@@ -220,14 +220,9 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
           f"SHARED with other sessions (load average {load[0]:.2f} at the start): wall times "
           "are upper bounds of an idle machine's")
     try:
-        results = {"map": speed_map(work, jobs, tiny)}
-        r = results["map"]
-        print(f"map: {r['points']} points x {r['samples']} realizations of {r['duration_s']:g} s "
-              f"= {r['realizations']} realizations in {r['wall_s']:.1f} s "
-              f"({1e3 * r['wall_s'] / r['realizations']:.2f} ms a realization; goal: 21x21x64 "
-              f"in < 120 s); CPU time {r['cpu_s']:.1f} s, i.e. {r['cpu_s'] / jobs:.1f} s on "
-              f"{jobs} idle cores")
-        results["sobol"] = speed_sobol(jobs, tiny)
+        # the Sobol studies first: zarr (the map's store) leaves threads running, after which
+        # "auto" no longer forks workers (a fork copies one thread) and takes loky's
+        results = {"sobol": speed_sobol(jobs, tiny)}
         s = results["sobol"]
         ds = s["ds"]
         print(f"sobol: {s['base']} base samples x 6 parameters = {s['runs']} runs in "
@@ -260,6 +255,13 @@ def main(tiny: bool = False, jobs: int = 2, out: str | None = None) -> dict:
         missing = {str(k): int(v) for k, v in zip(ds.indicator.values, ds.missing_runs.values) if v}
         print(f"  runs with an undefined indicator (no two breakaways; those indices are NaN): "
               f"{missing or 'none'}; diverged runs: {int((ds.status.values != 0).sum())}")
+        results["map"] = speed_map(work, jobs, tiny)
+        r = results["map"]
+        print(f"map: {r['points']} points x {r['samples']} realizations of {r['duration_s']:g} s "
+              f"= {r['realizations']} realizations in {r['wall_s']:.1f} s "
+              f"({1e3 * r['wall_s'] / r['realizations']:.2f} ms a realization; goal: 21x21x64 "
+              f"in < 120 s); CPU time {r['cpu_s']:.1f} s, i.e. {r['cpu_s'] / jobs:.1f} s on "
+              f"{jobs} idle cores")
         results["stability"] = stability_check(tiny)
         results["stability_hysteretic"] = stability_check(tiny, "hysteretic")
         for st in (results["stability"], results["stability_hysteretic"]):
