@@ -314,11 +314,11 @@ def test_cli_map_and_sensitivity(tmp_path, capsys):
     assert "--samples must be a power of 2" in capsys.readouterr().err
 
 
-def test_bench_map_main_tiny():
+def test_bench_map_main_tiny(tmp_path):
     spec = importlib.util.spec_from_file_location("bench_map", EXPERIMENTS / "bench_map.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    result = module.main(tiny=True)
+    result = module.main(tiny=True, out=str(tmp_path))
     assert result["deterministic_probabilities"] <= {0.0, 1.0}
     assert result["stability"]["same_step"]
     assert result["ishigami"]["max_error"] < 0.05
