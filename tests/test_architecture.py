@@ -15,6 +15,8 @@ LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
     "solver/kernel_numpy.py:_integrate_one", "solver/kernel_numpy.py:__init__",
     "cli.py:build_parser", "comparison/report.py:build_report", "identify/least_squares.py:fit",
     "demo.py:run", "config/parse.py:_uncertainty",
+    "maps/map.py:StabilityMap", "maps/map.py:_assemble", "maps/sensitivity.py:sensitivity",
+    "maps/figures.py:write_map_report",
 }
 
 

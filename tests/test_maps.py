@@ -183,7 +183,7 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     with pytest.raises(StickslipError, match="another samples"):
         StabilityMap(config, vary, tmp_path / "a.zarr", samples=5, seed=3).run()
     # a config changed in memory is another config (its text is not what counts)
-    changed = replace(config, operation={"mud_damping": 0.5})
+    changed = replace(config, effects={"mud_damping": 0.5})
     assert changed.text == config.text
     with pytest.raises(StickslipError, match="another config_fingerprint"):
         StabilityMap(changed, vary, tmp_path / "a.zarr", samples=4, seed=3).run()
@@ -344,7 +344,8 @@ def test_a_point_in_batches_gives_the_bits_of_one_batch(monkeypatch, tmp_path):
 
 def test_a_map_point_is_the_campaign_of_its_config(tmp_path):
     """Point k of a map holds what `stickslip campaign` gives for the point's config and seed."""
-    from stickslip.campaign.runner import Campaign, open_store
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
 
     config = parse_config(SHORT.format(duration=4.0) + "[model]\nmodes = 3\n"
                           + A0_GAMMA.format(cv=0.3) + FLUCT, "<t>")

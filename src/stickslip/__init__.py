@@ -10,6 +10,7 @@ The public API, one name a step of the data flow (``docs/architecture.md``)::
     Campaign(config, store, ...).run()    # campaign/  Monte Carlo over the solver
     compare(CampaignData(store), record)  # comparison/ simulation against measurement
     Diagnosis(config).fit(record)         # diagnose/  the missing physical effect
+    map(config, ["operation.top_speed=5:30:11"], store, samples=64, seed=1)  # maps/
 
 Names load on first use, so ``import stickslip`` stays fast.
 """
@@ -38,10 +39,13 @@ _PUBLIC = {
     "Beta": "stickslip.stochastic", "OrnsteinUhlenbeck": "stickslip.stochastic",
     "LognormalFactor": "stickslip.stochastic", "LognormalField": "stickslip.stochastic",
     "KarhunenLoeve": "stickslip.stochastic", "TorqueFluctuation": "stickslip.stochastic",
-    "Campaign": "stickslip.campaign.runner", "open_store": "stickslip.campaign.runner",
+    "Campaign": "stickslip.campaign.runner", "open_store": "stickslip.campaign.store",
     "compare": "stickslip.comparison.report", "CampaignData": "stickslip.comparison.report",
     "build_report": "stickslip.comparison.report",
     "Diagnosis": "stickslip.diagnose.diagnosis",
+    "StabilityMap": "stickslip.maps", "stability_map": "stickslip.maps",
+    "map": ("stickslip.maps", "stability_map"), "sensitivity": "stickslip.maps",
+    "linear_stability": "stickslip.maps",
 }
 
 __all__ = ["StickslipError", "__version__", *_PUBLIC]
@@ -51,7 +55,8 @@ def __getattr__(name):
     if name in _PUBLIC:
         import importlib
 
-        value = getattr(importlib.import_module(_PUBLIC[name]), name)
+        module, attribute = _PUBLIC[name] if isinstance(_PUBLIC[name], tuple) else (_PUBLIC[name], name)
+        value = getattr(importlib.import_module(module), attribute)
         globals()[name] = value
         return value
     raise AttributeError(f"module 'stickslip' has no attribute {name!r}")

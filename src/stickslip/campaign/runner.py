@@ -43,6 +43,7 @@ from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
 from stickslip.solver.kernel import resolve as resolve_kernel
 from stickslip.campaign.scheduler import SharedBatches
+from stickslip.campaign.progress import progress_bar
 from stickslip.campaign.workers import BACKENDS, forked_workers, local_workers, resolve_backend
 from stickslip.campaign import structure as structural
 from stickslip.campaign.batches import (config_fingerprint, merge_results, posterior_fingerprint,
@@ -203,7 +204,7 @@ class Campaign:
             elif self.n_jobs > 1 and backend == "loky":
                 pool = local_workers(self.n_jobs - 1)
             root = background.submit(self._open_or_create, create)
-            bar = _progress(self.samples, done_before, self.progress)
+            bar = progress_bar(self.samples, done_before, self.progress, "campaign")
             errors = []
             worker_peak = 0.0
             for result in self._results(pending, pool, root, backend):
@@ -281,19 +282,3 @@ class Campaign:
 
     def _finish(self, root, executor=None):
         write_envelopes(self.store, root, self.samples, executor)
-
-
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def close(self):
-        pass
-
-
-def _progress(total, initial, enabled):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, unit="real", desc="campaign", smoothing=0.1)

@@ -241,7 +241,6 @@ def write_sensitivity_report(ds, folder) -> Path:
     plot_sensitivity(ds, folder / "sensitivity.png")
     rows = []
     for name in ds.indicator.values:
-        s1 = ds.first_order.sel(indicator=name)
         st = ds.total_order.sel(indicator=name)
         lead = str(ds.parameter.values[int(np.nanargmax(st.values))]) if np.isfinite(st.values).any() else "n/a"
         rows.append([str(name), lead, float(st.max()), float(ds.first_order_sum.sel(indicator=name))])

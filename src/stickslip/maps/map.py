@@ -33,7 +33,6 @@ point, written atomically: a killed map resumes by computing only the points wit
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
@@ -44,8 +43,10 @@ from pathlib import Path
 import numpy as np
 
 from stickslip import __version__
-from stickslip.campaign.runner import (BOOKKEEPING, config_fingerprint_of_text, consolidate,
-                                       lock_store, run_batch)
+from stickslip.campaign.batches import run_batch
+from stickslip.campaign.store import (BOOKKEEPING, config_fingerprint_of_text, consolidate,
+                                      lock_store)
+from stickslip.campaign.progress import progress_bar
 from stickslip.campaign.workers import BACKENDS
 from stickslip.config.parse import Config, RANDOM_PARAMETERS
 from stickslip.config.write import write_config
@@ -299,7 +300,8 @@ class StabilityMap:
             bar = None
             try:
                 for result in results:  # the bar's thread starts after the workers are forked
-                    bar = bar or _bar(grid.size * self.samples, done_before, self.progress)
+                    bar = bar or progress_bar(grid.size * self.samples, done_before,
+                                              self.progress, "map")
                     _atomic_save(folder / f"{result['index']:06d}.npz", _flatten(result))
                     bar.update(self.samples)
             finally:
@@ -407,7 +409,7 @@ class StabilityMap:
 def _warm_fluctuation(config: Config) -> None:
     """Decompose the torque fluctuation's covariance here, once: forked workers inherit it
     (else every point's config would decompose it again, ~7 s for 60 s at 50 Hz)."""
-    from stickslip.campaign.runner import stochastic_model
+    from stickslip.campaign.batches import stochastic_model
 
     fluctuation = stochastic_model(config).fluctuation
     if fluctuation is not None:
@@ -464,19 +466,3 @@ def stability_map(config: Config, vary, store, *, samples: int, seed: int, n_job
     """Run (or resume) a :class:`StabilityMap` and return its Dataset."""
     return StabilityMap(config, vary, store, samples=samples, seed=seed, n_jobs=n_jobs,
                         **options).run()
-
-
-class _NoBar:
-    def update(self, n):
-        pass
-
-    def close(self):
-        pass
-
-
-def _bar(total, initial, enabled):
-    if not enabled:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, initial=initial, unit="real", desc="map", smoothing=0.1)

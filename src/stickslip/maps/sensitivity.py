@@ -88,7 +88,7 @@ def uncertain_inputs(config: Config) -> dict:
 
 @lru_cache(maxsize=2)
 def _prepared(text: str, source: str):
-    from stickslip.campaign.runner import stochastic_model
+    from stickslip.campaign.batches import stochastic_model
 
     config = parse_config(text, source)
     model = config.modal_model()

@@ -86,16 +86,18 @@ def linearised_matrix(config: Config, model=None) -> np.ndarray:
     bit = config.bit
     top = config.operation.top_speed
     torque, slope = law_slope(bit.parameters, top)
-    slope += bit.viscous
+    effects = config.effects
+    slope += effects["viscous"]
     inertia = torque * bit.g1 * bit.g2 if bit.law == "hysteretic" else 0.0
     damping = np.diag(2.0 * np.asarray(model.damping_ratio, float) * omega)
-    if config.operation.mud_damping > 0:
+    if effects["mud_damping"] > 0:
         from stickslip.model.bitrock.effects import mud_damping_terms
 
-        damping = damping + mud_damping_terms(model, config.operation.mud_damping, top)[0]
+        damping = damping + mud_damping_terms(model, effects["mud_damping"], top)[0]
     mass = np.eye(m) + inertia * np.outer(phi, phi)
     stiffness = np.diag(omega ** 2)
-    lag = bit.memory_time > 0
+    tau = effects["memory_time"]
+    lag = tau > 0
     n = 2 * m + int(lag)
     a = np.zeros((n, n))
     a[:m, m:2 * m] = np.eye(m)
@@ -104,8 +106,8 @@ def linearised_matrix(config: Config, model=None) -> np.ndarray:
         a[m:2 * m, :m] = -mass_inv @ stiffness
         a[m:2 * m, m:2 * m] = -mass_inv @ damping
         a[m:2 * m, 2 * m] = -mass_inv @ phi
-        a[2 * m, m:2 * m] = slope * phi / bit.memory_time
-        a[2 * m, 2 * m] = -1.0 / bit.memory_time
+        a[2 * m, m:2 * m] = slope * phi / tau
+        a[2 * m, 2 * m] = -1.0 / tau
     else:
         a[m:, :m] = -mass_inv @ stiffness
         a[m:, m:] = -mass_inv @ (damping + slope * np.outer(phi, phi))
