@@ -19,13 +19,11 @@ analysis. Journal of Open Source Software 2(9), 97.
 
 from __future__ import annotations
 
-import math
 import time as _time
-from functools import lru_cache
 
 import numpy as np
 
-from stickslip.config.parse import RANDOM_PARAMETERS, Config, parse_config
+from stickslip.config.parse import RANDOM_PARAMETERS, Config
 from stickslip.config.write import write_config
 from stickslip.cycles.indicators import INDICATORS, indicators
 from stickslip.errors import StickslipError, check
@@ -86,18 +84,11 @@ def uncertain_inputs(config: Config) -> dict:
     return inputs
 
 
-@lru_cache(maxsize=2)
 def _prepared(text: str, source: str):
-    from stickslip.campaign.batches import stochastic_model
+    """The parsed config, its model, stochastic model, output length and fluctuation basis."""
+    from stickslip.campaign.batches import prepared_config
 
-    config = parse_config(text, source)
-    model = config.modal_model()
-    stochastic = stochastic_model(config)
-    sim = config.simulation
-    n_time = int(math.floor(sim.duration * sim.output_rate + 1e-9)) + 1
-    expansion = (stochastic.fluctuation.expansion(n_time, sim.output_rate)
-                 if stochastic.fluctuation is not None else None)
-    return config, model, stochastic, n_time, expansion
+    return prepared_config(text, source)
 
 
 def fluctuation_rng(seed: int, u: float) -> np.random.Generator:
