@@ -78,6 +78,11 @@ def uncertain_inputs(config: Config) -> dict:
             inputs[name] = from_spec(config.uncertainty[name], f"{config.source}: [uncertainty.{name}]")
     if "torque_factor" in config.uncertainty:
         inputs[FLUCTUATION] = None
+    structural = sorted(set(config.uncertainty) - set(RANDOM_PARAMETERS) - {"torque_factor"})
+    if structural:  # fields and random matrices are groups of many germs: not ranked yet
+        raise StickslipError(f"{config.source}: [uncertainty.{structural[0]}]: sensitivity ranks "
+                             "the bit-law parameters and the torque fluctuation only; remove the "
+                             "structural tables (" + ", ".join(structural) + ") for this study")
     if not inputs:
         raise StickslipError(f"{config.source}: no [uncertainty] table: the config has no uncertain "
                              "input to rank")
