@@ -48,6 +48,7 @@ from stickslip.campaign.store import (BOOKKEEPING, config_fingerprint_of_text, c
                                       lock_store)
 from stickslip.campaign.progress import progress_bar
 from stickslip.campaign.workers import BACKENDS
+from stickslip.model.bitrock.effects import configurable
 from stickslip.config.parse import Config, RANDOM_PARAMETERS
 from stickslip.config.write import write_config
 from stickslip.cycles.indicators import INDICATORS
@@ -67,10 +68,9 @@ SEVERITY_QUANTILES = (0.05, 0.5, 0.95)
 POINT_BATCH = 256  # realizations a kernel call (the same bits whatever the batch)
 MAX_REALIZATIONS = 10**8  # of a whole map
 Z95 = 1.959963984540054
-UNITS = {"top_speed": "rad s-1", "mud_damping": "N m s rad-1 m-1", "length": "m",
-         "outer_diameter": "m", "inner_diameter": "m", "density": "kg m-3",
-         "shear_modulus": "Pa", "duration": "s", "dt": "s", "viscous": "N m s rad-1",
-         "memory_time": "s", "static_ratio": "1", "correlation_length": "s", "dispersion": "1"}
+UNITS = {"top_speed": "rad s-1", "length": "m", "outer_diameter": "m", "inner_diameter": "m",
+         "density": "kg m-3", "shear_modulus": "Pa", "duration": "s", "dt": "s",
+         "correlation_length": "s", "dispersion": "1"}  # the effects' units: their catalogue
 
 
 def wilson_interval(successes, trials, z: float = Z95):
@@ -427,6 +427,8 @@ def _unit(key: str) -> str:
             return PARAMETER_ATTRS[part]["units"]
         if part in UNITS:
             return UNITS[part]
+        if part in configurable():
+            return configurable()[part].unit
     return "1"
 
 
