@@ -128,9 +128,14 @@ def _campaign_command(tmp_path, store, jobs: int, backend: str) -> list[str]:
             "--backend", backend, "--no-progress"]
 
 
+def _markers(store) -> int:
+    """Done-markers written (a marker's temporary file, left by a kill mid-write, is not one)."""
+    return sum(".tmp" not in p.name for p in store.glob("campaign/done-0*"))
+
+
 def _wait_for_markers(store, count: int, timeout: float = 120.0) -> None:
     deadline = time.time() + timeout
-    while time.time() < deadline and len(list(store.glob("campaign/done-0*"))) < count:
+    while time.time() < deadline and _markers(store) < count:
         time.sleep(0.01)
 
 
@@ -262,7 +267,7 @@ def test_sigkilled_campaign_resumes_to_the_identical_store(tmp_path, reference):
     _wait_for_markers(store, 3)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    finished = len(list(store.glob("campaign/done-0*")))
+    finished = _markers(store)
     assert 3 <= finished < 10, finished  # killed part-way
     code = subprocess.run(cmd, capture_output=True, text=True)
     assert code.returncode == 0, code.stderr
