@@ -18,7 +18,7 @@ from stickslip.solver.scheme import PARAMETER_ATTRS, VARIABLE_ATTRS
 from stickslip.cycles.indicators import INDICATORS, envelope
 from stickslip.campaign import structure as structural
 
-SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")
+SERIES = ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "top_speed")
 QUANTILES = (0.025, 0.5, 0.975)
 BOOKKEEPING = "campaign"  # a zarr subgroup (xarray ignores it) holding the files below
 MANIFEST = f"{BOOKKEEPING}/manifest.json"

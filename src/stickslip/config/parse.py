@@ -130,6 +130,50 @@ class SimulationSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class TopDriveSettings:
+    """``[top_drive]``: ``model`` ("stiff", "pi" or "measured"); for "pi" the drive's ``inertia``
+    (kg m^2) and gains ``kp`` (N m s/rad) and ``ki`` (N m/rad), the set point being
+    ``[operation] top_speed``; for "measured" the ``record`` whose top-speed channel the top
+    follows (a path relative to the config's folder; ``map`` and ``speed_unit`` as the record
+    options), from record time ``start`` (s, at the simulation's t = 0), low-passed below
+    ``cutoff`` (Hz)."""
+
+    model: str = "stiff"
+    inertia: float = 0.0
+    kp: float = 0.0
+    ki: float = 0.0
+    record: str = ""
+    map: dict = field(default_factory=dict)
+    speed_unit: str = "rad/s"
+    start: float = 0.0
+    cutoff: float = 20.0
+
+    def __post_init__(self):
+        from stickslip.model.top_drive import MODELS
+
+        check(self.model in MODELS, "model", self.model, "be one of " + ", ".join(MODELS))
+        for key in ("inertia", "kp", "ki", "start"):
+            _number(getattr(self, key), key, lambda v: v >= 0, "be a number >= 0")
+        _number(self.cutoff, "cutoff", lambda v: v > 0, "be a number > 0 Hz")
+        if self.model == "pi":
+            _number(self.inertia, "inertia", lambda v: v > 0,
+                    "be a number > 0 kg m^2 with model = \"pi\"")
+        check(isinstance(self.record, str), "record", self.record, "be a path (a string)")
+        check(isinstance(self.map, dict) and all(isinstance(v, str) for v in self.map.values()),
+              "map", self.map, "be a table of record names -> column names")
+
+    def written(self) -> dict:
+        """The keys a config file needs for this drive (none for the stiff one)."""
+        if self.model == "stiff":
+            return {}
+        if self.model == "pi":
+            return {"model": "pi", "inertia": self.inertia, "kp": self.kp, "ki": self.ki}
+        out = {"model": "measured", "record": self.record, "speed_unit": self.speed_unit,
+               "start": self.start, "cutoff": self.cutoff}
+        return {**out, "map": dict(self.map)} if self.map else out
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     """A whole configuration; ``effects`` maps the config key of every catalogued effect to its
     value (neutral when the file does not set it); ``text`` is the TOML it was read from."""
@@ -139,6 +183,7 @@ class Config:
     operation: Operation = field(default_factory=Operation)
     bit: BitSettings = field(default_factory=BitSettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
+    top_drive: TopDriveSettings = field(default_factory=TopDriveSettings)
     uncertainty: dict = field(default_factory=dict)
     effects: dict = field(default_factory=_neutral_effects)
     text: str = ""
@@ -150,8 +195,33 @@ class Config:
         realizations that replace the config's values."""
         values = {**self.effects, **(per_realization or {})}
         by_key = configurable()
-        return solver_effects({by_key[k].name: v for k, v in values.items()},
-                              model=self.modal_model, top_speed=self.operation.top_speed)
+        terms = solver_effects({by_key[k].name: v for k, v in values.items()},
+                               model=self.modal_model, top_speed=self.operation.top_speed)
+        drive = self.drive()
+        return terms if drive is None else terms + SolverEffects(top_drive=drive)
+
+    def drive(self, record=None):
+        """The :class:`stickslip.model.top_drive.TopDrive` of ``[top_drive]`` (None: stiff); a
+        measured drive reads its record's top-speed channel (``record``, a loaded record,
+        stands in for the config's file)."""
+        from stickslip.model.top_drive import TopDrive, measured_drive
+
+        td = self.top_drive
+        if td.model == "stiff":
+            return None
+        if td.model == "pi":
+            return TopDrive(model="pi", inertia=td.inertia, kp=td.kp, ki=td.ki)
+        where = f"{self.source}: [top_drive]"
+        if record is None:
+            record = _drive_record(self)
+        if "top_speed" not in record:
+            raise StickslipError(f"{where} model = \"measured\" needs a record with a top_speed "
+                                 f"column; {record.attrs.get('source', 'the record')} has none")
+        try:
+            return measured_drive(record.time.values, record.top_speed.values,
+                                  start=td.start if td.record else None, cutoff_hz=td.cutoff)
+        except StickslipError as err:
+            raise StickslipError(f"{where} {err}") from None
 
     def modal_model(self) -> ModalModel:
         """The reduced model of this config's drillstring."""
@@ -163,7 +233,30 @@ class Config:
 
 
 TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
-          "simulation": SimulationSettings}
+          "simulation": SimulationSettings, "top_drive": TopDriveSettings}
+
+
+def _drive_record(config):
+    """The record named by ``[top_drive] record`` (dropouts cleaned), read once a process."""
+    td = config.top_drive
+    if not td.record:
+        raise StickslipError(f"{config.source}: [top_drive] model = \"measured\" needs a record: "
+                             "set record = PATH, or give the record on the command line")
+    path = posterior_path({"samples": td.record}, config.source)
+    key = (str(path), tuple(sorted(td.map.items())), td.speed_unit)
+    if key not in _DRIVE_RECORDS:
+        from stickslip.records.read import load_record
+
+        try:
+            _DRIVE_RECORDS[key] = load_record(path, mapping=td.map or None,
+                                              speed_unit=td.speed_unit, clean=True,
+                                              nan="interpolate")
+        except StickslipError as err:
+            raise StickslipError(f"{config.source}: [top_drive] record: {err}") from None
+    return _DRIVE_RECORDS[key]
+
+
+_DRIVE_RECORDS: dict = {}
 UNCERTAINTY_KEYS = ("distribution", "mean", "dispersion", "lower", "upper")
 PROCESS_KEYS = ("distribution", "dispersion", "correlation_length")
 POSTERIOR_KEYS = ("samples",)

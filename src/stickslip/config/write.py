@@ -28,6 +28,10 @@ def toml_value(v) -> str:
     return str(int(v))
 
 
+def _inline(values: dict) -> str:
+    return "{" + ", ".join(f"{k} = {toml_value(v)}" for k, v in values.items()) + "}"
+
+
 def _table(name: str, values: dict) -> list[str]:
     return [f"[{name}]"] + [f"{k} = {toml_value(v)}" for k, v in values.items()]
 
@@ -56,6 +60,14 @@ def write_config(config, header: str = "") -> str:
         if "damping_ratios" in values:
             values["damping_ratios"] = [float(x) for x in values["damping_ratios"]]
         lines += [""] + _table(name, values)
+    drive = config.top_drive.written()
+    if drive.get("record"):  # the record as an absolute path: the text may be written elsewhere
+        from stickslip.config.parse import posterior_path
+
+        drive["record"] = str(posterior_path({"samples": drive["record"]}, config.source))
+    if drive:
+        lines += ["", "[top_drive]"] + [f"{k} = {_inline(v) if isinstance(v, dict) else toml_value(v)}"
+                                        for k, v in drive.items()]
     for name, spec in config.uncertainty.items():
         lines += [""] + _table(f"uncertainty.{name}", spec)
     return "\n".join(lines) + "\n"

@@ -7,6 +7,7 @@ is the identity and the reduced stiffness ``diag(omega_i^2)``; damping is modal,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,6 +46,16 @@ class ModalModel:
         Mode shapes at the free nodes (top node excluded).
     x : ndarray, shape (n_free_nodes + 1,)
         Node depths including the top node, m.
+    top_drive_participation : ndarray, shape (m,), optional
+        ``Gamma_i = phi_i^T (M_ff 1 + M_ft)``: the modal force per unit top acceleration
+        (a top that follows a measured speed, ``q'' + ... = -Gamma a_top``).
+    phi_top : ndarray, shape (m,), optional
+        Top-node values of the modes of a string whose top is free (a top-drive inertia at the
+        top node, :meth:`with_top_inertia`; mode 1 is then the rigid rotation); None for the
+        clamped top.
+    fem : tuple, optional
+        The string's unclamped tridiagonal mass and stiffness (diagonals) from which the modes
+        came, kept to rebuild them with a top-drive inertia.
     """
 
     omega: np.ndarray
@@ -55,6 +66,9 @@ class ModalModel:
     top_torque_bit: float
     shapes: np.ndarray
     x: np.ndarray
+    top_drive_participation: np.ndarray | None = None
+    phi_top: np.ndarray | None = None
+    fem: tuple | None = None
 
     @property
     def frequencies_hz(self) -> np.ndarray:
@@ -69,6 +83,56 @@ class ModalModel:
     @property
     def modes(self) -> int:
         return self.omega.size
+
+    def with_top_inertia(self, inertia: float) -> "ModalModel":
+        """The modes of this string with its top node free and a top-drive ``inertia``
+        (kg m^2) there: the rigid rotation (omega 0, undamped) and this model's ``modes``
+        elastic modes with its damping ratios; ``phi_top`` holds their top-node values."""
+        check(self.fem is not None, "top_drive", "a model without its FEM matrices",
+              "come from modal_model() (a top-drive inertia needs the string's matrices)")
+        check(self.phi_top is None, "top_drive", "a model whose top is already free",
+              "be a clamped-top model")
+        key = (id(self.fem), float(inertia), self.modes, self.damping_ratio.tobytes())
+        cached = _FREE_TOP.get(key)
+        if cached is None or cached[0] is not self.fem:
+            if len(_FREE_TOP) > 32:
+                _FREE_TOP.clear()
+            cached = (self.fem, _free_top_model(self, float(inertia)))
+            _FREE_TOP[key] = cached
+        return cached[1]
+
+
+_FREE_TOP: dict = {}
+
+
+def _free_top_model(model: ModalModel, inertia: float) -> ModalModel:
+    check(math.isfinite(inertia) and inertia > 0, "inertia", inertia,
+          "be a number > 0 kg m^2 (the top drive's inertia)")
+    mass_diag, mass_off, stiff_diag, stiff_off = (np.array(b, float) for b in model.fem)
+    mass_diag[0] += inertia
+    n, m = mass_diag.size, model.modes + 1
+    check(n <= DENSE_LIMIT, "elements", n - 1,
+          f"be < {DENSE_LIMIT} with a top-drive inertia (the free-top modes are solved densely)")
+    with threadpool_limits(limits=1), np.errstate(all="ignore"):
+        mass, stiff = _dense(mass_diag, mass_off), _dense(stiff_diag, stiff_off)
+        lam, phi = _generalized_eigh(stiff, mass, min(m, n))
+    # the rigid rotation exactly: omega 0, a uniform shape; the elastic modes orthogonal to it
+    total = float(np.ones(n) @ mass @ np.ones(n))
+    rigid = np.full(n, 1.0 / math.sqrt(total))
+    elastic = phi[:, 1:]
+    elastic = elastic - np.outer(rigid, rigid @ mass @ elastic)
+    elastic = elastic / np.sqrt(np.einsum("ij,ij->j", elastic, mass @ elastic))
+    elastic = elastic * np.where(elastic[-1] < 0, -1.0, 1.0)
+    phi = np.column_stack([rigid, elastic])
+    lam = np.concatenate([[0.0], np.maximum(lam[1:], 0.0)])
+    check(bool(np.all(lam[1:] > 0) and np.all(np.isfinite(phi))), "top_drive", inertia,
+          "give finite elastic modes (inertia in a physical range)")
+    ratios = np.concatenate([[0.0], model.damping_ratio[:lam.size - 1]])
+    # the torque at the top is the drive's own (an output of the drive), not a mode sum
+    return ModalModel(omega=np.sqrt(lam), damping_ratio=ratios, phi_bit=phi[-1].copy(),
+                      participation=np.ones(n) @ mass @ phi, top_torque_row=np.zeros(lam.size),
+                      top_torque_bit=0.0, shapes=phi, x=model.x, phi_top=phi[0].copy(),
+                      fem=model.fem)
 
 
 def expand_damping_ratios(damping_ratios, modes: int) -> np.ndarray:
@@ -182,7 +246,12 @@ def modal_model(drillstring: Drillstring, elements: int = 100, modes: int = 10,
                              "any physical range")
     phi = phi * np.where(phi[-1] < 0, -1.0, 1.0)
     participation = column_sums @ phi
+    full = assemble_banded(drillstring, mesh, clamp_top=False)
+    # M_ft: the top node's mass coupling with the first free node
+    coupling = np.zeros(n_dof)
+    coupling[0] = full[1][0]
     return ModalModel(omega=np.sqrt(lam), damping_ratio=expand_damping_ratios(damping_ratios, modes),
                       phi_bit=phi[-1].copy(), participation=participation,
                       top_torque_row=-participation * lam,
-                      top_torque_bit=float(1.0 - participation @ phi[-1]), shapes=phi, x=mesh.x)
+                      top_torque_bit=float(1.0 - participation @ phi[-1]), shapes=phi, x=mesh.x,
+                      top_drive_participation=participation + coupling @ phi, fem=full)

@@ -197,6 +197,43 @@ class _Run:
                           3: self.scale_k[3] * self.inverse(self.scale_k[2])}
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
+        # the top drive (0 stiff, 1 PI, 2 measured speed): its modal row, gains, speed series
+        self.drive = int(a.get("drive", 0))
+        if self.drive:
+            self.dphi = col(a["drive_phi"])
+            self.kp, self.ki = np.asarray(a["drive_kp"], float), np.asarray(a["drive_ki"], float)
+            self.dspeed, self.ddt = np.asarray(a["drive_speed"], float), float(a["drive_dt"])
+            if self.drive == 2:
+                self.last_w = np.full(n, self.top_at(0.0))
+                self.last_wbe = self.last_w.copy()
+
+    def top_at(self, t):
+        """The top speed at time t: the set point, or the measured series (linear between
+        samples, held after the last)."""
+        if self.drive != 2:
+            return float(self.a["top_speed"])
+        x = t / self.ddt
+        j = int(x)
+        if j >= self.dspeed.size - 1:
+            return float(self.dspeed[-1])
+        return float(self.dspeed[j] + (x - j) * (self.dspeed[j + 1] - self.dspeed[j]))
+
+    def top_acceleration_at(self, t):
+        """The slope of the measured speed series on the sample interval that holds t."""
+        j = int(t / self.ddt)
+        if j >= self.dspeed.size - 1:
+            return 0.0
+        return float((self.dspeed[j + 1] - self.dspeed[j]) / self.ddt)
+
+    def drive_terms(self, q, v, t, torque0):
+        """What the top drive subtracts from the modal accelerations at (q, v, t), and the PI
+        drive's torque (None for a measured speed): ``-phi_top T_m`` with
+        ``T_m = T_0 - kp sum(phi_top v) - ki sum(phi_top q)`` (the speed error is
+        ``-phi_top v``, its integral ``-phi_top q``), or ``Gamma a_top(t)``."""
+        if self.drive == 1:
+            motor = (torque0 - self.kp * _sum4(self.dphi * v)) - self.ki * _sum4(self.dphi * q)
+            return -self.dphi * motor, motor
+        return self.dphi * self.top_acceleration_at(t), None
 
     def factor_at(self, t):
         """The torque factor at time t (linear between samples, held after the last); None
@@ -269,20 +306,31 @@ def _integrate(a) -> None:
     n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
     gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), R.top_bit
     extra = bool(a["has_extra"])
+    drive = R.drive
     outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+    if drive:
+        outs = outs + (a["out_top_speed"],)
+    modal_out = a.get("out_modal")  # (n, n_out, 2, m): q and v at the samples (tests)
     status = a["status"]
     cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
     # the start: rigid rotation at the top speed, the reversible torque at that speed
-    f0 = np.tanh(R.a1 * top) + R.a2 * top / (1.0 + R.a3 * top * top)
-    t_old = R.a0 * R.factor[0] * f0 + R.visc * top
-    top_old = top_bit * t_old
-    w_old, a_old = np.full(n, top), np.zeros(n)
-    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+    top0 = R.top_at(0.0)
+    f0 = np.tanh(R.a1 * top0) + R.a2 * top0 / (1.0 + R.a3 * top0 * top0)
+    t_old = R.a0 * R.factor[0] * f0 + R.visc * top0
+    torque0 = t_old.copy()  # a PI drive starts at the starting bit torque
+    top_old = torque0.copy() if drive == 1 else top_bit * t_old
+    w_old, a_old = np.full(n, top0), np.zeros(n)
+    firsts = (w_old, t_old, a_old, top_old) + ((np.full(n, top0),) if drive else ())
+    for out, first in zip(outs, firsts):
         out[:, 0] = first
+    if modal_out is not None:
+        modal_out[:, 0] = 0.0
+    speed_old = np.full(n, top0)
+    q_old, v_old = np.zeros((m, n)), np.zeros((m, n))
     q, vp = np.zeros((m, n)), np.zeros((m, n))
     # work arrays of the modal updates (mode, realization), reused every step
     v, base, qb, tmp, tmp2 = (np.empty((m, n)) for _ in range(5))
-    torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
+    torque3, w3, kicked = t_old.copy(), np.full(n, top0), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
     slope2, slope3 = k2 * R.inv2, k3 * R.inv3
@@ -335,17 +383,21 @@ def _integrate(a) -> None:
             np.multiply(R.c2, q, out=tmp2)
             tmp += tmp2
             alpha2 = top + _sum4(tmp)
-        else:  # mud damping: a full damping matrix couples the modes
+        else:  # mud damping or a top drive: the modes coupled (a full matrix, the drive's row)
             e1v = -R.om2 * q - R.txo * v - R.extra_terms(v)
+            if drive:
+                e1v = e1v - R.drive_terms(q, v, step * dt, torque0)[0]
             q2 = q + R.gdt * v
             v2 = v + R.gdt * e1v
-            wb = top + _sum4(R.phi * v2)
+            wb = R.top_at((step + gamma) * dt) + _sum4(R.phi * v2)
             torque2, w2 = R.stage(wb, (wb - cg * (1.0 - R.mu2) * torque3) * R.inv2, 2, hyst, fac2)
             v2 = v2 - R.kick * torque2
             e2v = -R.om2 * q2 - R.txo * v2 - R.extra_terms(v2)
+            if drive:
+                e2v = e2v - R.drive_terms(q2, v2, (step + gamma) * dt, torque0)[0]
             q = q + (R.dd * v + R.dr * v2)
             vp = (v + (R.dd * e1v + R.dr * e2v)) - R.kick3 * torque2
-            wb = top + _sum4(R.phi * vp)
+            wb = R.top_at((step + 1) * dt) + _sum4(R.phi * vp)
             wbe3 = (wb - cg * (1.0 - R.mu3) * torque2) * R.inv3
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3)
         if not extra:
@@ -368,15 +420,31 @@ def _integrate(a) -> None:
         # the top torque: where this step or the next one holds an output sample
         wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
         top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
+        speed_new = None
+        if modal_out is not None or (drive and wanted):
+            v_end = vp - R.kick * torque3
+        if drive and (wanted or modal_out is not None):
+            if drive == 1:  # the top speed and the drive's torque at the end of the step
+                speed_new = top + _sum4(R.dphi * v_end)
+                top_acc = R.drive_terms(q, v_end, t_new, torque0)[1]
+            else:
+                speed_new = np.full(n, R.top_at(t_new))
         if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
             rows = slice(None) if R.all_alive else R.alive
-            news = (w3, torque3, a_new, top_acc)
-            olds = (w_old, t_old, a_old, top_old)
+            news = (w3, torque3, a_new, top_acc) + ((speed_new,) if drive else ())
+            olds = (w_old, t_old, a_old, top_old) + ((speed_old,) if drive else ())
             while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
                 theta = (k * out_dt - step * dt) / dt
                 for out, old, new in zip(outs, olds, news):
                     out[rows, k] = (old + theta * (new - old))[rows]
+                if modal_out is not None:
+                    modal_out[:, k, 0] = (q_old + theta * (q - q_old)).T
+                    modal_out[:, k, 1] = (v_old + theta * (v_end - v_old)).T
                 k += 1
+        if modal_out is not None:
+            q_old, v_old = q.copy(), v_end
+        if speed_new is not None:
+            speed_old = speed_new
         if R.all_alive:
             w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
         else:

@@ -85,6 +85,8 @@ def _stability_limit(omegas: tuple, ratios: tuple) -> tuple[float, int]:
 
     best, worst_mode = math.inf, 0
     for i, (om, xi) in enumerate(zip(omegas, ratios)):
+        if om == 0.0:  # a rigid rotation (free top): no explicit oscillation of its own
+            continue
         if xi <= 0.0:
             return 0.0, i + 1
         lo, hi = 1e-6 / om, 4.0 / om
@@ -165,7 +167,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
               speed_limit: float | None = None, torque_factor=None,
               factor_rate: float | None = None, effects: SolverEffects | dict | None = None,
               lanes: int | None = None, kernel_name: str | None = None,
-              modal_batch=None) -> dict[str, np.ndarray]:
+              modal_batch=None, modal_state: bool = False) -> dict[str, np.ndarray]:
     """Run the kernel; arrays over (realization, time). See :func:`simulate`.
 
     ``effects``: the solver terms of named effects, a
@@ -178,7 +180,14 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     :func:`stickslip.solver.kernel.resolve`) picks the kernel; the result names it as ``"kernel"``.
     ``modal_batch`` (a :class:`stickslip.model.random_structure.ModalBatch` of ``n``
     realizations and ``model.modes`` modes) gives each realization its own modes (structural
-    uncertainty); ``model`` then only names the mode count."""
+    uncertainty); ``model`` then only names the mode count.
+
+    ``effects.top_drive`` (a :class:`stickslip.model.top_drive.TopDrive`) drives the top with a
+    PI-controlled inertia (the run then uses ``model.with_top_inertia``: one more mode, the rigid
+    rotation) or a measured speed series; ``top_speed`` is then the PI's set point (or, measured,
+    only the scale of the speed limit). ``top_speed`` and ``top_torque`` (the drive's torque; NaN
+    for a measured speed) are outputs. ``modal_state`` (NumPy kernel only, for checks) adds
+    ``modal_q``/``modal_v`` over (realization, time, mode) and ``model`` (the modes run)."""
     check(isinstance(top_speed, (int, float)) and math.isfinite(top_speed), "top_speed",
           top_speed, "be a finite number (rad/s)")
     sizes = {np.size(v) for v in law.parameters.values()} - {1}
@@ -186,39 +195,40 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     n = n_realizations or (sizes.pop() if sizes else 1)
     n_steps, n_out = step_counts(duration, dt, output_rate, n)
     params = law.kernel_parameters(n)
+    effects = SolverEffects.from_mapping(effects)
+    drive, model = _drive_model(effects, model, modal_batch)
     if modal_batch is None:
         check_time_step(model, dt, params)
+    drive_args = _drive_arguments(drive, model, n, dt)
     modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
-    effects = SolverEffects.from_mapping(effects)
     per = effects.per_realization(n)
-    has_extra = effects.has_extra
+    has_extra = effects.has_extra or drive is not None or modal_state
     check(not (has_extra and modal_batch is not None), "effects", "mud damping",
           "not be combined with per-realization modes (its modal matrix is the nominal model's)")
-    zero = np.zeros((model.modes, model.modes)), np.zeros(model.modes)
-    extra_damping = np.ascontiguousarray(zero[0] if effects.extra_damping is None
-                                         else effects.extra_damping, dtype=float)
-    extra_force = np.ascontiguousarray(zero[1] if effects.extra_force is None
-                                       else effects.extra_force, dtype=float)
-    extra_scale = per["extra_scale"]
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
+    out_top_speed = np.full((n, n_out) if drive is not None else (1,), np.nan)
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in PARAMETER_NAMES}
+    state = {}
+    if modal_state:
+        check(kernel.resolve(kernel_name) == "numpy", "modal_state", True,
+              "be asked of the NumPy kernel (kernel_name='numpy')")
+        state["out_modal"] = np.full((n, n_out, 2, model.modes), np.nan)
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
                speed_limit=float(speed_limit), top_bit=float(model.top_torque_bit),
                gamma=GAMMA, delta=DELTA,
                **p, factor=factor, visc=per["viscous"], static_ratio=per["static_ratio"],
-               tau=per["memory_time"], extra_damping=extra_damping, extra_force=extra_force,
-               extra_scale=extra_scale, out_speed=out["bit_speed"], out_torque=out["bit_torque"],
+               tau=per["memory_time"], **_extra_arguments(effects, model, per),
+               out_speed=out["bit_speed"], out_torque=out["bit_torque"],
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
-               kernel=kernel_name, **modal)
-    if has_extra:  # the mode-acceleration top torque does not include distributed drag
-        out["top_torque"][:] = np.nan
+               kernel=kernel_name, out_top_speed=out_top_speed, **drive_args, **state, **modal)
+    _top_outputs(out, out_top_speed, drive, has_extra, top_speed)
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
     checked = ("bit_speed", "bit_torque", "bit_acceleration") + (() if has_extra else ("top_torque",))
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
@@ -227,11 +237,81 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
     out["kernel"] = kernel.resolve(kernel_name)
+    if modal_state:
+        out["modal_q"] = state["out_modal"][:, :, 0]
+        out["modal_v"] = state["out_modal"][:, :, 1]
+        out["model"] = model
     return out
 
 
+def _extra_arguments(effects: SolverEffects, model: ModalModel, per: dict) -> dict:
+    """The kernel's distributed (modal) terms: zeros where no effect sets them."""
+    m = model.modes
+    damping = np.zeros((m, m)) if effects.extra_damping is None else effects.extra_damping
+    force = np.zeros(m) if effects.extra_force is None else effects.extra_force
+    return {"extra_damping": np.ascontiguousarray(damping, dtype=float),
+            "extra_force": np.ascontiguousarray(force, dtype=float),
+            "extra_scale": per["extra_scale"]}
+
+
+def _drive_model(effects: SolverEffects, model: ModalModel, modal_batch):
+    """The top drive of ``effects`` (None: stiff) and the modes it runs on (a PI drive: the
+    free-top modes with its inertia)."""
+    drive = effects.drive
+    if drive is None:
+        return None, model
+    check(modal_batch is None, "top_drive", drive.model,
+          "be stiff with per-realization modes (structural uncertainty)")
+    check(not effects.has_extra, "top_drive", drive.model,
+          "be stiff with mud damping (its terms assume a constant top speed)")
+    return drive, (model.with_top_inertia(drive.inertia) if drive.model == "pi" else model)
+
+
+def _top_outputs(out: dict, top_speed_out, drive, has_extra: bool, top_speed: float) -> None:
+    """The top torque (NaN where no formula gives it) and the top speed of a run."""
+    if has_extra and (drive is None or drive.model != "pi"):
+        # the mode-acceleration top torque includes neither distributed drag nor a moving top
+        out["top_torque"][:] = np.nan
+    if drive is None:
+        out["top_speed"] = np.where(np.isfinite(out["bit_speed"]), float(top_speed), np.nan)
+    else:
+        out["top_speed"] = top_speed_out
+
+
+def _drive_arguments(drive, model: ModalModel, n: int, dt: float) -> dict:
+    """The kernel's top-drive arguments (stiff: code 0 and placeholders), the PI gains checked
+    against the explicit step's stability limit."""
+    from stickslip.model.top_drive import KERNEL_CODE, pi_stability_limit
+
+    one = np.zeros(1)
+    if drive is None:
+        return {"drive": 0, "n_drive": 1, "drive_dt": 1.0, "drive_phi": np.zeros(model.modes),
+                "drive_kp": one, "drive_ki": one.copy(), "drive_speed": one.copy()}
+    if drive.model == "pi":
+        kp, ki = drive.gains(n)
+        pairs = {(float(a), float(b)) for a, b in zip(kp, ki)}
+        if len(pairs) > 64:
+            pairs = {(float(kp.max()), float(ki.max()))}
+        for a, b in sorted(pairs, reverse=True):
+            limit = pi_stability_limit(model, a, b)
+            if dt > limit:
+                raise StickslipError(
+                    f"[top_drive] kp {a:.4g}, ki {b:.4g} with inertia {drive.inertia:.4g} need "
+                    f"dt <= {limit:.4g} s (the explicit step's stability with the drive's feedback), "
+                    f"got {dt:.4g} s; lower the gains or dt")
+        return {"drive": KERNEL_CODE["pi"], "n_drive": 1, "drive_dt": 1.0,
+                "drive_phi": np.ascontiguousarray(model.phi_top, float), "drive_kp": kp,
+                "drive_ki": ki, "drive_speed": one.copy()}
+    check(model.top_drive_participation is not None, "top_drive", "measured",
+          "run on a model from modal_model() (it needs the top's participation factors)")
+    return {"drive": KERNEL_CODE["measured"], "n_drive": int(drive.speed.size),
+            "drive_dt": 1.0 / float(drive.rate),
+            "drive_phi": np.ascontiguousarray(model.top_drive_participation, float),
+            "drive_kp": one, "drive_ki": one.copy(), "drive_speed": drive.speed}
+
+
 VARIABLE_ATTRS = {k: SERIES_ATTRS[k] for k in ("bit_speed", "bit_torque", "bit_acceleration",
-                                               "top_torque")}
+                                               "top_torque", "top_speed")}
 PARAMETER_ATTRS = {name: p.attrs for name, p in BIT_PARAMETERS.items()}
 
 
@@ -276,7 +356,8 @@ def simulate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration: 
     -------
     xarray.Dataset
         ``bit_speed`` (rad s-1), ``bit_torque`` (N m), ``bit_acceleration`` (rad s-2),
-        ``top_torque`` (N m) over (realization, time); parameters and ``status`` over
+        ``top_torque`` (N m, the drive's torque) and ``top_speed`` (rad s-1) over
+        (realization, time); parameters and ``status`` over
         realization; provenance in the attributes.
     """
     import xarray as xr

@@ -200,9 +200,13 @@ ALWAYS VD SUFFIX(stage)(VD wb, VD wbe, VD cg, VD inv_cg, VD mu, VD inv, VD hyst,
     return SUFFIX(stage_end)(&S, inv_cg, alive, w_out, last);
 }
 
-ALWAYS void SUFFIX(extra_terms)(const kernel_args *A, VD *out, const VD *v, VD scale)
+ALWAYS void SUFFIX(extra_terms)(const kernel_args *A, VD *out, const VD *v, VD scale, int mud)
 {
     const int m = (int)A->m;
+    if (!mud) {  /* a top drive without mud damping: no distributed terms */
+        for (int i = 0; i < m; i++) out[i] = BCAST(0.0);
+        return;
+    }
     for (int i = 0; i < m; i++) {
         VD acc = BCAST(A->extra_force[i]);
         for (int j = 0; j < m; j++)
@@ -246,6 +250,7 @@ typedef struct {
     VL static_lane, hyst_on;
     VD *factor;  /* (n_factor, W) */
     VD w_old, t_old, a_old, top_old;
+    VD kp, ki, torque0, speed_old, speed_new;  /* the top drive: PI gains, starting torque, top speeds */
     /* the modal coefficients of each lane (modal_coefs's, per realization or shared: the same
      * doubles either way, so the same bits), 14 arrays of m; cg, 1 / cg, the betas, top_bit */
     VD *modal;
@@ -266,7 +271,9 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
 /* -1 if out of memory (the block's realizations are then marked failed) */
 static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_t r0, SUFFIX(lanes_t) *L)
 {
-    const VD one = BCAST(1.0), zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
+    /* a measured top speed starts at its first sample */
+    const double top0 = A->drive == 2 ? A->drive_speed[0] : A->top_speed;
+    const VD one = BCAST(1.0), zero = BCAST(0.0), top_speed = BCAST(top0);
     const double dt = A->dt;
     L->r0 = r0;
     L->n_valid = A->n_real - r0 < W ? (int)(A->n_real - r0) : W;
@@ -276,6 +283,8 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     LOAD(L->a0, A->a0); LOAD(L->a1, A->a1); LOAD(L->a2, A->a2); LOAD(L->a3, A->a3);
     LOAD(L->g1, A->g1); LOAD(L->g2, A->g2); LOAD(L->visc, A->visc); LOAD(ratio, A->static_ratio);
     LOAD(tau, A->tau); LOAD(L->escale, A->extra_scale);
+    L->kp = L->ki = zero;
+    if (A->drive == 1) { LOAD(L->kp, A->drive_kp); LOAD(L->ki, A->drive_ki); }
     for (int l = 0; l < W; l++) {  /* static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3))) */
         double p = LANE(L->a3, l) > 0.0 ? LANE(L->a2, l) / (2.0 * sqrt(LANE(L->a3, l))) : 0.0;
         LANE(L->t_static, l) = LANE(ratio, l) * (LANE(L->a0, l) * (1.0 + p));
@@ -319,15 +328,18 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
         for (int l = 0; l < W; l++) LANE(L->factor[j], l) = A->factor[ridx[l] * A->n_factor + j];
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
-    L->top_old = L->top_bit * L->t_old;
+    L->torque0 = L->t_old;  /* a PI drive starts at the starting bit torque */
+    L->top_old = A->drive == 1 ? L->torque0 : L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
+    L->speed_old = L->speed_new = top_speed;
     for (int l = 0; l < L->n_valid; l++) {
         int64_t o = (r0 + l) * A->n_out;
-        A->out_speed[o] = A->top_speed;
+        A->out_speed[o] = top0;
         A->out_torque[o] = LANE(L->t_old, l);
         A->out_acc[o] = 0.0;
         A->out_top[o] = LANE(L->top_old, l);
+        if (A->drive) A->out_top_speed[o] = top0;
     }
     return 0;
 }
@@ -338,6 +350,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
 ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k,
                                                                 VL *alive, VD w3, VD torque3, VD top_acc)
 {
+    const VD top_speed = L->speed_new;  /* with a drive: the top speed at the step's end */
     const double dt = A->dt, out_dt = A->out_dt;
     const int64_t n_out = A->n_out;
     double t_new = (n + 1) * dt;
@@ -359,6 +372,9 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
                 A->out_torque[o + kk] = LANE(L->t_old, l) + theta * (LANE(torque3, l) - LANE(L->t_old, l));
                 A->out_acc[o + kk] = LANE(L->a_old, l) + theta * (LANE(a_new, l) - LANE(L->a_old, l));
                 A->out_top[o + kk] = LANE(L->top_old, l) + theta * (LANE(top_acc, l) - LANE(L->top_old, l));
+                if (A->drive)
+                    A->out_top_speed[o + kk] = LANE(L->speed_old, l)
+                                               + theta * (LANE(top_speed, l) - LANE(L->speed_old, l));
             }
         }
         while (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) (*k)++;
@@ -367,7 +383,43 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
     L->t_old = SEL(*alive, torque3, L->t_old);
     L->a_old = SEL(*alive, a_new, L->a_old);
     L->top_old = SEL(*alive, top_acc, L->top_old);
+    L->speed_old = SEL(*alive, top_speed, L->speed_old);
     return bad;
+}
+
+/* the top speed at time t: the set point, or the measured series (linear between samples,
+ * held after the last; the same operations as kernel_numpy's top_at) */
+ALWAYS double SUFFIX(top_at)(const kernel_args *A, double t)
+{
+    if (A->drive != 2) return A->top_speed;
+    double x = t / A->drive_dt;
+    int64_t j = (int64_t)x;
+    if (j >= A->n_drive - 1) return A->drive_speed[A->n_drive - 1];
+    return A->drive_speed[j] + (x - j) * (A->drive_speed[j + 1] - A->drive_speed[j]);
+}
+
+/* what the top drive subtracts from the modal accelerations at (q, v, t): a PI drive's
+ * -phi_top T_m, T_m = T_0 - kp sum(phi_top v) - ki sum(phi_top q) (returned in *motor), or a
+ * measured speed's Gamma a_top(t), a_top the series' slope on the interval that holds t */
+ALWAYS void SUFFIX(drive_terms)(const kernel_args *A, const SUFFIX(lanes_t) *L, VD *out,
+                                const VD *q, const VD *v, VD *scratch, double t, VD *motor)
+{
+    const int m = (int)A->m;
+    if (A->drive == 1) {
+        for (int i = 0; i < m; i++) scratch[i] = BCAST(A->drive_phi[i]) * v[i];
+        VD sv = SUFFIX(sum)(scratch, m);
+        for (int i = 0; i < m; i++) scratch[i] = BCAST(A->drive_phi[i]) * q[i];
+        VD sq = SUFFIX(sum)(scratch, m);
+        VD tm = (L->torque0 - L->kp * sv) - L->ki * sq;
+        for (int i = 0; i < m; i++) out[i] = -BCAST(A->drive_phi[i]) * tm;
+        *motor = tm;
+        return;
+    }
+    int64_t j = (int64_t)(t / A->drive_dt);
+    double acc = j >= A->n_drive - 1 ? 0.0
+                 : (A->drive_speed[j + 1] - A->drive_speed[j]) / A->drive_dt;
+    for (int i = 0; i < m; i++) out[i] = BCAST(A->drive_phi[i]) * BCAST(acc);
+    *motor = BCAST(0.0);
 }
 
 /* The bit speeds that enter the two implicit stages are linear in the torque of the stage
@@ -394,7 +446,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     VD alpha2 = zero, p2 = zero, wbe3;
 
     /* vp: the velocities before the last stage's kick (v = vp - kick T3) */
-    VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 12 * (size_t)m);
+    VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
     if (scratch == NULL) {
         for (int l = 0; l < L.n_valid; l++) A->status[r0 + l] = 1;
         SUFFIX(lanes_free)(&L);
@@ -402,13 +454,18 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     }
     VD *q = scratch, *vp = q + m, *v = vp + m, *q2 = v + m, *v2 = q2 + m, *e1v = v2 + m;
     VD *e1x = e1v + m, *e2x = e1x + m, *terms = e2x + m, *terms3 = terms + m, *base = terms3 + m;
-    VD *qb = base + m;
+    VD *qb = base + m, *dx = qb + m, *dscratch = dx + m;  /* the drive's terms */
     for (int i = 0; i < m; i++) q[i] = vp[i] = e1x[i] = e2x[i] = zero;
-    VD torque2 = zero, torque3 = L.t_old, w2, w3 = top_speed;
+    const VD top0 = L.w_old;  /* the top speed at t = 0 */
+    VD torque2 = zero, torque3 = L.t_old, w2, w3 = top0, motor = zero;
     VD kicked = zero;  /* the T3 still to be taken from vp (none at the start) */
-    SUFFIX(last_solve) last = {top_speed, top_speed, zero, BCAST(1.0)};
+    SUFFIX(last_solve) last = {top0, top0, zero, BCAST(1.0)};
     VL alive = EQ(zero, zero), stuck = ~alive;
     int64_t k = 1;
+    int mud = 0;  /* distributed (mud damping) terms: a non-zero modal matrix or force */
+    if (extra)
+        for (int i = 0; i < m * m && !mud; i++)
+            mud = A->extra_damping[i] != 0.0 || (i < m && A->extra_force[i] != 0.0);
 
     for (int64_t n = 0; n < A->n_steps && ANY(alive); n++) {
         /* stage 2: explicit part to gamma dt, then the implicit bit torque */
@@ -441,28 +498,33 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
                 terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
             }
             alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
-        } else {  /* mud damping: a full damping matrix couples the modes; sum wb directly */
+        } else {  /* mud damping or a top drive: the modes coupled; sum wb directly */
+            const int drive = (int)A->drive;
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * kicked;
-            SUFFIX(extra_terms)(A, e1x, v, L.escale);
+            SUFFIX(extra_terms)(A, e1x, v, L.escale, mud);
+            if (drive) SUFFIX(drive_terms)(A, &L, dx, q, v, dscratch, n * dt, &motor);
             for (int i = 0; i < m; i++) {
                 e1v[i] = -L.om2[i] * q[i] - L.txo[i] * v[i] - e1x[i];
+                if (drive) e1v[i] = e1v[i] - dx[i];
                 q2[i] = q[i] + gdt * v[i];
                 v2[i] = v[i] + gdt * e1v[i];
                 terms[i] = L.phi[i] * v2[i];
             }
-            wb = top_speed + SUFFIX(sum)(terms, m);
+            wb = BCAST(SUFFIX(top_at)(A, (n + gamma) * dt)) + SUFFIX(sum)(terms, m);
             torque2 = SUFFIX(stage)(wb, (wb - cg * (one - L.mu2) * torque3) * L.inv2, cg, inv_cg,
                                     L.mu2, L.inv2, hyst, fac2, L.a0, L.a1, L.a2, L.a3, L.t_static,
                                     &stuck, alive, &w2, &last);
             for (int i = 0; i < m; i++) v2[i] = v2[i] - L.kick[i] * torque2;
-            SUFFIX(extra_terms)(A, e2x, v2, L.escale);
+            SUFFIX(extra_terms)(A, e2x, v2, L.escale, mud);
+            if (drive) SUFFIX(drive_terms)(A, &L, dx, q2, v2, dscratch, (n + gamma) * dt, &motor);
             for (int i = 0; i < m; i++) {
                 VD e2v = -L.om2[i] * q2[i] - L.txo[i] * v2[i] - e2x[i];
+                if (drive) e2v = e2v - dx[i];
                 q[i] = q[i] + (dt_delta * v[i] + dt_rest * v2[i]);
                 vp[i] = (v[i] + (dt_delta * e1v[i] + dt_rest * e2v)) - L.kick3[i] * torque2;
                 terms[i] = L.phi[i] * vp[i];
             }
-            wb = top_speed + SUFFIX(sum)(terms, m);
+            wb = BCAST(SUFFIX(top_at)(A, (n + 1) * dt)) + SUFFIX(sum)(terms, m);
             wbe3 = (wb - cg * (one - L.mu3) * torque2) * L.inv3;
         }
         /* stage 3 (end of step): the implicit bit torque */
@@ -474,6 +536,16 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         stuck |= alive & L.static_lane & LT(VABS(w3), BCAST(1e-3));
         for (int i = 0; i < m; i++) terms[i] = L.top_row[i] * q[i];
         VD top_acc = L.top_bit * torque3 + SUFFIX(sum)(terms, m);
+        VD speed_new = L.speed_new;
+        if (A->drive == 1) {  /* the top speed and the drive's torque at the end of the step */
+            for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * torque3;
+            for (int i = 0; i < m; i++) terms[i] = BCAST(A->drive_phi[i]) * v[i];
+            speed_new = top_speed + SUFFIX(sum)(terms, m);
+            SUFFIX(drive_terms)(A, &L, dx, q, v, dscratch, (n + 1) * dt, &top_acc);
+        } else if (A->drive == 2) {
+            speed_new = BCAST(SUFFIX(top_at)(A, (n + 1) * dt));
+        }
+        L.speed_new = speed_new;
         VL bad = SUFFIX(record)(A, &L, n, &k, &alive, w3, torque3, top_acc);
         if (ANY(bad)) {  /* a diverged lane restarts from rest, its outputs no longer written */
             torque3 = SEL(bad, zero, torque3);

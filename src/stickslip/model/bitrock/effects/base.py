@@ -19,7 +19,8 @@ class SolverEffects:
     """What effects add to the solver: per-realization scalars or arrays ``viscous``
     (N m s/rad), ``static_ratio`` (T_s / law peak, >= 1), ``memory_time`` (s), and model-level
     ``extra_damping`` (m, m) and ``extra_force`` (m,) in modal coordinates, scaled per
-    realization by ``extra_scale``."""
+    realization by ``extra_scale``; ``top_drive`` a :class:`stickslip.model.top_drive.TopDrive`
+    (None: the stiff drive)."""
 
     viscous: object = 0.0
     static_ratio: object = 1.0
@@ -27,6 +28,7 @@ class SolverEffects:
     extra_damping: np.ndarray | None = None
     extra_force: np.ndarray | None = None
     extra_scale: object = 1.0
+    top_drive: object = None
 
     RULES = {"viscous": (0.0, "be >= 0"), "static_ratio": (1.0, "be >= 1"),
              "memory_time": (0.0, "be >= 0")}  # kernel key -> (neutral value = minimum, rule)
@@ -63,8 +65,14 @@ class SolverEffects:
         def cut(v):
             return np.asarray(v)[rows] if np.ndim(v) == 1 else v
 
-        return dataclasses.replace(self, **{k: cut(getattr(self, k)) for k in
-                                            (*self.RULES, "extra_scale")})
+        drive = None if self.top_drive is None else self.top_drive.rows(rows)
+        return dataclasses.replace(self, top_drive=drive, **{k: cut(getattr(self, k)) for k in
+                                                             (*self.RULES, "extra_scale")})
+
+    @property
+    def drive(self):
+        """The top drive, or None for the stiff one."""
+        return None if self.top_drive is None or self.top_drive.is_stiff else self.top_drive
 
     def __add__(self, other: "SolverEffects") -> "SolverEffects":
         changes = {}
@@ -75,6 +83,11 @@ class SolverEffects:
                     raise StickslipError(f"effects: two effects set the solver's {key}; "
                                          "each solver term belongs to one effect")
                 changes[key] = theirs
+        if other.drive is not None:
+            if self.drive is not None:
+                raise StickslipError("effects: two effects set the top drive; the top is driven "
+                                     "by one model")
+            changes["top_drive"] = other.top_drive
         if other.has_extra:
             if not self.has_extra:
                 changes.update(extra_damping=other.extra_damping, extra_force=other.extra_force,
