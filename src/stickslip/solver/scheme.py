@@ -228,9 +228,10 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                out_speed=out["bit_speed"], out_torque=out["bit_torque"],
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
                kernel=kernel_name, out_top_speed=out_top_speed, **drive_args, **state, **modal)
-    _top_outputs(out, out_top_speed, drive, has_extra, top_speed)
+    _top_outputs(out, out_top_speed, drive, effects.has_extra, top_speed)
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
-    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (() if has_extra else ("top_torque",))
+    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (
+        ("top_torque",) if np.isfinite(out["top_torque"][:, 0]).all() else ())
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
     status[~finite] = Status.DIVERGED
     out["status"] = status
@@ -267,9 +268,9 @@ def _drive_model(effects: SolverEffects, model: ModalModel, modal_batch):
     return drive, (model.with_top_inertia(drive.inertia) if drive.model == "pi" else model)
 
 
-def _top_outputs(out: dict, top_speed_out, drive, has_extra: bool, top_speed: float) -> None:
+def _top_outputs(out: dict, top_speed_out, drive, distributed: bool, top_speed: float) -> None:
     """The top torque (NaN where no formula gives it) and the top speed of a run."""
-    if has_extra and (drive is None or drive.model != "pi"):
+    if distributed or (drive is not None and drive.model == "measured"):
         # the mode-acceleration top torque includes neither distributed drag nor a moving top
         out["top_torque"][:] = np.nan
     if drive is None:

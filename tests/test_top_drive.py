@@ -1,0 +1,278 @@
+"""Top-drive models (issue 13): stiff, PI-controlled inertia, measured speed.
+
+References: the limits the drives must reach (a constant measured speed is the stiff drive,
+very high PI gains and inertia converge to it), the energy balance of the modal equations over
+a run, and a two-degree-of-freedom rig integrated independently by scipy's Radau."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import eigh
+
+from stickslip.config.parse import Config, parse_config
+from stickslip.config.write import write_config
+from stickslip.errors import StickslipError
+from stickslip.model.bitrock import law_from_parameters
+from stickslip.model.bitrock.effects import SolverEffects
+from stickslip.model.drillstring import Drillstring, Section
+from stickslip.model.fem import assemble, build_mesh
+from stickslip.model.modal import modal_model
+from stickslip.model.top_drive import TopDrive, critically_damped
+from stickslip.solver import kernel
+from stickslip.solver.scheme import integrate
+
+KERNELS = kernel.available()
+OMEGA = 12.57
+WELL_A = TopDrive("pi", inertia=2900.0, kp=38e3, ki=100e3)  # Aarsnes and Shor's Well A
+
+
+@pytest.fixture(scope="module")
+def field():
+    config = Config()
+    return config.modal_model(), config.bit.build()
+
+
+def run(model, law, drive=None, duration=10.0, **kw):
+    effects = None if drive is None else SolverEffects(top_drive=drive)
+    return integrate(model, law, top_speed=OMEGA, duration=duration, effects=effects, **kw)
+
+
+@pytest.mark.parametrize("name", KERNELS)
+def test_a_constant_measured_speed_is_the_stiff_drive(field, name):
+    model, law = field
+    stiff = run(model, law, kernel_name=name)
+    measured = run(model, law, TopDrive("measured", speed=np.full(5, OMEGA), rate=1.0),
+                   kernel_name=name)
+    assert np.max(np.abs(measured["bit_speed"] - stiff["bit_speed"])) < 1e-9 * OMEGA
+    assert np.all(measured["top_speed"] == OMEGA)
+    assert np.all(stiff["top_speed"] == OMEGA)
+
+
+def test_high_pi_gains_and_inertia_converge_to_the_stiff_drive(field):
+    model, law = field
+    stiff = run(model, law)["bit_speed"]
+    errors = [np.max(np.abs(run(model, law, critically_damped(j, 0.002))["bit_speed"] - stiff))
+              for j in (1e4, 1e5, 1e6)]
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 1e-3  # rad/s, on a bit speed of 0-30 rad/s
+    assert errors[0] / errors[2] > 30  # about 1/J
+
+
+def test_a_compliant_drive_changes_the_dynamics_and_outputs_its_speed_and_torque(field):
+    model, law = field
+    stiff = run(model, law, duration=30.0)
+    pi = run(model, law, WELL_A, duration=30.0)
+    late = pi["time"] > 10
+    assert np.ptp(pi["top_speed"][0, late]) > 0.1  # the top speed swings
+    assert abs(np.mean(pi["top_speed"][0, late]) - OMEGA) < 0.05 * OMEGA  # the PI holds the mean
+    assert np.max(np.abs(pi["bit_speed"] - stiff["bit_speed"])) > 1.0
+    assert np.ptp(pi["top_torque"][0, late]) > 1e3  # the drive's torque swings with the cycle
+
+
+@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
+def test_the_kernels_agree_and_bits_do_not_depend_on_the_batch(field):
+    model, _ = field
+    a0 = 4705.8 * np.array([0.9, 1.0, 1.1, 1.05, 0.95, 1.02, 0.97, 1.08, 0.93])
+    law = law_from_parameters("hysteretic", a0=a0, a1=8105.7, a2=4.02, a3=4.0, g1=1.95, g2=3e-3)
+    series = np.full(200, OMEGA) + np.sin(np.arange(200) / 10)
+    for drive in (TopDrive("pi", inertia=2900.0, kp=38e3 * np.linspace(0.5, 1.5, 9), ki=100e3),
+                  TopDrive("measured", speed=series, rate=20.0)):
+        c = run(model, law, drive, duration=5.0, kernel_name="c")
+        one = run(model, law_from_parameters("hysteretic", a0=a0[3:4], a1=8105.7, a2=4.02, a3=4.0,
+                                             g1=1.95, g2=3e-3), drive.rows(slice(3, 4)),
+                  duration=5.0, kernel_name="c")
+        assert np.array_equal(one["bit_speed"][0], c["bit_speed"][3])
+        assert np.array_equal(one["top_speed"][0], c["top_speed"][3])
+        py = run(model, law, drive, duration=5.0, kernel_name="numpy")
+        for key in ("bit_speed", "top_speed"):
+            assert np.max(np.abs(py[key] - c[key])) < 1e-9 * OMEGA
+
+
+def _energy_terms(res, drive):
+    """(change of the energy, the work that changes it) over the run, from the modal state at
+    every step: the energy balance of the modal equations (see each case)."""
+    model, q, v = res["model"], res["modal_q"][0], res["modal_v"][0]
+    dt = res["time"][1] - res["time"][0]
+    lam, d = model.omega ** 2, 2 * model.damping_ratio * model.omega
+    w, t = res["bit_speed"][0], res["bit_torque"][0]
+    top = res["top_speed"][0]
+    dissipation = np.sum(d * v * v, axis=1)
+    if drive is None or drive.model == "pi":
+        # absolute kinetic energy (c = Phi^T M 1, the rigid rotation Omega 1 = Omega Phi c on a
+        # free top) and strain: dE/dt = T_top w_top - T_bit w_bit - v^T C v; the stiff top's
+        # torque by the mode-acceleration formula leaves out the damping force L^T C v
+        c = model.participation
+        energy = 0.5 * np.sum((OMEGA * c + v) ** 2 if drive else v * v + 2 * OMEGA * c * v,
+                              axis=1) + 0.5 * np.sum(lam * q * q, axis=1)
+        top_torque = res["top_torque"][0] - (0.0 if drive else np.sum(c * d * v, axis=1))
+        power = top_torque * top - t * w - dissipation
+    else:
+        # a measured top: in the frame that turns with it the modes feel -Gamma a_top, so
+        # d/dt (|v|^2 + q^T L q) / 2 = -(w_bit - w_top) T_bit - a_top Gamma.v - v^T C v
+        energy = 0.5 * np.sum(v * v + lam * q * q, axis=1)
+        accel = np.gradient(top, dt)
+        power = -(w - top) * t - accel * (v @ model.top_drive_participation) - dissipation
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (power[1:] + power[:-1]) * dt)])
+    bit_work = np.concatenate([[0.0], np.cumsum(0.5 * np.abs(t * w)[1:] * dt)])
+    return energy - energy[0], work, bit_work
+
+
+@pytest.mark.parametrize("drive", [None, WELL_A, TopDrive(
+    "measured", speed=OMEGA + 2.0 * np.sin(2 * np.pi * 0.3 * np.arange(0, 8.0, 0.01)), rate=100.0)],
+    ids=["stiff", "pi", "measured"])
+def test_energy_balance_over_a_run(field, drive):
+    model, _ = field
+    law = law_from_parameters("reversible", a0=4705.8, a1=8105.7, a2=4.02, a3=4.0)
+    dt = 0.256e-3
+    res = integrate(model, law, top_speed=OMEGA, duration=8.0, dt=dt, output_rate=1.0 / dt,
+                    effects=SolverEffects(top_drive=drive), kernel_name="numpy", modal_state=True)
+    change, work, bit_work = _energy_terms(res, drive)
+    scale = bit_work[-1]
+    assert scale > 1e4  # the bit did work: the balance is not trivially small
+    assert np.max(np.abs(change - work)) < 2e-3 * scale
+    # and the bookkeeping can fail: leaving out the dissipation breaks it
+    d = 2 * res["model"].damping_ratio * res["model"].omega
+    lost = np.cumsum(np.sum(d * res["modal_v"][0] ** 2, axis=1)) * dt
+    assert lost[-1] > 10 * 2e-3 * scale
+
+
+# ---- a two-degree-of-freedom rig against an independent integration ---------------------------
+
+RIG_LAW = {"a0": 5.0, "a1": 300.0, "a2": 4.0, "a3": 4.0}  # N m, s/rad, s/rad, s2/rad2
+
+
+def _rig():
+    """A 1 m shaft of 10 mm steel with a 0.05 kg m^2 disc at the bit: one element, so the FEM
+    model is exactly a two-inertia rig."""
+    string = Drillstring(sections=(Section(name="shaft", length=1.0, outer_diameter=0.01,
+                                           inner_diameter=0.0),), bit_inertia=0.05)
+    return string, modal_model(string, elements=1, modes=1, damping_ratios=(0.02,))
+
+
+def _rig_matrices(string):
+    mass, stiff = assemble(string, build_mesh(string, 1), clamp_top=False)
+    return mass, stiff
+
+
+def _bit_torque(w):
+    p = RIG_LAW
+    return p["a0"] * (np.tanh(p["a1"] * w) + p["a2"] * w / (1 + p["a3"] * w * w))
+
+
+def _radau_pi(string, inertia, kp, ki, omega, duration, rate):
+    mass, stiff = _rig_matrices(string)
+    mass = mass + np.diag([inertia, 0.0])
+    lam, phi = eigh(stiff, mass)  # rigid and elastic modes of the free rig (scipy's solver)
+    el = phi[:, 1]
+    damping = 2 * 0.02 * math.sqrt(lam[1]) * np.outer(mass @ el, mass @ el)
+    t0 = _bit_torque(omega)
+
+    def rhs(t, y):
+        th, wv = y[:2], y[2:]
+        motor = t0 + kp * (omega - wv[0]) + ki * (omega * t - th[0])
+        force = np.array([motor, -_bit_torque(wv[1])]) - stiff @ th - damping @ wv
+        return np.concatenate([wv, np.linalg.solve(mass, force)])
+
+    times = np.arange(int(duration * rate) + 1) / rate
+    sol = solve_ivp(rhs, (0, duration), [0, 0, omega, omega], method="Radau", t_eval=times,
+                    rtol=1e-10, atol=1e-10, max_step=2e-3)
+    return sol.y[3], sol.y[2]
+
+
+def _radau_measured(string, top_speed, top_rate, duration, rate):
+    mass, stiff = _rig_matrices(string)
+    mbb, mbt, k = mass[1, 1], mass[1, 0], stiff[1, 1]
+    c = 2 * 0.02 * math.sqrt(k / mbb) * mbb  # the clamped rig's one mode
+    samples = np.arange(top_speed.size) / top_rate
+
+    def speed(t):
+        return np.interp(t, samples, top_speed)
+
+    def accel(t):
+        j = min(int(t * top_rate), top_speed.size - 2)
+        return (top_speed[j + 1] - top_speed[j]) * top_rate
+
+    def rhs(t, y):  # y: relative twist u = theta_b - theta_t and its rate
+        u, du = y
+        wb = speed(t) + du
+        return [du, (-_bit_torque(wb) - k * u - c * du - (mbb + mbt) * accel(t)) / mbb]
+
+    times = np.arange(int(duration * rate) + 1) / rate
+    sol = solve_ivp(rhs, (0, duration), [0.0, 0.0], method="Radau", t_eval=times, rtol=1e-10,
+                    atol=1e-12, max_step=0.5 / top_rate)
+    return speed(times) + sol.y[1]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", KERNELS)
+def test_a_two_inertia_rig_matches_radau(name):
+    string, model = _rig()
+    law = law_from_parameters("reversible", **RIG_LAW)
+    omega, duration, rate = 3.0, 4.0, 100.0
+    drive = TopDrive("pi", inertia=0.5, kp=2.0, ki=5.0)
+    ref_bit, ref_top = _radau_pi(string, 0.5, 2.0, 5.0, omega, duration, rate)
+    top = omega + 1.5 * np.sin(2 * np.pi * 0.7 * np.arange(0, duration + 1, 0.01))
+    ref_measured = _radau_measured(string, top, 100.0, duration, rate)
+    assert np.ptp(ref_bit[100:]) > 2.0 and np.ptp(ref_measured[100:]) > 2.0  # not a steady run
+    errors = []
+    for dt in (0.2e-3, 0.1e-3):
+        pi = integrate(model, law, top_speed=omega, duration=duration, dt=dt, output_rate=rate,
+                       effects=SolverEffects(top_drive=drive), kernel_name=name)
+        measured = integrate(model, law, top_speed=omega, duration=duration, dt=dt,
+                             output_rate=rate, kernel_name=name, effects=SolverEffects(
+                                 top_drive=TopDrive("measured", speed=top, rate=100.0)))
+        errors.append((np.max(np.abs(pi["bit_speed"][0] - ref_bit)),
+                       np.max(np.abs(pi["top_speed"][0] - ref_top)),
+                       np.max(np.abs(measured["bit_speed"][0] - ref_measured))))
+    for before, after in zip(*errors):
+        assert after < before / 3  # second order: on the reference as dt shrinks (measured: 4x)
+    assert max(errors[1]) < 1e-3 * omega
+
+
+# ---- the config ------------------------------------------------------------------------------
+
+def test_top_drive_config_round_trips_and_refuses_bad_keys(tmp_path):
+    config = parse_config('[top_drive]\nmodel = "pi"\ninertia = 2900.0\nkp = 38000.0\nki = 100000.0\n')
+    again = parse_config(write_config(config))
+    assert again.top_drive == config.top_drive
+    assert again.solver_effects().top_drive == WELL_A
+    assert "[top_drive]" not in write_config(Config())  # the stiff default writes nothing
+    for text, words in (('model = "spring"', "model must be one of stiff, pi, measured"),
+                        ('model = "pi"', "inertia must be a number > 0"),
+                        ('model = "pi"\ninertia = 1.0\nkp = -1.0', "kp must be a number >= 0"),
+                        ("gain = 1.0", "unknown key 'gain'")):
+        with pytest.raises(StickslipError, match=words):
+            parse_config("[top_drive]\n" + text + "\n", "c.toml")
+
+
+def test_a_measured_drive_reads_its_record_and_cleans_its_dropouts(tmp_path):
+    t = np.arange(0, 20, 1e-3)
+    top = OMEGA + np.sin(2 * np.pi * t)
+    top[5000:5012] = -20.0  # a dropout of the encoder
+    with open(tmp_path / "rec.csv", "w") as f:
+        f.write("time,bit_speed,bit_torque,top_speed\n")
+        for row in zip(t, np.full(t.size, OMEGA), np.full(t.size, 5e3), top):
+            f.write(",".join(f"{x:.6f}" for x in row) + "\n")
+    (tmp_path / "c.toml").write_text('[top_drive]\nmodel = "measured"\nrecord = "rec.csv"\nstart = 2.0\n')
+    from stickslip.config.parse import load_config
+
+    config = load_config(tmp_path / "c.toml")
+    drive = config.solver_effects().top_drive
+    assert drive.model == "measured" and drive.rate == pytest.approx(1000.0)
+    assert drive.speed.min() > OMEGA - 1.2  # the dropout is gone
+    assert drive.speed[0] == pytest.approx(OMEGA + np.sin(2 * np.pi * 2.0), abs=0.02)  # from 2 s
+    text = write_config(config)
+    assert str(tmp_path / "rec.csv") in text  # an absolute path: the text runs from anywhere
+    (tmp_path / "bad.toml").write_text('[top_drive]\nmodel = "measured"\n')
+    with pytest.raises(StickslipError, match="needs a record"):
+        load_config(tmp_path / "bad.toml").solver_effects()
+
+
+def test_pi_gains_beyond_the_explicit_step_are_refused(field):
+    model, law = field
+    with pytest.raises(StickslipError, match=r"\[top_drive\] kp .* need dt <="):
+        run(model, law, TopDrive("pi", inertia=1.0, kp=1e9, ki=0.0), duration=1.0)
