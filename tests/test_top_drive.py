@@ -276,3 +276,21 @@ def test_pi_gains_beyond_the_explicit_step_are_refused(field):
     model, law = field
     with pytest.raises(StickslipError, match=r"\[top_drive\] kp .* need dt <="):
         run(model, law, TopDrive("pi", inertia=1.0, kp=1e9, ki=0.0), duration=1.0)
+
+
+@pytest.mark.parametrize("name", KERNELS)
+def test_a_measured_drive_runs_on_per_realization_modes(field, name):
+    """Scaled structure (a calibration's unknowns): the top participations scale with sqrt(s_j);
+    a batch of unit scales is the shared model's run to rounding, and the kernels agree."""
+    from stickslip.model.random_structure import scaled_batch
+
+    model, law = field
+    drive = TopDrive("measured", speed=OMEGA + np.sin(np.arange(100) / 5), rate=10.0)
+    shared = run(model, law, drive, duration=5.0, kernel_name=name, n_realizations=2)
+    unit = run(model, law, drive, duration=5.0, kernel_name=name, n_realizations=2,
+               modal_batch=scaled_batch(model, np.ones(2), np.ones(2)))
+    assert np.max(np.abs(unit["bit_speed"] - shared["bit_speed"])) < 1e-9 * OMEGA
+    scaled = run(model, law, drive, duration=5.0, kernel_name=name, n_realizations=2,
+                 modal_batch=scaled_batch(model, np.array([1.0, 1.3]), np.array([1.0, 0.8])))
+    assert np.array_equal(scaled["bit_speed"][0], unit["bit_speed"][0])
+    assert np.max(np.abs(scaled["bit_speed"][1] - unit["bit_speed"][1])) > 0.1

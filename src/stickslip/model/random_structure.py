@@ -72,6 +72,7 @@ class ModalBatch:
     phi_bit: np.ndarray
     top_torque_row: np.ndarray
     top_torque_bit: np.ndarray
+    top_drive_participation: np.ndarray | None = None
 
     @property
     def realizations(self) -> int:
@@ -91,16 +92,21 @@ class ModalBatch:
 
     def rows(self, index) -> "ModalBatch":
         """The realizations ``index`` (an index array or slice)."""
+        gamma = self.top_drive_participation
         return ModalBatch(**{k: np.ascontiguousarray(getattr(self, k)[index]) for k in
-                             ("omega", "damping_ratio", "phi_bit", "top_torque_row", "top_torque_bit")})
+                             ("omega", "damping_ratio", "phi_bit", "top_torque_row", "top_torque_bit")},
+                          top_drive_participation=None if gamma is None
+                          else np.ascontiguousarray(gamma[index]))
 
     @classmethod
     def repeat(cls, model: ModalModel, n: int) -> "ModalBatch":
         """``n`` copies of one modal model."""
         rep = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n, model.modes)))  # noqa: E731
+        gamma = model.top_drive_participation
         return cls(omega=rep(model.omega), damping_ratio=rep(model.damping_ratio),
                    phi_bit=rep(model.phi_bit), top_torque_row=rep(model.top_torque_row),
-                   top_torque_bit=np.full(n, float(model.top_torque_bit)))
+                   top_torque_bit=np.full(n, float(model.top_torque_bit)),
+                   top_drive_participation=None if gamma is None else rep(gamma))
 
 
 def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> ModalBatch:
@@ -117,9 +123,11 @@ def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> Modal
         ratio[:, 0] = np.asarray(damping_1, float)
     omega = base.omega * np.sqrt(s_k / s_j)
     participation = -base.top_torque_row / (base.omega * base.omega) * np.sqrt(s_j)
+    gamma = base.top_drive_participation
     return ModalBatch(omega=omega, damping_ratio=ratio, phi_bit=base.phi_bit / np.sqrt(s_j),
                       top_torque_row=-participation * omega * omega,
-                      top_torque_bit=base.top_torque_bit.copy())
+                      top_torque_bit=base.top_torque_bit.copy(),
+                      top_drive_participation=None if gamma is None else gamma * np.sqrt(s_j))
 
 
 # -- the reduction ---------------------------------------------------------------------------

@@ -121,7 +121,8 @@ def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
     if arrays["modal_per_real"]:
         n_real, m = int(arrays["n_real"]), int(arrays["m"])
         for key, size in (("omega", n_real * m), ("damping_ratio", n_real * m), ("phi", n_real * m),
-                          ("top_row", n_real * m), ("top_bits", n_real)):
+                          ("top_row", n_real * m), ("top_bits", n_real)) + (
+                             (("drive_phi", n_real * m),) if arrays.get("drive") else ()):
             if np.size(arrays[key]) != size:
                 raise ValueError(f"kernel argument {key} must hold {size} values with "
                                  f"per-realization modes, got {np.size(arrays[key])}")

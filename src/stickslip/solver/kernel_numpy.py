@@ -200,7 +200,7 @@ class _Run:
         # the top drive (0 stiff, 1 PI, 2 measured speed): its modal row, gains, speed series
         self.drive = int(a.get("drive", 0))
         if self.drive:
-            self.dphi = col(a["drive_phi"])
+            self.dphi = tr(a["drive_phi"]) if per_real else col(a["drive_phi"])
             self.kp, self.ki = np.asarray(a["drive_kp"], float), np.asarray(a["drive_ki"], float)
             self.dspeed, self.ddt = np.asarray(a["drive_speed"], float), float(a["drive_dt"])
             if self.drive == 2:

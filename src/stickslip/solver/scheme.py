@@ -199,14 +199,14 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     drive, model = _drive_model(effects, model, modal_batch)
     if modal_batch is None:
         check_time_step(model, dt, params)
-    drive_args = _drive_arguments(drive, model, n, dt)
+    drive_args = _drive_arguments(drive, model, n, dt, modal_batch)
     modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
     per = effects.per_realization(n)
     has_extra = effects.has_extra or drive is not None or modal_state
-    check(not (has_extra and modal_batch is not None), "effects", "mud damping",
+    check(not (effects.has_extra and modal_batch is not None), "effects", "mud damping",
           "not be combined with per-realization modes (its modal matrix is the nominal model's)")
     out = {name: np.full((n, n_out), np.nan) for name in
            ("bit_speed", "bit_torque", "bit_acceleration", "top_torque")}
@@ -261,8 +261,10 @@ def _drive_model(effects: SolverEffects, model: ModalModel, modal_batch):
     drive = effects.drive
     if drive is None:
         return None, model
-    check(modal_batch is None, "top_drive", drive.model,
-          "be stiff with per-realization modes (structural uncertainty)")
+    check(modal_batch is None or (drive.model == "measured"
+                                  and modal_batch.top_drive_participation is not None),
+          "top_drive", drive.model, "be stiff or measured with per-realization modes (structural "
+          "uncertainty; a measured drive needs their top participation factors)")
     check(not effects.has_extra, "top_drive", drive.model,
           "be stiff with mud damping (its terms assume a constant top speed)")
     return drive, (model.with_top_inertia(drive.inertia) if drive.model == "pi" else model)
@@ -279,7 +281,7 @@ def _top_outputs(out: dict, top_speed_out, drive, distributed: bool, top_speed: 
         out["top_speed"] = top_speed_out
 
 
-def _drive_arguments(drive, model: ModalModel, n: int, dt: float) -> dict:
+def _drive_arguments(drive, model: ModalModel, n: int, dt: float, modal_batch=None) -> dict:
     """The kernel's top-drive arguments (stiff: code 0 and placeholders), the PI gains checked
     against the explicit step's stability limit."""
     from stickslip.model.top_drive import KERNEL_CODE, pi_stability_limit
@@ -303,11 +305,12 @@ def _drive_arguments(drive, model: ModalModel, n: int, dt: float) -> dict:
         return {"drive": KERNEL_CODE["pi"], "n_drive": 1, "drive_dt": 1.0,
                 "drive_phi": np.ascontiguousarray(model.phi_top, float), "drive_kp": kp,
                 "drive_ki": ki, "drive_speed": one.copy()}
-    check(model.top_drive_participation is not None, "top_drive", "measured",
+    gamma = model.top_drive_participation if modal_batch is None else modal_batch.top_drive_participation
+    check(gamma is not None, "top_drive", "measured",
           "run on a model from modal_model() (it needs the top's participation factors)")
     return {"drive": KERNEL_CODE["measured"], "n_drive": int(drive.speed.size),
             "drive_dt": 1.0 / float(drive.rate),
-            "drive_phi": np.ascontiguousarray(model.top_drive_participation, float),
+            "drive_phi": np.ascontiguousarray(gamma, float),
             "drive_kp": one, "drive_ki": one.copy(), "drive_speed": drive.speed}
 
 

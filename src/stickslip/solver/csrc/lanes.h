@@ -254,6 +254,7 @@ typedef struct {
     /* the modal coefficients of each lane (modal_coefs's, per realization or shared: the same
      * doubles either way, so the same bits), 14 arrays of m; cg, 1 / cg, the betas, top_bit */
     VD *modal;
+    VD *dphi;  /* the drive's modal row (phi_top or Gamma), per lane */
     VD *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
     VD cg, inv_cg, beta2, beta3, top_bit;
 } SUFFIX(lanes_t);
@@ -293,7 +294,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     L->hyst_on = ~EQ(L->g1, zero);
     const int m = (int)A->m;
     L->factor = NULL;
-    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
+    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 15 * (size_t)m);
     if (L->modal == NULL) {
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
@@ -301,6 +302,12 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
+    L->dphi = L->modal + (size_t)14 * m;
+    for (int l = 0; l < W; l++) {
+        /* with per-realization modes the drive's row is per realization too */
+        const double *dphi = A->drive_phi + (A->modal_per_real ? ridx[l] * m : 0);
+        for (int i = 0; i < m; i++) LANE(L->dphi[i], l) = A->drive ? dphi[i] : 0.0;
+    }
     for (int l = 0; l < W; l++) {
         const modal_coefs *Cl = C + (A->modal_per_real ? ridx[l] : 0);
         const double *src[] = {Cl->phi, Cl->top_row, Cl->om2, Cl->txo, Cl->kick, Cl->kick3,
@@ -406,19 +413,19 @@ ALWAYS void SUFFIX(drive_terms)(const kernel_args *A, const SUFFIX(lanes_t) *L, 
 {
     const int m = (int)A->m;
     if (A->drive == 1) {
-        for (int i = 0; i < m; i++) scratch[i] = BCAST(A->drive_phi[i]) * v[i];
+        for (int i = 0; i < m; i++) scratch[i] = L->dphi[i] * v[i];
         VD sv = SUFFIX(sum)(scratch, m);
-        for (int i = 0; i < m; i++) scratch[i] = BCAST(A->drive_phi[i]) * q[i];
+        for (int i = 0; i < m; i++) scratch[i] = L->dphi[i] * q[i];
         VD sq = SUFFIX(sum)(scratch, m);
         VD tm = (L->torque0 - L->kp * sv) - L->ki * sq;
-        for (int i = 0; i < m; i++) out[i] = -BCAST(A->drive_phi[i]) * tm;
+        for (int i = 0; i < m; i++) out[i] = -L->dphi[i] * tm;
         *motor = tm;
         return;
     }
     int64_t j = (int64_t)(t / A->drive_dt);
     double acc = j >= A->n_drive - 1 ? 0.0
                  : (A->drive_speed[j + 1] - A->drive_speed[j]) / A->drive_dt;
-    for (int i = 0; i < m; i++) out[i] = BCAST(A->drive_phi[i]) * BCAST(acc);
+    for (int i = 0; i < m; i++) out[i] = L->dphi[i] * BCAST(acc);
     *motor = BCAST(0.0);
 }
 
@@ -539,7 +546,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         VD speed_new = L.speed_new;
         if (A->drive == 1) {  /* the top speed and the drive's torque at the end of the step */
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * torque3;
-            for (int i = 0; i < m; i++) terms[i] = BCAST(A->drive_phi[i]) * v[i];
+            for (int i = 0; i < m; i++) terms[i] = L.dphi[i] * v[i];
             speed_new = top_speed + SUFFIX(sum)(terms, m);
             SUFFIX(drive_terms)(A, &L, dx, q, v, dscratch, (n + 1) * dt, &top_acc);
         } else if (A->drive == 2) {
