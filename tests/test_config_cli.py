@@ -104,3 +104,14 @@ def test_lumped_parts_are_read_checked_and_written():
         parse_config("[drillstring]\nbit_inertia = -1\n", "rig.toml")
     with pytest.raises(ValueError, match=r"density must be a number in \[1, 1e\+06\] kg/m\^3, got 0"):
         parse_config(text.replace("density = 2700.0", "density = 0"), "rig.toml")
+
+
+def test_a_replaced_config_carries_its_own_text():
+    """Workers and calibrations parse ``config.text``: a copy's text must be the copy (it was the
+    original's, so `calibrate --top-speed` simulated at the file's speed)."""
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import replace
+
+    copy = replace(parse_config(""), operation={"top_speed": 5.0}, top_drive={"model": "pi", "inertia": 3.0})
+    again = parse_config(copy.text)
+    assert again.operation.top_speed == 5.0 and again.top_drive.inertia == 3.0

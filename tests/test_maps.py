@@ -183,7 +183,9 @@ def test_map_of_a_deterministic_config_gives_0_or_1_and_resumes(tmp_path):
     with pytest.raises(StickslipError, match="another samples"):
         StabilityMap(config, vary, tmp_path / "a.zarr", samples=5, seed=3).run()
     # a config changed in memory is another config (its text is not what counts)
-    changed = replace(config, effects={"mud_damping": 0.5})
+    import dataclasses
+
+    changed = dataclasses.replace(config, effects={**config.effects, "mud_damping": 0.5})
     assert changed.text == config.text
     with pytest.raises(StickslipError, match="another config_fingerprint"):
         StabilityMap(changed, vary, tmp_path / "a.zarr", samples=4, seed=3).run()

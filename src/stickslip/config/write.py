@@ -76,7 +76,8 @@ def write_config(config, header: str = "") -> str:
 def replace(config, **tables):
     """A copy of ``config`` with whole settings replaced, e.g. ``bit=BitSettings(...)``, or
     fields of one table changed, e.g. ``simulation={"duration": 310.0}``; ``effects`` changes
-    the values of the effect keys it names."""
+    the values of the effect keys it names. The copy's ``text`` is its own TOML (what a
+    campaign's workers and a calibration's simulations parse), not the original's."""
     changes = {}
     for name, value in tables.items():
         if name == "effects":
@@ -84,4 +85,5 @@ def replace(config, **tables):
         elif isinstance(value, dict) and name != "uncertainty":
             value = dataclasses.replace(getattr(config, name), **value)
         changes[name] = value
-    return dataclasses.replace(config, **changes)
+    copy = dataclasses.replace(config, **changes)
+    return dataclasses.replace(copy, text=write_config(copy))
