@@ -40,6 +40,10 @@ MAGNITUDES = {
     "frictional_memory": ({"memory_time": 0.2}, {"memory_time": 0.1}),
     "static_friction": ({"static_ratio": 1.3}, {"static_ratio": 1.15}),
     "mud_damping": ({"mud": 0.01}, {"mud": 0.005}),
+    # a PI top drive (inertia / string inertia, kp / J, ki / J): Aarsnes and Shor's Well A
+    # (2900 kg m2, kp 38e3, ki 100e3 on a string of ~900 kg m2 here) and a softer one; neither
+    # is in the catalogue's one-parameter family (inertia 2x, critically damped)
+    "top_drive_compliance": ({"drive": (1.5, 5.0, 6.0)}, {"drive": (3.2, 13.1, 34.5)}),
 }
 # effects outside the catalogue (the diagnosis must say it cannot explain them): kinds that no
 # catalogued effect makes, written as what the record's simulator does differently
@@ -83,6 +87,13 @@ def make_record(well, hidden: dict, noise, seed, duration=300.0):
     if "mud" in hidden:
         damping, force = mud_damping_terms(model, hidden.pop("mud"), omega)
         hidden.update(extra_damping=damping, extra_force=force)
+    if "drive" in hidden:
+        from stickslip.model.bitrock.effects.top_drive import string_inertia
+        from stickslip.model.top_drive import TopDrive
+
+        ratio, kp, ki = hidden.pop("drive")
+        inertia = ratio * string_inertia(model)
+        hidden["top_drive"] = TopDrive("pi", inertia=inertia, kp=kp * inertia, ki=ki * inertia)
     out = integrate(model, law, top_speed=omega, duration=duration + 20.0, effects=hidden,
                     torque_factor=factor, factor_rate=50.0)
     rng = np.random.default_rng(seed)
@@ -134,6 +145,8 @@ def cases(tiny=False):
                 {"static_ratio": 1.3, "viscous": 20.0}, NOISE[0], 91))
     out.append(("memory 0.2 + mud 0.005", "short", ["frictional_memory", "mud_damping"],
                 {"memory_time": 0.2, "mud": 0.005}, NOISE[0], 92))
+    out.append(("static 1.3 + soft PI drive", "field", ["static_friction", "top_drive_compliance"],
+                {"static_ratio": 1.3, "drive": (1.5, 5.0, 6.0)}, NOISE[0], 93))
     return out
 
 

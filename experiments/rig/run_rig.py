@@ -11,8 +11,10 @@ the held-out window), so that anyone can run::
     stickslip report DIR/predictive.zarr ../shared/data/rig/175_completo_1.mat --speed-unit rpm \\
         --start 39 --end 48 --map time=Time_Sample_175_complete ... --out DIR/report
 
-The rig's motor is no stiff speed source (its speed swings within every cycle); this model
-holds the top at the record's mean top speed, which is what it can and cannot fit.
+The rig's motor is no stiff speed source (its speed swings within every cycle): by default
+(``--drive measured``) the model's top follows the record's top-speed channel (dropouts cleaned,
+20 Hz low-pass), from 10 s (the simulations' start-up) before each window; ``--drive stiff``
+holds the top at the record's median top speed instead (the model of the previous results).
 """
 
 from __future__ import annotations
@@ -29,8 +31,18 @@ MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_co
 CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 
 
+def _drive(config, start: float, drive: str):
+    """``config`` with the top following the record's top speed from record time ``start``."""
+    from stickslip.config.write import replace
+
+    if drive == "stiff":
+        return config
+    return replace(config, top_drive={"model": "measured", "record": str(RIG), "map": dict(MAP),
+                                      "speed_unit": "rpm", "start": float(start)})
+
+
 def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
-         per_round: int = 384) -> dict:
+         per_round: int = 384, drive: str = "measured") -> dict:
     import numpy as np
 
     from stickslip.campaign.runner import Campaign
@@ -38,6 +50,7 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     from stickslip.config.parse import load_config
     from stickslip.config.write import replace
     from stickslip.identify.calibration import Calibration
+    from stickslip.identify.calibration_result import TRANSIENT
     from stickslip.records.read import load_record
 
     if not RIG.exists():
@@ -50,15 +63,17 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     test = load_record(RIG, mapping=MAP, speed_unit="rpm", start=HELD_OUT[0], end=HELD_OUT[1])
     stand_in = load_config(HERE / "rig_standin.toml")
     top = float(np.median(fit.top_speed.values))
-    config = replace(stand_in, operation={"top_speed": top})
+    config = _drive(replace(stand_in, operation={"top_speed": top}), CALIBRATE[0] - TRANSIENT, drive)
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
                       structure=("stiffness", "inertia", "damping")).fit(fit)
     model_path, _ = cal.write_model(out / "model.toml")
     (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
     store = out / "predictive.zarr"
-    Campaign(load_config(model_path), store, samples=samples, seed=seed, n_jobs=n_jobs,
-             progress=False).run()
+    predictive = _drive(load_config(model_path), HELD_OUT[0] - TRANSIENT, drive)
+    (out / "predictive.toml").write_text(predictive.text)
+    Campaign(load_config(out / "predictive.toml"), store, samples=samples, seed=seed,
+             n_jobs=n_jobs, progress=False).run()
     build_report(store, test, out / "report", title="Test rig: held-out 39-48 s against the "
                  "model calibrated on 30-39 s")
     comparison = json.loads((out / "report" / "comparison.json").read_text())
@@ -77,8 +92,8 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
           f"median ({100 * result['period_error']:+.1f} %); peak bit speed {peak['measured']:.4g} "
           f"measured, {peak['simulated_median']:.4g} rad/s simulated ({100 * result['peak_speed_error']:+.1f} %)")
     print("  posterior medians: " + ", ".join(f"{k} {v:.4g}" for k, v in result["posterior"].items()))
-    print(f"  top held at {top:.3g} rad/s (the record's median top speed); {result['wall_s']:.0f} s; "
-          f"outputs in {out}")
+    shown = "the record's top speed" if drive == "measured" else f"held at {top:.3g} rad/s"
+    print(f"  top: {shown}; {result['wall_s']:.0f} s; outputs in {out}")
     return result
 
 
@@ -86,5 +101,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="rig-out")
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--drive", choices=("measured", "stiff"), default="measured",
+                        help="the top follows the record's top speed (default) or is held constant")
     args = parser.parse_args()
-    main(out=args.out, n_jobs=args.jobs)
+    main(out=args.out, n_jobs=args.jobs, drive=args.drive)

@@ -230,7 +230,12 @@ class Diagnosis:
         values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
         law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
         law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
-        out = run_candidates(self.target, self.config, law, eff, n)
+        try:
+            out = run_candidates(self.target, self.config, law, eff, n)
+        except StickslipError as err:  # a PI drive with mud damping: a model the solver has not
+            if not str(err).startswith("top_drive"):
+                raise
+            return [None] * n
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
@@ -382,7 +387,11 @@ class Diagnosis:
         # effects without a config key of their own (hysteresis) are in the law's parameters
         effects = {EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
                    if EFFECTS[k].table is not None}
-        config = replace(self.config, bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
+        tables = {}  # effects written as whole tables (a PI top drive)
+        for k, v in self.state_.effects.items():
+            tables.update(EFFECTS[k].config_tables(v, self.target.model))
+        config = replace(self.config, **tables,
+                         bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
                          operation={"top_speed": float(self.target.omega)},
                          effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
                          simulation={"duration": float(self.target.duration)}, uncertainty={})

@@ -7,6 +7,7 @@
 | ``frictional_memory`` | ``tau dT/dt = T_law(w) - T`` | ``memory_time`` (s) | slip-phase law, accelerating/decelerating branches |
 | ``static_friction`` | the bit is held at rest (w = 0) until the holding torque exceeds ``T_s = ratio x`` the law's peak ``a0 (1 + a2 / (2 sqrt(a3)))`` | ``static_ratio`` (1) | stick phase and breakaway |
 | ``mud_damping`` | distributed viscous torque ``-c_m (Omega + du/dt)`` per metre of string | ``mud_damping`` (N m s/rad/m) | dynamics only |
+| ``top_drive_compliance`` | a PI-controlled top-drive inertia (2 x the string's) instead of a stiff speed source | ``top_drive_response_time`` (s, ``J / kp``) | dynamics only |
 
 Adding an effect is one :class:`Effect` subclass in one file, registered here (or by
 :func:`register`): the config reads and writes its key, the solver takes its terms, the
@@ -20,6 +21,7 @@ from stickslip.model.bitrock.effects.hysteresis import HysteresisEffect
 from stickslip.model.bitrock.effects.memory import FrictionalMemory
 from stickslip.model.bitrock.effects.mud import MudDamping, mud_damping_terms
 from stickslip.model.bitrock.effects.static import StaticFriction
+from stickslip.model.bitrock.effects.top_drive import TopDriveCompliance
 from stickslip.model.bitrock.effects.viscous import ViscousFriction
 from stickslip.errors import check
 
@@ -62,7 +64,7 @@ def solver_effects(values: dict, *, model=None, top_speed: float = 0.0) -> Solve
 
 
 for _effect in (HysteresisEffect(), ViscousFriction(), FrictionalMemory(), StaticFriction(),
-                MudDamping()):
+                MudDamping(), TopDriveCompliance()):
     register(_effect)
 
 __all__ = ["EFFECTS", "Effect", "SolverEffects", "register", "unregister", "configurable",

@@ -145,6 +145,11 @@ class Effect:
         """The solver terms of this effect at ``value`` (scalar or array over realizations)."""
         return SolverEffects()
 
+    def config_tables(self, value, model) -> dict:
+        """Config tables this effect writes when it has no key of its own (``table`` None and
+        not a law parameter): table -> {key: value}."""
+        return {}
+
     def law_parameters(self, value) -> dict:
         """Law parameters (``g1``, ``g2``) this effect sets."""
         return {}
