@@ -294,3 +294,28 @@ def test_a_measured_drive_runs_on_per_realization_modes(field, name):
                  modal_batch=scaled_batch(model, np.array([1.0, 1.3]), np.array([1.0, 0.8])))
     assert np.array_equal(scaled["bit_speed"][0], unit["bit_speed"][0])
     assert np.max(np.abs(scaled["bit_speed"][1] - unit["bit_speed"][1])) > 0.1
+
+
+def test_top_drive_compliance_is_a_catalogued_effect_written_as_a_pi_drive(field):
+    from stickslip.config.write import replace
+    from stickslip.model.bitrock.effects import EFFECTS, solver_effects
+    from stickslip.model.bitrock.effects.top_drive import string_inertia
+
+    model, law = field
+    effect = EFFECTS["top_drive_compliance"]
+    assert effect.level == "dynamics" and effect.table is None
+    terms = solver_effects({"top_drive_compliance": np.array([0.05, 0.2])}, model=model)
+    drive = terms.top_drive
+    assert drive.inertia == pytest.approx(2 * string_inertia(model))
+    np.testing.assert_allclose(drive.kp, drive.inertia / np.array([0.05, 0.2]))
+    np.testing.assert_allclose(drive.ki, drive.inertia / (4 * np.array([0.05, 0.2]) ** 2))
+    # the string's rotary inertia, against the sections' own (rho Ip L, exactly: linear elements)
+    config = Config()
+    exact = sum(config.drillstring.density * s.polar_moment * s.length
+                for s in config.drillstring.sections) + config.drillstring.bit_inertia
+    assert string_inertia(model) == pytest.approx(exact, rel=1e-12)
+    written = parse_config(write_config(replace(config, **effect.config_tables(0.05, model))))
+    assert written.top_drive.model == "pi" and written.top_drive.kp == pytest.approx(drive.kp[0])
+    res = integrate(
+        model, law, top_speed=OMEGA, duration=5.0, n_realizations=2, effects=terms)
+    assert np.all(res["status"] == 0) and np.ptp(res["top_speed"][1, 100:]) > np.ptp(res["top_speed"][0, 100:])

@@ -51,7 +51,7 @@ import numpy as np
 from scipy import optimize
 
 from stickslip.model.bitrock import reversible_torque
-from stickslip.model.bitrock.effects import EFFECTS, configurable, solver_effects
+from stickslip.model.bitrock.effects import EFFECTS, SolverEffects, configurable, solver_effects
 from stickslip.cycles.segmentation import segment
 from stickslip.arrays import runs
 from stickslip.errors import StickslipError, check
@@ -213,6 +213,7 @@ class Diagnosis:
         check(self.baseline in ("reversible", "hysteretic"), "baseline", self.baseline,
               "be 'reversible' or 'hysteretic'")
         self.target = RecordTarget(record, self.config, self.top_speed)
+        self.drive_ = self.config.drive()  # None for the stiff drive
 
     # -- simulation and gap ----------------------------------------------------------------
     def _simulate(self, state: ModelState, batch: dict | None = None):
@@ -230,6 +231,8 @@ class Diagnosis:
         values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
         law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
         law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
+        if self.drive_ is not None and eff.drive is None:  # the config's own top drive
+            eff = eff + SolverEffects(top_drive=self.drive_)
         try:
             out = run_candidates(self.target, self.config, law, eff, n)
         except StickslipError as err:  # a PI drive with mud damping: a model the solver has not
