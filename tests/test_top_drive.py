@@ -319,3 +319,31 @@ def test_top_drive_compliance_is_a_catalogued_effect_written_as_a_pi_drive(field
     res = integrate(
         model, law, top_speed=OMEGA, duration=5.0, n_realizations=2, effects=terms)
     assert np.all(res["status"] == 0) and np.ptp(res["top_speed"][1, 100:]) > np.ptp(res["top_speed"][0, 100:])
+
+
+def test_simulate_and_a_campaign_with_a_pi_drive_write_its_speed_and_torque(tmp_path):
+    import subprocess
+    import sys
+
+    import xarray as xr
+
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
+    from stickslip.config.parse import load_config
+
+    text = ('[model]\nmodes = 4\n[simulation]\nduration = 20.0\n[top_drive]\nmodel = "pi"\n'
+            'inertia = 2900.0\nkp = 38000.0\nki = 100000.0\n'
+            '[uncertainty.a0]\ndistribution = "gamma"\nmean = 4705.8\ndispersion = 0.1\n')
+    (tmp_path / "c.toml").write_text(text)
+    done = subprocess.run([sys.executable, "-m", "stickslip.cli", "simulate", str(tmp_path / "c.toml"),
+                           "--out", str(tmp_path / "run.nc")], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    with xr.open_dataset(tmp_path / "run.nc") as ds:
+        assert ds.top_speed.attrs["units"] == "rad s-1"
+        assert np.ptp(ds.top_speed.values[500:]) > 0.05 and np.isfinite(ds.top_torque.values).all()
+    Campaign(load_config(tmp_path / "c.toml"), tmp_path / "s.zarr", samples=4, seed=1, n_jobs=1,
+             progress=False).run()
+    store = open_store(tmp_path / "s.zarr")
+    speeds = store.top_speed.values
+    assert speeds.shape == (4, 1001) and np.all(np.ptp(speeds[:, 500:], axis=1) > 0.05)
+    assert np.isfinite(store.top_torque.values).all()
