@@ -95,25 +95,32 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #if VEC_LANES == 8
 #define G 2
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #define G 3
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #else
 #define G 2
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #define G 6
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #define G 8
 #include "groups.h"
+#include "groups_drive.h"
 #undef G
 #endif
 #include "unwidth.h"
@@ -150,14 +157,21 @@ int stickslip_integrate(const kernel_args *A, int lanes)
 #if VEC_LANES == 8
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_w8};
+    const block_fn drive_codes[] = {block_drive_g4_w8, block_drive_g3_w8, block_drive_g2_w8, block_w8};
 #else
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
+    const block_fn drive_codes[] = {block_drive_g8_w4, block_drive_g6_w4, block_drive_g4_w4,
+                                    block_drive_g2_w4};
 #endif
     if (lanes >= 8 && !A->has_extra)
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
+    if (lanes >= 8 && A->has_extra && A->drive)  /* a top drive (never with mud damping) */
+        for (int i = 0; i < 4; i++)
+            if (widths[i] <= lanes)
+                for (; n - r0 >= widths[i]; r0 += widths[i]) drive_codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
         for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, C, r0);
     for (; r0 < n; r0++) {
