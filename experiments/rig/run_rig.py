@@ -11,10 +11,12 @@ the held-out window), so that anyone can run::
     stickslip report DIR/predictive.zarr ../shared/data/rig/175_completo_1.mat --speed-unit rpm \\
         --start 39 --end 48 --map time=Time_Sample_175_complete ... --out DIR/report
 
-The rig's motor is no stiff speed source (its speed swings within every cycle): by default
-(``--drive measured``) the model's top follows the record's top-speed channel (dropouts cleaned,
-20 Hz low-pass), from 10 s (the simulations' start-up) before each window; ``--drive stiff``
-holds the top at the record's median top speed instead (the model of the previous results).
+The rig's motor is no stiff speed source (its speed swings within every cycle). By default the
+top is held at the record's median top speed (``--drive stiff``); ``--drive measured`` makes the
+model's top follow the record's top-speed channel (dropouts cleaned, 20 Hz low-pass), from 10 s
+(the simulations' start-up) before each window. On this record the measured drive fits worse
+(``docs/top_drive.md``, ``experiments/RESULTS.md``): driven by the encoder's top speed, the
+stand-in's bit torque swings about 3 times the measured one.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def _drive(config, start: float, drive: str):
 
 
 def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
-         per_round: int = 384, drive: str = "measured") -> dict:
+         per_round: int = 384, drive: str = "stiff") -> dict:
     import numpy as np
 
     from stickslip.campaign.runner import Campaign
@@ -101,7 +103,9 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="rig-out")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--drive", choices=("measured", "stiff"), default="measured",
-                        help="the top follows the record's top speed (default) or is held constant")
+    parser.add_argument("--drive", choices=("stiff", "measured"), default="stiff",
+                        help="hold the top at the record's median speed (default) or follow the "
+                             "record's top-speed channel")
+    parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
-    main(out=args.out, n_jobs=args.jobs, drive=args.drive)
+    main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed)

@@ -136,12 +136,14 @@ static void BLOCK_DG(const kernel_args *A, const modal_coefs *C, int64_t r0)
             for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
             VD top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
             VD speed_new = Lg->speed_new;
-            if (A->drive == 1) {
+            const int wanted = k[g] < A->n_out
+                               && k[g] * A->out_dt <= ((n + 1) * dt + dt) * (1.0 + 1e-12);
+            if (A->drive == 1 && wanted) {  /* where this step or the next holds a sample */
                 for (int i = 0; i < m; i++) v[i] = vp[i] - Lg->kick[i] * torque3[g];
                 for (int i = 0; i < m; i++) terms[i] = Lg->dphi[i] * v[i];
                 speed_new = top_speed + SUFFIX(sum)(terms, m);
                 SUFFIX(drive_terms)(A, Lg, dx, q, v, ds, (n + 1) * dt, &top_acc);
-            } else {
+            } else if (A->drive == 2) {
                 speed_new = top3;
             }
             Lg->speed_new = speed_new;

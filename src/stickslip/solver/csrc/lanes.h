@@ -544,7 +544,10 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         for (int i = 0; i < m; i++) terms[i] = L.top_row[i] * q[i];
         VD top_acc = L.top_bit * torque3 + SUFFIX(sum)(terms, m);
         VD speed_new = L.speed_new;
-        if (A->drive == 1) {  /* the top speed and the drive's torque at the end of the step */
+        /* a PI drive's top speed and torque at the end of the step, where this step or the
+         * next holds an output sample (record interpolates between the two) */
+        const int wanted = k < A->n_out && k * A->out_dt <= ((n + 1) * dt + dt) * (1.0 + 1e-12);
+        if (A->drive == 1 && wanted) {
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * torque3;
             for (int i = 0; i < m; i++) terms[i] = L.dphi[i] * v[i];
             speed_new = top_speed + SUFFIX(sum)(terms, m);
