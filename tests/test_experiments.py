@@ -28,6 +28,14 @@ def test_bench_solver_main_tiny():
     assert result["memory_mb"] > 0
 
 
+def test_bench_top_drive_main_tiny():
+    result = load("bench_top_drive").main(repeats=1, duration=0.5, batch=16)
+    from stickslip.solver import kernel
+
+    if "c" in kernel.available():
+        assert len(result) == 4 and all(a > 0 and b > 0 for a, b in result.values())
+
+
 def test_bench_records_main_tiny():
     result = load("bench_records").main(duration=60.0, rate=100.0)
     assert result["samples"] == 6001 and result["cycles"] >= 5

@@ -1,0 +1,72 @@
+"""The cost of the top-drive models (issue 13): a step of the PI and measured drives against the
+stiff drive's, in one process. Prints its figures; run ``python experiments/bench_top_drive.py``.
+
+Field case, 10 modes (11 with the PI drive's rigid rotation), 60 s at dt 0.512 ms, 50 Hz output;
+CPU time of the calling thread (the kernels run on it), best of ``--repeats``:
+
+1. batches of 256 realizations (random a0, as in a campaign), C kernel;
+2. one realization, C kernel;
+3. a drive whose dynamics are the stiff drive's (a PI drive of 10^7 kg m^2, a constant measured
+   speed), so that the ratio is the cost of a step and not of other dynamics.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from stickslip.config.parse import Config
+from stickslip.model.bitrock.effects import SolverEffects
+from stickslip.model.top_drive import TopDrive, critically_damped
+from stickslip.solver import kernel
+from stickslip.solver.scheme import integrate
+
+OMEGA = 12.57
+
+
+def cases():
+    return (("stiff", None),
+            ("measured, constant speed", TopDrive("measured", speed=np.full(10, OMEGA), rate=1.0)),
+            ("PI, 1e7 kg m2 (stiff dynamics)", critically_damped(1e7, 0.01)),
+            ("PI, Well A (2900 kg m2, 38e3, 100e3)", TopDrive("pi", inertia=2900.0, kp=38e3, ki=100e3)))
+
+
+def best_time(model, law, n, drive, repeats, duration):
+    best = np.inf
+    for _ in range(repeats):
+        started = time.process_time()
+        integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
+                  effects=SolverEffects(top_drive=drive))
+        best = min(best, time.process_time() - started)
+    return best / n
+
+
+def main(repeats: int = 3, duration: float = 60.0, batch: int = 256) -> dict:
+    if "c" not in kernel.available():
+        print("the compiled kernel is not built: nothing to measure")
+        return {}
+    config = Config()
+    model = config.modal_model()
+    rng = np.random.default_rng(0)
+    law = config.bit.build(a0=4705.8 * rng.gamma(100.0, 0.01, batch))
+    one = config.bit.build()
+    out = {}
+    print(f"kernel: {kernel.BUILD}; {duration:g} s field-case realizations, CPU ms per "
+          f"realization (best of {repeats})")
+    print(f"{'drive':40s} {f'{batch} a call':>11s} {'ratio':>6s} {'1 a call':>9s} {'ratio':>6s}")
+    base = None
+    for name, drive in cases():
+        many = 1e3 * best_time(model, law, batch, drive, repeats, duration)
+        single = 1e3 * best_time(model, one, 1, drive, repeats, duration)
+        base = base or (many, single)
+        out[name] = (many, single)
+        print(f"{name:40s} {many:11.2f} {many / base[0]:6.2f} {single:9.2f} {single / base[1]:6.2f}")
+    return out
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    main(parser.parse_args().repeats)
