@@ -22,7 +22,8 @@ from stickslip.model.bitrock import ReversibleLaw, hysteretic_law
 from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
 from stickslip.config.parse import parse_config
 from stickslip.demo import drillstring_toml
-from stickslip.diagnose.diagnosis import GAP_FLOOR, LAW_SIGNIFICANCE, SIGNIFICANCE, Diagnosis
+from stickslip.diagnose.diagnosis import (GAP_FLOOR, LAW_SIGNIFICANCE, LINE_LIMIT, SIGNIFICANCE,
+                                          TREND_LIMIT, Diagnosis)
 from stickslip.model.drillstring import Drillstring, Section, field_case
 from stickslip.records.read import record_from_arrays
 from stickslip.solver.scheme import integrate
@@ -113,7 +114,7 @@ def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE
                   law_significance=law_significance).fit(record)
     best = d.candidates_[0] if d.candidates_ else {"effect": None, "improvement": np.nan}
     return {"label": label, "well": well, "truth": truth, "named": d.effects_,
-            "explained": d.explained_,
+            "explained": d.explained_, "structure": d.structure_,
             "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
             "best_improvement": best["improvement"], "seconds": time.perf_counter() - start,
             "first_round": {c["effect"]: c["improvement"] for c in d.candidates_ or []},
@@ -172,12 +173,19 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
         print(f"  largest law-residual improvement of a law-level candidate {law_worst:.3f}: "
               f"law significance by the rule {MARGIN * law_worst:.3f}, in use {law_significance:.3f}")
         print(f"  gap floor in use {GAP_FLOOR:.3f}")
+        known = [r for r in results if r["truth"] and r["truth"] != ["unknown"]]
+        for label, rows in (("calibration controls", calibration), ("known-effect records", known)):
+            line = max(r["structure"]["line_ratio"] for r in rows)
+            trend = max(abs(r["structure"]["trend_t"]) for r in rows)
+            print(f"  residual structure on {label}: largest line ratio {line:.3g}, largest "
+                  f"|trend t| {trend:.3g} (limits in use {LINE_LIMIT:g}, {TREND_LIMIT:g})")
     print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
-          f"{'after':>7s} {'explained':>9s} {'s':>5s}")
+          f"{'after':>7s} {'explained':>9s} {'line':>8s} {'trend t':>8s} {'s':>5s}")
     for r in results:
         print(f"{r['label']:28s} {r['well']:6s} {','.join(r['truth']) or '-':38s} "
               f"{','.join(r['named']) or '-':38s} {r['gap_before']:10.3f} {r['gap_after']:7.3f} "
-              f"{str(r['explained']):>9s} {r['seconds']:5.0f}")
+              f"{str(r['explained']):>9s} {r['structure']['line_ratio']:8.3g} "
+              f"{r['structure']['trend_t']:8.3g} {r['seconds']:5.0f}")
     names = list(EFFECTS) + ["none"]
     table = Counter()
     for r in results:

@@ -65,6 +65,11 @@ from stickslip.cycles.indicators import cycle_indicators
 SIGNIFICANCE = 0.42  # relative gap improvement
 LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
 GAP_FLOOR = 0.54  # below it a model is as close as models without a missing effect
+# the residual's structure (RecordTarget.residual_structure): on the no-effect controls and
+# the named single effects of experiments/discrepancy_confusion.py the line ratio stays below
+# 20 (white noise: ~12) and |t| below 2; a bit bounce gives 3e5, a rock change |t| ~ 900
+LINE_LIMIT = 200.0
+TREND_LIMIT = 10.0
 REFINE = np.array([0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4])  # around a slip-fitted law effect
 SHAPE = np.array([0.6, 0.7, 0.8, 0.9, 1.0, 1.12, 1.25, 1.4, 1.6])  # a2, a3 scale factors
 
@@ -120,6 +125,7 @@ class DiagnosisResult:
     baseline: str
     significance: float
     law_significance: float
+    residual_structure: dict
 
     GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
                   "torque std, (simulated - measured) / cycle std of period, peak speed, "
@@ -352,11 +358,15 @@ class Diagnosis:
             else:
                 current_gap, current_law = best["score"], best["parts"]["law"]
         self.gap_after_ = current_gap
-        # explained only when the final model is as close as models without a missing effect
-        self.explained_ = bool(current_gap < self.gap_floor)
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
         law, law_eff, residual = fit_law(self.target.arrays, self.target.slip, names)
+        # explained only when the final model is as close as models without a missing effect
+        # and its slip-torque residual holds neither a periodic component nor a drift
+        self.structure_ = self.target.residual_structure(residual)
+        structured = (self.structure_["line_ratio"] > LINE_LIMIT
+                      or abs(self.structure_["trend_t"]) > TREND_LIMIT)
+        self.explained_ = bool(current_gap < self.gap_floor and not structured)
         self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
         self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
         self.names_ = names
@@ -364,10 +374,7 @@ class Diagnosis:
 
     def result(self) -> DiagnosisResult:
         """The named result of :meth:`fit`."""
-        unexplained = None if self.explained_ else (
-            f"a disagreement remains unexplained: the final gap {self.gap_after_:.3g} is "
-            f"{self.gap_after_ / self.gap_floor:.3g} times the level of records without a missing "
-            f"effect ({self.gap_floor:g}); it lies in {self.where_}")
+        unexplained = None if self.explained_ else self._unexplained()
         return DiagnosisResult(
             missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
             unexplained=unexplained, gap_floor=self.gap_floor, gap_before=self.gap_before_,
@@ -375,7 +382,23 @@ class Diagnosis:
             candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
             parameters=self.parameters_, gap_parts_before=self.parts_before_,
             baseline=self.baseline, significance=self.significance,
-            law_significance=self.law_significance)
+            law_significance=self.law_significance, residual_structure=dict(self.structure_))
+
+    def _unexplained(self) -> str:
+        parts = []
+        if self.gap_after_ >= self.gap_floor:
+            parts.append(f"the final gap {self.gap_after_:.3g} is {self.gap_after_ / self.gap_floor:.3g} "
+                         f"times the level of records without a missing effect ({self.gap_floor:g}); "
+                         f"it lies in {self.where_}")
+        s = self.structure_
+        if s["line_ratio"] > LINE_LIMIT:
+            parts.append(f"the slip-torque residual holds a periodic component at {s['line_hz']:.3g} Hz "
+                         f"({s['line_ratio']:.3g} times its spectrum's median; noise gives ~12), "
+                         "a forcing no catalogued effect makes")
+        if abs(s["trend_t"]) > TREND_LIMIT:
+            parts.append(f"the slip-torque residual drifts along the record (slope t = "
+                         f"{s['trend_t']:.3g}): the law changes with time (rock, wear)")
+        return "a disagreement remains unexplained: " + "; ".join(parts)
 
     def summary(self) -> dict:
         """The JSON of ``stickslip diagnose``."""

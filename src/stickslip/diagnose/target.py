@@ -17,6 +17,8 @@ TRANSIENT = 20.0
 FOLDS = 3
 SWA_WIDTH = 0.5
 NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
+LINE_BAND = (0.5, 10.0)  # Hz: where a periodic component of the slip-torque residual is sought
+LINE_WINDOW = 101  # periodogram bins of the local level a line is measured against
 
 
 class SlipData(NamedTuple):
@@ -55,6 +57,43 @@ class RecordTarget:
         # the simulations are seen through the record's sensors (as in the report): extremes
         # such as the breakaway torque and the peak speed are biased upward by white noise
         self.noise = sensor_noise(record, self.omega)
+
+    def residual_structure(self, residual) -> dict:
+        """What the size of the gap does not show: a periodic component of the slip-torque
+        residual (the largest periodogram bin in :data:`LINE_BAND` over the median of its
+        :data:`LINE_WINDOW` neighbours, about ln(bins) / ln 2 ~ 12 for noise: a forcing the
+        model lacks) and a drift
+        over the record (the t statistic of the slope of the per-cycle mean residual against
+        time: a law that changes along the record). NaN where the record is too short."""
+        r = np.where(self.slip & np.isfinite(residual), residual, 0.0)
+        r[self.slip] -= np.mean(r[self.slip])
+        freq = np.fft.rfftfreq(r.size, 1.0 / self.rate)
+        power = np.abs(np.fft.rfft(r)) ** 2
+        band = (freq >= LINE_BAND[0]) & (freq <= min(LINE_BAND[1], 0.45 * self.rate))
+        line_ratio, line_hz = np.nan, np.nan
+        if band.sum() >= 4 * LINE_WINDOW:
+            from scipy.ndimage import median_filter
+
+            # each bin against the median of its neighbours: a line, not a coloured spectrum
+            # (a correlated torque fluctuation leaves a red residual)
+            level = median_filter(power, size=LINE_WINDOW, mode="nearest")[band]
+            ratio = np.where(level > 0, power[band] / np.where(level > 0, level, 1.0), 0.0)
+            peak = int(np.argmax(ratio))
+            line_ratio, line_hz = float(ratio[peak]), float(freq[band][peak])
+        means, times = [], []
+        for c in range(self.seg.n_cycles):
+            sel = self.slip & (self.cycle_of_sample == c) & np.isfinite(residual)
+            if sel.sum() >= 3:
+                means.append(float(np.mean(residual[sel])))
+                times.append(float(np.mean(np.flatnonzero(sel))) / self.rate)
+        trend_t = np.nan
+        if len(means) >= 6:
+            x, y = np.asarray(times) - np.mean(times), np.asarray(means)
+            slope = float(x @ (y - y.mean()) / (x @ x))
+            e = y - y.mean() - slope * x
+            se = np.sqrt(float(e @ e) / (y.size - 2) / float(x @ x))
+            trend_t = float(slope / se) if se > 0 else (0.0 if slope == 0 else np.inf)
+        return {"line_hz": line_hz, "line_ratio": line_ratio, "trend_t": trend_t}
 
     def fold_masks(self, fold):
         cycles = np.arange(self.seg.n_cycles)
