@@ -116,3 +116,29 @@ def test_diagnose_names_hidden_static_friction_and_nothing_on_a_control(model, t
         else:
             assert payload["effects"] == []
         assert (report / "before_after.png").stat().st_size > 10_000
+
+
+def test_the_residual_structure_sees_a_line_and_a_drift_and_not_noise():
+    """RecordTarget.residual_structure on the shipped record's slip samples with synthetic
+    residuals: white or red noise stays near ln(bins) / ln 2 and |t| ~ 1; a 2 Hz line and a
+    drift along the record are far beyond the diagnosis's limits."""
+    from pathlib import Path
+
+    from stickslip.config.parse import Config
+    from stickslip.diagnose.diagnosis import LINE_LIMIT, TREND_LIMIT
+    from stickslip.diagnose.target import RecordTarget
+    from stickslip.records.read import load_record
+
+    record = load_record(Path(__file__).resolve().parents[1] / "data" / "field_reference_120rpm.csv")
+    target = RecordTarget(record, Config())
+    rng = np.random.default_rng(3)
+    t = np.arange(record.time.size) / target.rate
+    white = 100.0 * rng.standard_normal(t.size)
+    red = np.convolve(rng.standard_normal(t.size), np.exp(-np.arange(200) / 40.0), "same") * 30.0
+    for noise in (white, red):
+        s = target.residual_structure(noise)
+        assert s["line_ratio"] < 30 and abs(s["trend_t"]) < 4
+    line = target.residual_structure(white + 300.0 * np.sin(2 * np.pi * 2.0 * t))
+    assert line["line_ratio"] > 5 * LINE_LIMIT and abs(line["line_hz"] - 2.0) < 0.01
+    drift = target.residual_structure(white + 400.0 * t / t[-1])
+    assert abs(drift["trend_t"]) > 2 * TREND_LIMIT and drift["line_ratio"] < LINE_LIMIT
