@@ -86,15 +86,7 @@ static void BLOCK_DG(const kernel_args *A, const modal_coefs *C, int64_t r0)
                                 Lg->cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0, Lg->t_static,
                                 &stuck[g], &last[g]);
         }
-        for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
-            int any = 0;
-            UNROLL_DG for (int g = 0; g < G; g++) {
-                if (!ANY(S[g].newton.active)) continue;
-                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-                any = 1;
-            }
-            if (!any) break;
-        }
+        SUFFIX(solve_lockstep)(S, L, G);
         /* stage 3: the second explicit stage with T2, the end-of-step states, the solve's begin */
         UNROLL_DG for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -115,15 +107,7 @@ static void BLOCK_DG(const kernel_args *A, const modal_coefs *C, int64_t r0)
                                 Lg->cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0, Lg->t_static,
                                 &stuck[g], &last[g]);
         }
-        for (int it = 0; it < MAX_NEWTON; it++) {
-            int any = 0;
-            UNROLL_DG for (int g = 0; g < G; g++) {
-                if (!ANY(S[g].newton.active)) continue;
-                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-                any = 1;
-            }
-            if (!any) break;
-        }
+        SUFFIX(solve_lockstep)(S, L, G);
         /* end of step: the drive's outputs, the record, divergence */
         any_live = 0;
         UNROLL_DG for (int g = 0; g < G; g++) {
@@ -148,17 +132,7 @@ static void BLOCK_DG(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             Lg->speed_new = speed_new;
             VL bad = SUFFIX(record)(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
-            if (ANY(bad)) {
-                torque3[g] = SEL(bad, zero, torque3[g]);
-                for (int i = 0; i < m; i++) {
-                    q[i] = SEL(bad, zero, q[i]);
-                    vp[i] = SEL(bad, zero, vp[i]);
-                }
-                last[g].w = SEL(bad, zero, last[g].w);
-                last[g].wbe = SEL(bad, zero, last[g].wbe);
-                last[g].scale = SEL(bad, zero, last[g].scale);
-                last[g].inv_slope = SEL(bad, one, last[g].inv_slope);
-            }
+            if (ANY(bad)) SUFFIX(restart)(bad, m, &torque3[g], q, vp, &last[g]);
             kicked[g] = torque3[g];
             any_live |= ANY(alive[g]);
         }

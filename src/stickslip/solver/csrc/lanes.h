@@ -429,6 +429,36 @@ ALWAYS void SUFFIX(drive_terms)(const kernel_args *A, const SUFFIX(lanes_t) *L, 
     *motor = BCAST(0.0);
 }
 
+/* a lane that diverged now restarts from rest (its outputs are no longer written) */
+ALWAYS void SUFFIX(restart)(VL bad, int m, VD *torque3, VD *q, VD *vp, SUFFIX(last_solve) *last)
+{
+    const VD zero = BCAST(0.0);
+    *torque3 = SEL(bad, zero, *torque3);
+    for (int i = 0; i < m; i++) {
+        q[i] = SEL(bad, zero, q[i]);
+        vp[i] = SEL(bad, zero, vp[i]);
+    }
+    last->w = SEL(bad, zero, last->w);
+    last->wbe = SEL(bad, zero, last->wbe);
+    last->scale = SEL(bad, zero, last->scale);
+    last->inv_slope = SEL(bad, BCAST(1.0), last->inv_slope);
+}
+
+/* the Newton iterations of ``groups`` stages in lockstep, each iterating while it has an
+ * active lane, as it would alone (groups.h, groups_drive.h) */
+ALWAYS void SUFFIX(solve_lockstep)(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L, int groups)
+{
+    for (int it = 0; it < MAX_NEWTON; it++) {
+        int any = 0;
+        for (int g = 0; g < groups; g++) {
+            if (!ANY(S[g].newton.active)) continue;
+            SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
+            any = 1;
+        }
+        if (!any) break;
+    }
+}
+
 /* The bit speeds that enter the two implicit stages are linear in the torque of the stage
  * before: wb2 = alpha2 + beta2 T3(previous step), wb3 = alpha3 + beta3 T2, with constant
  * betas. The alphas are computed from the states before that torque is known, so the chain
@@ -557,17 +587,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         }
         L.speed_new = speed_new;
         VL bad = SUFFIX(record)(A, &L, n, &k, &alive, w3, torque3, top_acc);
-        if (ANY(bad)) {  /* a diverged lane restarts from rest, its outputs no longer written */
-            torque3 = SEL(bad, zero, torque3);
-            for (int i = 0; i < m; i++) {
-                q[i] = SEL(bad, zero, q[i]);
-                vp[i] = SEL(bad, zero, vp[i]);
-            }
-            last.w = SEL(bad, zero, last.w);
-            last.wbe = SEL(bad, zero, last.wbe);
-            last.scale = SEL(bad, zero, last.scale);
-            last.inv_slope = SEL(bad, BCAST(1.0), last.inv_slope);
-        }
+        if (ANY(bad)) SUFFIX(restart)(bad, m, &torque3, q, vp, &last);
         kicked = torque3;
     }
     aligned_free_(scratch);
