@@ -241,6 +241,18 @@ ALWAYS VD SUFFIX(sum)(const VD *x, int m)
     return (y[0] + y[2]) + (y[1] + y[3]);
 }
 
+/* sum of a[i] * b[i] over i < m in sum()'s order (each product rounded, then added): the same
+ * bits as sum() of the products, without writing them out */
+ALWAYS VD SUFFIX(dot)(const VD *a, const VD *b, int m)
+{
+    const VD zero = BCAST(0.0);
+    VD y[4];
+    for (int j = 0; j < 4; j++) y[j] = j < m ? a[j] * b[j] : zero;
+    for (int i = 4; i < m; i += 4)
+        for (int j = 0; j < 4; j++) y[j] = y[j] + (i + j < m ? a[i + j] * b[i + j] : zero);
+    return (y[0] + y[2]) + (y[1] + y[3]);
+}
+
 /* A block's realizations: law parameters and what follows from them, the torque factor
  * series, the starting state; shared by the block codes of both layouts. */
 typedef struct {
@@ -412,11 +424,9 @@ ALWAYS void SUFFIX(drive_terms)(const kernel_args *A, const SUFFIX(lanes_t) *L, 
                                 const VD *q, const VD *v, VD *scratch, double t, VD *motor)
 {
     const int m = (int)A->m;
+    (void)scratch;
     if (A->drive == 1) {
-        for (int i = 0; i < m; i++) scratch[i] = L->dphi[i] * v[i];
-        VD sv = SUFFIX(sum)(scratch, m);
-        for (int i = 0; i < m; i++) scratch[i] = L->dphi[i] * q[i];
-        VD sq = SUFFIX(sum)(scratch, m);
+        VD sv = SUFFIX(dot)(L->dphi, v, m), sq = SUFFIX(dot)(L->dphi, q, m);
         VD tm = (L->torque0 - L->kp * sv) - L->ki * sq;
         for (int i = 0; i < m; i++) out[i] = -L->dphi[i] * tm;
         *motor = tm;
