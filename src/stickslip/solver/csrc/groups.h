@@ -4,8 +4,95 @@
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
  * lockstep, each group iterating while it has an active lane, as it would alone. So a
- * realization's bits are those of one lane.
+ * realization's bits are those of one lane. What does not change from step to step is
+ * computed once a block (stage_begin_k: c without H and the guess's ratio with a constant
+ * torque factor, cg t_static; the step of the next output sample), and the top torque only
+ * in the steps whose output samples need it: the same operations on the same doubles for
+ * everything that reaches an output. G = 1 is the one-vector block without mud damping.
  * Needs lanes.h included with the same W before, and G defined. */
+
+/* once per lane width: the pieces of lanes.h's block that groups.h takes apart further */
+#if !defined(GROUPS_HELPERS_W) || GROUPS_HELPERS_W != W
+#undef GROUPS_HELPERS_W
+#define GROUPS_HELPERS_W W
+/* lanes.h's stage_begin with what does not change from step to step taken as arguments:
+ * c without H (scale = cg mu a0 fac inv), the guess's ratio scale * inv_scale_old as
+ * stage_begin computes it, and cg t_static. With a constant torque factor the block computes
+ * these once (the same operations on the same doubles: the same bits). */
+ALWAYS void SUFFIX(stage_begin_k)(SUFFIX(stage_t) *S, VD wb, VD wbe, VD scale, VD ratio, VD hyst,
+                                  VD cg_t_static, VL *stuck, const SUFFIX(last_solve) *last)
+{
+    const VD zero = BCAST(0.0), one = BCAST(1.0);
+    VD cp = scale * SUFFIX(vmax)(one + hyst, zero), cm = scale * SUFFIX(vmax)(one - hyst, zero);
+    VL positive = GT(wbe, zero);
+    VD c = SEL(positive, cp, SEL(LT(wbe, zero), cm, scale));
+    VL hold = *stuck & LE(VABS(wb), cg_t_static);
+    *stuck = hold;
+    VD g0 = (last->w - wbe) + ratio * (last->wbe - last->w);
+    VD guess = last->w - g0 * last->inv_slope;
+    S->wb = wb;
+    S->wbe = wbe;
+    S->c = c;
+    S->scale = scale;
+    S->hold = hold;
+    SUFFIX(solve_begin)(&S->newton, wbe, c, guess);
+}
+
+/* lanes.h's record with its test "an output sample falls in step n" evaluated by the caller
+ * (once for all groups: it depends on n and k only) and passed as `due` */
+ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k, int due,
+                           VL *alive, VD w3, VD torque3, VD top_acc)
+{
+    const double dt = A->dt, out_dt = A->out_dt;
+    const int64_t n_out = A->n_out;
+    double t_new = (n + 1) * dt;
+    VD a_new = (w3 - L->w_old) * BCAST(1.0 / dt);
+    VL finite = LE(VABS(a_new), BCAST(1.79769313486231570e308));
+    VL bad = *alive & ~(LE(VABS(w3), BCAST(A->speed_limit)) & finite);
+    if (ANY(bad)) {
+        for (int l = 0; l < L->n_valid; l++)
+            if (LANE(bad, l)) A->status[L->r0 + l] = 1;
+        *alive &= ~bad;
+    }
+    if (due) {
+        for (int l = 0; l < L->n_valid; l++) {
+            if (!LANE(*alive, l)) continue;
+            int64_t o = (L->r0 + l) * n_out;
+            for (int64_t kk = *k; kk < n_out && kk * out_dt <= t_new * (1.0 + 1e-12); kk++) {
+                double theta = (kk * out_dt - n * dt) / dt;
+                A->out_speed[o + kk] = LANE(L->w_old, l) + theta * (LANE(w3, l) - LANE(L->w_old, l));
+                A->out_torque[o + kk] = LANE(L->t_old, l) + theta * (LANE(torque3, l) - LANE(L->t_old, l));
+                A->out_acc[o + kk] = LANE(L->a_old, l) + theta * (LANE(a_new, l) - LANE(L->a_old, l));
+                A->out_top[o + kk] = LANE(L->top_old, l) + theta * (LANE(top_acc, l) - LANE(L->top_old, l));
+            }
+        }
+        while (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) (*k)++;
+    }
+    L->w_old = SEL(*alive, w3, L->w_old);
+    L->t_old = SEL(*alive, torque3, L->t_old);
+    L->a_old = SEL(*alive, a_new, L->a_old);
+    L->top_old = SEL(*alive, top_acc, L->top_old);
+    return bad;
+}
+#endif
+
+#ifndef GROUPS_NEXT_SAMPLE
+#define GROUPS_NEXT_SAMPLE
+/* The step in which output sample k falls: the first n >= n_min with record's test
+ * k out_dt <= (n + 1) dt (1 + 1e-12) (evaluated as record evaluates it; the test grows with
+ * n), INT64_MAX when there is no sample k. */
+static int64_t next_sample_step(const kernel_args *A, int64_t k, int64_t n_min)
+{
+    const double dt = A->dt, out_dt = A->out_dt;
+    if (k >= A->n_out) return INT64_MAX;
+    double x = k * out_dt / dt - 2.0;  /* a little below the step sought */
+    if (!(x < 9.0e18)) return INT64_MAX;
+    int64_t n = x > (double)n_min ? (int64_t)x : n_min;
+    while (n > n_min && k * out_dt <= (double)n * dt * (1.0 + 1e-12)) n--;  /* (n - 1) + 1 = n */
+    while (!(k * out_dt <= (n + 1) * dt * (1.0 + 1e-12))) n++;
+    return n;
+}
+#endif
 
 #define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
 #if defined(__clang__)
@@ -31,7 +118,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     }
     VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
     if (scratch == NULL) {
-        for (int64_t r = r0; r < r0 + W * G; r++) A->status[r] = 1;
+        for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
         return;
     }
@@ -40,6 +127,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     VD *BASE = TERMS3 + m * G, *QB = BASE + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
+    /* what the stages' begin takes that the steps do not change: cg t_static, and with a
+     * constant torque factor c without H (scale) and the guess's ratio to the last stage's
+     * (scale * (1 / scale_old), or scale * 0 where scale_old is 0: the first solve, a restart) */
+    const int const_factor = A->n_factor == 1;
+    VD cg_ts[G], scale2[G], scale3[G], ratio2[G], ratio3[G], zero2[G], zero3[G];
     SUFFIX(last_solve) last[G];
     SUFFIX(stage_t) S[G];
     VL alive[G], stuck[G];
@@ -60,8 +152,20 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         stuck[g] = ~alive[g];
         k[g] = 1;
         live[g] = 1;
+        SUFFIX(lanes_t) *Lg = &L[g];
+        cg_ts[g] = Lg->cg * Lg->t_static;
+        VD fac = Lg->factor[0];
+        scale2[g] = Lg->cg * Lg->mu2 * Lg->a0 * fac * Lg->inv2;
+        scale3[g] = Lg->cg * Lg->mu3 * Lg->a0 * fac * Lg->inv3;
+        ratio2[g] = scale2[g] * (one / scale3[g]);
+        ratio3[g] = scale3[g] * (one / scale2[g]);
+        zero2[g] = scale2[g] * zero;
+        zero3[g] = scale3[g] * zero;
     }
     int any_live = 1;
+    /* the output samples: record's test evaluated once a step for the block (k is the
+     * same in every live group) as "n is the step of the next sample" */
+    int64_t k_block = 1, due_step = next_sample_step(A, 1, 0);
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
         /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
@@ -75,8 +179,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD *q = Q + g * m, *vp = VP + g * m, *v = V + g * m, *terms = TERMS + g * m;
             VD *terms3 = TERMS3 + g * m, *base = BASE + g * m, *qb = QB + g * m;
             hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
-            VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
-            fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
+            VD s2, r2;
+            if (const_factor) {
+                s2 = scale2[g];
+                r2 = SEL(EQ(last[g].scale, zero), zero2[g], ratio2[g]);
+            } else {
+                VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
+                fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
+                s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
+                r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
+            }
             for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
             if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
@@ -92,8 +204,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
-            SUFFIX(stage_begin)(&S[g], wb, wbe, Lg->cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
-                           Lg->t_static, &stuck[g], &last[g]);
+            SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
             int any = 0;
@@ -119,8 +230,15 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
             }
             alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
-            SUFFIX(stage_begin)(&S[g], wb3[g], wbe3, Lg->cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
-                           Lg->t_static, &stuck[g], &last[g]);
+            VD s3, r3;
+            if (const_factor) {
+                s3 = scale3[g];
+                r3 = SEL(EQ(last[g].scale, zero), zero3[g], ratio3[g]);
+            } else {
+                s3 = Lg->cg * Lg->mu3 * Lg->a0 * fac3[g] * Lg->inv3;
+                r3 = s3 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
+            }
+            SUFFIX(stage_begin_k)(&S[g], wb3[g], wbe3, s3, r3, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {
             int any = 0;
@@ -131,7 +249,9 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             if (!any) break;
         }
-        /* end of step: outputs, divergence */
+        /* end of step: outputs, divergence; the top torque only where an output sample needs
+         * it (this step's or the next one's: record interpolates from the last step's) */
+        const int due = n == due_step, want_top = due || n + 1 == due_step;
         any_live = 0;
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -140,9 +260,12 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             torque3[g] = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w3[g], &last[g]);
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
-            for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
-            VD top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
-            VL bad = SUFFIX(record)(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
+            VD top_acc = zero;
+            if (want_top) {
+                for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
+                top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
+            }
+            VL bad = SUFFIX(record_k)(A, Lg, n, &k[g], due, &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {
                 torque3[g] = SEL(bad, zero, torque3[g]);
                 for (int i = 0; i < m; i++) {
@@ -156,6 +279,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             kicked[g] = torque3[g];
             any_live |= ANY(alive[g]);
+        }
+        if (due) {
+            const double t_new = (n + 1) * dt;
+            while (k_block < A->n_out && k_block * A->out_dt <= t_new * (1.0 + 1e-12)) k_block++;
+            due_step = next_sample_step(A, k_block, n + 1);
         }
     }
     aligned_free_(scratch);

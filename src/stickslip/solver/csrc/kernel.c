@@ -93,6 +93,9 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #include "width.h"
 #include "lanes.h"
 #if VEC_LANES == 8
+#define G 1
+#include "groups.h"
+#undef G
 #define G 2
 #include "groups.h"
 #undef G
@@ -103,6 +106,9 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #include "groups.h"
 #undef G
 #else
+#define G 1
+#include "groups.h"
+#undef G
 #define G 2
 #include "groups.h"
 #undef G
@@ -118,7 +124,8 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #endif
 #include "unwidth.h"
 typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
-#define BLOCK_VEC CAT(block_w, VEC_LANES)
+#define BLOCK_VEC CAT(block_w, VEC_LANES)           /* one vector, mud damping (lanes.h) */
+#define BLOCK_VEC_G1 CAT(block_g1_w, VEC_LANES)    /* one vector, without (groups.h) */
 #endif
 
 /* Integrate realizations [0, n_real) of A in blocks of at most `lanes` (1, 8, 16, 24 or 32; the
@@ -149,7 +156,7 @@ int stickslip_integrate(const kernel_args *A, int lanes)
     /* the widths (lanes) and their block codes, widest first */
 #if VEC_LANES == 8
     const int widths[] = {32, 24, 16, 8};
-    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_w8};
+    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
 #else
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
@@ -159,7 +166,7 @@ int stickslip_integrate(const kernel_args *A, int lanes)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
-        for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, C, r0);
+        for (; r0 < n; r0 += VEC_LANES) (A->has_extra ? BLOCK_VEC : BLOCK_VEC_G1)(A, C, r0);
     for (; r0 < n; r0++) {
         if (A->has_extra) block_w1(A, C, r0);
         else block_w1v(A, C, r0);
