@@ -75,6 +75,7 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #define W 1
 #include "width.h"
 #include "lanes.h"
+#include "steps.h"
 #if defined(STICKSLIP_VECTOR_EXT)
 #include "modes_w1.h"
 #endif
@@ -92,6 +93,7 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #define W VEC_LANES
 #include "width.h"
 #include "lanes.h"
+#include "steps.h"
 #if VEC_LANES == 8
 #define G 1
 #include "groups.h"

@@ -39,12 +39,23 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
     double alpha2 = 0.0, p2 = 0.0;
     last_solve_w1 last = {top_speed, top_speed, 0.0, 1.0};
     long long alive = -1, stuck = 0;
-    int64_t k = 1;
+    int64_t k = 1, due_step = next_sample_step(A, 1, 0);
+    /* what the steps do not change (steps.h): cg t_static; with a constant torque factor c
+     * without H and the guess's ratio (scale * 0 where the last scale is 0: the first solve) */
+    const int const_factor = A->n_factor == 1;
+    const double cg_ts = cg * L.t_static, fac0 = L.factor[0];
+    const double scale2 = cg * L.mu2 * L.a0 * fac0 * L.inv2, scale3 = cg * L.mu3 * L.a0 * fac0 * L.inv3;
+    const double ratio2 = scale2 * (1.0 / scale3), ratio3 = scale3 * (1.0 / scale2);
+    const double zero2 = scale2 * 0.0, zero3 = scale3 * 0.0;
 
     for (int64_t n = 0; n < A->n_steps && alive; n++) {
         double hyst = L.hyst_on ? L.g1 * vtanh_w1(L.g2 * L.a_old) : 0.0;
-        double fac2 = factor_at_w1(A, L.factor, (n + gamma) * dt);
-        double fac3 = factor_at_w1(A, L.factor, (n + 1) * dt);
+        double s2 = scale2, s3 = scale3, fac3 = 0.0;
+        if (!const_factor) {
+            double fac2 = factor_at_w1(A, L.factor, (n + gamma) * dt);
+            fac3 = factor_at_w1(A, L.factor, (n + 1) * dt);
+            s2 = cg * L.mu2 * L.a0 * fac2 * L.inv2;
+        }
         VD4 kicked4 = bcast_w4(kicked);
         for (int b = 0; b < nb; b++) v[b] = fma_w4(-kick[b], kicked4, vp[b]);
         if (n == 0) {
@@ -60,8 +71,10 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         }
         double alpha3 = top_speed + sum_modes(terms3, nb);
         double p3 = (alpha3 + k3 * wb) * L.inv3;
-        torque2 = stage_w1(wb, wbe, cg, inv_cg, L.mu2, L.inv2, hyst, fac2, L.a0, L.a1, L.a2,
-                           L.a3, L.t_static, &stuck, alive, &w2, &last);
+        double r2 = const_factor ? (last.scale == 0.0 ? zero2 : ratio2)
+                                 : s2 * (last.scale == 0.0 ? 0.0 : 1.0 / last.scale);
+        torque2 = stage_k_w1(wb, wbe, s2, r2, hyst, cg_ts, inv_cg, L.a1, L.a2, L.a3, &stuck, alive,
+                             &w2, &last);
         wb = alpha3 + beta3 * torque2;
         double wbe3 = alive ? p3 - slope3 * w2 : 0.0;
         VD4 torque2_4 = bcast_w4(torque2);
@@ -71,14 +84,23 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
             terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
         }
         alpha2 = top_speed + sum_modes(terms, nb);
-        torque3 = stage_w1(wb, wbe3, cg, inv_cg, L.mu3, L.inv3, hyst, fac3, L.a0, L.a1, L.a2,
-                           L.a3, L.t_static, &stuck, alive, &w3, &last);
+        if (!const_factor) s3 = cg * L.mu3 * L.a0 * fac3 * L.inv3;
+        double r3 = const_factor ? (last.scale == 0.0 ? zero3 : ratio3)
+                                 : s3 * (last.scale == 0.0 ? 0.0 : 1.0 / last.scale);
+        torque3 = stage_k_w1(wb, wbe3, s3, r3, hyst, cg_ts, inv_cg, L.a1, L.a2, L.a3, &stuck, alive,
+                             &w3, &last);
         p2 = (alpha2 + k2 * wb) * L.inv2;
         stuck |= alive & L.static_lane & -(long long)(fabs(w3) < 1e-3);
-        for (int b = 0; b < nb; b++) terms[b] = top_row[b] * q[b];
-        double top_acc = C->top_bit * torque3 + sum_modes(terms, nb);
-        if (record_w1(A, &L, n, &k, &alive, w3, torque3, top_acc))
+        /* the top torque only where an output sample needs it (this step's or the next's) */
+        const int due = n == due_step;
+        double top_acc = 0.0;
+        if (due || n + 1 == due_step) {
+            for (int b = 0; b < nb; b++) terms[b] = top_row[b] * q[b];
+            top_acc = C->top_bit * torque3 + sum_modes(terms, nb);
+        }
+        if (record_k_w1(A, &L, n, &k, due, &alive, w3, torque3, top_acc))
             break;  /* diverged: nothing more of this realization is written */
+        if (due) due_step = next_sample_step(A, k, n + 1);
         kicked = torque3;
     }
     aligned_free_(scratch);
