@@ -28,6 +28,19 @@ def test_bench_solver_main_tiny():
     assert result["memory_mb"] > 0
 
 
+def test_kernel_counts_main_tiny():
+    import shutil
+
+    from stickslip.solver import kernel
+
+    if "c" not in kernel.available() or shutil.which("gcc") is None:
+        pytest.skip("needs the C kernel and gcc")
+    result = load("kernel_counts").main(duration=0.3, structure_batch=16)
+    for case in ("random_law", "own modes", "shared model"):
+        assert result[case]["iterations"] >= result[case]["pooled"] >= 1.0
+        assert result[case]["iterations"] >= result[case]["lane_iterations"] >= 1.0
+
+
 def test_bench_records_main_tiny():
     result = load("bench_records").main(duration=60.0, rate=100.0)
     assert result["samples"] == 6001 and result["cycles"] >= 5

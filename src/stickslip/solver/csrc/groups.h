@@ -125,6 +125,19 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         }
         for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
             int any = 0;
+#if defined(STICKSLIP_COUNT)
+            {   /* the vectors' iterations and their active lanes; the vectors these lanes
+                 * would fill if pooled across the block's G vectors (after the first) */
+                int lanes = 0, vectors = 0;
+                for (int g = 0; g < G; g++) {
+                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
+                    vectors += ANY(S[g].newton.active) != 0;
+                }
+                COUNT(CNT_ITERS, vectors);
+                COUNT(CNT_LANE_ITERS, lanes);
+                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
+            }
+#endif
             UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
                 SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
@@ -132,6 +145,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             if (!any) break;
         }
+        COUNT(CNT_SOLVES, G);
         /* stage 3: the modal updates with T2, then the solve's begin */
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -159,6 +173,19 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         }
         for (int it = 0; it < MAX_NEWTON; it++) {
             int any = 0;
+#if defined(STICKSLIP_COUNT)
+            {   /* the vectors' iterations and their active lanes; the vectors these lanes
+                 * would fill if pooled across the block's G vectors (after the first) */
+                int lanes = 0, vectors = 0;
+                for (int g = 0; g < G; g++) {
+                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
+                    vectors += ANY(S[g].newton.active) != 0;
+                }
+                COUNT(CNT_ITERS, vectors);
+                COUNT(CNT_LANE_ITERS, lanes);
+                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
+            }
+#endif
             UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
                 SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
@@ -166,6 +193,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             if (!any) break;
         }
+        COUNT(CNT_SOLVES, G);
         /* end of step: outputs, divergence; the top torque only where an output sample needs
          * it (this step's or the next one's: record interpolates from the last step's) */
         const int due = n == due_step, want_top = due || n + 1 == due_step;

@@ -9,6 +9,17 @@
 
 #include "simd.h"
 
+/* -DSTICKSLIP_COUNT (experiments/kernel_counts.py): counts of the SIMD blocks' Newton work,
+ * read by stickslip_kernel_counts(); nothing of it in an ordinary build */
+#if defined(STICKSLIP_COUNT)
+enum { CNT_SOLVES, CNT_ITERS, CNT_LANE_ITERS, CNT_EXP_ITERS, CNT_EXP_LANES, CNT_POOLED, CNT_N };
+static long long stickslip_counts_[CNT_N];
+long long *stickslip_kernel_counts(void) { return stickslip_counts_; }
+#define COUNT(what, n) (stickslip_counts_[what] += (n))
+#else
+#define COUNT(what, n) ((void)0)
+#endif
+
 /* The per-mode constants of a step, modes padded with zeros to a multiple of four (aligned, so
  * that four of them load as one VD4). */
 typedef struct {

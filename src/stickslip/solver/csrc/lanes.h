@@ -82,7 +82,11 @@ ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD 
     VD x = a1 * w;
     VL sat = GT(VABS(x), BCAST(SATURATED));
     VD p = one, tp = SEL(GT(x, zero), one, BCAST(-1.0)), dtp2 = zero;
+#if defined(STICKSLIP_COUNT) && W > 1
+    for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(active, l) && !LANE(sat, l));
+#endif
     if (ANY(~sat)) {
+        COUNT(CNT_EXP_ITERS, W > 1);
         VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
         VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
         p = SEL(sat, one, e + one);
