@@ -13,11 +13,17 @@ on a shared machine this is steadier than wall time and is the cost per core.
 4. The NumPy kernel (the fallback without a compiler): 1,000 realizations a call and one
    realization, and its ratios to the C kernel on the same runs.
 5. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
+6. With ``--against LIB`` (another build of the C kernel, e.g. of an older commit's
+   ``csrc/kernel.c`` with setup.py's flags): that build and this one timed in interleaved rounds
+   in this process (batch of 256 in 16 lanes, 64 in 8 lanes, one realization), their ratios,
+   and whether their results are bit-identical.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
+import hashlib
 import importlib.util
 import math
 import subprocess
@@ -152,9 +158,49 @@ def peak_memory_mb(duration: float) -> tuple[float, float]:
     return float(before), float(after)
 
 
+def against(other_lib: str, duration: float = 20.0, rounds: int = 10) -> dict:
+    """This build against another build of the C kernel, in interleaved rounds (best of each):
+    time per 60 s realization, the ratio other / this, and whether the outputs are identical."""
+    other = ctypes.CDLL(other_lib)
+    other.stickslip_integrate.argtypes = [ctypes.POINTER(kernel.KernelArgs), ctypes.c_int]
+    other.stickslip_integrate.restype = ctypes.c_int
+    mine = kernel._LIB  # the experiment swaps the kernel module's library between the runs
+    model = modal_model(field_case())
+    cases = {"256 realizations, 16 lanes": (random_law(256), 16, duration),
+             "64 realizations, 8 lanes": (random_law(64), 8, duration),
+             "1 realization": (hysteretic_law(), None, 60.0)}  # 60 s: the call's overhead diluted
+    out = {}
+    print(f"  against {other_lib} (CPU time, best of {rounds} interleaved rounds, runs of {duration:g} s "
+          "(one realization: 60 s) scaled to 60 s):")
+    for name, (law, lanes, seconds) in cases.items():
+        best, digest = {}, {}
+        for _ in range(rounds):
+            for which, lib in (("other", other), ("this", mine)):
+                kernel._LIB = lib
+                try:
+                    start = time.thread_time()
+                    res = integrate(model, law, top_speed=OMEGA, duration=seconds, lanes=lanes, kernel_name="c")
+                    best[which] = min(best.get(which, math.inf), time.thread_time() - start)
+                finally:
+                    kernel._LIB = mine
+                digest.setdefault(which, hashlib.sha1(b"".join(
+                    np.ascontiguousarray(res[k]).tobytes() for k in
+                    ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "status"))).hexdigest())
+        n = res["bit_speed"].shape[0]
+        per = {k: v / n * 60.0 / seconds for k, v in best.items()}
+        same = digest["other"] == digest["this"]
+        out[name] = {"other_s": per["other"], "this_s": per["this"], "ratio": per["other"] / per["this"],
+                     "identical": same}
+        print(f"    {name:28s}: other {per['other'] * 1e3:6.3f} ms, this {per['this'] * 1e3:6.3f} ms "
+              f"per realization: other / this = {per['other'] / per['this']:.2f}; "
+              f"{'bit-identical' if same else 'DIFFERENT BITS'}")
+    return out
+
+
 def main(duration: float = 60.0, numpy_duration: float | None = None,
          batches=(1, 8, 64, 256), memory_duration: float = 3600.0, widths=(8, 16, 24, 32),
-         width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float = 6.0) -> dict:
+         width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float = 6.0,
+         against_lib: str | None = None) -> dict:
     model = modal_model(field_case())
     law = hysteretic_law()
     integrate(model, law, top_speed=OMEGA, duration=0.1, kernel_name=KERNEL)  # warm up
@@ -230,6 +276,8 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         line += f": NumPy / C = {numpy_kernel['ratio_single']:.0f}"
     print(line)
 
+    compared = against(against_lib) if against_lib and KERNEL == "c" else None
+
     before, memory = peak_memory_mb(memory_duration)
     print(f"  {memory_duration:g} s run at 50 Hz output: peak resident {memory:.0f} MB in a fresh "
           f"process; {before:.0f} MB of it before the run (imports: numpy, xarray/pandas), "
@@ -239,7 +287,7 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
               "about 25 MB; a plain `pip install -e .` has no dask)")
     return {"single_s": single, "numpy_s": numpy_time, "ratio": numpy_time / single,
             "batched_s": batched, "by_width_s": by_width, "numpy_kernel": numpy_kernel,
-            "memory_mb": memory, "agreement": agreement, "kernel": KERNEL}
+            "memory_mb": memory, "agreement": agreement, "kernel": KERNEL, "against": compared}
 
 
 if __name__ == "__main__":
@@ -247,5 +295,7 @@ if __name__ == "__main__":
     parser.add_argument("--duration", type=float, default=60.0)
     parser.add_argument("--numpy-duration", type=float, default=None,
                         help="simulated seconds for the slow NumPy loop (scaled to --duration)")
+    parser.add_argument("--against", default=None, metavar="LIB",
+                        help="another build of the C kernel (a .so) to time against this one")
     args = parser.parse_args()
-    main(args.duration, args.numpy_duration)
+    main(args.duration, args.numpy_duration, against_lib=args.against)
