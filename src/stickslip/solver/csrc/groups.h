@@ -4,7 +4,11 @@
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
  * lockstep, each group iterating while it has an active lane, as it would alone. So a
- * realization's bits are those of one lane.
+ * realization's bits are those of one lane. What does not change from step to step is
+ * computed once a block (stage_begin_k: c without H and the guess's ratio with a constant
+ * torque factor, cg t_static; the step of the next output sample), and the top torque only
+ * in the steps whose output samples need it: the same operations on the same doubles for
+ * everything that reaches an output. G = 1 is the one-vector block without mud damping.
  * Needs lanes.h included with the same W before, and G defined. */
 
 #define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
@@ -31,7 +35,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     }
     VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
     if (scratch == NULL) {
-        for (int64_t r = r0; r < r0 + W * G; r++) A->status[r] = 1;
+        for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
         return;
     }
@@ -40,6 +44,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     VD *BASE = TERMS3 + m * G, *QB = BASE + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
+    /* what the stages' begin takes that the steps do not change: cg t_static, and with a
+     * constant torque factor c without H (scale) and the guess's ratio to the last stage's
+     * (scale * (1 / scale_old), or scale * 0 where scale_old is 0: the first solve, a restart) */
+    const int const_factor = A->n_factor == 1;
+    VD cg_ts[G], scale2[G], scale3[G], ratio2[G], ratio3[G], zero2[G], zero3[G];
     SUFFIX(last_solve) last[G];
     SUFFIX(stage_t) S[G];
     VL alive[G], stuck[G];
@@ -60,8 +69,20 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         stuck[g] = ~alive[g];
         k[g] = 1;
         live[g] = 1;
+        SUFFIX(lanes_t) *Lg = &L[g];
+        cg_ts[g] = Lg->cg * Lg->t_static;
+        VD fac = Lg->factor[0];
+        scale2[g] = Lg->cg * Lg->mu2 * Lg->a0 * fac * Lg->inv2;
+        scale3[g] = Lg->cg * Lg->mu3 * Lg->a0 * fac * Lg->inv3;
+        ratio2[g] = scale2[g] * (one / scale3[g]);
+        ratio3[g] = scale3[g] * (one / scale2[g]);
+        zero2[g] = scale2[g] * zero;
+        zero3[g] = scale3[g] * zero;
     }
     int any_live = 1;
+    /* the output samples: record's test evaluated once a step for the block (k is the
+     * same in every live group) as "n is the step of the next sample" */
+    int64_t k_block = 1, due_step = next_sample_step(A, 1, 0);
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
         /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
@@ -75,8 +96,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD *q = Q + g * m, *vp = VP + g * m, *v = V + g * m, *terms = TERMS + g * m;
             VD *terms3 = TERMS3 + g * m, *base = BASE + g * m, *qb = QB + g * m;
             hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
-            VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
-            fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
+            VD s2, r2;
+            if (const_factor) {
+                s2 = scale2[g];
+                r2 = SEL(EQ(last[g].scale, zero), zero2[g], ratio2[g]);
+            } else {
+                VD fac2 = SUFFIX(factor_at)(A, Lg->factor, (n + gamma) * dt);
+                fac3[g] = SUFFIX(factor_at)(A, Lg->factor, (n + 1) * dt);
+                s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
+                r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
+            }
             for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
             if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
@@ -92,11 +121,23 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
-            SUFFIX(stage_begin)(&S[g], wb, wbe, Lg->cg, Lg->mu2, Lg->inv2, hyst[g], fac2, Lg->a0,
-                           Lg->t_static, &stuck[g], &last[g]);
+            SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
             int any = 0;
+#if defined(STICKSLIP_COUNT)
+            {   /* the vectors' iterations and their active lanes; the vectors these lanes
+                 * would fill if pooled across the block's G vectors (after the first) */
+                int lanes = 0, vectors = 0;
+                for (int g = 0; g < G; g++) {
+                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
+                    vectors += ANY(S[g].newton.active) != 0;
+                }
+                COUNT(CNT_ITERS, vectors);
+                COUNT(CNT_LANE_ITERS, lanes);
+                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
+            }
+#endif
             UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
                 SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
@@ -104,6 +145,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             if (!any) break;
         }
+        COUNT(CNT_SOLVES, G);
         /* stage 3: the modal updates with T2, then the solve's begin */
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -119,11 +161,31 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
             }
             alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
-            SUFFIX(stage_begin)(&S[g], wb3[g], wbe3, Lg->cg, Lg->mu3, Lg->inv3, hyst[g], fac3[g], Lg->a0,
-                           Lg->t_static, &stuck[g], &last[g]);
+            VD s3, r3;
+            if (const_factor) {
+                s3 = scale3[g];
+                r3 = SEL(EQ(last[g].scale, zero), zero3[g], ratio3[g]);
+            } else {
+                s3 = Lg->cg * Lg->mu3 * Lg->a0 * fac3[g] * Lg->inv3;
+                r3 = s3 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
+            }
+            SUFFIX(stage_begin_k)(&S[g], wb3[g], wbe3, s3, r3, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
         for (int it = 0; it < MAX_NEWTON; it++) {
             int any = 0;
+#if defined(STICKSLIP_COUNT)
+            {   /* the vectors' iterations and their active lanes; the vectors these lanes
+                 * would fill if pooled across the block's G vectors (after the first) */
+                int lanes = 0, vectors = 0;
+                for (int g = 0; g < G; g++) {
+                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
+                    vectors += ANY(S[g].newton.active) != 0;
+                }
+                COUNT(CNT_ITERS, vectors);
+                COUNT(CNT_LANE_ITERS, lanes);
+                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
+            }
+#endif
             UNROLL_G for (int g = 0; g < G; g++) {
                 if (!ANY(S[g].newton.active)) continue;
                 SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
@@ -131,7 +193,10 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             if (!any) break;
         }
-        /* end of step: outputs, divergence */
+        COUNT(CNT_SOLVES, G);
+        /* end of step: outputs, divergence; the top torque only where an output sample needs
+         * it (this step's or the next one's: record interpolates from the last step's) */
+        const int due = n == due_step, want_top = due || n + 1 == due_step;
         any_live = 0;
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -140,9 +205,12 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             torque3[g] = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w3[g], &last[g]);
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
-            for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
-            VD top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
-            VL bad = SUFFIX(record)(A, Lg, n, &k[g], &alive[g], w3[g], torque3[g], top_acc);
+            VD top_acc = zero;
+            if (want_top) {
+                for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
+                top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
+            }
+            VL bad = SUFFIX(record_k)(A, Lg, n, &k[g], due, &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {
                 torque3[g] = SEL(bad, zero, torque3[g]);
                 for (int i = 0; i < m; i++) {
@@ -156,6 +224,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             kicked[g] = torque3[g];
             any_live |= ANY(alive[g]);
+        }
+        if (due) {
+            const double t_new = (n + 1) * dt;
+            while (k_block < A->n_out && k_block * A->out_dt <= t_new * (1.0 + 1e-12)) k_block++;
+            due_step = next_sample_step(A, k_block, n + 1);
         }
     }
     aligned_free_(scratch);

@@ -9,6 +9,17 @@
 
 #include "simd.h"
 
+/* -DSTICKSLIP_COUNT (experiments/kernel_counts.py): counts of the SIMD blocks' Newton work,
+ * read by stickslip_kernel_counts(); nothing of it in an ordinary build */
+#if defined(STICKSLIP_COUNT)
+enum { CNT_SOLVES, CNT_ITERS, CNT_LANE_ITERS, CNT_EXP_ITERS, CNT_EXP_LANES, CNT_POOLED, CNT_N };
+static long long stickslip_counts_[CNT_N];
+long long *stickslip_kernel_counts(void) { return stickslip_counts_; }
+#define COUNT(what, n) (stickslip_counts_[what] += (n))
+#else
+#define COUNT(what, n) ((void)0)
+#endif
+
 /* The per-mode constants of a step, modes padded with zeros to a multiple of four (aligned, so
  * that four of them load as one VD4). */
 typedef struct {
@@ -75,6 +86,7 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #define W 1
 #include "width.h"
 #include "lanes.h"
+#include "steps.h"
 #if defined(STICKSLIP_VECTOR_EXT)
 #include "modes_w1.h"
 #endif
@@ -92,7 +104,11 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #define W VEC_LANES
 #include "width.h"
 #include "lanes.h"
+#include "steps.h"
 #if VEC_LANES == 8
+#define G 1
+#include "groups.h"
+#undef G
 #define G 2
 #include "groups.h"
 #include "groups_drive.h"
@@ -106,6 +122,9 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #include "groups_drive.h"
 #undef G
 #else
+#define G 1
+#include "groups.h"
+#undef G
 #define G 2
 #include "groups.h"
 #include "groups_drive.h"
@@ -125,7 +144,8 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #endif
 #include "unwidth.h"
 typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
-#define BLOCK_VEC CAT(block_w, VEC_LANES)
+#define BLOCK_VEC CAT(block_w, VEC_LANES)           /* one vector, mud damping (lanes.h) */
+#define BLOCK_VEC_G1 CAT(block_g1_w, VEC_LANES)    /* one vector, without (groups.h) */
 #endif
 
 /* Integrate realizations [0, n_real) of A in blocks of at most `lanes` (1, 8, 16, 24 or 32; the
@@ -156,7 +176,7 @@ int stickslip_integrate(const kernel_args *A, int lanes)
     /* the widths (lanes) and their block codes, widest first */
 #if VEC_LANES == 8
     const int widths[] = {32, 24, 16, 8};
-    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_w8};
+    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
     const block_fn drive_codes[] = {block_drive_g4_w8, block_drive_g3_w8, block_drive_g2_w8, block_w8};
 #else
     const int widths[] = {32, 24, 16, 8};
@@ -173,7 +193,7 @@ int stickslip_integrate(const kernel_args *A, int lanes)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) drive_codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
-        for (; r0 < n; r0 += VEC_LANES) BLOCK_VEC(A, C, r0);
+        for (; r0 < n; r0 += VEC_LANES) (A->has_extra ? BLOCK_VEC : BLOCK_VEC_G1)(A, C, r0);
     for (; r0 < n; r0++) {
         if (A->has_extra) block_w1(A, C, r0);
         else block_w1v(A, C, r0);
