@@ -19,6 +19,7 @@ SWA_WIDTH = 0.5
 NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without stick-slip
 LINE_BAND = (0.5, 10.0)  # Hz: where a periodic component of the slip-torque residual is sought
 LINE_WINDOW = 101  # periodogram bins of the local level a line is measured against
+HARMONIC_WIDTH = 0.03  # of the cycle frequency: bins this near a harmonic of it are left out
 
 
 class SlipData(NamedTuple):
@@ -62,7 +63,8 @@ class RecordTarget:
         """What the size of the gap does not show: a periodic component of the slip-torque
         residual (the largest periodogram bin in :data:`LINE_BAND` over the median of its
         :data:`LINE_WINDOW` neighbours, about ln(bins) / ln 2 ~ 12 for noise: a forcing the
-        model lacks) and a drift
+        model lacks; harmonics of the stick-slip cycle are left out, where a law's misfit
+        repeats) and a drift
         over the record (the t statistic of the slope of the per-cycle mean residual against
         time: a law that changes along the record). NaN where the record is too short."""
         r = np.where(self.slip & np.isfinite(residual), residual, 0.0)
@@ -78,6 +80,11 @@ class RecordTarget:
             # (a correlated torque fluctuation leaves a red residual)
             level = median_filter(power, size=LINE_WINDOW, mode="nearest")[band]
             ratio = np.where(level > 0, power[band] / np.where(level > 0, level, 1.0), 0.0)
+            # a line at a harmonic of the stick-slip cycle is the law's misfit repeating with
+            # the cycle (frictional memory leaves such lines), not a forcing: left out
+            cycle = 1.0 / float(np.median(self.cycles["period"]))
+            near = np.abs(freq[band] - cycle * np.round(freq[band] / cycle))
+            ratio[near < max(3.0 * (freq[1] - freq[0]), HARMONIC_WIDTH * cycle)] = 0.0
             peak = int(np.argmax(ratio))
             line_ratio, line_hz = float(ratio[peak]), float(freq[band][peak])
         means, times = [], []
