@@ -114,12 +114,14 @@ def cmd_simulate(args) -> None:
     sim = config.simulation
     duration = sim.duration if args.duration is None else args.duration
     dt = sim.dt if args.dt is None else args.dt
+    effects = config.solver_effects()  # its errors name their own table
     try:
         ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
                       duration=duration, dt=dt, output_rate=sim.output_rate,
-                      config_text=config.text, effects=config.solver_effects())
+                      config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
-        raise StickslipError(f"{config.source}: [simulation] {err}") from None
+        table = "" if str(err).startswith("[") else "[simulation] "
+        raise StickslipError(f"{config.source}: {table}{err}") from None
     out = Path(args.out)
     _to_netcdf(ds, out)
     w = ds.bit_speed.values

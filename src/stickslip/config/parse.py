@@ -209,19 +209,21 @@ class Config:
         td = self.top_drive
         if td.model == "stiff":
             return None
-        if td.model == "pi":
-            return TopDrive(model="pi", inertia=td.inertia, kp=td.kp, ki=td.ki)
-        where = f"{self.source}: [top_drive]"
-        if record is None:
-            record = _drive_record(self)
-        if "top_speed" not in record:
-            raise StickslipError(f"{where} model = \"measured\" needs a record with a top_speed "
-                                 f"column; {record.attrs.get('source', 'the record')} has none")
-        try:
+        try:  # the drive's checks name "[top_drive] key"
+            if td.model == "pi":
+                return TopDrive(model="pi", inertia=td.inertia, kp=td.kp, ki=td.ki)
+            if record is None:
+                record = _drive_record(self)
+            if "top_speed" not in record:
+                raise StickslipError(f"[top_drive] model = \"measured\" needs a record with a "
+                                     f"top_speed column; {record.attrs.get('source', 'the record')} "
+                                     "has none")
             return measured_drive(record.time.values, record.top_speed.values,
                                   start=td.start if td.record else None, cutoff_hz=td.cutoff)
         except StickslipError as err:
-            raise StickslipError(f"{where} {err}") from None
+            text = str(err)
+            raise StickslipError(text if text.startswith(self.source) else
+                                 f"{self.source}: {text}") from None
 
     def modal_model(self) -> ModalModel:
         """The reduced model of this config's drillstring."""
