@@ -140,5 +140,8 @@ def test_the_residual_structure_sees_a_line_and_a_drift_and_not_noise():
         assert s["line_ratio"] < 30 and abs(s["trend_t"]) < 4
     line = target.residual_structure(white + 300.0 * np.sin(2 * np.pi * 2.0 * t))
     assert line["line_ratio"] > 5 * LINE_LIMIT and abs(line["line_hz"] - 2.0) < 0.01
+    # a line far under the residual's power is not counted, however narrow (a long record)
+    faint = target.residual_structure(white + 5.0 * np.sin(2 * np.pi * 2.0 * t))
+    assert faint["line_ratio"] < LINE_LIMIT
     drift = target.residual_structure(white + 400.0 * t / t[-1])
     assert abs(drift["trend_t"]) > 2 * TREND_LIMIT and drift["line_ratio"] < LINE_LIMIT

@@ -350,3 +350,16 @@ def test_simulate_and_a_campaign_with_a_pi_drive_write_its_speed_and_torque(tmp_
     speeds = store.top_speed.values
     assert speeds.shape == (4, 1001) and np.all(np.ptp(speeds[:, 500:], axis=1) > 0.05)
     assert np.isfinite(store.top_torque.values).all()
+
+
+def test_a_measured_drive_starting_before_its_record_holds_the_first_sample():
+    from stickslip.model.top_drive import measured_drive
+
+    t = 30.0 + np.arange(1000) / 100.0
+    drive = measured_drive(t, OMEGA + np.sin(t), start=20.0, cutoff_hz=None)
+    assert drive.rate == pytest.approx(100.0)
+    assert drive.speed.size == 1000 + 1000 and np.all(drive.speed[:1000] == OMEGA + np.sin(30.0))
+    later = measured_drive(t, OMEGA + np.sin(t), start=35.0, cutoff_hz=None)
+    assert later.speed[0] == pytest.approx(OMEGA + np.sin(35.0))
+    with pytest.raises(StickslipError, match=r"\[top_drive\] start must lie before"):
+        measured_drive(t, OMEGA + np.sin(t), start=50.0)

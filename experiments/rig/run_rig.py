@@ -12,7 +12,7 @@ the held-out window), so that anyone can run::
         --start 39 --end 48 --map time=Time_Sample_175_complete ... --out DIR/report
 
 The rig's motor is no stiff speed source (its speed swings within every cycle). By default the
-top is held at the record's median top speed (``--drive stiff``); ``--drive measured`` makes the
+top is held at the record's mean top speed (``--drive stiff``); ``--drive measured`` makes the
 model's top follow the record's top-speed channel (dropouts cleaned, 20 Hz low-pass), from 10 s
 (the simulations' start-up) before each window. On this record the measured drive fits worse
 (``docs/top_drive.md``, ``experiments/RESULTS.md``): driven by the encoder's top speed, the
@@ -64,7 +64,13 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     fit = load_record(RIG, mapping=MAP, speed_unit="rpm", start=CALIBRATE[0], end=CALIBRATE[1])
     test = load_record(RIG, mapping=MAP, speed_unit="rpm", start=HELD_OUT[0], end=HELD_OUT[1])
     stand_in = load_config(HERE / "rig_standin.toml")
-    top = float(np.median(fit.top_speed.values))
+    # the stiff drive turns at the record's mean top speed (dropouts cleaned): over many cycles
+    # the bit's mean speed is the top's (8.69 and 8.75 rad/s on 30-39 s; the median, 8.26, is not)
+    def mean_top_speed(window):
+        return float(np.mean(load_record(RIG, mapping=MAP, speed_unit="rpm", start=window[0],
+                                         end=window[1], clean=True, nan="interpolate").top_speed.values))
+
+    top = mean_top_speed(CALIBRATE)
     config = _drive(replace(stand_in, operation={"top_speed": top}), CALIBRATE[0] - TRANSIENT, drive)
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
@@ -72,7 +78,11 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     model_path, _ = cal.write_model(out / "model.toml")
     (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
     store = out / "predictive.zarr"
-    predictive = _drive(load_config(model_path), HELD_OUT[0] - TRANSIENT, drive)
+    # the held-out window runs at its own operating speed (an input the driller sets, as the
+    # measured drive follows the window's own channel): 8.57 rad/s against 8.75 on 30-39 s
+    predictive = _drive(replace(load_config(model_path),
+                                operation={"top_speed": mean_top_speed(HELD_OUT)}),
+                        HELD_OUT[0] - TRANSIENT, drive)
     (out / "predictive.toml").write_text(predictive.text)
     Campaign(load_config(out / "predictive.toml"), store, samples=samples, seed=seed,
              n_jobs=n_jobs, progress=False).run()
@@ -86,7 +96,7 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
         "inside": len(inside), "indicators": len(rows), "outside": sorted(set(rows) - set(inside)),
         "period_error": period["simulated_median"] / period["measured"] - 1,
         "peak_speed_error": peak["simulated_median"] / peak["measured"] - 1,
-        "top_speed": top, "posterior": {k: cal.posterior_[k]["median"] for k in cal.posterior_},
+        "top_speed": top, "held_out_top_speed": predictive.operation.top_speed, "posterior": {k: cal.posterior_[k]["median"] for k in cal.posterior_},
         "wall_s": time.perf_counter() - started}
     print(f"rig, held-out 39-48 s: {result['inside']} of {result['indicators']} indicators inside "
           f"the 95 % bands; outside: {', '.join(result['outside']) or '-'}")
@@ -94,7 +104,8 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
           f"median ({100 * result['period_error']:+.1f} %); peak bit speed {peak['measured']:.4g} "
           f"measured, {peak['simulated_median']:.4g} rad/s simulated ({100 * result['peak_speed_error']:+.1f} %)")
     print("  posterior medians: " + ", ".join(f"{k} {v:.4g}" for k, v in result["posterior"].items()))
-    shown = "the record's top speed" if drive == "measured" else f"held at {top:.3g} rad/s"
+    shown = ("the record's top speed" if drive == "measured" else
+             f"held at the windows' mean top speeds, {top:.3g} and {predictive.operation.top_speed:.3g} rad/s")
     print(f"  top: {shown}; {result['wall_s']:.0f} s; outputs in {out}")
     return result
 
@@ -104,7 +115,7 @@ if __name__ == "__main__":
     parser.add_argument("--out", default="rig-out")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--drive", choices=("stiff", "measured"), default="stiff",
-                        help="hold the top at the record's median speed (default) or follow the "
+                        help="hold the top at the record's mean speed (default) or follow the "
                              "record's top-speed channel")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()

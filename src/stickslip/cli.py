@@ -137,20 +137,20 @@ def cmd_simulate(args) -> None:
               "try a smaller dt", file=sys.stderr)
 
 
-def _drive_from_record(config, args):
+def _drive_from_record(config, args, record, transient: float):
     """A config whose ``[top_drive] model = "measured"`` names no record follows the record
-    given on the command line (its options, from 10 s (the simulations' start-up) before it)."""
+    given on the command line (its options), from ``transient`` (the command's simulated
+    start-up, s) before the record's first sample."""
     td = config.top_drive
     if td.model != "measured" or td.record:
         return config
     from stickslip.config.write import replace
-    from stickslip.identify.calibration_result import TRANSIENT
     from stickslip.records.read import parse_mapping
 
-    start = (args.start if args.start is not None else 0.0) - TRANSIENT
+    start = float(record.time.values[0]) - transient
     return replace(config, top_drive={"record": str(Path(args.record).resolve()),
                                       "map": parse_mapping(args.map) or {},
-                                      "speed_unit": args.speed_unit, "start": max(start, 0.0)})
+                                      "speed_unit": args.speed_unit, "start": start})
 
 
 def _record(args):
@@ -306,7 +306,9 @@ def cmd_diagnose(args) -> None:
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
     record = _record(args)
-    config = _drive_from_record(config, args)
+    from stickslip.diagnose.target import TRANSIENT as DIAGNOSIS_TRANSIENT
+
+    config = _drive_from_record(config, args, record, DIAGNOSIS_TRANSIENT)
     _guard_outputs(args, [("--json", args.json), ("--report/", args.report)], DIAGNOSE_FILES)
     diagnosis = Diagnosis(config, baseline=args.baseline, top_speed=args.top_speed).fit(record)
     summary = diagnosis.summary()
@@ -339,7 +341,9 @@ def cmd_calibrate(args) -> None:
                           ("--json", args.json), ("--posterior", args.posterior)])
     _guard_outputs(args, [("--report/", args.report)], CALIBRATE_FILES)
     record = _record(args)
-    config = _drive_from_record(load_config(args.config), args)
+    from stickslip.identify.calibration_result import TRANSIENT
+
+    config = _drive_from_record(load_config(args.config), args, record, TRANSIENT)
     if args.top_speed is not None:
         config = replace(config, operation={"top_speed": args.top_speed})
     if config.uncertainty:

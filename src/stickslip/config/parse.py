@@ -152,8 +152,10 @@ class TopDriveSettings:
         from stickslip.model.top_drive import MODELS
 
         check(self.model in MODELS, "model", self.model, "be one of " + ", ".join(MODELS))
-        for key in ("inertia", "kp", "ki", "start"):
+        for key in ("inertia", "kp", "ki"):
             _number(getattr(self, key), key, lambda v: v >= 0, "be a number >= 0")
+        _number(self.start, "start", rule="be a number (s, record time; before the record its "
+                "first sample is held)")
         _number(self.cutoff, "cutoff", lambda v: v > 0, "be a number > 0 Hz")
         if self.model == "pi":
             _number(self.inertia, "inertia", lambda v: v > 0,
@@ -445,6 +447,18 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if config.model.modes > config.model.elements:
         raise StickslipError(f"{source}: [model] modes must be <= elements ({config.model.elements}"
                              f", the degrees of freedom with the top clamped), got {config.model.modes}")
+    if config.top_drive.model != "stiff":
+        from stickslip.model.random_structure import STRUCTURE_TABLES
+
+        structural = [name for name in config.uncertainty if name in STRUCTURE_TABLES]
+        if structural:
+            raise StickslipError(f"{source}: [top_drive] model = {config.top_drive.model!r} cannot "
+                                 f"run with [uncertainty.{structural[0]}] (per-realization modes); "
+                                 "use the stiff drive with structural uncertainty")
+        if config.effects.get("mud_damping", 0.0) > 0:
+            raise StickslipError(f"{source}: [top_drive] model = {config.top_drive.model!r} cannot "
+                                 "run with [operation] mud_damping > 0 (its terms assume a constant "
+                                 "top speed); set one of them off")
     if "matrices" in config.uncertainty:
         from stickslip.model.random_structure import check_matrix_dispersions
 

@@ -242,7 +242,7 @@ class Diagnosis:
         try:
             out = run_candidates(self.target, self.config, law, eff, n)
         except StickslipError as err:  # a PI drive with mud damping: a model the solver has not
-            if not str(err).startswith("top_drive"):
+            if not str(err).startswith("[top_drive]"):
                 raise
             return [None] * n
         keep = out["time"] >= TRANSIENT
@@ -374,7 +374,8 @@ class Diagnosis:
 
     def result(self) -> DiagnosisResult:
         """The named result of :meth:`fit`."""
-        unexplained = None if self.explained_ else self._unexplained()
+        unexplained = None if self.explained_ else unexplained_text(
+            self.gap_after_, self.gap_floor, self.where_, self.structure_)
         return DiagnosisResult(
             missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
             unexplained=unexplained, gap_floor=self.gap_floor, gap_before=self.gap_before_,
@@ -384,44 +385,51 @@ class Diagnosis:
             baseline=self.baseline, significance=self.significance,
             law_significance=self.law_significance, residual_structure=dict(self.structure_))
 
-    def _unexplained(self) -> str:
-        parts = []
-        if self.gap_after_ >= self.gap_floor:
-            parts.append(f"the final gap {self.gap_after_:.3g} is {self.gap_after_ / self.gap_floor:.3g} "
-                         f"times the level of records without a missing effect ({self.gap_floor:g}); "
-                         f"it lies in {self.where_}")
-        s = self.structure_
-        if s["line_ratio"] > LINE_LIMIT:
-            parts.append(f"the slip-torque residual holds a periodic component at {s['line_hz']:.3g} Hz "
-                         f"({s['line_ratio']:.3g} times its spectrum's median; noise gives ~12), "
-                         "a forcing no catalogued effect makes")
-        if abs(s["trend_t"]) > TREND_LIMIT:
-            parts.append(f"the slip-torque residual drifts along the record (slope t = "
-                         f"{s['trend_t']:.3g}): the law changes with time (rock, wear)")
-        return "a disagreement remains unexplained: " + "; ".join(parts)
-
     def summary(self) -> dict:
         """The JSON of ``stickslip diagnose``."""
         return self.result().to_json()
 
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
-        from stickslip.config.parse import BitSettings
-        from stickslip.config.write import replace, write_config
+        return augmented_config(self)
 
-        law, _ = self.state_.kernel(self.target.model, self.target.omega)
-        # effects without a config key of their own (hysteresis) are in the law's parameters
-        effects = {EFFECTS[k].parameter: float(v) for k, v in self.state_.effects.items()
-                   if EFFECTS[k].table is not None}
-        tables = {}  # effects written as whole tables (a PI top drive)
-        for k, v in self.state_.effects.items():
-            tables.update(EFFECTS[k].config_tables(v, self.target.model))
-        config = replace(self.config, **tables,
-                         bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
-                         operation={"top_speed": float(self.target.omega)},
-                         effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
-                         simulation={"duration": float(self.target.duration)}, uncertainty={})
-        return write_config(config, "augmented model found by `stickslip diagnose`")
+
+def augmented_config(diagnosis) -> str:
+    """The augmented model of a fitted ``diagnosis`` as a TOML config that ``stickslip simulate``
+    runs."""
+    from stickslip.config.parse import BitSettings
+    from stickslip.config.write import replace, write_config
+
+    law, _ = diagnosis.state_.kernel(diagnosis.target.model, diagnosis.target.omega)
+    # effects without a config key of their own (hysteresis) are in the law's parameters
+    effects = {EFFECTS[k].parameter: float(v) for k, v in diagnosis.state_.effects.items()
+               if EFFECTS[k].table is not None}
+    tables = {}  # effects written as whole tables (a PI top drive)
+    for k, v in diagnosis.state_.effects.items():
+        tables.update(EFFECTS[k].config_tables(v, diagnosis.target.model))
+    config = replace(diagnosis.config, **tables,
+                     bit=BitSettings(law="hysteretic", **{k: float(v) for k, v in law.items()}),
+                     operation={"top_speed": float(diagnosis.target.omega)},
+                     effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
+                     simulation={"duration": float(diagnosis.target.duration)}, uncertainty={})
+    return write_config(config, "augmented model found by `stickslip diagnose`")
+
+
+def unexplained_text(gap: float, floor: float, where: str, structure: dict) -> str:
+    """What the diagnosis could not explain, in words: a gap above the floor, a periodic
+    component or a drift of the slip-torque residual."""
+    parts = []
+    if gap >= floor:
+        parts.append(f"the final gap {gap:.3g} is {gap / floor:.3g} times the level of records "
+                     f"without a missing effect ({floor:g}); it lies in {where}")
+    if structure["line_ratio"] > LINE_LIMIT:
+        parts.append(f"the slip-torque residual holds a periodic component at "
+                     f"{structure['line_hz']:.3g} Hz ({structure['line_ratio']:.3g} times its "
+                     "spectrum's local median; noise gives ~12), a forcing no catalogued effect makes")
+    if abs(structure["trend_t"]) > TREND_LIMIT:
+        parts.append(f"the slip-torque residual drifts along the record (slope t = "
+                     f"{structure['trend_t']:.3g}): the law changes with time (rock, wear)")
+    return "a disagreement remains unexplained: " + "; ".join(parts)
 
 
 def localise(parts: dict) -> str:

@@ -20,6 +20,7 @@ NO_STICK_SLIP = 10.0  # the dynamic part (in cycle spreads) of a model without s
 LINE_BAND = (0.5, 10.0)  # Hz: where a periodic component of the slip-torque residual is sought
 LINE_WINDOW = 101  # periodogram bins of the local level a line is measured against
 HARMONIC_WIDTH = 0.03  # of the cycle frequency: bins this near a harmonic of it are left out
+LINE_SHARE = 0.02  # of the band's residual power, at least, in a line that counts
 
 
 class SlipData(NamedTuple):
@@ -64,9 +65,11 @@ class RecordTarget:
         residual (the largest periodogram bin in :data:`LINE_BAND` over the median of its
         :data:`LINE_WINDOW` neighbours, about ln(bins) / ln 2 ~ 12 for noise: a forcing the
         model lacks; harmonics of the stick-slip cycle are left out, where a law's misfit
-        repeats) and a drift
+        repeats, and a line under :data:`LINE_SHARE` of the band's power counts 1) and a
+        drift
         over the record (the t statistic of the slope of the per-cycle mean residual against
-        time: a law that changes along the record). NaN where the record is too short."""
+        time, its error widened for the cycles' lag-1 correlation: a law that changes along the
+        record). NaN where the record is too short."""
         r = np.where(self.slip & np.isfinite(residual), residual, 0.0)
         r[self.slip] -= np.mean(r[self.slip])
         freq = np.fft.rfftfreq(r.size, 1.0 / self.rate)
@@ -82,11 +85,21 @@ class RecordTarget:
             ratio = np.where(level > 0, power[band] / np.where(level > 0, level, 1.0), 0.0)
             # a line at a harmonic of the stick-slip cycle is the law's misfit repeating with
             # the cycle (frictional memory leaves such lines), not a forcing: left out
+            # (a fixed window: the misfit's lines sit on the harmonics to 0.1 % on the confusion
+            # records; a window grown with the cycles' spread covered whole bands on irregular
+            # records and hid a 2 Hz forcing)
             cycle = 1.0 / float(np.median(self.cycles["period"]))
             near = np.abs(freq[band] - cycle * np.round(freq[band] / cycle))
             ratio[near < max(3.0 * (freq[1] - freq[0]), HARMONIC_WIDTH * cycle)] = 0.0
-            peak = int(np.argmax(ratio))
-            line_ratio, line_hz = float(ratio[peak]), float(freq[band][peak])
+            # and a line must carry a share of the band's power: on a long record a minute one
+            # stands out of its neighbours' median (the strongest of the 20 highest that does)
+            index, total = np.flatnonzero(band), float(np.sum(power[band]))
+            line_ratio, line_hz = 1.0, float(freq[band][int(np.argmax(ratio))])
+            for peak in np.argsort(ratio)[::-1][:20]:
+                at = index[peak]
+                if np.sum(power[at - 2:at + 3]) >= LINE_SHARE * total:
+                    line_ratio, line_hz = float(ratio[peak]), float(freq[at])
+                    break
         means, times = [], []
         for c in range(self.seg.n_cycles):
             sel = self.slip & (self.cycle_of_sample == c) & np.isfinite(residual)
@@ -99,6 +112,10 @@ class RecordTarget:
             slope = float(x @ (y - y.mean()) / (x @ x))
             e = y - y.mean() - slope * x
             se = np.sqrt(float(e @ e) / (y.size - 2) / float(x @ x))
+            # cycles that remember each other (a slow fluctuation): fewer independent ones
+            rho = float(e[1:] @ e[:-1] / (e @ e)) if e @ e > 0 else 0.0
+            if rho > 0:
+                se *= np.sqrt((1 + min(rho, 0.99)) / (1 - min(rho, 0.99)))
             trend_t = float(slope / se) if se > 0 else (0.0 if slope == 0 else np.inf)
         return {"line_hz": line_hz, "line_ratio": line_ratio, "trend_t": trend_t}
 

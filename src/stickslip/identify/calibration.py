@@ -668,7 +668,12 @@ class Calibration:
         names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
             tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + \
             tuple(STRUCTURE[k] for k in self.structure)
-        setup = SimulationSetup(config_text=config.text, law=config.bit.law, names=names,
+        from stickslip.config.write import write_config
+
+        # the simulations re-read the text away from the config's folder: a measured drive's
+        # record path made absolute by the writer
+        text = config.text if config.top_drive.model != "measured" else write_config(config)
+        setup = SimulationSetup(config_text=text, law=config.bit.law, names=names,
                                 held=held, duration=TRANSIENT + length, transient=TRANSIENT,
                                 dt=sim.dt, rate=rate, speed_noise=speed_noise,
                                 torque_noise=torque_noise, spec=spec)

@@ -140,7 +140,10 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
               f"be a number in (0, {rate / 2:g}) Hz (half the record's rate)")
         if speed.size > 30:
             speed = sosfiltfilt(butter(4, cutoff_hz, fs=rate, output="sos"), speed)
-    first = 0 if start is None else int(np.searchsorted(time, start - 0.5 / rate))
-    check(first < time.size - 1, "[top_drive] start", start,
-          f"lie before the record's end ({time[-1]:g} s)")
-    return TopDrive(model="measured", speed=speed[first:], rate=rate)
+    if start is None:
+        start = float(time[0])
+    check(start < time[-1], "[top_drive] start", start, f"lie before the record's end ({time[-1]:g} s)")
+    first = int(np.searchsorted(time, start - 0.5 / rate))
+    # a start before the record: its first sample held until the record begins
+    pad = np.full(max(int(round((time[0] - start) * rate)), 0), speed[0])
+    return TopDrive(model="measured", speed=np.concatenate([pad, speed[first:]]), rate=rate)

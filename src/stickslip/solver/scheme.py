@@ -213,11 +213,7 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out_top_speed = np.full((n, n_out) if drive is not None else (1,), np.nan)
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in PARAMETER_NAMES}
-    state = {}
-    if modal_state:
-        check(kernel.resolve(kernel_name) == "numpy", "modal_state", True,
-              "be asked of the NumPy kernel (kernel_name='numpy')")
-        state["out_modal"] = np.full((n, n_out, 2, model.modes), np.nan)
+    state = _modal_state_output(modal_state, kernel_name, n, n_out, model.modes)
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),
                out_dt=1.0 / output_rate, factor_dt=float(factor_dt),
@@ -245,6 +241,15 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     return out
 
 
+def _modal_state_output(wanted: bool, kernel_name, n: int, n_out: int, m: int) -> dict:
+    """The NumPy kernel's optional (realization, time, q/v, mode) output (checks)."""
+    if not wanted:
+        return {}
+    check(kernel.resolve(kernel_name) == "numpy", "modal_state", True,
+          "be asked of the NumPy kernel (kernel_name='numpy')")
+    return {"out_modal": np.full((n, n_out, 2, m), np.nan)}
+
+
 def _extra_arguments(effects: SolverEffects, model: ModalModel, per: dict) -> dict:
     """The kernel's distributed (modal) terms: zeros where no effect sets them."""
     m = model.modes
@@ -261,12 +266,16 @@ def _drive_model(effects: SolverEffects, model: ModalModel, modal_batch):
     drive = effects.drive
     if drive is None:
         return None, model
-    check(modal_batch is None or (drive.model == "measured"
-                                  and modal_batch.top_drive_participation is not None),
-          "top_drive", drive.model, "be stiff or measured with per-realization modes (structural "
-          "uncertainty; a measured drive needs their top participation factors)")
-    check(not effects.has_extra, "top_drive", drive.model,
-          "be stiff with mud damping (its terms assume a constant top speed)")
+    if modal_batch is not None and (drive.model != "measured"
+                                    or modal_batch.top_drive_participation is None):
+        raise StickslipError(f"[top_drive] model = {drive.model!r} cannot run on per-realization "
+                             "modes (structural uncertainty): use the stiff drive"
+                             + ("" if drive.model != "measured" else ", or scaled modes (calibrate "
+                                "--structure), which carry the top's participation factors"))
+    if effects.has_extra:
+        raise StickslipError(f"[top_drive] model = {drive.model!r} cannot run with [operation] "
+                             "mud_damping > 0 (its terms assume a constant top speed): set one of "
+                             "them off")
     return drive, (model.with_top_inertia(drive.inertia) if drive.model == "pi" else model)
 
 
@@ -293,8 +302,8 @@ def _drive_arguments(drive, model: ModalModel, n: int, dt: float, modal_batch=No
     if drive.model == "pi":
         kp, ki = drive.gains(n)
         pairs = {(float(a), float(b)) for a, b in zip(kp, ki)}
-        if len(pairs) > 64:
-            pairs = {(float(kp.max()), float(ki.max()))}
+        if len(pairs) > 64:  # the corners of the gains' range
+            pairs = {(float(a), float(b)) for a in (kp.min(), kp.max()) for b in (ki.min(), ki.max())}
         for a, b in sorted(pairs, reverse=True):
             limit = pi_stability_limit(model, a, b)
             if dt > limit:
