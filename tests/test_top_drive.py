@@ -73,15 +73,20 @@ def test_a_compliant_drive_changes_the_dynamics_and_outputs_its_speed_and_torque
     assert np.ptp(pi["top_torque"][0, late]) > 1e3  # the drive's torque swings with the cycle
 
 
-@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
-def test_the_kernels_agree_and_bits_do_not_depend_on_the_batch(field):
-    model, _ = field
+def _batch_and_drives():
     # 17 realizations: 16 in a block of two vectors in flight (groups_drive.h), one in a vector
     a0 = 4705.8 * np.linspace(0.9, 1.1, 17)
     law = law_from_parameters("hysteretic", a0=a0, a1=8105.7, a2=4.02, a3=4.0, g1=1.95, g2=3e-3)
     series = np.full(200, OMEGA) + np.sin(np.arange(200) / 10)
-    for drive in (TopDrive("pi", inertia=2900.0, kp=38e3 * np.linspace(0.5, 1.5, 17), ki=100e3),
-                  TopDrive("measured", speed=series, rate=20.0)):
+    return a0, law, (TopDrive("pi", inertia=2900.0, kp=38e3 * np.linspace(0.5, 1.5, 17), ki=100e3),
+                     TopDrive("measured", speed=series, rate=20.0))
+
+
+@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
+def test_top_drive_bits_do_not_depend_on_the_batch(field):
+    model, _ = field
+    a0, law, drives = _batch_and_drives()
+    for drive in drives:
         c = run(model, law, drive, duration=5.0, kernel_name="c")
         one = run(model, law_from_parameters("hysteretic", a0=a0[3:4], a1=8105.7, a2=4.02, a3=4.0,
                                              g1=1.95, g2=3e-3), drive.rows(slice(3, 4)),
@@ -90,6 +95,14 @@ def test_the_kernels_agree_and_bits_do_not_depend_on_the_batch(field):
         assert np.array_equal(one["top_speed"][0], c["top_speed"][3])
         vector = run(model, law, drive, duration=5.0, kernel_name="c", lanes=8)
         assert np.array_equal(vector["bit_speed"], c["bit_speed"])
+
+
+@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
+def test_the_kernels_agree_with_a_top_drive(field):
+    model, _ = field
+    _, law, drives = _batch_and_drives()
+    for drive in drives:
+        c = run(model, law, drive, duration=5.0, kernel_name="c")
         py = run(model, law, drive, duration=5.0, kernel_name="numpy")
         for key in ("bit_speed", "top_speed"):
             assert np.max(np.abs(py[key] - c[key])) < 1e-9 * OMEGA
