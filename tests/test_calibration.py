@@ -149,6 +149,10 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     model, samples = cal.write_model(tmp_path / "model.toml")
     model_config = load_config(model)
     assert model_config.simulation.duration == pytest.approx(90.0, abs=0.05)
+    # the predictive campaign leaves out the start-up the calibration left out
+    from stickslip.identify.calibration_result import TRANSIENT
+
+    assert model_config.simulation.start_up == TRANSIENT
     store = tmp_path / "pred.zarr"
     Campaign(model_config, store, samples=16, seed=1, n_jobs=1, progress=False).run()
     with open_store(store) as ds:

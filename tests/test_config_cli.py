@@ -115,3 +115,19 @@ def test_a_replaced_config_carries_its_own_text():
     copy = replace(parse_config(""), operation={"top_speed": 5.0}, top_drive={"model": "pi", "inertia": 3.0})
     again = parse_config(copy.text)
     assert again.operation.top_speed == 5.0 and again.top_drive.inertia == 3.0
+
+
+def test_simulation_transient_is_read_written_and_checked():
+    """[simulation] transient: the start-up a calibrated model's campaign and report leave out
+    (the calibration's own), default min(10 s, duration / 4)."""
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import write_config
+    from stickslip.errors import StickslipError
+
+    assert parse_config("[simulation]\nduration = 19.0\n").simulation.start_up == 19.0 / 4
+    config = parse_config("[simulation]\nduration = 19.0\ntransient = 10.0\n")
+    assert config.simulation.start_up == 10.0
+    assert parse_config(write_config(config)).simulation.transient == 10.0
+    assert "transient" not in write_config(parse_config(""))
+    with pytest.raises(StickslipError, match=r"transient must be a number in \[0, duration = 19\)"):
+        parse_config("[simulation]\nduration = 19.0\ntransient = 19.0\n", "c.toml")

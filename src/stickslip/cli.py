@@ -620,7 +620,7 @@ def _add_map_verbs(sub) -> None:
     p.add_argument("--report", help="output folder: index.html, PNG figures, map.json (those "
                                     "are replaced if they exist, other files are left alone)")
     p.add_argument("--transient", type=float, help="start-up left out of the regimes, s "
-                                                   "(default min(10 s, duration / 4))")
+                                                   "(default [simulation] transient, or min(10 s, duration / 4))")
     p.add_argument("--backend", default="auto", choices=BACKENDS,
                    help="backend (default auto: workers forked from this process on Linux)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -167,7 +167,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     time = np.arange(n_time) / sim.output_rate
     omega = config.operation.top_speed
     if transient is None:
-        transient = min(10.0, sim.duration / 4)
+        transient = sim.start_up
     ind = indicators(time, out["bit_speed"], out["bit_torque"], omega, transient)
     import resource
 

@@ -87,7 +87,7 @@ class CampaignData:
         config = parse_config(self.attrs.get("config", ""), "campaign config")
         self.omega = config.operation.top_speed
         self.rate = config.simulation.output_rate
-        self.transient = min(10.0, config.simulation.duration / 4) if transient is None else transient
+        self.transient = config.simulation.start_up if transient is None else transient
 
     def add_sensor_noise(self, speed_std: float, torque_std: float, seed: int = 0) -> None:
         """See the simulations through sensors of the given white-noise levels: noise is added
@@ -262,19 +262,23 @@ def figure_time(campaign, record, path, window=60.0):
     t0 = record.time.values[0]
     sel = record.time.values <= t0 + window
     tm = record.time.values[sel] - t0
-    span = campaign.time <= window
+    # the simulations after their start-up, over the record's own length (the statistics
+    # leave the start-up out too)
+    length = min(window, float(tm[-1])) if tm.size else window
+    span = (campaign.time >= campaign.transient) & (campaign.time <= campaign.transient + length)
+    ts = campaign.time[span] - campaign.transient
     for ax, env, meas, label in ((axes[0], campaign.speed_envelope, record.bit_speed.values[sel],
                                   "bit speed (rad/s)"),
                                  (axes[1], campaign.torque_envelope, record.bit_torque.values[sel],
                                   "torque on bit (N m)")):
         if env is not None:
-            ax.fill_between(campaign.time[span], env[0, span], env[-1, span], color="C0",
+            ax.fill_between(ts, env[0, span], env[-1, span], color="C0",
                             alpha=0.25, label="simulated 95 % band")
-            ax.plot(campaign.time[span], env[1, span], color="C0", lw=1, label="simulated median")
+            ax.plot(ts, env[1, span], color="C0", lw=1, label="simulated median")
         ax.plot(tm, meas, color="k", lw=0.8, label="measured")
         ax.set_ylabel(label)
         ax.legend(loc="upper right", fontsize=8)
-    axes[1].set_xlabel("time since start (s)")
+    axes[1].set_xlabel(f"time since start (s; the simulations' after their {campaign.transient:g} s start-up)")
     axes[0].set_title("Bit speed and torque in time against the simulated envelopes")
     fig.tight_layout()
     fig.savefig(path, dpi=110)

@@ -118,15 +118,27 @@ class BitSettings:
 
 @dataclass(frozen=True, kw_only=True)
 class SimulationSettings:
-    """``duration`` (s), time step ``dt`` (s) and ``output_rate`` (Hz)."""
+    """``duration`` (s), time step ``dt`` (s) and ``output_rate`` (Hz); ``transient`` (s) the
+    start-up that campaigns, reports and maps leave out of the statistics (default
+    ``min(10 s, duration / 4)``; ``stickslip calibrate`` writes the start-up its simulations
+    left out, so that the predictive campaign is judged on the same part of the run)."""
 
     duration: float = 60.0
     dt: float = 0.512e-3
     output_rate: float = 50.0
+    transient: float | None = None
 
     def __post_init__(self):
         for key, unit in (("duration", "s"), ("dt", "s"), ("output_rate", "Hz")):
             _number(getattr(self, key), key, lambda v: v > 0, f"be a number > 0 {unit}")
+        if self.transient is not None:
+            _number(self.transient, "transient", lambda v: 0 <= v < self.duration,
+                    f"be a number in [0, duration = {self.duration:g}) s")
+
+    @property
+    def start_up(self) -> float:
+        """The start-up left out of the statistics, s."""
+        return min(10.0, self.duration / 4) if self.transient is None else float(self.transient)
 
 
 @dataclass(frozen=True, kw_only=True)

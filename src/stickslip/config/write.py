@@ -54,7 +54,8 @@ def write_config(config, header: str = "") -> str:
                   for key in ("shear_modulus", "density") if getattr(sec, key) is not None]
     for name in TABLE_ORDER:
         settings = getattr(config, name)
-        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)}
+        values = {f.name: getattr(settings, f.name) for f in dataclasses.fields(settings)
+                  if getattr(settings, f.name) is not None}  # an unset optional key
         values.update({p: float(v) for p, v in config.effects.items()
                        if configurable()[p].table == name})
         if "damping_ratios" in values:

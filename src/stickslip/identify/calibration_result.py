@@ -101,7 +101,7 @@ class CalibrationResult:
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
-                                   "output_rate": self.rate},
+                                   "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
 
     def write_model(self, path) -> tuple:

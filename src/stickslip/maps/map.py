@@ -226,7 +226,7 @@ class StabilityMap:
         check(isinstance(self.swing_level, (int, float)) and 0 < self.swing_level < 1,
               "swing_level", self.swing_level, "be a number in (0, 1)")
         sim = self.config.simulation
-        transient = min(10.0, sim.duration / 4) if self.transient is None else self.transient
+        transient = sim.start_up if self.transient is None else self.transient
         check(isinstance(transient, (int, float)) and 0 <= transient < sim.duration, "transient",
               transient, f"be >= 0 s and < the duration ({sim.duration:g} s)")
         self.transient_ = float(transient)

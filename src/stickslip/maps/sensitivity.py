@@ -168,7 +168,7 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
     check(isinstance(n_jobs, int) and 1 <= n_jobs <= 1024, "jobs", n_jobs, "be an integer in [1, 1024]")
     check(backend in BACKENDS, "backend", backend, f"be one of {', '.join(BACKENDS)}")
     sim = config.simulation
-    transient = min(10.0, sim.duration / 4) if transient is None else transient
+    transient = sim.start_up if transient is None else transient
     started = _time.perf_counter()
     names = tuple(uncertain_inputs(config))
     design = saltelli_design(names, samples, seed)
