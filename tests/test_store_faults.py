@@ -299,3 +299,18 @@ def test_the_store_opens_in_xarray_without_a_warning(finished):
         warnings.simplefilter("error")
         with xr.open_zarr(str(finished)) as ds:
             assert ds.sizes["realization"] == 20
+
+
+def test_zarr_temporary_metadata_is_not_someone_elses_data(tmp_path):
+    """While one command creates a store, zarr's "zarr.<uuid>.partial" sits in it: a second
+    command must reach the lock (and say the store is in use), not call the store foreign."""
+    from stickslip.campaign.store import refuse_foreign
+    from stickslip.errors import StickslipError
+
+    store = tmp_path / "s.zarr"
+    store.mkdir()
+    (store / "zarr.86a03cdbc796453795d721604af32fc0.partial").write_text("{}")
+    refuse_foreign(store)
+    (store / "notes.txt").write_text("mine")
+    with pytest.raises(StickslipError, match="not a campaign store .it holds notes.txt"):
+        refuse_foreign(store)

@@ -153,7 +153,10 @@ def refuse_foreign(store: Path) -> None:
                              "use a new --out")
     if not store.exists() or (store / MANIFEST).exists():
         return
-    foreign = sorted(p.name for p in store.iterdir() if p.name not in STORE_ENTRIES)
+    # zarr writes its metadata through a temporary "zarr.<uuid>.partial": seen while another
+    # command creates the store (it holds the lock), it is the store's, not someone's data
+    foreign = sorted(p.name for p in store.iterdir() if p.name not in STORE_ENTRIES
+                     and not (p.name.startswith("zarr.") and p.name.endswith(".partial")))
     if foreign:
         raise StickslipError(f"{store}: exists and is not a campaign store (it holds "
                              f"{', '.join(foreign[:3])}); use a new --out")
