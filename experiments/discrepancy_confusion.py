@@ -22,8 +22,8 @@ from stickslip.model.bitrock import ReversibleLaw, hysteretic_law
 from stickslip.model.bitrock.effects import EFFECTS, mud_damping_terms
 from stickslip.config.parse import parse_config
 from stickslip.demo import drillstring_toml
-from stickslip.diagnose.diagnosis import (GAP_FLOOR, LAW_SIGNIFICANCE, LINE_LIMIT, SIGNIFICANCE,
-                                          TREND_LIMIT, Diagnosis)
+from stickslip.diagnose.diagnosis import (LAW_SIGNIFICANCE, LINE_LIMIT, NULL_FACTOR,
+                                          SIGNIFICANCE, TREND_LIMIT, Diagnosis)
 from stickslip.model.drillstring import Drillstring, Section, field_case
 from stickslip.records.read import record_from_arrays
 from stickslip.solver.scheme import integrate
@@ -106,16 +106,18 @@ def make_record(well, hidden: dict, noise, seed, duration=300.0):
                               source=f"{well}:{seed}")
 
 
-def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE):
+def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE, gap_floor=None):
     label, well, truth, hidden, noise, seed = case
     record = make_record(well, hidden, noise, seed, duration)
     start = time.perf_counter()
-    d = Diagnosis(config_for(well), significance=significance,
-                  law_significance=law_significance).fit(record)
+    d = Diagnosis(config_for(well), significance=significance, law_significance=law_significance,
+                  gap_floor=gap_floor).fit(record)
     best = d.candidates_[0] if d.candidates_ else {"effect": None, "improvement": np.nan}
     return {"label": label, "well": well, "truth": truth, "named": d.effects_,
             "explained": d.explained_, "structure": d.structure_,
             "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
+            "floor": d.gap_floor_, "null_gaps": d.null_gaps_,
+            "null_gaps_before": d.history_null_[0] if d.history_null_ else [],
             "best_improvement": best["improvement"], "seconds": time.perf_counter() - start,
             "first_round": {c["effect"]: c["improvement"] for c in d.candidates_ or []},
             "first_round_law": {c["effect"]: c["law_improvement"] for c in d.candidates_ or []}}
@@ -152,10 +154,11 @@ def cases(tiny=False):
 
 
 def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE,
-         duration: float = 300.0, law_significance: float = LAW_SIGNIFICANCE) -> dict:
+         duration: float = 300.0, law_significance: float = LAW_SIGNIFICANCE,
+         gap_floor: float | None = None) -> dict:
     todo = cases(tiny)
     results = Parallel(n_jobs=n_jobs)(delayed(diagnose_one)(c, significance, duration if not tiny
-                                                            else 150.0, law_significance)
+                                                            else 150.0, law_significance, gap_floor)
                                       for c in todo)
     calibration = [r for r in results if r["label"] == "control (calibration)"]
     if calibration:
@@ -172,7 +175,13 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
         law_worst = max(r["first_round_law"].get(e, -np.inf) for r in calibration for e in law_names)
         print(f"  largest law-residual improvement of a law-level candidate {law_worst:.3f}: "
               f"law significance by the rule {MARGIN * law_worst:.3f}, in use {law_significance:.3f}")
-        print(f"  gap floor in use {GAP_FLOOR:.3f}")
+        ratio = lambda rows: max((r["gap_before"] / np.median(r["null_gaps_before"])  # noqa: E731
+                                  for r in rows if r["null_gaps_before"]), default=np.nan)
+        tests = [r for r in results if r["label"] == "control (test)"]
+        print(f"  gap floor in use: each record's own, {NULL_FACTOR:g} x the median gap of the "
+              "records its baseline makes of itself; largest ratio of a control's gap to that "
+              f"median: calibration {ratio(calibration):.3f} (rule x{MARGIN}: "
+              f"{MARGIN * ratio(calibration):.3f}), test {ratio(tests):.3f}")
         known = [r for r in results if r["truth"] and r["truth"] != ["unknown"]]
         for label, rows in (("calibration controls", calibration), ("known-effect records", known)):
             line = max(r["structure"]["line_ratio"] for r in rows)
@@ -180,10 +189,11 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
             print(f"  residual structure on {label}: largest line ratio {line:.3g}, largest "
                   f"|trend t| {trend:.3g} (limits in use {LINE_LIMIT:g}, {TREND_LIMIT:g})")
     print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
-          f"{'after':>7s} {'explained':>9s} {'line':>8s} {'trend t':>8s} {'s':>5s}")
+          f"{'after':>7s} {'floor':>7s} {'explained':>9s} {'line':>8s} {'trend t':>8s} {'s':>5s}")
     for r in results:
         print(f"{r['label']:28s} {r['well']:6s} {','.join(r['truth']) or '-':38s} "
               f"{','.join(r['named']) or '-':38s} {r['gap_before']:10.3f} {r['gap_after']:7.3f} "
+              f"{r['floor']:7.3f} "
               f"{str(r['explained']):>9s} {r['structure']['line_ratio']:8.3g} "
               f"{r['structure']['trend_t']:8.3g} {r['seconds']:5.0f}")
     names = list(EFFECTS) + ["none"]
@@ -208,8 +218,11 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
           f"test controls: {false_pos}/{len(controls)}; gap_after < gap_before/2 when named: "
           f"{halved}/{len(named)}; two-effect records with both found: "
           f"{sum(set(r['named']) == set(r['truth']) for r in pairs)}/{len(pairs)}; "
-          f"time per 300 s record: median {np.median([r['seconds'] for r in results]):.0f} s, "
+          f"time per {duration:g} s record: median {np.median([r['seconds'] for r in results]):.0f} s, "
           f"max {max(r['seconds'] for r in results):.0f} s (1 core each)")
+    every_control = [r for r in results if not r["truth"]]
+    over = sum(r["gap_before"] >= r["floor"] for r in every_control)
+    print(f"no-effect records whose gap reaches their own floor: {over}/{len(every_control)}")
     said = sum(not r["explained"] for r in unknown)
     print(f"effects outside the catalogue: explained = false on {said}/{len(unknown)} records "
           f"(named anyway: {sum(bool(r['named']) for r in unknown)}); single-effect and control "
@@ -224,5 +237,11 @@ if __name__ == "__main__":
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--significance", type=float, default=SIGNIFICANCE)
     parser.add_argument("--law-significance", type=float, default=LAW_SIGNIFICANCE)
+    parser.add_argument("--duration", type=float, default=300.0,
+                        help="record length, s (300: the table in RESULTS.md)")
+    parser.add_argument("--gap-floor", type=float, default=None,
+                        help="a fixed gap floor instead of each record's own (0.54: the rule "
+                             "before the records' own floors)")
     args = parser.parse_args()
-    main(n_jobs=args.jobs, significance=args.significance, law_significance=args.law_significance)
+    main(n_jobs=args.jobs, significance=args.significance, law_significance=args.law_significance,
+         duration=args.duration, gap_floor=args.gap_floor)

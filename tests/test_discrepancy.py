@@ -145,3 +145,38 @@ def test_the_residual_structure_sees_a_line_and_a_drift_and_not_noise():
     assert faint["line_ratio"] < LINE_LIMIT
     drift = target.residual_structure(white + 400.0 * t / t[-1])
     assert abs(drift["trend_t"]) > 2 * TREND_LIMIT and drift["line_ratio"] < LINE_LIMIT
+
+
+def noisy_record(model, duration, speed_noise, torque_noise, seed):
+    out = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=duration + 20)
+    rng = np.random.default_rng(seed)
+    keep = out["time"] >= 20
+    n = int(keep.sum())
+    return record_from_arrays(out["time"][keep] - 20, out["bit_speed"][0, keep]
+                              + speed_noise * rng.standard_normal(n),
+                              out["bit_torque"][0, keep] + torque_noise * rng.standard_normal(n), OMEGA)
+
+
+@pytest.mark.slow
+def test_the_gap_floor_is_measured_on_the_record_and_holds_short_noisy_controls(model):
+    """The no-effect level of the gap is the record's own: from the baseline's gaps on records
+    it makes of itself (a parametric bootstrap). On a 100 s no-effect record with 0.15 rad/s and 100 N m of noise (12
+    cycles) the fixed 300 s floor (0.54) named mud damping and said `explained: false`
+    (gap 0.92); its own floor is above its gap, and its own level above a long clean record's."""
+    from stickslip.diagnose.diagnosis import GAP_FLOOR, NULL_FACTOR, NULL_REPLICATES, Diagnosis
+
+    config = parse_config("[operation]\ntop_speed = 12.57\n", "well")
+    short = Diagnosis(config).fit(noisy_record(model, 100.0, 0.15, 100.0, seed=502))
+    assert len(short.null_gaps_) == NULL_REPLICATES
+    assert short.gap_floor_ == pytest.approx(max(NULL_FACTOR * np.median(short.null_gaps_), GAP_FLOOR))
+    assert short.gap_floor_ > GAP_FLOOR
+    assert short.gap_before_ < short.gap_floor_
+    assert short.effects_ == [] and short.explained_
+    payload = short.summary()
+    assert payload["gap_floor"] == short.gap_floor_ and len(payload["null_gaps"]) == NULL_REPLICATES
+    long = Diagnosis(config, max_effects=0).fit(noisy_record(model, 300.0, 0.05, 30.0, seed=501))
+    assert long.gap_floor_ == GAP_FLOOR  # its own level (3 x the replicates' median) is below
+    assert NULL_FACTOR * np.median(long.null_gaps_) < 0.5 * short.gap_floor_
+    fixed = Diagnosis(config, gap_floor=0.54, max_effects=0).fit(noisy_record(model, 100.0, 0.15,
+                                                                              100.0, seed=502))
+    assert fixed.null_gaps_ == [] and fixed.gap_floor_ == 0.54 and not fixed.explained_

@@ -27,8 +27,18 @@ cross-validation over interleaved cycles), so a term that only fits noise does n
 Naming (all thresholds calibrated on records with no missing effect by
 ``experiments/discrepancy_confusion.py``, which also prints the confusion table):
 
-- nothing is named while the model's gap is below :data:`GAP_FLOOR`, the level of records
-  without a missing effect (a relative gain on a gap that small is noise);
+- nothing is named while the model's gap is below the gap floor, the level of records
+  without a missing effect (a relative gain on a gap that small is noise). That level depends
+  on the record (its length in cycles, its sensor noise: on a 100 s record with the confusion
+  script's higher noise it is three times a 300 s one's), so it is measured on each record:
+  the current model (the baseline, then each augmented one), identified on the whole
+  record, makes :data:`NULL_REPLICATES` records like it (its duration, rate, top speed and
+  estimated sensor noise, windows shifted over a cycle), each is diagnosed like the record
+  (law re-identified per fold), and the floor is :data:`NULL_FACTOR` times the median of
+  their gaps (a parametric bootstrap of the gap), never under :data:`GAP_FLOOR`, the level of
+  the calibration controls (the replicates are deterministic runs seen through white noise: a
+  record with a torque fluctuation varies more from cycle to cycle); a fixed ``gap_floor``
+  overrides both;
 - a candidate is significant when its relative improvement ``(gap_before - gap_after) /
   gap_before`` exceeds :data:`SIGNIFICANCE`; a law-level candidate (hysteresis, viscous
   friction, frictional memory) must also cut the held-out slip-torque residual by more than
@@ -64,7 +74,17 @@ from stickslip.cycles.indicators import cycle_indicators
 # value found there; the script prints them)
 SIGNIFICANCE = 0.42  # relative gap improvement
 LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
-GAP_FLOOR = 0.54  # below it a model is as close as models without a missing effect
+# the least floor: the largest gap of the 8 calibration controls x 1.25 (records of 300 s). The
+# record's own level (below) raises it on short or noisy records; it is not lowered under it,
+# since the replicates are deterministic runs seen through white noise, and a record with a
+# torque fluctuation (a real one, another simulator's) varies more from cycle to cycle
+GAP_FLOOR = 0.54
+NULL_REPLICATES = 8  # records the current model makes of itself, for the record's own floor
+# the floor: this many times the median gap of those records. 1.25 x the largest ratio of a
+# control's gap to its replicates' median on the 8 calibration controls of
+# experiments/discrepancy_confusion.py (2.38; the 8 test controls reach 1.96, 16 controls of
+# 100 s 2.27)
+NULL_FACTOR = 3.0
 # the residual's structure (RecordTarget.residual_structure): on the no-effect controls and
 # the named single effects of experiments/discrepancy_confusion.py the line ratio stays below
 # 20 (white noise: ~12) and |t| below 2; a bit bounce gives 3e5, a rock change |t| ~ 900
@@ -116,6 +136,7 @@ class DiagnosisResult:
     explained: bool
     unexplained: str | None
     gap_floor: float
+    null_gaps: list  # the baseline's gaps on the records it made of itself (the floor's basis)
     gap_before: float
     gap_after: float
     where: str
@@ -194,8 +215,9 @@ class Diagnosis:
         Relative CV improvement needed to name an effect.
     law_significance : float
         Relative CV improvement of the slip-torque residual a law-level effect also needs.
-    gap_floor : float
-        A gap below which nothing is named.
+    gap_floor : float or None
+        A gap below which nothing is named; None (default): measured on the record, from
+        records the baseline makes of itself (see the module's docstring).
 
     Attributes
     ----------
@@ -205,10 +227,12 @@ class Diagnosis:
 
     def __init__(self, config, baseline: str = "reversible", max_effects: int = 3,
                  significance: float = SIGNIFICANCE, top_speed: float | None = None,
-                 gap_floor: float = GAP_FLOOR, law_significance: float = LAW_SIGNIFICANCE):
+                 gap_floor: float | None = None, law_significance: float = LAW_SIGNIFICANCE,
+                 null_replicates: int = NULL_REPLICATES):
         self.config = config
         self.law_significance = law_significance
         self.gap_floor = gap_floor
+        self.null_replicates = null_replicates
         self.baseline = baseline
         self.max_effects = max_effects
         self.significance = significance
@@ -222,8 +246,9 @@ class Diagnosis:
         self.drive_ = self.config.drive()  # None for the stiff drive
 
     # -- simulation and gap ----------------------------------------------------------------
-    def _simulate(self, state: ModelState, batch: dict | None = None):
-        """Simulate ``state`` (batch: effect name -> array of values, one realization each)."""
+    def _simulate(self, state: ModelState, batch: dict | None = None, noise: bool = True):
+        """Simulate ``state`` (batch: effect name -> array of values, one realization each);
+        ``noise=False``: the whole runs as they are (time, speed, torque), start-up included."""
         values, law, n = dict(state.effects), dict(state.law), 1
         if batch:
             (name, grid), = batch.items()
@@ -245,6 +270,10 @@ class Diagnosis:
             if not str(err).startswith("[top_drive]"):
                 raise
             return [None] * n
+        if not noise:
+            return [{"time": out["time"], "speed": out["bit_speed"][r], "torque": out["bit_torque"][r]}
+                    if out["status"][r] == Status.OK and np.all(np.isfinite(out["bit_speed"][r]))
+                    else None for r in range(n)]
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
@@ -259,6 +288,60 @@ class Diagnosis:
             sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.target.omega),
                          "speed": w, "torque": q})
         return sims
+
+    def _null_gaps(self, names) -> list:
+        """The current model's cross-validated gap on records it makes of itself: identified
+        on the whole record, simulated over the record's duration and one cycle more, cut into
+        :attr:`null_replicates` windows of the record's length shifted over that cycle, each
+        seen through fresh sensor noise of the record's estimated level, and diagnosed like the
+        record (the law identified again on each fold's training cycles, the named effects
+        held). A parametric bootstrap of the gap: the level this record's length, cycles, noise
+        and identification give a model without a missing effect."""
+        import copy
+
+        from stickslip.records.read import record_from_arrays
+
+        target = self.target
+        law, law_eff, _ = fit_law(target.arrays, target.slip, names)
+        fixed = {k: v for k, v in self.fixed.items() if k in names}
+        period = float(np.median(target.cycles["period"]))
+        length = target.record.time.size
+        original = target.duration
+        target.duration = original + period
+        try:
+            run = self._simulate(ModelState(law=law, effects={**law_eff, **fixed}), noise=False)[0]
+        finally:
+            target.duration = original
+        if run is None:
+            return []
+        start = int(np.searchsorted(run["time"], TRANSIENT))
+        shift = max(int(period * target.rate) // max(self.null_replicates, 1), 1)
+        rng = np.random.default_rng(12345)
+        gaps = []
+        for k in range(self.null_replicates):
+            i0 = start + k * shift
+            w, q = run["speed"][i0:i0 + length], run["torque"][i0:i0 + length]
+            if w.size < length:
+                break
+            record = record_from_arrays(np.arange(length) / target.rate,
+                                        w + target.noise[0] * rng.standard_normal(length),
+                                        q + target.noise[1] * rng.standard_normal(length),
+                                        target.omega, source=f"null replicate {k}")
+            replica = copy.copy(self)
+            try:
+                replica.target = RecordTarget(record, self.config, target.omega)
+            except StickslipError:  # too few cycles to cross-validate: no level from it
+                continue
+            replica.fixed, replica.effects_ = dict(fixed), list(self.effects_)
+            gaps.append(replica._cv(names)[0])
+        return gaps
+
+    def _floor(self, names) -> tuple[float, list]:
+        """(gap floor, null gaps) of the current model ``names`` on this record."""
+        if self.gap_floor is not None:
+            return float(self.gap_floor), []
+        gaps = self._null_gaps(names)
+        return max(NULL_FACTOR * float(np.median(gaps)) if gaps else 0.0, GAP_FLOOR), gaps
 
     # -- one model on one fold -------------------------------------------------------------
     def _refine_shape(self, state, residual, train_s, train_c):
@@ -294,10 +377,10 @@ class Diagnosis:
         gap, parts = self.target.gap(sim, residual, held_s, held_c)
         return gap, parts, state
 
-    def _cv(self, names, extra=None):
+    def _cv(self, names, extra=None, start=None):
         gaps, parts, states = [], [], []
         for fold in range(FOLDS):
-            g, p, s = self._fit_and_score(names, extra, fold)
+            g, p, s = self._fit_and_score(names, extra, fold, start)
             gaps.append(g)
             parts.append(p)
             states.append(s)
@@ -312,12 +395,14 @@ class Diagnosis:
         self.effects_ = []
         gap, parts, _ = self._cv(names)
         self.gap_before_, self.parts_before_ = gap, parts
+        self.gap_floor_, self.null_gaps_ = self._floor(names)
+        self.history_null_ = [self.null_gaps_]  # the null gaps of each round's model
         self.where_ = localise(parts)
         self.history_ = []
         self.candidates_ = None
         current_gap, current_law = gap, parts["law"]
         while len(self.effects_) < self.max_effects:
-            if self.effects_ and current_gap < self.gap_floor:
+            if self.effects_ and current_gap < self.gap_floor_:
                 break  # the augmented model is as close as models without a missing effect
             candidates = []
             for name in EFFECTS:
@@ -334,7 +419,7 @@ class Diagnosis:
             candidates.sort(key=lambda c: c["score"])
             for c in candidates:
                 c["significant"] = bool(
-                    current_gap >= self.gap_floor and c["improvement"] > self.significance
+                    current_gap >= self.gap_floor_ and c["improvement"] > self.significance
                     and (EFFECTS[c["effect"]].level != "law"
                          or c["law_improvement"] > self.law_significance))
             if self.candidates_ is None:
@@ -357,6 +442,9 @@ class Diagnosis:
                 current_gap, current_law = refit_gap, refit_parts["law"]
             else:
                 current_gap, current_law = best["score"], best["parts"]["law"]
+            # the level of records the augmented model makes of itself
+            self.gap_floor_, self.null_gaps_ = self._floor(names)
+            self.history_null_.append(self.null_gaps_)
         self.gap_after_ = current_gap
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
@@ -366,7 +454,7 @@ class Diagnosis:
         self.structure_ = self.target.residual_structure(residual)
         structured = (self.structure_["line_ratio"] > LINE_LIMIT
                       or abs(self.structure_["trend_t"]) > TREND_LIMIT)
-        self.explained_ = bool(current_gap < self.gap_floor and not structured)
+        self.explained_ = bool(current_gap < self.gap_floor_ and not structured)
         self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
         self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
         self.names_ = names
@@ -375,10 +463,11 @@ class Diagnosis:
     def result(self) -> DiagnosisResult:
         """The named result of :meth:`fit`."""
         unexplained = None if self.explained_ else unexplained_text(
-            self.gap_after_, self.gap_floor, self.where_, self.structure_)
+            self.gap_after_, self.gap_floor_, self.where_, self.structure_)
         return DiagnosisResult(
             missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
-            unexplained=unexplained, gap_floor=self.gap_floor, gap_before=self.gap_before_,
+            unexplained=unexplained, gap_floor=self.gap_floor_, null_gaps=list(self.null_gaps_),
+            gap_before=self.gap_before_,
             gap_after=self.gap_after_, where=self.where_,
             candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
             parameters=self.parameters_, gap_parts_before=self.parts_before_,
@@ -421,7 +510,8 @@ def unexplained_text(gap: float, floor: float, where: str, structure: dict) -> s
     parts = []
     if gap >= floor:
         parts.append(f"the final gap {gap:.3g} is {gap / floor:.3g} times the level of records "
-                     f"without a missing effect ({floor:g}); it lies in {where}")
+                     f"without a missing effect ({floor:.3g}, from records the model makes of "
+                     f"itself at this length and noise); it lies in {where}")
     if structure["line_ratio"] > LINE_LIMIT:
         parts.append(f"the slip-torque residual holds a periodic component at "
                      f"{structure['line_hz']:.3g} Hz ({structure['line_ratio']:.3g} times its "
