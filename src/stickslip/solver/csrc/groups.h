@@ -25,6 +25,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
+    const int pi = A->drive == 1;  /* a PI drive, folded (lanes.h's pi_fold_init) */
     SUFFIX(lanes_t) L[G];
     int failed = 0;
     UNROLL_G for (int g = 0; g < G; g++) {
@@ -33,7 +34,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             L[g].factor = NULL;
         }
     }
-    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
+    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 9 * (size_t)m * G);
     if (scratch == NULL) {
         for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
@@ -41,7 +42,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
     VD *Q = scratch, *VP = Q + m * G, *V = VP + m * G, *TERMS = V + m * G, *TERMS3 = TERMS + m * G;
-    VD *BASE = TERMS3 + m * G, *QB = BASE + m * G;
+    VD *BASE = TERMS3 + m * G, *QB = BASE + m * G, *X1T = QB + m * G, *X2T = X1T + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
     /* what the stages' begin takes that the steps do not change: cg t_static, and with a
@@ -49,6 +50,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
      * (scale * (1 / scale_old), or scale * 0 where scale_old is 0: the first solve, a restart) */
     const int const_factor = A->n_factor == 1;
     VD cg_ts[G], scale2[G], scale3[G], ratio2[G], ratio3[G], zero2[G], zero3[G];
+    VD X1[G], X2[G];  /* a PI drive's sums of the end-of-step states (lanes.h's pi_end_sums) */
     SUFFIX(last_solve) last[G];
     SUFFIX(stage_t) S[G];
     VL alive[G], stuck[G];
@@ -61,6 +63,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         slope2[g] = k2[g] * L[g].inv2;
         slope3[g] = k3[g] * L[g].inv3;
         alpha2[g] = p2[g] = zero;
+        X1[g] = X2[g] = zero;
         torque3[g] = L[g].t_old;
         w3[g] = top_speed;
         kicked[g] = zero;
@@ -106,18 +109,36 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
                 r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
             }
-            for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
-            if (n == 0) {
+            if (!pi)  /* (a PI drive's loop below takes v in a local) */
+                for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
+            if (n == 0 && pi) {
+                alpha2[g] = SUFFIX(pi_end_sums)(Lg, q, vp, terms, X1T + g * m, X2T + g * m, m,
+                                                top_speed, &X1[g], &X2[g]);
+            } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
                 alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             }
             VD wb = alpha2[g] + Lg->beta2 * kicked[g];
             VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
-            for (int i = 0; i < m; i++) {
-                base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
-                qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
-                terms3[i] = Lg->phi[i] * base[i];
+            if (pi) {  /* the drive's stage torques; the lines of lanes.h's block */
+                VD tm1, a2;
+                SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
+                for (int i = 0; i < m; i++) {  /* in locals: no store and reload */
+                    VD vi = FMA(-Lg->kick[i], kicked[g], vp[i]), qi = q[i];
+                    VD b = FMA(Lg->bq[i], qi, Lg->bv[i] * vi);
+                    VD c = FMA(Lg->qq[i], qi, Lg->qv[i] * vi);
+                    b = FMA(Lg->dr_psi[i], a2, FMA(Lg->psi_d1[i], tm1, b));
+                    base[i] = b;
+                    qb[i] = FMA(Lg->drg_psi[i], tm1, c);
+                    terms3[i] = Lg->phi[i] * b;
+                }
+            } else {
+                for (int i = 0; i < m; i++) {
+                    base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
+                    qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
+                    terms3[i] = Lg->phi[i] * base[i];
+                }
             }
             alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
@@ -155,12 +176,27 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
             wb3[g] = alpha3[g] + Lg->beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
-            for (int i = 0; i < m; i++) {
-                vp[i] = FMA(Lg->cv[i], torque2, base[i]);
-                q[i] = FMA(Lg->cq[i], torque2, qb[i]);
-                terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
+            if (pi) {  /* pi_end_sums's lines, fused with the updates */
+                VD *x1 = X1T + g * m, *x2 = X2T + g * m;
+                for (int i = 0; i < m; i++) {
+                    VD vpi = FMA(Lg->cv[i], torque2, base[i]), qi = FMA(Lg->cq[i], torque2, qb[i]);
+                    vp[i] = vpi;
+                    q[i] = qi;
+                    terms[i] = FMA(Lg->c1[i], vpi, Lg->c2[i] * qi);
+                    x1[i] = FMA(Lg->x1_vp[i], vpi, Lg->x1_q[i] * qi);
+                    x2[i] = FMA(Lg->x2_vp[i], vpi, Lg->x2_q[i] * qi);
+                }
+                X1[g] = SUFFIX(sum)(x1, m);
+                X2[g] = SUFFIX(sum)(x2, m);
+                alpha2[g] = (top_speed + SUFFIX(sum)(terms, m)) + Lg->pi_alpha2_t0;
+            } else {
+                for (int i = 0; i < m; i++) {
+                    vp[i] = FMA(Lg->cv[i], torque2, base[i]);
+                    q[i] = FMA(Lg->cq[i], torque2, qb[i]);
+                    terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
+                }
+                alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             }
-            alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             VD s3, r3;
             if (const_factor) {
                 s3 = scale3[g];
@@ -206,7 +242,9 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
             VD top_acc = zero;
-            if (want_top) {
+            if (want_top && pi) {
+                Lg->speed_new = SUFFIX(pi_top_end)(Lg, q, vp, V + g * m, torque3[g], m, top_speed, &top_acc);
+            } else if (want_top) {
                 for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
                 top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
             }

@@ -82,6 +82,17 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
     return 0;
 }
 
+/* 1: the blocks fold the explicit stages per mode (the stiff drive, a PI drive); 0: the
+ * coupled path (mud damping, a measured drive) */
+static int runs_folded(const kernel_args *A)
+{
+    if (!A->has_extra) return 1;
+    if (A->drive != 1) return 0;
+    for (int64_t i = 0; i < A->m * A->m; i++)
+        if (A->extra_damping[i] != 0.0 || (i < A->m && A->extra_force[i] != 0.0)) return 0;
+    return 1;
+}
+
 /* ---- one lane: plain doubles (every compiler) ---- */
 #define W 1
 #include "width.h"
@@ -184,19 +195,20 @@ int stickslip_integrate(const kernel_args *A, int lanes)
     const block_fn drive_codes[] = {block_drive_g8_w4, block_drive_g6_w4, block_drive_g4_w4,
                                     block_drive_g2_w4};
 #endif
-    if (lanes >= 8 && !A->has_extra)
+    const int folded = runs_folded(A);
+    if (lanes >= 8 && folded)
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
-    if (lanes >= 8 && A->has_extra && A->drive)  /* a top drive (never with mud damping) */
+    if (lanes >= 8 && !folded && A->drive)  /* a measured drive (never with mud damping) */
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) drive_codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
-        for (; r0 < n; r0 += VEC_LANES) (A->has_extra ? BLOCK_VEC : BLOCK_VEC_G1)(A, C, r0);
+        for (; r0 < n; r0 += VEC_LANES) (folded ? BLOCK_VEC_G1 : BLOCK_VEC)(A, C, r0);
     for (; r0 < n; r0++) {
-        if (A->has_extra) block_w1(A, C, r0);
-        else block_w1v(A, C, r0);
+        if (folded) block_w1v(A, C, r0);
+        else block_w1(A, C, r0);
     }
 #else
     (void)lanes;

@@ -273,6 +273,9 @@ typedef struct {
     VD *dphi;  /* the drive's modal row (phi_top or Gamma), per lane */
     VD *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
     VD cg, inv_cg, beta2, beta3, top_bit;
+    /* a PI drive folded into the step (pi_fold_init) */
+    VD *x1_vp, *x1_q, *x2_vp, *x2_q, *psi_d1, *dr_psi, *drg_psi;
+    VD kp_psi_kick, pi_y, pi_tm1_gain, pi_alpha2_t0;
 } SUFFIX(lanes_t);
 
 static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
@@ -281,6 +284,90 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
     aligned_free_(L->modal);
     L->factor = NULL;
     L->modal = NULL;
+}
+
+/* A PI drive in the folded step (docs/top_drive.md, "The fold"): with psi = phi_top the
+ * feedback adds psi Tm1 and psi Tm2 to the explicit stages' accelerations, where
+ * Tm1 = T0 - X1 + kp (psi.kick) T3_prev, Tm2 = A2 + kp (psi.kick) T2 and
+ * A2 = T0 - kp gdt |psi|^2 Tm1 - X2 + y T3_prev, X1 and X2 sums over the end-of-step states
+ * (x1, x2 below). Per lane, scalar code (the same bits in every width): the sums' modal rows,
+ * the states' updates (vp += psi d1 Tm1 + dr psi A2, q += dr gdt psi Tm1, d1 = dd - dr gdt
+ * txo), and the parts proportional to the stage torques folded into c1, c2, cv and the betas
+ * (alpha2 += gdt (phi.psi) (T0 - X1)). Called once torque0 is set. */
+static void SUFFIX(pi_fold_init)(const kernel_args *A, SUFFIX(lanes_t) *L)
+{
+    const int m = (int)A->m;
+    const double dt = A->dt, gdt = A->gamma * dt, dd = dt * A->delta, dr = dt * (1.0 - A->delta);
+    for (int l = 0; l < W; l++) {
+        const double kp = LANE(L->kp, l), ki = LANE(L->ki, l);
+        double psi_kick = 0.0, psi_txo_kick = 0.0, psi_psi = 0.0, phi_psi = 0.0;
+        for (int i = 0; i < m; i++) {
+            const double psi = LANE(L->dphi[i], l), txo = LANE(L->txo[i], l);
+            psi_kick += psi * LANE(L->kick[i], l);
+            psi_txo_kick += (psi * txo) * LANE(L->kick[i], l);
+            psi_psi += psi * psi;
+            phi_psi += LANE(L->phi[i], l) * psi;
+        }
+        const double kp_psi_kick = kp * psi_kick, gdt_phi_psi = gdt * phi_psi;
+        for (int i = 0; i < m; i++) {
+            const double psi = LANE(L->dphi[i], l), txo = LANE(L->txo[i], l);
+            LANE(L->x1_vp[i], l) = kp * psi;
+            LANE(L->x1_q[i], l) = ki * psi;
+            LANE(L->x2_vp[i], l) = (kp + ki * gdt) * psi - (kp * gdt) * (psi * txo);
+            LANE(L->x2_q[i], l) = ki * psi - (kp * gdt) * (psi * LANE(L->om2[i], l));
+            LANE(L->psi_d1[i], l) = psi * (dd - (dr * gdt) * txo);
+            LANE(L->dr_psi[i], l) = dr * psi;
+            LANE(L->drg_psi[i], l) = (dr * gdt) * psi;
+            LANE(L->c1[i], l) = LANE(L->c1[i], l) - gdt_phi_psi * (kp * psi);
+            LANE(L->c2[i], l) = LANE(L->c2[i], l) - gdt_phi_psi * (ki * psi);
+            LANE(L->cv[i], l) = LANE(L->cv[i], l) + (dr * psi) * kp_psi_kick;
+        }
+        LANE(L->beta2, l) = LANE(L->beta2, l) + gdt_phi_psi * kp_psi_kick;
+        LANE(L->beta3, l) = LANE(L->beta3, l) + (dr * phi_psi) * kp_psi_kick;
+        LANE(L->kp_psi_kick, l) = kp_psi_kick;
+        LANE(L->pi_y, l) = (kp + ki * gdt) * psi_kick - (kp * gdt) * psi_txo_kick;
+        LANE(L->pi_tm1_gain, l) = -(kp * gdt) * psi_psi;
+        LANE(L->pi_alpha2_t0, l) = gdt_phi_psi * LANE(L->torque0, l);
+    }
+}
+
+/* the PI drive's torque at (psi.v, psi.q) */
+ALWAYS VD SUFFIX(pi_torque)(const SUFFIX(lanes_t) *L, VD psi_v, VD psi_q)
+{
+    return (L->torque0 - L->kp * psi_v) - L->ki * psi_q;
+}
+
+/* the stage torques Tm1 and A2 (Tm2 without its T2 part) once T3_prev (kicked) is known */
+ALWAYS void SUFFIX(pi_stage_torques)(const SUFFIX(lanes_t) *L, VD x1, VD x2, VD kicked, VD *tm1, VD *a2)
+{
+    VD t1 = FMA(L->kp_psi_kick, kicked, L->torque0 - x1);
+    *a2 = FMA(L->pi_y, kicked, FMA(L->pi_tm1_gain, t1, L->torque0 - x2));
+    *tm1 = t1;
+}
+
+/* alpha2 (from the folded c1, c2), X1 and X2 of the end-of-step states; the per-mode lines
+ * are those of the blocks' fused loops */
+ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *vp, VD *terms, VD *x1,
+                              VD *x2, int m, VD top_speed, VD *X1, VD *X2)
+{
+    for (int i = 0; i < m; i++) {
+        terms[i] = FMA(L->c1[i], vp[i], L->c2[i] * q[i]);
+        x1[i] = FMA(L->x1_vp[i], vp[i], L->x1_q[i] * q[i]);
+        x2[i] = FMA(L->x2_vp[i], vp[i], L->x2_q[i] * q[i]);
+    }
+    *X1 = SUFFIX(sum)(x1, m);
+    *X2 = SUFFIX(sum)(x2, m);
+    return (top_speed + SUFFIX(sum)(terms, m)) + L->pi_alpha2_t0;
+}
+
+/* a PI drive's top speed (returned) and torque at the end of a step; v a work array */
+ALWAYS VD SUFFIX(pi_top_end)(const SUFFIX(lanes_t) *L, const VD *q, const VD *vp, VD *v, VD torque3,
+                             int m, VD top_speed, VD *motor)
+{
+    for (int i = 0; i < m; i++) v[i] = FMA(-L->kick[i], torque3, vp[i]);
+    VD psi_v = SUFFIX(dot)(L->dphi, v, m);
+    *motor = SUFFIX(pi_torque)(L, psi_v, SUFFIX(dot)(L->dphi, q, m));
+    return top_speed + psi_v;
 }
 
 #define LOAD(dst, src) for (int l = 0; l < W; l++) LANE(dst, l) = (src)[ridx[l]]
@@ -310,7 +397,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     L->hyst_on = ~EQ(L->g1, zero);
     const int m = (int)A->m;
     L->factor = NULL;
-    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 15 * (size_t)m);
+    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 22 * (size_t)m);
     if (L->modal == NULL) {
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
@@ -319,6 +406,8 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
     L->dphi = L->modal + (size_t)14 * m;
+    VD **pi_fields[] = {&L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
+    for (int f = 0; f < 7; f++) *pi_fields[f] = L->modal + (size_t)(15 + f) * m;
     for (int l = 0; l < W; l++) {
         /* with per-realization modes the drive's row is per realization too */
         const double *dphi = A->drive_phi + (A->modal_per_real ? ridx[l] * m : 0);
@@ -352,6 +441,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
     L->torque0 = L->t_old;  /* a PI drive starts at the starting bit torque */
+    if (A->drive == 1) SUFFIX(pi_fold_init)(A, L);
     L->top_old = A->drive == 1 ? L->torque0 : L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
@@ -481,7 +571,7 @@ ALWAYS void SUFFIX(solve_lockstep)(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L,
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
 static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
-    const int m = (int)A->m, extra = (int)A->has_extra;
+    const int m = (int)A->m, extra = !runs_folded(A), pi = A->drive == 1;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta;
     const VD zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
     SUFFIX(lanes_t) L;
@@ -495,6 +585,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     const VD k2 = (beta2 - cg * (one - L.mu2)) * inv_cg, k3 = (beta3 - cg * (one - L.mu3)) * inv_cg;
     const VD slope2 = k2 * L.inv2, slope3 = k3 * L.inv3;
     VD alpha2 = zero, p2 = zero, wbe3;
+    VD X1 = zero, X2 = zero;  /* a folded PI drive's sums of the last step's end states */
 
     /* vp: the velocities before the last stage's kick (v = vp - kick T3) */
     VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
@@ -506,6 +597,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     VD *q = scratch, *vp = q + m, *v = vp + m, *q2 = v + m, *v2 = q2 + m, *e1v = v2 + m;
     VD *e1x = e1v + m, *e2x = e1x + m, *terms = e2x + m, *terms3 = terms + m, *base = terms3 + m;
     VD *qb = base + m, *dx = qb + m, *dscratch = dx + m;  /* the drive's terms */
+    VD *x1 = q2, *x2 = v2;  /* the folded PI drive's sums' terms */
     for (int i = 0; i < m; i++) q[i] = vp[i] = e1x[i] = e2x[i] = zero;
     const VD top0 = L.w_old;  /* the top speed at t = 0 */
     VD torque2 = zero, torque3 = L.t_old, w2, w3 = top0, motor = zero;
@@ -526,15 +618,23 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         if (!extra) {
             /* the end-of-step states are linear in T2: vp = base + cv T2, q = qb + cq T2 */
             for (int i = 0; i < m; i++) v[i] = FMA(-L.kick[i], kicked, vp[i]);
-            if (n == 0) {
+            if (n == 0 && pi) {
+                alpha2 = SUFFIX(pi_end_sums)(&L, q, vp, terms, x1, x2, m, top_speed, &X1, &X2);
+            } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
                 alpha2 = top_speed + SUFFIX(sum)(terms, m);
             }
             wb = alpha2 + beta2 * kicked;
             VD wbe = n == 0 ? (wb - cg * (one - L.mu2) * torque3) * L.inv2 : SEL(alive, p2 - slope2 * w3, zero);
+            VD tm1 = zero, a2 = zero;
+            if (pi) SUFFIX(pi_stage_torques)(&L, X1, X2, kicked, &tm1, &a2);
             for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
                 base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
                 qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
+                if (pi) {
+                    base[i] = FMA(L.dr_psi[i], a2, FMA(L.psi_d1[i], tm1, base[i]));
+                    qb[i] = FMA(L.drg_psi[i], tm1, qb[i]);
+                }
                 terms3[i] = L.phi[i] * base[i];
             }
             VD alpha3 = top_speed + SUFFIX(sum)(terms3, m);
@@ -546,9 +646,13 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
             for (int i = 0; i < m; i++) {
                 vp[i] = FMA(L.cv[i], torque2, base[i]);
                 q[i] = FMA(L.cq[i], torque2, qb[i]);
-                terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
             }
-            alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
+            if (pi) {  /* for the next step */
+                alpha2 = SUFFIX(pi_end_sums)(&L, q, vp, terms, x1, x2, m, top_speed, &X1, &X2);
+            } else {
+                for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
+                alpha2 = top_speed + SUFFIX(sum)(terms, m);
+            }
         } else {  /* mud damping or a top drive: the modes coupled; sum wb directly */
             const int drive = (int)A->drive;
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * kicked;
@@ -589,9 +693,12 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         VD top_acc = L.top_bit * torque3 + SUFFIX(sum)(terms, m);
         VD speed_new = L.speed_new;
         /* a PI drive's top speed and torque at the end of the step, where this step or the
-         * next holds an output sample (record interpolates between the two) */
+         * next holds an output sample (record interpolates between the two); folded, at
+         * every step (the values groups.h computes where they are due) */
         const int wanted = k < A->n_out && k * A->out_dt <= ((n + 1) * dt + dt) * (1.0 + 1e-12);
-        if (A->drive == 1 && wanted) {
+        if (pi && !extra) {
+            speed_new = SUFFIX(pi_top_end)(&L, q, vp, v, torque3, m, top_speed, &top_acc);
+        } else if (A->drive == 1 && wanted) {
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * torque3;
             for (int i = 0; i < m; i++) terms[i] = L.dphi[i] * v[i];
             speed_new = top_speed + SUFFIX(sum)(terms, m);

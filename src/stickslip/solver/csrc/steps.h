@@ -70,6 +70,9 @@ ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, 
                 A->out_torque[o + kk] = LANE(L->t_old, l) + theta * (LANE(torque3, l) - LANE(L->t_old, l));
                 A->out_acc[o + kk] = LANE(L->a_old, l) + theta * (LANE(a_new, l) - LANE(L->a_old, l));
                 A->out_top[o + kk] = LANE(L->top_old, l) + theta * (LANE(top_acc, l) - LANE(L->top_old, l));
+                if (A->drive)
+                    A->out_top_speed[o + kk] = LANE(L->speed_old, l)
+                                               + theta * (LANE(L->speed_new, l) - LANE(L->speed_old, l));
             }
         }
         while (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) (*k)++;
@@ -78,6 +81,7 @@ ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, 
     L->t_old = SEL(*alive, torque3, L->t_old);
     L->a_old = SEL(*alive, a_new, L->a_old);
     L->top_old = SEL(*alive, top_acc, L->top_old);
+    if (A->drive) L->speed_old = SEL(*alive, L->speed_new, L->speed_old);
     return bad;
 }
 
