@@ -1,5 +1,6 @@
 /* G vectors of W lanes stepped together (a block of W G realizations), for the runs without
- * mud damping. One vector's block is one dependency chain (Newton solve after Newton solve)
+ * mud damping or a measured drive (the stiff drive, a PI drive folded in: lanes.h's
+ * pi_fold_init). One vector's block is one dependency chain (Newton solve after Newton solve)
  * and the CPU waits on its latency; G independent chains in flight fill those waits. Each
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
@@ -121,26 +122,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD wb = alpha2[g] + Lg->beta2 * kicked[g];
             VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
-            if (pi) {  /* the drive's stage torques; the lines of lanes.h's block */
-                VD tm1, a2;
-                SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
-                for (int i = 0; i < m; i++) {  /* in locals: no store and reload */
-                    VD vi = FMA(-Lg->kick[i], kicked[g], vp[i]), qi = q[i];
-                    VD b = FMA(Lg->bq[i], qi, Lg->bv[i] * vi);
-                    VD c = FMA(Lg->qq[i], qi, Lg->qv[i] * vi);
-                    b = FMA(Lg->dr_psi[i], a2, FMA(Lg->psi_d1[i], tm1, b));
-                    base[i] = b;
-                    qb[i] = FMA(Lg->drg_psi[i], tm1, c);
-                    terms3[i] = Lg->phi[i] * b;
-                }
+            if (pi) {  /* lanes.h's pi_stage2 */
+                alpha3[g] = SUFFIX(pi_stage2)(Lg, kicked[g], X1[g], X2[g], vp, q, base, qb, m, top_speed);
             } else {
                 for (int i = 0; i < m; i++) {
                     base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
                     qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
                     terms3[i] = Lg->phi[i] * base[i];
                 }
+                alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             }
-            alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
             SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
@@ -176,19 +167,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
             wb3[g] = alpha3[g] + Lg->beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
-            if (pi) {  /* pi_end_sums's lines, fused with the updates */
-                VD *x1 = X1T + g * m, *x2 = X2T + g * m;
-                for (int i = 0; i < m; i++) {
-                    VD vpi = FMA(Lg->cv[i], torque2, base[i]), qi = FMA(Lg->cq[i], torque2, qb[i]);
-                    vp[i] = vpi;
-                    q[i] = qi;
-                    terms[i] = FMA(Lg->c1[i], vpi, Lg->c2[i] * qi);
-                    x1[i] = FMA(Lg->x1_vp[i], vpi, Lg->x1_q[i] * qi);
-                    x2[i] = FMA(Lg->x2_vp[i], vpi, Lg->x2_q[i] * qi);
-                }
-                X1[g] = SUFFIX(sum)(x1, m);
-                X2[g] = SUFFIX(sum)(x2, m);
-                alpha2[g] = (top_speed + SUFFIX(sum)(terms, m)) + Lg->pi_alpha2_t0;
+            if (pi) {
+                alpha2[g] = SUFFIX(pi_stage3)(Lg, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
             } else {
                 for (int i = 0; i < m; i++) {
                     vp[i] = FMA(Lg->cv[i], torque2, base[i]);

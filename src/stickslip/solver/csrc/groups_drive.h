@@ -1,5 +1,5 @@
-/* G vectors of W lanes stepped together for the runs with a top drive (PI or measured) and no
- * mud damping: lanes.h's coupled block (its `extra` branch, whose distributed terms are then
+/* G vectors of W lanes stepped together for the runs with a measured top drive (a PI drive runs
+ * folded, groups.h): lanes.h's coupled block (its `extra` branch, whose distributed terms are then
  * zero and left out: x - 0 is x) with the Newton solves of the G groups in lockstep, as
  * groups.h does for the folded block. Each group performs the operations of the coupled block
  * in the same order, so a realization's bits are those of one lane.

@@ -360,6 +360,81 @@ ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *v
     return (top_speed + SUFFIX(sum)(terms, m)) + L->pi_alpha2_t0;
 }
 
+/* one mode of a folded PI step's stage 2 (the explicit stages with the drive's torques):
+ * base, qb, and the term phi base of alpha3 */
+ALWAYS VD SUFFIX(pi_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
+                                 const VD *vp, const VD *q, VD *base, VD *qb)
+{
+    VD v = FMA(-L->kick[i], kicked, vp[i]), qi = q[i];
+    VD b = FMA(L->bq[i], qi, L->bv[i] * v), c = FMA(L->qq[i], qi, L->qv[i] * v);
+    b = FMA(L->dr_psi[i], a2, FMA(L->psi_d1[i], tm1, b));
+    base[i] = b;
+    qb[i] = FMA(L->drg_psi[i], tm1, c);
+    return L->phi[i] * b;
+}
+
+/* one mode of a folded PI step's stage 3: vp, q, and the terms of alpha2, X1, X2 */
+ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, const VD *base,
+                                   const VD *qb, VD *vp, VD *q, VD *t)
+{
+    VD vpi = FMA(L->cv[i], torque2, base[i]), qi = FMA(L->cq[i], torque2, qb[i]);
+    vp[i] = vpi;
+    q[i] = qi;
+    t[0] = FMA(L->c1[i], vpi, L->c2[i] * qi);
+    t[1] = FMA(L->x1_vp[i], vpi, L->x1_q[i] * qi);
+    t[2] = FMA(L->x2_vp[i], vpi, L->x2_q[i] * qi);
+}
+
+/* partial sums y[k][j] over modes i = j mod 4, in sum()'s order, of `terms` terms a mode:
+ * MODE(i, t) writes mode i's terms to t[0..terms) */
+#define PI_SUMS(y, terms, m, MODE)                                                      \
+    do {                                                                                \
+        VD t_[3];                                                                       \
+        for (int j = 0; j < 4; j++) {                                                   \
+            if (j < (m)) { MODE(j, t_); } else for (int k = 0; k < (terms); k++) t_[k] = zero; \
+            for (int k = 0; k < (terms); k++) y[k][j] = t_[k];                         \
+        }                                                                               \
+        int i_ = 4;                                                                     \
+        for (; i_ + 4 <= (m); i_ += 4)                                                  \
+            for (int j = 0; j < 4; j++) {                                               \
+                MODE(i_ + j, t_);                                                       \
+                for (int k = 0; k < (terms); k++) y[k][j] = y[k][j] + t_[k];           \
+            }                                                                           \
+        if (i_ < (m))                                                                   \
+            for (int j = 0; j < 4; j++) {                                               \
+                if (i_ + j < (m)) { MODE(i_ + j, t_); } else for (int k = 0; k < (terms); k++) t_[k] = zero; \
+                for (int k = 0; k < (terms); k++) y[k][j] = y[k][j] + t_[k];           \
+            }                                                                           \
+    } while (0)
+#define PI_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
+
+/* stage 2 of a folded PI step over all modes: alpha3 (sum(phi base), as sum() adds it) */
+ALWAYS VD SUFFIX(pi_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD X1, VD X2, const VD *vp,
+                            const VD *q, VD *base, VD *qb, int m, VD top_speed)
+{
+    const VD zero = BCAST(0.0);
+    VD tm1, a2, y[1][4];
+    SUFFIX(pi_stage_torques)(L, X1, X2, kicked, &tm1, &a2);
+#define MODE2(i, t) (t)[0] = SUFFIX(pi_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
+    PI_SUMS(y, 1, m, MODE2);
+#undef MODE2
+    return top_speed + PI_TOTAL(y, 0);
+}
+
+/* stage 3 of a folded PI step over all modes: alpha2 (returned), X1, X2 (pi_end_sums's) */
+ALWAYS VD SUFFIX(pi_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base, const VD *qb,
+                            VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)
+{
+    const VD zero = BCAST(0.0);
+    VD y[3][4];
+#define MODE3(i, t) SUFFIX(pi_stage3_mode)(L, i, torque2, base, qb, vp, q, t)
+    PI_SUMS(y, 3, m, MODE3);
+#undef MODE3
+    *X1 = PI_TOTAL(y, 1);
+    *X2 = PI_TOTAL(y, 2);
+    return (top_speed + PI_TOTAL(y, 0)) + L->pi_alpha2_t0;
+}
+
 /* a PI drive's top speed (returned) and torque at the end of a step; v a work array */
 ALWAYS VD SUFFIX(pi_top_end)(const SUFFIX(lanes_t) *L, const VD *q, const VD *vp, VD *v, VD torque3,
                              int m, VD top_speed, VD *motor)
@@ -567,7 +642,8 @@ ALWAYS void SUFFIX(solve_lockstep)(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L,
  * before: wb2 = alpha2 + beta2 T3(previous step), wb3 = alpha3 + beta3 T2, with constant
  * betas. The alphas are computed from the states before that torque is known, so the chain
  * from one Newton solve to the next is a multiply-add long, and the modal updates overlap
- * with the solves. (With mud damping the extra terms enter too: there wb is summed directly.)
+ * with the solves; a PI drive's feedback folds into the same form (pi_fold_init). (With mud
+ * damping or a measured drive the extra terms enter too: there wb is summed directly.)
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
 static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
@@ -626,32 +702,31 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
             }
             wb = alpha2 + beta2 * kicked;
             VD wbe = n == 0 ? (wb - cg * (one - L.mu2) * torque3) * L.inv2 : SEL(alive, p2 - slope2 * w3, zero);
-            VD tm1 = zero, a2 = zero;
-            if (pi) SUFFIX(pi_stage_torques)(&L, X1, X2, kicked, &tm1, &a2);
-            for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
-                base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
-                qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
-                if (pi) {
-                    base[i] = FMA(L.dr_psi[i], a2, FMA(L.psi_d1[i], tm1, base[i]));
-                    qb[i] = FMA(L.drg_psi[i], tm1, qb[i]);
+            VD alpha3;
+            if (pi) {  /* the drive's torques folded in */
+                alpha3 = SUFFIX(pi_stage2)(&L, kicked, X1, X2, vp, q, base, qb, m, top_speed);
+            } else {
+                for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
+                    base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
+                    qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
+                    terms3[i] = L.phi[i] * base[i];
                 }
-                terms3[i] = L.phi[i] * base[i];
+                alpha3 = top_speed + SUFFIX(sum)(terms3, m);
             }
-            VD alpha3 = top_speed + SUFFIX(sum)(terms3, m);
             VD p3 = (alpha3 + k3 * wb) * L.inv3;
             torque2 = SUFFIX(stage)(wb, wbe, cg, inv_cg, L.mu2, L.inv2, hyst, fac2, L.a0, L.a1,
                                     L.a2, L.a3, L.t_static, &stuck, alive, &w2, &last);
             wb = alpha3 + beta3 * torque2;
             wbe3 = SEL(alive, p3 - slope3 * w2, zero);
-            for (int i = 0; i < m; i++) {
-                vp[i] = FMA(L.cv[i], torque2, base[i]);
-                q[i] = FMA(L.cq[i], torque2, qb[i]);
-            }
             if (pi) {  /* for the next step */
-                alpha2 = SUFFIX(pi_end_sums)(&L, q, vp, terms, x1, x2, m, top_speed, &X1, &X2);
+                alpha2 = SUFFIX(pi_stage3)(&L, torque2, base, qb, vp, q, m, top_speed, &X1, &X2);
             } else {
-                for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
-                alpha2 = top_speed + SUFFIX(sum)(terms, m);
+                for (int i = 0; i < m; i++) {
+                    vp[i] = FMA(L.cv[i], torque2, base[i]);
+                    q[i] = FMA(L.cq[i], torque2, qb[i]);
+                    terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
+                }
+                alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
             }
         } else {  /* mud damping or a top drive: the modes coupled; sum wb directly */
             const int drive = (int)A->drive;
