@@ -8,11 +8,17 @@ CPU time of the calling thread (the kernels run on it), best of ``--repeats``:
 2. one realization, C kernel;
 3. a drive whose dynamics are the stiff drive's (a PI drive of 10^7 kg m^2, a constant measured
    speed), so that the ratio is the cost of a step and not of other dynamics.
+
+With ``--against LIB`` (another build of the C kernel, e.g. a copy of an older commit's
+``_kernel*.so``) the two builds run in interleaved rounds in one process (the 2-core machine is
+shared: only ratios taken together are trustworthy): each drive's time in both, their ratio
+and each build's ratio to its own stiff drive.
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import time
 
 import numpy as np
@@ -31,6 +37,49 @@ def cases():
             ("measured, constant speed", TopDrive("measured", speed=np.full(10, OMEGA), rate=1.0)),
             ("PI, 1e7 kg m2 (stiff dynamics)", critically_damped(1e7, 0.01)),
             ("PI, Well A (2900 kg m2, 38e3, 100e3)", TopDrive("pi", inertia=2900.0, kp=38e3, ki=100e3)))
+
+
+def _seconds(model, law, n, drive, duration):
+    started = time.thread_time()  # the kernel runs on the calling thread
+    integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
+              effects=SolverEffects(top_drive=drive))
+    return time.thread_time() - started
+
+
+def against(other_lib: str, rounds: int = 5, duration: float = 20.0, batch: int = 256) -> dict:
+    """This build against ``other_lib`` in interleaved rounds (best of each), CPU ms per 60 s
+    realization; one realization runs 60 s (its call overhead diluted)."""
+    other = ctypes.CDLL(other_lib)
+    other.stickslip_integrate.argtypes = [ctypes.POINTER(kernel.KernelArgs), ctypes.c_int]
+    other.stickslip_integrate.restype = ctypes.c_int
+    mine = kernel._LIB  # swapped between the runs
+    config = Config()
+    model = config.modal_model()
+    law = config.bit.build(a0=4705.8 * np.random.default_rng(0).gamma(100.0, 0.01, batch))
+    sizes = ((f"{batch} a call", law, batch, duration), ("1 a call", config.bit.build(), 1, 60.0))
+    best = {}
+    for _ in range(rounds):
+        for name, drive in cases():
+            for size, lw, n, seconds in sizes:
+                for which, lib in (("other", other), ("this", mine)):
+                    kernel._LIB = lib
+                    try:
+                        t = _seconds(model, lw, n, drive, seconds) / n * 60.0 / seconds
+                    finally:
+                        kernel._LIB = mine
+                    key = (name, size, which)
+                    best[key] = min(best.get(key, np.inf), t)
+    print(f"against {other_lib}: CPU ms per 60 s realization, best of {rounds} interleaved rounds "
+          f"(batches of {duration:g} s runs); x stiff: the drive's cost over the same build's stiff drive")
+    print(f"{'drive':40s} {'size':>10s} {'other':>7s} {'this':>7s} {'other/this':>10s} "
+          f"{'x stiff':>8s} {'(other)':>8s}")
+    stiff = cases()[0][0]
+    for name, _ in cases():
+        for size, *_ in sizes:
+            o, t = best[(name, size, "other")], best[(name, size, "this")]
+            print(f"{name:40s} {size:>10s} {1e3 * o:7.2f} {1e3 * t:7.2f} {o / t:10.2f} "
+                  f"{t / best[(stiff, size, 'this')]:8.2f} {o / best[(stiff, size, 'other')]:8.2f}")
+    return best
 
 
 def best_time(model, law, n, drive, repeats, duration):
@@ -69,4 +118,10 @@ def main(repeats: int = 3, duration: float = 60.0, batch: int = 256) -> dict:
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
-    main(parser.parse_args().repeats)
+    parser.add_argument("--against", default=None, metavar="LIB",
+                        help="another build of the C kernel (a .so) to time against this one")
+    args = parser.parse_args()
+    if args.against and "c" in kernel.available():
+        against(args.against, max(args.repeats, 5))
+    else:
+        main(args.repeats)
