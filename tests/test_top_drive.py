@@ -108,6 +108,18 @@ def test_the_kernels_agree_with_a_top_drive(field):
             assert np.max(np.abs(py[key] - c[key])) < 1e-9 * OMEGA
 
 
+@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
+@pytest.mark.parametrize("drive", [WELL_A, critically_damped(1e5, 0.002)], ids=["well_a", "high_gain"])
+def test_the_folded_pi_step_agrees_with_the_coupled_step(field, drive):
+    # the C kernel folds the PI feedback into its fast path (docs/top_drive.md, "The fold");
+    # the NumPy kernel runs the coupled step as written: the same scheme in another order
+    model, law = field
+    c = run(model, law, drive, duration=5.0, kernel_name="c")
+    py = run(model, law, drive, duration=5.0, kernel_name="numpy")
+    for key in ("bit_speed", "bit_torque", "top_speed", "top_torque"):
+        assert np.max(np.abs(py[key] - c[key])) < 1e-9 * np.max(np.abs(c[key])), key
+
+
 def _energy_terms(res, drive):
     """(change of the energy, the work that changes it) over the run, from the modal state at
     every step: the energy balance of the modal equations (see each case)."""

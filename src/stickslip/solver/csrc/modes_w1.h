@@ -1,6 +1,7 @@
 /* One realization with its modes held four to a vector (VD4), for the runs without mud
- * damping or a measured drive (the stiff drive, a PI drive folded in): the per-mode updates of lanes.h's block with the same IEEE operations in the same
- * order (sums included: sum_modes below is lanes.h's sum), four modes an instruction.
+ * damping or a measured drive (the stiff drive, a PI drive folded in): the per-mode updates
+ * of lanes.h's block with the same IEEE operations in the same order (sums included:
+ * sum_modes below is lanes.h's sum), four modes an instruction.
  * Padded modes have zero coefficients, so their states stay +0.0 and add nothing.
  * Needs lanes.h included with W = 1 before. */
 
