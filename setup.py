@@ -71,6 +71,6 @@ setup(ext_modules=[Extension(
     "stickslip.solver._kernel",
     sources=["src/stickslip/solver/csrc/kernel.c"],
     depends=[f"src/stickslip/solver/csrc/{name}" for name in
-             ("lanes.h", "steps.h", "groups.h", "groups_drive.h", "modes_w1.h", "kernel_args.h",
+             ("lanes.h", "steps.h", "groups.h", "modes_w1.h", "kernel_args.h",
               "simd.h", "width.h", "unwidth.h")],
 )], cmdclass={"build_ext": OptionalBuildExt})

@@ -74,7 +74,7 @@ def test_a_compliant_drive_changes_the_dynamics_and_outputs_its_speed_and_torque
 
 
 def _batch_and_drives():
-    # 17 realizations: 16 in a block of two vectors in flight (groups_drive.h), one in a vector
+    # 17 realizations: 16 in a block of two vectors in flight (groups.h), one in a vector
     a0 = 4705.8 * np.linspace(0.9, 1.1, 17)
     law = law_from_parameters("hysteretic", a0=a0, a1=8105.7, a2=4.02, a3=4.0, g1=1.95, g2=3e-3)
     series = np.full(200, OMEGA) + np.sin(np.arange(200) / 10)

@@ -1,7 +1,7 @@
 /* G vectors of W lanes stepped together (a block of W G realizations), for the runs without
- * mud damping or a measured drive (the stiff drive, a PI drive folded in: lanes.h's
- * pi_fold_init). One vector's block is one dependency chain (Newton solve after Newton solve)
- * and the CPU waits on its latency; G independent chains in flight fill those waits. Each
+ * mud damping (the stiff drive, or a top drive folded in: lanes.h's drive_fold_init). One
+ * vector's block is one dependency chain (Newton solve after Newton solve) and the CPU waits
+ * on its latency; G independent chains in flight fill those waits. Each
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
  * lockstep, each group iterating while it has an active lane, as it would alone. So a
@@ -26,7 +26,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
-    const int pi = A->drive == 1;  /* a PI drive, folded (lanes.h's pi_fold_init) */
+    const int pi = A->drive == 1, measured = A->drive == 2;  /* folded: lanes.h's drive_fold_init */
     SUFFIX(lanes_t) L[G];
     int failed = 0;
     UNROLL_G for (int g = 0; g < G; g++) {
@@ -66,9 +66,9 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         alpha2[g] = p2[g] = zero;
         X1[g] = X2[g] = zero;
         torque3[g] = L[g].t_old;
-        w3[g] = top_speed;
+        w3[g] = L[g].w_old;  /* the top speed at t = 0 */
         kicked[g] = zero;
-        last[g] = (SUFFIX(last_solve)){top_speed, top_speed, zero, one};
+        last[g] = (SUFFIX(last_solve)){L[g].w_old, L[g].w_old, zero, one};
         alive[g] = EQ(zero, zero);
         stuck[g] = ~alive[g];
         k[g] = 1;
@@ -89,6 +89,13 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     int64_t k_block = 1, due_step = next_sample_step(A, 1, 0);
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
+        /* a measured drive's stage torques (-a_top) and top speed at the step's end */
+        VD tm1_measured = zero, a2_measured = zero, top3 = top_speed;
+        if (measured) {
+            tm1_measured = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
+            a2_measured = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
+            top3 = BCAST(SUFFIX(top_at)(A, (n + 1) * dt));
+        }
         /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
         UNROLL_G for (int g = 0; g < G; g++) {
             live[g] = ANY(alive[g]);
@@ -110,20 +117,26 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
                 r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
             }
-            if (!pi)  /* (a PI drive's loop below takes v in a local) */
+            if (!pi && !measured)  /* (a drive's loop below takes v in a local) */
                 for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
             if (n == 0 && pi) {
                 alpha2[g] = SUFFIX(pi_end_sums)(Lg, q, vp, terms, X1T + g * m, X2T + g * m, m,
                                                 top_speed, &X1[g], &X2[g]);
             } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
-                alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, 0) : top_speed + sum;
             }
             VD wb = alpha2[g] + Lg->beta2 * kicked[g];
             VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
-            if (pi) {  /* lanes.h's pi_stage2 */
-                alpha3[g] = SUFFIX(pi_stage2)(Lg, kicked[g], X1[g], X2[g], vp, q, base, qb, m, top_speed);
+            if (pi) {  /* lanes.h's block */
+                VD tm1, a2;
+                SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
+                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
+            } else if (measured) {
+                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1_measured, a2_measured, vp, q, base,
+                                                 qb, m, top3);
             } else {
                 for (int i = 0; i < m; i++) {
                     base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
@@ -175,7 +188,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                     q[i] = FMA(Lg->cq[i], torque2, qb[i]);
                     terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
                 }
-                alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
             }
             VD s3, r3;
             if (const_factor) {
@@ -227,6 +241,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             } else if (want_top) {
                 for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
                 top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
+                if (measured) Lg->speed_new = top3;
             }
             VL bad = SUFFIX(record_k)(A, Lg, n, &k[g], due, &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {

@@ -82,12 +82,12 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
     return 0;
 }
 
-/* 1: the blocks fold the explicit stages per mode (the stiff drive, a PI drive); 0: the
- * coupled path (mud damping, a measured drive) */
+/* 1: the blocks fold the explicit stages per mode (no extra terms, or a top drive: its terms
+ * fold, docs/top_drive.md); 0: lanes.h's coupled path (mud damping, with or without a drive) */
 static int runs_folded(const kernel_args *A)
 {
     if (!A->has_extra) return 1;
-    if (A->drive != 1) return 0;
+    if (A->drive == 0) return 0;
     for (int64_t i = 0; i < A->m * A->m; i++)
         if (A->extra_damping[i] != 0.0 || (i < A->m && A->extra_force[i] != 0.0)) return 0;
     return 1;
@@ -122,15 +122,12 @@ static int runs_folded(const kernel_args *A)
 #undef G
 #define G 2
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 3
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #else
 #define G 1
@@ -138,19 +135,15 @@ static int runs_folded(const kernel_args *A)
 #undef G
 #define G 2
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 6
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 8
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #endif
 #include "unwidth.h"
@@ -188,22 +181,15 @@ int stickslip_integrate(const kernel_args *A, int lanes)
 #if VEC_LANES == 8
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
-    const block_fn drive_codes[] = {block_drive_g4_w8, block_drive_g3_w8, block_drive_g2_w8, block_w8};
 #else
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
-    const block_fn drive_codes[] = {block_drive_g8_w4, block_drive_g6_w4, block_drive_g4_w4,
-                                    block_drive_g2_w4};
 #endif
     const int folded = runs_folded(A);
     if (lanes >= 8 && folded)
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
-    if (lanes >= 8 && !folded && A->drive)  /* a measured drive (never with mud damping) */
-        for (int i = 0; i < 4; i++)
-            if (widths[i] <= lanes)
-                for (; n - r0 >= widths[i]; r0 += widths[i]) drive_codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
         for (; r0 < n; r0 += VEC_LANES) (folded ? BLOCK_VEC_G1 : BLOCK_VEC)(A, C, r0);
     for (; r0 < n; r0++) {

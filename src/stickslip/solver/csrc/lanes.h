@@ -273,9 +273,9 @@ typedef struct {
     VD *dphi;  /* the drive's modal row (phi_top or Gamma), per lane */
     VD *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
     VD cg, inv_cg, beta2, beta3, top_bit;
-    /* a PI drive folded into the step (pi_fold_init) */
+    /* a top drive folded into the step (drive_fold_init) */
     VD *x1_vp, *x1_q, *x2_vp, *x2_q, *psi_d1, *dr_psi, *drg_psi;
-    VD kp_psi_kick, pi_y, pi_tm1_gain, pi_alpha2_t0;
+    VD kp_psi_kick, pi_y, pi_tm1_gain, pi_alpha2_t0, gdt_phi_psi;
 } SUFFIX(lanes_t);
 
 static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
@@ -293,8 +293,10 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
  * (x1, x2 below). Per lane, scalar code (the same bits in every width): the sums' modal rows,
  * the states' updates (vp += psi d1 Tm1 + dr psi A2, q += dr gdt psi Tm1, d1 = dd - dr gdt
  * txo), and the parts proportional to the stage torques folded into c1, c2, cv and the betas
- * (alpha2 += gdt (phi.psi) (T0 - X1)). Called once torque0 is set. */
-static void SUFFIX(pi_fold_init)(const kernel_args *A, SUFFIX(lanes_t) *L)
+ * (alpha2 += gdt (phi.psi) (T0 - X1)). A measured speed folds the same way with psi = Gamma,
+ * kp = ki = 0, Tm1 = -a_top(t_n), Tm2 = -a_top(t_n + gdt) (measured_alpha2, drive_stage2).
+ * Called once torque0 is set. */
+static void SUFFIX(drive_fold_init)(const kernel_args *A, SUFFIX(lanes_t) *L)
 {
     const int m = (int)A->m;
     const double dt = A->dt, gdt = A->gamma * dt, dd = dt * A->delta, dr = dt * (1.0 - A->delta);
@@ -328,6 +330,7 @@ static void SUFFIX(pi_fold_init)(const kernel_args *A, SUFFIX(lanes_t) *L)
         LANE(L->pi_y, l) = (kp + ki * gdt) * psi_kick - (kp * gdt) * psi_txo_kick;
         LANE(L->pi_tm1_gain, l) = -(kp * gdt) * psi_psi;
         LANE(L->pi_alpha2_t0, l) = gdt_phi_psi * LANE(L->torque0, l);
+        LANE(L->gdt_phi_psi, l) = gdt_phi_psi;
     }
 }
 
@@ -360,9 +363,9 @@ ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *v
     return (top_speed + SUFFIX(sum)(terms, m)) + L->pi_alpha2_t0;
 }
 
-/* one mode of a folded PI step's stage 2 (the explicit stages with the drive's torques):
+/* one mode of a folded drive's stage 2 (the explicit stages with the drive's torques):
  * base, qb, and the term phi base of alpha3 */
-ALWAYS VD SUFFIX(pi_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
+ALWAYS VD SUFFIX(drive_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
                                  const VD *vp, const VD *q, VD *base, VD *qb)
 {
     VD v = FMA(-L->kick[i], kicked, vp[i]), qi = q[i];
@@ -408,17 +411,17 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
     } while (0)
 #define PI_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
 
-/* stage 2 of a folded PI step over all modes: alpha3 (sum(phi base), as sum() adds it) */
-ALWAYS VD SUFFIX(pi_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD X1, VD X2, const VD *vp,
-                            const VD *q, VD *base, VD *qb, int m, VD top_speed)
+/* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
+ * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
+ALWAYS VD SUFFIX(drive_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD tm1, VD a2, const VD *vp,
+                               const VD *q, VD *base, VD *qb, int m, VD top3)
 {
     const VD zero = BCAST(0.0);
-    VD tm1, a2, y[1][4];
-    SUFFIX(pi_stage_torques)(L, X1, X2, kicked, &tm1, &a2);
-#define MODE2(i, t) (t)[0] = SUFFIX(pi_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
+    VD y[1][4];
+#define MODE2(i, t) (t)[0] = SUFFIX(drive_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
     PI_SUMS(y, 1, m, MODE2);
 #undef MODE2
-    return top_speed + PI_TOTAL(y, 0);
+    return top3 + PI_TOTAL(y, 0);
 }
 
 /* stage 3 of a folded PI step over all modes: alpha2 (returned), X1, X2 (pi_end_sums's) */
@@ -433,6 +436,32 @@ ALWAYS VD SUFFIX(pi_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base
     *X1 = PI_TOTAL(y, 1);
     *X2 = PI_TOTAL(y, 2);
     return (top_speed + PI_TOTAL(y, 0)) + L->pi_alpha2_t0;
+}
+
+/* the top speed at time t: the set point, or the measured series (linear between samples,
+ * held after the last; the same operations as kernel_numpy's top_at) */
+ALWAYS double SUFFIX(top_at)(const kernel_args *A, double t)
+{
+    if (A->drive != 2) return A->top_speed;
+    double x = t / A->drive_dt;
+    int64_t j = (int64_t)x;
+    if (j >= A->n_drive - 1) return A->drive_speed[A->n_drive - 1];
+    return A->drive_speed[j] + (x - j) * (A->drive_speed[j + 1] - A->drive_speed[j]);
+}
+
+/* a measured top speed's slope on the sample interval that holds t */
+ALWAYS double SUFFIX(top_accel_at)(const kernel_args *A, double t)
+{
+    int64_t j = (int64_t)(t / A->drive_dt);
+    return j >= A->n_drive - 1 ? 0.0 : (A->drive_speed[j + 1] - A->drive_speed[j]) / A->drive_dt;
+}
+
+/* alpha2 of a folded measured drive: the stiff sum at the next stage-2 time, with its
+ * -gdt (phi.Gamma) a_top(t_n) */
+ALWAYS VD SUFFIX(measured_alpha2)(const SUFFIX(lanes_t) *L, const kernel_args *A, VD sum, int64_t n_next)
+{
+    const double t = (double)n_next * A->dt, t2 = (n_next + A->gamma) * A->dt;
+    return FMA(L->gdt_phi_psi, BCAST(-SUFFIX(top_accel_at)(A, t)), BCAST(SUFFIX(top_at)(A, t2)) + sum);
 }
 
 /* a PI drive's top speed (returned) and torque at the end of a step; v a work array */
@@ -516,7 +545,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
     L->torque0 = L->t_old;  /* a PI drive starts at the starting bit torque */
-    if (A->drive == 1) SUFFIX(pi_fold_init)(A, L);
+    if (A->drive) SUFFIX(drive_fold_init)(A, L);  /* a measured drive: kp = ki = 0 */
     L->top_old = A->drive == 1 ? L->torque0 : L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
@@ -575,17 +604,6 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
     return bad;
 }
 
-/* the top speed at time t: the set point, or the measured series (linear between samples,
- * held after the last; the same operations as kernel_numpy's top_at) */
-ALWAYS double SUFFIX(top_at)(const kernel_args *A, double t)
-{
-    if (A->drive != 2) return A->top_speed;
-    double x = t / A->drive_dt;
-    int64_t j = (int64_t)x;
-    if (j >= A->n_drive - 1) return A->drive_speed[A->n_drive - 1];
-    return A->drive_speed[j] + (x - j) * (A->drive_speed[j + 1] - A->drive_speed[j]);
-}
-
 /* what the top drive subtracts from the modal accelerations at (q, v, t): a PI drive's
  * -phi_top T_m, T_m = T_0 - kp sum(phi_top v) - ki sum(phi_top q) (returned in *motor), or a
  * measured speed's Gamma a_top(t), a_top the series' slope on the interval that holds t */
@@ -623,31 +641,16 @@ ALWAYS void SUFFIX(restart)(VL bad, int m, VD *torque3, VD *q, VD *vp, SUFFIX(la
     last->inv_slope = SEL(bad, BCAST(1.0), last->inv_slope);
 }
 
-/* the Newton iterations of ``groups`` stages in lockstep, each iterating while it has an
- * active lane, as it would alone (groups.h, groups_drive.h) */
-ALWAYS void SUFFIX(solve_lockstep)(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L, int groups)
-{
-    for (int it = 0; it < MAX_NEWTON; it++) {
-        int any = 0;
-        for (int g = 0; g < groups; g++) {
-            if (!ANY(S[g].newton.active)) continue;
-            SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-            any = 1;
-        }
-        if (!any) break;
-    }
-}
-
 /* The bit speeds that enter the two implicit stages are linear in the torque of the stage
  * before: wb2 = alpha2 + beta2 T3(previous step), wb3 = alpha3 + beta3 T2, with constant
  * betas. The alphas are computed from the states before that torque is known, so the chain
  * from one Newton solve to the next is a multiply-add long, and the modal updates overlap
- * with the solves; a PI drive's feedback folds into the same form (pi_fold_init). (With mud
- * damping or a measured drive the extra terms enter too: there wb is summed directly.)
+ * with the solves; a top drive's terms fold into the same form (drive_fold_init). (With mud
+ * damping the extra terms enter too: there wb is summed directly.)
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
 static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
-    const int m = (int)A->m, extra = !runs_folded(A), pi = A->drive == 1;
+    const int m = (int)A->m, extra = !runs_folded(A), pi = A->drive == 1, measured = A->drive == 2;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta;
     const VD zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
     SUFFIX(lanes_t) L;
@@ -661,7 +664,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     const VD k2 = (beta2 - cg * (one - L.mu2)) * inv_cg, k3 = (beta3 - cg * (one - L.mu3)) * inv_cg;
     const VD slope2 = k2 * L.inv2, slope3 = k3 * L.inv3;
     VD alpha2 = zero, p2 = zero, wbe3;
-    VD X1 = zero, X2 = zero;  /* a folded PI drive's sums of the last step's end states */
+    VD X1 = zero, X2 = zero;  /* a PI drive's sums of the last step's end states */
 
     /* vp: the velocities before the last stage's kick (v = vp - kick T3) */
     VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
@@ -698,13 +701,21 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
                 alpha2 = SUFFIX(pi_end_sums)(&L, q, vp, terms, x1, x2, m, top_speed, &X1, &X2);
             } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
-                alpha2 = top_speed + SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2 = measured ? SUFFIX(measured_alpha2)(&L, A, sum, 0) : top_speed + sum;
             }
             wb = alpha2 + beta2 * kicked;
             VD wbe = n == 0 ? (wb - cg * (one - L.mu2) * torque3) * L.inv2 : SEL(alive, p2 - slope2 * w3, zero);
             VD alpha3;
             if (pi) {  /* the drive's torques folded in */
-                alpha3 = SUFFIX(pi_stage2)(&L, kicked, X1, X2, vp, q, base, qb, m, top_speed);
+                VD tm1, a2;
+                SUFFIX(pi_stage_torques)(&L, X1, X2, kicked, &tm1, &a2);
+                alpha3 = SUFFIX(drive_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m, top_speed);
+            } else if (measured) {
+                VD tm1 = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
+                VD a2 = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
+                alpha3 = SUFFIX(drive_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m,
+                                              BCAST(SUFFIX(top_at)(A, (n + 1) * dt)));
             } else {
                 for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
                     base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
@@ -726,9 +737,10 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
                     q[i] = FMA(L.cq[i], torque2, qb[i]);
                     terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
                 }
-                alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
+                VD sum = SUFFIX(sum)(terms, m);  /* for the next step */
+                alpha2 = measured ? SUFFIX(measured_alpha2)(&L, A, sum, n + 1) : top_speed + sum;
             }
-        } else {  /* mud damping or a top drive: the modes coupled; sum wb directly */
+        } else {  /* mud damping (a drive, if with it, too): the modes coupled; sum wb directly */
             const int drive = (int)A->drive;
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * kicked;
             SUFFIX(extra_terms)(A, e1x, v, L.escale, mud);

@@ -1,7 +1,7 @@
 /* One realization with its modes held four to a vector (VD4), for the runs without mud
- * damping or a measured drive (the stiff drive, a PI drive folded in): the per-mode updates
- * of lanes.h's block with the same IEEE operations in the same order (sums included:
- * sum_modes below is lanes.h's sum), four modes an instruction.
+ * damping (the stiff drive, or a top drive folded in): the per-mode updates of lanes.h's
+ * block with the same IEEE operations in the same order (sums included: sum_modes below is
+ * lanes.h's sum), four modes an instruction.
  * Padded modes have zero coefficients, so their states stay +0.0 and add nothing.
  * Needs lanes.h included with W = 1 before. */
 
@@ -43,13 +43,13 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
     lanes_t_w1 L;
     if (lanes_init_w1(A, Cs, r0, &L) != 0) return;
     const double cg = C->cg, inv_cg = 1.0 / C->cg, beta2 = L.beta2, beta3 = L.beta3;
-    const int pi = A->drive == 1;  /* a PI drive, folded (lanes.h's pi_fold_init) */
+    const int pi = A->drive == 1, measured = A->drive == 2;  /* folded: lanes.h's drive_fold_init */
     /* wbe of the next stage, affine in this stage's root: see lanes.h's block */
     const VD4 *kick = (const VD4 *)C->kick, *c1 = (const VD4 *)C->c1, *c2 = (const VD4 *)C->c2;
     const VD4 *bq = (const VD4 *)C->bq, *bv = (const VD4 *)C->bv, *qq = (const VD4 *)C->qq;
     const VD4 *qv = (const VD4 *)C->qv, *phi = (const VD4 *)C->phi, *cv = (const VD4 *)C->cv;
     const VD4 *cq = (const VD4 *)C->cq, *top_row = (const VD4 *)C->top_row;
-    VD4 *scratch = aligned_malloc_(sizeof(VD4), sizeof(VD4) * (pi ? 20 : 7) * (size_t)nb);
+    VD4 *scratch = aligned_malloc_(sizeof(VD4), sizeof(VD4) * (A->drive ? 20 : 7) * (size_t)nb);
     if (scratch == NULL) {
         A->status[r0] = 1;
         lanes_free_w1(&L);
@@ -61,7 +61,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
     pi_rows4 P;
     VD4 *x1 = qb + nb, *x2 = x1 + nb;  /* a PI drive's sums' terms */
     double X1 = 0.0, X2 = 0.0;
-    if (pi) {
+    if (A->drive) {
         VD4 **rows[] = {&P.x1_vp, &P.x1_q, &P.x2_vp, &P.x2_q, &P.psi_d1, &P.dr_psi, &P.drg_psi,
                         &P.psi, &P.cv, &P.c1, &P.c2};
         const double *from[] = {L.x1_vp, L.x1_q, L.x2_vp, L.x2_q, L.psi_d1, L.dr_psi, L.drg_psi,
@@ -71,13 +71,13 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
             double *row = (double *)*rows[f];
             for (int i = 0; i < C->padded; i++) row[i] = i < A->m ? from[f][i] : 0.0;
         }
-        cv = P.cv, c1 = P.c1, c2 = P.c2;  /* with the drive's parts (lanes.h's pi_fold_init) */
+        cv = P.cv, c1 = P.c1, c2 = P.c2;  /* with the drive's parts (lanes.h's drive_fold_init) */
     }
-    double torque2 = 0.0, torque3 = L.t_old, w2, w3 = top_speed, kicked = 0.0;
+    double torque2 = 0.0, torque3 = L.t_old, w2, w3 = L.w_old, kicked = 0.0;
     const double k2 = (beta2 - cg * (1.0 - L.mu2)) * inv_cg, k3 = (beta3 - cg * (1.0 - L.mu3)) * inv_cg;
     const double slope2 = k2 * L.inv2, slope3 = k3 * L.inv3;
     double alpha2 = 0.0, p2 = 0.0;
-    last_solve_w1 last = {top_speed, top_speed, 0.0, 1.0};
+    last_solve_w1 last = {L.w_old, L.w_old, 0.0, 1.0};  /* the top speed at t = 0 */
     long long alive = -1, stuck = 0;
     int64_t k = 1, due_step = next_sample_step(A, 1, 0);
     /* what the steps do not change (steps.h): cg t_static; with a constant torque factor c
@@ -100,7 +100,8 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         for (int b = 0; b < nb; b++) v[b] = fma_w4(-kick[b], kicked4, vp[b]);
         if (n == 0) {
             for (int b = 0; b < nb; b++) terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
-            alpha2 = top_speed + sum_modes(terms, nb);
+            double sum = sum_modes(terms, nb);
+            alpha2 = measured ? measured_alpha2_w1(&L, A, sum, 0) : top_speed + sum;
             if (pi) {
                 for (int b = 0; b < nb; b++) {
                     x1[b] = fma_w4(P.x1_vp[b], vp[b], P.x1_q[b] * q[b]);
@@ -113,9 +114,16 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         }
         double wb = alpha2 + beta2 * kicked;
         double wbe = n == 0 ? (wb - cg * (1.0 - L.mu2) * torque3) * L.inv2 : (alive ? p2 - slope2 * w3 : 0.0);
-        if (pi) {  /* the drive's stage torques (lanes.h's block) */
+        double top3 = top_speed;
+        if (A->drive) {  /* the drive's stage torques (lanes.h's block) */
             double tm1, a2;
-            pi_stage_torques_w1(&L, X1, X2, kicked, &tm1, &a2);
+            if (pi) {
+                pi_stage_torques_w1(&L, X1, X2, kicked, &tm1, &a2);
+            } else {
+                tm1 = -top_accel_at_w1(A, n * dt);
+                a2 = -top_accel_at_w1(A, (n + gamma) * dt);
+                top3 = top_at_w1(A, (n + 1) * dt);
+            }
             const VD4 tm1_4 = bcast_w4(tm1), a2_4 = bcast_w4(a2);
             for (int b = 0; b < nb; b++) {
                 base[b] = fma_w4(bq[b], q[b], bv[b] * v[b]);
@@ -131,7 +139,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
                 terms3[b] = phi[b] * base[b];
             }
         }
-        double alpha3 = top_speed + sum_modes(terms3, nb);
+        double alpha3 = top3 + sum_modes(terms3, nb);
         double p3 = (alpha3 + k3 * wb) * L.inv3;
         double r2 = const_factor ? (last.scale == 0.0 ? zero2 : ratio2)
                                  : s2 * (last.scale == 0.0 ? 0.0 : 1.0 / last.scale);
@@ -157,7 +165,8 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
                 q[b] = fma_w4(cq[b], torque2_4, qb[b]);
                 terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
             }
-            alpha2 = top_speed + sum_modes(terms, nb);
+            double sum = sum_modes(terms, nb);
+            alpha2 = measured ? measured_alpha2_w1(&L, A, sum, n + 1) : top_speed + sum;
         }
         if (!const_factor) s3 = cg * L.mu3 * L.a0 * fac3 * L.inv3;
         double r3 = const_factor ? (last.scale == 0.0 ? zero3 : ratio3)
@@ -174,6 +183,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         } else if (due || n + 1 == due_step) {
             for (int b = 0; b < nb; b++) terms[b] = top_row[b] * q[b];
             top_acc = C->top_bit * torque3 + sum_modes(terms, nb);
+            if (measured) L.speed_new = top3;
         }
         if (record_k_w1(A, &L, n, &k, due, &alive, w3, torque3, top_acc))
             break;  /* diverged: nothing more of this realization is written */
