@@ -40,15 +40,17 @@ def cases():
 
 
 def _seconds(model, law, n, drive, duration):
-    started = time.thread_time()  # the kernel runs on the calling thread
-    integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
-              effects=SolverEffects(top_drive=drive))
-    return time.thread_time() - started
+    """CPU seconds of one call (the kernel runs on the calling thread) and its bit speeds."""
+    started = time.thread_time()
+    res = integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
+                    effects=SolverEffects(top_drive=drive))
+    return time.thread_time() - started, res["bit_speed"]
 
 
 def against(other_lib: str, rounds: int = 5, duration: float = 20.0, batch: int = 256) -> dict:
     """This build against ``other_lib`` in interleaved rounds (best of each), CPU ms per 60 s
-    realization; one realization runs 60 s (its call overhead diluted)."""
+    realization; one realization runs 60 s (its call overhead diluted). Also the largest
+    difference of the two builds' bit speeds, relative to their largest."""
     other = ctypes.CDLL(other_lib)
     other.stickslip_integrate.argtypes = [ctypes.POINTER(kernel.KernelArgs), ctypes.c_int]
     other.stickslip_integrate.restype = ctypes.c_int
@@ -57,28 +59,31 @@ def against(other_lib: str, rounds: int = 5, duration: float = 20.0, batch: int 
     model = config.modal_model()
     law = config.bit.build(a0=4705.8 * np.random.default_rng(0).gamma(100.0, 0.01, batch))
     sizes = ((f"{batch} a call", law, batch, duration), ("1 a call", config.bit.build(), 1, 60.0))
-    best = {}
+    best, speeds = {}, {}
     for _ in range(rounds):
         for name, drive in cases():
             for size, lw, n, seconds in sizes:
                 for which, lib in (("other", other), ("this", mine)):
                     kernel._LIB = lib
                     try:
-                        t = _seconds(model, lw, n, drive, seconds) / n * 60.0 / seconds
+                        t, speeds[(name, size, which)] = _seconds(model, lw, n, drive, seconds)
                     finally:
                         kernel._LIB = mine
                     key = (name, size, which)
-                    best[key] = min(best.get(key, np.inf), t)
+                    best[key] = min(best.get(key, np.inf), t / n * 60.0 / seconds)
     print(f"against {other_lib}: CPU ms per 60 s realization, best of {rounds} interleaved rounds "
           f"(batches of {duration:g} s runs); x stiff: the drive's cost over the same build's stiff drive")
     print(f"{'drive':40s} {'size':>10s} {'other':>7s} {'this':>7s} {'other/this':>10s} "
-          f"{'x stiff':>8s} {'(other)':>8s}")
+          f"{'x stiff':>8s} {'(other)':>8s} {'bit speeds':>10s}")
     stiff = cases()[0][0]
     for name, _ in cases():
         for size, *_ in sizes:
             o, t = best[(name, size, "other")], best[(name, size, "this")]
+            a, b = speeds[(name, size, "other")], speeds[(name, size, "this")]
+            differ = np.max(np.abs(a - b)) / np.max(np.abs(a))
             print(f"{name:40s} {size:>10s} {1e3 * o:7.2f} {1e3 * t:7.2f} {o / t:10.2f} "
-                  f"{t / best[(stiff, size, 'this')]:8.2f} {o / best[(stiff, size, 'other')]:8.2f}")
+                  f"{t / best[(stiff, size, 'this')]:8.2f} {o / best[(stiff, size, 'other')]:8.2f} "
+                  f"{'same bits' if np.array_equal(a, b) else f'{differ:9.1e}':>10s}")
     return best
 
 

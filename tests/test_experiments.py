@@ -36,6 +36,19 @@ def test_bench_top_drive_main_tiny():
         assert len(result) == 4 and all(a > 0 and b > 0 for a, b in result.values())
 
 
+def test_bench_top_drive_against_this_build_tiny():
+    from stickslip.solver import kernel
+
+    if "c" not in kernel.available():
+        pytest.skip("the compiled kernel is not built")
+    import os
+    from stickslip.solver import _kernel
+
+    lib = os.environ.get("STICKSLIP_KERNEL_LIB") or _kernel.__file__
+    best = load("bench_top_drive").against(lib, rounds=1, duration=0.5, batch=16)
+    assert len(best) == 4 * 2 * 2 and all(t > 0 for t in best.values())
+
+
 def test_kernel_counts_main_tiny():
     import shutil
 
