@@ -366,7 +366,7 @@ ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *v
 /* one mode of a folded drive's stage 2 (the explicit stages with the drive's torques):
  * base, qb, and the term phi base of alpha3 */
 ALWAYS VD SUFFIX(drive_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
-                                 const VD *vp, const VD *q, VD *base, VD *qb)
+                                    const VD *vp, const VD *q, VD *base, VD *qb)
 {
     VD v = FMA(-L->kick[i], kicked, vp[i]), qi = q[i];
     VD b = FMA(L->bq[i], qi, L->bv[i] * v), c = FMA(L->qq[i], qi, L->qv[i] * v);
@@ -390,7 +390,7 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
 
 /* partial sums y[k][j] over modes i = j mod 4, in sum()'s order, of `terms` terms a mode:
  * MODE(i, t) writes mode i's terms to t[0..terms) */
-#define PI_SUMS(y, terms, m, MODE)                                                      \
+#define MODE_SUMS(y, terms, m, MODE)                                                      \
     do {                                                                                \
         VD t_[3];                                                                       \
         for (int j = 0; j < 4; j++) {                                                   \
@@ -409,7 +409,7 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
                 for (int k = 0; k < (terms); k++) y[k][j] = y[k][j] + t_[k];           \
             }                                                                           \
     } while (0)
-#define PI_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
+#define MODE_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
 
 /* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
  * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
@@ -419,9 +419,9 @@ ALWAYS VD SUFFIX(drive_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD tm1, VD a
     const VD zero = BCAST(0.0);
     VD y[1][4];
 #define MODE2(i, t) (t)[0] = SUFFIX(drive_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
-    PI_SUMS(y, 1, m, MODE2);
+    MODE_SUMS(y, 1, m, MODE2);
 #undef MODE2
-    return top3 + PI_TOTAL(y, 0);
+    return top3 + MODE_TOTAL(y, 0);
 }
 
 /* stage 3 of a folded PI step over all modes: alpha2 (returned), X1, X2 (pi_end_sums's) */
@@ -431,11 +431,11 @@ ALWAYS VD SUFFIX(pi_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base
     const VD zero = BCAST(0.0);
     VD y[3][4];
 #define MODE3(i, t) SUFFIX(pi_stage3_mode)(L, i, torque2, base, qb, vp, q, t)
-    PI_SUMS(y, 3, m, MODE3);
+    MODE_SUMS(y, 3, m, MODE3);
 #undef MODE3
-    *X1 = PI_TOTAL(y, 1);
-    *X2 = PI_TOTAL(y, 2);
-    return (top_speed + PI_TOTAL(y, 0)) + L->pi_alpha2_t0;
+    *X1 = MODE_TOTAL(y, 1);
+    *X2 = MODE_TOTAL(y, 2);
+    return (top_speed + MODE_TOTAL(y, 0)) + L->pi_alpha2_t0;
 }
 
 /* the top speed at time t: the set point, or the measured series (linear between samples,
@@ -510,8 +510,8 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
     L->dphi = L->modal + (size_t)14 * m;
-    VD **pi_fields[] = {&L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
-    for (int f = 0; f < 7; f++) *pi_fields[f] = L->modal + (size_t)(15 + f) * m;
+    VD **fold_fields[] = {&L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
+    for (int f = 0; f < 7; f++) *fold_fields[f] = L->modal + (size_t)(15 + f) * m;
     for (int l = 0; l < W; l++) {
         /* with per-realization modes the drive's row is per realization too */
         const double *dphi = A->drive_phi + (A->modal_per_real ? ridx[l] * m : 0);
