@@ -74,7 +74,7 @@ def test_a_compliant_drive_changes_the_dynamics_and_outputs_its_speed_and_torque
 
 
 def _batch_and_drives():
-    # 17 realizations: 16 in a block of two vectors in flight (groups_drive.h), one in a vector
+    # 17 realizations: 16 in a block of two vectors in flight (groups.h), one in a vector
     a0 = 4705.8 * np.linspace(0.9, 1.1, 17)
     law = law_from_parameters("hysteretic", a0=a0, a1=8105.7, a2=4.02, a3=4.0, g1=1.95, g2=3e-3)
     series = np.full(200, OMEGA) + np.sin(np.arange(200) / 10)
@@ -106,6 +106,18 @@ def test_the_kernels_agree_with_a_top_drive(field):
         py = run(model, law, drive, duration=5.0, kernel_name="numpy")
         for key in ("bit_speed", "top_speed"):
             assert np.max(np.abs(py[key] - c[key])) < 1e-9 * OMEGA
+
+
+@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
+@pytest.mark.parametrize("drive", [WELL_A, critically_damped(1e5, 0.002)], ids=["well_a", "high_gain"])
+def test_the_folded_pi_step_agrees_with_the_coupled_step(field, drive):
+    # the C kernel folds the PI feedback into its fast path (docs/top_drive.md, "The fold");
+    # the NumPy kernel runs the coupled step as written: the same scheme in another order
+    model, law = field
+    c = run(model, law, drive, duration=5.0, kernel_name="c")
+    py = run(model, law, drive, duration=5.0, kernel_name="numpy")
+    for key in ("bit_speed", "bit_torque", "top_speed", "top_torque"):
+        assert np.max(np.abs(py[key] - c[key])) < 1e-9 * np.max(np.abs(c[key])), key
 
 
 def _energy_terms(res, drive):

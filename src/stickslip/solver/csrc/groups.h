@@ -1,6 +1,7 @@
 /* G vectors of W lanes stepped together (a block of W G realizations), for the runs without
- * mud damping. One vector's block is one dependency chain (Newton solve after Newton solve)
- * and the CPU waits on its latency; G independent chains in flight fill those waits. Each
+ * mud damping (the stiff drive, or a top drive folded in: lanes.h's drive_fold_init). One
+ * vector's block is one dependency chain (Newton solve after Newton solve) and the CPU waits
+ * on its latency; G independent chains in flight fill those waits. Each
  * group performs the operations of lanes.h's block (its pieces: stage_begin, solve_step,
  * stage_end, record), in the same order: the Newton iterations of the G groups' solves run in
  * lockstep, each group iterating while it has an active lane, as it would alone. So a
@@ -25,6 +26,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
+    const int pi = A->drive == 1, measured = A->drive == 2;  /* folded: lanes.h's drive_fold_init */
     SUFFIX(lanes_t) L[G];
     int failed = 0;
     UNROLL_G for (int g = 0; g < G; g++) {
@@ -33,7 +35,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             L[g].factor = NULL;
         }
     }
-    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 7 * (size_t)m * G);
+    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 9 * (size_t)m * G);
     if (scratch == NULL) {
         for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
@@ -41,7 +43,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
     VD *Q = scratch, *VP = Q + m * G, *V = VP + m * G, *TERMS = V + m * G, *TERMS3 = TERMS + m * G;
-    VD *BASE = TERMS3 + m * G, *QB = BASE + m * G;
+    VD *BASE = TERMS3 + m * G, *QB = BASE + m * G, *X1T = QB + m * G, *X2T = X1T + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
     /* what the stages' begin takes that the steps do not change: cg t_static, and with a
@@ -49,6 +51,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
      * (scale * (1 / scale_old), or scale * 0 where scale_old is 0: the first solve, a restart) */
     const int const_factor = A->n_factor == 1;
     VD cg_ts[G], scale2[G], scale3[G], ratio2[G], ratio3[G], zero2[G], zero3[G];
+    VD X1[G], X2[G];  /* a PI drive's sums of the end-of-step states (lanes.h's pi_end_sums) */
     SUFFIX(last_solve) last[G];
     SUFFIX(stage_t) S[G];
     VL alive[G], stuck[G];
@@ -61,10 +64,11 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         slope2[g] = k2[g] * L[g].inv2;
         slope3[g] = k3[g] * L[g].inv3;
         alpha2[g] = p2[g] = zero;
+        X1[g] = X2[g] = zero;
         torque3[g] = L[g].t_old;
-        w3[g] = top_speed;
+        w3[g] = L[g].w_old;  /* the top speed at t = 0 */
         kicked[g] = zero;
-        last[g] = (SUFFIX(last_solve)){top_speed, top_speed, zero, one};
+        last[g] = (SUFFIX(last_solve)){L[g].w_old, L[g].w_old, zero, one};
         alive[g] = EQ(zero, zero);
         stuck[g] = ~alive[g];
         k[g] = 1;
@@ -85,6 +89,13 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     int64_t k_block = 1, due_step = next_sample_step(A, 1, 0);
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
+        /* a measured drive's stage torques (-a_top) and top speed at the step's end */
+        VD tm1_measured = zero, a2_measured = zero, top3 = top_speed;
+        if (measured) {
+            tm1_measured = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
+            a2_measured = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
+            top3 = BCAST(SUFFIX(top_at)(A, (n + 1) * dt));
+        }
         /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
         UNROLL_G for (int g = 0; g < G; g++) {
             live[g] = ANY(alive[g]);
@@ -106,20 +117,34 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
                 r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
             }
-            for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
-            if (n == 0) {
+            if (!pi && !measured)  /* (a drive's loop below takes v in a local) */
+                for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
+            if (n == 0 && pi) {
+                alpha2[g] = SUFFIX(pi_end_sums)(Lg, q, vp, terms, X1T + g * m, X2T + g * m, m,
+                                                top_speed, &X1[g], &X2[g]);
+            } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
-                alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, 0) : top_speed + sum;
             }
             VD wb = alpha2[g] + Lg->beta2 * kicked[g];
             VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
-            for (int i = 0; i < m; i++) {
-                base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
-                qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
-                terms3[i] = Lg->phi[i] * base[i];
+            if (pi) {  /* lanes.h's block */
+                VD tm1, a2;
+                SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
+                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
+            } else if (measured) {
+                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1_measured, a2_measured, vp, q, base,
+                                                 qb, m, top3);
+            } else {
+                for (int i = 0; i < m; i++) {
+                    base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
+                    qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
+                    terms3[i] = Lg->phi[i] * base[i];
+                }
+                alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             }
-            alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
             SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
@@ -155,12 +180,17 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
             wb3[g] = alpha3[g] + Lg->beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
-            for (int i = 0; i < m; i++) {
-                vp[i] = FMA(Lg->cv[i], torque2, base[i]);
-                q[i] = FMA(Lg->cq[i], torque2, qb[i]);
-                terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
+            if (pi) {
+                alpha2[g] = SUFFIX(pi_stage3)(Lg, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
+            } else {
+                for (int i = 0; i < m; i++) {
+                    vp[i] = FMA(Lg->cv[i], torque2, base[i]);
+                    q[i] = FMA(Lg->cq[i], torque2, qb[i]);
+                    terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
+                }
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
             }
-            alpha2[g] = top_speed + SUFFIX(sum)(terms, m);
             VD s3, r3;
             if (const_factor) {
                 s3 = scale3[g];
@@ -206,9 +236,12 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));
             VD top_acc = zero;
-            if (want_top) {
+            if (want_top && pi) {
+                Lg->speed_new = SUFFIX(pi_top_end)(Lg, q, vp, V + g * m, torque3[g], m, top_speed, &top_acc);
+            } else if (want_top) {
                 for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
                 top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
+                if (measured) Lg->speed_new = top3;
             }
             VL bad = SUFFIX(record_k)(A, Lg, n, &k[g], due, &alive[g], w3[g], torque3[g], top_acc);
             if (ANY(bad)) {

@@ -82,6 +82,17 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
     return 0;
 }
 
+/* 1: the blocks fold the explicit stages per mode (no extra terms, or a top drive: its terms
+ * fold, docs/top_drive.md); 0: lanes.h's coupled path (mud damping, with or without a drive) */
+static int runs_folded(const kernel_args *A)
+{
+    if (!A->has_extra) return 1;
+    if (A->drive == 0) return 0;
+    for (int64_t i = 0; i < A->m * A->m; i++)
+        if (A->extra_damping[i] != 0.0 || (i < A->m && A->extra_force[i] != 0.0)) return 0;
+    return 1;
+}
+
 /* ---- one lane: plain doubles (every compiler) ---- */
 #define W 1
 #include "width.h"
@@ -111,15 +122,12 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #undef G
 #define G 2
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 3
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #else
 #define G 1
@@ -127,19 +135,15 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
 #undef G
 #define G 2
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 4
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 6
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #define G 8
 #include "groups.h"
-#include "groups_drive.h"
 #undef G
 #endif
 #include "unwidth.h"
@@ -177,26 +181,20 @@ int stickslip_integrate(const kernel_args *A, int lanes)
 #if VEC_LANES == 8
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
-    const block_fn drive_codes[] = {block_drive_g4_w8, block_drive_g3_w8, block_drive_g2_w8, block_w8};
 #else
     const int widths[] = {32, 24, 16, 8};
     const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
-    const block_fn drive_codes[] = {block_drive_g8_w4, block_drive_g6_w4, block_drive_g4_w4,
-                                    block_drive_g2_w4};
 #endif
-    if (lanes >= 8 && !A->has_extra)
+    const int folded = runs_folded(A);
+    if (lanes >= 8 && folded)
         for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
-    if (lanes >= 8 && A->has_extra && A->drive)  /* a top drive (never with mud damping) */
-        for (int i = 0; i < 4; i++)
-            if (widths[i] <= lanes)
-                for (; n - r0 >= widths[i]; r0 += widths[i]) drive_codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */
-        for (; r0 < n; r0 += VEC_LANES) (A->has_extra ? BLOCK_VEC : BLOCK_VEC_G1)(A, C, r0);
+        for (; r0 < n; r0 += VEC_LANES) (folded ? BLOCK_VEC_G1 : BLOCK_VEC)(A, C, r0);
     for (; r0 < n; r0++) {
-        if (A->has_extra) block_w1(A, C, r0);
-        else block_w1v(A, C, r0);
+        if (folded) block_w1v(A, C, r0);
+        else block_w1(A, C, r0);
     }
 #else
     (void)lanes;

@@ -273,6 +273,9 @@ typedef struct {
     VD *dphi;  /* the drive's modal row (phi_top or Gamma), per lane */
     VD *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
     VD cg, inv_cg, beta2, beta3, top_bit;
+    /* a top drive folded into the step (drive_fold_init) */
+    VD *x1_vp, *x1_q, *x2_vp, *x2_q, *psi_d1, *dr_psi, *drg_psi;
+    VD kp_psi_kick, pi_y, pi_tm1_gain, pi_alpha2_t0, gdt_phi_psi;
 } SUFFIX(lanes_t);
 
 static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
@@ -281,6 +284,194 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
     aligned_free_(L->modal);
     L->factor = NULL;
     L->modal = NULL;
+}
+
+/* A PI drive in the folded step (docs/top_drive.md, "The fold"): with psi = phi_top the
+ * feedback adds psi Tm1 and psi Tm2 to the explicit stages' accelerations, where
+ * Tm1 = T0 - X1 + kp (psi.kick) T3_prev, Tm2 = A2 + kp (psi.kick) T2 and
+ * A2 = T0 - kp gdt |psi|^2 Tm1 - X2 + y T3_prev, X1 and X2 sums over the end-of-step states
+ * (x1, x2 below). Per lane, scalar code (the same bits in every width): the sums' modal rows,
+ * the states' updates (vp += psi d1 Tm1 + dr psi A2, q += dr gdt psi Tm1, d1 = dd - dr gdt
+ * txo), and the parts proportional to the stage torques folded into c1, c2, cv and the betas
+ * (alpha2 += gdt (phi.psi) (T0 - X1)). A measured speed folds the same way with psi = Gamma,
+ * kp = ki = 0, Tm1 = -a_top(t_n), Tm2 = -a_top(t_n + gdt) (measured_alpha2, drive_stage2).
+ * Called once torque0 is set. */
+static void SUFFIX(drive_fold_init)(const kernel_args *A, SUFFIX(lanes_t) *L)
+{
+    const int m = (int)A->m;
+    const double dt = A->dt, gdt = A->gamma * dt, dd = dt * A->delta, dr = dt * (1.0 - A->delta);
+    for (int l = 0; l < W; l++) {
+        const double kp = LANE(L->kp, l), ki = LANE(L->ki, l);
+        double psi_kick = 0.0, psi_txo_kick = 0.0, psi_psi = 0.0, phi_psi = 0.0;
+        for (int i = 0; i < m; i++) {
+            const double psi = LANE(L->dphi[i], l), txo = LANE(L->txo[i], l);
+            psi_kick += psi * LANE(L->kick[i], l);
+            psi_txo_kick += (psi * txo) * LANE(L->kick[i], l);
+            psi_psi += psi * psi;
+            phi_psi += LANE(L->phi[i], l) * psi;
+        }
+        const double kp_psi_kick = kp * psi_kick, gdt_phi_psi = gdt * phi_psi;
+        for (int i = 0; i < m; i++) {
+            const double psi = LANE(L->dphi[i], l), txo = LANE(L->txo[i], l);
+            LANE(L->x1_vp[i], l) = kp * psi;
+            LANE(L->x1_q[i], l) = ki * psi;
+            LANE(L->x2_vp[i], l) = (kp + ki * gdt) * psi - (kp * gdt) * (psi * txo);
+            LANE(L->x2_q[i], l) = ki * psi - (kp * gdt) * (psi * LANE(L->om2[i], l));
+            LANE(L->psi_d1[i], l) = psi * (dd - (dr * gdt) * txo);
+            LANE(L->dr_psi[i], l) = dr * psi;
+            LANE(L->drg_psi[i], l) = (dr * gdt) * psi;
+            LANE(L->c1[i], l) = LANE(L->c1[i], l) - gdt_phi_psi * (kp * psi);
+            LANE(L->c2[i], l) = LANE(L->c2[i], l) - gdt_phi_psi * (ki * psi);
+            LANE(L->cv[i], l) = LANE(L->cv[i], l) + (dr * psi) * kp_psi_kick;
+        }
+        LANE(L->beta2, l) = LANE(L->beta2, l) + gdt_phi_psi * kp_psi_kick;
+        LANE(L->beta3, l) = LANE(L->beta3, l) + (dr * phi_psi) * kp_psi_kick;
+        LANE(L->kp_psi_kick, l) = kp_psi_kick;
+        LANE(L->pi_y, l) = (kp + ki * gdt) * psi_kick - (kp * gdt) * psi_txo_kick;
+        LANE(L->pi_tm1_gain, l) = -(kp * gdt) * psi_psi;
+        LANE(L->pi_alpha2_t0, l) = gdt_phi_psi * LANE(L->torque0, l);
+        LANE(L->gdt_phi_psi, l) = gdt_phi_psi;
+    }
+}
+
+/* the PI drive's torque at (psi.v, psi.q) */
+ALWAYS VD SUFFIX(pi_torque)(const SUFFIX(lanes_t) *L, VD psi_v, VD psi_q)
+{
+    return (L->torque0 - L->kp * psi_v) - L->ki * psi_q;
+}
+
+/* the stage torques Tm1 and A2 (Tm2 without its T2 part) once T3_prev (kicked) is known */
+ALWAYS void SUFFIX(pi_stage_torques)(const SUFFIX(lanes_t) *L, VD x1, VD x2, VD kicked, VD *tm1, VD *a2)
+{
+    VD t1 = FMA(L->kp_psi_kick, kicked, L->torque0 - x1);
+    *a2 = FMA(L->pi_y, kicked, FMA(L->pi_tm1_gain, t1, L->torque0 - x2));
+    *tm1 = t1;
+}
+
+/* alpha2 (from the folded c1, c2), X1 and X2 of the end-of-step states; the per-mode lines
+ * are those of the blocks' fused loops */
+ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *vp, VD *terms, VD *x1,
+                              VD *x2, int m, VD top_speed, VD *X1, VD *X2)
+{
+    for (int i = 0; i < m; i++) {
+        terms[i] = FMA(L->c1[i], vp[i], L->c2[i] * q[i]);
+        x1[i] = FMA(L->x1_vp[i], vp[i], L->x1_q[i] * q[i]);
+        x2[i] = FMA(L->x2_vp[i], vp[i], L->x2_q[i] * q[i]);
+    }
+    *X1 = SUFFIX(sum)(x1, m);
+    *X2 = SUFFIX(sum)(x2, m);
+    return (top_speed + SUFFIX(sum)(terms, m)) + L->pi_alpha2_t0;
+}
+
+/* one mode of a folded drive's stage 2 (the explicit stages with the drive's torques):
+ * base, qb, and the term phi base of alpha3 */
+ALWAYS VD SUFFIX(drive_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
+                                    const VD *vp, const VD *q, VD *base, VD *qb)
+{
+    VD v = FMA(-L->kick[i], kicked, vp[i]), qi = q[i];
+    VD b = FMA(L->bq[i], qi, L->bv[i] * v), c = FMA(L->qq[i], qi, L->qv[i] * v);
+    b = FMA(L->dr_psi[i], a2, FMA(L->psi_d1[i], tm1, b));
+    base[i] = b;
+    qb[i] = FMA(L->drg_psi[i], tm1, c);
+    return L->phi[i] * b;
+}
+
+/* one mode of a folded PI step's stage 3: vp, q, and the terms of alpha2, X1, X2 */
+ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, const VD *base,
+                                   const VD *qb, VD *vp, VD *q, VD *t)
+{
+    VD vpi = FMA(L->cv[i], torque2, base[i]), qi = FMA(L->cq[i], torque2, qb[i]);
+    vp[i] = vpi;
+    q[i] = qi;
+    t[0] = FMA(L->c1[i], vpi, L->c2[i] * qi);
+    t[1] = FMA(L->x1_vp[i], vpi, L->x1_q[i] * qi);
+    t[2] = FMA(L->x2_vp[i], vpi, L->x2_q[i] * qi);
+}
+
+/* partial sums y[k][j] over modes i = j mod 4, in sum()'s order, of `terms` terms a mode:
+ * MODE(i, t) writes mode i's terms to t[0..terms) */
+#define MODE_SUMS(y, terms, m, MODE)                                                      \
+    do {                                                                                \
+        VD t_[3];                                                                       \
+        for (int j = 0; j < 4; j++) {                                                   \
+            if (j < (m)) { MODE(j, t_); } else for (int k = 0; k < (terms); k++) t_[k] = zero; \
+            for (int k = 0; k < (terms); k++) y[k][j] = t_[k];                         \
+        }                                                                               \
+        int i_ = 4;                                                                     \
+        for (; i_ + 4 <= (m); i_ += 4)                                                  \
+            for (int j = 0; j < 4; j++) {                                               \
+                MODE(i_ + j, t_);                                                       \
+                for (int k = 0; k < (terms); k++) y[k][j] = y[k][j] + t_[k];           \
+            }                                                                           \
+        if (i_ < (m))                                                                   \
+            for (int j = 0; j < 4; j++) {                                               \
+                if (i_ + j < (m)) { MODE(i_ + j, t_); } else for (int k = 0; k < (terms); k++) t_[k] = zero; \
+                for (int k = 0; k < (terms); k++) y[k][j] = y[k][j] + t_[k];           \
+            }                                                                           \
+    } while (0)
+#define MODE_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
+
+/* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
+ * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
+ALWAYS VD SUFFIX(drive_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD tm1, VD a2, const VD *vp,
+                               const VD *q, VD *base, VD *qb, int m, VD top3)
+{
+    const VD zero = BCAST(0.0);
+    VD y[1][4];
+#define MODE2(i, t) (t)[0] = SUFFIX(drive_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
+    MODE_SUMS(y, 1, m, MODE2);
+#undef MODE2
+    return top3 + MODE_TOTAL(y, 0);
+}
+
+/* stage 3 of a folded PI step over all modes: alpha2 (returned), X1, X2 (pi_end_sums's) */
+ALWAYS VD SUFFIX(pi_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base, const VD *qb,
+                            VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)
+{
+    const VD zero = BCAST(0.0);
+    VD y[3][4];
+#define MODE3(i, t) SUFFIX(pi_stage3_mode)(L, i, torque2, base, qb, vp, q, t)
+    MODE_SUMS(y, 3, m, MODE3);
+#undef MODE3
+    *X1 = MODE_TOTAL(y, 1);
+    *X2 = MODE_TOTAL(y, 2);
+    return (top_speed + MODE_TOTAL(y, 0)) + L->pi_alpha2_t0;
+}
+
+/* the top speed at time t: the set point, or the measured series (linear between samples,
+ * held after the last; the same operations as kernel_numpy's top_at) */
+ALWAYS double SUFFIX(top_at)(const kernel_args *A, double t)
+{
+    if (A->drive != 2) return A->top_speed;
+    double x = t / A->drive_dt;
+    int64_t j = (int64_t)x;
+    if (j >= A->n_drive - 1) return A->drive_speed[A->n_drive - 1];
+    return A->drive_speed[j] + (x - j) * (A->drive_speed[j + 1] - A->drive_speed[j]);
+}
+
+/* a measured top speed's slope on the sample interval that holds t */
+ALWAYS double SUFFIX(top_accel_at)(const kernel_args *A, double t)
+{
+    int64_t j = (int64_t)(t / A->drive_dt);
+    return j >= A->n_drive - 1 ? 0.0 : (A->drive_speed[j + 1] - A->drive_speed[j]) / A->drive_dt;
+}
+
+/* alpha2 of a folded measured drive: the stiff sum at the next stage-2 time, with its
+ * -gdt (phi.Gamma) a_top(t_n) */
+ALWAYS VD SUFFIX(measured_alpha2)(const SUFFIX(lanes_t) *L, const kernel_args *A, VD sum, int64_t n_next)
+{
+    const double t = (double)n_next * A->dt, t2 = (n_next + A->gamma) * A->dt;
+    return FMA(L->gdt_phi_psi, BCAST(-SUFFIX(top_accel_at)(A, t)), BCAST(SUFFIX(top_at)(A, t2)) + sum);
+}
+
+/* a PI drive's top speed (returned) and torque at the end of a step; v a work array */
+ALWAYS VD SUFFIX(pi_top_end)(const SUFFIX(lanes_t) *L, const VD *q, const VD *vp, VD *v, VD torque3,
+                             int m, VD top_speed, VD *motor)
+{
+    for (int i = 0; i < m; i++) v[i] = FMA(-L->kick[i], torque3, vp[i]);
+    VD psi_v = SUFFIX(dot)(L->dphi, v, m);
+    *motor = SUFFIX(pi_torque)(L, psi_v, SUFFIX(dot)(L->dphi, q, m));
+    return top_speed + psi_v;
 }
 
 #define LOAD(dst, src) for (int l = 0; l < W; l++) LANE(dst, l) = (src)[ridx[l]]
@@ -310,7 +501,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     L->hyst_on = ~EQ(L->g1, zero);
     const int m = (int)A->m;
     L->factor = NULL;
-    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 15 * (size_t)m);
+    L->modal = aligned_malloc_(sizeof(VD), sizeof(VD) * 22 * (size_t)m);
     if (L->modal == NULL) {
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
@@ -319,6 +510,8 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
     L->dphi = L->modal + (size_t)14 * m;
+    VD **fold_fields[] = {&L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
+    for (int f = 0; f < 7; f++) *fold_fields[f] = L->modal + (size_t)(15 + f) * m;
     for (int l = 0; l < W; l++) {
         /* with per-realization modes the drive's row is per realization too */
         const double *dphi = A->drive_phi + (A->modal_per_real ? ridx[l] * m : 0);
@@ -352,6 +545,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     VD f0 = SUFFIX(friction)(top_speed, L->a1, L->a2, L->a3);
     L->t_old = L->a0 * SUFFIX(factor_at)(A, L->factor, 0.0) * f0 + L->visc * top_speed;
     L->torque0 = L->t_old;  /* a PI drive starts at the starting bit torque */
+    if (A->drive) SUFFIX(drive_fold_init)(A, L);  /* a measured drive: kp = ki = 0 */
     L->top_old = A->drive == 1 ? L->torque0 : L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
@@ -410,17 +604,6 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
     return bad;
 }
 
-/* the top speed at time t: the set point, or the measured series (linear between samples,
- * held after the last; the same operations as kernel_numpy's top_at) */
-ALWAYS double SUFFIX(top_at)(const kernel_args *A, double t)
-{
-    if (A->drive != 2) return A->top_speed;
-    double x = t / A->drive_dt;
-    int64_t j = (int64_t)x;
-    if (j >= A->n_drive - 1) return A->drive_speed[A->n_drive - 1];
-    return A->drive_speed[j] + (x - j) * (A->drive_speed[j + 1] - A->drive_speed[j]);
-}
-
 /* what the top drive subtracts from the modal accelerations at (q, v, t): a PI drive's
  * -phi_top T_m, T_m = T_0 - kp sum(phi_top v) - ki sum(phi_top q) (returned in *motor), or a
  * measured speed's Gamma a_top(t), a_top the series' slope on the interval that holds t */
@@ -458,30 +641,16 @@ ALWAYS void SUFFIX(restart)(VL bad, int m, VD *torque3, VD *q, VD *vp, SUFFIX(la
     last->inv_slope = SEL(bad, BCAST(1.0), last->inv_slope);
 }
 
-/* the Newton iterations of ``groups`` stages in lockstep, each iterating while it has an
- * active lane, as it would alone (groups.h, groups_drive.h) */
-ALWAYS void SUFFIX(solve_lockstep)(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L, int groups)
-{
-    for (int it = 0; it < MAX_NEWTON; it++) {
-        int any = 0;
-        for (int g = 0; g < groups; g++) {
-            if (!ANY(S[g].newton.active)) continue;
-            SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-            any = 1;
-        }
-        if (!any) break;
-    }
-}
-
 /* The bit speeds that enter the two implicit stages are linear in the torque of the stage
  * before: wb2 = alpha2 + beta2 T3(previous step), wb3 = alpha3 + beta3 T2, with constant
  * betas. The alphas are computed from the states before that torque is known, so the chain
  * from one Newton solve to the next is a multiply-add long, and the modal updates overlap
- * with the solves. (With mud damping the extra terms enter too: there wb is summed directly.)
+ * with the solves; a top drive's terms fold into the same form (drive_fold_init). (With mud
+ * damping the extra terms enter too: there wb is summed directly.)
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
 static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
-    const int m = (int)A->m, extra = (int)A->has_extra;
+    const int m = (int)A->m, extra = !runs_folded(A), pi = A->drive == 1, measured = A->drive == 2;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta;
     const VD zero = BCAST(0.0), top_speed = BCAST(A->top_speed);
     SUFFIX(lanes_t) L;
@@ -495,6 +664,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     const VD k2 = (beta2 - cg * (one - L.mu2)) * inv_cg, k3 = (beta3 - cg * (one - L.mu3)) * inv_cg;
     const VD slope2 = k2 * L.inv2, slope3 = k3 * L.inv3;
     VD alpha2 = zero, p2 = zero, wbe3;
+    VD X1 = zero, X2 = zero;  /* a PI drive's sums of the last step's end states */
 
     /* vp: the velocities before the last stage's kick (v = vp - kick T3) */
     VD *scratch = aligned_malloc_(sizeof(VD), sizeof(VD) * 14 * (size_t)m);
@@ -506,6 +676,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
     VD *q = scratch, *vp = q + m, *v = vp + m, *q2 = v + m, *v2 = q2 + m, *e1v = v2 + m;
     VD *e1x = e1v + m, *e2x = e1x + m, *terms = e2x + m, *terms3 = terms + m, *base = terms3 + m;
     VD *qb = base + m, *dx = qb + m, *dscratch = dx + m;  /* the drive's terms */
+    VD *x1 = q2, *x2 = v2;  /* the folded PI drive's sums' terms */
     for (int i = 0; i < m; i++) q[i] = vp[i] = e1x[i] = e2x[i] = zero;
     const VD top0 = L.w_old;  /* the top speed at t = 0 */
     VD torque2 = zero, torque3 = L.t_old, w2, w3 = top0, motor = zero;
@@ -526,30 +697,50 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         if (!extra) {
             /* the end-of-step states are linear in T2: vp = base + cv T2, q = qb + cq T2 */
             for (int i = 0; i < m; i++) v[i] = FMA(-L.kick[i], kicked, vp[i]);
-            if (n == 0) {
+            if (n == 0 && pi) {
+                alpha2 = SUFFIX(pi_end_sums)(&L, q, vp, terms, x1, x2, m, top_speed, &X1, &X2);
+            } else if (n == 0) {
                 for (int i = 0; i < m; i++) terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
-                alpha2 = top_speed + SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(sum)(terms, m);
+                alpha2 = measured ? SUFFIX(measured_alpha2)(&L, A, sum, 0) : top_speed + sum;
             }
             wb = alpha2 + beta2 * kicked;
             VD wbe = n == 0 ? (wb - cg * (one - L.mu2) * torque3) * L.inv2 : SEL(alive, p2 - slope2 * w3, zero);
-            for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
-                base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
-                qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
-                terms3[i] = L.phi[i] * base[i];
+            VD alpha3;
+            if (pi) {  /* the drive's torques folded in */
+                VD tm1, a2;
+                SUFFIX(pi_stage_torques)(&L, X1, X2, kicked, &tm1, &a2);
+                alpha3 = SUFFIX(drive_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m, top_speed);
+            } else if (measured) {
+                VD tm1 = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
+                VD a2 = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
+                alpha3 = SUFFIX(drive_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m,
+                                              BCAST(SUFFIX(top_at)(A, (n + 1) * dt)));
+            } else {
+                for (int i = 0; i < m; i++) {  /* the explicit stages, folded per mode */
+                    base[i] = FMA(L.bq[i], q[i], L.bv[i] * v[i]);
+                    qb[i] = FMA(L.qq[i], q[i], L.qv[i] * v[i]);
+                    terms3[i] = L.phi[i] * base[i];
+                }
+                alpha3 = top_speed + SUFFIX(sum)(terms3, m);
             }
-            VD alpha3 = top_speed + SUFFIX(sum)(terms3, m);
             VD p3 = (alpha3 + k3 * wb) * L.inv3;
             torque2 = SUFFIX(stage)(wb, wbe, cg, inv_cg, L.mu2, L.inv2, hyst, fac2, L.a0, L.a1,
                                     L.a2, L.a3, L.t_static, &stuck, alive, &w2, &last);
             wb = alpha3 + beta3 * torque2;
             wbe3 = SEL(alive, p3 - slope3 * w2, zero);
-            for (int i = 0; i < m; i++) {
-                vp[i] = FMA(L.cv[i], torque2, base[i]);
-                q[i] = FMA(L.cq[i], torque2, qb[i]);
-                terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
+            if (pi) {  /* for the next step */
+                alpha2 = SUFFIX(pi_stage3)(&L, torque2, base, qb, vp, q, m, top_speed, &X1, &X2);
+            } else {
+                for (int i = 0; i < m; i++) {
+                    vp[i] = FMA(L.cv[i], torque2, base[i]);
+                    q[i] = FMA(L.cq[i], torque2, qb[i]);
+                    terms[i] = FMA(L.c1[i], vp[i], L.c2[i] * q[i]);
+                }
+                VD sum = SUFFIX(sum)(terms, m);  /* for the next step */
+                alpha2 = measured ? SUFFIX(measured_alpha2)(&L, A, sum, n + 1) : top_speed + sum;
             }
-            alpha2 = top_speed + SUFFIX(sum)(terms, m);  /* for the next step */
-        } else {  /* mud damping or a top drive: the modes coupled; sum wb directly */
+        } else {  /* mud damping (a drive, if with it, too): the modes coupled; sum wb directly */
             const int drive = (int)A->drive;
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * kicked;
             SUFFIX(extra_terms)(A, e1x, v, L.escale, mud);
@@ -589,9 +780,12 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
         VD top_acc = L.top_bit * torque3 + SUFFIX(sum)(terms, m);
         VD speed_new = L.speed_new;
         /* a PI drive's top speed and torque at the end of the step, where this step or the
-         * next holds an output sample (record interpolates between the two) */
+         * next holds an output sample (record interpolates between the two); folded, at
+         * every step (the values groups.h computes where they are due) */
         const int wanted = k < A->n_out && k * A->out_dt <= ((n + 1) * dt + dt) * (1.0 + 1e-12);
-        if (A->drive == 1 && wanted) {
+        if (pi && !extra) {
+            speed_new = SUFFIX(pi_top_end)(&L, q, vp, v, torque3, m, top_speed, &top_acc);
+        } else if (A->drive == 1 && wanted) {
             for (int i = 0; i < m; i++) v[i] = vp[i] - L.kick[i] * torque3;
             for (int i = 0; i < m; i++) terms[i] = L.dphi[i] * v[i];
             speed_new = top_speed + SUFFIX(sum)(terms, m);
