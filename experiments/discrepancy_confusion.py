@@ -55,6 +55,7 @@ UNKNOWN = {
     "damped mode 1 (xi x 8)": {"damping_ratios": (0.04, 0.03, 0.03, 0.005)},
 }
 NOISE = ((0.05, 30.0), (0.15, 100.0))
+FLUCTUATIONS = ((0.05, 0.5), (0.10, 0.2))  # relative std, correlation time (s) of a random torque
 MARGIN = 1.25  # threshold and floor: this much above the largest value on the calibration controls
 CONTROL_REPEATS = 2  # controls per (well, noise, role): 8 calibrate the threshold, 8 test it
 
@@ -78,6 +79,14 @@ def make_record(well, hidden: dict, noise, seed, duration=300.0):
                                           * hidden.pop("shear_scale"))
     model = modal_model(drillstring, damping_ratios=hidden.pop("damping_ratios", DEFAULT_DAMPING_RATIOS))
     factor = None
+    if "fluctuation" in hidden:  # a random torque factor 1 + x, x a Gauss-Markov process
+        std, tau = hidden.pop("fluctuation")
+        steps = int((duration + 20.0) * 50) + 1
+        phi, kick = np.exp(-1.0 / (50.0 * tau)), np.random.default_rng(seed + 1000).standard_normal(steps)
+        x = np.zeros(steps)
+        for i in range(1, steps):
+            x[i] = phi * x[i - 1] + np.sqrt(1 - phi**2) * std * kick[i]
+        factor = 1.0 + x
     if "factor" in hidden:
         kind, x, y = hidden.pop("factor")
         t = np.arange(int((duration + 20.0) * 50) + 1) / 50.0
@@ -144,6 +153,12 @@ def cases(tiny=False):
     for k, (name, hidden) in enumerate(UNKNOWN.items()):
         for w, well in enumerate(WELLS):
             out.append((name, well, ["unknown"], hidden, NOISE[0], 101 + 2 * k + w))
+    # no missing effect, but a random torque (the seed's stochastic model; a real record's, or
+    # another simulator's): the diagnosis's replicates are deterministic
+    for k, (std, tau) in enumerate(FLUCTUATIONS):
+        for w, well in enumerate(WELLS):
+            out.append((f"fluctuation {100 * std:g} % {tau:g} s", well, [], {"fluctuation": (std, tau)},
+                        NOISE[0], 121 + 2 * k + w))
     out.append(("static 1.3 + viscous 20", "field", ["static_friction", "viscous_friction"],
                 {"static_ratio": 1.3, "viscous": 20.0}, NOISE[0], 91))
     out.append(("memory 0.2 + mud 0.005", "short", ["frictional_memory", "mud_damping"],
@@ -199,7 +214,7 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
     names = list(EFFECTS) + ["none"]
     table = Counter()
     for r in results:
-        if len(r["truth"]) <= 1 and r["truth"] != ["unknown"]:
+        if len(r["truth"]) <= 1 and r["truth"] != ["unknown"] and "fluctuation" not in r["label"]:
             table[(r["truth"][0] if r["truth"] else "none", r["named"][0] if r["named"] else "none")] += 1
     print("\nconfusion (rows hidden, columns named first; single-effect records and controls)")
     print(" " * 18 + "".join(f"{n[:10]:>11s}" for n in names))
@@ -220,7 +235,12 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
           f"{sum(set(r['named']) == set(r['truth']) for r in pairs)}/{len(pairs)}; "
           f"time per {duration:g} s record: median {np.median([r['seconds'] for r in results]):.0f} s, "
           f"max {max(r['seconds'] for r in results):.0f} s (1 core each)")
-    every_control = [r for r in results if not r["truth"]]
+    every_control = [r for r in results if r["label"].startswith("control")]
+    random = [r for r in results if "fluctuation" in r["label"]]
+    if random:
+        print(f"no missing effect, a random torque: explained = true on "
+              f"{sum(r['explained'] for r in random)}/{len(random)}, named anyway: "
+              f"{sum(bool(r['named']) for r in random)}")
     over = sum(r["gap_before"] >= r["floor"] for r in every_control)
     print(f"no-effect records whose gap reaches their own floor: {over}/{len(every_control)}")
     said = sum(not r["explained"] for r in unknown)
