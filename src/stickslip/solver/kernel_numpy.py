@@ -38,6 +38,29 @@ def _sum4(x):
     return (y[0] + y[2]) + (y[1] + y[3])
 
 
+class _ModeSum:
+    """_sum4 into preallocated arrays: the same additions in the same order."""
+
+    def __init__(self, m, n):
+        self.m, self.y, self.z = m, np.empty((4, n)), np.empty((2, n))
+        self.rest = [(i, min(4, m - i)) for i in range(8 if m >= 8 else 4, m, 4)]
+
+    def __call__(self, x, out):
+        """out = _sum4(x)."""
+        if self.m < 4:
+            out[...] = _sum4(x)
+            return out
+        y, z = self.y, self.z
+        if self.m >= 8:
+            np.add(x[0:4], x[4:8], out=y)
+        else:
+            np.copyto(y, x[0:4])
+        for i, rows in self.rest:
+            y[:rows] += x[i:i + rows]
+        np.add(y[0:2], y[2:4], out=z)
+        return np.add(z[0], z[1], out=out)
+
+
 def _bracket(w, lo, hi, g, wn, newton):
     """The safeguard of a Newton step: the bracket shrunk by the sign of g at w, and the next
     iterate (wn, or the bracket's midpoint where wn leaves it or g' <= 0)."""
@@ -73,45 +96,112 @@ def _newton(w, wbe, c, a1, a2, a3):
     return g, wn, done, r, newton
 
 
-def _solve(wbe, c, guess, a1, a2, a3):
-    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
-    at each lane's last iterate (1 where nothing was iterated). The first iteration runs over
-    every lane, the next ones over those not yet converged."""
-    positive = wbe > 0.0
-    lo = np.where(positive, 0.0, wbe)
-    hi = np.where(positive, wbe, 0.0)
-    w = np.minimum(np.maximum(guess, lo), hi)
-    trivial = (wbe == 0.0) | (c == 0.0)
-    if trivial.any():  # nothing to iterate: w = wbe
-        result, r = wbe.copy(), np.ones_like(wbe)
-        idx = np.flatnonzero(~trivial)
-        if idx.size == 0:
-            return result, r
-        w, lo, hi = w[idx], lo[idx], hi[idx]
-    else:
-        g, wn, done, r, newton = _newton(w, wbe, c, a1, a2, a3)
-        if done.all():
-            return wn, r
-        result = wn
-        idx = np.flatnonzero(~done)
-        w, g, wn, newton = w[idx], g[idx], wn[idx], newton[idx]
-        w, lo, hi = _bracket(w, lo[idx], hi[idx], g, wn, newton)
-    wbe, c, a1, a2, a3 = wbe[idx], c[idx], a1[idx], a2[idx], a3[idx]
-    if not isinstance(r, np.ndarray) or r.base is not None:
-        r = np.array(r)
-    for _ in range(MAX_NEWTON):
+def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
+    """Newton iterations over the lanes idx from w in [lo, hi] (all arguments but result and r
+    already taken at idx), each lane frozen at its own convergence: result and 1/g' written at
+    idx. The first iteration of _solve over every lane, the next ones over those not done."""
+    for _ in range(iterations):
         g, wn, done, ri, newton = _newton(w, wbe, c, a1, a2, a3)
         r[idx] = ri
         if done.all():
             result[idx] = wn
-            return result, r
+            return
         result[idx[done]] = wn[done]
         keep = ~done
         idx = idx[keep]
         w, lo, hi = _bracket(w[keep], lo[keep], hi[keep], g[keep], wn[keep], newton[keep])
         wbe, c, a1, a2, a3 = wbe[keep], c[keep], a1[keep], a2[keep], a3[keep]
-    result[idx] = w  # not converged in MAX_NEWTON: the last iterate
+    result[idx] = w  # not converged: the last iterate
+
+
+def _solve(wbe, c, guess, a1, a2, a3):
+    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
+    at each lane's last iterate (1 where nothing was iterated)."""
+    positive = wbe > 0.0
+    lo = np.where(positive, 0.0, wbe)
+    hi = np.where(positive, wbe, 0.0)
+    w = np.minimum(np.maximum(guess, lo), hi)
+    trivial = (wbe == 0.0) | (c == 0.0)  # nothing to iterate: w = wbe
+    result, r = wbe.copy(), np.ones_like(wbe)
+    idx = np.flatnonzero(~trivial)
+    if idx.size:
+        _iterate(w[idx], lo[idx], hi[idx], wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], result, r,
+                 idx, MAX_NEWTON + 1)
     return result, r
+
+
+class _Solver:
+    """_solve over a batch with the first Newton iteration in preallocated arrays: the same
+    operations, so the same bits. The lanes not done after it take _solve's iterations from
+    their guess."""
+
+    def __init__(self, n, a1, a2, a3):
+        self.n, self.a1, self.a2, self.a3 = n, a1, a2, a3
+        self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u = np.empty((8, n))
+        self.done, self.flag = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+
+    def solve(self, wbe, c, guess):
+        a1, a2, a3 = self.a1, self.a2, self.a3
+        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
+        done, flag = self.done, self.flag
+        trivial = None
+        np.multiply(wbe, c, out=s)
+        if not s.all():  # some lane has wbe == 0 or c == 0 (or their product underflows)
+            trivial = (wbe == 0.0) | (c == 0.0)
+        lo, hi = np.minimum(wbe, 0.0), np.maximum(wbe, 0.0)  # 0 and wbe where wbe != 0
+        w = np.maximum(guess, lo)
+        np.minimum(w, hi, out=w)
+        # _newton's operations (the same order)
+        np.multiply(a1, w, out=x)
+        np.tanh(x, out=t)
+        np.multiply(w, w, out=s)
+        s *= a3  # a3 w^2
+        np.add(s, 1.0, out=d)
+        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
+        np.multiply(a2, w, out=h)
+        h *= d
+        h += t
+        h *= c
+        np.subtract(w, wbe, out=g)
+        g += h  # g
+        np.multiply(t, t, out=e)
+        np.subtract(1.0, e, out=e)
+        e *= a1
+        np.subtract(1.0, s, out=u)
+        u *= a2
+        np.multiply(d, d, out=h)
+        u *= h
+        e += u
+        e *= c
+        e += 1.0  # g'
+        r = np.divide(1.0, e)
+        np.multiply(g, r, out=h)  # the step
+        wn = np.subtract(w, h)
+        # _newton's test: |step| <= tol (1 + |wn|) with g' > 0
+        np.absolute(x, out=s)
+        np.greater(s, SATURATED, out=flag)
+        np.absolute(wn, out=d)
+        d += 1.0
+        d *= np.where(flag, 1e-7, 1e-11)
+        np.absolute(h, out=u)
+        np.less_equal(u, d, out=done)
+        np.greater(e, 0.0, out=flag)
+        done &= flag
+        if trivial is not None:
+            done |= trivial
+        if np.count_nonzero(done) == self.n:
+            if trivial is not None:
+                np.copyto(wn, wbe, where=trivial)
+                r[trivial] = 1.0
+            return wn, r
+        # the rest: _solve's iterations from the guess for the lanes not done here
+        if trivial is not None:
+            np.copyto(wn, wbe, where=trivial)
+            r[trivial] = 1.0
+        idx = np.flatnonzero(~done)
+        _iterate(w[idx], lo[idx], hi[idx], wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx,
+                 MAX_NEWTON + 1)
+        return wn, r
 
 
 class _Run:
@@ -197,6 +287,7 @@ class _Run:
                           3: self.scale_k[3] * self.inverse(self.scale_k[2])}
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
+        self.solver = _Solver(n, self.a1, self.a2, self.a3)
         # the top drive (0 stiff, 1 PI, 2 measured speed): its modal row, gains, speed series
         self.drive = int(a.get("drive", 0))
         if self.drive:
@@ -251,7 +342,14 @@ class _Run:
         """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
-        c = scale if hyst is None else scale * np.maximum(1.0 + np.sign(wbe) * hyst, 0.0)
+        if hyst is None:
+            c = scale
+        else:
+            c = np.sign(wbe)
+            c *= hyst
+            c += 1.0
+            np.maximum(c, 0.0, out=c)
+            c *= scale
         if self.any_static:
             hold = self.stuck & (np.abs(wb) <= self.cg * self.t_static)
             self.stuck = hold
@@ -263,11 +361,16 @@ class _Run:
         else:
             ratio = scale * self.inverse(self.last_scale)
         last_w = self.last_w
-        g0 = (last_w - wbe) + ratio * (self.last_wbe - last_w)
-        guess = last_w - g0 * self.last_inv_slope
-        w, self.last_inv_slope = _solve(wbe, c, guess, self.a1, self.a2, self.a3)
+        guess = last_w - wbe
+        moved = self.last_wbe - last_w
+        moved *= ratio
+        guess += moved
+        guess *= self.last_inv_slope
+        np.subtract(last_w, guess, out=guess)
+        w, self.last_inv_slope = self.solver.solve(wbe, c, guess)
         self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
-        torque = (wb - w) * self.inv_cg
+        torque = wb - w
+        torque *= self.inv_cg
         if self.any_static:
             torque = np.where(hold, wb * self.inv_cg, torque)
             w = np.where(hold, 0.0, w)
@@ -294,10 +397,12 @@ def run(**a) -> None:
     (:func:`_integrate_one`): the same IEEE operations in the same order, so the same bits as
     in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
-        if int(a["n_real"]) == 1 and not a["has_extra"]:
+        if a["has_extra"]:
+            _integrate(a)
+        elif int(a["n_real"]) == 1:
             _integrate_one(a)
         else:
-            _integrate(a)
+            _integrate_decoupled(a)
 
 
 def _integrate(a) -> None:
@@ -460,6 +565,149 @@ def _integrate(a) -> None:
             torque3 = np.where(bad, 0.0, torque3)
             q = np.where(bad, 0.0, q)
             vp = np.where(bad, 0.0, vp)
+            R.last_w = np.where(bad, 0.0, R.last_w)
+            R.last_wbe = np.where(bad, 0.0, R.last_wbe)
+            if R.last_scale is not None:
+                R.last_scale = np.where(bad, 0.0, R.last_scale)
+            R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+        kicked = torque3
+
+
+def _integrate_decoupled(a) -> None:
+    """_integrate without mud damping or a top drive (lanes.h's block: the modes uncoupled), the
+    modal updates in place in preallocated arrays: the same operations, so the same bits."""
+    R = _Run(a)
+    m, n, dt = R.m, R.n, R.dt
+    n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
+    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), R.top_bit
+    outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+    status = a["status"]
+    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    # the start: rigid rotation at the top speed, the reversible torque at that speed
+    f0 = np.tanh(R.a1 * top) + R.a2 * top / (1.0 + R.a3 * top * top)
+    t_old = R.a0 * R.factor[0] * f0 + R.visc * top
+    top_old = top_bit * t_old
+    w_old, a_old = np.full(n, top), np.zeros(n)
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+        out[:, 0] = first
+    q, vp = np.zeros((m, n)), np.zeros((m, n))
+    base, tmp, tmp2 = (np.empty((m, n)) for _ in range(3))  # work arrays, reused every step
+    mode_sum, alpha2, alpha3 = _ModeSum(m, n), np.empty(n), np.empty(n)
+    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (R.kick, R.bq, R.bv, R.qq, R.qv, R.phi, R.cv, R.cq,
+                                                  R.c1, R.c2)
+    torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
+    k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
+    k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
+    inv2, inv3 = R.inv2, R.inv3
+    slope2, slope3 = k2 * inv2, k3 * inv3
+    np.multiply(c1, vp, out=tmp)
+    np.multiply(c2, q, out=tmp2)
+    tmp += tmp2
+    mode_sum(tmp, alpha2)
+    alpha2 += top
+    p2 = None
+    any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
+    limit, inv_dt, big = float(a["speed_limit"]), 1.0 / dt, np.finfo(float).max
+    k = 1
+    for step in range(n_steps):
+        if not R.all_alive and not R.alive.any():
+            break
+        hyst = None
+        if any_hyst:
+            hyst = R.g2 * a_old
+            np.tanh(hyst, out=hyst)
+            hyst *= R.g1
+            if not all_hyst:
+                hyst = np.where(R.hyst_on, hyst, 0.0)
+        fac2 = R.factor_at((step + gamma) * dt)
+        fac3 = R.factor_at((step + 1) * dt)
+        # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
+        np.multiply(kick, kicked, out=tmp)
+        vp -= tmp  # v
+        wb = beta2 * kicked
+        wb += alpha2
+        if step == 0:
+            wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
+        else:
+            wbe = slope2 * w3
+            np.subtract(p2, wbe, out=wbe)
+            if not R.all_alive:
+                wbe = np.where(R.alive, wbe, 0.0)
+        np.multiply(bq, q, out=base)
+        np.multiply(bv, vp, out=tmp)
+        base += tmp
+        q *= qq
+        np.multiply(qv, vp, out=tmp)
+        q += tmp  # qb
+        np.multiply(phi, base, out=tmp)
+        mode_sum(tmp, alpha3)
+        alpha3 += top
+        p3 = k3 * wb
+        p3 += alpha3
+        p3 *= inv3
+        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2)
+        wb = beta3 * torque2
+        wb += alpha3
+        wbe3 = slope3 * w2
+        np.subtract(p3, wbe3, out=wbe3)
+        if not R.all_alive:
+            wbe3 = np.where(R.alive, wbe3, 0.0)
+        np.multiply(cv, torque2, out=tmp)
+        base += tmp
+        vp, base = base, vp
+        np.multiply(cq, torque2, out=tmp)
+        q += tmp
+        np.multiply(c1, vp, out=tmp)
+        np.multiply(c2, q, out=tmp2)
+        tmp += tmp2
+        mode_sum(tmp, alpha2)
+        alpha2 += top
+        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3)
+        p2 = k2 * wb
+        p2 += alpha2
+        p2 *= inv2
+        if R.any_static:
+            R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
+        # end of step: divergence, output samples (linear in time), the step's values kept
+        t_new = (step + 1) * dt
+        a_new = w3 - w_old
+        a_new *= inv_dt
+        bad = None
+        if not np.abs(w3).max() <= limit:  # also for NaN; then a_new is not finite either
+            ok = np.abs(w3) <= limit
+            bad = R.alive & ~(ok & (np.abs(a_new) <= big))
+            if bad.any():
+                status[bad] = 1
+                R.alive = R.alive & ~bad
+                R.all_alive = False
+            else:
+                bad = None
+        # the top torque: where this step or the next one holds an output sample
+        wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
+        top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
+        if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+            rows = slice(None) if R.all_alive else R.alive
+            news, olds = (w3, torque3, a_new, top_acc), (w_old, t_old, a_old, top_old)
+            while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+                theta = (k * out_dt - step * dt) / dt
+                for out, old, new in zip(outs, olds, news):
+                    out[rows, k] = (old + theta * (new - old))[rows]
+                k += 1
+        if R.all_alive:
+            w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
+        else:
+            keep = R.alive
+            w_old = np.where(keep, w3, w_old)
+            t_old = np.where(keep, torque3, t_old)
+            a_old = np.where(keep, a_new, a_old)
+            if top_acc is not None:
+                top_old = np.where(keep, top_acc, top_old) if top_old is not None else top_acc
+            else:
+                top_old = None
+        if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
+            torque3 = np.where(bad, 0.0, torque3)
+            q[:, bad] = 0.0
+            vp[:, bad] = 0.0
             R.last_w = np.where(bad, 0.0, R.last_w)
             R.last_wbe = np.where(bad, 0.0, R.last_wbe)
             if R.last_scale is not None:
