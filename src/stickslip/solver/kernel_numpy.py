@@ -132,25 +132,31 @@ def _solve(wbe, c, guess, a1, a2, a3):
 
 class _Solver:
     """_solve over a batch with the first Newton iteration in preallocated arrays: the same
-    operations, so the same bits. The lanes not done after it take _solve's iterations from
-    their guess."""
+    operations, so the same bits; the lanes not done after it go on in _iterate."""
 
     def __init__(self, n, a1, a2, a3):
         self.n, self.a1, self.a2, self.a3 = n, a1, a2, a3
         self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u = np.empty((8, n))
         self.done, self.flag = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
 
-    def solve(self, wbe, c, guess):
+    def solve(self, wbe, c, guess, positive=False):
+        """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
+        [0, wbe] everywhere)."""
         a1, a2, a3 = self.a1, self.a2, self.a3
         x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
         done, flag = self.done, self.flag
-        trivial = None
-        np.multiply(wbe, c, out=s)
-        if not s.all():  # some lane has wbe == 0 or c == 0 (or their product underflows)
-            trivial = (wbe == 0.0) | (c == 0.0)
-        lo, hi = np.minimum(wbe, 0.0), np.maximum(wbe, 0.0)  # 0 and wbe where wbe != 0
-        w = np.maximum(guess, lo)
-        np.minimum(w, hi, out=w)
+        trivial = None  # the lanes with nothing to iterate (wbe == 0 or c == 0): w = wbe
+        if positive:
+            if not c.all():
+                trivial = c == 0.0
+            w = np.maximum(guess, 0.0)
+            np.minimum(w, wbe, out=w)
+        else:
+            np.multiply(wbe, c, out=s)
+            if not s.all():  # (or wbe c underflows)
+                trivial = (wbe == 0.0) | (c == 0.0)
+            w = np.maximum(guess, np.minimum(wbe, 0.0))
+            np.minimum(w, np.maximum(wbe, 0.0), out=w)
         # _newton's operations (the same order)
         np.multiply(a1, w, out=x)
         np.tanh(x, out=t)
@@ -187,20 +193,21 @@ class _Solver:
         np.less_equal(u, d, out=done)
         np.greater(e, 0.0, out=flag)
         done &= flag
-        if trivial is not None:
+        if trivial is not None:  # w = wbe, 1/g' = 1
             done |= trivial
-        if np.count_nonzero(done) == self.n:
-            if trivial is not None:
-                np.copyto(wn, wbe, where=trivial)
-                r[trivial] = 1.0
-            return wn, r
-        # the rest: _solve's iterations from the guess for the lanes not done here
-        if trivial is not None:
             np.copyto(wn, wbe, where=trivial)
             r[trivial] = 1.0
+        if np.count_nonzero(done) == self.n:
+            return wn, r
+        # the lanes not done: _solve's next iterations (a bisection where g' <= 0)
         idx = np.flatnonzero(~done)
-        _iterate(w[idx], lo[idx], hi[idx], wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx,
-                 MAX_NEWTON + 1)
+        newton, w, wn_i = flag[idx], w[idx], wn[idx]
+        if not newton.all():
+            wn_i = np.where(newton, wn_i, w)
+            r[idx] = np.where(newton, r[idx], 1.0)
+        lo, hi = np.minimum(wbe[idx], 0.0), np.maximum(wbe[idx], 0.0)  # 0 and wbe (wbe != 0)
+        w, lo, hi = _bracket(w, lo, hi, g[idx], wn_i, newton)
+        _iterate(w, lo, hi, wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx, MAX_NEWTON)
         return wn, r
 
 
@@ -338,12 +345,18 @@ class _Run:
             return self.factor[nf - 1]
         return self.factor[j] + (x - j) * self.factor_diff[j]
 
-    def stage(self, wb, wbe, which, hyst, fac):
-        """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed."""
+    def stage(self, wb, wbe, which, hyst, fac, hyst_plus=None):
+        """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed;
+        ``hyst_plus`` max(1 + hyst, 0) (None: computed here where needed)."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
+        positive = wbe.min() > 0.0
         if hyst is None:
             c = scale
+        elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
+            if hyst_plus is None:
+                hyst_plus = np.maximum(hyst + 1.0, 0.0)
+            c = hyst_plus * scale
         else:
             c = np.sign(wbe)
             c *= hyst
@@ -367,7 +380,7 @@ class _Run:
         guess += moved
         guess *= self.last_inv_slope
         np.subtract(last_w, guess, out=guess)
-        w, self.last_inv_slope = self.solver.solve(wbe, c, guess)
+        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive)
         self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
         torque = wb - w
         torque *= self.inv_cg
@@ -612,13 +625,15 @@ def _integrate_decoupled(a) -> None:
     for step in range(n_steps):
         if not R.all_alive and not R.alive.any():
             break
-        hyst = None
+        hyst = hyst_plus = None
         if any_hyst:
             hyst = R.g2 * a_old
             np.tanh(hyst, out=hyst)
             hyst *= R.g1
             if not all_hyst:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
+            hyst_plus = hyst + 1.0
+            np.maximum(hyst_plus, 0.0, out=hyst_plus)
         fac2 = R.factor_at((step + gamma) * dt)
         fac3 = R.factor_at((step + 1) * dt)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
@@ -645,7 +660,7 @@ def _integrate_decoupled(a) -> None:
         p3 = k3 * wb
         p3 += alpha3
         p3 *= inv3
-        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2)
+        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus)
         wb = beta3 * torque2
         wb += alpha3
         wbe3 = slope3 * w2
@@ -662,7 +677,7 @@ def _integrate_decoupled(a) -> None:
         tmp += tmp2
         mode_sum(tmp, alpha2)
         alpha2 += top
-        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3)
+        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus)
         p2 = k2 * wb
         p2 += alpha2
         p2 *= inv2
