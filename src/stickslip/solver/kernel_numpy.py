@@ -136,18 +136,19 @@ class _Solver:
 
     def __init__(self, n, a1, a2, a3):
         self.n, self.a1, self.a2, self.a3 = n, a1, a2, a3
+        self.a1_sign = bool(np.all(a1 >= 0.0))
         self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u = np.empty((8, n))
         self.done, self.flag = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
 
-    def solve(self, wbe, c, guess, positive=False):
+    def solve(self, wbe, c, guess, positive=False, nonzero=False):
         """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
-        [0, wbe] everywhere)."""
+        [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
         a1, a2, a3 = self.a1, self.a2, self.a3
         x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
         done, flag = self.done, self.flag
         trivial = None  # the lanes with nothing to iterate (wbe == 0 or c == 0): w = wbe
         if positive:
-            if not c.all():
+            if not nonzero and not c.all():
                 trivial = c == 0.0
             w = np.maximum(guess, 0.0)
             np.minimum(w, wbe, out=w)
@@ -184,8 +185,11 @@ class _Solver:
         np.multiply(g, r, out=h)  # the step
         wn = np.subtract(w, h)
         # _newton's test: |step| <= tol (1 + |wn|) with g' > 0
-        np.absolute(x, out=s)
-        np.greater(s, SATURATED, out=flag)
+        if positive and self.a1_sign:  # x = a1 w >= 0
+            np.greater(x, SATURATED, out=flag)
+        else:
+            np.absolute(x, out=s)
+            np.greater(s, SATURATED, out=flag)
         np.absolute(wn, out=d)
         d += 1.0
         d *= np.where(flag, 1e-7, 1e-11)
@@ -292,6 +296,7 @@ class _Run:
                 self.scale_k[key] = self.scale_k[key] * self.factor[0]
             self.ratio = {2: self.scale_k[2] * self.inverse(self.scale_k[3]),
                           3: self.scale_k[3] * self.inverse(self.scale_k[2])}
+        self.scale_nonzero = bool(self.scale_k[2].all() and self.scale_k[3].all())  # c != 0 but where H = 0
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
         self.solver = _Solver(n, self.a1, self.a2, self.a3)
@@ -345,9 +350,10 @@ class _Run:
             return self.factor[nf - 1]
         return self.factor[j] + (x - j) * self.factor_diff[j]
 
-    def stage(self, wb, wbe, which, hyst, fac, hyst_plus=None):
+    def stage(self, wb, wbe, which, hyst, fac, hyst_plus=None, hyst_plus_nonzero=False):
         """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed;
-        ``hyst_plus`` max(1 + hyst, 0) (None: computed here where needed)."""
+        ``hyst_plus`` max(1 + hyst, 0) (None: computed here where needed), with
+        ``hyst_plus_nonzero`` where it is known to be nonzero everywhere."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
         positive = wbe.min() > 0.0
@@ -355,7 +361,7 @@ class _Run:
             c = scale
         elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
             if hyst_plus is None:
-                hyst_plus = np.maximum(hyst + 1.0, 0.0)
+                hyst_plus, hyst_plus_nonzero = np.maximum(hyst + 1.0, 0.0), False
             c = hyst_plus * scale
         else:
             c = np.sign(wbe)
@@ -380,7 +386,8 @@ class _Run:
         guess += moved
         guess *= self.last_inv_slope
         np.subtract(last_w, guess, out=guess)
-        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive)
+        nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
+        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
         self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
         torque = wb - w
         torque *= self.inv_cg
@@ -626,6 +633,7 @@ def _integrate_decoupled(a) -> None:
         if not R.all_alive and not R.alive.any():
             break
         hyst = hyst_plus = None
+        hyst_plus_nonzero = False
         if any_hyst:
             hyst = R.g2 * a_old
             np.tanh(hyst, out=hyst)
@@ -634,6 +642,7 @@ def _integrate_decoupled(a) -> None:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
             hyst_plus = hyst + 1.0
             np.maximum(hyst_plus, 0.0, out=hyst_plus)
+            hyst_plus_nonzero = bool(hyst_plus.all())
         fac2 = R.factor_at((step + gamma) * dt)
         fac3 = R.factor_at((step + 1) * dt)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
@@ -660,7 +669,7 @@ def _integrate_decoupled(a) -> None:
         p3 = k3 * wb
         p3 += alpha3
         p3 *= inv3
-        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus)
+        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus, hyst_plus_nonzero)
         wb = beta3 * torque2
         wb += alpha3
         wbe3 = slope3 * w2
@@ -677,7 +686,7 @@ def _integrate_decoupled(a) -> None:
         tmp += tmp2
         mode_sum(tmp, alpha2)
         alpha2 += top
-        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus)
+        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
         p2 = k2 * wb
         p2 += alpha2
         p2 *= inv2
