@@ -17,10 +17,35 @@ case), and a campaign store records which kernel made it.
 
 from __future__ import annotations
 
+import mmap
+
 import numpy as np
 
 SATURATED = 19.0  # tanh(19) == 1.0 in double precision
 MAX_NEWTON = 80
+HUGE_PAGE = 2 << 20
+
+
+def _arrays(count, shape):
+    """``count`` zeroed float arrays of one shape, one after the other in one buffer, on
+    transparent huge pages where the system gives them (Linux, madvise): the modal updates pass
+    over some 15 (mode, realization) arrays a step, and on 4 KB pages scattered over L2's sets
+    they ran about 1.3x slower."""
+    size = count * int(np.prod(shape))
+    buf = None
+    if hasattr(mmap, "MADV_HUGEPAGE") and size * 8 >= HUGE_PAGE // 4:
+        try:
+            region = mmap.mmap(-1, size * 8 + HUGE_PAGE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            region.madvise(mmap.MADV_HUGEPAGE)
+            buf = np.frombuffer(region, dtype=float)
+            start = (-buf.ctypes.data) % HUGE_PAGE // 8
+            buf = buf[start:start + size]
+        except (OSError, ValueError, AttributeError):
+            buf = None
+    if buf is None:
+        buf = np.zeros(size)
+    step = size // count
+    return [buf[i * step:(i + 1) * step].reshape(shape) for i in range(count)]
 
 
 def _sum4(x):
@@ -610,11 +635,16 @@ def _integrate_decoupled(a) -> None:
     w_old, a_old = np.full(n, top), np.zeros(n)
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[:, 0] = first
-    q, vp = np.zeros((m, n)), np.zeros((m, n))
-    base, tmp, tmp2 = (np.empty((m, n)) for _ in range(3))  # work arrays, reused every step
+    # the modal states, work arrays and (spread) coefficients in one buffer
+    coefficients = [R.kick, R.bq, R.bv, R.qq, R.qv, R.phi, R.cv, R.cq, R.c1, R.c2]
+    spread = [x for x in coefficients if x.shape == (m, n)]
+    arena = _arrays(5 + len(spread), (m, n))
+    q, vp, base, tmp, tmp2 = arena[:5]  # q, vp start at 0; base, tmp, tmp2 reused every step
+    for x, into in zip(spread, arena[5:]):
+        np.copyto(into, x)
+    into = iter(arena[5:])
+    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (next(into) if x.shape == (m, n) else x for x in coefficients)
     mode_sum, alpha2, alpha3 = _ModeSum(m, n), np.empty(n), np.empty(n)
-    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (R.kick, R.bq, R.bv, R.qq, R.qv, R.phi, R.cv, R.cq,
-                                                  R.c1, R.c2)
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
