@@ -63,27 +63,29 @@ def _sum4(x):
     return (y[0] + y[2]) + (y[1] + y[3])
 
 
-class _ModeSum:
-    """_sum4 into preallocated arrays: the same additions in the same order."""
+def _mode_sum(x):
+    """A function ``out -> _sum4(x)`` (written into out) for one (mode, realization) array x:
+    the same additions in the same order, on views taken once."""
+    m, n = x.shape
+    add = np.add
+    if m < 4:
+        return lambda out: np.copyto(out, _sum4(x))
+    y, z = np.empty((4, n)), np.empty((2, n))
+    first = (x[0:4], x[4:8], y) if m >= 8 else None
+    rest = [(y[:rows], x[i:i + rows], y[:rows]) for i in range(8 if m >= 8 else 4, m, 4)
+            for rows in (min(4, m - i),)]
+    pair, z0, z1, x4 = (y[0:2], y[2:4], z), z[0], z[1], x[0:4]
 
-    def __init__(self, m, n):
-        self.m, self.y, self.z = m, np.empty((4, n)), np.empty((2, n))
-        self.rest = [(i, min(4, m - i)) for i in range(8 if m >= 8 else 4, m, 4)]
-
-    def __call__(self, x, out):
-        """out = _sum4(x)."""
-        if self.m < 4:
-            out[...] = _sum4(x)
-            return out
-        y, z = self.y, self.z
-        if self.m >= 8:
-            np.add(x[0:4], x[4:8], out=y)
+    def mode_sum(out):
+        if first is None:
+            np.copyto(y, x4)
         else:
-            np.copyto(y, x[0:4])
-        for i, rows in self.rest:
-            y[:rows] += x[i:i + rows]
-        np.add(y[0:2], y[2:4], out=z)
-        return np.add(z[0], z[1], out=out)
+            add(*first)
+        for args in rest:
+            add(*args)
+        add(*pair)
+        add(z0, z1, out)
+    return mode_sum
 
 
 def _bracket(w, lo, hi, g, wn, newton):
@@ -644,7 +646,7 @@ def _integrate_decoupled(a) -> None:
         np.copyto(into, x)
     into = iter(arena[5:])
     kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (next(into) if x.shape == (m, n) else x for x in coefficients)
-    mode_sum, alpha2, alpha3 = _ModeSum(m, n), np.empty(n), np.empty(n)
+    mode_sum, alpha2, alpha3 = _mode_sum(tmp), np.empty(n), np.empty(n)  # of tmp
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
@@ -653,7 +655,7 @@ def _integrate_decoupled(a) -> None:
     np.multiply(c1, vp, out=tmp)
     np.multiply(c2, q, out=tmp2)
     tmp += tmp2
-    mode_sum(tmp, alpha2)
+    mode_sum(alpha2)
     alpha2 += top
     p2 = None
     any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
@@ -694,7 +696,7 @@ def _integrate_decoupled(a) -> None:
         np.multiply(qv, vp, out=tmp)
         q += tmp  # qb
         np.multiply(phi, base, out=tmp)
-        mode_sum(tmp, alpha3)
+        mode_sum(alpha3)
         alpha3 += top
         p3 = k3 * wb
         p3 += alpha3
@@ -714,7 +716,7 @@ def _integrate_decoupled(a) -> None:
         np.multiply(c1, vp, out=tmp)
         np.multiply(c2, q, out=tmp2)
         tmp += tmp2
-        mode_sum(tmp, alpha2)
+        mode_sum(alpha2)
         alpha2 += top
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
         p2 = k2 * wb
