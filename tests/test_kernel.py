@@ -118,6 +118,31 @@ def test_numpy_kernel_results_do_not_depend_on_the_batch(model, mud):
     assert batch["kernel"] == "numpy"
 
 
+@pytest.mark.parametrize("case", ["effects", "diverging", "constant factor"])
+def test_numpy_kernel_decoupled_loop_gives_the_bits_of_the_plain_loop(model, monkeypatch, case):
+    # _integrate_decoupled (the path without mud damping or a top drive, in place) against
+    # _integrate's plain loop of the same operations
+    from stickslip.solver import kernel_numpy
+
+    law, effects, factor = _random_batch(8, seed=5)
+    kw = dict(top_speed=OMEGA, duration=3.0, kernel_name="numpy", effects=effects,
+              torque_factor=factor, factor_rate=50.0)
+    if case == "diverging":
+        a0 = np.linspace(2400.0, 2700.0, 8)
+        a0[3] = 4705.8  # beyond the speed limit of 30 (test_a_diverging_lane_...)
+        law, kw["speed_limit"], kw["duration"] = hysteretic_law(a0=a0), 30.0, 8.0
+    elif case == "constant factor":  # bench_solver's batch: one factor, H > 0; one lane without H
+        rng = np.random.default_rng(7)
+        law = hysteretic_law(a0=rng.uniform(4300.0, 5100.0, 8), g1=np.r_[0.0, rng.uniform(1.6, 2.2, 7)])
+        del kw["effects"], kw["torque_factor"], kw["factor_rate"]
+    fast = integrate(model, law, **kw)
+    monkeypatch.setattr(kernel_numpy, "_integrate_decoupled", kernel_numpy._integrate)
+    plain = integrate(model, law, **kw)
+    _assert_same(fast, plain)
+    if case == "diverging":
+        assert fast["status"].tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
+
+
 def _agreement(model, duration, mud):
     law, effects, factor = _random_batch(4, seed=12)  # hysteresis, viscous, static, memory
     factor = np.repeat(factor, 1 + int(duration / 8), axis=1)  # the torque factor over the run
