@@ -175,13 +175,13 @@ class _Solver:
         done, flag = self.done, self.flag
         trivial = None  # the lanes with nothing to iterate (wbe == 0 or c == 0): w = wbe
         if positive:
-            if not nonzero and not c.all():
+            if not nonzero and np.count_nonzero(c) < self.n:
                 trivial = c == 0.0
             w = np.maximum(guess, 0.0)
             np.minimum(w, wbe, out=w)
         else:
             np.multiply(wbe, c, out=s)
-            if not s.all():  # (or wbe c underflows)
+            if np.count_nonzero(s) < self.n:  # (or wbe c underflows)
                 trivial = (wbe == 0.0) | (c == 0.0)
             w = np.maximum(guess, np.minimum(wbe, 0.0))
             np.minimum(w, np.maximum(wbe, 0.0), out=w)
@@ -236,9 +236,10 @@ class _Solver:
         if not newton.all():
             wn_i = np.where(newton, wn_i, w)
             r[idx] = np.where(newton, r[idx], 1.0)
-        lo, hi = np.minimum(wbe[idx], 0.0), np.maximum(wbe[idx], 0.0)  # 0 and wbe (wbe != 0)
+        wbe = wbe[idx]
+        lo, hi = np.minimum(wbe, 0.0), np.maximum(wbe, 0.0)  # 0 and wbe (wbe != 0)
         w, lo, hi = _bracket(w, lo, hi, g[idx], wn_i, newton)
-        _iterate(w, lo, hi, wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx, MAX_NEWTON)
+        _iterate(w, lo, hi, wbe, c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx, MAX_NEWTON)
         return wn, r
 
 
@@ -383,7 +384,7 @@ class _Run:
         ``hyst_plus_nonzero`` where it is known to be nonzero everywhere."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
-        positive = wbe.min() > 0.0
+        positive = np.minimum.reduce(wbe) > 0.0
         if hyst is None:
             c = scale
         elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
@@ -674,7 +675,7 @@ def _integrate_decoupled(a) -> None:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
             hyst_plus = hyst + 1.0
             np.maximum(hyst_plus, 0.0, out=hyst_plus)
-            hyst_plus_nonzero = bool(hyst_plus.all())
+            hyst_plus_nonzero = np.count_nonzero(hyst_plus) == n
         fac2 = R.factor_at((step + gamma) * dt)
         fac3 = R.factor_at((step + 1) * dt)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
@@ -729,7 +730,7 @@ def _integrate_decoupled(a) -> None:
         a_new = w3 - w_old
         a_new *= inv_dt
         bad = None
-        if not np.abs(w3).max() <= limit:  # also for NaN; then a_new is not finite either
+        if not np.maximum.reduce(np.abs(w3)) <= limit:  # also for NaN; then a_new is not finite either
             ok = np.abs(w3) <= limit
             bad = R.alive & ~(ok & (np.abs(a_new) <= big))
             if bad.any():
