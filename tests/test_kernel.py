@@ -120,8 +120,8 @@ def test_numpy_kernel_results_do_not_depend_on_the_batch(model, mud):
 
 @pytest.mark.parametrize("case", ["effects", "diverging", "constant factor"])
 def test_numpy_kernel_decoupled_loop_gives_the_bits_of_the_plain_loop(model, monkeypatch, case):
-    # _integrate_decoupled (the path without mud damping or a top drive, in place) against
-    # _integrate's plain loop of the same operations
+    # _integrate_decoupled (the path without mud damping or a top drive, in place) and _Solver
+    # against _integrate's plain loop and _solve, the same operations
     from stickslip.solver import kernel_numpy
 
     law, effects, factor = _random_batch(8, seed=5)
@@ -137,6 +137,8 @@ def test_numpy_kernel_decoupled_loop_gives_the_bits_of_the_plain_loop(model, mon
         del kw["effects"], kw["torque_factor"], kw["factor_rate"]
     fast = integrate(model, law, **kw)
     monkeypatch.setattr(kernel_numpy, "_integrate_decoupled", kernel_numpy._integrate)
+    monkeypatch.setattr(kernel_numpy._Solver, "solve", lambda self, wbe, c, guess, *flags:
+                        kernel_numpy._solve(wbe, c, guess, self.a1, self.a2, self.a3))
     plain = integrate(model, law, **kw)
     _assert_same(fast, plain)
     if case == "diverging":

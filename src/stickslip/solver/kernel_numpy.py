@@ -143,7 +143,8 @@ def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
 
 def _solve(wbe, c, guess, a1, a2, a3):
     """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
-    at each lane's last iterate (1 where nothing was iterated)."""
+    at each lane's last iterate (1 where nothing was iterated). The plain form of
+    :meth:`_Solver.solve` (the same bits, tested)."""
     positive = wbe > 0.0
     lo = np.where(positive, 0.0, wbe)
     hi = np.where(positive, wbe, 0.0)
@@ -441,9 +442,10 @@ class _Run:
 
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
-    (outputs written in place). One realization without mud damping runs on Python floats
-    (:func:`_integrate_one`): the same IEEE operations in the same order, so the same bits as
-    in a batch, at a fifth of the array code's per-step overhead."""
+    (outputs written in place). Without mud damping or a top drive a batch runs in
+    :func:`_integrate_decoupled` (in place, the bits of :func:`_integrate`'s plain loop) and one
+    realization on Python floats (:func:`_integrate_one`): the same IEEE operations in the same
+    order, so the same bits as in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
         if a["has_extra"]:
             _integrate(a)
@@ -639,14 +641,14 @@ def _integrate_decoupled(a) -> None:
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[:, 0] = first
     # the modal states, work arrays and (spread) coefficients in one buffer
-    coefficients = [R.kick, R.bq, R.bv, R.qq, R.qv, R.phi, R.cv, R.cq, R.c1, R.c2]
-    spread = [x for x in coefficients if x.shape == (m, n)]
+    names = ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2")
+    spread = [key for key in names if getattr(R, key).shape == (m, n)]
     arena = _arrays(5 + len(spread), (m, n))
     q, vp, base, tmp, tmp2 = arena[:5]  # q, vp start at 0; base, tmp, tmp2 reused every step
-    for x, into in zip(spread, arena[5:]):
-        np.copyto(into, x)
-    into = iter(arena[5:])
-    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (next(into) if x.shape == (m, n) else x for x in coefficients)
+    for key, into in zip(spread, arena[5:]):
+        np.copyto(into, getattr(R, key))
+        setattr(R, key, into)  # the copy only
+    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (getattr(R, key) for key in names)
     mode_sum, alpha2, alpha3 = _mode_sum(tmp), np.empty(n), np.empty(n)  # of tmp
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
