@@ -12,6 +12,7 @@ LONG_UNITS = {  # named in docs/architecture.md, with the reason they stay
     "identify/calibration.py:Calibration", "identify/calibration.py:summaries",
     "diagnose/diagnosis.py:write_report",
     "diagnose/diagnosis.py:fit", "solver/kernel_numpy.py:_integrate",
+    "solver/kernel_numpy.py:_integrate_decoupled",
     "solver/kernel_numpy.py:_integrate_one", "solver/kernel_numpy.py:__init__",
     "cli.py:build_parser", "comparison/report.py:build_report", "identify/least_squares.py:fit",
     "demo.py:run", "config/parse.py:_uncertainty",

@@ -168,24 +168,30 @@ class _Solver:
         self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u = np.empty((8, n))
         self.done, self.flag = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
 
-    def solve(self, wbe, c, guess, positive=False, nonzero=False):
-        """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
-        [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
-        a1, a2, a3 = self.a1, self.a2, self.a3
-        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
-        done, flag = self.done, self.flag
-        trivial = None  # the lanes with nothing to iterate (wbe == 0 or c == 0): w = wbe
+    def start(self, wbe, c, guess, positive, nonzero):
+        """The guess clipped to the bracket, and the lanes with nothing to iterate (wbe == 0 or
+        c == 0: w = wbe; None where there is none)."""
+        trivial = None
         if positive:
             if not nonzero and np.count_nonzero(c) < self.n:
                 trivial = c == 0.0
             w = np.maximum(guess, 0.0)
             np.minimum(w, wbe, out=w)
         else:
-            np.multiply(wbe, c, out=s)
-            if np.count_nonzero(s) < self.n:  # (or wbe c underflows)
+            np.multiply(wbe, c, out=self.s)
+            if np.count_nonzero(self.s) < self.n:  # (or wbe c underflows)
                 trivial = (wbe == 0.0) | (c == 0.0)
             w = np.maximum(guess, np.minimum(wbe, 0.0))
             np.minimum(w, np.maximum(wbe, 0.0), out=w)
+        return w, trivial
+
+    def solve(self, wbe, c, guess, positive=False, nonzero=False):
+        """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
+        [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
+        a1, a2, a3 = self.a1, self.a2, self.a3
+        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
+        done, flag = self.done, self.flag
+        w, trivial = self.start(wbe, c, guess, positive, nonzero)
         # _newton's operations (the same order)
         np.multiply(a1, w, out=x)
         np.tanh(x, out=t)
@@ -229,19 +235,22 @@ class _Solver:
             done |= trivial
             np.copyto(wn, wbe, where=trivial)
             r[trivial] = 1.0
-        if np.count_nonzero(done) == self.n:
-            return wn, r
-        # the lanes not done: _solve's next iterations (a bisection where g' <= 0)
-        idx = np.flatnonzero(~done)
-        newton, w, wn_i = flag[idx], w[idx], wn[idx]
+        if np.count_nonzero(done) < self.n:
+            self.go_on(w, wbe, c, wn, r)
+        return wn, r
+
+    def go_on(self, w, wbe, c, wn, r):
+        """_solve's next iterations (a bisection where g' <= 0) for the lanes not done after the
+        first one from w: wn and r written there."""
+        idx = np.flatnonzero(~self.done)
+        newton, w, wn_i = self.flag[idx], w[idx], wn[idx]
         if not newton.all():
             wn_i = np.where(newton, wn_i, w)
             r[idx] = np.where(newton, r[idx], 1.0)
         wbe = wbe[idx]
         lo, hi = np.minimum(wbe, 0.0), np.maximum(wbe, 0.0)  # 0 and wbe (wbe != 0)
-        w, lo, hi = _bracket(w, lo, hi, g[idx], wn_i, newton)
-        _iterate(w, lo, hi, wbe, c[idx], a1[idx], a2[idx], a3[idx], wn, r, idx, MAX_NEWTON)
-        return wn, r
+        w, lo, hi = _bracket(w, lo, hi, self.g[idx], wn_i, newton)
+        _iterate(w, lo, hi, wbe, c[idx], self.a1[idx], self.a2[idx], self.a3[idx], wn, r, idx, MAX_NEWTON)
 
 
 class _Run:
