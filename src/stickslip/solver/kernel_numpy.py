@@ -17,10 +17,35 @@ case), and a campaign store records which kernel made it.
 
 from __future__ import annotations
 
+import mmap
+
 import numpy as np
 
 SATURATED = 19.0  # tanh(19) == 1.0 in double precision
 MAX_NEWTON = 80
+HUGE_PAGE = 2 << 20
+
+
+def _arrays(count, shape):
+    """``count`` zeroed float arrays of one shape, one after the other in one buffer, on
+    transparent huge pages where the system gives them (Linux, madvise): the modal updates pass
+    over some 15 (mode, realization) arrays a step, and on 4 KB pages scattered over L2's sets
+    they ran about 1.3x slower."""
+    size = count * int(np.prod(shape))
+    buf = None
+    if hasattr(mmap, "MADV_HUGEPAGE") and size * 8 >= HUGE_PAGE // 4:
+        try:
+            region = mmap.mmap(-1, size * 8 + HUGE_PAGE, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            region.madvise(mmap.MADV_HUGEPAGE)
+            buf = np.frombuffer(region, dtype=float)
+            start = (-buf.ctypes.data) % HUGE_PAGE // 8
+            buf = buf[start:start + size]
+        except (OSError, ValueError, AttributeError):
+            buf = None
+    if buf is None:
+        buf = np.zeros(size)
+    step = size // count
+    return [buf[i * step:(i + 1) * step].reshape(shape) for i in range(count)]
 
 
 def _sum4(x):
@@ -36,6 +61,31 @@ def _sum4(x):
         rows = min(4, m - i)
         y[:rows] += x[i:i + rows]
     return (y[0] + y[2]) + (y[1] + y[3])
+
+
+def _mode_sum(x):
+    """A function ``out -> _sum4(x)`` (written into out) for one (mode, realization) array x:
+    the same additions in the same order, on views taken once."""
+    m, n = x.shape
+    add = np.add
+    if m < 4:
+        return lambda out: np.copyto(out, _sum4(x))
+    y, z = np.empty((4, n)), np.empty((2, n))
+    first = (x[0:4], x[4:8], y) if m >= 8 else None
+    rest = [(y[:rows], x[i:i + rows], y[:rows]) for i in range(8 if m >= 8 else 4, m, 4)
+            for rows in (min(4, m - i),)]
+    pair, z0, z1, x4 = (y[0:2], y[2:4], z), z[0], z[1], x[0:4]
+
+    def mode_sum(out):
+        if first is None:
+            np.copyto(y, x4)
+        else:
+            add(*first)
+        for args in rest:
+            add(*args)
+        add(*pair)
+        add(z0, z1, out)
+    return mode_sum
 
 
 def _bracket(w, lo, hi, g, wn, newton):
@@ -73,45 +123,134 @@ def _newton(w, wbe, c, a1, a2, a3):
     return g, wn, done, r, newton
 
 
-def _solve(wbe, c, guess, a1, a2, a3):
-    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
-    at each lane's last iterate (1 where nothing was iterated). The first iteration runs over
-    every lane, the next ones over those not yet converged."""
-    positive = wbe > 0.0
-    lo = np.where(positive, 0.0, wbe)
-    hi = np.where(positive, wbe, 0.0)
-    w = np.minimum(np.maximum(guess, lo), hi)
-    trivial = (wbe == 0.0) | (c == 0.0)
-    if trivial.any():  # nothing to iterate: w = wbe
-        result, r = wbe.copy(), np.ones_like(wbe)
-        idx = np.flatnonzero(~trivial)
-        if idx.size == 0:
-            return result, r
-        w, lo, hi = w[idx], lo[idx], hi[idx]
-    else:
-        g, wn, done, r, newton = _newton(w, wbe, c, a1, a2, a3)
-        if done.all():
-            return wn, r
-        result = wn
-        idx = np.flatnonzero(~done)
-        w, g, wn, newton = w[idx], g[idx], wn[idx], newton[idx]
-        w, lo, hi = _bracket(w, lo[idx], hi[idx], g, wn, newton)
-    wbe, c, a1, a2, a3 = wbe[idx], c[idx], a1[idx], a2[idx], a3[idx]
-    if not isinstance(r, np.ndarray) or r.base is not None:
-        r = np.array(r)
-    for _ in range(MAX_NEWTON):
+def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
+    """Newton iterations over the lanes idx from w in [lo, hi] (all arguments but result and r
+    already taken at idx), each lane frozen at its own convergence: result and 1/g' written at
+    idx. The first iteration of _solve over every lane, the next ones over those not done."""
+    for _ in range(iterations):
         g, wn, done, ri, newton = _newton(w, wbe, c, a1, a2, a3)
         r[idx] = ri
         if done.all():
             result[idx] = wn
-            return result, r
+            return
         result[idx[done]] = wn[done]
         keep = ~done
         idx = idx[keep]
         w, lo, hi = _bracket(w[keep], lo[keep], hi[keep], g[keep], wn[keep], newton[keep])
         wbe, c, a1, a2, a3 = wbe[keep], c[keep], a1[keep], a2[keep], a3[keep]
-    result[idx] = w  # not converged in MAX_NEWTON: the last iterate
+    result[idx] = w  # not converged: the last iterate
+
+
+def _solve(wbe, c, guess, a1, a2, a3):
+    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
+    at each lane's last iterate (1 where nothing was iterated). The plain form of
+    :meth:`_Solver.solve` (the same bits, tested)."""
+    positive = wbe > 0.0
+    lo = np.where(positive, 0.0, wbe)
+    hi = np.where(positive, wbe, 0.0)
+    w = np.minimum(np.maximum(guess, lo), hi)
+    trivial = (wbe == 0.0) | (c == 0.0)  # nothing to iterate: w = wbe
+    result, r = wbe.copy(), np.ones_like(wbe)
+    idx = np.flatnonzero(~trivial)
+    if idx.size:
+        _iterate(w[idx], lo[idx], hi[idx], wbe[idx], c[idx], a1[idx], a2[idx], a3[idx], result, r,
+                 idx, MAX_NEWTON + 1)
     return result, r
+
+
+class _Solver:
+    """_solve over a batch with the first Newton iteration in preallocated arrays: the same
+    operations, so the same bits; the lanes not done after it go on in _iterate."""
+
+    def __init__(self, n, a1, a2, a3):
+        self.n, self.a1, self.a2, self.a3 = n, a1, a2, a3
+        self.a1_sign = bool(np.all(a1 >= 0.0))
+        self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u = np.empty((8, n))
+        self.done, self.flag = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+
+    def start(self, wbe, c, guess, positive, nonzero):
+        """The guess clipped to the bracket, and the lanes with nothing to iterate (wbe == 0 or
+        c == 0: w = wbe; None where there is none)."""
+        trivial = None
+        if positive:
+            if not nonzero and np.count_nonzero(c) < self.n:
+                trivial = c == 0.0
+            w = np.maximum(guess, 0.0)
+            np.minimum(w, wbe, out=w)
+        else:
+            np.multiply(wbe, c, out=self.s)
+            if np.count_nonzero(self.s) < self.n:  # (or wbe c underflows)
+                trivial = (wbe == 0.0) | (c == 0.0)
+            w = np.maximum(guess, np.minimum(wbe, 0.0))
+            np.minimum(w, np.maximum(wbe, 0.0), out=w)
+        return w, trivial
+
+    def solve(self, wbe, c, guess, positive=False, nonzero=False):
+        """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
+        [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
+        a1, a2, a3 = self.a1, self.a2, self.a3
+        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
+        done, flag = self.done, self.flag
+        w, trivial = self.start(wbe, c, guess, positive, nonzero)
+        # _newton's operations (the same order)
+        np.multiply(a1, w, out=x)
+        np.tanh(x, out=t)
+        np.multiply(w, w, out=s)
+        s *= a3  # a3 w^2
+        np.add(s, 1.0, out=d)
+        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
+        np.multiply(a2, w, out=h)
+        h *= d
+        h += t
+        h *= c
+        np.subtract(w, wbe, out=g)
+        g += h  # g
+        np.multiply(t, t, out=e)
+        np.subtract(1.0, e, out=e)
+        e *= a1
+        np.subtract(1.0, s, out=u)
+        u *= a2
+        np.multiply(d, d, out=h)
+        u *= h
+        e += u
+        e *= c
+        e += 1.0  # g'
+        r = np.divide(1.0, e)
+        np.multiply(g, r, out=h)  # the step
+        wn = np.subtract(w, h)
+        # _newton's test: |step| <= tol (1 + |wn|) with g' > 0
+        if positive and self.a1_sign:  # x = a1 w >= 0
+            np.greater(x, SATURATED, out=flag)
+        else:
+            np.absolute(x, out=s)
+            np.greater(s, SATURATED, out=flag)
+        np.absolute(wn, out=d)
+        d += 1.0
+        d *= np.where(flag, 1e-7, 1e-11)
+        np.absolute(h, out=u)
+        np.less_equal(u, d, out=done)
+        np.greater(e, 0.0, out=flag)
+        done &= flag
+        if trivial is not None:  # w = wbe, 1/g' = 1
+            done |= trivial
+            np.copyto(wn, wbe, where=trivial)
+            r[trivial] = 1.0
+        if np.count_nonzero(done) < self.n:
+            self.go_on(w, wbe, c, wn, r)
+        return wn, r
+
+    def go_on(self, w, wbe, c, wn, r):
+        """_solve's next iterations (a bisection where g' <= 0) for the lanes not done after the
+        first one from w: wn and r written there."""
+        idx = np.flatnonzero(~self.done)
+        newton, w, wn_i = self.flag[idx], w[idx], wn[idx]
+        if not newton.all():
+            wn_i = np.where(newton, wn_i, w)
+            r[idx] = np.where(newton, r[idx], 1.0)
+        wbe = wbe[idx]
+        lo, hi = np.minimum(wbe, 0.0), np.maximum(wbe, 0.0)  # 0 and wbe (wbe != 0)
+        w, lo, hi = _bracket(w, lo, hi, self.g[idx], wn_i, newton)
+        _iterate(w, lo, hi, wbe, c[idx], self.a1[idx], self.a2[idx], self.a3[idx], wn, r, idx, MAX_NEWTON)
 
 
 class _Run:
@@ -195,8 +334,10 @@ class _Run:
                 self.scale_k[key] = self.scale_k[key] * self.factor[0]
             self.ratio = {2: self.scale_k[2] * self.inverse(self.scale_k[3]),
                           3: self.scale_k[3] * self.inverse(self.scale_k[2])}
+        self.scale_nonzero = bool(self.scale_k[2].all() and self.scale_k[3].all())  # c != 0 but where H = 0
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
+        self.solver = _Solver(n, self.a1, self.a2, self.a3)
         # the top drive (0 stiff, 1 PI, 2 measured speed): its modal row, gains, speed series
         self.drive = int(a.get("drive", 0))
         if self.drive:
@@ -247,11 +388,25 @@ class _Run:
             return self.factor[nf - 1]
         return self.factor[j] + (x - j) * self.factor_diff[j]
 
-    def stage(self, wb, wbe, which, hyst, fac):
-        """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed."""
+    def stage(self, wb, wbe, which, hyst, fac, hyst_plus=None, hyst_plus_nonzero=False):
+        """One implicit stage (lanes.h's stage), ``which`` 2 or 3: the bit torque and speed;
+        ``hyst_plus`` max(1 + hyst, 0) (None: computed here where needed), with
+        ``hyst_plus_nonzero`` where it is known to be nonzero everywhere."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
-        c = scale if hyst is None else scale * np.maximum(1.0 + np.sign(wbe) * hyst, 0.0)
+        positive = np.minimum.reduce(wbe) > 0.0
+        if hyst is None:
+            c = scale
+        elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
+            if hyst_plus is None:
+                hyst_plus, hyst_plus_nonzero = np.maximum(hyst + 1.0, 0.0), False
+            c = hyst_plus * scale
+        else:
+            c = np.sign(wbe)
+            c *= hyst
+            c += 1.0
+            np.maximum(c, 0.0, out=c)
+            c *= scale
         if self.any_static:
             hold = self.stuck & (np.abs(wb) <= self.cg * self.t_static)
             self.stuck = hold
@@ -263,11 +418,17 @@ class _Run:
         else:
             ratio = scale * self.inverse(self.last_scale)
         last_w = self.last_w
-        g0 = (last_w - wbe) + ratio * (self.last_wbe - last_w)
-        guess = last_w - g0 * self.last_inv_slope
-        w, self.last_inv_slope = _solve(wbe, c, guess, self.a1, self.a2, self.a3)
+        guess = last_w - wbe
+        moved = self.last_wbe - last_w
+        moved *= ratio
+        guess += moved
+        guess *= self.last_inv_slope
+        np.subtract(last_w, guess, out=guess)
+        nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
+        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
         self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
-        torque = (wb - w) * self.inv_cg
+        torque = wb - w
+        torque *= self.inv_cg
         if self.any_static:
             torque = np.where(hold, wb * self.inv_cg, torque)
             w = np.where(hold, 0.0, w)
@@ -290,14 +451,17 @@ class _Run:
 
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
-    (outputs written in place). One realization without mud damping runs on Python floats
-    (:func:`_integrate_one`): the same IEEE operations in the same order, so the same bits as
-    in a batch, at a fifth of the array code's per-step overhead."""
+    (outputs written in place). Without mud damping or a top drive a batch runs in
+    :func:`_integrate_decoupled` (in place, the bits of :func:`_integrate`'s plain loop) and one
+    realization on Python floats (:func:`_integrate_one`): the same IEEE operations in the same
+    order, so the same bits as in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
-        if int(a["n_real"]) == 1 and not a["has_extra"]:
+        if a["has_extra"]:
+            _integrate(a)
+        elif int(a["n_real"]) == 1:
             _integrate_one(a)
         else:
-            _integrate(a)
+            _integrate_decoupled(a)
 
 
 def _integrate(a) -> None:
@@ -460,6 +624,158 @@ def _integrate(a) -> None:
             torque3 = np.where(bad, 0.0, torque3)
             q = np.where(bad, 0.0, q)
             vp = np.where(bad, 0.0, vp)
+            R.last_w = np.where(bad, 0.0, R.last_w)
+            R.last_wbe = np.where(bad, 0.0, R.last_wbe)
+            if R.last_scale is not None:
+                R.last_scale = np.where(bad, 0.0, R.last_scale)
+            R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+        kicked = torque3
+
+
+def _integrate_decoupled(a) -> None:
+    """_integrate without mud damping or a top drive (lanes.h's block: the modes uncoupled), the
+    modal updates in place in preallocated arrays: the same operations, so the same bits."""
+    R = _Run(a)
+    m, n, dt = R.m, R.n, R.dt
+    n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
+    gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), R.top_bit
+    outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+    status = a["status"]
+    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    # the start: rigid rotation at the top speed, the reversible torque at that speed
+    f0 = np.tanh(R.a1 * top) + R.a2 * top / (1.0 + R.a3 * top * top)
+    t_old = R.a0 * R.factor[0] * f0 + R.visc * top
+    top_old = top_bit * t_old
+    w_old, a_old = np.full(n, top), np.zeros(n)
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+        out[:, 0] = first
+    # the modal states, work arrays and (spread) coefficients in one buffer
+    names = ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2")
+    spread = [key for key in names if getattr(R, key).shape == (m, n)]
+    arena = _arrays(5 + len(spread), (m, n))
+    q, vp, base, tmp, tmp2 = arena[:5]  # q, vp start at 0; base, tmp, tmp2 reused every step
+    for key, into in zip(spread, arena[5:]):
+        np.copyto(into, getattr(R, key))
+        setattr(R, key, into)  # the copy only
+    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (getattr(R, key) for key in names)
+    mode_sum, alpha2, alpha3 = _mode_sum(tmp), np.empty(n), np.empty(n)  # of tmp
+    torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
+    k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
+    k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
+    inv2, inv3 = R.inv2, R.inv3
+    slope2, slope3 = k2 * inv2, k3 * inv3
+    np.multiply(c1, vp, out=tmp)
+    np.multiply(c2, q, out=tmp2)
+    tmp += tmp2
+    mode_sum(alpha2)
+    alpha2 += top
+    p2 = None
+    any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
+    limit, inv_dt, big = float(a["speed_limit"]), 1.0 / dt, np.finfo(float).max
+    k = 1
+    for step in range(n_steps):
+        if not R.all_alive and not R.alive.any():
+            break
+        hyst = hyst_plus = None
+        hyst_plus_nonzero = False
+        if any_hyst:
+            hyst = R.g2 * a_old
+            np.tanh(hyst, out=hyst)
+            hyst *= R.g1
+            if not all_hyst:
+                hyst = np.where(R.hyst_on, hyst, 0.0)
+            hyst_plus = hyst + 1.0
+            np.maximum(hyst_plus, 0.0, out=hyst_plus)
+            hyst_plus_nonzero = np.count_nonzero(hyst_plus) == n
+        fac2 = R.factor_at((step + gamma) * dt)
+        fac3 = R.factor_at((step + 1) * dt)
+        # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
+        np.multiply(kick, kicked, out=tmp)
+        vp -= tmp  # v
+        wb = beta2 * kicked
+        wb += alpha2
+        if step == 0:
+            wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
+        else:
+            wbe = slope2 * w3
+            np.subtract(p2, wbe, out=wbe)
+            if not R.all_alive:
+                wbe = np.where(R.alive, wbe, 0.0)
+        np.multiply(bq, q, out=base)
+        np.multiply(bv, vp, out=tmp)
+        base += tmp
+        q *= qq
+        np.multiply(qv, vp, out=tmp)
+        q += tmp  # qb
+        np.multiply(phi, base, out=tmp)
+        mode_sum(alpha3)
+        alpha3 += top
+        p3 = k3 * wb
+        p3 += alpha3
+        p3 *= inv3
+        torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus, hyst_plus_nonzero)
+        wb = beta3 * torque2
+        wb += alpha3
+        wbe3 = slope3 * w2
+        np.subtract(p3, wbe3, out=wbe3)
+        if not R.all_alive:
+            wbe3 = np.where(R.alive, wbe3, 0.0)
+        np.multiply(cv, torque2, out=tmp)
+        base += tmp
+        vp, base = base, vp
+        np.multiply(cq, torque2, out=tmp)
+        q += tmp
+        np.multiply(c1, vp, out=tmp)
+        np.multiply(c2, q, out=tmp2)
+        tmp += tmp2
+        mode_sum(alpha2)
+        alpha2 += top
+        torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
+        p2 = k2 * wb
+        p2 += alpha2
+        p2 *= inv2
+        if R.any_static:
+            R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
+        # end of step: divergence, output samples (linear in time), the step's values kept
+        t_new = (step + 1) * dt
+        a_new = w3 - w_old
+        a_new *= inv_dt
+        bad = None
+        if not np.maximum.reduce(np.abs(w3)) <= limit:  # also for NaN; then a_new is not finite either
+            ok = np.abs(w3) <= limit
+            bad = R.alive & ~(ok & (np.abs(a_new) <= big))
+            if bad.any():
+                status[bad] = 1
+                R.alive = R.alive & ~bad
+                R.all_alive = False
+            else:
+                bad = None
+        # the top torque: where this step or the next one holds an output sample
+        wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
+        top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
+        if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+            rows = slice(None) if R.all_alive else R.alive
+            news, olds = (w3, torque3, a_new, top_acc), (w_old, t_old, a_old, top_old)
+            while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
+                theta = (k * out_dt - step * dt) / dt
+                for out, old, new in zip(outs, olds, news):
+                    out[rows, k] = (old + theta * (new - old))[rows]
+                k += 1
+        if R.all_alive:
+            w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
+        else:
+            keep = R.alive
+            w_old = np.where(keep, w3, w_old)
+            t_old = np.where(keep, torque3, t_old)
+            a_old = np.where(keep, a_new, a_old)
+            if top_acc is not None:
+                top_old = np.where(keep, top_acc, top_old) if top_old is not None else top_acc
+            else:
+                top_old = None
+        if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
+            torque3 = np.where(bad, 0.0, torque3)
+            q[:, bad] = 0.0
+            vp[:, bad] = 0.0
             R.last_w = np.where(bad, 0.0, R.last_w)
             R.last_wbe = np.where(bad, 0.0, R.last_wbe)
             if R.last_scale is not None:
