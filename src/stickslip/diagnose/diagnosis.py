@@ -246,34 +246,12 @@ class Diagnosis:
         self.drive_ = self.config.drive()  # None for the stiff drive
 
     # -- simulation and gap ----------------------------------------------------------------
-    def _simulate(self, state: ModelState, batch: dict | None = None, noise: bool = True):
-        """Simulate ``state`` (batch: effect name -> array of values, one realization each);
-        ``noise=False``: the whole runs as they are (time, speed, torque), start-up included."""
-        values, law, n = dict(state.effects), dict(state.law), 1
-        if batch:
-            (name, grid), = batch.items()
-            grid = np.asarray(grid, float)
-            n = grid.size
-            if name == "shape":  # a2 and a3 scaled together: the law's low-speed shape
-                law = {**law, "a2": law["a2"] * grid, "a3": law["a3"] * grid}
-            else:
-                values[name] = grid
-        # one value a realization for every effect (a distributed effect scales unit terms)
-        values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
-        law, eff = ModelState(law=law, effects=values).kernel(self.target.model, self.target.omega)
-        law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
-        if self.drive_ is not None and eff.drive is None:  # the config's own top drive
-            eff = eff + SolverEffects(top_drive=self.drive_)
-        try:
-            out = run_candidates(self.target, self.config, law, eff, n)
-        except StickslipError as err:  # a PI drive with mud damping: a model the solver has not
-            if not str(err).startswith("[top_drive]"):
-                raise
+    def _simulate(self, state: ModelState, batch: dict | None = None):
+        """Simulate ``state`` (batch: effect name -> array of values, one realization each)
+        after the start-up, seen through the record's sensors."""
+        out, n = state_runs(self, state, batch)
+        if out is None:
             return [None] * n
-        if not noise:
-            return [{"time": out["time"], "speed": out["bit_speed"][r], "torque": out["bit_torque"][r]}
-                    if out["status"][r] == Status.OK and np.all(np.isfinite(out["bit_speed"][r]))
-                    else None for r in range(n)]
         keep = out["time"] >= TRANSIENT
         sims = []
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
@@ -289,58 +267,11 @@ class Diagnosis:
                          "speed": w, "torque": q})
         return sims
 
-    def _null_gaps(self, names) -> list:
-        """The current model's cross-validated gap on records it makes of itself: identified
-        on the whole record, simulated over the record's duration and one cycle more, cut into
-        :attr:`null_replicates` windows of the record's length shifted over that cycle, each
-        seen through fresh sensor noise of the record's estimated level, and diagnosed like the
-        record (the law identified again on each fold's training cycles, the named effects
-        held). A parametric bootstrap of the gap: the level this record's length, cycles, noise
-        and identification give a model without a missing effect."""
-        import copy
-
-        from stickslip.records.read import record_from_arrays
-
-        target = self.target
-        law, law_eff, _ = fit_law(target.arrays, target.slip, names)
-        fixed = {k: v for k, v in self.fixed.items() if k in names}
-        period = float(np.median(target.cycles["period"]))
-        length = target.record.time.size
-        original = target.duration
-        target.duration = original + period
-        try:
-            run = self._simulate(ModelState(law=law, effects={**law_eff, **fixed}), noise=False)[0]
-        finally:
-            target.duration = original
-        if run is None:
-            return []
-        start = int(np.searchsorted(run["time"], TRANSIENT))
-        shift = max(int(period * target.rate) // max(self.null_replicates, 1), 1)
-        rng = np.random.default_rng(12345)
-        gaps = []
-        for k in range(self.null_replicates):
-            i0 = start + k * shift
-            w, q = run["speed"][i0:i0 + length], run["torque"][i0:i0 + length]
-            if w.size < length:
-                break
-            record = record_from_arrays(np.arange(length) / target.rate,
-                                        w + target.noise[0] * rng.standard_normal(length),
-                                        q + target.noise[1] * rng.standard_normal(length),
-                                        target.omega, source=f"null replicate {k}")
-            replica = copy.copy(self)
-            try:
-                replica.target = RecordTarget(record, self.config, target.omega)
-            except StickslipError:  # too few cycles to cross-validate: no level from it
-                continue
-            replica.fixed, replica.effects_ = dict(fixed), list(self.effects_)
-            gaps.append(replica._cv(names)[0])
-        return gaps
-
     def _floor(self, names) -> tuple[float, list]:
         """(gap floor, null gaps) of the current model ``names`` on this record."""
         if self.gap_floor is not None:
             return float(self.gap_floor), []
-        gaps = self._null_gaps(names)
+        gaps = null_gaps(self, names)
         return max(NULL_FACTOR * float(np.median(gaps)) if gaps else 0.0, GAP_FLOOR), gaps
 
     # -- one model on one fold -------------------------------------------------------------
@@ -481,6 +412,83 @@ class Diagnosis:
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
         return augmented_config(self)
+
+
+def state_runs(diagnosis, state: ModelState, batch: dict | None = None):
+    """(kernel output, n) of ``state`` on ``diagnosis``'s record, one realization per value of
+    ``batch`` (effect name -> array of values; ``"shape"`` scales a2 and a3 together) and the
+    config's own top drive; (None, n) for a model the solver has not (a PI drive with mud
+    damping)."""
+    values, law, n = dict(state.effects), dict(state.law), 1
+    if batch:
+        (name, grid), = batch.items()
+        grid = np.asarray(grid, float)
+        n = grid.size
+        if name == "shape":  # the law's low-speed shape
+            law = {**law, "a2": law["a2"] * grid, "a3": law["a3"] * grid}
+        else:
+            values[name] = grid
+    # one value a realization for every effect (a distributed effect scales unit terms)
+    values = {k: np.broadcast_to(np.asarray(v, float), (n,)) for k, v in values.items()}
+    target = diagnosis.target
+    law, eff = ModelState(law=law, effects=values).kernel(target.model, target.omega)
+    law = {k: np.broadcast_to(np.asarray(v, float), (n,)).copy() for k, v in law.items()}
+    if diagnosis.drive_ is not None and eff.drive is None:  # the config's own top drive
+        eff = eff + SolverEffects(top_drive=diagnosis.drive_)
+    try:
+        return run_candidates(target, diagnosis.config, law, eff, n), n
+    except StickslipError as err:
+        if not str(err).startswith("[top_drive]"):
+            raise
+        return None, n
+
+
+def null_gaps(diagnosis, names) -> list:
+    """The cross-validated gap of a :class:`Diagnosis`'s current model ``names`` on records
+    it makes of itself: identified on the whole record, simulated over the record's duration
+    and one cycle more, cut into ``null_replicates`` windows of the record's length shifted
+    over that cycle, each seen through fresh sensor noise of the record's estimated level, and
+    diagnosed like the record (the law identified again on each fold's training cycles, the
+    named effects held). A parametric bootstrap of the gap: the level this record's length,
+    cycles, noise and identification give a model without a missing effect."""
+    import copy
+
+    from stickslip.records.read import record_from_arrays
+
+    target = diagnosis.target
+    law, law_eff, _ = fit_law(target.arrays, target.slip, names)
+    fixed = {k: v for k, v in diagnosis.fixed.items() if k in names}
+    period = float(np.median(target.cycles["period"]))
+    length = target.record.time.size
+    original = target.duration
+    target.duration = original + period
+    try:
+        run, _ = state_runs(diagnosis, ModelState(law=law, effects={**law_eff, **fixed}))
+    finally:
+        target.duration = original
+    if run is None or run["status"][0] != Status.OK or not np.all(np.isfinite(run["bit_speed"])):
+        return []
+    start = int(np.searchsorted(run["time"], TRANSIENT))
+    shift = max(int(period * target.rate) // max(diagnosis.null_replicates, 1), 1)
+    rng = np.random.default_rng(12345)
+    gaps = []
+    for k in range(diagnosis.null_replicates):
+        i0 = start + k * shift
+        w, q = run["bit_speed"][0, i0:i0 + length], run["bit_torque"][0, i0:i0 + length]
+        if w.size < length:
+            break
+        record = record_from_arrays(np.arange(length) / target.rate,
+                                    w + target.noise[0] * rng.standard_normal(length),
+                                    q + target.noise[1] * rng.standard_normal(length),
+                                    target.omega, source=f"null replicate {k}")
+        replica = copy.copy(diagnosis)
+        try:
+            replica.target = RecordTarget(record, diagnosis.config, target.omega)
+        except StickslipError:  # too few cycles to cross-validate: no level from it
+            continue
+        replica.fixed, replica.effects_ = dict(fixed), list(diagnosis.effects_)
+        gaps.append(replica._cv(names)[0])
+    return gaps
 
 
 def augmented_config(diagnosis) -> str:
