@@ -158,15 +158,16 @@ class DiagnosisResult:
         return out
 
 
-def run_candidates(target, config, law: dict, effects, n: int) -> dict:
+def run_candidates(target, config, law: dict, effects, n: int, duration: float | None = None) -> dict:
     """The kernel run of ``n`` candidate models (law parameter arrays, solver effects) over
-    the record's duration; a time step the identified law cannot take names the config."""
+    the record's duration (or ``duration``); a time step the identified law cannot take names
+    the config."""
     from stickslip.model.bitrock import law_from_parameters
     from stickslip.solver.scheme import integrate
 
     try:
         return integrate(target.model, law_from_parameters("hysteretic", **law),
-                         top_speed=target.omega, duration=target.duration,
+                         top_speed=target.omega, duration=duration or target.duration,
                          dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
                          effects=effects)
     except StickslipError as err:
@@ -414,7 +415,7 @@ class Diagnosis:
         return augmented_config(self)
 
 
-def state_runs(diagnosis, state: ModelState, batch: dict | None = None):
+def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration=None):
     """(kernel output, n) of ``state`` on ``diagnosis``'s record, one realization per value of
     ``batch`` (effect name -> array of values; ``"shape"`` scales a2 and a3 together) and the
     config's own top drive; (None, n) for a model the solver has not (a PI drive with mud
@@ -436,7 +437,7 @@ def state_runs(diagnosis, state: ModelState, batch: dict | None = None):
     if diagnosis.drive_ is not None and eff.drive is None:  # the config's own top drive
         eff = eff + SolverEffects(top_drive=diagnosis.drive_)
     try:
-        return run_candidates(target, diagnosis.config, law, eff, n), n
+        return run_candidates(target, diagnosis.config, law, eff, n, duration), n
     except StickslipError as err:
         if not str(err).startswith("[top_drive]"):
             raise
@@ -460,12 +461,8 @@ def null_gaps(diagnosis, names) -> list:
     fixed = {k: v for k, v in diagnosis.fixed.items() if k in names}
     period = float(np.median(target.cycles["period"]))
     length = target.record.time.size
-    original = target.duration
-    target.duration = original + period
-    try:
-        run, _ = state_runs(diagnosis, ModelState(law=law, effects={**law_eff, **fixed}))
-    finally:
-        target.duration = original
+    run, _ = state_runs(diagnosis, ModelState(law=law, effects={**law_eff, **fixed}),
+                        duration=target.duration + period)
     if run is None or run["status"][0] != Status.OK or not np.all(np.isfinite(run["bit_speed"])):
         return []
     start = int(np.searchsorted(run["time"], TRANSIENT))

@@ -449,6 +449,24 @@ class _Run:
         return acc * self.escale
 
 
+def _kept(R, news, olds):
+    """The step's values kept for the next: the new ones where a lane of run ``R`` is alive
+    (a None new value: None; a None old one: the new)."""
+    if R.all_alive:
+        return tuple(news)
+    return tuple(None if new is None else new if old is None else np.where(R.alive, new, old)
+                 for new, old in zip(news, olds))
+
+
+def _forget(R, bad):
+    """The solves' memory of the ``bad`` lanes (diverged: restarted from rest) cleared."""
+    R.last_w = np.where(bad, 0.0, R.last_w)
+    R.last_wbe = np.where(bad, 0.0, R.last_wbe)
+    if R.last_scale is not None:
+        R.last_scale = np.where(bad, 0.0, R.last_scale)
+    R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+
+
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
     (outputs written in place). Without mud damping or a top drive a batch runs in
@@ -609,26 +627,13 @@ def _integrate(a) -> None:
             q_old, v_old = q.copy(), v_end
         if speed_new is not None:
             speed_old = speed_new
-        if R.all_alive:
-            w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
-        else:
-            keep = R.alive
-            w_old = np.where(keep, w3, w_old)
-            t_old = np.where(keep, torque3, t_old)
-            a_old = np.where(keep, a_new, a_old)
-            if top_acc is not None:
-                top_old = np.where(keep, top_acc, top_old) if top_old is not None else top_acc
-            else:
-                top_old = None
+        w_old, t_old, a_old, top_old = _kept(R, (w3, torque3, a_new, top_acc),
+                                             (w_old, t_old, a_old, top_old))
         if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
             torque3 = np.where(bad, 0.0, torque3)
             q = np.where(bad, 0.0, q)
             vp = np.where(bad, 0.0, vp)
-            R.last_w = np.where(bad, 0.0, R.last_w)
-            R.last_wbe = np.where(bad, 0.0, R.last_wbe)
-            if R.last_scale is not None:
-                R.last_scale = np.where(bad, 0.0, R.last_scale)
-            R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+            _forget(R, bad)
         kicked = torque3
 
 
@@ -761,26 +766,13 @@ def _integrate_decoupled(a) -> None:
                 for out, old, new in zip(outs, olds, news):
                     out[rows, k] = (old + theta * (new - old))[rows]
                 k += 1
-        if R.all_alive:
-            w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
-        else:
-            keep = R.alive
-            w_old = np.where(keep, w3, w_old)
-            t_old = np.where(keep, torque3, t_old)
-            a_old = np.where(keep, a_new, a_old)
-            if top_acc is not None:
-                top_old = np.where(keep, top_acc, top_old) if top_old is not None else top_acc
-            else:
-                top_old = None
+        w_old, t_old, a_old, top_old = _kept(R, (w3, torque3, a_new, top_acc),
+                                             (w_old, t_old, a_old, top_old))
         if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
             torque3 = np.where(bad, 0.0, torque3)
             q[:, bad] = 0.0
             vp[:, bad] = 0.0
-            R.last_w = np.where(bad, 0.0, R.last_w)
-            R.last_wbe = np.where(bad, 0.0, R.last_wbe)
-            if R.last_scale is not None:
-                R.last_scale = np.where(bad, 0.0, R.last_scale)
-            R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+            _forget(R, bad)
         kicked = torque3
 
 

@@ -13,6 +13,7 @@
  * Needs lanes.h included with the same W before, and G defined. */
 
 #define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
+#define SOLVE_G CAT(CAT(solve_g, G), CAT(_w, W))
 #if defined(__clang__)
 #define UNROLL_G _Pragma("unroll")
 #elif defined(__GNUC__)
@@ -20,6 +21,35 @@
 #else
 #define UNROLL_G
 #endif
+
+/* the Newton iterations of the G groups' solves in lockstep, each group iterating while it
+ * has an active lane, as it would alone */
+ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
+{
+    for (int it = 0; it < MAX_NEWTON; it++) {
+        int any = 0;
+#if defined(STICKSLIP_COUNT)
+        {   /* the vectors' iterations and their active lanes; the vectors these lanes
+             * would fill if pooled across the block's G vectors (after the first) */
+            int lanes = 0, vectors = 0;
+            for (int g = 0; g < G; g++) {
+                for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
+                vectors += ANY(S[g].newton.active) != 0;
+            }
+            COUNT(CNT_ITERS, vectors);
+            COUNT(CNT_LANE_ITERS, lanes);
+            COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
+        }
+#endif
+        UNROLL_G for (int g = 0; g < G; g++) {
+            if (!ANY(S[g].newton.active)) continue;
+            SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
+            any = 1;
+        }
+        if (!any) break;
+    }
+    COUNT(CNT_SOLVES, G);
+}
 
 static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
@@ -148,29 +178,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
             SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
-        for (int it = 0; it < MAX_NEWTON; it++) {  /* the G solves in lockstep */
-            int any = 0;
-#if defined(STICKSLIP_COUNT)
-            {   /* the vectors' iterations and their active lanes; the vectors these lanes
-                 * would fill if pooled across the block's G vectors (after the first) */
-                int lanes = 0, vectors = 0;
-                for (int g = 0; g < G; g++) {
-                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
-                    vectors += ANY(S[g].newton.active) != 0;
-                }
-                COUNT(CNT_ITERS, vectors);
-                COUNT(CNT_LANE_ITERS, lanes);
-                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
-            }
-#endif
-            UNROLL_G for (int g = 0; g < G; g++) {
-                if (!ANY(S[g].newton.active)) continue;
-                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-                any = 1;
-            }
-            if (!any) break;
-        }
-        COUNT(CNT_SOLVES, G);
+        SOLVE_G(S, L);  /* the G solves in lockstep */
         /* stage 3: the modal updates with T2, then the solve's begin */
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
@@ -201,29 +209,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             SUFFIX(stage_begin_k)(&S[g], wb3[g], wbe3, s3, r3, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
-        for (int it = 0; it < MAX_NEWTON; it++) {
-            int any = 0;
-#if defined(STICKSLIP_COUNT)
-            {   /* the vectors' iterations and their active lanes; the vectors these lanes
-                 * would fill if pooled across the block's G vectors (after the first) */
-                int lanes = 0, vectors = 0;
-                for (int g = 0; g < G; g++) {
-                    for (int l = 0; l < W; l++) lanes += LANE(S[g].newton.active, l) != 0;
-                    vectors += ANY(S[g].newton.active) != 0;
-                }
-                COUNT(CNT_ITERS, vectors);
-                COUNT(CNT_LANE_ITERS, lanes);
-                COUNT(CNT_POOLED, it == 0 ? vectors : (lanes + W - 1) / W);
-            }
-#endif
-            UNROLL_G for (int g = 0; g < G; g++) {
-                if (!ANY(S[g].newton.active)) continue;
-                SUFFIX(solve_step)(&S[g].newton, S[g].wbe, S[g].c, L[g].a1, L[g].a2, L[g].a3);
-                any = 1;
-            }
-            if (!any) break;
-        }
-        COUNT(CNT_SOLVES, G);
+        SOLVE_G(S, L);
         /* end of step: outputs, divergence; the top torque only where an output sample needs
          * it (this step's or the next one's: record interpolates from the last step's) */
         const int due = n == due_step, want_top = due || n + 1 == due_step;
@@ -268,4 +254,5 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
 }
 #undef BLOCK_G
+#undef SOLVE_G
 #undef UNROLL_G

@@ -563,11 +563,11 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
 #undef LOAD
 
 /* End of step n: the divergence check (returns the lanes that diverged now), the output
- * samples that fall in the step (linear in time), the step's values kept for the next. */
-ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k,
-                                                                VL *alive, VD w3, VD torque3, VD top_acc)
+ * samples that fall in the step (linear in time; `due`: one does, a test of n and k only that
+ * the blocks of groups.h take once for all their groups), the step's values kept for the next. */
+ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k, int due,
+                           VL *alive, VD w3, VD torque3, VD top_acc)
 {
-    const VD top_speed = L->speed_new;  /* with a drive: the top speed at the step's end */
     const double dt = A->dt, out_dt = A->out_dt;
     const int64_t n_out = A->n_out;
     double t_new = (n + 1) * dt;
@@ -579,7 +579,7 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
             if (LANE(bad, l)) A->status[L->r0 + l] = 1;
         *alive &= ~bad;
     }
-    if (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) {
+    if (due) {
         for (int l = 0; l < L->n_valid; l++) {
             if (!LANE(*alive, l)) continue;
             int64_t o = (L->r0 + l) * n_out;
@@ -591,7 +591,7 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
                 A->out_top[o + kk] = LANE(L->top_old, l) + theta * (LANE(top_acc, l) - LANE(L->top_old, l));
                 if (A->drive)
                     A->out_top_speed[o + kk] = LANE(L->speed_old, l)
-                                               + theta * (LANE(top_speed, l) - LANE(L->speed_old, l));
+                                               + theta * (LANE(L->speed_new, l) - LANE(L->speed_old, l));
             }
         }
         while (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) (*k)++;
@@ -600,8 +600,16 @@ ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, in
     L->t_old = SEL(*alive, torque3, L->t_old);
     L->a_old = SEL(*alive, a_new, L->a_old);
     L->top_old = SEL(*alive, top_acc, L->top_old);
-    L->speed_old = SEL(*alive, top_speed, L->speed_old);
+    if (A->drive) L->speed_old = SEL(*alive, L->speed_new, L->speed_old);
     return bad;
+}
+
+/* record_k with its `due` test evaluated here */
+ALWAYS VL SUFFIX(record)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k,
+                         VL *alive, VD w3, VD torque3, VD top_acc)
+{
+    int due = *k < A->n_out && *k * A->out_dt <= (n + 1) * A->dt * (1.0 + 1e-12);
+    return SUFFIX(record_k)(A, L, n, k, due, alive, w3, torque3, top_acc);
 }
 
 /* what the top drive subtracts from the modal accelerations at (q, v, t): a PI drive's

@@ -44,47 +44,6 @@ ALWAYS void SUFFIX(stage_begin_k)(SUFFIX(stage_t) *S, VD wb, VD wbe, VD scale, V
     SUFFIX(solve_begin)(&S->newton, wbe, c, guess);
 }
 
-/* lanes.h's record with its test "an output sample falls in step n" evaluated by the caller
- * (once for all groups: it depends on n and k only) and passed as `due` */
-ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, int64_t *k, int due,
-                           VL *alive, VD w3, VD torque3, VD top_acc)
-{
-    const double dt = A->dt, out_dt = A->out_dt;
-    const int64_t n_out = A->n_out;
-    double t_new = (n + 1) * dt;
-    VD a_new = (w3 - L->w_old) * BCAST(1.0 / dt);
-    VL finite = LE(VABS(a_new), BCAST(1.79769313486231570e308));
-    VL bad = *alive & ~(LE(VABS(w3), BCAST(A->speed_limit)) & finite);
-    if (ANY(bad)) {
-        for (int l = 0; l < L->n_valid; l++)
-            if (LANE(bad, l)) A->status[L->r0 + l] = 1;
-        *alive &= ~bad;
-    }
-    if (due) {
-        for (int l = 0; l < L->n_valid; l++) {
-            if (!LANE(*alive, l)) continue;
-            int64_t o = (L->r0 + l) * n_out;
-            for (int64_t kk = *k; kk < n_out && kk * out_dt <= t_new * (1.0 + 1e-12); kk++) {
-                double theta = (kk * out_dt - n * dt) / dt;
-                A->out_speed[o + kk] = LANE(L->w_old, l) + theta * (LANE(w3, l) - LANE(L->w_old, l));
-                A->out_torque[o + kk] = LANE(L->t_old, l) + theta * (LANE(torque3, l) - LANE(L->t_old, l));
-                A->out_acc[o + kk] = LANE(L->a_old, l) + theta * (LANE(a_new, l) - LANE(L->a_old, l));
-                A->out_top[o + kk] = LANE(L->top_old, l) + theta * (LANE(top_acc, l) - LANE(L->top_old, l));
-                if (A->drive)
-                    A->out_top_speed[o + kk] = LANE(L->speed_old, l)
-                                               + theta * (LANE(L->speed_new, l) - LANE(L->speed_old, l));
-            }
-        }
-        while (*k < n_out && *k * out_dt <= t_new * (1.0 + 1e-12)) (*k)++;
-    }
-    L->w_old = SEL(*alive, w3, L->w_old);
-    L->t_old = SEL(*alive, torque3, L->t_old);
-    L->a_old = SEL(*alive, a_new, L->a_old);
-    L->top_old = SEL(*alive, top_acc, L->top_old);
-    if (A->drive) L->speed_old = SEL(*alive, L->speed_new, L->speed_old);
-    return bad;
-}
-
 /* stage_begin_k, the Newton iterations, stage_end: lanes.h's stage with its step-invariant
  * pieces given (modes_w1.h) */
 ALWAYS VD SUFFIX(stage_k)(VD wb, VD wbe, VD scale, VD ratio, VD hyst, VD cg_t_static, VD inv_cg,
