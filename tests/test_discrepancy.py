@@ -147,8 +147,20 @@ def test_the_residual_structure_sees_a_line_and_a_drift_and_not_noise():
     assert abs(drift["trend_t"]) > 2 * TREND_LIMIT and drift["line_ratio"] < LINE_LIMIT
 
 
-def noisy_record(model, duration, speed_noise, torque_noise, seed):
-    out = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=duration + 20)
+def noisy_record(model, duration, speed_noise, torque_noise, seed, fluctuation=None, law=None):
+    """A record of the field case: white sensor noise, and with ``fluctuation`` = (std, tau) a
+    Gauss-Markov torque factor 1 + x inside the dynamics (not the replicates' lognormal one)."""
+    factor = None
+    if fluctuation is not None:
+        std, tau = fluctuation
+        n = int((duration + 20) * 50) + 1
+        kick, phi = np.random.default_rng(seed + 1).standard_normal(n), np.exp(-1 / (50 * tau))
+        x = np.zeros(n)
+        for i in range(1, n):
+            x[i] = phi * x[i - 1] + np.sqrt(1 - phi**2) * std * kick[i]
+        factor = 1 + x
+    out = integrate(model, law or ReversibleLaw(), top_speed=OMEGA, duration=duration + 20,
+                    torque_factor=factor, factor_rate=50.0)
     rng = np.random.default_rng(seed)
     keep = out["time"] >= 20
     n = int(keep.sum())
@@ -180,3 +192,44 @@ def test_the_gap_floor_is_measured_on_the_record_and_holds_short_noisy_controls(
     fixed = Diagnosis(config, gap_floor=0.54, max_effects=0).fit(noisy_record(model, 100.0, 0.15,
                                                                               100.0, seed=502))
     assert fixed.null_gaps_ == [] and fixed.gap_floor_ == 0.54 and not fixed.explained_
+
+
+def test_the_random_torque_a_record_holds_is_estimated_from_its_law_residual(model):
+    """RecordTarget.fluctuation: the known std and correlation time of the torque factor inside
+    the dynamics within 10 % and 25 %, with the sensor noise taken out; about nothing on a
+    record without one; and little from a law's misfit (hysteresis fitted by the reversible
+    law), which repeats with the cycle."""
+    from stickslip.config.parse import Config
+    from stickslip.diagnose.diagnosis import fit_law
+    from stickslip.diagnose.target import RecordTarget
+    from stickslip.model.bitrock import hysteretic_law
+
+    def estimate(record):
+        target = RecordTarget(record, Config())
+        return target.fluctuation(fit_law(target.arrays, target.slip, [])[2])
+
+    for std, tau in ((0.1, 0.2), (0.05, 0.5)):
+        got = estimate(noisy_record(model, 300.0, 0.15, 100.0, seed=7, fluctuation=(std, tau)))
+        assert got[0] == pytest.approx(std, rel=0.1) and got[1] == pytest.approx(tau, rel=0.25)
+    assert estimate(noisy_record(model, 300.0, 0.15, 100.0, seed=7))[0] < 0.01
+    misfit = estimate(noisy_record(model, 300.0, 0.05, 30.0, seed=7, law=hysteretic_law()))
+    assert misfit[0] < 0.03
+
+
+@pytest.mark.slow
+def test_a_random_torque_alone_is_explained_through_replicates_that_carry_it(model):
+    """A 300 s record with a 10 %, 0.2 s random torque and no missing effect: its gap (0.74) is
+    above the deterministic replicates' floor (0.54), which would call it unexplained; the
+    verdict's replicates under its estimated random torque put the level above it."""
+    from stickslip.diagnose.diagnosis import NULL_FACTOR, NULL_REPLICATES, Diagnosis
+
+    config = parse_config("[operation]\ntop_speed = 12.57\n", "well")
+    record = noisy_record(model, 300.0, 0.05, 30.0, seed=1, fluctuation=(0.1, 0.2))
+    d = Diagnosis(config).fit(record)
+    assert d.effects_ == [] and d.explained_
+    assert d.gap_floor_ < d.gap_before_ < d.explained_floor_
+    assert d.fluctuation_[0] == pytest.approx(0.1, rel=0.1)
+    assert len(d.null_gaps_random_) == NULL_REPLICATES
+    assert d.explained_floor_ == pytest.approx(NULL_FACTOR * np.median(d.null_gaps_random_))
+    payload = d.summary()["random_torque"]
+    assert payload["torque_std"] == d.fluctuation_[0] and payload["floor"] == d.explained_floor_

@@ -323,6 +323,10 @@ def cmd_diagnose(args) -> None:
     print(f"missing effect: {found} (effects {summary['effects']}); gap {summary['gap_before']:.3g} -> "
           f"{summary['gap_after']:.3g}; {summary['where']}; wrote {args.json}"
           + (f" and {args.report}" if args.report else ""))
+    if summary["random_torque"]["null_gaps"]:
+        from stickslip.diagnose.diagnosis import random_torque_text
+
+        print(random_torque_text(summary))
     if not summary["explained"]:
         print(f"stickslip diagnose: {summary['unexplained']}")
 

@@ -33,12 +33,11 @@ Naming (all thresholds calibrated on records with no missing effect by
   script's higher noise it is three times a 300 s one's), so it is measured on each record:
   the current model (the baseline, then each augmented one), identified on the whole
   record, makes :data:`NULL_REPLICATES` records like it (its duration, rate, top speed and
-  estimated sensor noise, windows shifted over a cycle), each is diagnosed like the record
-  (law re-identified per fold), and the floor is :data:`NULL_FACTOR` times the median of
-  their gaps (a parametric bootstrap of the gap), never under :data:`GAP_FLOOR`, the level of
-  the calibration controls (the replicates are deterministic runs seen through white noise: a
-  record with a torque fluctuation varies more from cycle to cycle); a fixed ``gap_floor``
-  overrides both;
+  estimated sensor noise, windows shifted over a cycle), each is diagnosed
+  like the record (law re-identified per fold), and the floor is :data:`NULL_FACTOR` times the
+  median of their gaps (a parametric bootstrap of the gap), never under :data:`GAP_FLOOR`, the
+  level of the calibration controls; a fixed ``gap_floor`` overrides both. The replicates of
+  the search are deterministic runs seen through white noise;
 - a candidate is significant when its relative improvement ``(gap_before - gap_after) /
   gap_before`` exceeds :data:`SIGNIFICANCE`; a law-level candidate (hysteresis, viscous
   friction, frictional memory) must also cut the held-out slip-torque residual by more than
@@ -50,6 +49,15 @@ Naming (all thresholds calibrated on records with no missing effect by
 
 The augmented model becomes the baseline and the search repeats while its gap stays above the
 floor.
+
+The verdict ``explained`` (true only when the final gap is at the level of records without a
+missing effect, and the final law's residual holds neither a line nor a drift) measures that
+level under the record's random torque: :meth:`RecordTarget.fluctuation` estimates what the
+final law's slip residual holds beyond the sensor noise once its mean at each phase of the
+cycle is removed (a misfit of the law repeats with the cycle, a random torque does not), and
+where that reaches :data:`RANDOM_TORQUE_MIN` the final model makes its replicates again under
+it (:func:`random_torque_floor`). So a record whose cycles scatter because its torque does is
+not declared unexplained.
 """
 
 from __future__ import annotations
@@ -75,9 +83,9 @@ from stickslip.cycles.indicators import cycle_indicators
 SIGNIFICANCE = 0.42  # relative gap improvement
 LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
 # the least floor: the largest gap of the 8 calibration controls x 1.25 (records of 300 s). The
-# record's own level (below) raises it on short or noisy records; it is not lowered under it,
-# since the replicates are deterministic runs seen through white noise, and a record with a
-# torque fluctuation (a real one, another simulator's) varies more from cycle to cycle
+# record's own level (below) raises it on short, noisy or randomly loaded records; it is not
+# lowered under it: the replicates hold the record's estimated noise and random torque, not
+# whatever else another simulator's or a real record's scatter comes from
 GAP_FLOOR = 0.54
 NULL_REPLICATES = 8  # records the current model makes of itself, for the record's own floor
 # the floor: this many times the median gap of those records. 1.25 x the largest ratio of a
@@ -85,6 +93,10 @@ NULL_REPLICATES = 8  # records the current model makes of itself, for the record
 # experiments/discrepancy_confusion.py (2.38; the 8 test controls reach 1.96, 16 controls of
 # 100 s 2.27)
 NULL_FACTOR = 3.0
+# the random torque (relative std) from which the verdict `explained` measures its floor on
+# replicates under it: the confusion records' no-effect controls leave 0.001-0.007 in the
+# residual, a law misfit (hysteresis fitted by the reversible law) 0.012-0.017
+RANDOM_TORQUE_MIN = 0.02
 # the residual's structure (RecordTarget.residual_structure): on the no-effect controls and
 # the named single effects of experiments/discrepancy_confusion.py the line ratio stays below
 # 20 (white noise: ~12) and |t| below 2; a bit bounce gives 3e5, a rock change |t| ~ 900
@@ -137,6 +149,7 @@ class DiagnosisResult:
     unexplained: str | None
     gap_floor: float
     null_gaps: list  # the baseline's gaps on the records it made of itself (the floor's basis)
+    random_torque: dict  # the random torque the final law leaves, and the verdict's floor under it
     gap_before: float
     gap_after: float
     where: str
@@ -158,10 +171,11 @@ class DiagnosisResult:
         return out
 
 
-def run_candidates(target, config, law: dict, effects, n: int, duration: float | None = None) -> dict:
+def run_candidates(target, config, law: dict, effects, n: int, duration: float | None = None,
+                   torque_factor=None) -> dict:
     """The kernel run of ``n`` candidate models (law parameter arrays, solver effects) over
-    the record's duration (or ``duration``); a time step the identified law cannot take names
-    the config."""
+    the record's duration (or ``duration``), with a torque factor sampled at the record's
+    rate if given; a time step the identified law cannot take names the config."""
     from stickslip.model.bitrock import law_from_parameters
     from stickslip.solver.scheme import integrate
 
@@ -169,7 +183,7 @@ def run_candidates(target, config, law: dict, effects, n: int, duration: float |
         return integrate(target.model, law_from_parameters("hysteretic", **law),
                          top_speed=target.omega, duration=duration or target.duration,
                          dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
-                         effects=effects)
+                         effects=effects, torque_factor=torque_factor, factor_rate=target.rate)
     except StickslipError as err:
         if not str(err).startswith("dt must be"):
             raise
@@ -386,7 +400,9 @@ class Diagnosis:
         self.structure_ = self.target.residual_structure(residual)
         structured = (self.structure_["line_ratio"] > LINE_LIMIT
                       or abs(self.structure_["trend_t"]) > TREND_LIMIT)
-        self.explained_ = bool(current_gap < self.gap_floor_ and not structured)
+        self.fluctuation_, self.null_gaps_random_, self.explained_floor_ = random_torque_floor(
+            self, names, residual)
+        self.explained_ = bool(current_gap < self.explained_floor_ and not structured)
         self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
         self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
         self.names_ = names
@@ -395,10 +411,13 @@ class Diagnosis:
     def result(self) -> DiagnosisResult:
         """The named result of :meth:`fit`."""
         unexplained = None if self.explained_ else unexplained_text(
-            self.gap_after_, self.gap_floor_, self.where_, self.structure_)
+            self.gap_after_, self.explained_floor_, self.where_, self.structure_)
         return DiagnosisResult(
             missing_effect=self.missing_effect_, effects=self.effects_, explained=self.explained_,
             unexplained=unexplained, gap_floor=self.gap_floor_, null_gaps=list(self.null_gaps_),
+            random_torque={"torque_std": self.fluctuation_[0],
+                           "torque_correlation_time": self.fluctuation_[1],
+                           "null_gaps": list(self.null_gaps_random_), "floor": self.explained_floor_},
             gap_before=self.gap_before_,
             gap_after=self.gap_after_, where=self.where_,
             candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
@@ -415,12 +434,14 @@ class Diagnosis:
         return augmented_config(self)
 
 
-def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration=None):
+def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration=None,
+               torque_factor=None):
     """(kernel output, n) of ``state`` on ``diagnosis``'s record, one realization per value of
     ``batch`` (effect name -> array of values; ``"shape"`` scales a2 and a3 together) and the
     config's own top drive; (None, n) for a model the solver has not (a PI drive with mud
     damping)."""
-    values, law, n = dict(state.effects), dict(state.law), 1
+    values, law = dict(state.effects), dict(state.law)
+    n = 1 if torque_factor is None else np.atleast_2d(torque_factor).shape[0]
     if batch:
         (name, grid), = batch.items()
         grid = np.asarray(grid, float)
@@ -437,43 +458,55 @@ def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration
     if diagnosis.drive_ is not None and eff.drive is None:  # the config's own top drive
         eff = eff + SolverEffects(top_drive=diagnosis.drive_)
     try:
-        return run_candidates(target, diagnosis.config, law, eff, n, duration), n
+        return run_candidates(target, diagnosis.config, law, eff, n, duration, torque_factor), n
     except StickslipError as err:
         if not str(err).startswith("[top_drive]"):
             raise
         return None, n
 
 
-def null_gaps(diagnosis, names) -> list:
+def null_gaps(diagnosis, names, fluctuation=(0.0, 0.0)) -> list:
     """The cross-validated gap of a :class:`Diagnosis`'s current model ``names`` on records
     it makes of itself: identified on the whole record, simulated over the record's duration
-    and one cycle more, cut into ``null_replicates`` windows of the record's length shifted
-    over that cycle, each seen through fresh sensor noise of the record's estimated level, and
-    diagnosed like the record (the law identified again on each fold's training cycles, the
-    named effects held). A parametric bootstrap of the gap: the level this record's length,
+    and one cycle more (with ``fluctuation`` = (std, correlation time s) under a lognormal
+    Ornstein-Uhlenbeck torque factor, one draw a replicate), cut into
+    ``null_replicates`` windows of the record's length shifted over that cycle, each seen
+    through fresh sensor noise of the record's estimated level, and diagnosed like the record
+    (the law identified again on each fold's training cycles, the named effects held). A parametric bootstrap of the gap: the level this record's length,
     cycles, noise and identification give a model without a missing effect."""
     import copy
 
     from stickslip.records.read import record_from_arrays
+
+    from stickslip.stochastic.posterior import lognormal_ou_paths
 
     target = diagnosis.target
     law, law_eff, _ = fit_law(target.arrays, target.slip, names)
     fixed = {k: v for k, v in diagnosis.fixed.items() if k in names}
     period = float(np.median(target.cycles["period"]))
     length = target.record.time.size
+    duration = target.duration + period
+    std, tau = fluctuation
+    factor = None
+    if std > 0:  # a random torque: one draw a replicate
+        rngs = [np.random.default_rng([54321, k]) for k in range(diagnosis.null_replicates)]
+        factor = lognormal_ou_paths([std] * len(rngs), [tau] * len(rngs),
+                                    int(np.floor(duration * target.rate + 1e-9)) + 1, target.rate, rngs)
     run, _ = state_runs(diagnosis, ModelState(law=law, effects={**law_eff, **fixed}),
-                        duration=target.duration + period)
-    if run is None or run["status"][0] != Status.OK or not np.all(np.isfinite(run["bit_speed"])):
+                        duration=duration, torque_factor=factor)
+    if run is None:
         return []
     start = int(np.searchsorted(run["time"], TRANSIENT))
     shift = max(int(period * target.rate) // max(diagnosis.null_replicates, 1), 1)
     rng = np.random.default_rng(12345)
     gaps = []
     for k in range(diagnosis.null_replicates):
-        i0 = start + k * shift
-        w, q = run["bit_speed"][0, i0:i0 + length], run["bit_torque"][0, i0:i0 + length]
+        i0, row = start + k * shift, k if factor is not None else 0
+        w, q = run["bit_speed"][row, i0:i0 + length], run["bit_torque"][row, i0:i0 + length]
         if w.size < length:
             break
+        if run["status"][row] != Status.OK or not np.all(np.isfinite(w)):
+            continue
         record = record_from_arrays(np.arange(length) / target.rate,
                                     w + target.noise[0] * rng.standard_normal(length),
                                     q + target.noise[1] * rng.standard_normal(length),
@@ -486,6 +519,23 @@ def null_gaps(diagnosis, names) -> list:
         replica.fixed, replica.effects_ = dict(fixed), list(diagnosis.effects_)
         gaps.append(replica._cv(names)[0])
     return gaps
+
+
+def random_torque_floor(diagnosis, names, residual) -> tuple[tuple, list, float]:
+    """((std, correlation time), null gaps, floor) of the verdict ``explained``: the random
+    torque the final model's law leaves in the record (:meth:`RecordTarget.fluctuation`), and
+    where it reaches :data:`RANDOM_TORQUE_MIN`, the gaps of records that model makes of itself
+    under it; the floor is the larger of the search's and :data:`NULL_FACTOR` times their
+    median. A record whose cycles scatter because its torque does is then explained by a model
+    that leaves only that scatter. (The search keeps the deterministic replicates' floor: a
+    random torque widens the null gaps of a model that misses an effect too, which would hide
+    effects the deterministic floor names correctly; ``experiments/RESULTS.md``.)"""
+    fluctuation = diagnosis.target.fluctuation(residual)
+    if diagnosis.gap_floor is not None or fluctuation[0] < RANDOM_TORQUE_MIN:
+        return fluctuation, [], diagnosis.gap_floor_
+    gaps = null_gaps(diagnosis, names, fluctuation)
+    floor = NULL_FACTOR * float(np.median(gaps)) if gaps else 0.0
+    return fluctuation, gaps, max(diagnosis.gap_floor_, floor)
 
 
 def augmented_config(diagnosis) -> str:
@@ -507,6 +557,18 @@ def augmented_config(diagnosis) -> str:
                      effects={**{p: e.neutral for p, e in configurable().items()}, **effects},
                      simulation={"duration": float(diagnosis.target.duration)}, uncertainty={})
     return write_config(config, "augmented model found by `stickslip diagnose`")
+
+
+def random_torque_text(summary: dict) -> str:
+    """The levels the verdicts were measured against, in words."""
+    rt = summary["random_torque"]
+    text = (f"Level of records without a missing effect: {summary['gap_floor']:.3g} (the search's, "
+            "from records the model makes of itself)")
+    if rt["null_gaps"]:
+        text += (f"; {rt['floor']:.3g} for the verdict, from such records under the random torque "
+                 f"the final law leaves in this record ({100 * rt['torque_std']:.3g} % std, "
+                 f"correlation time {rt['torque_correlation_time']:.3g} s)")
+    return text + "."
 
 
 def unexplained_text(gap: float, floor: float, where: str, structure: dict) -> str:
@@ -631,6 +693,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
             f" baseline <b>{d.baseline}</b>. Missing effect: <b>{html.escape(found)}</b>; effects found in order: "
             f"{html.escape(', '.join(summary['effects']) or '-')}. Gap {summary['gap_before']:.3g} before, "
             f"{summary['gap_after']:.3g} after (cross-validated over cycles). {html.escape(summary['where'])}.</p>"
+            + f"<p>{html.escape(random_torque_text(summary))}</p>"
             + ("" if summary["explained"] else
                f"<p style='background:#fde2e2;padding:0.6em'><b>Not explained.</b> "
                f"{html.escape(summary['unexplained'])}: no effect of the catalogue closes it.</p>")

@@ -11,6 +11,7 @@ from stickslip.cycles.indicators import cycle_indicators
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import segment, sliding_window_average
 from stickslip.errors import check
+from stickslip.arrays import runs
 
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
 TRANSIENT = 20.0
@@ -21,6 +22,7 @@ LINE_BAND = (0.5, 10.0)  # Hz: where a periodic component of the slip-torque res
 LINE_WINDOW = 101  # periodogram bins of the local level a line is measured against
 HARMONIC_WIDTH = 0.03  # of the cycle frequency: bins this near a harmonic of it are left out
 LINE_SHARE = 0.02  # of the band's residual power, at least, in a line that counts
+PHASE_BINS = 20  # of a cycle's slip phase: the law's misfit repeats with the cycle, a random torque not
 
 
 class SlipData(NamedTuple):
@@ -118,6 +120,46 @@ class RecordTarget:
                 se *= np.sqrt((1 + min(rho, 0.99)) / (1 - min(rho, 0.99)))
             trend_t = float(slope / se) if se > 0 else (0.0 if slope == 0 else np.inf)
         return {"line_hz": line_hz, "line_ratio": line_ratio, "trend_t": trend_t}
+
+    def fluctuation(self, residual) -> tuple[float, float]:
+        """(relative std, correlation time s) of the random torque a model whose law leaves
+        ``residual`` (law - measured torque, every sample) would need: the slip-phase residual
+        relative to the law, less its mean at each phase of the cycles' slip (what repeats with
+        the cycle is the law's misfit, not a random torque), its variance less the sensor
+        noise's; the correlation time the e-folding lag of its autocorrelation within slip
+        runs. (0, 0) where nothing is left above the noise."""
+        law = residual + self.arrays.torque
+        ok = self.slip & np.isfinite(residual) & (np.abs(law) > 0)
+        rel = np.where(ok, -residual / np.where(ok, law, 1.0), 0.0)
+        phase = np.full(rel.size, -1)
+        for c in range(self.seg.n_cycles):
+            idx = np.flatnonzero(ok & (self.cycle_of_sample == c))
+            phase[idx] = (PHASE_BINS * np.arange(idx.size)) // max(idx.size, 1)
+        for b in range(PHASE_BINS):
+            sel = phase == b
+            if sel.sum() >= 2:
+                rel[sel] -= np.mean(rel[sel])
+        ok &= phase >= 0
+        noise = float(np.mean((self.noise[1] / law[ok]) ** 2)) if ok.any() else 0.0
+        excess = float(np.mean(rel[ok] ** 2)) - noise if ok.sum() > PHASE_BINS else 0.0
+        if excess <= 0:
+            return 0.0, 0.0
+        lags = int(max(2, 5.0 * self.rate))  # up to 5 s
+        acf, counts = np.zeros(lags), np.zeros(lags)
+        for a, b in zip(*runs(ok)):
+            x = rel[a:b]
+            for k in range(min(lags, x.size)):
+                acf[k] += float(x[:x.size - k] @ x[k:])
+                counts[k] += x.size - k
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rho = acf / counts / excess  # the white noise only in lag 0
+        rho[0] = 1.0
+        below = np.flatnonzero(~(rho >= np.exp(-1.0)))
+        k = int(below[0]) if below.size else lags - 1
+        frac = 0.0
+        if below.size and rho[k - 1] > 0 and rho[k] > 0:
+            frac = (np.log(rho[k - 1]) + 1.0) / (np.log(rho[k - 1]) - np.log(rho[k]))
+        return float(np.sqrt(excess)), float(max(k - 1 + frac, 0.5) / self.rate)
 
     def fold_masks(self, fold):
         cycles = np.arange(self.seg.n_cycles)
