@@ -14,7 +14,11 @@
 
 #define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
 #define SOLVE_G CAT(CAT(solve_g, G), CAT(_w, W))
-#if defined(__clang__)
+#if G > 4 && defined(__clang__)
+#define UNROLL_G _Pragma("nounroll")
+#elif G > 4 && defined(__GNUC__)
+#define UNROLL_G _Pragma("GCC unroll 1")
+#elif defined(__clang__)
 #define UNROLL_G _Pragma("unroll")
 #elif defined(__GNUC__)
 #define UNROLL_G _Pragma("GCC unroll 8")
@@ -22,6 +26,53 @@
 #define UNROLL_G
 #endif
 
+#if G > 4
+/* the Newton iterations of the G groups' solves, each group iterating while it has an active
+ * lane, as it would alone; each iteration in three passes over the groups still iterating
+ * (tanh's saturated pieces, exp where a lane needs it, the update): short independent pieces
+ * that the CPU overlaps across groups (the lists keep the passes free of data-dependent
+ * branches) */
+ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
+{
+    int act[G], ex[G];
+    VD X[G], P[G], TP[G], DTP2[G];
+    VL SAT[G];
+    int na = 0;
+    for (int g = 0; g < G; g++) {
+        act[na] = g;
+        na += ANY(S[g].newton.active) != 0;
+    }
+    for (int it = 0; it < MAX_NEWTON && na > 0; it++) {
+        COUNT(CNT_ITERS, na);
+        int ne = 0;
+        for (int j = 0; j < na; j++) {
+            const int g = act[j];
+            X[g] = L[g].a1 * S[g].newton.w;
+            SAT[g] = SUFFIX(solve_sat)(X[g], &P[g], &TP[g], &DTP2[g]);
+#if defined(STICKSLIP_COUNT)
+            for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(S[g].newton.active, l) && !LANE(SAT[g], l));
+#endif
+            ex[ne] = g;
+            ne += ANY(~SAT[g]) != 0;
+        }
+        COUNT(CNT_EXP_ITERS, ne);
+        for (int j = 0; j < ne; j++) {
+            const int g = ex[j];
+            SUFFIX(solve_tanh)(X[g], SAT[g], L[g].a1, &P[g], &TP[g], &DTP2[g]);
+        }
+        int nn = 0;
+        for (int j = 0; j < na; j++) {
+            const int g = act[j];
+            SUFFIX(solve_update)(&S[g].newton, S[g].wbe, S[g].c, L[g].a2, L[g].a3, SAT[g], P[g],
+                                 TP[g], DTP2[g]);
+            act[nn] = g;
+            nn += ANY(S[g].newton.active) != 0;
+        }
+        na = nn;
+    }
+    COUNT(CNT_SOLVES, G);
+}
+#else
 /* the Newton iterations of the G groups' solves in lockstep, each group iterating while it
  * has an active lane, as it would alone */
 ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
@@ -51,6 +102,8 @@ ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
     COUNT(CNT_SOLVES, G);
 }
 
+#endif
+
 static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
     const int m = (int)A->m;
@@ -65,15 +118,17 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             L[g].factor = NULL;
         }
     }
-    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 9 * (size_t)m * G);
+    if (!failed)
+        for (int g = 1; g < G; g++) SUFFIX(lanes_share)(&L[g], &L[0], m);
+    VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 8 * (size_t)m * G);
     if (scratch == NULL) {
         for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
         return;
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
-    VD *Q = scratch, *VP = Q + m * G, *V = VP + m * G, *TERMS = V + m * G, *TERMS3 = TERMS + m * G;
-    VD *BASE = TERMS3 + m * G, *QB = BASE + m * G, *X1T = QB + m * G, *X2T = X1T + m * G;
+    VD *Q = scratch, *VP = Q + m * G, *V = VP + m * G, *TERMS = V + m * G;
+    VD *BASE = TERMS + m * G, *QB = BASE + m * G, *X1T = QB + m * G, *X2T = X1T + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
     VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
     /* what the stages' begin takes that the steps do not change: cg t_static, and with a
@@ -134,8 +189,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 continue;
             }
             SUFFIX(lanes_t) *Lg = &L[g];
-            VD *q = Q + g * m, *vp = VP + g * m, *v = V + g * m, *terms = TERMS + g * m;
-            VD *terms3 = TERMS3 + g * m, *base = BASE + g * m, *qb = QB + g * m;
+            VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
+            VD *base = BASE + g * m, *qb = QB + g * m;
             hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
             VD s2, r2;
             if (const_factor) {
@@ -147,8 +202,6 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 s2 = Lg->cg * Lg->mu2 * Lg->a0 * fac2 * Lg->inv2;
                 r2 = s2 * SEL(EQ(last[g].scale, zero), zero, one / last[g].scale);
             }
-            if (!pi && !measured)  /* (a drive's loop below takes v in a local) */
-                for (int i = 0; i < m; i++) v[i] = FMA(-Lg->kick[i], kicked[g], vp[i]);
             if (n == 0 && pi) {
                 alpha2[g] = SUFFIX(pi_end_sums)(Lg, q, vp, terms, X1T + g * m, X2T + g * m, m,
                                                 top_speed, &X1[g], &X2[g]);
@@ -168,12 +221,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1_measured, a2_measured, vp, q, base,
                                                  qb, m, top3);
             } else {
-                for (int i = 0; i < m; i++) {
-                    base[i] = FMA(Lg->bq[i], q[i], Lg->bv[i] * v[i]);
-                    qb[i] = FMA(Lg->qq[i], q[i], Lg->qv[i] * v[i]);
-                    terms3[i] = Lg->phi[i] * base[i];
-                }
-                alpha3[g] = top_speed + SUFFIX(sum)(terms3, m);
+                alpha3[g] = SUFFIX(stiff_stage2)(Lg, kicked[g], vp, q, base, qb, m, top_speed);
             }
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
             SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
@@ -191,12 +239,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (pi) {
                 alpha2[g] = SUFFIX(pi_stage3)(Lg, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
             } else {
-                for (int i = 0; i < m; i++) {
-                    vp[i] = FMA(Lg->cv[i], torque2, base[i]);
-                    q[i] = FMA(Lg->cq[i], torque2, qb[i]);
-                    terms[i] = FMA(Lg->c1[i], vp[i], Lg->c2[i] * q[i]);
-                }
-                VD sum = SUFFIX(sum)(terms, m);
+                VD sum = SUFFIX(stiff_stage3)(Lg, torque2, base, qb, vp, q, m);
                 alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
             }
             VD s3, r3;
@@ -225,8 +268,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (want_top && pi) {
                 Lg->speed_new = SUFFIX(pi_top_end)(Lg, q, vp, V + g * m, torque3[g], m, top_speed, &top_acc);
             } else if (want_top) {
-                for (int i = 0; i < m; i++) terms[i] = Lg->top_row[i] * q[i];
-                top_acc = Lg->top_bit * torque3[g] + SUFFIX(sum)(terms, m);
+                top_acc = Lg->top_bit * torque3[g] + SUFFIX(dot)(Lg->top_row, q, m);
                 if (measured) Lg->speed_new = top3;
             }
             VL bad = SUFFIX(record_k)(A, Lg, n, &k[g], due, &alive[g], w3[g], torque3[g], top_acc);

@@ -74,25 +74,35 @@ ALWAYS void SUFFIX(solve_begin)(SUFFIX(newton) *s, VD wb, VD c, VD guess)
     s->r = one;
 }
 
-ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD a3)
+/* tanh's pieces at an iterate w (x = a1 w): P = E + 1, "E - 1" (tp), "4 a1 E" (dtp2), and
+ * where |x| > 19 (sat) P = 1, tp = +-1, dtp2 = 0; solve_tanh sets them where some lane is not
+ * saturated (solve_sat the rest) */
+ALWAYS VL SUFFIX(solve_sat)(VD x, VD *p, VD *tp, VD *dtp2)
 {
     const VD zero = BCAST(0.0), one = BCAST(1.0);
+    *p = one;
+    *tp = SEL(GT(x, zero), one, BCAST(-1.0));
+    *dtp2 = zero;
+    return GT(VABS(x), BCAST(SATURATED));
+}
+
+ALWAYS void SUFFIX(solve_tanh)(VD x, VL sat, VD a1, VD *p, VD *tp, VD *dtp2)
+{
+    const VD zero = BCAST(0.0), one = BCAST(1.0);
+    VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
+    VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
+    *p = SEL(sat, one, e + one);
+    *tp = SEL(sat, *tp, e - one);
+    *dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
+}
+
+/* the rest of an iteration from tanh's pieces: the Newton step, the bracket, the tests */
+ALWAYS void SUFFIX(solve_update)(SUFFIX(newton) *s, VD wb, VD c, VD a2, VD a3, VL sat, VD p,
+                                 VD tp, VD dtp2)
+{
+    const VD one = BCAST(1.0), zero = BCAST(0.0);
     VD w = s->w, lo = s->lo, hi = s->hi, result = s->result, r = s->r;
     VL active = s->active;
-    VD x = a1 * w;
-    VL sat = GT(VABS(x), BCAST(SATURATED));
-    VD p = one, tp = SEL(GT(x, zero), one, BCAST(-1.0)), dtp2 = zero;
-#if defined(STICKSLIP_COUNT) && W > 1
-    for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(active, l) && !LANE(sat, l));
-#endif
-    if (ANY(~sat)) {
-        COUNT(CNT_EXP_ITERS, W > 1);
-        VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
-        VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
-        p = SEL(sat, one, e + one);
-        tp = SEL(sat, tp, e - one);
-        dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
-    }
     VD w2a3 = (a3 * w) * w;
     VD d = one + w2a3;
     VD pd = p * d;
@@ -122,6 +132,25 @@ ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD 
     s->result = result;
     s->r = r;
     s->active = active;
+}
+
+/* one iteration: exp only where some lane is not saturated (the lanes share it) */
+ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD a3)
+{
+    VD x = a1 * s->w, p, tp, dtp2;
+    VL sat = SUFFIX(solve_sat)(x, &p, &tp, &dtp2);
+#if defined(STICKSLIP_COUNT) && W > 1
+    for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(s->active, l) && !LANE(sat, l));
+#endif
+#if defined(EXP_ALWAYS)
+    if (1) {
+#else
+    if (ANY(~sat)) {
+#endif
+        COUNT(CNT_EXP_ITERS, W > 1);
+        SUFFIX(solve_tanh)(x, sat, a1, &p, &tp, &dtp2);
+    }
+    SUFFIX(solve_update)(s, wb, c, a2, a3, sat, p, tp, dtp2);
 }
 
 ALWAYS VD SUFFIX(solve_end)(const SUFFIX(newton) *s, VD *inv_slope)
@@ -286,6 +315,22 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
     L->modal = NULL;
 }
 
+/* Where a block's vector L has the same modal coefficients as its first vector L0 (one model
+ * for all lanes: the same bits), it uses L0's: a wide block (groups.h) then keeps one copy
+ * in cache. The same doubles, so the same operations and bits. */
+static void SUFFIX(lanes_share)(SUFFIX(lanes_t) *L, const SUFFIX(lanes_t) *L0, int m)
+{
+    const size_t bytes = sizeof(VD) * 22 * (size_t)m;
+    if (L == L0 || L->modal == NULL || L0->modal == NULL || memcmp(L->modal, L0->modal, bytes) != 0)
+        return;
+    VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
+                     &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq, &L->dphi,
+                     &L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
+    for (int f = 0; f < 22; f++) *fields[f] = L0->modal + (*fields[f] - L->modal);
+    aligned_free_(L->modal);
+    L->modal = NULL;
+}
+
 /* A PI drive in the folded step (docs/top_drive.md, "The fold"): with psi = phi_top the
  * feedback adds psi Tm1 and psi Tm2 to the explicit stages' accelerations, where
  * Tm1 = T0 - X1 + kp (psi.kick) T3_prev, Tm2 = A2 + kp (psi.kick) T2 and
@@ -410,6 +455,44 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
             }                                                                           \
     } while (0)
 #define MODE_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
+
+/* the stiff drive's stage 2 and 3 over all modes, the modes' terms summed as sum() sums
+ * them (MODE_SUMS) rather than written out: base, qb and alpha3 (top + sum(phi base)); vp, q
+ * and sum(c1 vp + c2 q) */
+ALWAYS VD SUFFIX(stiff_stage2)(const SUFFIX(lanes_t) *L, VD kicked, const VD *vp, const VD *q,
+                               VD *base, VD *qb, int m, VD top)
+{
+    const VD zero = BCAST(0.0);
+    VD y[1][4];
+#define MODE2(i, t)                                                                  \
+    do {                                                                             \
+        VD v_ = FMA(-L->kick[i], kicked, vp[i]), q_ = q[i];                          \
+        VD b_ = FMA(L->bq[i], q_, L->bv[i] * v_);                                    \
+        base[i] = b_;                                                                \
+        qb[i] = FMA(L->qq[i], q_, L->qv[i] * v_);                                    \
+        (t)[0] = L->phi[i] * b_;                                                     \
+    } while (0)
+    MODE_SUMS(y, 1, m, MODE2);
+#undef MODE2
+    return top + MODE_TOTAL(y, 0);
+}
+
+ALWAYS VD SUFFIX(stiff_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base, const VD *qb,
+                               VD *vp, VD *q, int m)
+{
+    const VD zero = BCAST(0.0);
+    VD y[1][4];
+#define MODE3(i, t)                                                                  \
+    do {                                                                             \
+        VD vp_ = FMA(L->cv[i], torque2, base[i]), q_ = FMA(L->cq[i], torque2, qb[i]); \
+        vp[i] = vp_;                                                                 \
+        q[i] = q_;                                                                   \
+        (t)[0] = FMA(L->c1[i], vp_, L->c2[i] * q_);                                  \
+    } while (0)
+    MODE_SUMS(y, 1, m, MODE3);
+#undef MODE3
+    return MODE_TOTAL(y, 0);
+}
 
 /* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
  * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
