@@ -589,6 +589,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
     }
+    memset(L->modal, 0, sizeof(VD) * 22 * (size_t)m);  /* the fold's rows: zero without a drive */
     VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
