@@ -110,6 +110,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     const double dt = A->dt, gamma = A->gamma;
     const VD zero = BCAST(0.0), one = BCAST(1.0), top_speed = BCAST(A->top_speed);
     const int pi = A->drive == 1, measured = A->drive == 2;  /* folded: lanes.h's drive_fold_init */
+    /* one model for every lane, the stiff drive (no fold): the modal coefficients as doubles */
+    const int shared = !A->modal_per_real && A->drive == 0;
     SUFFIX(lanes_t) L[G];
     int failed = 0;
     UNROLL_G for (int g = 0; g < G; g++) {
@@ -221,7 +223,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1_measured, a2_measured, vp, q, base,
                                                  qb, m, top3);
             } else {
-                alpha3[g] = SUFFIX(stiff_stage2)(Lg, kicked[g], vp, q, base, qb, m, top_speed);
+                alpha3[g] = shared ? SUFFIX(stiff_shared2)(C, kicked[g], vp, q, base, qb, m, top_speed)
+                                   : SUFFIX(stiff_stage2)(Lg, kicked[g], vp, q, base, qb, m, top_speed);
             }
             p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
             SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
@@ -239,7 +242,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (pi) {
                 alpha2[g] = SUFFIX(pi_stage3)(Lg, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
             } else {
-                VD sum = SUFFIX(stiff_stage3)(Lg, torque2, base, qb, vp, q, m);
+                VD sum = shared ? SUFFIX(stiff_shared3)(C, torque2, base, qb, vp, q, m)
+                                : SUFFIX(stiff_stage3)(Lg, torque2, base, qb, vp, q, m);
                 alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
             }
             VD s3, r3;

@@ -458,41 +458,50 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
 
 /* the stiff drive's stage 2 and 3 over all modes, the modes' terms summed as sum() sums
  * them (MODE_SUMS) rather than written out: base, qb and alpha3 (top + sum(phi base)); vp, q
- * and sum(c1 vp + c2 q) */
-ALWAYS VD SUFFIX(stiff_stage2)(const SUFFIX(lanes_t) *L, VD kicked, const VD *vp, const VD *q,
-                               VD *base, VD *qb, int m, VD top)
-{
-    const VD zero = BCAST(0.0);
-    VD y[1][4];
-#define MODE2(i, t)                                                                  \
-    do {                                                                             \
-        VD v_ = FMA(-L->kick[i], kicked, vp[i]), q_ = q[i];                          \
-        VD b_ = FMA(L->bq[i], q_, L->bv[i] * v_);                                    \
-        base[i] = b_;                                                                \
-        qb[i] = FMA(L->qq[i], q_, L->qv[i] * v_);                                    \
-        (t)[0] = L->phi[i] * b_;                                                     \
-    } while (0)
-    MODE_SUMS(y, 1, m, MODE2);
-#undef MODE2
-    return top + MODE_TOTAL(y, 0);
+ * and sum(c1 vp + c2 q). K(name, i) is a modal coefficient: the lanes' own (STIFF_LANES) or,
+ * where every lane has the one model's (STIFF_SHARED), modal_coefs's double broadcast: the
+ * same doubles, so the same bits, from an eighth of the cache */
+#define STIFF_STAGES(NAME2, NAME3, KTYPE)                                                 \
+ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, const VD *vp, const VD *q, VD *base, \
+                               VD *qb, int m, VD top)                                \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_SUMS(y, 1, m, STIFF_MODE2);                                                 \
+    return top + MODE_TOTAL(y, 0);                                                   \
+}                                                                                    \
+ALWAYS VD SUFFIX(NAME3)(KTYPE Kc, VD torque2, const VD *base, const VD *qb, VD *vp, \
+                               VD *q, int m)                                         \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_SUMS(y, 1, m, STIFF_MODE3);                                                 \
+    return MODE_TOTAL(y, 0);                                                         \
 }
-
-ALWAYS VD SUFFIX(stiff_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base, const VD *qb,
-                               VD *vp, VD *q, int m)
-{
-    const VD zero = BCAST(0.0);
-    VD y[1][4];
-#define MODE3(i, t)                                                                  \
+#define STIFF_MODE2(i, t)                                                            \
     do {                                                                             \
-        VD vp_ = FMA(L->cv[i], torque2, base[i]), q_ = FMA(L->cq[i], torque2, qb[i]); \
+        VD v_ = FMA(-K(kick, i), kicked, vp[i]), q_ = q[i];                          \
+        VD b_ = FMA(K(bq, i), q_, K(bv, i) * v_);                                    \
+        base[i] = b_;                                                                \
+        qb[i] = FMA(K(qq, i), q_, K(qv, i) * v_);                                    \
+        (t)[0] = K(phi, i) * b_;                                                     \
+    } while (0)
+#define STIFF_MODE3(i, t)                                                            \
+    do {                                                                             \
+        VD vp_ = FMA(K(cv, i), torque2, base[i]), q_ = FMA(K(cq, i), torque2, qb[i]); \
         vp[i] = vp_;                                                                 \
         q[i] = q_;                                                                   \
-        (t)[0] = FMA(L->c1[i], vp_, L->c2[i] * q_);                                  \
+        (t)[0] = FMA(K(c1, i), vp_, K(c2, i) * q_);                                  \
     } while (0)
-    MODE_SUMS(y, 1, m, MODE3);
-#undef MODE3
-    return MODE_TOTAL(y, 0);
-}
+#define K(name, i) (Kc->name[i])
+STIFF_STAGES(stiff_stage2, stiff_stage3, const SUFFIX(lanes_t) *)
+#undef K
+#define K(name, i) BCAST(Kc->name[i])
+STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
+#undef K
+#undef STIFF_MODE2
+#undef STIFF_MODE3
+#undef STIFF_STAGES
 
 /* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
  * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
