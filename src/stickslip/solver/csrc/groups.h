@@ -14,11 +14,7 @@
 
 #define BLOCK_G CAT(CAT(block_g, G), CAT(_w, W))
 #define SOLVE_G CAT(CAT(solve_g, G), CAT(_w, W))
-#if G > 4 && defined(__clang__)
-#define UNROLL_G _Pragma("nounroll")
-#elif G > 4 && defined(__GNUC__)
-#define UNROLL_G _Pragma("GCC unroll 1")
-#elif defined(__clang__)
+#if defined(__clang__)
 #define UNROLL_G _Pragma("unroll")
 #elif defined(__GNUC__)
 #define UNROLL_G _Pragma("GCC unroll 8")
@@ -26,53 +22,6 @@
 #define UNROLL_G
 #endif
 
-#if G > 4
-/* the Newton iterations of the G groups' solves, each group iterating while it has an active
- * lane, as it would alone; each iteration in three passes over the groups still iterating
- * (tanh's saturated pieces, exp where a lane needs it, the update): short independent pieces
- * that the CPU overlaps across groups (the lists keep the passes free of data-dependent
- * branches) */
-ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
-{
-    int act[G], ex[G];
-    VD X[G], P[G], TP[G], DTP2[G];
-    VL SAT[G];
-    int na = 0;
-    for (int g = 0; g < G; g++) {
-        act[na] = g;
-        na += ANY(S[g].newton.active) != 0;
-    }
-    for (int it = 0; it < MAX_NEWTON && na > 0; it++) {
-        COUNT(CNT_ITERS, na);
-        int ne = 0;
-        for (int j = 0; j < na; j++) {
-            const int g = act[j];
-            X[g] = L[g].a1 * S[g].newton.w;
-            SAT[g] = SUFFIX(solve_sat)(X[g], &P[g], &TP[g], &DTP2[g]);
-#if defined(STICKSLIP_COUNT)
-            for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(S[g].newton.active, l) && !LANE(SAT[g], l));
-#endif
-            ex[ne] = g;
-            ne += ANY(~SAT[g]) != 0;
-        }
-        COUNT(CNT_EXP_ITERS, ne);
-        for (int j = 0; j < ne; j++) {
-            const int g = ex[j];
-            SUFFIX(solve_tanh)(X[g], SAT[g], L[g].a1, &P[g], &TP[g], &DTP2[g]);
-        }
-        int nn = 0;
-        for (int j = 0; j < na; j++) {
-            const int g = act[j];
-            SUFFIX(solve_update)(&S[g].newton, S[g].wbe, S[g].c, L[g].a2, L[g].a3, SAT[g], P[g],
-                                 TP[g], DTP2[g]);
-            act[nn] = g;
-            nn += ANY(S[g].newton.active) != 0;
-        }
-        na = nn;
-    }
-    COUNT(CNT_SOLVES, G);
-}
-#else
 /* the Newton iterations of the G groups' solves in lockstep, each group iterating while it
  * has an active lane, as it would alone */
 ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
@@ -101,8 +50,6 @@ ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
     }
     COUNT(CNT_SOLVES, G);
 }
-
-#endif
 
 static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
@@ -234,7 +181,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
             SUFFIX(lanes_t) *Lg = &L[g];
-            VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
+            VD *q = Q + g * m, *vp = VP + g * m;
             VD *base = BASE + g * m, *qb = QB + g * m;
             VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
             wb3[g] = alpha3[g] + Lg->beta3 * torque2;
@@ -264,7 +211,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
             SUFFIX(lanes_t) *Lg = &L[g];
-            VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
+            VD *q = Q + g * m, *vp = VP + g * m;
             torque3[g] = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w3[g], &last[g]);
             p2[g] = (alpha2[g] + k2[g] * wb3[g]) * Lg->inv2;
             stuck[g] |= alive[g] & Lg->static_lane & LT(VABS(w3[g]), BCAST(1e-3));

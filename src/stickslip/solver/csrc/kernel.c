@@ -129,15 +129,6 @@ static int runs_folded(const kernel_args *A)
 #define G 4
 #include "groups.h"
 #undef G
-#define G 8
-#include "groups.h"
-#undef G
-#define G 16
-#include "groups.h"
-#undef G
-#define G 32
-#include "groups.h"
-#undef G
 #else
 #define G 1
 #include "groups.h"
@@ -188,15 +179,15 @@ int stickslip_integrate(const kernel_args *A, int lanes)
 #if defined(STICKSLIP_VECTOR_EXT)
     /* the widths (lanes) and their block codes, widest first */
 #if VEC_LANES == 8
-    const int widths[] = {256, 128, 64, 32, 24, 16, 8};
-    const block_fn codes[] = {block_g32_w8, block_g16_w8, block_g8_w8, block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
+    const int widths[] = {32, 24, 16, 8};
+    const block_fn codes[] = {block_g4_w8, block_g3_w8, block_g2_w8, block_g1_w8};
 #else
-    const int widths[] = {32, 32, 32, 32, 24, 16, 8};
-    const block_fn codes[] = {block_g8_w4, block_g8_w4, block_g8_w4, block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
+    const int widths[] = {32, 24, 16, 8};
+    const block_fn codes[] = {block_g8_w4, block_g6_w4, block_g4_w4, block_g2_w4};
 #endif
     const int folded = runs_folded(A);
     if (lanes >= 8 && folded)
-        for (int i = 0; i < 7; i++)
+        for (int i = 0; i < 4; i++)
             if (widths[i] <= lanes)
                 for (; n - r0 >= widths[i]; r0 += widths[i]) codes[i](A, C, r0);
     if (lanes >= 8)  /* the rest in vectors, the last one padded */

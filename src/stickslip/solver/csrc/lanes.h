@@ -318,7 +318,7 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
 /* Where a block's vector L has the same modal coefficients as its first vector L0 (one model
  * for all lanes: the same bits), it uses L0's: a wide block (groups.h) then keeps one copy
  * in cache. The same doubles, so the same operations and bits. */
-static void SUFFIX(lanes_share)(SUFFIX(lanes_t) *L, const SUFFIX(lanes_t) *L0, int m)
+static inline void SUFFIX(lanes_share)(SUFFIX(lanes_t) *L, const SUFFIX(lanes_t) *L0, int m)
 {
     const size_t bytes = sizeof(VD) * 22 * (size_t)m;
     if (L == L0 || L->modal == NULL || L0->modal == NULL || memcmp(L->modal, L0->modal, bytes) != 0)
