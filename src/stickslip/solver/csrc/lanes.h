@@ -74,35 +74,25 @@ ALWAYS void SUFFIX(solve_begin)(SUFFIX(newton) *s, VD wb, VD c, VD guess)
     s->r = one;
 }
 
-/* tanh's pieces at an iterate w (x = a1 w): P = E + 1, "E - 1" (tp), "4 a1 E" (dtp2), and
- * where |x| > 19 (sat) P = 1, tp = +-1, dtp2 = 0; solve_tanh sets them where some lane is not
- * saturated (solve_sat the rest) */
-ALWAYS VL SUFFIX(solve_sat)(VD x, VD *p, VD *tp, VD *dtp2)
+ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD a3)
 {
     const VD zero = BCAST(0.0), one = BCAST(1.0);
-    *p = one;
-    *tp = SEL(GT(x, zero), one, BCAST(-1.0));
-    *dtp2 = zero;
-    return GT(VABS(x), BCAST(SATURATED));
-}
-
-ALWAYS void SUFFIX(solve_tanh)(VD x, VL sat, VD a1, VD *p, VD *tp, VD *dtp2)
-{
-    const VD zero = BCAST(0.0), one = BCAST(1.0);
-    VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
-    VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
-    *p = SEL(sat, one, e + one);
-    *tp = SEL(sat, *tp, e - one);
-    *dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
-}
-
-/* the rest of an iteration from tanh's pieces: the Newton step, the bracket, the tests */
-ALWAYS void SUFFIX(solve_update)(SUFFIX(newton) *s, VD wb, VD c, VD a2, VD a3, VL sat, VD p,
-                                 VD tp, VD dtp2)
-{
-    const VD one = BCAST(1.0), zero = BCAST(0.0);
     VD w = s->w, lo = s->lo, hi = s->hi, result = s->result, r = s->r;
     VL active = s->active;
+    VD x = a1 * w;
+    VL sat = GT(VABS(x), BCAST(SATURATED));
+    VD p = one, tp = SEL(GT(x, zero), one, BCAST(-1.0)), dtp2 = zero;
+#if defined(STICKSLIP_COUNT) && W > 1
+    for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(active, l) && !LANE(sat, l));
+#endif
+    if (ANY(~sat)) {
+        COUNT(CNT_EXP_ITERS, W > 1);
+        VD xc = SUFFIX(vmin)(SUFFIX(vmax)(x, BCAST(-SATURATED)), BCAST(SATURATED));
+        VD e = SUFFIX(vexp)(BCAST(2.0) * xc);
+        p = SEL(sat, one, e + one);
+        tp = SEL(sat, tp, e - one);
+        dtp2 = SEL(sat, zero, BCAST(4.0) * a1 * e);
+    }
     VD w2a3 = (a3 * w) * w;
     VD d = one + w2a3;
     VD pd = p * d;
@@ -132,25 +122,6 @@ ALWAYS void SUFFIX(solve_update)(SUFFIX(newton) *s, VD wb, VD c, VD a2, VD a3, V
     s->result = result;
     s->r = r;
     s->active = active;
-}
-
-/* one iteration: exp only where some lane is not saturated (the lanes share it) */
-ALWAYS void SUFFIX(solve_step)(SUFFIX(newton) *s, VD wb, VD c, VD a1, VD a2, VD a3)
-{
-    VD x = a1 * s->w, p, tp, dtp2;
-    VL sat = SUFFIX(solve_sat)(x, &p, &tp, &dtp2);
-#if defined(STICKSLIP_COUNT) && W > 1
-    for (int l = 0; l < W; l++) COUNT(CNT_EXP_LANES, LANE(s->active, l) && !LANE(sat, l));
-#endif
-#if defined(EXP_ALWAYS)
-    if (1) {
-#else
-    if (ANY(~sat)) {
-#endif
-        COUNT(CNT_EXP_ITERS, W > 1);
-        SUFFIX(solve_tanh)(x, sat, a1, &p, &tp, &dtp2);
-    }
-    SUFFIX(solve_update)(s, wb, c, a2, a3, sat, p, tp, dtp2);
 }
 
 ALWAYS VD SUFFIX(solve_end)(const SUFFIX(newton) *s, VD *inv_slope)
