@@ -286,6 +286,22 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
     L->modal = NULL;
 }
 
+/* Where a block's vector L has the same modal coefficients as its first vector L0 (one model
+ * for all lanes: the same bits), it uses L0's: a wide block (groups.h) then keeps one copy
+ * in cache. The same doubles, so the same operations and bits. */
+static inline void SUFFIX(lanes_share)(SUFFIX(lanes_t) *L, const SUFFIX(lanes_t) *L0, int m)
+{
+    const size_t bytes = sizeof(VD) * 22 * (size_t)m;
+    if (L == L0 || L->modal == NULL || L0->modal == NULL || memcmp(L->modal, L0->modal, bytes) != 0)
+        return;
+    VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
+                     &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq, &L->dphi,
+                     &L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
+    for (int f = 0; f < 22; f++) *fields[f] = L0->modal + (*fields[f] - L->modal);
+    aligned_free_(L->modal);
+    L->modal = NULL;
+}
+
 /* A PI drive in the folded step (docs/top_drive.md, "The fold"): with psi = phi_top the
  * feedback adds psi Tm1 and psi Tm2 to the explicit stages' accelerations, where
  * Tm1 = T0 - X1 + kp (psi.kick) T3_prev, Tm2 = A2 + kp (psi.kick) T2 and
@@ -411,6 +427,53 @@ ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, 
     } while (0)
 #define MODE_TOTAL(y, k) (((y)[k][0] + (y)[k][2]) + ((y)[k][1] + (y)[k][3]))
 
+/* the stiff drive's stage 2 and 3 over all modes, the modes' terms summed as sum() sums
+ * them (MODE_SUMS) rather than written out: base, qb and alpha3 (top + sum(phi base)); vp, q
+ * and sum(c1 vp + c2 q). K(name, i) is a modal coefficient: the lanes' own (STIFF_LANES) or,
+ * where every lane has the one model's (STIFF_SHARED), modal_coefs's double broadcast: the
+ * same doubles, so the same bits, from an eighth of the cache */
+#define STIFF_STAGES(NAME2, NAME3, KTYPE)                                                 \
+ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, const VD *vp, const VD *q, VD *base, \
+                               VD *qb, int m, VD top)                                \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_SUMS(y, 1, m, STIFF_MODE2);                                                 \
+    return top + MODE_TOTAL(y, 0);                                                   \
+}                                                                                    \
+ALWAYS VD SUFFIX(NAME3)(KTYPE Kc, VD torque2, const VD *base, const VD *qb, VD *vp, \
+                               VD *q, int m)                                         \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_SUMS(y, 1, m, STIFF_MODE3);                                                 \
+    return MODE_TOTAL(y, 0);                                                         \
+}
+#define STIFF_MODE2(i, t)                                                            \
+    do {                                                                             \
+        VD v_ = FMA(-K(kick, i), kicked, vp[i]), q_ = q[i];                          \
+        VD b_ = FMA(K(bq, i), q_, K(bv, i) * v_);                                    \
+        base[i] = b_;                                                                \
+        qb[i] = FMA(K(qq, i), q_, K(qv, i) * v_);                                    \
+        (t)[0] = K(phi, i) * b_;                                                     \
+    } while (0)
+#define STIFF_MODE3(i, t)                                                            \
+    do {                                                                             \
+        VD vp_ = FMA(K(cv, i), torque2, base[i]), q_ = FMA(K(cq, i), torque2, qb[i]); \
+        vp[i] = vp_;                                                                 \
+        q[i] = q_;                                                                   \
+        (t)[0] = FMA(K(c1, i), vp_, K(c2, i) * q_);                                  \
+    } while (0)
+#define K(name, i) (Kc->name[i])
+STIFF_STAGES(stiff_stage2, stiff_stage3, const SUFFIX(lanes_t) *)
+#undef K
+#define K(name, i) BCAST(Kc->name[i])
+STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
+#undef K
+#undef STIFF_MODE2
+#undef STIFF_MODE3
+#undef STIFF_STAGES
+
 /* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
  * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
 ALWAYS VD SUFFIX(drive_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD tm1, VD a2, const VD *vp,
@@ -506,6 +569,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
         for (int l = 0; l < L->n_valid; l++) A->status[r0 + l] = 1;
         return -1;
     }
+    memset(L->modal, 0, sizeof(VD) * 22 * (size_t)m);  /* the fold's rows: zero without a drive */
     VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
                      &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq};
     for (int f = 0; f < 14; f++) *fields[f] = L->modal + (size_t)f * m;
