@@ -125,7 +125,8 @@ def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE
     return {"label": label, "well": well, "truth": truth, "named": d.effects_,
             "explained": d.explained_, "structure": d.structure_,
             "gap_before": d.gap_before_, "gap_after": d.gap_after_, "best": best["effect"],
-            "floor": d.gap_floor_, "null_gaps": d.null_gaps_,
+            "floor": d.gap_floor_, "null_gaps": d.null_gaps_, "verdict_floor": d.explained_floor_,
+            "random_torque": d.fluctuation_[0],
             "null_gaps_before": d.history_null_[0] if d.history_null_ else [],
             "best_improvement": best["improvement"], "seconds": time.perf_counter() - start,
             "first_round": {c["effect"]: c["improvement"] for c in d.candidates_ or []},
@@ -159,6 +160,13 @@ def cases(tiny=False):
         for w, well in enumerate(WELLS):
             out.append((f"fluctuation {100 * std:g} % {tau:g} s", well, [], {"fluctuation": (std, tau)},
                         NOISE[0], 121 + 2 * k + w))
+    # catalogued effects in records with a random torque (5 %, 0.5 s): the search's floor is the
+    # deterministic replicates', the verdict's is measured under the record's random torque
+    for k, (effect, magnitude) in enumerate(MAGNITUDES.items()):
+        well = list(WELLS)[k % 2]
+        out.append((f"{effect} + random torque", well, [effect],
+                    {**magnitude[1 if k % 3 else 0], "fluctuation": FLUCTUATIONS[0]},
+                    NOISE[k % 2], 131 + k))
     out.append(("static 1.3 + viscous 20", "field", ["static_friction", "viscous_friction"],
                 {"static_ratio": 1.3, "viscous": 20.0}, NOISE[0], 91))
     out.append(("memory 0.2 + mud 0.005", "short", ["frictional_memory", "mud_damping"],
@@ -204,17 +212,19 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
             print(f"  residual structure on {label}: largest line ratio {line:.3g}, largest "
                   f"|trend t| {trend:.3g} (limits in use {LINE_LIMIT:g}, {TREND_LIMIT:g})")
     print(f"\n{'record':28s} {'well':6s} {'hidden':38s} {'named':38s} {'gap before':>10s} "
-          f"{'after':>7s} {'floor':>7s} {'explained':>9s} {'line':>8s} {'trend t':>8s} {'s':>5s}")
+          f"{'after':>7s} {'floor':>7s} {'verdict':>7s} {'rand.':>6s} {'explained':>9s} {'line':>8s} "
+          f"{'trend t':>8s} {'s':>5s}")
     for r in results:
         print(f"{r['label']:28s} {r['well']:6s} {','.join(r['truth']) or '-':38s} "
               f"{','.join(r['named']) or '-':38s} {r['gap_before']:10.3f} {r['gap_after']:7.3f} "
-              f"{r['floor']:7.3f} "
+              f"{r['floor']:7.3f} {r['verdict_floor']:7.3f} {r['random_torque']:6.3f} "
               f"{str(r['explained']):>9s} {r['structure']['line_ratio']:8.3g} "
               f"{r['structure']['trend_t']:8.3g} {r['seconds']:5.0f}")
     names = list(EFFECTS) + ["none"]
     table = Counter()
     for r in results:
-        if len(r["truth"]) <= 1 and r["truth"] != ["unknown"] and "fluctuation" not in r["label"]:
+        if (len(r["truth"]) <= 1 and r["truth"] != ["unknown"] and "fluctuation" not in r["label"]
+                and "random torque" not in r["label"]):
             table[(r["truth"][0] if r["truth"] else "none", r["named"][0] if r["named"] else "none")] += 1
     print("\nconfusion (rows hidden, columns named first; single-effect records and controls)")
     print(" " * 18 + "".join(f"{n[:10]:>11s}" for n in names))
@@ -222,7 +232,8 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
         print(f"{h[:18]:18s}" + "".join(f"{table[(h, n)]:11d}" for n in names))
     unknown = [r for r in results if r["truth"] == ["unknown"]]
     results_known = [r for r in results if r["truth"] != ["unknown"]]
-    single = [r for r in results_known if len(r["truth"]) == 1]
+    single = [r for r in results_known if len(r["truth"]) == 1 and "random torque" not in r["label"]]
+    loaded = [r for r in results_known if "random torque" in r["label"]]
     correct = sum(r["named"][:1] == r["truth"] for r in single)
     controls = [r for r in results if not r["truth"] and "test" in r["label"]]
     false_pos = sum(bool(r["named"]) for r in controls)
@@ -241,6 +252,10 @@ def main(tiny: bool = False, n_jobs: int = 2, significance: float = SIGNIFICANCE
         print(f"no missing effect, a random torque: explained = true on "
               f"{sum(r['explained'] for r in random)}/{len(random)}, named anyway: "
               f"{sum(bool(r['named']) for r in random)}")
+    if loaded:
+        print(f"catalogued effects with a random torque: named correctly "
+              f"{sum(r['named'][:1] == r['truth'] for r in loaded)}/{len(loaded)}, explained = true "
+              f"{sum(r['explained'] for r in loaded)}/{len(loaded)}")
     over = sum(r["gap_before"] >= r["floor"] for r in every_control)
     print(f"no-effect records whose gap reaches their own floor: {over}/{len(every_control)}")
     said = sum(not r["explained"] for r in unknown)
