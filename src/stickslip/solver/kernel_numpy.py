@@ -328,12 +328,10 @@ class _Run:
         # c without H: cg mu a0 inv (x the torque factor); with a constant factor also the
         # ratio of this stage's to the last stage's (the Newton guess)
         self.scale_k = {2: self.cg * self.mu2 * self.a0 * self.inv2, 3: self.cg * self.mu3 * self.a0 * self.inv3}
-        self.last_scale = None
+        self.last_c, self.last_nonzero = None, False
         if self.factor.shape[0] == 1:
             for key in (2, 3):
                 self.scale_k[key] = self.scale_k[key] * self.factor[0]
-            self.ratio = {2: self.scale_k[2] * self.inverse(self.scale_k[3]),
-                          3: self.scale_k[3] * self.inverse(self.scale_k[2])}
         self.scale_nonzero = bool(self.scale_k[2].all() and self.scale_k[3].all())  # c != 0 but where H = 0
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
@@ -410,23 +408,21 @@ class _Run:
         if self.any_static:
             hold = self.stuck & (np.abs(wb) <= self.cg * self.t_static)
             self.stuck = hold
-        # the guess: a Newton step from the last root with the last slope (lanes.h's stage)
-        if self.last_scale is None:  # the first solve: no last equation
-            ratio = 0.0
-        elif fac is None:
-            ratio = self.ratio[which]
-        else:
-            ratio = scale * self.inverse(self.last_scale)
+        # the guess: a Newton step from the last root with the last slope, c f(last root)
+        # taken as (c / c_last) (wbe_last - w_last) (lanes.h's stage has the ratio of the
+        # scales, without H: with H's change from step to step, a third of the solves
+        # needed a second iteration on some lane, with it a twentieth)
+        nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
         last_w = self.last_w
         guess = last_w - wbe
-        moved = self.last_wbe - last_w
-        moved *= ratio
-        guess += moved
+        if self.last_c is not None:  # (the first solve: no last equation)
+            moved = self.last_wbe - last_w
+            moved *= self.ratio(c)
+            guess += moved
         guess *= self.last_inv_slope
         np.subtract(last_w, guess, out=guess)
-        nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
         w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
-        self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
+        self.last_w, self.last_wbe, self.last_c, self.last_nonzero = w, wbe, c, nonzero
         torque = wb - w
         torque *= self.inv_cg
         if self.any_static:
@@ -436,10 +432,12 @@ class _Run:
             torque = np.where(self.alive, torque, 0.0)
         return torque, w
 
-    @staticmethod
-    def inverse(x):
-        """1/x, 0 where x == 0."""
-        return np.divide(1.0, x, out=np.zeros_like(x), where=x != 0.0)
+    def ratio(self, c):
+        """c / c_last, 0 where c_last == 0 (the same division either way)."""
+        if self.last_nonzero:
+            return np.divide(c, self.last_c)
+        last = np.broadcast_to(self.last_c, np.shape(c))
+        return np.divide(c, last, out=np.zeros(np.shape(c)), where=last != 0.0)
 
     def extra_terms(self, v):
         """escale (extra_force + extra_damping v), the sum over j in order (lanes.h)."""
@@ -462,8 +460,8 @@ def _forget(R, bad):
     """The solves' memory of the ``bad`` lanes (diverged: restarted from rest) cleared."""
     R.last_w = np.where(bad, 0.0, R.last_w)
     R.last_wbe = np.where(bad, 0.0, R.last_wbe)
-    if R.last_scale is not None:
-        R.last_scale = np.where(bad, 0.0, R.last_scale)
+    if R.last_c is not None:
+        R.last_c, R.last_nonzero = np.where(bad, 0.0, R.last_c), False
     R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
 
 
@@ -841,7 +839,6 @@ def _integrate_one(a) -> None:
     mu2, mu3, inv2, inv3, visc = map(one, (R.mu2, R.mu3, R.inv2, R.inv3, R.visc))
     t_static, static_lane = one(R.t_static), bool(R.static_lane[0])
     scale_k = {2: one(R.scale_k[2]), 3: one(R.scale_k[3])}
-    ratio_k = {key: one(v) for key, v in R.ratio.items()} if R.factor.shape[0] == 1 else None
     factor = [float(v) for v in R.factor[:, 0]]
     nf, factor_dt = len(factor), float(a["factor_dt"])
 
@@ -865,7 +862,7 @@ def _integrate_one(a) -> None:
     k2 = (beta2 - cg * (1.0 - mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - mu3)) * inv_cg
     slope2, slope3 = k2 * inv2, k3 * inv3
-    state = {"w": top, "wbe": top, "scale": None, "inv_slope": 1.0, "stuck": False}
+    state = {"w": top, "wbe": top, "c": None, "inv_slope": 1.0, "stuck": False}
     limit = float(a["speed_limit"])
     hyst_on = g1 != 0.0
 
@@ -880,17 +877,13 @@ def _integrate_one(a) -> None:
         if R.any_static:
             hold = state["stuck"] and abs(wb) <= cg * t_static
             state["stuck"] = hold
-        if state["scale"] is None:
-            ratio = 0.0
-        elif fac is None:
-            ratio = ratio_k[which]
-        else:
-            ratio = scale * (1.0 / state["scale"] if state["scale"] != 0.0 else 0.0)
-        last_w = state["w"]
-        g0 = (last_w - wbe) + ratio * (state["wbe"] - last_w)
+        last_w, last_c = state["w"], state["c"]
+        g0 = last_w - wbe
+        if last_c is not None:  # c f(last_w) as (c / c_last) (wbe_last - w_last), 0 where c_last = 0
+            g0 = g0 + (c / last_c if last_c != 0.0 else 0.0) * (state["wbe"] - last_w)
         guess = last_w - g0 * state["inv_slope"]
         w, state["inv_slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
-        state["w"], state["wbe"], state["scale"] = w, wbe, scale
+        state["w"], state["wbe"], state["c"] = w, wbe, c
         torque = (wb - w) * inv_cg
         if hold:
             torque, w = wb * inv_cg, 0.0
