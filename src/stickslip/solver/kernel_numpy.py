@@ -188,12 +188,34 @@ class _Solver:
     def solve(self, wbe, c, guess, positive=False, nonzero=False):
         """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
         [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
+        w, trivial = self.start(wbe, c, guess, positive, nonzero)
+        x, done, flag = self.x, self.done, self.flag
+        np.multiply(self.a1, w, out=x)
+        # every |a1 w| > 19 (x = a1 w >= 0): tanh(a1 w) is 1.0 (np.tanh's value there), and
+        # the same operations with t = 1 give the same bits without tanh and its slope
+        saturated = positive and self.a1_sign and np.minimum.reduce(x) > SATURATED
+        wn, r, e = self.newton_saturated(w, wbe, c) if saturated else self.newton(w, wbe, c, positive)
+        np.absolute(self.h, out=self.u)  # |step|
+        np.less_equal(self.u, self.d, out=done)
+        # g' > 0 (a Newton step) everywhere but where known otherwise
+        self.all_newton = np.minimum.reduce(e) > 0.0
+        if not self.all_newton:
+            np.greater(e, 0.0, out=flag)
+            done &= flag
+        if trivial is not None:  # w = wbe, 1/g' = 1
+            done |= trivial
+            np.copyto(wn, wbe, where=trivial)
+            r[trivial] = 1.0
+        if np.count_nonzero(done) < self.n:
+            self.go_on(w, wbe, c, wn, r)
+        return wn, r
+
+    def newton(self, w, wbe, c, positive):
+        """_newton's operations (the same order) from w: the next iterate, 1/g' and g' (g in
+        self.g, the step in self.h, the tolerance tol (1 + |wn|) in self.d)."""
         a1, a2, a3 = self.a1, self.a2, self.a3
         x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
-        done, flag = self.done, self.flag
-        w, trivial = self.start(wbe, c, guess, positive, nonzero)
-        # _newton's operations (the same order)
-        np.multiply(a1, w, out=x)
+        flag = self.flag
         np.tanh(x, out=t)
         np.multiply(w, w, out=s)
         s *= a3  # a3 w^2
@@ -218,7 +240,7 @@ class _Solver:
         r = np.divide(1.0, e)
         np.multiply(g, r, out=h)  # the step
         wn = np.subtract(w, h)
-        # _newton's test: |step| <= tol (1 + |wn|) with g' > 0
+        # _newton's tolerance: tol (1 + |wn|), tol 1e-7 where |a1 w| > 19, 1e-11 elsewhere
         if positive and self.a1_sign:  # x = a1 w >= 0
             np.greater(x, SATURATED, out=flag)
         else:
@@ -227,23 +249,43 @@ class _Solver:
         np.absolute(wn, out=d)
         d += 1.0
         d *= np.where(flag, 1e-7, 1e-11)
-        np.absolute(h, out=u)
-        np.less_equal(u, d, out=done)
-        np.greater(e, 0.0, out=flag)
-        done &= flag
-        if trivial is not None:  # w = wbe, 1/g' = 1
-            done |= trivial
-            np.copyto(wn, wbe, where=trivial)
-            r[trivial] = 1.0
-        if np.count_nonzero(done) < self.n:
-            self.go_on(w, wbe, c, wn, r)
-        return wn, r
+        return wn, r, e
+
+    def newton_saturated(self, w, wbe, c):
+        """newton where every |a1 w| > 19: t = 1, 1 - t^2 = 0 and tol = 1e-7 (the same
+        operations on the same values but those)."""
+        a2, a3 = self.a2, self.a3
+        s, d, h, g, e, u = self.s, self.d, self.h, self.g, self.e, self.u
+        np.multiply(w, w, out=s)
+        s *= a3  # a3 w^2
+        np.add(s, 1.0, out=d)
+        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
+        np.multiply(a2, w, out=h)
+        h *= d
+        h += 1.0
+        h *= c
+        np.subtract(w, wbe, out=g)
+        g += h  # g
+        np.subtract(1.0, s, out=u)
+        u *= a2
+        np.multiply(d, d, out=h)
+        np.multiply(u, h, out=e)  # 0 + u: the same value
+        e *= c
+        e += 1.0  # g'
+        r = np.divide(1.0, e)
+        np.multiply(g, r, out=h)  # the step
+        wn = np.subtract(w, h)
+        np.absolute(wn, out=d)
+        d += 1.0
+        d *= 1e-7
+        return wn, r, e
 
     def go_on(self, w, wbe, c, wn, r):
         """_solve's next iterations (a bisection where g' <= 0) for the lanes not done after the
         first one from w: wn and r written there."""
         idx = np.flatnonzero(~self.done)
-        newton, w, wn_i = self.flag[idx], w[idx], wn[idx]
+        w, wn_i = w[idx], wn[idx]
+        newton = np.ones(idx.size, dtype=bool) if self.all_newton else self.flag[idx]
         if not newton.all():
             wn_i = np.where(newton, wn_i, w)
             r[idx] = np.where(newton, r[idx], 1.0)
