@@ -21,17 +21,22 @@ import mmap
 
 import numpy as np
 
+try:  # einsum without its Python wrapper (the same loops)
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover
+    _einsum = np.einsum
+
 SATURATED = 19.0  # tanh(19) == 1.0 in double precision
 MAX_NEWTON = 80
 HUGE_PAGE = 2 << 20
 
 
-def _arrays(count, shape):
-    """``count`` zeroed float arrays of one shape, one after the other in one buffer, on
-    transparent huge pages where the system gives them (Linux, madvise): the modal updates pass
-    over some 15 (mode, realization) arrays a step, and on 4 KB pages scattered over L2's sets
-    they ran about 1.3x slower."""
-    size = count * int(np.prod(shape))
+def _arrays(rows, n):
+    """Zeroed float arrays of ``rows[i]`` rows and n columns, one after the other in one
+    buffer, on transparent huge pages where the system gives them (Linux, madvise): the modal
+    updates pass over some 10 (mode, realization) arrays a step, and on 4 KB pages scattered
+    over L2's sets they ran about 1.3x slower."""
+    size = sum(rows) * n
     buf = None
     if hasattr(mmap, "MADV_HUGEPAGE") and size * 8 >= HUGE_PAGE // 4:
         try:
@@ -44,8 +49,50 @@ def _arrays(count, shape):
             buf = None
     if buf is None:
         buf = np.zeros(size)
-    step = size // count
-    return [buf[i * step:(i + 1) * step].reshape(shape) for i in range(count)]
+    ends = np.cumsum([0] + list(rows)) * n
+    return [buf[a:b].reshape(r, n) for a, b, r in zip(ends[:-1], ends[1:], rows)]
+
+
+def _sequential_einsum():
+    """Whether einsum's sums of products over the first axis are the plain ones (a product and
+    a sum a mode, in the modes' order, nothing fused): NumPy's own loops, so elementwise in the
+    realizations and what _sum_list does on floats."""
+    rng = np.random.default_rng(1)
+    for n in (37, 203):
+        c, x = rng.standard_normal((13, n)), rng.standard_normal((13, n))
+        acc, acc1 = c[0] * x[0], c[0, 0] * x[0]
+        for i in range(1, 13):
+            acc, acc1 = acc + c[i] * x[i], acc1 + c[i, 0] * x[i]
+        if not (np.array_equal(_einsum("ij,ij->j", c, x), acc)
+                and np.array_equal(_einsum("i,ij->j", c[:, 0].copy(), x), acc1)):
+            return False
+    return True
+
+
+SEQUENTIAL = _sequential_einsum()
+
+
+def _dot(coef, x, out):
+    """out = sum over the modes (first axis) of coef x, one product and one sum a mode in the
+    modes' order; coef a (mode,), (mode, 1) or (mode, realization) array. One einsum (a
+    quarter of the cost of the product and _sum4's four additions), or where einsum's loops
+    are not the plain ones the same operations one mode at a time."""
+    if coef.ndim == 2 and coef.shape[1] == 1:
+        coef = coef[:, 0]
+    if SEQUENTIAL:
+        return _einsum("i,ij->j" if coef.ndim == 1 else "ij,ij->j", coef, x, out=out)
+    np.multiply(coef[0], x[0], out=out)
+    for i in range(1, x.shape[0]):
+        out += coef[i] * x[i]
+    return out
+
+
+def _sum_list(x):
+    """_dot's sum over a list of floats (the products): the same additions in the same order."""
+    acc = x[0]
+    for v in x[1:]:
+        acc = acc + v
+    return acc
 
 
 def _sum4(x):
@@ -61,31 +108,6 @@ def _sum4(x):
         rows = min(4, m - i)
         y[:rows] += x[i:i + rows]
     return (y[0] + y[2]) + (y[1] + y[3])
-
-
-def _mode_sum(x):
-    """A function ``out -> _sum4(x)`` (written into out) for one (mode, realization) array x:
-    the same additions in the same order, on views taken once."""
-    m, n = x.shape
-    add = np.add
-    if m < 4:
-        return lambda out: np.copyto(out, _sum4(x))
-    y, z = np.empty((4, n)), np.empty((2, n))
-    first = (x[0:4], x[4:8], y) if m >= 8 else None
-    rest = [(y[:rows], x[i:i + rows], y[:rows]) for i in range(8 if m >= 8 else 4, m, 4)
-            for rows in (min(4, m - i),)]
-    pair, z0, z1, x4 = (y[0:2], y[2:4], z), z[0], z[1], x[0:4]
-
-    def mode_sum(out):
-        if first is None:
-            np.copyto(y, x4)
-        else:
-            add(*first)
-        for args in rest:
-            add(*args)
-        add(*pair)
-        add(z0, z1, out)
-    return mode_sum
 
 
 def _bracket(w, lo, hi, g, wn, newton):
@@ -327,10 +349,12 @@ class _Run:
         cv = dt * (1.0 - delta) * txo * kick - kick3
         self.cv, self.cq = col(cv), col(-dt * (1.0 - delta) * kick)
         self.dd, self.dr, self.gdt = dd, dr, gdt
+        # the coefficients of the sums alpha3 = sum phi base and alpha2 = sum c1 v + c2 q (_dot)
+        self.phi_dot, self.c12 = self.phi, np.concatenate((self.c1, self.c2))
         if not a["has_extra"] and m * n <= 2_000_000:
             # the folded step's coefficients spread over the realizations: a product of two
             # (mode, realization) arrays runs at about twice the speed of a broadcast one
-            for key in ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2", "top_row"):
+            for key in ("kick", "bq", "bv", "qq", "qv", "cv", "cq", "top_row"):
                 setattr(self, key, np.ascontiguousarray(np.broadcast_to(getattr(self, key), (m, n))))
         if per_real:  # the sums of the shared case, one realization (column) at a time
             self.cg = gdt * np.array([np.sum(phi[:, r] * phi[:, r]) for r in range(n)])
@@ -551,7 +575,7 @@ def _integrate(a) -> None:
     q_old, v_old = np.zeros((m, n)), np.zeros((m, n))
     q, vp = np.zeros((m, n)), np.zeros((m, n))
     # work arrays of the modal updates (mode, realization), reused every step
-    v, base, qb, tmp, tmp2 = (np.empty((m, n)) for _ in range(5))
+    v, base, qb, tmp = (np.empty((m, n)) for _ in range(4))
     torque3, w3, kicked = t_old.copy(), np.full(n, top0), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
@@ -575,7 +599,7 @@ def _integrate(a) -> None:
         if not extra:
             # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
             if step == 0:
-                alpha2 = top + _sum4(R.c1 * vp + R.c2 * q)
+                alpha2 = top + _dot(R.c12, np.concatenate((vp, q)), np.empty(n))
             wb = alpha2 + beta2 * kicked
             if step == 0:
                 wbe = (wb - cg * (1.0 - R.mu2) * torque3) * R.inv2
@@ -589,8 +613,7 @@ def _integrate(a) -> None:
             np.multiply(R.qq, q, out=qb)
             np.multiply(R.qv, v, out=tmp)
             qb += tmp
-            np.multiply(R.phi, base, out=tmp)
-            alpha3 = top + _sum4(tmp)
+            alpha3 = top + _dot(R.phi_dot, base, np.empty(n))
             p3 = (alpha3 + k3 * wb) * R.inv3
             torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2)
             wb = alpha3 + beta3 * torque2
@@ -601,10 +624,7 @@ def _integrate(a) -> None:
             np.add(base, tmp, out=vp)
             np.multiply(R.cq, torque2, out=tmp)
             np.add(qb, tmp, out=q)
-            np.multiply(R.c1, vp, out=tmp)
-            np.multiply(R.c2, q, out=tmp2)
-            tmp += tmp2
-            alpha2 = top + _sum4(tmp)
+            alpha2 = top + _dot(R.c12, np.concatenate((vp, q)), np.empty(n))
         else:  # mud damping or a top drive: the modes coupled (a full matrix, the drive's row)
             e1v = -R.om2 * q - R.txo * v - R.extra_terms(v)
             if drive:
@@ -694,25 +714,24 @@ def _integrate_decoupled(a) -> None:
     w_old, a_old = np.full(n, top), np.zeros(n)
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[:, 0] = first
-    # the modal states, work arrays and (spread) coefficients in one buffer
-    names = ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2")
+    # the modal states, work arrays and (spread) coefficients in one buffer: vp and q stacked
+    # (the sum of alpha2 over both in one _dot)
+    names = ("kick", "bq", "bv", "qq", "qv", "cv", "cq")
     spread = [key for key in names if getattr(R, key).shape == (m, n)]
-    arena = _arrays(5 + len(spread), (m, n))
-    q, vp, base, tmp, tmp2 = arena[:5]  # q, vp start at 0; base, tmp, tmp2 reused every step
-    for key, into in zip(spread, arena[5:]):
+    arena = _arrays([2 * m] + [m] * (2 + len(spread)), n)
+    state, base, tmp = arena[:3]  # vp, q start at 0; base, tmp reused every step
+    vp, q = state[:m], state[m:]
+    for key, into in zip(spread, arena[3:]):
         np.copyto(into, getattr(R, key))
         setattr(R, key, into)  # the copy only
-    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (getattr(R, key) for key in names)
-    mode_sum, alpha2, alpha3 = _mode_sum(tmp), np.empty(n), np.empty(n)  # of tmp
+    kick, bq, bv, qq, qv, cv, cq = (getattr(R, key) for key in names)
+    phi, c12, alpha2, alpha3 = R.phi_dot, R.c12, np.empty(n), np.empty(n)
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
     inv2, inv3 = R.inv2, R.inv3
     slope2, slope3 = k2 * inv2, k3 * inv3
-    np.multiply(c1, vp, out=tmp)
-    np.multiply(c2, q, out=tmp2)
-    tmp += tmp2
-    mode_sum(alpha2)
+    _dot(c12, state, alpha2)
     alpha2 += top
     p2 = None
     any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
@@ -752,8 +771,7 @@ def _integrate_decoupled(a) -> None:
         q *= qq
         np.multiply(qv, vp, out=tmp)
         q += tmp  # qb
-        np.multiply(phi, base, out=tmp)
-        mode_sum(alpha3)
+        _dot(phi, base, alpha3)
         alpha3 += top
         p3 = k3 * wb
         p3 += alpha3
@@ -766,14 +784,10 @@ def _integrate_decoupled(a) -> None:
         if not R.all_alive:
             wbe3 = np.where(R.alive, wbe3, 0.0)
         np.multiply(cv, torque2, out=tmp)
-        base += tmp
-        vp, base = base, vp
+        np.add(base, tmp, out=vp)
         np.multiply(cq, torque2, out=tmp)
         q += tmp
-        np.multiply(c1, vp, out=tmp)
-        np.multiply(c2, q, out=tmp2)
-        tmp += tmp2
-        mode_sum(alpha2)
+        _dot(c12, state, alpha2)
         alpha2 += top
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
         p2 = k2 * wb
@@ -939,19 +953,19 @@ def _integrate_one(a) -> None:
         fac3 = factor_at((step + 1) * dt)
         v = [vp[i] - kick[i] * kicked for i in range(m)]
         if step == 0:
-            alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+            alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
         wb = alpha2 + beta2 * kicked
         wbe = (wb - cg * (1.0 - mu2) * torque3) * inv2 if step == 0 else p2 - slope2 * w3
         base = [bq[i] * q[i] + bv[i] * v[i] for i in range(m)]
         qb = [qq[i] * q[i] + qv[i] * v[i] for i in range(m)]
-        alpha3 = top + _sum4_list([phi[i] * base[i] for i in range(m)])
+        alpha3 = top + _sum_list([phi[i] * base[i] for i in range(m)])
         p3 = (alpha3 + k3 * wb) * inv3
         torque2, w2 = stage(wb, wbe, 2, hyst, fac2)
         wb = alpha3 + beta3 * torque2
         wbe3 = p3 - slope3 * w2
         vp = [base[i] + cv[i] * torque2 for i in range(m)]
         q = [qb[i] + cq[i] * torque2 for i in range(m)]
-        alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+        alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
         torque3, w3 = stage(wb, wbe3, 3, hyst, fac3)
         p2 = (alpha2 + k2 * wb) * inv2
         if R.any_static and static_lane and abs(w3) < 1e-3:
