@@ -26,9 +26,16 @@ try:  # einsum without its Python wrapper (the same loops)
 except ImportError:  # pragma: no cover
     _einsum = np.einsum
 
-SATURATED = 19.0  # tanh(19) == 1.0 in double precision
+SATURATED = 19.0  # np.tanh(x) == 1.0 in double precision for x >= 19
 MAX_NEWTON = 80
 HUGE_PAGE = 2 << 20
+
+# the hot loops call the ufuncs with the output positional and constants as 0-d arrays: on
+# 1,000 lanes a call is ~0.6 us, of which keyword parsing, an in-place operator's dispatch and
+# a Python float's conversion are 50, 180 and 140 ns (the same operations on the same doubles)
+_mul, _add, _sub, _div = np.multiply, np.add, np.subtract, np.divide
+_abs, _le, _gt, _cnz = np.absolute, np.less_equal, np.greater, np.count_nonzero
+_ZERO, _ONE, _TOL_SAT, _SAT = (np.array(v) for v in (0.0, 1.0, 1e-7, SATURATED))
 
 
 def _arrays(rows, n):
@@ -195,82 +202,62 @@ class _Solver:
         c == 0: w = wbe; None where there is none)."""
         trivial = None
         if positive:
-            if not nonzero and np.count_nonzero(c) < self.n:
+            if not nonzero and _cnz(c) < self.n:
                 trivial = c == 0.0
-            w = np.maximum(guess, 0.0)
-            np.minimum(w, wbe, out=w)
+            w = np.maximum(guess, _ZERO)
+            np.minimum(w, wbe, w)
         else:
-            np.multiply(wbe, c, out=self.s)
-            if np.count_nonzero(self.s) < self.n:  # (or wbe c underflows)
+            _mul(wbe, c, self.s)
+            if _cnz(self.s) < self.n:  # (or wbe c underflows)
                 trivial = (wbe == 0.0) | (c == 0.0)
             w = np.maximum(guess, np.minimum(wbe, 0.0))
-            np.minimum(w, np.maximum(wbe, 0.0), out=w)
+            np.minimum(w, np.maximum(wbe, 0.0), w)
         return w, trivial
 
     def solve(self, wbe, c, guess, positive=False, nonzero=False):
         """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
         [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
         w, trivial = self.start(wbe, c, guess, positive, nonzero)
-        x, done, flag = self.x, self.done, self.flag
-        np.multiply(self.a1, w, out=x)
+        n, x, done, flag = self.n, self.x, self.done, self.flag
+        _mul(self.a1, w, x)
         # every |a1 w| > 19 (x = a1 w >= 0): tanh(a1 w) is 1.0 (np.tanh's value there), and
         # the same operations with t = 1 give the same bits without tanh and its slope
-        saturated = positive and self.a1_sign and np.minimum.reduce(x) > SATURATED
+        saturated = positive and self.a1_sign and _cnz(_gt(x, _SAT, flag)) == n
         wn, r, e = self.newton_saturated(w, wbe, c) if saturated else self.newton(w, wbe, c, positive)
-        np.absolute(self.h, out=self.u)  # |step|
-        np.less_equal(self.u, self.d, out=done)
-        # g' > 0 (a Newton step) everywhere but where known otherwise
-        self.all_newton = np.minimum.reduce(e) > 0.0
+        _le(_abs(self.h, self.u), self.d, done)  # |step| <= tol (1 + |wn|)
+        # and g' > 0 (a Newton step)
+        self.all_newton = _cnz(_gt(e, _ZERO, flag)) == n
         if not self.all_newton:
-            np.greater(e, 0.0, out=flag)
             done &= flag
         if trivial is not None:  # w = wbe, 1/g' = 1
             done |= trivial
             np.copyto(wn, wbe, where=trivial)
             r[trivial] = 1.0
-        if np.count_nonzero(done) < self.n:
+        if _cnz(done) < n:
             self.go_on(w, wbe, c, wn, r)
         return wn, r
 
     def newton(self, w, wbe, c, positive):
-        """_newton's operations (the same order) from w: the next iterate, 1/g' and g' (g in
-        self.g, the step in self.h, the tolerance tol (1 + |wn|) in self.d)."""
+        """_newton's operations (the same order) from w = x / a1 (x in self.x): the next
+        iterate, 1/g' and g' (g in self.g, the step in self.h, the tolerance tol (1 + |wn|) in
+        self.d)."""
         a1, a2, a3 = self.a1, self.a2, self.a3
         x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
         flag = self.flag
-        np.tanh(x, out=t)
-        np.multiply(w, w, out=s)
-        s *= a3  # a3 w^2
-        np.add(s, 1.0, out=d)
-        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
-        np.multiply(a2, w, out=h)
-        h *= d
-        h += t
-        h *= c
-        np.subtract(w, wbe, out=g)
-        g += h  # g
-        np.multiply(t, t, out=e)
-        np.subtract(1.0, e, out=e)
-        e *= a1
-        np.subtract(1.0, s, out=u)
-        u *= a2
-        np.multiply(d, d, out=h)
-        u *= h
-        e += u
-        e *= c
-        e += 1.0  # g'
-        r = np.divide(1.0, e)
-        np.multiply(g, r, out=h)  # the step
-        wn = np.subtract(w, h)
+        np.tanh(x, t)
+        _mul(_mul(w, w, s), a3, s)  # a3 w^2
+        _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
+        _mul(_add(_mul(_mul(a2, w, h), d, h), t, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _add(_sub(w, wbe, g), h, g)  # g
+        _mul(_sub(_ONE, _mul(t, t, e), e), a1, e)
+        _mul(_sub(_ONE, s, u), a2, u)
+        _mul(u, _mul(d, d, h), u)
+        _add(_mul(_add(e, u, e), c, e), _ONE, e)  # g'
+        r = _div(_ONE, e)
+        wn = _sub(w, _mul(g, r, h))  # h: the step
         # _newton's tolerance: tol (1 + |wn|), tol 1e-7 where |a1 w| > 19, 1e-11 elsewhere
-        if positive and self.a1_sign:  # x = a1 w >= 0
-            np.greater(x, SATURATED, out=flag)
-        else:
-            np.absolute(x, out=s)
-            np.greater(s, SATURATED, out=flag)
-        np.absolute(wn, out=d)
-        d += 1.0
-        d *= np.where(flag, 1e-7, 1e-11)
+        _gt(x if positive and self.a1_sign else _abs(x, s), _SAT, flag)  # (x = a1 w >= 0)
+        _mul(_add(_abs(wn, d), _ONE, d), np.where(flag, 1e-7, 1e-11), d)
         return wn, r, e
 
     def newton_saturated(self, w, wbe, c):
@@ -278,28 +265,16 @@ class _Solver:
         operations on the same values but those)."""
         a2, a3 = self.a2, self.a3
         s, d, h, g, e, u = self.s, self.d, self.h, self.g, self.e, self.u
-        np.multiply(w, w, out=s)
-        s *= a3  # a3 w^2
-        np.add(s, 1.0, out=d)
-        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
-        np.multiply(a2, w, out=h)
-        h *= d
-        h += 1.0
-        h *= c
-        np.subtract(w, wbe, out=g)
-        g += h  # g
-        np.subtract(1.0, s, out=u)
-        u *= a2
-        np.multiply(d, d, out=h)
-        np.multiply(u, h, out=e)  # 0 + u: the same value
-        e *= c
-        e += 1.0  # g'
-        r = np.divide(1.0, e)
-        np.multiply(g, r, out=h)  # the step
-        wn = np.subtract(w, h)
-        np.absolute(wn, out=d)
-        d += 1.0
-        d *= 1e-7
+        _mul(_mul(w, w, s), a3, s)  # a3 w^2
+        _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
+        _mul(_add(_mul(_mul(a2, w, h), d, h), _ONE, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _add(_sub(w, wbe, g), h, g)  # g
+        _mul(_sub(_ONE, s, u), a2, u)
+        _mul(u, _mul(d, d, h), e)  # 0 + u: the same value
+        _add(_mul(e, c, e), _ONE, e)  # g'
+        r = _div(_ONE, e)
+        wn = _sub(w, _mul(g, r, h))  # h: the step
+        _mul(_add(_abs(wn, d), _ONE, d), _TOL_SAT, d)
         return wn, r, e
 
     def go_on(self, w, wbe, c, wn, r):
@@ -367,6 +342,7 @@ class _Run:
             self.beta3 = float(np.sum(phi * cv))
             self.top_bit = float(a["top_bit"])
         self.inv_cg = 1.0 / self.cg
+        self.inv_cg_0d = np.asarray(self.inv_cg, float)  # (a 0-d array for the ufuncs)
         # the lanes' parameters
         self.a0, self.a1, self.a2, self.a3 = (np.asarray(a[k], float) for k in ("a0", "a1", "a2", "a3"))
         self.g1, self.g2, self.visc = np.asarray(a["g1"], float), np.asarray(a["g2"], float), np.asarray(a["visc"], float)
@@ -458,13 +434,13 @@ class _Run:
         ``hyst_plus_nonzero`` where it is known to be nonzero everywhere."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
-        positive = np.minimum.reduce(wbe) > 0.0
+        positive = _cnz(_gt(wbe, _ZERO, self.solver.flag)) == self.n  # (False for a NaN)
         if hyst is None:
             c = scale
         elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
             if hyst_plus is None:
                 hyst_plus, hyst_plus_nonzero = np.maximum(hyst + 1.0, 0.0), False
-            c = hyst_plus * scale
+            c = _mul(hyst_plus, scale)
         else:
             c = np.sign(wbe)
             c *= hyst
@@ -480,17 +456,15 @@ class _Run:
         # needed a second iteration on some lane, with it a twentieth)
         nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
         last_w = self.last_w
-        guess = last_w - wbe
+        guess = _sub(last_w, wbe)
         if self.last_c is not None:  # (the first solve: no last equation)
-            moved = self.last_wbe - last_w
-            moved *= self.ratio(c)
-            guess += moved
-        guess *= self.last_inv_slope
-        np.subtract(last_w, guess, out=guess)
+            moved = _sub(self.last_wbe, last_w)
+            _add(guess, _mul(moved, self.ratio(c), moved), guess)
+        _sub(last_w, _mul(guess, self.last_inv_slope, guess), guess)
         w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
         self.last_w, self.last_wbe, self.last_c, self.last_nonzero = w, wbe, c, nonzero
-        torque = wb - w
-        torque *= self.inv_cg
+        torque = _sub(wb, w)
+        _mul(torque, self.inv_cg_0d, torque)
         if self.any_static:
             torque = np.where(hold, wb * self.inv_cg, torque)
             w = np.where(hold, 0.0, w)
@@ -501,7 +475,7 @@ class _Run:
     def ratio(self, c):
         """c / c_last, 0 where c_last == 0 (the same division either way)."""
         if self.last_nonzero:
-            return np.divide(c, self.last_c)
+            return _div(c, self.last_c)
         last = np.broadcast_to(self.last_c, np.shape(c))
         return np.divide(c, last, out=np.zeros(np.shape(c)), where=last != 0.0)
 
@@ -725,17 +699,19 @@ def _integrate_decoupled(a) -> None:
         np.copyto(into, getattr(R, key))
         setattr(R, key, into)  # the copy only
     kick, bq, bv, qq, qv, cv, cq = (getattr(R, key) for key in names)
-    phi, c12, alpha2, alpha3 = R.phi_dot, R.c12, np.empty(n), np.empty(n)
+    phi, c12, alpha2, alpha3, tmp1 = R.phi_dot, R.c12, np.empty(n), np.empty(n), np.empty(n)
+    limit, inv_dt, big = float(a["speed_limit"]), np.asarray(1.0 / dt), np.finfo(float).max
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
     inv2, inv3 = R.inv2, R.inv3
     slope2, slope3 = k2 * inv2, k3 * inv3
-    _dot(c12, state, alpha2)
-    alpha2 += top
+    # the step's scalars as 0-d arrays (arrays where per realization) for the ufuncs
+    top_a, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3 = (
+        np.asarray(x, float) for x in (top, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3))
+    _add(_dot(c12, state, alpha2), top_a, alpha2)
     p2 = None
     any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
-    limit, inv_dt, big = float(a["speed_limit"]), 1.0 / dt, np.finfo(float).max
     k = 1
     for step in range(n_steps):
         if not R.all_alive and not R.alive.any():
@@ -743,64 +719,43 @@ def _integrate_decoupled(a) -> None:
         hyst = hyst_plus = None
         hyst_plus_nonzero = False
         if any_hyst:
-            hyst = R.g2 * a_old
-            np.tanh(hyst, out=hyst)
-            hyst *= R.g1
+            hyst = _mul(np.tanh(_mul(R.g2, a_old, tmp1), tmp1), R.g1)
             if not all_hyst:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
-            hyst_plus = hyst + 1.0
-            np.maximum(hyst_plus, 0.0, out=hyst_plus)
-            hyst_plus_nonzero = np.count_nonzero(hyst_plus) == n
+            hyst_plus = np.maximum(_add(hyst, _ONE), _ZERO)
+            hyst_plus_nonzero = _cnz(hyst_plus) == n
         fac2 = R.factor_at((step + gamma) * dt)
         fac3 = R.factor_at((step + 1) * dt)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
-        np.multiply(kick, kicked, out=tmp)
-        vp -= tmp  # v
-        wb = beta2 * kicked
-        wb += alpha2
+        _sub(vp, _mul(kick, kicked, tmp), vp)  # v
+        wb = _add(_mul(beta2, kicked), alpha2)
         if step == 0:
             wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
         else:
-            wbe = slope2 * w3
-            np.subtract(p2, wbe, out=wbe)
+            wbe = _sub(p2, _mul(slope2, w3))
             if not R.all_alive:
                 wbe = np.where(R.alive, wbe, 0.0)
-        np.multiply(bq, q, out=base)
-        np.multiply(bv, vp, out=tmp)
-        base += tmp
-        q *= qq
-        np.multiply(qv, vp, out=tmp)
-        q += tmp  # qb
-        _dot(phi, base, alpha3)
-        alpha3 += top
-        p3 = k3 * wb
-        p3 += alpha3
-        p3 *= inv3
+        _add(_mul(bq, q, base), _mul(bv, vp, tmp), base)
+        _add(_mul(q, qq, q), _mul(qv, vp, tmp), q)  # qb
+        _add(_dot(phi, base, alpha3), top_a, alpha3)
+        p3 = _mul(_add(_mul(k3, wb), alpha3), inv3)
         torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus, hyst_plus_nonzero)
-        wb = beta3 * torque2
-        wb += alpha3
-        wbe3 = slope3 * w2
-        np.subtract(p3, wbe3, out=wbe3)
+        wb = _add(_mul(beta3, torque2), alpha3)
+        wbe3 = _sub(p3, _mul(slope3, w2))
         if not R.all_alive:
             wbe3 = np.where(R.alive, wbe3, 0.0)
-        np.multiply(cv, torque2, out=tmp)
-        np.add(base, tmp, out=vp)
-        np.multiply(cq, torque2, out=tmp)
-        q += tmp
-        _dot(c12, state, alpha2)
-        alpha2 += top
+        _add(base, _mul(cv, torque2, tmp), vp)
+        _add(q, _mul(cq, torque2, tmp), q)
+        _add(_dot(c12, state, alpha2), top_a, alpha2)
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
-        p2 = k2 * wb
-        p2 += alpha2
-        p2 *= inv2
+        p2 = _mul(_add(_mul(k2, wb), alpha2), inv2)
         if R.any_static:
             R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
         # end of step: divergence, output samples (linear in time), the step's values kept
         t_new = (step + 1) * dt
-        a_new = w3 - w_old
-        a_new *= inv_dt
+        a_new = _mul(_sub(w3, w_old), inv_dt)
         bad = None
-        if not np.maximum.reduce(np.abs(w3)) <= limit:  # also for NaN; then a_new is not finite either
+        if not np.maximum.reduce(_abs(w3, tmp1)) <= limit:  # also for NaN; then a_new is not finite either
             ok = np.abs(w3) <= limit
             bad = R.alive & ~(ok & (np.abs(a_new) <= big))
             if bad.any():
