@@ -205,13 +205,13 @@ class _Solver:
             if not nonzero and _cnz(c) < self.n:
                 trivial = c == 0.0
             w = np.maximum(guess, _ZERO)
-            np.minimum(w, wbe, w)
+            np.minimum(w, wbe, out=w)
         else:
             _mul(wbe, c, self.s)
             if _cnz(self.s) < self.n:  # (or wbe c underflows)
                 trivial = (wbe == 0.0) | (c == 0.0)
             w = np.maximum(guess, np.minimum(wbe, 0.0))
-            np.minimum(w, np.maximum(wbe, 0.0), w)
+            np.minimum(w, np.maximum(wbe, 0.0), out=w)
         return w, trivial
 
     def solve(self, wbe, c, guess, positive=False, nonzero=False):
