@@ -21,10 +21,10 @@ import mmap
 
 import numpy as np
 
-try:  # einsum without its Python wrapper (the same loops)
-    from numpy._core.multiarray import c_einsum as _einsum
+try:  # einsum and count_nonzero without their Python wrappers (the same C functions)
+    from numpy._core.multiarray import c_einsum as _einsum, count_nonzero as _cnz
 except ImportError:  # pragma: no cover
-    _einsum = np.einsum
+    _einsum, _cnz = np.einsum, np.count_nonzero
 
 SATURATED = 19.0  # np.tanh(x) == 1.0 in double precision for x >= 19
 MAX_NEWTON = 80
@@ -34,7 +34,7 @@ HUGE_PAGE = 2 << 20
 # 1,000 lanes a call is ~0.6 us, of which keyword parsing, an in-place operator's dispatch and
 # a Python float's conversion are 50, 180 and 140 ns (the same operations on the same doubles)
 _mul, _add, _sub, _div = np.multiply, np.add, np.subtract, np.divide
-_abs, _le, _gt, _cnz = np.absolute, np.less_equal, np.greater, np.count_nonzero
+_abs, _le, _gt = np.absolute, np.less_equal, np.greater
 _ZERO, _ONE, _TOL_SAT, _SAT = (np.array(v) for v in (0.0, 1.0, 1e-7, SATURATED))
 
 
