@@ -130,31 +130,32 @@ def _bracket(w, lo, hi, g, wn, newton):
 
 def _newton(w, wbe, c, a1, a2, a3):
     """One Newton step on g(w) = w - wbe + c f(w), f = tanh(a1 w) + a2 w/(1 + a3 w^2): g, the
-    next iterate, whether it converged, 1/g' (1 where g' <= 0: a bisection) and where g' > 0."""
+    next iterate, whether it converged, g' (1 where g' <= 0: a bisection) and where g' > 0."""
     x = a1 * w
     t = np.tanh(x)
     a3ww = a3 * (w * w)
     inv_d = 1.0 / (1.0 + a3ww)
-    g = (w - wbe) + c * (t + a2 * w * inv_d)
-    gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+    ad = a2 * inv_d
+    g = (w - wbe) + c * (t + ad * w)
+    gp = 1.0 + c * (a1 * (1.0 - t * t) + ad * (1.0 - a3ww) * inv_d)
     newton = gp > 0.0
     if newton.all():
-        r = 1.0 / gp
-        step = g * r
+        slope = gp
+        step = g / gp
     else:
-        r = np.where(newton, 1.0 / gp, 1.0)
-        step = np.where(newton, g * r, 0.0)
+        slope = np.where(newton, gp, 1.0)
+        step = np.where(newton, g / slope, 0.0)
     wn = w - step
-    # stop at |s| < 1e-11 (1 + |w|) where tanh bends, 1e-7 where it is saturated (lanes.h);
-    # g == 0 gives s == 0: done at the root
+    # stop at |s| < 1e-11 (1 + |w|) where tanh bends, 1e-7 where it is saturated (lanes.h, with
+    # |wn| there); g == 0 gives s == 0: done at the root
     tol = np.where(np.abs(x) > SATURATED, 1e-7, 1e-11)
-    done = (np.abs(step) <= tol * (1.0 + np.abs(wn))) & newton
-    return g, wn, done, r, newton
+    done = (np.abs(step) <= tol * (1.0 + np.abs(w))) & newton
+    return g, wn, done, slope, newton
 
 
 def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
     """Newton iterations over the lanes idx from w in [lo, hi] (all arguments but result and r
-    already taken at idx), each lane frozen at its own convergence: result and 1/g' written at
+    already taken at idx), each lane frozen at its own convergence: result and g' written at
     idx. The first iteration of _solve over every lane, the next ones over those not done."""
     for _ in range(iterations):
         g, wn, done, ri, newton = _newton(w, wbe, c, a1, a2, a3)
@@ -171,7 +172,7 @@ def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
 
 
 def _solve(wbe, c, guess, a1, a2, a3):
-    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
+    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and g'
     at each lane's last iterate (1 where nothing was iterated). The plain form of
     :meth:`_Solver.solve` (the same bits, tested)."""
     positive = wbe > 0.0
@@ -229,7 +230,7 @@ class _Solver:
         self.all_newton = _cnz(_gt(e, _ZERO, flag)) == n
         if not self.all_newton:
             done &= flag
-        if trivial is not None:  # w = wbe, 1/g' = 1
+        if trivial is not None:  # w = wbe, g' = 1
             done |= trivial
             np.copyto(wn, wbe, where=trivial)
             r[trivial] = 1.0
@@ -239,7 +240,7 @@ class _Solver:
 
     def newton(self, w, wbe, c, positive):
         """_newton's operations (the same order) from w = x / a1 (x in self.x): the next
-        iterate, 1/g' and g' (g in self.g, the step in self.h, the tolerance tol (1 + |wn|) in
+        iterate, g' and g' (g in self.g, the step in self.h, the tolerance tol (1 + |w|) in
         self.d)."""
         a1, a2, a3 = self.a1, self.a2, self.a3
         x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
@@ -247,35 +248,33 @@ class _Solver:
         np.tanh(x, t)
         _mul(_mul(w, w, s), a3, s)  # a3 w^2
         _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
-        _mul(_add(_mul(_mul(a2, w, h), d, h), t, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _mul(a2, d, u)  # a2 / (1 + a3 w^2)
+        _mul(_add(_mul(u, w, h), t, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
         _add(_sub(w, wbe, g), h, g)  # g
         _mul(_sub(_ONE, _mul(t, t, e), e), a1, e)
-        _mul(_sub(_ONE, s, u), a2, u)
-        _mul(u, _mul(d, d, h), u)
-        _add(_mul(_add(e, u, e), c, e), _ONE, e)  # g'
-        r = _div(_ONE, e)
-        wn = _sub(w, _mul(g, r, h))  # h: the step
-        # _newton's tolerance: tol (1 + |wn|), tol 1e-7 where |a1 w| > 19, 1e-11 elsewhere
+        _mul(_mul(_sub(_ONE, s, s), u, s), d, s)
+        e = _add(_mul(_add(e, s, e), c, e), _ONE)  # g'
+        wn = _sub(w, _div(g, e, h))  # h: the step
+        # _newton's tolerance: tol (1 + |w|), tol 1e-7 where |a1 w| > 19, 1e-11 elsewhere
         _gt(x if positive and self.a1_sign else _abs(x, s), _SAT, flag)  # (x = a1 w >= 0)
-        _mul(_add(_abs(wn, d), _ONE, d), np.where(flag, 1e-7, 1e-11), d)
-        return wn, r, e
+        _mul(_add(_abs(w, d), _ONE, d), np.where(flag, 1e-7, 1e-11), d)
+        return wn, e, e
 
     def newton_saturated(self, w, wbe, c):
-        """newton where every |a1 w| > 19: t = 1, 1 - t^2 = 0 and tol = 1e-7 (the same
-        operations on the same values but those)."""
+        """newton where every |a1 w| > 19 and w >= 0: t = 1, 1 - t^2 = 0 and tol = 1e-7 (the
+        same operations on the same values but those)."""
         a2, a3 = self.a2, self.a3
-        s, d, h, g, e, u = self.s, self.d, self.h, self.g, self.e, self.u
+        s, d, h, g, u = self.s, self.d, self.h, self.g, self.u
         _mul(_mul(w, w, s), a3, s)  # a3 w^2
         _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
-        _mul(_add(_mul(_mul(a2, w, h), d, h), _ONE, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _mul(a2, d, u)  # a2 / (1 + a3 w^2)
+        _mul(_add(_mul(u, w, h), _ONE, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
         _add(_sub(w, wbe, g), h, g)  # g
-        _mul(_sub(_ONE, s, u), a2, u)
-        _mul(u, _mul(d, d, h), e)  # 0 + u: the same value
-        _add(_mul(e, c, e), _ONE, e)  # g'
-        r = _div(_ONE, e)
-        wn = _sub(w, _mul(g, r, h))  # h: the step
-        _mul(_add(_abs(wn, d), _ONE, d), _TOL_SAT, d)
-        return wn, r, e
+        _mul(_mul(_sub(_ONE, s, s), u, s), d, s)  # 0 + this: the same value
+        e = _add(_mul(s, c, s), _ONE)  # g'
+        wn = _sub(w, _div(g, e, h))  # h: the step
+        _mul(_add(w, _ONE, d), _TOL_SAT, d)  # (|w| = w)
+        return wn, e, e
 
     def go_on(self, w, wbe, c, wn, r):
         """_solve's next iterations (a bisection where g' <= 0) for the lanes not done after the
@@ -365,7 +364,7 @@ class _Run:
         # the last solve (for the next one's guess) and the static-friction state
         top = float(a["top_speed"])
         self.last_w, self.last_wbe = np.full(n, top), np.full(n, top)
-        self.last_inv_slope = np.ones(n)
+        self.last_slope = np.ones(n)
         self.stuck = np.zeros(n, dtype=bool)
         # c without H: cg mu a0 inv (x the torque factor); with a constant factor also the
         # ratio of this stage's to the last stage's (the Newton guess)
@@ -460,8 +459,8 @@ class _Run:
         if self.last_c is not None:  # (the first solve: no last equation)
             moved = _sub(self.last_wbe, last_w)
             _add(guess, _mul(moved, self.ratio(c), moved), guess)
-        _sub(last_w, _mul(guess, self.last_inv_slope, guess), guess)
-        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
+        _sub(last_w, _div(guess, self.last_slope, guess), guess)
+        w, self.last_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
         self.last_w, self.last_wbe, self.last_c, self.last_nonzero = w, wbe, c, nonzero
         torque = _sub(wb, w)
         _mul(torque, self.inv_cg_0d, torque)
@@ -502,7 +501,7 @@ def _forget(R, bad):
     R.last_wbe = np.where(bad, 0.0, R.last_wbe)
     if R.last_c is not None:
         R.last_c, R.last_nonzero = np.where(bad, 0.0, R.last_c), False
-    R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+    R.last_slope = np.where(bad, 1.0, R.last_slope)
 
 
 def run(**a) -> None:
@@ -800,7 +799,7 @@ def _tanh(x):
 
 
 def _solve_one(wbe, c, guess, a1, a2, a3):
-    """_solve for one lane on floats (the same operations): the root and 1/g'."""
+    """_solve for one lane on floats (the same operations): the root and g'."""
     positive = wbe > 0.0
     lo = 0.0 if positive else wbe
     hi = wbe if positive else 0.0
@@ -812,25 +811,25 @@ def _solve_one(wbe, c, guess, a1, a2, a3):
         t = _tanh(x)
         a3ww = a3 * (w * w)
         inv_d = 1.0 / (1.0 + a3ww)
-        g = (w - wbe) + c * (t + a2 * w * inv_d)
-        gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+        ad = a2 * inv_d
+        g = (w - wbe) + c * (t + ad * w)
+        gp = 1.0 + c * (a1 * (1.0 - t * t) + ad * (1.0 - a3ww) * inv_d)
         newton = gp > 0.0
         if newton:
-            r = 1.0 / gp
-            step = g * r
+            slope, step = gp, g / gp
         else:
-            r, step = 1.0, 0.0
+            slope, step = 1.0, 0.0
         wn = w - step
         tol = 1e-7 if abs(x) > SATURATED else 1e-11
-        if abs(step) <= tol * (1.0 + abs(wn)) and newton:
-            return wn, r
+        if abs(step) <= tol * (1.0 + abs(w)) and newton:
+            return wn, slope
         if g > 0.0:
             hi = w
         else:
             lo = w
         mid = 0.5 * (lo + hi)
         w = wn if (lo < wn and wn < hi and newton) else mid
-    return w, r
+    return w, slope
 
 
 def _integrate_one(a) -> None:
@@ -873,7 +872,7 @@ def _integrate_one(a) -> None:
     k2 = (beta2 - cg * (1.0 - mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - mu3)) * inv_cg
     slope2, slope3 = k2 * inv2, k3 * inv3
-    state = {"w": top, "wbe": top, "c": None, "inv_slope": 1.0, "stuck": False}
+    state = {"w": top, "wbe": top, "c": None, "slope": 1.0, "stuck": False}
     limit = float(a["speed_limit"])
     hyst_on = g1 != 0.0
 
@@ -892,8 +891,8 @@ def _integrate_one(a) -> None:
         g0 = last_w - wbe
         if last_c is not None:  # c f(last_w) as (c / c_last) (wbe_last - w_last), 0 where c_last = 0
             g0 = g0 + (c / last_c if last_c != 0.0 else 0.0) * (state["wbe"] - last_w)
-        guess = last_w - g0 * state["inv_slope"]
-        w, state["inv_slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
+        guess = last_w - g0 / state["slope"]
+        w, state["slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
         state["w"], state["wbe"], state["c"] = w, wbe, c
         torque = (wb - w) * inv_cg
         if hold:
