@@ -145,6 +145,28 @@ def test_numpy_kernel_decoupled_loop_gives_the_bits_of_the_plain_loop(model, mon
         assert fast["status"].tolist() == [0, 0, 0, 1, 0, 0, 0, 0]
 
 
+def test_numpy_kernel_mode_sums_without_einsum_give_the_same_bits(model, monkeypatch):
+    # the sums over the modes by einsum (NumPy's plain loops, checked at import) and the same
+    # products and sums one mode at a time, with shared and per-realization coefficients
+    from stickslip.solver import kernel_numpy
+
+    assert kernel_numpy.SEQUENTIAL  # (NumPy's wheels: einsum's loops are the plain ones)
+    rng = np.random.default_rng(4)
+    coef, x = rng.standard_normal((10, 7)), rng.standard_normal((10, 7))
+    for c in (coef, coef[:, :1], coef[:, 0]):
+        einsum = kernel_numpy._dot(c, x, np.empty(7))
+        monkeypatch.setattr(kernel_numpy, "SEQUENTIAL", False)
+        plain = kernel_numpy._dot(c, x, np.empty(7))
+        monkeypatch.setattr(kernel_numpy, "SEQUENTIAL", True)
+        np.testing.assert_array_equal(einsum, plain)
+    law, effects, factor = _random_batch(3, seed=6)
+    kw = dict(top_speed=OMEGA, duration=1.0, kernel_name="numpy", effects=effects,
+              torque_factor=factor, factor_rate=50.0)
+    fast = integrate(model, law, **kw)
+    monkeypatch.setattr(kernel_numpy, "SEQUENTIAL", False)
+    _assert_same(fast, integrate(model, law, **kw))
+
+
 def _agreement(model, duration, mud):
     law, effects, factor = _random_batch(4, seed=12)  # hysteresis, viscous, static, memory
     factor = np.repeat(factor, 1 + int(duration / 8), axis=1)  # the torque factor over the run
