@@ -2,17 +2,19 @@
 
 Used when the compiled kernel is absent (no C compiler at install) or asked for with
 ``STICKSLIP_KERNEL=numpy``. Each step is one array operation per term for the whole batch: the
-modal states are (mode, realization) arrays, the bit-speed sums run over modes in the kernel's
-order (four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a safeguarded
-Newton solve over all realizations at once. The Newton solve iterates until every realization
-has converged, each one frozen at its own convergence (the first iteration over the whole batch,
-the rest over the realizations still iterating), so a realization's result does not depend on
-the batch it is in: every operation is elementwise.
+modal states are (mode, realization) arrays, the bit-speed sums run over the modes in their
+order (one einsum: a product and a sum a mode; the coupled path of mud damping or a top drive
+keeps the kernel's four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a
+safeguarded Newton solve over all realizations at once. The Newton solve iterates until every
+realization has converged, each one frozen at its own convergence (the first iteration over the
+whole batch, the rest over the realizations still iterating), so a realization's result does
+not depend on the batch it is in: every operation is elementwise.
 
-Same equations as the C kernel (``csrc/lanes.h``), other rounding: ``np.tanh``/``np.exp`` for
-the kernel's polynomial, products and sums where the kernel fuses multiply-adds. So the bits
-differ from the C kernel's (bit speeds agree to about 1e-12 relative over 60 s on the field
-case), and a campaign store records which kernel made it.
+Same equations as the C kernel (``csrc/lanes.h``), other rounding: ``np.tanh`` for the
+kernel's polynomial, products and sums where the kernel fuses multiply-adds, the sums' order,
+the Newton guess's c ratio (H included here) and step (g / g'). So the bits differ from the C
+kernel's (bit speeds agree to a few 1e-11 relative over 60 s on the field case), and a
+campaign store records which kernel made it.
 """
 
 from __future__ import annotations
@@ -81,9 +83,9 @@ SEQUENTIAL = _sequential_einsum()
 
 def _dot(coef, x, out):
     """out = sum over the modes (first axis) of coef x, one product and one sum a mode in the
-    modes' order; coef a (mode,), (mode, 1) or (mode, realization) array. One einsum (a
-    quarter of the cost of the product and _sum4's four additions), or where einsum's loops
-    are not the plain ones the same operations one mode at a time."""
+    modes' order; coef a (mode,), (mode, 1) or (mode, realization) array. One einsum (half the
+    cost of the product pass and _sum4's four additions), or where einsum's loops are not the
+    plain ones the same operations one mode at a time."""
     if coef.ndim == 2 and coef.shape[1] == 1:
         coef = coef[:, 0]
     if SEQUENTIAL:
