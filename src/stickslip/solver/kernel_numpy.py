@@ -2,17 +2,19 @@
 
 Used when the compiled kernel is absent (no C compiler at install) or asked for with
 ``STICKSLIP_KERNEL=numpy``. Each step is one array operation per term for the whole batch: the
-modal states are (mode, realization) arrays, the bit-speed sums run over modes in the kernel's
-order (four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a safeguarded
-Newton solve over all realizations at once. The Newton solve iterates until every realization
-has converged, each one frozen at its own convergence (the first iteration over the whole batch,
-the rest over the realizations still iterating), so a realization's result does not depend on
-the batch it is in: every operation is elementwise.
+modal states are (mode, realization) arrays, the bit-speed sums run over the modes in their
+order (one einsum: a product and a sum a mode; the coupled path of mud damping or a top drive
+keeps the kernel's four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a
+safeguarded Newton solve over all realizations at once. The Newton solve iterates until every
+realization has converged, each one frozen at its own convergence (the first iteration over the
+whole batch, the rest over the realizations still iterating), so a realization's result does
+not depend on the batch it is in: every operation is elementwise.
 
-Same equations as the C kernel (``csrc/lanes.h``), other rounding: ``np.tanh``/``np.exp`` for
-the kernel's polynomial, products and sums where the kernel fuses multiply-adds. So the bits
-differ from the C kernel's (bit speeds agree to about 1e-12 relative over 60 s on the field
-case), and a campaign store records which kernel made it.
+Same equations as the C kernel (``csrc/lanes.h``), other rounding: ``np.tanh`` for the
+kernel's polynomial, products and sums where the kernel fuses multiply-adds, the sums' order,
+the Newton guess's c ratio (H included here) and step (g / g'). So the bits differ from the C
+kernel's (bit speeds agree to a few 1e-11 relative over 60 s on the field case), and a
+campaign store records which kernel made it.
 """
 
 from __future__ import annotations
@@ -21,17 +23,29 @@ import mmap
 
 import numpy as np
 
-SATURATED = 19.0  # tanh(19) == 1.0 in double precision
+try:  # einsum and count_nonzero without their Python wrappers (the same C functions)
+    from numpy._core.multiarray import c_einsum as _einsum, count_nonzero as _cnz
+except ImportError:  # pragma: no cover
+    _einsum, _cnz = np.einsum, np.count_nonzero
+
+SATURATED = 19.0  # np.tanh(x) == 1.0 in double precision for x >= 19
 MAX_NEWTON = 80
 HUGE_PAGE = 2 << 20
 
+# the hot loops call the ufuncs with the output positional and constants as 0-d arrays: on
+# 1,000 lanes a call is ~0.6 us, of which keyword parsing, an in-place operator's dispatch and
+# a Python float's conversion are 50, 180 and 140 ns (the same operations on the same doubles)
+_mul, _add, _sub, _div = np.multiply, np.add, np.subtract, np.divide
+_abs, _le, _gt = np.absolute, np.less_equal, np.greater
+_ZERO, _ONE, _TOL_SAT, _SAT = (np.array(v) for v in (0.0, 1.0, 1e-7, SATURATED))
 
-def _arrays(count, shape):
-    """``count`` zeroed float arrays of one shape, one after the other in one buffer, on
-    transparent huge pages where the system gives them (Linux, madvise): the modal updates pass
-    over some 15 (mode, realization) arrays a step, and on 4 KB pages scattered over L2's sets
-    they ran about 1.3x slower."""
-    size = count * int(np.prod(shape))
+
+def _arrays(rows, n):
+    """Zeroed float arrays of ``rows[i]`` rows and n columns, one after the other in one
+    buffer, on transparent huge pages where the system gives them (Linux, madvise): the modal
+    updates pass over some 10 (mode, realization) arrays a step, and on 4 KB pages scattered
+    over L2's sets they ran about 1.3x slower."""
+    size = sum(rows) * n
     buf = None
     if hasattr(mmap, "MADV_HUGEPAGE") and size * 8 >= HUGE_PAGE // 4:
         try:
@@ -44,8 +58,50 @@ def _arrays(count, shape):
             buf = None
     if buf is None:
         buf = np.zeros(size)
-    step = size // count
-    return [buf[i * step:(i + 1) * step].reshape(shape) for i in range(count)]
+    ends = np.cumsum([0] + list(rows)) * n
+    return [buf[a:b].reshape(r, n) for a, b, r in zip(ends[:-1], ends[1:], rows)]
+
+
+def _sequential_einsum():
+    """Whether einsum's sums of products over the first axis are the plain ones (a product and
+    a sum a mode, in the modes' order, nothing fused): NumPy's own loops, so elementwise in the
+    realizations and what _sum_list does on floats."""
+    rng = np.random.default_rng(1)
+    for n in (37, 203):
+        c, x = rng.standard_normal((13, n)), rng.standard_normal((13, n))
+        acc, acc1 = c[0] * x[0], c[0, 0] * x[0]
+        for i in range(1, 13):
+            acc, acc1 = acc + c[i] * x[i], acc1 + c[i, 0] * x[i]
+        if not (np.array_equal(_einsum("ij,ij->j", c, x), acc)
+                and np.array_equal(_einsum("i,ij->j", c[:, 0].copy(), x), acc1)):
+            return False
+    return True
+
+
+SEQUENTIAL = _sequential_einsum()
+
+
+def _dot(coef, x, out):
+    """out = sum over the modes (first axis) of coef x, one product and one sum a mode in the
+    modes' order; coef a (mode,), (mode, 1) or (mode, realization) array. One einsum (half the
+    cost of the product pass and _sum4's four additions), or where einsum's loops are not the
+    plain ones the same operations one mode at a time."""
+    if coef.ndim == 2 and coef.shape[1] == 1:
+        coef = coef[:, 0]
+    if SEQUENTIAL:
+        return _einsum("i,ij->j" if coef.ndim == 1 else "ij,ij->j", coef, x, out=out)
+    np.multiply(coef[0], x[0], out=out)
+    for i in range(1, x.shape[0]):
+        out += coef[i] * x[i]
+    return out
+
+
+def _sum_list(x):
+    """_dot's sum over a list of floats (the products): the same additions in the same order."""
+    acc = x[0]
+    for v in x[1:]:
+        acc = acc + v
+    return acc
 
 
 def _sum4(x):
@@ -63,31 +119,6 @@ def _sum4(x):
     return (y[0] + y[2]) + (y[1] + y[3])
 
 
-def _mode_sum(x):
-    """A function ``out -> _sum4(x)`` (written into out) for one (mode, realization) array x:
-    the same additions in the same order, on views taken once."""
-    m, n = x.shape
-    add = np.add
-    if m < 4:
-        return lambda out: np.copyto(out, _sum4(x))
-    y, z = np.empty((4, n)), np.empty((2, n))
-    first = (x[0:4], x[4:8], y) if m >= 8 else None
-    rest = [(y[:rows], x[i:i + rows], y[:rows]) for i in range(8 if m >= 8 else 4, m, 4)
-            for rows in (min(4, m - i),)]
-    pair, z0, z1, x4 = (y[0:2], y[2:4], z), z[0], z[1], x[0:4]
-
-    def mode_sum(out):
-        if first is None:
-            np.copyto(y, x4)
-        else:
-            add(*first)
-        for args in rest:
-            add(*args)
-        add(*pair)
-        add(z0, z1, out)
-    return mode_sum
-
-
 def _bracket(w, lo, hi, g, wn, newton):
     """The safeguard of a Newton step: the bracket shrunk by the sign of g at w, and the next
     iterate (wn, or the bracket's midpoint where wn leaves it or g' <= 0)."""
@@ -101,31 +132,32 @@ def _bracket(w, lo, hi, g, wn, newton):
 
 def _newton(w, wbe, c, a1, a2, a3):
     """One Newton step on g(w) = w - wbe + c f(w), f = tanh(a1 w) + a2 w/(1 + a3 w^2): g, the
-    next iterate, whether it converged, 1/g' (1 where g' <= 0: a bisection) and where g' > 0."""
+    next iterate, whether it converged, g' (1 where g' <= 0: a bisection) and where g' > 0."""
     x = a1 * w
     t = np.tanh(x)
     a3ww = a3 * (w * w)
     inv_d = 1.0 / (1.0 + a3ww)
-    g = (w - wbe) + c * (t + a2 * w * inv_d)
-    gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+    ad = a2 * inv_d
+    g = (w - wbe) + c * (t + ad * w)
+    gp = 1.0 + c * (a1 * (1.0 - t * t) + ad * (1.0 - a3ww) * inv_d)
     newton = gp > 0.0
     if newton.all():
-        r = 1.0 / gp
-        step = g * r
+        slope = gp
+        step = g / gp
     else:
-        r = np.where(newton, 1.0 / gp, 1.0)
-        step = np.where(newton, g * r, 0.0)
+        slope = np.where(newton, gp, 1.0)
+        step = np.where(newton, g / slope, 0.0)
     wn = w - step
-    # stop at |s| < 1e-11 (1 + |w|) where tanh bends, 1e-7 where it is saturated (lanes.h);
-    # g == 0 gives s == 0: done at the root
+    # stop at |s| < 1e-11 (1 + |w|) where tanh bends, 1e-7 where it is saturated (lanes.h, with
+    # |wn| there); g == 0 gives s == 0: done at the root
     tol = np.where(np.abs(x) > SATURATED, 1e-7, 1e-11)
-    done = (np.abs(step) <= tol * (1.0 + np.abs(wn))) & newton
-    return g, wn, done, r, newton
+    done = (np.abs(step) <= tol * (1.0 + np.abs(w))) & newton
+    return g, wn, done, slope, newton
 
 
 def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
     """Newton iterations over the lanes idx from w in [lo, hi] (all arguments but result and r
-    already taken at idx), each lane frozen at its own convergence: result and 1/g' written at
+    already taken at idx), each lane frozen at its own convergence: result and g' written at
     idx. The first iteration of _solve over every lane, the next ones over those not done."""
     for _ in range(iterations):
         g, wn, done, ri, newton = _newton(w, wbe, c, a1, a2, a3)
@@ -142,7 +174,7 @@ def _iterate(w, lo, hi, wbe, c, a1, a2, a3, result, r, idx, iterations):
 
 
 def _solve(wbe, c, guess, a1, a2, a3):
-    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and 1/g'
+    """Root of w - wbe + c f(w) = 0 (c >= 0), bracketed by 0 and wbe, for every lane; and g'
     at each lane's last iterate (1 where nothing was iterated). The plain form of
     :meth:`_Solver.solve` (the same bits, tested)."""
     positive = wbe > 0.0
@@ -173,13 +205,13 @@ class _Solver:
         c == 0: w = wbe; None where there is none)."""
         trivial = None
         if positive:
-            if not nonzero and np.count_nonzero(c) < self.n:
+            if not nonzero and _cnz(c) < self.n:
                 trivial = c == 0.0
-            w = np.maximum(guess, 0.0)
+            w = np.maximum(guess, _ZERO)
             np.minimum(w, wbe, out=w)
         else:
-            np.multiply(wbe, c, out=self.s)
-            if np.count_nonzero(self.s) < self.n:  # (or wbe c underflows)
+            _mul(wbe, c, self.s)
+            if _cnz(self.s) < self.n:  # (or wbe c underflows)
                 trivial = (wbe == 0.0) | (c == 0.0)
             w = np.maximum(guess, np.minimum(wbe, 0.0))
             np.minimum(w, np.maximum(wbe, 0.0), out=w)
@@ -188,62 +220,70 @@ class _Solver:
     def solve(self, wbe, c, guess, positive=False, nonzero=False):
         """_solve(wbe, c, guess, a1, a2, a3); ``positive``: every wbe > 0 (then the bracket is
         [0, wbe] everywhere), ``nonzero``: every c != 0 (known)."""
-        a1, a2, a3 = self.a1, self.a2, self.a3
-        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
-        done, flag = self.done, self.flag
         w, trivial = self.start(wbe, c, guess, positive, nonzero)
-        # _newton's operations (the same order)
-        np.multiply(a1, w, out=x)
-        np.tanh(x, out=t)
-        np.multiply(w, w, out=s)
-        s *= a3  # a3 w^2
-        np.add(s, 1.0, out=d)
-        np.divide(1.0, d, out=d)  # 1 / (1 + a3 w^2)
-        np.multiply(a2, w, out=h)
-        h *= d
-        h += t
-        h *= c
-        np.subtract(w, wbe, out=g)
-        g += h  # g
-        np.multiply(t, t, out=e)
-        np.subtract(1.0, e, out=e)
-        e *= a1
-        np.subtract(1.0, s, out=u)
-        u *= a2
-        np.multiply(d, d, out=h)
-        u *= h
-        e += u
-        e *= c
-        e += 1.0  # g'
-        r = np.divide(1.0, e)
-        np.multiply(g, r, out=h)  # the step
-        wn = np.subtract(w, h)
-        # _newton's test: |step| <= tol (1 + |wn|) with g' > 0
-        if positive and self.a1_sign:  # x = a1 w >= 0
-            np.greater(x, SATURATED, out=flag)
-        else:
-            np.absolute(x, out=s)
-            np.greater(s, SATURATED, out=flag)
-        np.absolute(wn, out=d)
-        d += 1.0
-        d *= np.where(flag, 1e-7, 1e-11)
-        np.absolute(h, out=u)
-        np.less_equal(u, d, out=done)
-        np.greater(e, 0.0, out=flag)
-        done &= flag
-        if trivial is not None:  # w = wbe, 1/g' = 1
+        n, x, done, flag = self.n, self.x, self.done, self.flag
+        _mul(self.a1, w, x)
+        # every |a1 w| > 19 (x = a1 w >= 0): tanh(a1 w) is 1.0 (np.tanh's value there), and
+        # the same operations with t = 1 give the same bits without tanh and its slope
+        saturated = positive and self.a1_sign and _cnz(_gt(x, _SAT, flag)) == n
+        wn, r, e = self.newton_saturated(w, wbe, c) if saturated else self.newton(w, wbe, c, positive)
+        _le(_abs(self.h, self.u), self.d, done)  # |step| <= tol (1 + |wn|)
+        # and g' > 0 (a Newton step)
+        self.all_newton = _cnz(_gt(e, _ZERO, flag)) == n
+        if not self.all_newton:
+            done &= flag
+        if trivial is not None:  # w = wbe, g' = 1
             done |= trivial
             np.copyto(wn, wbe, where=trivial)
             r[trivial] = 1.0
-        if np.count_nonzero(done) < self.n:
+        if _cnz(done) < n:
             self.go_on(w, wbe, c, wn, r)
         return wn, r
+
+    def newton(self, w, wbe, c, positive):
+        """_newton's operations (the same order) from w = x / a1 (x in self.x): the next
+        iterate, g' and g' (g in self.g, the step in self.h, the tolerance tol (1 + |w|) in
+        self.d)."""
+        a1, a2, a3 = self.a1, self.a2, self.a3
+        x, t, s, d, h, g, e, u = self.x, self.t, self.s, self.d, self.h, self.g, self.e, self.u
+        flag = self.flag
+        np.tanh(x, t)
+        _mul(_mul(w, w, s), a3, s)  # a3 w^2
+        _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
+        _mul(a2, d, u)  # a2 / (1 + a3 w^2)
+        _mul(_add(_mul(u, w, h), t, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _add(_sub(w, wbe, g), h, g)  # g
+        _mul(_sub(_ONE, _mul(t, t, e), e), a1, e)
+        _mul(_mul(_sub(_ONE, s, s), u, s), d, s)
+        e = _add(_mul(_add(e, s, e), c, e), _ONE)  # g'
+        wn = _sub(w, _div(g, e, h))  # h: the step
+        # _newton's tolerance: tol (1 + |w|), tol 1e-7 where |a1 w| > 19, 1e-11 elsewhere
+        _gt(x if positive and self.a1_sign else _abs(x, s), _SAT, flag)  # (x = a1 w >= 0)
+        _mul(_add(_abs(w, d), _ONE, d), np.where(flag, 1e-7, 1e-11), d)
+        return wn, e, e
+
+    def newton_saturated(self, w, wbe, c):
+        """newton where every |a1 w| > 19 and w >= 0: t = 1, 1 - t^2 = 0 and tol = 1e-7 (the
+        same operations on the same values but those)."""
+        a2, a3 = self.a2, self.a3
+        s, d, h, g, u = self.s, self.d, self.h, self.g, self.u
+        _mul(_mul(w, w, s), a3, s)  # a3 w^2
+        _div(_ONE, _add(s, _ONE, d), d)  # 1 / (1 + a3 w^2)
+        _mul(a2, d, u)  # a2 / (1 + a3 w^2)
+        _mul(_add(_mul(u, w, h), _ONE, h), c, h)  # c (t + a2 w / (1 + a3 w^2))
+        _add(_sub(w, wbe, g), h, g)  # g
+        _mul(_mul(_sub(_ONE, s, s), u, s), d, s)  # 0 + this: the same value
+        e = _add(_mul(s, c, s), _ONE)  # g'
+        wn = _sub(w, _div(g, e, h))  # h: the step
+        _mul(_add(w, _ONE, d), _TOL_SAT, d)  # (|w| = w)
+        return wn, e, e
 
     def go_on(self, w, wbe, c, wn, r):
         """_solve's next iterations (a bisection where g' <= 0) for the lanes not done after the
         first one from w: wn and r written there."""
         idx = np.flatnonzero(~self.done)
-        newton, w, wn_i = self.flag[idx], w[idx], wn[idx]
+        w, wn_i = w[idx], wn[idx]
+        newton = np.ones(idx.size, dtype=bool) if self.all_newton else self.flag[idx]
         if not newton.all():
             wn_i = np.where(newton, wn_i, w)
             r[idx] = np.where(newton, r[idx], 1.0)
@@ -285,10 +325,12 @@ class _Run:
         cv = dt * (1.0 - delta) * txo * kick - kick3
         self.cv, self.cq = col(cv), col(-dt * (1.0 - delta) * kick)
         self.dd, self.dr, self.gdt = dd, dr, gdt
+        # the coefficients of the sums alpha3 = sum phi base and alpha2 = sum c1 v + c2 q (_dot)
+        self.phi_dot, self.c12 = self.phi, np.concatenate((self.c1, self.c2))
         if not a["has_extra"] and m * n <= 2_000_000:
             # the folded step's coefficients spread over the realizations: a product of two
             # (mode, realization) arrays runs at about twice the speed of a broadcast one
-            for key in ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2", "top_row"):
+            for key in ("kick", "bq", "bv", "qq", "qv", "cv", "cq", "top_row"):
                 setattr(self, key, np.ascontiguousarray(np.broadcast_to(getattr(self, key), (m, n))))
         if per_real:  # the sums of the shared case, one realization (column) at a time
             self.cg = gdt * np.array([np.sum(phi[:, r] * phi[:, r]) for r in range(n)])
@@ -301,6 +343,7 @@ class _Run:
             self.beta3 = float(np.sum(phi * cv))
             self.top_bit = float(a["top_bit"])
         self.inv_cg = 1.0 / self.cg
+        self.inv_cg_0d = np.asarray(self.inv_cg, float)  # (a 0-d array for the ufuncs)
         # the lanes' parameters
         self.a0, self.a1, self.a2, self.a3 = (np.asarray(a[k], float) for k in ("a0", "a1", "a2", "a3"))
         self.g1, self.g2, self.visc = np.asarray(a["g1"], float), np.asarray(a["g2"], float), np.asarray(a["visc"], float)
@@ -323,17 +366,15 @@ class _Run:
         # the last solve (for the next one's guess) and the static-friction state
         top = float(a["top_speed"])
         self.last_w, self.last_wbe = np.full(n, top), np.full(n, top)
-        self.last_inv_slope = np.ones(n)
+        self.last_slope = np.ones(n)
         self.stuck = np.zeros(n, dtype=bool)
         # c without H: cg mu a0 inv (x the torque factor); with a constant factor also the
         # ratio of this stage's to the last stage's (the Newton guess)
         self.scale_k = {2: self.cg * self.mu2 * self.a0 * self.inv2, 3: self.cg * self.mu3 * self.a0 * self.inv3}
-        self.last_scale = None
+        self.last_c, self.last_nonzero = None, False
         if self.factor.shape[0] == 1:
             for key in (2, 3):
                 self.scale_k[key] = self.scale_k[key] * self.factor[0]
-            self.ratio = {2: self.scale_k[2] * self.inverse(self.scale_k[3]),
-                          3: self.scale_k[3] * self.inverse(self.scale_k[2])}
         self.scale_nonzero = bool(self.scale_k[2].all() and self.scale_k[3].all())  # c != 0 but where H = 0
         self.alive = np.ones(n, dtype=bool)
         self.all_alive = True
@@ -394,13 +435,13 @@ class _Run:
         ``hyst_plus_nonzero`` where it is known to be nonzero everywhere."""
         scale = self.scale_k[which] if fac is None else self.scale_k[which] * fac
         # c = scale H, H = max(1 + sign(w) g1 tanh(g2 a), 0) with sign(0) = 0: H = 1
-        positive = np.minimum.reduce(wbe) > 0.0
+        positive = _cnz(_gt(wbe, _ZERO, self.solver.flag)) == self.n  # (False for a NaN)
         if hyst is None:
             c = scale
         elif positive:  # sign(wbe) = 1: H = max(1 + hyst, 0)
             if hyst_plus is None:
                 hyst_plus, hyst_plus_nonzero = np.maximum(hyst + 1.0, 0.0), False
-            c = hyst_plus * scale
+            c = _mul(hyst_plus, scale)
         else:
             c = np.sign(wbe)
             c *= hyst
@@ -410,25 +451,21 @@ class _Run:
         if self.any_static:
             hold = self.stuck & (np.abs(wb) <= self.cg * self.t_static)
             self.stuck = hold
-        # the guess: a Newton step from the last root with the last slope (lanes.h's stage)
-        if self.last_scale is None:  # the first solve: no last equation
-            ratio = 0.0
-        elif fac is None:
-            ratio = self.ratio[which]
-        else:
-            ratio = scale * self.inverse(self.last_scale)
-        last_w = self.last_w
-        guess = last_w - wbe
-        moved = self.last_wbe - last_w
-        moved *= ratio
-        guess += moved
-        guess *= self.last_inv_slope
-        np.subtract(last_w, guess, out=guess)
+        # the guess: a Newton step from the last root with the last slope, c f(last root)
+        # taken as (c / c_last) (wbe_last - w_last) (lanes.h's stage has the ratio of the
+        # scales, without H: with H's change from step to step, a third of the solves
+        # needed a second iteration on some lane, with it a twentieth)
         nonzero = (fac is None and self.scale_nonzero and (hyst is None or hyst_plus_nonzero))
-        w, self.last_inv_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
-        self.last_w, self.last_wbe, self.last_scale = w, wbe, scale
-        torque = wb - w
-        torque *= self.inv_cg
+        last_w = self.last_w
+        guess = _sub(last_w, wbe)
+        if self.last_c is not None:  # (the first solve: no last equation)
+            moved = _sub(self.last_wbe, last_w)
+            _add(guess, _mul(moved, self.ratio(c), moved), guess)
+        _sub(last_w, _div(guess, self.last_slope, guess), guess)
+        w, self.last_slope = self.solver.solve(wbe, c, guess, positive, nonzero)
+        self.last_w, self.last_wbe, self.last_c, self.last_nonzero = w, wbe, c, nonzero
+        torque = _sub(wb, w)
+        _mul(torque, self.inv_cg_0d, torque)
         if self.any_static:
             torque = np.where(hold, wb * self.inv_cg, torque)
             w = np.where(hold, 0.0, w)
@@ -436,10 +473,12 @@ class _Run:
             torque = np.where(self.alive, torque, 0.0)
         return torque, w
 
-    @staticmethod
-    def inverse(x):
-        """1/x, 0 where x == 0."""
-        return np.divide(1.0, x, out=np.zeros_like(x), where=x != 0.0)
+    def ratio(self, c):
+        """c / c_last, 0 where c_last == 0 (the same division either way)."""
+        if self.last_nonzero:
+            return _div(c, self.last_c)
+        last = np.broadcast_to(self.last_c, np.shape(c))
+        return np.divide(c, last, out=np.zeros(np.shape(c)), where=last != 0.0)
 
     def extra_terms(self, v):
         """escale (extra_force + extra_damping v), the sum over j in order (lanes.h)."""
@@ -462,9 +501,9 @@ def _forget(R, bad):
     """The solves' memory of the ``bad`` lanes (diverged: restarted from rest) cleared."""
     R.last_w = np.where(bad, 0.0, R.last_w)
     R.last_wbe = np.where(bad, 0.0, R.last_wbe)
-    if R.last_scale is not None:
-        R.last_scale = np.where(bad, 0.0, R.last_scale)
-    R.last_inv_slope = np.where(bad, 1.0, R.last_inv_slope)
+    if R.last_c is not None:
+        R.last_c, R.last_nonzero = np.where(bad, 0.0, R.last_c), False
+    R.last_slope = np.where(bad, 1.0, R.last_slope)
 
 
 def run(**a) -> None:
@@ -511,7 +550,7 @@ def _integrate(a) -> None:
     q_old, v_old = np.zeros((m, n)), np.zeros((m, n))
     q, vp = np.zeros((m, n)), np.zeros((m, n))
     # work arrays of the modal updates (mode, realization), reused every step
-    v, base, qb, tmp, tmp2 = (np.empty((m, n)) for _ in range(5))
+    v, base, qb, tmp = (np.empty((m, n)) for _ in range(4))
     torque3, w3, kicked = t_old.copy(), np.full(n, top0), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
@@ -535,7 +574,7 @@ def _integrate(a) -> None:
         if not extra:
             # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
             if step == 0:
-                alpha2 = top + _sum4(R.c1 * vp + R.c2 * q)
+                alpha2 = top + _dot(R.c12, np.concatenate((vp, q)), np.empty(n))
             wb = alpha2 + beta2 * kicked
             if step == 0:
                 wbe = (wb - cg * (1.0 - R.mu2) * torque3) * R.inv2
@@ -549,8 +588,7 @@ def _integrate(a) -> None:
             np.multiply(R.qq, q, out=qb)
             np.multiply(R.qv, v, out=tmp)
             qb += tmp
-            np.multiply(R.phi, base, out=tmp)
-            alpha3 = top + _sum4(tmp)
+            alpha3 = top + _dot(R.phi_dot, base, np.empty(n))
             p3 = (alpha3 + k3 * wb) * R.inv3
             torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2)
             wb = alpha3 + beta3 * torque2
@@ -561,10 +599,7 @@ def _integrate(a) -> None:
             np.add(base, tmp, out=vp)
             np.multiply(R.cq, torque2, out=tmp)
             np.add(qb, tmp, out=q)
-            np.multiply(R.c1, vp, out=tmp)
-            np.multiply(R.c2, q, out=tmp2)
-            tmp += tmp2
-            alpha2 = top + _sum4(tmp)
+            alpha2 = top + _dot(R.c12, np.concatenate((vp, q)), np.empty(n))
         else:  # mud damping or a top drive: the modes coupled (a full matrix, the drive's row)
             e1v = -R.om2 * q - R.txo * v - R.extra_terms(v)
             if drive:
@@ -654,29 +689,30 @@ def _integrate_decoupled(a) -> None:
     w_old, a_old = np.full(n, top), np.zeros(n)
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[:, 0] = first
-    # the modal states, work arrays and (spread) coefficients in one buffer
-    names = ("kick", "bq", "bv", "qq", "qv", "phi", "cv", "cq", "c1", "c2")
+    # the modal states, work arrays and (spread) coefficients in one buffer: vp and q stacked
+    # (the sum of alpha2 over both in one _dot)
+    names = ("kick", "bq", "bv", "qq", "qv", "cv", "cq")
     spread = [key for key in names if getattr(R, key).shape == (m, n)]
-    arena = _arrays(5 + len(spread), (m, n))
-    q, vp, base, tmp, tmp2 = arena[:5]  # q, vp start at 0; base, tmp, tmp2 reused every step
-    for key, into in zip(spread, arena[5:]):
+    arena = _arrays([2 * m] + [m] * (2 + len(spread)), n)
+    state, base, tmp = arena[:3]  # vp, q start at 0; base, tmp reused every step
+    vp, q = state[:m], state[m:]
+    for key, into in zip(spread, arena[3:]):
         np.copyto(into, getattr(R, key))
         setattr(R, key, into)  # the copy only
-    kick, bq, bv, qq, qv, phi, cv, cq, c1, c2 = (getattr(R, key) for key in names)
-    mode_sum, alpha2, alpha3 = _mode_sum(tmp), np.empty(n), np.empty(n)  # of tmp
+    kick, bq, bv, qq, qv, cv, cq = (getattr(R, key) for key in names)
+    phi, c12, alpha2, alpha3, tmp1 = R.phi_dot, R.c12, np.empty(n), np.empty(n), np.empty(n)
+    limit, inv_dt, big = float(a["speed_limit"]), np.asarray(1.0 / dt), np.finfo(float).max
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
     inv2, inv3 = R.inv2, R.inv3
     slope2, slope3 = k2 * inv2, k3 * inv3
-    np.multiply(c1, vp, out=tmp)
-    np.multiply(c2, q, out=tmp2)
-    tmp += tmp2
-    mode_sum(alpha2)
-    alpha2 += top
+    # the step's scalars as 0-d arrays (arrays where per realization) for the ufuncs
+    top_a, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3 = (
+        np.asarray(x, float) for x in (top, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3))
+    _add(_dot(c12, state, alpha2), top_a, alpha2)
     p2 = None
     any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
-    limit, inv_dt, big = float(a["speed_limit"]), 1.0 / dt, np.finfo(float).max
     k = 1
     for step in range(n_steps):
         if not R.all_alive and not R.alive.any():
@@ -684,69 +720,43 @@ def _integrate_decoupled(a) -> None:
         hyst = hyst_plus = None
         hyst_plus_nonzero = False
         if any_hyst:
-            hyst = R.g2 * a_old
-            np.tanh(hyst, out=hyst)
-            hyst *= R.g1
+            hyst = _mul(np.tanh(_mul(R.g2, a_old, tmp1), tmp1), R.g1)
             if not all_hyst:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
-            hyst_plus = hyst + 1.0
-            np.maximum(hyst_plus, 0.0, out=hyst_plus)
-            hyst_plus_nonzero = np.count_nonzero(hyst_plus) == n
+            hyst_plus = np.maximum(_add(hyst, _ONE), _ZERO)
+            hyst_plus_nonzero = _cnz(hyst_plus) == n
         fac2 = R.factor_at((step + gamma) * dt)
         fac3 = R.factor_at((step + 1) * dt)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
-        np.multiply(kick, kicked, out=tmp)
-        vp -= tmp  # v
-        wb = beta2 * kicked
-        wb += alpha2
+        _sub(vp, _mul(kick, kicked, tmp), vp)  # v
+        wb = _add(_mul(beta2, kicked), alpha2)
         if step == 0:
             wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
         else:
-            wbe = slope2 * w3
-            np.subtract(p2, wbe, out=wbe)
+            wbe = _sub(p2, _mul(slope2, w3))
             if not R.all_alive:
                 wbe = np.where(R.alive, wbe, 0.0)
-        np.multiply(bq, q, out=base)
-        np.multiply(bv, vp, out=tmp)
-        base += tmp
-        q *= qq
-        np.multiply(qv, vp, out=tmp)
-        q += tmp  # qb
-        np.multiply(phi, base, out=tmp)
-        mode_sum(alpha3)
-        alpha3 += top
-        p3 = k3 * wb
-        p3 += alpha3
-        p3 *= inv3
+        _add(_mul(bq, q, base), _mul(bv, vp, tmp), base)
+        _add(_mul(q, qq, q), _mul(qv, vp, tmp), q)  # qb
+        _add(_dot(phi, base, alpha3), top_a, alpha3)
+        p3 = _mul(_add(_mul(k3, wb), alpha3), inv3)
         torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus, hyst_plus_nonzero)
-        wb = beta3 * torque2
-        wb += alpha3
-        wbe3 = slope3 * w2
-        np.subtract(p3, wbe3, out=wbe3)
+        wb = _add(_mul(beta3, torque2), alpha3)
+        wbe3 = _sub(p3, _mul(slope3, w2))
         if not R.all_alive:
             wbe3 = np.where(R.alive, wbe3, 0.0)
-        np.multiply(cv, torque2, out=tmp)
-        base += tmp
-        vp, base = base, vp
-        np.multiply(cq, torque2, out=tmp)
-        q += tmp
-        np.multiply(c1, vp, out=tmp)
-        np.multiply(c2, q, out=tmp2)
-        tmp += tmp2
-        mode_sum(alpha2)
-        alpha2 += top
+        _add(base, _mul(cv, torque2, tmp), vp)
+        _add(q, _mul(cq, torque2, tmp), q)
+        _add(_dot(c12, state, alpha2), top_a, alpha2)
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
-        p2 = k2 * wb
-        p2 += alpha2
-        p2 *= inv2
+        p2 = _mul(_add(_mul(k2, wb), alpha2), inv2)
         if R.any_static:
             R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
         # end of step: divergence, output samples (linear in time), the step's values kept
         t_new = (step + 1) * dt
-        a_new = w3 - w_old
-        a_new *= inv_dt
+        a_new = _mul(_sub(w3, w_old), inv_dt)
         bad = None
-        if not np.maximum.reduce(np.abs(w3)) <= limit:  # also for NaN; then a_new is not finite either
+        if not np.maximum.reduce(_abs(w3, tmp1)) <= limit:  # also for NaN; then a_new is not finite either
             ok = np.abs(w3) <= limit
             bad = R.alive & ~(ok & (np.abs(a_new) <= big))
             if bad.any():
@@ -791,7 +801,7 @@ def _tanh(x):
 
 
 def _solve_one(wbe, c, guess, a1, a2, a3):
-    """_solve for one lane on floats (the same operations): the root and 1/g'."""
+    """_solve for one lane on floats (the same operations): the root and g'."""
     positive = wbe > 0.0
     lo = 0.0 if positive else wbe
     hi = wbe if positive else 0.0
@@ -803,25 +813,25 @@ def _solve_one(wbe, c, guess, a1, a2, a3):
         t = _tanh(x)
         a3ww = a3 * (w * w)
         inv_d = 1.0 / (1.0 + a3ww)
-        g = (w - wbe) + c * (t + a2 * w * inv_d)
-        gp = 1.0 + c * (a1 * (1.0 - t * t) + a2 * (1.0 - a3ww) * (inv_d * inv_d))
+        ad = a2 * inv_d
+        g = (w - wbe) + c * (t + ad * w)
+        gp = 1.0 + c * (a1 * (1.0 - t * t) + ad * (1.0 - a3ww) * inv_d)
         newton = gp > 0.0
         if newton:
-            r = 1.0 / gp
-            step = g * r
+            slope, step = gp, g / gp
         else:
-            r, step = 1.0, 0.0
+            slope, step = 1.0, 0.0
         wn = w - step
         tol = 1e-7 if abs(x) > SATURATED else 1e-11
-        if abs(step) <= tol * (1.0 + abs(wn)) and newton:
-            return wn, r
+        if abs(step) <= tol * (1.0 + abs(w)) and newton:
+            return wn, slope
         if g > 0.0:
             hi = w
         else:
             lo = w
         mid = 0.5 * (lo + hi)
         w = wn if (lo < wn and wn < hi and newton) else mid
-    return w, r
+    return w, slope
 
 
 def _integrate_one(a) -> None:
@@ -841,7 +851,6 @@ def _integrate_one(a) -> None:
     mu2, mu3, inv2, inv3, visc = map(one, (R.mu2, R.mu3, R.inv2, R.inv3, R.visc))
     t_static, static_lane = one(R.t_static), bool(R.static_lane[0])
     scale_k = {2: one(R.scale_k[2]), 3: one(R.scale_k[3])}
-    ratio_k = {key: one(v) for key, v in R.ratio.items()} if R.factor.shape[0] == 1 else None
     factor = [float(v) for v in R.factor[:, 0]]
     nf, factor_dt = len(factor), float(a["factor_dt"])
 
@@ -865,7 +874,7 @@ def _integrate_one(a) -> None:
     k2 = (beta2 - cg * (1.0 - mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - mu3)) * inv_cg
     slope2, slope3 = k2 * inv2, k3 * inv3
-    state = {"w": top, "wbe": top, "scale": None, "inv_slope": 1.0, "stuck": False}
+    state = {"w": top, "wbe": top, "c": None, "slope": 1.0, "stuck": False}
     limit = float(a["speed_limit"])
     hyst_on = g1 != 0.0
 
@@ -880,17 +889,13 @@ def _integrate_one(a) -> None:
         if R.any_static:
             hold = state["stuck"] and abs(wb) <= cg * t_static
             state["stuck"] = hold
-        if state["scale"] is None:
-            ratio = 0.0
-        elif fac is None:
-            ratio = ratio_k[which]
-        else:
-            ratio = scale * (1.0 / state["scale"] if state["scale"] != 0.0 else 0.0)
-        last_w = state["w"]
-        g0 = (last_w - wbe) + ratio * (state["wbe"] - last_w)
-        guess = last_w - g0 * state["inv_slope"]
-        w, state["inv_slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
-        state["w"], state["wbe"], state["scale"] = w, wbe, scale
+        last_w, last_c = state["w"], state["c"]
+        g0 = last_w - wbe
+        if last_c is not None:  # c f(last_w) as (c / c_last) (wbe_last - w_last), 0 where c_last = 0
+            g0 = g0 + (c / last_c if last_c != 0.0 else 0.0) * (state["wbe"] - last_w)
+        guess = last_w - g0 / state["slope"]
+        w, state["slope"] = _solve_one(wbe, c, guess, a1, a2, a3)
+        state["w"], state["wbe"], state["c"] = w, wbe, c
         torque = (wb - w) * inv_cg
         if hold:
             torque, w = wb * inv_cg, 0.0
@@ -904,19 +909,19 @@ def _integrate_one(a) -> None:
         fac3 = factor_at((step + 1) * dt)
         v = [vp[i] - kick[i] * kicked for i in range(m)]
         if step == 0:
-            alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+            alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
         wb = alpha2 + beta2 * kicked
         wbe = (wb - cg * (1.0 - mu2) * torque3) * inv2 if step == 0 else p2 - slope2 * w3
         base = [bq[i] * q[i] + bv[i] * v[i] for i in range(m)]
         qb = [qq[i] * q[i] + qv[i] * v[i] for i in range(m)]
-        alpha3 = top + _sum4_list([phi[i] * base[i] for i in range(m)])
+        alpha3 = top + _sum_list([phi[i] * base[i] for i in range(m)])
         p3 = (alpha3 + k3 * wb) * inv3
         torque2, w2 = stage(wb, wbe, 2, hyst, fac2)
         wb = alpha3 + beta3 * torque2
         wbe3 = p3 - slope3 * w2
         vp = [base[i] + cv[i] * torque2 for i in range(m)]
         q = [qb[i] + cq[i] * torque2 for i in range(m)]
-        alpha2 = top + _sum4_list([c1[i] * vp[i] + c2[i] * q[i] for i in range(m)])
+        alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
         torque3, w3 = stage(wb, wbe3, 3, hyst, fac3)
         p2 = (alpha2 + k2 * wb) * inv2
         if R.any_static and static_lane and abs(w3) < 1e-3:
