@@ -36,7 +36,8 @@ Naming (all thresholds calibrated on records with no missing effect by
   estimated sensor noise, windows shifted over a cycle), each is diagnosed
   like the record (law re-identified per fold), and the floor is :data:`NULL_FACTOR` times the
   median of their gaps (a parametric bootstrap of the gap), never under :data:`GAP_FLOOR`, the
-  level of the calibration controls; a fixed ``gap_floor`` overrides both. The replicates of
+  level of the calibration controls, and never over the gap of a model that does not stick
+  and slip (:func:`capped_floor`); a fixed ``gap_floor`` overrides them. The replicates of
   the search are deterministic runs seen through white noise;
 - a candidate is significant when its relative improvement ``(gap_before - gap_after) /
   gap_before`` exceeds :data:`SIGNIFICANCE`; a law-level candidate (hysteresis, viscous
@@ -74,7 +75,7 @@ from stickslip.cycles.segmentation import segment
 from stickslip.arrays import runs
 from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
-from stickslip.diagnose.target import FOLDS, TRANSIENT, RecordTarget
+from stickslip.diagnose.target import FOLDS, NO_STICK_SLIP, TRANSIENT, RecordTarget
 from stickslip.identify.least_squares import HELD_A1
 from stickslip.cycles.indicators import cycle_indicators
 
@@ -287,7 +288,7 @@ class Diagnosis:
         if self.gap_floor is not None:
             return float(self.gap_floor), []
         gaps = null_gaps(self, names)
-        return max(NULL_FACTOR * float(np.median(gaps)) if gaps else 0.0, GAP_FLOOR), gaps
+        return capped_floor(gaps), gaps
 
     # -- one model on one fold -------------------------------------------------------------
     def _refine_shape(self, state, residual, train_s, train_c):
@@ -402,7 +403,8 @@ class Diagnosis:
                       or abs(self.structure_["trend_t"]) > TREND_LIMIT)
         self.fluctuation_, self.null_gaps_random_, self.explained_floor_ = random_torque_floor(
             self, names, residual)
-        self.explained_ = bool(current_gap < self.explained_floor_ and not structured)
+        self.explained_ = bool(current_gap < self.explained_floor_ < NO_STICK_SLIP
+                               and not structured)
         self.state_ = ModelState(law=law, effects={**law_eff, **self.fixed})
         self.parameters_ = {**law, **{EFFECTS[k].parameter: v for k, v in self.state_.effects.items()}}
         self.names_ = names
@@ -534,8 +536,19 @@ def random_torque_floor(diagnosis, names, residual) -> tuple[tuple, list, float]
     if diagnosis.gap_floor is not None or fluctuation[0] < RANDOM_TORQUE_MIN:
         return fluctuation, [], diagnosis.gap_floor_
     gaps = null_gaps(diagnosis, names, fluctuation)
-    floor = NULL_FACTOR * float(np.median(gaps)) if gaps else 0.0
-    return fluctuation, gaps, max(diagnosis.gap_floor_, floor)
+    return fluctuation, gaps, max(diagnosis.gap_floor_, capped_floor(gaps))
+
+
+def capped_floor(gaps) -> float:
+    """:data:`NULL_FACTOR` times the median of null ``gaps``, never under :data:`GAP_FLOOR`
+    and never over :data:`NO_STICK_SLIP`, the gap of a model that does not stick and slip at
+    all: a current model whose re-identified copies miss its own records by more than that
+    (an identification that is unstable on this record, as a reversible law on a record with
+    viscous friction and a random torque: null gaps 0.5 to 48) gives no level of records
+    without a missing effect, and its floor would hide any effect. A floor at the cap
+    certifies nothing: the verdict is then ``explained: false``."""
+    floor = NULL_FACTOR * float(np.median(gaps)) if len(gaps) else 0.0
+    return min(max(floor, GAP_FLOOR), NO_STICK_SLIP)
 
 
 def augmented_config(diagnosis) -> str:
@@ -575,7 +588,12 @@ def unexplained_text(gap: float, floor: float, where: str, structure: dict) -> s
     """What the diagnosis could not explain, in words: a gap above the floor, a periodic
     component or a drift of the slip-torque residual."""
     parts = []
-    if gap >= floor:
+    if floor >= NO_STICK_SLIP and gap < floor:
+        parts.append(f"the model's re-identified copies miss its own records by more than a model "
+                     f"without stick-slip would (its identification is unstable on this record), "
+                     f"so a final gap of {gap:.3g} cannot be told from records without a missing "
+                     f"effect; it lies in {where}")
+    elif gap >= floor:
         parts.append(f"the final gap {gap:.3g} is {gap / floor:.3g} times the level of records "
                      f"without a missing effect ({floor:.3g}, from records the model makes of "
                      f"itself at this length and noise); it lies in {where}")
