@@ -84,9 +84,9 @@ from stickslip.cycles.indicators import cycle_indicators
 SIGNIFICANCE = 0.42  # relative gap improvement
 LAW_SIGNIFICANCE = 0.009  # relative improvement of the held-out slip-torque residual (law-level effects)
 # the least floor: the largest gap of the 8 calibration controls x 1.25 (records of 300 s). The
-# record's own level (below) raises it on short, noisy or randomly loaded records; it is not
-# lowered under it: the replicates hold the record's estimated noise and random torque, not
-# whatever else another simulator's or a real record's scatter comes from
+# record's own level (below) raises it on short or noisy records; it is not lowered under it:
+# the search's replicates hold the record's estimated noise, not its random torque (only the
+# verdict's do) nor whatever else another simulator's or a real record's scatter comes from
 GAP_FLOOR = 0.54
 NULL_REPLICATES = 8  # records the current model makes of itself, for the record's own floor
 # the floor: this many times the median gap of those records. 1.25 x the largest ratio of a
@@ -474,8 +474,9 @@ def null_gaps(diagnosis, names, fluctuation=(0.0, 0.0)) -> list:
     Ornstein-Uhlenbeck torque factor, one draw a replicate), cut into
     ``null_replicates`` windows of the record's length shifted over that cycle, each seen
     through fresh sensor noise of the record's estimated level, and diagnosed like the record
-    (the law identified again on each fold's training cycles, the named effects held). A parametric bootstrap of the gap: the level this record's length,
-    cycles, noise and identification give a model without a missing effect."""
+    (the law identified again on each fold's training cycles, the named effects held). A
+    parametric bootstrap of the gap: the level this record's length, cycles, noise and
+    identification give a model without a missing effect."""
     import copy
 
     from stickslip.records.read import record_from_arrays
