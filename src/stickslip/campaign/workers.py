@@ -232,19 +232,9 @@ class ForkedWorkers:
                 ready = wait(list(watched), timeout=0.2)
             except OSError:  # closed under us by shutdown
                 return
-            done = []
-            for obj in ready:
-                i = watched[obj]
-                if any(d[0] == i for d in done):
-                    continue
-                try:
-                    if self._conns[i].poll():
-                        done.append((i, self._conns[i].recv(), None))
-                        continue
-                except (OSError, EOFError):  # end of file: the worker has gone
-                    pass
-                self._processes[i].join(timeout=1.0)
-                done.append((i, None, self._death(self._processes[i])))
+            done = self._replies(ready, watched)
+            if done is None:
+                return
             failed = []
             with self._lock:
                 for i, reply, death in done:
@@ -268,6 +258,26 @@ class ForkedWorkers:
                     future.set_result(outcome[1])
                 else:
                     future.set_exception(outcome[1])
+
+    def _replies(self, ready, watched) -> list | None:
+        """(worker, reply, death) of the ready pipes and sentinels; None once shut down."""
+        done = []
+        for obj in ready:
+            i = watched[obj]
+            if any(d[0] == i for d in done):
+                continue
+            try:
+                if self._conns[i].poll():
+                    done.append((i, self._conns[i].recv(), None))
+                    continue
+            except (OSError, EOFError, TypeError, ValueError):
+                # end of file (the worker has gone), or the pipe closed by shutdown between
+                # poll and recv (its handle is None then: TypeError)
+                if self._closed:
+                    return None
+            self._processes[i].join(timeout=1.0)
+            done.append((i, None, self._death(self._processes[i])))
+        return done
 
     def shutdown(self, wait: bool = True, kill_workers: bool = False) -> None:
         """Stop the workers: SIGKILL with ``kill_workers`` (idle ones, or on an error or a

@@ -23,6 +23,9 @@ LINE_WINDOW = 101  # periodogram bins of the local level a line is measured agai
 HARMONIC_WIDTH = 0.03  # of the cycle frequency: bins this near a harmonic of it are left out
 LINE_SHARE = 0.02  # of the band's residual power, at least, in a line that counts
 PHASE_BINS = 20  # of a cycle's slip phase: the law's misfit repeats with the cycle, a random torque not
+# a residual whose autocorrelation falls below minus this within 5 s holds a periodic forcing
+# (a 2 Hz bit bounce: -0.9), not a random torque (an Ornstein-Uhlenbeck one stays above -0.1)
+PERIODIC_ACF = 0.3
 
 
 class SlipData(NamedTuple):
@@ -127,7 +130,8 @@ class RecordTarget:
         relative to the law, less its mean at each phase of the cycles' slip (what repeats with
         the cycle is the law's misfit, not a random torque), its variance less the sensor
         noise's; the correlation time the e-folding lag of its autocorrelation within slip
-        runs. (0, 0) where nothing is left above the noise."""
+        runs. (0, 0) where nothing is left above the noise, or where the autocorrelation swings
+        below -:data:`PERIODIC_ACF` (a periodic forcing, which the residual's line test judges)."""
         law = residual + self.arrays.torque
         ok = self.slip & np.isfinite(residual) & (np.abs(law) > 0)
         rel = np.where(ok, -residual / np.where(ok, law, 1.0), 0.0)
@@ -154,6 +158,9 @@ class RecordTarget:
         with np.errstate(invalid="ignore", divide="ignore"):
             rho = acf / counts / excess  # the white noise only in lag 0
         rho[0] = 1.0
+        well_counted = counts >= 0.25 * counts[0]  # lags longer than most slip runs are noise
+        if np.nanmin(rho[well_counted]) < -PERIODIC_ACF:  # it swings: a forcing, not a random torque
+            return 0.0, 0.0
         below = np.flatnonzero(~(rho >= np.exp(-1.0)))
         k = int(below[0]) if below.size else lags - 1
         frac = 0.0
