@@ -488,6 +488,18 @@ class _Run:
         return acc * self.escale
 
 
+def _diverged(R, status, w3, a_new, limit):
+    """The lanes this step lost (speed beyond ``limit`` or NaN, acceleration not finite):
+    status 1 and no longer alive; None when none."""
+    bad = R.alive & ~((np.abs(w3) <= limit) & (np.abs(a_new) <= np.finfo(float).max))
+    if not bad.any():
+        return None
+    status[bad] = 1
+    R.alive = R.alive & ~bad
+    R.all_alive = False
+    return bad
+
+
 def _kept(R, news, olds):
     """The step's values kept for the next: the new ones where a lane of run ``R`` is alive
     (a None new value: None; a None old one: the new)."""
@@ -624,16 +636,9 @@ def _integrate(a) -> None:
         # end of step: divergence, output samples (linear in time), the step's values kept
         t_new = (step + 1) * dt
         a_new = (w3 - w_old) * (1.0 / dt)
-        ok = np.abs(w3) <= limit  # False for NaN; then a_new is not finite either
         bad = None
-        if not ok.all():
-            bad = R.alive & ~(ok & (np.abs(a_new) <= np.finfo(float).max))
-            if bad.any():
-                status[bad] = 1
-                R.alive = R.alive & ~bad
-                R.all_alive = False
-            else:
-                bad = None
+        if not (np.abs(w3) <= limit).all():  # False for NaN; then a_new is not finite either
+            bad = _diverged(R, status, w3, a_new, limit)
         # the top torque: where this step or the next one holds an output sample
         wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
         top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
@@ -701,7 +706,7 @@ def _integrate_decoupled(a) -> None:
         setattr(R, key, into)  # the copy only
     kick, bq, bv, qq, qv, cv, cq = (getattr(R, key) for key in names)
     phi, c12, alpha2, alpha3, tmp1 = R.phi_dot, R.c12, np.empty(n), np.empty(n), np.empty(n)
-    limit, inv_dt, big = float(a["speed_limit"]), np.asarray(1.0 / dt), np.finfo(float).max
+    limit, inv_dt = float(a["speed_limit"]), np.asarray(1.0 / dt)
     torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
@@ -757,14 +762,7 @@ def _integrate_decoupled(a) -> None:
         a_new = _mul(_sub(w3, w_old), inv_dt)
         bad = None
         if not np.maximum.reduce(_abs(w3, tmp1)) <= limit:  # also for NaN; then a_new is not finite either
-            ok = np.abs(w3) <= limit
-            bad = R.alive & ~(ok & (np.abs(a_new) <= big))
-            if bad.any():
-                status[bad] = 1
-                R.alive = R.alive & ~bad
-                R.all_alive = False
-            else:
-                bad = None
+            bad = _diverged(R, status, w3, a_new, limit)
         # the top torque: where this step or the next one holds an output sample
         wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
         top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
