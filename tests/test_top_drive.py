@@ -388,3 +388,89 @@ def test_a_measured_drive_starting_before_its_record_holds_the_first_sample():
     assert later.speed[0] == pytest.approx(OMEGA + np.sin(35.0))
     with pytest.raises(StickslipError, match=r"\[top_drive\] start must lie before"):
         measured_drive(t, OMEGA + np.sin(t), start=50.0)
+
+
+def _scaled_string(string, s_k: float, s_j: float):
+    """The rig with every shear modulus times s_k and every inertia times s_j."""
+    import dataclasses
+
+    return dataclasses.replace(string, shear_modulus=string.shear_modulus * s_k,
+                               density=string.density * s_j, bit_inertia=string.bit_inertia * s_j)
+
+
+@pytest.mark.parametrize("name", KERNELS)
+def test_a_pi_drive_runs_on_per_realization_modes(name):
+    """Scaled free-top modes (calibrate --structure with a PI drive): unit scales give the shared
+    model's bits; scales s_k, s_j equal the rig re-solved with G s_k, densities, bit and drive
+    inertia s_j (an independent eigen-solve), to rounding."""
+    from stickslip.model.random_structure import scaled_batch
+
+    string, rig = _rig()
+    law = law_from_parameters("reversible", **{k: np.full(2, v) for k, v in RIG_LAW.items()})
+    drive = TopDrive("pi", inertia=0.02, kp=3.0, ki=6.0)
+    free = rig.with_top_inertia(drive.inertia)
+    kw = dict(duration=4.0, dt=1e-4, output_rate=200.0, kernel_name=name)
+    shared = run(rig, law, drive, **kw)
+    unit = run(rig, law, drive, modal_batch=scaled_batch(free, np.ones(2), np.ones(2)), **kw)
+    assert np.array_equal(unit["bit_speed"], shared["bit_speed"])
+    assert np.array_equal(unit["top_speed"], shared["top_speed"])
+    s_k, s_j = 1.3, 0.7
+    scaled = run(rig, law, drive, modal_batch=scaled_batch(free, np.array([1.0, s_k]),
+                                                           np.array([1.0, s_j])), **kw)
+    other = modal_model(_scaled_string(string, s_k, s_j), elements=1, modes=1, damping_ratios=(0.02,))
+    direct = run(other, law, TopDrive("pi", inertia=0.02 * s_j, kp=3.0, ki=6.0), **kw)
+    assert np.array_equal(scaled["bit_speed"][0], shared["bit_speed"][0])
+    assert np.max(np.abs(scaled["bit_speed"][1] - direct["bit_speed"][1])) < 1e-8 * OMEGA
+    assert np.max(np.abs(scaled["top_speed"][1] - direct["top_speed"][1])) < 1e-8 * OMEGA
+    assert np.max(np.abs(scaled["bit_speed"][1] - shared["bit_speed"][1])) > 0.1
+
+
+def test_the_pi_stability_limit_of_each_row_is_the_single_models():
+    from stickslip.model.random_structure import scaled_batch
+    from stickslip.model.top_drive import pi_stability_limit, pi_stability_limits
+
+    _, rig = _rig()
+    free = rig.with_top_inertia(0.02)
+    s_k, s_j, kp = np.array([1.0, 2.0, 0.5]), np.array([1.0, 0.5, 3.0]), np.array([3.0, 30.0, 300.0])
+    batch = scaled_batch(free, s_k, s_j)
+    rows = pi_stability_limits(batch.omega, batch.damping_ratio, batch.phi_top, kp, 6.0)
+    for i in range(3):
+        other = modal_model(_scaled_string(_rig()[0], s_k[i], s_j[i]), elements=1, modes=1,
+                            damping_ratios=(0.02,)).with_top_inertia(0.02 * s_j[i])
+        assert rows[i] == pytest.approx(pi_stability_limit(other, kp[i], 6.0), rel=1e-6)
+    string, rig = _rig()
+    law = law_from_parameters("reversible", **{k: np.full(3, v) for k, v in RIG_LAW.items()})
+    worst = float(rows.min())
+    with pytest.raises(StickslipError, match=r"\[top_drive\] kp .* need dt <="):
+        run(rig, law, TopDrive("pi", inertia=0.02, kp=kp, ki=6.0), duration=0.1,
+            dt=1.01 * worst, modal_batch=batch)
+
+
+def test_the_momentum_balances_recover_a_simulated_rigs_structure_and_drive():
+    """A PI-driven two-inertia rig in its limit cycle (top set at 1 rad/s, past the law's peak),
+    simulated by the project's kernel and read back as a record: the least-squares balances give
+    its stiffness, bit inertia, and the drive's gains and inertia (the FEM element's consistent
+    mass lumps a third of the shaft's inertia at each end: the references below). The modal
+    damping is no dashpot between the two inertias, so c is not compared."""
+    from stickslip.identify.momentum import drive_line, shaft_balance
+    from stickslip.records.read import record_from_arrays
+
+    string, rig = _rig()
+    law = law_from_parameters("reversible", **RIG_LAW)
+    res = integrate(rig, law, top_speed=1.0, duration=20.0, dt=1e-4, output_rate=1000.0,
+                    effects=SolverEffects(top_drive=TopDrive("pi", inertia=0.02, kp=3.0, ki=6.0)))
+    keep = res["time"] >= 5.0
+    assert np.ptp(res["bit_speed"][0, keep]) > 1.0  # a limit cycle, not steady sliding
+    record = record_from_arrays(res["time"][keep], res["bit_speed"][0, keep],
+                                res["bit_torque"][0, keep], top_speed=res["top_speed"][0, keep],
+                                source="simulated rig")
+    polar = math.pi * 0.01**4 / 32
+    k, shaft_inertia = string.shear_modulus * polar / 1.0, string.density * polar * 1.0
+    fit = shaft_balance(record)
+    assert fit["stiffness"] == pytest.approx(k, rel=0.01)
+    assert fit["inertia"] == pytest.approx(0.05 + shaft_inertia / 3, rel=0.01)
+    line = drive_line(record, fit["inertia"])
+    assert line["kp"] == pytest.approx(3.0, rel=0.01)
+    assert line["ki"] == pytest.approx(6.0, rel=0.02)
+    assert line["inertia"] == pytest.approx(0.02 + shaft_inertia / 3, rel=0.02)
+    assert line["r2"] > 0.99 and fit["r2"] > 0.99

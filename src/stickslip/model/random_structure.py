@@ -73,6 +73,7 @@ class ModalBatch:
     top_torque_row: np.ndarray
     top_torque_bit: np.ndarray
     top_drive_participation: np.ndarray | None = None
+    phi_top: np.ndarray | None = None  # a free top's modes (a PI drive's): the top-node values
 
     @property
     def realizations(self) -> int:
@@ -92,42 +93,46 @@ class ModalBatch:
 
     def rows(self, index) -> "ModalBatch":
         """The realizations ``index`` (an index array or slice)."""
-        gamma = self.top_drive_participation
+        optional = {k: None if getattr(self, k) is None else np.ascontiguousarray(getattr(self, k)[index])
+                    for k in ("top_drive_participation", "phi_top")}
         return ModalBatch(**{k: np.ascontiguousarray(getattr(self, k)[index]) for k in
                              ("omega", "damping_ratio", "phi_bit", "top_torque_row", "top_torque_bit")},
-                          top_drive_participation=None if gamma is None
-                          else np.ascontiguousarray(gamma[index]))
+                          **optional)
 
     @classmethod
     def repeat(cls, model: ModalModel, n: int) -> "ModalBatch":
         """``n`` copies of one modal model."""
         rep = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n, model.modes)))  # noqa: E731
-        gamma = model.top_drive_participation
+        optional = {k: None if getattr(model, k) is None else rep(getattr(model, k))
+                    for k in ("top_drive_participation", "phi_top")}
         return cls(omega=rep(model.omega), damping_ratio=rep(model.damping_ratio),
                    phi_bit=rep(model.phi_bit), top_torque_row=rep(model.top_torque_row),
-                   top_torque_bit=np.full(n, float(model.top_torque_bit)),
-                   top_drive_participation=None if gamma is None else rep(gamma))
+                   top_torque_bit=np.full(n, float(model.top_torque_bit)), **optional)
 
 
 def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> ModalBatch:
     """The modes of ``model`` with every stiffness scaled by ``stiffness`` and every inertia by
     ``inertia`` (arrays over realizations): ``omega sqrt(s_k / s_j)``, mass-normalised shapes
     ``phi / sqrt(s_j)``, participations ``sqrt(s_j) Gamma``; ``damping_1`` replaces the first
-    mode's damping ratio. Exact for a uniform scaling of G (and of the densities and the
-    bit inertia), the equivalent stiffness and inertia a calibration identifies."""
+    elastic mode's damping ratio. Exact for a uniform scaling of G (and of the densities and the
+    bit inertia, and a free top's drive inertia), the equivalent stiffness and inertia a
+    calibration identifies."""
     s_k, s_j = (np.asarray(v, float)[:, None] for v in (stiffness, inertia))
     n = s_k.shape[0]
     base = ModalBatch.repeat(model, n)
     ratio = base.damping_ratio.copy()
-    if damping_1 is not None:
-        ratio[:, 0] = np.asarray(damping_1, float)
+    if damping_1 is not None:  # a free top's first mode is the rigid rotation
+        ratio[:, int(np.argmax(model.omega > 0))] = np.asarray(damping_1, float)
     omega = base.omega * np.sqrt(s_k / s_j)
-    participation = -base.top_torque_row / (base.omega * base.omega) * np.sqrt(s_j)
-    gamma = base.top_drive_participation
+    elastic = base.omega > 0  # a rigid rotation's top-torque row is 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        participation = np.where(elastic, -base.top_torque_row / (base.omega * base.omega), 0.0) * np.sqrt(s_j)
+    row = -participation * omega * omega
+    gamma, phi_top = base.top_drive_participation, base.phi_top
     return ModalBatch(omega=omega, damping_ratio=ratio, phi_bit=base.phi_bit / np.sqrt(s_j),
-                      top_torque_row=-participation * omega * omega,
-                      top_torque_bit=base.top_torque_bit.copy(),
-                      top_drive_participation=None if gamma is None else gamma * np.sqrt(s_j))
+                      top_torque_row=row, top_torque_bit=base.top_torque_bit.copy(),
+                      top_drive_participation=None if gamma is None else gamma * np.sqrt(s_j),
+                      phi_top=None if phi_top is None else phi_top / np.sqrt(s_j))
 
 
 # -- the reduction ---------------------------------------------------------------------------
@@ -286,8 +291,11 @@ def rediagonalise(omega, phi_bit, participation, mass_germ, stiffness_germ):
 def stability_limits(omega, damping_ratio):
     """The explicit part's stability limit (s) of every (realization, mode): the bisection of
     :func:`stickslip.solver.scheme.stability_limit`, vectorised. ``|R(dt lambda)| <= 1``,
-    ``R(z) = 1 + z + z^2/2``, ``lambda = omega (-xi + i sqrt(1 - xi^2))``."""
+    ``R(z) = 1 + z + z^2/2``, ``lambda = omega (-xi + i sqrt(1 - xi^2))``; a rigid rotation
+    (omega 0, a free top's) has none (inf)."""
     om, xi = np.asarray(omega, float), np.asarray(damping_ratio, float)
+    rigid = om == 0.0
+    om = np.where(rigid, 1.0, om)
     lam = om * (-xi + 1j * np.sqrt(1.0 - xi * xi))
     lo, hi = 1e-6 / om, 4.0 / om
     for _ in range(100):
@@ -295,7 +303,7 @@ def stability_limits(omega, damping_ratio):
         z = mid * lam
         stable = np.abs(1.0 + z + 0.5 * z * z) - 1.0 <= 0.0
         lo, hi = np.where(stable, mid, lo), np.where(stable, hi, mid)
-    return np.where(xi > 0, lo, 0.0)
+    return np.where(rigid, np.inf, np.where(xi > 0, lo, 0.0))
 
 
 def check_batch_time_step(batch: ModalBatch, dt: float, law_parameters: dict | None = None,

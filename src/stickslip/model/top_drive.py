@@ -93,28 +93,43 @@ def pi_stability_limit(model, kp: float, ki: float) -> float:
     """Largest dt for which the explicit part with the PI feedback is stable: every eigenvalue
     ``lambda`` of the linear modal system (free-top modes, modal damping, ``phi_top T_m``) has
     ``|R(dt lambda)| <= 1``, ``R(z) = 1 + z + z^2/2``; bisection on dt."""
-    m = model.modes
-    psi = np.asarray(model.phi_top, float)
-    a = np.zeros((2 * m, 2 * m))
-    a[:m, m:] = np.eye(m)
-    a[m:, :m] = -np.diag(model.omega**2) - ki * np.outer(psi, psi)
-    a[m:, m:] = -np.diag(2 * model.damping_ratio * model.omega) - kp * np.outer(psi, psi)
+    one = lambda x: np.asarray(x, float)[None]  # noqa: E731
+    return float(pi_stability_limits(one(model.omega), one(model.damping_ratio),
+                                     one(model.phi_top), np.array([kp]), np.array([ki]))[0])
+
+
+def pi_stability_limits(omega, damping_ratio, phi_top, kp, ki) -> np.ndarray:
+    """:func:`pi_stability_limit` of each row: modes over (realization, mode), gains over
+    realization (per-realization modes, as a calibration of the structure runs)."""
+    omega, zeta, psi = (np.asarray(x, float) for x in (omega, damping_ratio, phi_top))
+    n, m = omega.shape
+    kp, ki = (np.broadcast_to(np.asarray(x, float), (n,))[:, None, None] for x in (kp, ki))
+    outer = psi[:, :, None] * psi[:, None, :]
+    a = np.zeros((n, 2 * m, 2 * m))
+    a[:, :m, m:] = np.eye(m)
+    a[:, m:, :m] = -omega[:, :, None] ** 2 * np.eye(m) - ki * outer
+    a[:, m:, m:] = -(2 * zeta * omega)[:, :, None] * np.eye(m) - kp * outer
     lam = np.linalg.eigvals(a)
-    lam = lam[np.abs(lam) > 1e-12]
-    if lam.size == 0:
-        return math.inf
+    moving = np.abs(lam) > 1e-12
+    limit = np.full(n, math.inf)
+    unstable = np.any(moving & (lam.real > 1e-12), axis=1)
+    limit[unstable] = 0.0
+    rows = ~unstable & moving.any(axis=1)
+    if not rows.any():
+        return limit
+    lam = np.where(moving, lam, 0.0)[rows]
 
     def growth(dt):
-        z = dt * lam
-        return float(np.max(np.abs(1.0 + z + 0.5 * z * z))) - 1.0 - 1e-12
+        z = dt[:, None] * lam
+        return np.max(np.abs(1.0 + z + 0.5 * z * z), axis=1) - 1.0 - 1e-12
 
-    if np.any(lam.real > 1e-12):
-        return 0.0
-    lo, hi = 0.0, 4.0 / float(np.max(np.abs(lam)))
+    lo, hi = np.zeros(lam.shape[0]), 4.0 / np.max(np.abs(lam), axis=1)
     for _ in range(80):
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if growth(mid) <= 0.0 else (lo, mid)
-    return lo
+        ok = growth(mid) <= 0.0
+        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    limit[rows] = lo
+    return limit
 
 
 def _positive(x) -> bool:

@@ -266,12 +266,14 @@ def _drive_model(effects: SolverEffects, model: ModalModel, modal_batch):
     drive = effects.drive
     if drive is None:
         return None, model
-    if modal_batch is not None and (drive.model != "measured"
-                                    or modal_batch.top_drive_participation is None):
+    carried = None if modal_batch is None else (modal_batch.phi_top if drive.model == "pi"
+                                                 else modal_batch.top_drive_participation)
+    if modal_batch is not None and carried is None:
         raise StickslipError(f"[top_drive] model = {drive.model!r} cannot run on per-realization "
-                             "modes (structural uncertainty): use the stiff drive"
-                             + ("" if drive.model != "measured" else ", or scaled modes (calibrate "
-                                "--structure), which carry the top's participation factors"))
+                             "modes (structural uncertainty) that do not carry "
+                             + ("a free top's modes (scaled_batch of model.with_top_inertia)"
+                                if drive.model == "pi" else "the top's participation factors")
+                             + ": use the stiff drive, or scaled modes (calibrate --structure)")
     if effects.has_extra:
         raise StickslipError(f"[top_drive] model = {drive.model!r} cannot run with [operation] "
                              "mud_damping > 0 (its terms assume a constant top speed): set one of "
@@ -293,7 +295,7 @@ def _top_outputs(out: dict, top_speed_out, drive, distributed: bool, top_speed: 
 def _drive_arguments(drive, model: ModalModel, n: int, dt: float, modal_batch=None) -> dict:
     """The kernel's top-drive arguments (stiff: code 0 and placeholders), the PI gains checked
     against the explicit step's stability limit."""
-    from stickslip.model.top_drive import KERNEL_CODE, pi_stability_limit
+    from stickslip.model.top_drive import KERNEL_CODE
 
     one = np.zeros(1)
     if drive is None:
@@ -301,18 +303,10 @@ def _drive_arguments(drive, model: ModalModel, n: int, dt: float, modal_batch=No
                 "drive_kp": one, "drive_ki": one.copy(), "drive_speed": one.copy()}
     if drive.model == "pi":
         kp, ki = drive.gains(n)
-        pairs = {(float(a), float(b)) for a, b in zip(kp, ki)}
-        if len(pairs) > 64:  # the corners of the gains' range
-            pairs = {(float(a), float(b)) for a in (kp.min(), kp.max()) for b in (ki.min(), ki.max())}
-        for a, b in sorted(pairs, reverse=True):
-            limit = pi_stability_limit(model, a, b)
-            if dt > limit:
-                raise StickslipError(
-                    f"[top_drive] kp {a:.4g}, ki {b:.4g} with inertia {drive.inertia:.4g} need "
-                    f"dt <= {limit:.4g} s (the explicit step's stability with the drive's feedback), "
-                    f"got {dt:.4g} s; lower the gains or dt")
+        _check_pi_stability(drive, model, modal_batch, kp, ki, dt)
+        phi = model.phi_top if modal_batch is None else modal_batch.phi_top
         return {"drive": KERNEL_CODE["pi"], "n_drive": 1, "drive_dt": 1.0,
-                "drive_phi": np.ascontiguousarray(model.phi_top, float), "drive_kp": kp,
+                "drive_phi": np.ascontiguousarray(phi, float), "drive_kp": kp,
                 "drive_ki": ki, "drive_speed": one.copy()}
     gamma = model.top_drive_participation if modal_batch is None else modal_batch.top_drive_participation
     check(gamma is not None, "top_drive", "measured",
@@ -321,6 +315,29 @@ def _drive_arguments(drive, model: ModalModel, n: int, dt: float, modal_batch=No
             "drive_dt": 1.0 / float(drive.rate),
             "drive_phi": np.ascontiguousarray(gamma, float),
             "drive_kp": one, "drive_ki": one.copy(), "drive_speed": drive.speed}
+
+
+def _check_pi_stability(drive, model: ModalModel, modal_batch, kp, ki, dt: float) -> None:
+    """Refuse PI gains beyond the explicit step's stability limit (per realization with
+    per-realization modes, else per distinct pair of gains)."""
+    from stickslip.model.top_drive import pi_stability_limit, pi_stability_limits
+
+    if modal_batch is not None:
+        limits = pi_stability_limits(modal_batch.omega, modal_batch.damping_ratio,
+                                     modal_batch.phi_top, kp, ki)
+        worst = int(np.argmin(limits))
+        cases = [(float(kp[worst]), float(ki[worst]), float(limits[worst]))]
+    else:
+        pairs = {(float(a), float(b)) for a, b in zip(kp, ki)}
+        if len(pairs) > 64:  # the corners of the gains' range
+            pairs = {(float(a), float(b)) for a in (kp.min(), kp.max()) for b in (ki.min(), ki.max())}
+        cases = [(a, b, pi_stability_limit(model, a, b)) for a, b in sorted(pairs, reverse=True)]
+    for a, b, limit in cases:
+        if dt > limit:
+            raise StickslipError(
+                f"[top_drive] kp {a:.4g}, ki {b:.4g} with inertia {drive.inertia:.4g} need "
+                f"dt <= {limit:.4g} s (the explicit step's stability with the drive's feedback), "
+                f"got {dt:.4g} s; lower the gains or dt")
 
 
 VARIABLE_ATTRS = {k: SERIES_ATTRS[k] for k in ("bit_speed", "bit_torque", "bit_acceleration",
