@@ -245,3 +245,21 @@ def test_structural_unknowns_scale_the_modes_as_a_reassembled_string_would():
     np.testing.assert_allclose(batch.damping_ratio[0], again.damping_ratio, rtol=0)
     with pytest.raises(ValueError, match="structure must name only stiffness, inertia, damping"):
         Calibration(config, structure=("mass",))._check()
+
+
+def test_a_pi_drives_gain_is_a_structural_unknown_only_with_a_pi_drive():
+    from stickslip.config.write import replace
+    from stickslip.errors import StickslipError
+    from stickslip.identify.calibration_result import structure_at
+
+    stiff = load_config(example_config_path())
+    with pytest.raises(StickslipError, match=r"structure must name drive_gain only with \[top_drive\] model = \"pi\""):
+        Calibration(stiff, structure=("drive_gain",))._check()
+    pi = replace(stiff, top_drive={"model": "pi", "inertia": 2900.0, "kp": 38e3, "ki": 100e3})
+    prior = default_prior("hysteretic", {k: getattr(pi.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")},
+                          structure=("drive_gain",), kp=38e3)
+    i = prior.names.index("drive_kp")
+    assert (prior.lower[i], prior.upper[i]) == (38e3 / 4, 38e3 * 4) and prior.log[i]
+    # the calibrated model: the drive's inertia scales with every other inertia, kp is written
+    written = structure_at(pi, {"inertia_scale": 2.0, "drive_kp": 5e4})["top_drive"]
+    assert written == {"model": "pi", "inertia": 5800.0, "kp": 5e4, "ki": 100e3}

@@ -508,7 +508,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--structure", default="",
                    help="structural unknowns calibrated with the law, comma-separated: stiffness "
                         "(a scale on every shear modulus), inertia (on every density and the bit "
-                        "inertia), damping (the first mode's ratio); for a well or rig whose "
+                        "inertia), damping (the first elastic mode's ratio), drive_gain (a PI "
+                        "top drive's kp); for a well or rig whose "
                         "geometry is not known exactly (docs/calibration.md)")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)

@@ -30,6 +30,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time as _time
 from dataclasses import dataclass, field
@@ -107,8 +108,10 @@ class Prior:
 
 EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static_ratio - 1 alike)
 # structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
-# stiffness and inertia, and the first mode's damping ratio within a factor of the config's
-STRUCTURE = {"stiffness": "stiffness_scale", "inertia": "inertia_scale", "damping": "damping_ratio_1"}
+# stiffness and inertia, the first elastic mode's damping ratio and a PI drive's kp within a
+# factor of the config's
+STRUCTURE = {"stiffness": "stiffness_scale", "inertia": "inertia_scale", "damping": "damping_ratio_1",
+             "drive_gain": "drive_kp"}
 STRUCTURE_SCALE = 4.0
 STRUCTURE_DAMPING_FACTOR = 4.0
 
@@ -122,7 +125,7 @@ def config_effects(config) -> dict:
 
 
 def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None,
-                  structure: tuple = (), damping_1: float = 0.005) -> Prior:
+                  structure: tuple = (), damping_1: float = 0.005, kp: float = 1.0) -> Prior:
     """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
     the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
     ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
@@ -147,7 +150,7 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
     for kind in structure:
         names.append(STRUCTURE[kind]), log.append(True)
         f = STRUCTURE_DAMPING_FACTOR if kind == "damping" else STRUCTURE_SCALE
-        v = damping_1 if kind == "damping" else 1.0
+        v = {"damping": damping_1, "drive_gain": kp}.get(kind, 1.0)
         lower.append(v / f), upper.append(min(v * f, 0.5) if kind == "damping" else v * f)
     lower, upper = np.array(lower), np.array(upper)
     for i, name in enumerate(names):
@@ -325,7 +328,10 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     n = theta.shape[0]
     values = {name: theta[:, i] for i, name in enumerate(setup.names)}
     effects = config.solver_effects({k: v for k, v in values.items() if k in effect_parameters()})
-    modal = _structure_batch(model, values, n)
+    if "drive_kp" in values:
+        effects = dataclasses.replace(effects, top_drive=dataclasses.replace(
+            effects.top_drive, kp=np.asarray(values["drive_kp"], float)))
+    modal = _structure_batch(model, values, n, effects.drive)
     rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
     n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
@@ -370,12 +376,15 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     return out, ind, ((noisy_w, noisy_q) if want_series else None)
 
 
-def _structure_batch(model, values: dict, n: int):
-    """Per-row modes for calibrated structural unknowns (None without any)."""
-    if not any(name in values for name in STRUCTURE.values()):
+def _structure_batch(model, values: dict, n: int, drive=None):
+    """Per-row modes for calibrated structural unknowns (None without any; a PI drive's gain
+    alone needs none): the free-top modes under a PI ``drive``."""
+    if not any(name in values for name in STRUCTURE.values() if name != "drive_kp"):
         return None
     from stickslip.model.random_structure import scaled_batch
 
+    if drive is not None and drive.model == "pi":
+        model = model.with_top_inertia(drive.inertia)
     one = np.ones(n)
     return scaled_batch(model, values.get("stiffness_scale", one), values.get("inertia_scale", one),
                         values.get("damping_ratio_1"))
@@ -639,6 +648,8 @@ class Calibration:
               "be an integer >= 0")
         unknown = [k for k in self.structure if k not in STRUCTURE]
         check(not unknown, "structure", ",".join(unknown), f"name only {', '.join(STRUCTURE)}")
+        check("drive_gain" not in self.structure or self.config.top_drive.model == "pi",
+              "structure", "drive_gain", "name drive_gain only with [top_drive] model = \"pi\" (its kp)")
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise
@@ -692,8 +703,8 @@ class Calibration:
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values
         for kind in self.structure:  # the structure at the config's
-            start[STRUCTURE[kind]] = (float(self.config.modal_model().damping_ratio[0])
-                                      if kind == "damping" else 1.0)
+            start[STRUCTURE[kind]] = {"damping": float(self.config.modal_model().damping_ratio[0]),
+                                      "drive_gain": float(self.config.top_drive.kp)}.get(kind, 1.0)
         if law == "hysteretic":
             start["g1g2"] = p["g1g2"] if "g1g2" in p else p["g1"] * p["g2"]
         try:
@@ -713,7 +724,8 @@ class Calibration:
         start = self._start(record, self.config.bit.law)
         bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
-                              self.structure, float(self.config.modal_model().damping_ratio[0]))
+                              self.structure, float(self.config.modal_model().damping_ratio[0]),
+                              float(self.config.top_drive.kp))
         need = 3 * _features(np.zeros((1, len(prior.names)))).shape[1]
         check(self.simulations_per_round >= need, "simulations_per_round",
               self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "

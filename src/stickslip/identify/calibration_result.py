@@ -140,7 +140,8 @@ class CalibrationResult:
 def structure_at(config, values: dict) -> dict:
     """``drillstring`` and ``model`` settings of ``config`` with calibrated structural unknowns
     applied (``stiffness_scale`` on every shear modulus, ``inertia_scale`` on every density and
-    the bit inertia, ``damping_ratio_1`` as the first mode's ratio); {} without any."""
+    the bit inertia and a PI drive's inertia, ``damping_ratio_1`` as the first elastic mode's
+    ratio, ``drive_kp`` as the PI drive's kp); {} without any."""
     import dataclasses
 
     out = {}
@@ -155,6 +156,10 @@ def structure_at(config, values: dict) -> dict:
                                                  shear_modulus=ds.shear_modulus * s_k,
                                                  density=ds.density * s_j,
                                                  bit_inertia=ds.bit_inertia * s_j)
+    td = config.top_drive
+    if td.model == "pi" and (s_j is not None or "drive_kp" in values):
+        out["top_drive"] = {"model": "pi", "inertia": td.inertia * float(s_j or 1.0),
+                            "kp": float(values.get("drive_kp", td.kp)), "ki": td.ki}
     if "damping_ratio_1" in values:
         ratios = list(config.model.damping_ratios)
         if len(ratios) == 1:
