@@ -337,9 +337,10 @@ def figure_speed_compare(campaign, record, path, window=60.0):
     sel = record.time.values <= t0 + window
     ax.plot(record.time.values[sel] - t0, record.bit_speed.values[sel], "k", lw=1, label="measured")
     if campaign.speed.shape[0]:
-        periods = campaign.indicators.get("period", np.array([]))
-        r = int(np.nanargmin(np.abs(periods[: campaign.speed.shape[0]] - np.nanmedian(periods)))) \
-            if periods.size else 0
+        periods = np.asarray(campaign.indicators.get("period", np.array([])))[: campaign.speed.shape[0]]
+        # the realization of the median period (the first where none has a period)
+        r = int(np.nanargmin(np.abs(periods - np.nanmedian(periods)))) \
+            if np.isfinite(periods).any() else 0
         keep = (campaign.time >= campaign.transient) & (campaign.time <= campaign.transient + window)
         ax.plot(campaign.time[keep] - campaign.transient, campaign.speed[r, keep], color="C3", lw=1,
                 label=f"simulated (realization {r}, median period)")

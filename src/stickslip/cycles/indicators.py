@@ -150,6 +150,13 @@ def plot_convergence(tables: dict, path=None):
     import matplotlib.pyplot as plt
 
     names = list(tables)
+    if not names:  # no indicator with two finite values (e.g. no realization in stick-slip)
+        fig, ax = plt.subplots(figsize=(6, 2))
+        ax.text(0.5, 0.5, "no indicator has two finite values: nothing converges", ha="center")
+        ax.set_axis_off()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        return
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), squeeze=False)
     for ax, name in zip(axes[0], names):
         rows = tables[name]["rows"]
