@@ -16,7 +16,11 @@ top is held at the record's mean top speed (``--drive stiff``); ``--drive measur
 model's top follow the record's top-speed channel (dropouts cleaned, 20 Hz low-pass), from 10 s
 (the simulations' start-up) before each window. On this record the measured drive fits worse
 (``docs/top_drive.md``, ``experiments/RESULTS.md``): driven by the encoder's top speed, the
-stand-in's bit torque swings about 3 times the measured one.
+stand-in's bit torque swings about 3 times the measured one. ``--drive pi`` takes the structure
+and the drive from the record's momentum balances (``stickslip.identify.momentum``: bit inertia,
+shaft stiffness and damping, the motor's torque-speed line) and calibrates the law only; it
+prints the stand-in's cycle under the law's least-squares fit (the seed law, which cannot hold
+the record's flat low-speed torque, lets the bit turn round before it stops).
 """
 
 from __future__ import annotations
@@ -26,6 +30,8 @@ import json
 import time
 from pathlib import Path
 
+import numpy as np
+
 HERE = Path(__file__).resolve().parent
 RIG = HERE.parents[2] / "shared" / "data" / "rig" / "175_completo_1.mat"
 MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_complete",
@@ -33,11 +39,71 @@ MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_co
 CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 
 
+MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
+
+
+def pi_standin(config, record) -> tuple:
+    """The stand-in rescaled to the structure the record's momentum balances give (bit inertia,
+    shaft stiffness and damping: ``stickslip.identify.momentum``) under a PI drive of the motor's
+    least-squares line (kp). The top's inertia is not determined (about 0 +- 5e-5 kg m2 on both
+    windows): it is taken as the smallest for which the shaft's damping c stays an underdamped
+    modal ratio (<= 0.9); ki (0 +- 0.04, not determined either) as kp / 1 s, a slow integral that
+    holds the window's operating speed as the stiff drive does. Returns (config, facts)."""
+    from stickslip.config.write import replace
+    from stickslip.identify.calibration_result import structure_at
+    from stickslip.identify.momentum import drive_line, shaft_balance
+
+    shaft = shaft_balance(record)
+    line = drive_line(record, shaft["inertia"])
+    model = config.modal_model()
+    j_b = 1.0 / float(model.phi_bit[0]) ** 2  # the stand-in's one mode: mass-normalised
+    k = float(model.omega[0]) ** 2 * j_b
+    reduced = (shaft["damping"] / (2 * MAX_RATIO)) ** 2 / shaft["stiffness"]
+    inertia = max(line["inertia"], reduced * shaft["inertia"] / (shaft["inertia"] - reduced))
+    mu = inertia * shaft["inertia"] / (inertia + shaft["inertia"])
+    ratio = shaft["damping"] / (2 * np.sqrt(shaft["stiffness"] * mu))
+    scaled = structure_at(config, {"stiffness_scale": shaft["stiffness"] / k,
+                                   "inertia_scale": shaft["inertia"] / j_b})
+    config = replace(config, **scaled, model={"damping_ratios": (float(ratio),)},
+                     top_drive={"model": "pi", "inertia": float(inertia), "kp": line["kp"],
+                                "ki": line["kp"] / 1.0})
+    return config, {"shaft": shaft, "drive_line": line, "top_inertia": inertia, "damping_ratio": ratio}
+
+
+def least_squares_cycle(config, record, top: float) -> dict:
+    """The stand-in's cycle with the law's least-squares fit on ``record`` (no fluctuation,
+    20 s, the last 10 s read): bit and top speed ranges, bit torque range, period of the
+    bit-speed peaks."""
+    from scipy.signal import find_peaks
+
+    from stickslip.config.write import replace
+    from stickslip.cycles.segmentation import segment
+    from stickslip.identify.least_squares import LawIdentification
+    from stickslip.solver.scheme import simulate
+
+    law = config.bit.law
+    fitted = LawIdentification(law=law, a1=config.bit.a1, per_cycle=False, n_starts=3).fit(
+        record, segment(record, omega=top)).parameters_
+    keys = ("a0", "a2", "a3") + (("g1", "g2") if law == "hysteretic" else ())
+    config = replace(config, bit={k: float(fitted[k]) for k in keys if k in fitted})
+    ds = simulate(config.modal_model(), config.bit.build(), top_speed=top, duration=20.0,
+                  dt=config.simulation.dt, output_rate=1000.0, effects=config.solver_effects())
+    late = ds.time.values >= 10.0
+    bit, top_w = ds.bit_speed.values[late], ds.top_speed.values[late]
+    torque = ds.bit_torque.values[late]
+    peaks, _ = find_peaks(bit, prominence=0.2 * float(np.ptp(bit)) + 1e-12)
+    return {"law": {k: float(fitted[k]) for k in keys if k in fitted},
+            "bit_speed": (float(bit.min()), float(bit.max())),
+            "top_speed": (float(top_w.min()), float(top_w.max())),
+            "bit_torque": (float(torque.min()), float(torque.max())),
+            "period": float(np.median(np.diff(peaks))) / 1000.0 if peaks.size > 2 else float("nan")}
+
+
 def _drive(config, start: float, drive: str):
     """``config`` with the top following the record's top speed from record time ``start``."""
     from stickslip.config.write import replace
 
-    if drive == "stiff":
+    if drive in ("stiff", "pi"):
         return config
     return replace(config, top_drive={"model": "measured", "record": str(RIG), "map": dict(MAP),
                                       "speed_unit": "rpm", "start": float(start)})
@@ -72,9 +138,15 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
 
     top = mean_top_speed(CALIBRATE)
     config = _drive(replace(stand_in, operation={"top_speed": top}), CALIBRATE[0] - TRANSIENT, drive)
+    facts = {}
+    if drive == "pi":  # the structure and drive from the record's balances; the law calibrated
+        config, facts = pi_standin(config, load_record(RIG, mapping=MAP, speed_unit="rpm", start=CALIBRATE[0],
+                                                       end=CALIBRATE[1], clean=True, nan="interpolate"))
+        facts["least_squares_cycle"] = least_squares_cycle(config, fit, top)
+        print(_pi_text(facts))
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
-                      structure=("stiffness", "inertia", "damping")).fit(fit)
+                      structure=() if drive == "pi" else ("stiffness", "inertia", "damping")).fit(fit)
     model_path, _ = cal.write_model(out / "model.toml")
     (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
     store = out / "predictive.zarr"
@@ -94,29 +166,47 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     period, peak = rows["period"], rows["speed_max"]
     result = {
         "inside": len(inside), "indicators": len(rows), "outside": sorted(set(rows) - set(inside)),
-        "period_error": period["simulated_median"] / period["measured"] - 1,
-        "peak_speed_error": peak["simulated_median"] / peak["measured"] - 1,
+        "period_error": _ratio(period) - 1, "peak_speed_error": _ratio(peak) - 1, **facts,
         "top_speed": top, "held_out_top_speed": predictive.operation.top_speed, "posterior": {k: cal.posterior_[k]["median"] for k in cal.posterior_},
         "wall_s": time.perf_counter() - started}
     print(f"rig, held-out 39-48 s: {result['inside']} of {result['indicators']} indicators inside "
           f"the 95 % bands; outside: {', '.join(result['outside']) or '-'}")
-    print(f"  period {period['measured']:.4g} s measured, {period['simulated_median']:.4g} s simulated "
-          f"median ({100 * result['period_error']:+.1f} %); peak bit speed {peak['measured']:.4g} "
-          f"measured, {peak['simulated_median']:.4g} rad/s simulated ({100 * result['peak_speed_error']:+.1f} %)")
+    print(f"  period {period['measured']:.4g} s measured, {_ratio(period) * period['measured']:.4g} s "
+          f"simulated median ({100 * result['period_error']:+.1f} %); peak bit speed {peak['measured']:.4g} "
+          f"measured, {_ratio(peak) * peak['measured']:.4g} rad/s simulated ({100 * result['peak_speed_error']:+.1f} %)")
     print("  posterior medians: " + ", ".join(f"{k} {v:.4g}" for k, v in result["posterior"].items()))
-    shown = ("the record's top speed" if drive == "measured" else
-             f"held at the windows' mean top speeds, {top:.3g} and {predictive.operation.top_speed:.3g} rad/s")
+    speeds = f"the windows' mean top speeds, {top:.3g} and {predictive.operation.top_speed:.3g} rad/s"
+    shown = {"measured": "the record's top speed", "pi": f"a PI drive set at {speeds}"}.get(
+        drive, f"held at {speeds}")
     print(f"  top: {shown}; {result['wall_s']:.0f} s; outputs in {out}")
     return result
+
+
+def _ratio(row: dict) -> float:
+    """Simulated median over measured (NaN where no realization gives the indicator)."""
+    return float("nan") if row["simulated_median"] is None else row["simulated_median"] / row["measured"]
+
+
+def _pi_text(facts: dict) -> str:
+    sh, ln, c = facts["shaft"], facts["drive_line"], facts["least_squares_cycle"]
+    return (f"  momentum balances, 30-39 s: bit inertia {sh['inertia']:.3g} kg m2, shaft {sh['stiffness']:.3g} "
+            f"N m/rad, damping {sh['damping']:.3g} N m s/rad (R2 {sh['r2']:.2f}); motor line kp "
+            f"{ln['kp']:.3g} N m s/rad, no-load speed {ln['no_load_speed']:.3g} rad/s, top inertia "
+            f"{ln['inertia']:.2g} kg m2, ki {ln['ki']:.2g} (R2 {ln['r2']:.2f}); PI stand-in: top "
+            f"inertia {facts['top_inertia']:.3g} kg m2, elastic mode's ratio {facts['damping_ratio']:.3g}"
+            + "\n  its cycle with the law's least-squares fit (no fluctuation): bit speed {:.3g} to {:.3g}, "
+              "top speed {:.3g} to {:.3g} rad/s, bit torque {:.3g} to {:.3g} N m, period {:.3g} s".format(
+                *c["bit_speed"], *c["top_speed"], *c["bit_torque"], c["period"]))
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="rig-out")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--drive", choices=("stiff", "measured"), default="stiff",
-                        help="hold the top at the record's mean speed (default) or follow the "
-                             "record's top-speed channel")
+    parser.add_argument("--drive", choices=("stiff", "measured", "pi"), default="stiff",
+                        help="hold the top at the record's mean speed (default), follow the "
+                             "record's top-speed channel, or a PI drive and structure from the "
+                             "record's momentum balances (the law calibrated)")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed)
