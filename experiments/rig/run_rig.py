@@ -70,10 +70,10 @@ def pi_standin(config, record) -> tuple:
     return config, {"shaft": shaft, "drive_line": line, "top_inertia": inertia, "damping_ratio": ratio}
 
 
-def least_squares_cycle(config, record, top: float) -> dict:
+def least_squares_cycle(config, record, top: float, figure=None) -> dict:
     """The stand-in's cycle with the law's least-squares fit on ``record`` (no fluctuation,
     20 s, the last 10 s read): bit and top speed ranges, bit torque range, period of the
-    bit-speed peaks."""
+    bit-speed peaks; with ``figure`` (a path) the cycles beside the record's."""
     from scipy.signal import find_peaks
 
     from stickslip.config.write import replace
@@ -92,11 +92,43 @@ def least_squares_cycle(config, record, top: float) -> dict:
     bit, top_w = ds.bit_speed.values[late], ds.top_speed.values[late]
     torque = ds.bit_torque.values[late]
     peaks, _ = find_peaks(bit, prominence=0.2 * float(np.ptp(bit)) + 1e-12)
+    if figure is not None:
+        _cycle_figure(record, ds.time.values[late], bit, top_w, torque, figure)
     return {"law": {k: float(fitted[k]) for k in keys if k in fitted},
             "bit_speed": (float(bit.min()), float(bit.max())),
             "top_speed": (float(top_w.min()), float(top_w.max())),
             "bit_torque": (float(torque.min()), float(torque.max())),
             "period": float(np.median(np.diff(peaks))) / 1000.0 if peaks.size > 2 else float("nan")}
+
+
+def _cycle_figure(record, t, bit, top, torque, path, span: float = 1.5) -> None:
+    """Measured and simulated cycles: bit and top speed, bit torque, torque against speed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4))
+    tm = record.time.values
+    sel, sim = tm <= tm[0] + span, t <= t[0] + span
+    ax[0].plot(tm[sel] - tm[0], record.bit_speed.values[sel], "k", lw=1, label="bit, measured")
+    ax[0].plot(tm[sel] - tm[0], record.top_speed.values[sel], color="0.6", lw=1, label="top, measured")
+    ax[0].plot(t[sim] - t[0], bit[sim], "C3", lw=1, label="bit, PI stand-in")
+    ax[0].plot(t[sim] - t[0], top[sim], "C0", lw=1, label="top, PI stand-in")
+    ax[0].set(xlabel="time (s)", ylabel="speed (rad/s)")
+    ax[1].plot(tm[sel] - tm[0], record.bit_torque.values[sel], "k", lw=1, label="measured")
+    ax[1].plot(t[sim] - t[0], torque[sim], "C3", lw=1, label="PI stand-in")
+    ax[1].set(xlabel="time (s)", ylabel="bit torque (N m)")
+    ax[2].plot(record.bit_speed.values, record.bit_torque.values, ".", color="k", ms=1, label="measured")
+    ax[2].plot(bit, torque, ".", color="C3", ms=1, label="PI stand-in")
+    ax[2].set(xlabel="bit speed (rad/s)", ylabel="bit torque (N m)")
+    for a in ax:
+        a.grid(alpha=0.3), a.legend(fontsize=7)
+    fig.suptitle("Test rig, 30-39 s, against the PI stand-in with the law's least-squares fit "
+                 "(no fluctuation)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _drive(config, start: float, drive: str):
@@ -140,9 +172,11 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
     config = _drive(replace(stand_in, operation={"top_speed": top}), CALIBRATE[0] - TRANSIENT, drive)
     facts = {}
     if drive == "pi":  # the structure and drive from the record's balances; the law calibrated
-        config, facts = pi_standin(config, load_record(RIG, mapping=MAP, speed_unit="rpm", start=CALIBRATE[0],
-                                                       end=CALIBRATE[1], clean=True, nan="interpolate"))
-        facts["least_squares_cycle"] = least_squares_cycle(config, fit, top)
+        cleaned = load_record(RIG, mapping=MAP, speed_unit="rpm", start=CALIBRATE[0],
+                              end=CALIBRATE[1], clean=True, nan="interpolate")
+        config, facts = pi_standin(config, cleaned)
+        facts["least_squares_cycle"] = least_squares_cycle(config, cleaned, top,
+                                                           figure=out / "pi_cycle.png")
         print(_pi_text(facts))
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
