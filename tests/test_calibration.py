@@ -255,6 +255,9 @@ def test_a_pi_drives_gain_is_a_structural_unknown_only_with_a_pi_drive():
     stiff = load_config(example_config_path())
     with pytest.raises(StickslipError, match=r"structure must name drive_gain only with \[top_drive\] model = \"pi\""):
         Calibration(stiff, structure=("drive_gain",))._check()
+    unset = replace(stiff, top_drive={"model": "pi", "inertia": 2900.0, "kp": 0.0, "ki": 0.0})
+    with pytest.raises(StickslipError, match=r"\[top_drive\] kp must be > 0 with structure drive_gain"):
+        Calibration(unset, structure=("drive_gain",))._check()
     pi = replace(stiff, top_drive={"model": "pi", "inertia": 2900.0, "kp": 38e3, "ki": 100e3})
     prior = default_prior("hysteretic", {k: getattr(pi.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")},
                           structure=("drive_gain",), kp=38e3)

@@ -83,3 +83,13 @@ def test_report_builds_with_figures_and_its_table_matches_the_indicators(right, 
         assert row["measured"] == pytest.approx(float(ind[row["indicator"]][0]), rel=1e-12)
         assert f"<td>{row['measured']:.4g}</td>" in html
     assert re.search(r"\d+ of 10</b>\s+indicators are consistent", html)
+
+
+def test_the_convergence_figure_of_a_campaign_without_cycles(tmp_path):
+    """No indicator with two finite values (no realization in stick-slip): a figure that says so,
+    written or returned, as with indicators."""
+    from stickslip.cycles.indicators import plot_convergence
+
+    fig = plot_convergence({}, None)
+    assert "nothing converges" in fig.axes[0].texts[0].get_text()
+    assert plot_convergence({}, tmp_path / "c.png") is not None and (tmp_path / "c.png").is_file()

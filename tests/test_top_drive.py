@@ -425,6 +425,41 @@ def test_a_pi_drive_runs_on_per_realization_modes(name):
     assert np.max(np.abs(scaled["bit_speed"][1] - shared["bit_speed"][1])) > 0.1
 
 
+def _pi_limit_reference(model, kp, ki):
+    """The explicit step's limit with the PI feedback as first written (one model, a Python
+    bisection over the eigenvalues): the reference of the vectorised rows."""
+    m = model.modes
+    psi = np.asarray(model.phi_top, float)
+    a = np.zeros((2 * m, 2 * m))
+    a[:m, m:] = np.eye(m)
+    a[m:, :m] = -np.diag(model.omega**2) - ki * np.outer(psi, psi)
+    a[m:, m:] = -np.diag(2 * model.damping_ratio * model.omega) - kp * np.outer(psi, psi)
+    lam = np.linalg.eigvals(a)
+    lam = lam[np.abs(lam) > 1e-12]
+    lo, hi = 0.0, 4.0 / float(np.max(np.abs(lam)))
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        z = mid * lam
+        ok = float(np.max(np.abs(1.0 + z + 0.5 * z * z))) - 1.0 - 1e-12 <= 0.0
+        lo, hi = (mid, hi) if ok else (lo, mid)
+    return lo
+
+
+def test_scaled_free_top_modes_keep_the_rigid_rotation():
+    """damping_1 is the first elastic mode's; the rigid rotation stays undamped, with no explicit
+    limit of its own."""
+    from stickslip.model.random_structure import scaled_batch, stability_limits
+
+    _, rig = _rig()
+    free = rig.with_top_inertia(0.02)
+    batch = scaled_batch(free, np.array([1.0, 2.0]), np.array([1.0, 0.5]), np.array([0.1, 0.3]))
+    assert np.all(batch.omega[:, 0] == 0.0) and np.all(batch.damping_ratio[:, 0] == 0.0)
+    assert np.array_equal(batch.damping_ratio[:, 1], [0.1, 0.3])
+    assert np.all(batch.top_torque_row[:, 0] == 0.0)
+    limits = stability_limits(batch.omega, batch.damping_ratio)
+    assert np.all(np.isinf(limits[:, 0])) and np.all(np.isfinite(limits[:, 1]))
+
+
 def test_the_pi_stability_limit_of_each_row_is_the_single_models():
     from stickslip.model.random_structure import scaled_batch
     from stickslip.model.top_drive import pi_stability_limit, pi_stability_limits
@@ -438,6 +473,11 @@ def test_the_pi_stability_limit_of_each_row_is_the_single_models():
         other = modal_model(_scaled_string(_rig()[0], s_k[i], s_j[i]), elements=1, modes=1,
                             damping_ratios=(0.02,)).with_top_inertia(0.02 * s_j[i])
         assert rows[i] == pytest.approx(pi_stability_limit(other, kp[i], 6.0), rel=1e-6)
+        assert rows[i] == pytest.approx(_pi_limit_reference(other, kp[i], 6.0), rel=1e-6)
+    with pytest.raises(StickslipError, match="kp must be finite"):
+        pi_stability_limits(batch.omega, batch.damping_ratio, batch.phi_top, np.nan, 6.0)
+    with pytest.raises(StickslipError, match="ki must be a number or 3 values"):
+        pi_stability_limits(batch.omega, batch.damping_ratio, batch.phi_top, kp, np.ones(2))
     string, rig = _rig()
     law = law_from_parameters("reversible", **{k: np.full(3, v) for k, v in RIG_LAW.items()})
     worst = float(rows.min())
@@ -474,3 +514,25 @@ def test_the_momentum_balances_recover_a_simulated_rigs_structure_and_drive():
     assert line["ki"] == pytest.approx(6.0, rel=0.02)
     assert line["inertia"] == pytest.approx(0.02 + shaft_inertia / 3, rel=0.02)
     assert line["r2"] > 0.99 and fit["r2"] > 0.99
+
+
+def test_the_momentum_balances_refuse_what_they_cannot_fit():
+    from stickslip.identify.momentum import drive_line, shaft_balance
+    from stickslip.records.read import record_from_arrays
+
+    t = np.arange(3000) / 1000.0
+    w = 5 + np.sin(20 * t)
+    no_top = record_from_arrays(t, w, 2 + 0.1 * w, source="no top")
+    with pytest.raises(StickslipError, match="record must have a top_speed column"):
+        shaft_balance(no_top)
+    record = record_from_arrays(t, w, 2 + 0.1 * w, top_speed=5 + np.cos(20 * t), source="r")
+    with pytest.raises(StickslipError, match="lag must be a finite number >= 0"):
+        shaft_balance(record, lag=-0.01)
+    with pytest.raises(StickslipError, match="bit_inertia must be a finite number"):
+        drive_line(record, float("nan"))
+    short = record_from_arrays(t[:20], w[:20], w[:20], top_speed=w[:20], source="short")
+    with pytest.raises(StickslipError, match="record must be longer than"):
+        shaft_balance(short)
+    holed = record_from_arrays(t, w, w, top_speed=np.where(t > 1, w, np.nan), source="holed")
+    with pytest.raises(StickslipError, match="top_speed must be finite"):
+        shaft_balance(holed)

@@ -39,6 +39,7 @@ MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_co
 CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 
 
+RATE = 1000.0  # Hz: the least-squares cycle's output
 MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
 
 
@@ -59,6 +60,10 @@ def pi_standin(config, record) -> tuple:
     j_b = 1.0 / float(model.phi_bit[0]) ** 2  # the stand-in's one mode: mass-normalised
     k = float(model.omega[0]) ** 2 * j_b
     reduced = (shaft["damping"] / (2 * MAX_RATIO)) ** 2 / shaft["stiffness"]
+    if not (shaft["stiffness"] > 0 and 0 < reduced < shaft["inertia"]):
+        raise SystemExit(f"rig: the balances' shaft (k {shaft['stiffness']:.3g} N m/rad, c "
+                         f"{shaft['damping']:.3g} N m s/rad, J_b {shaft['inertia']:.3g} kg m2) "
+                         f"has no top inertia with a modal damping ratio <= {MAX_RATIO}")
     inertia = max(line["inertia"], reduced * shaft["inertia"] / (shaft["inertia"] - reduced))
     mu = inertia * shaft["inertia"] / (inertia + shaft["inertia"])
     ratio = shaft["damping"] / (2 * np.sqrt(shaft["stiffness"] * mu))
@@ -87,7 +92,7 @@ def least_squares_cycle(config, record, top: float, figure=None) -> dict:
     keys = ("a0", "a2", "a3") + (("g1", "g2") if law == "hysteretic" else ())
     config = replace(config, bit={k: float(fitted[k]) for k in keys if k in fitted})
     ds = simulate(config.modal_model(), config.bit.build(), top_speed=top, duration=20.0,
-                  dt=config.simulation.dt, output_rate=1000.0, effects=config.solver_effects())
+                  dt=config.simulation.dt, output_rate=RATE, effects=config.solver_effects())
     late = ds.time.values >= 10.0
     bit, top_w = ds.bit_speed.values[late], ds.top_speed.values[late]
     torque = ds.bit_torque.values[late]
@@ -98,7 +103,7 @@ def least_squares_cycle(config, record, top: float, figure=None) -> dict:
             "bit_speed": (float(bit.min()), float(bit.max())),
             "top_speed": (float(top_w.min()), float(top_w.max())),
             "bit_torque": (float(torque.min()), float(torque.max())),
-            "period": float(np.median(np.diff(peaks))) / 1000.0 if peaks.size > 2 else float("nan")}
+            "period": float(np.median(np.diff(peaks))) / RATE if peaks.size > 2 else float("nan")}
 
 
 def _cycle_figure(record, t, bit, top, torque, path, span: float = 1.5) -> None:

@@ -154,11 +154,10 @@ def plot_convergence(tables: dict, path=None):
         fig, ax = plt.subplots(figsize=(6, 2))
         ax.text(0.5, 0.5, "no indicator has two finite values: nothing converges", ha="center")
         ax.set_axis_off()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        return
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), squeeze=False)
-    for ax, name in zip(axes[0], names):
+        axes = None
+    else:
+        fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.6), squeeze=False)
+    for ax, name in zip(axes[0] if axes is not None else (), names):
         rows = tables[name]["rows"]
         n = np.array([r["n"] for r in rows])
         mean = np.array([r["mean"] for r in rows])

@@ -649,7 +649,11 @@ class Calibration:
         unknown = [k for k in self.structure if k not in STRUCTURE]
         check(not unknown, "structure", ",".join(unknown), f"name only {', '.join(STRUCTURE)}")
         check("drive_gain" not in self.structure or self.config.top_drive.model == "pi",
-              "structure", "drive_gain", "name drive_gain only with [top_drive] model = \"pi\" (its kp)")
+              "structure", "drive_gain", "name drive_gain only with [top_drive] model = \"pi\" "
+              f"(its kp; the config's drive is {self.config.top_drive.model!r})")
+        check("drive_gain" not in self.structure or self.config.top_drive.kp > 0, "[top_drive] kp",
+              self.config.top_drive.kp, "be > 0 with structure drive_gain (its prior is log-uniform "
+              "within a factor 4 of it)")
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise

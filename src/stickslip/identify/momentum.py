@@ -30,24 +30,31 @@ EDGE_S = 0.2  # the zero-phase filter's ends, left out of the fits
 def _channels(record, cutoff_hz: float, lag: float):
     from scipy.signal import butter, filtfilt
 
-    check("top_speed" in record, "record", record.attrs.get("source", "record"),
+    source = record.attrs.get("source", "record")
+    check("top_speed" in record, "record", source,
           "have a top_speed column (the momentum balances need the top's speed)")
     rate = float(record.attrs["sampling_rate"])
     check(0 < cutoff_hz < rate / 2, "cutoff_hz", cutoff_hz, f"be in (0, {rate / 2:g}) Hz")
+    check(np.isfinite(lag) and lag >= 0, "lag", lag, "be a finite number >= 0 s (the top "
+          "channel shifted earlier)")
+    for name in ("bit_speed", "bit_torque", "top_speed"):
+        check(bool(np.all(np.isfinite(record[name].values))), name, f"{source}: NaN or inf",
+              "be finite (load the record with clean=True, nan='interpolate')")
+    shift, edge = int(round(lag * rate)), int(round(EDGE_S * rate))
+    size = record.bit_speed.size
+    check(size > 4 * edge + shift and size > 30, "record", f"{size / rate:.3g} s",
+          f"be longer than {max(4 * edge + shift, 31) / rate:.3g} s for a momentum balance")
     b, a = butter(4, cutoff_hz / (rate / 2))
-    shift = int(round(lag * rate))
     bit = filtfilt(b, a, record.bit_speed.values)
     top = np.roll(filtfilt(b, a, record.top_speed.values), -shift)
     torque = filtfilt(b, a, record.bit_torque.values)
-    edge = int(round(EDGE_S * rate))
-    check(bit.size > 4 * edge + shift, "record", f"{bit.size / rate:.3g} s",
-          f"be longer than {(4 * edge + shift) / rate:.3g} s for a momentum balance")
     return rate, bit, top, torque, slice(edge, bit.size - edge - shift)
 
 
 def _fit(x: np.ndarray, y: np.ndarray):
     coef = np.linalg.lstsq(x, y, rcond=None)[0]
-    r2 = 1 - float(np.sum((y - x @ coef) ** 2) / np.sum((y - y.mean()) ** 2))
+    total = float(np.sum((y - y.mean()) ** 2))
+    r2 = 1 - float(np.sum((y - x @ coef) ** 2)) / total if total > 0 else float("nan")
     return coef, r2
 
 
@@ -70,7 +77,10 @@ def shaft_balance(record, *, cutoff_hz: float = 20.0, lag: float = 0.0) -> dict:
 def drive_line(record, bit_inertia: float, *, cutoff_hz: float = 20.0, lag: float = 0.0) -> dict:
     """Least-squares ``kp`` (N m s/rad), ``ki`` (N m/rad), top ``inertia`` J_t (kg m^2) and
     ``r2`` of the drive's balance, given the bit's inertia (from :func:`shaft_balance`), and
-    ``no_load_speed`` ``T_1 / kp`` (rad/s): where the motor's line crosses zero torque."""
+    ``no_load_speed`` ``T_1 / kp`` (rad/s): where the motor's line crosses zero torque (a
+    meaning only where ki ~ 0: with an integral action it holds the integral's level too)."""
+    check(np.isfinite(bit_inertia) and bit_inertia >= 0, "bit_inertia", bit_inertia,
+          "be a finite number >= 0 kg m^2")
     rate, bit, top, torque, inner = _channels(record, cutoff_hz, lag)
     t = np.arange(bit.size) / rate
     shaft = torque + bit_inertia * np.gradient(bit, 1 / rate)

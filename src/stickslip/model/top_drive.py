@@ -102,8 +102,16 @@ def pi_stability_limits(omega, damping_ratio, phi_top, kp, ki) -> np.ndarray:
     """:func:`pi_stability_limit` of each row: modes over (realization, mode), gains over
     realization (per-realization modes, as a calibration of the structure runs)."""
     omega, zeta, psi = (np.asarray(x, float) for x in (omega, damping_ratio, phi_top))
+    check(omega.ndim == 2 and zeta.shape == omega.shape == psi.shape, "modes",
+          f"shapes {omega.shape}, {zeta.shape}, {psi.shape}", "be three (realization, mode) arrays")
     n, m = omega.shape
-    kp, ki = (np.broadcast_to(np.asarray(x, float), (n,))[:, None, None] for x in (kp, ki))
+    gains = {}
+    for name, x in (("kp", kp), ("ki", ki)):
+        x = np.asarray(x, float)
+        check(x.ndim == 0 or x.shape == (n,), name, f"shape {x.shape}", f"be a number or {n} values")
+        check(bool(np.all(np.isfinite(x))), name, x.ravel()[:1].tolist(), "be finite")
+        gains[name] = np.broadcast_to(x, (n,))[:, None, None]
+    kp, ki = gains["kp"], gains["ki"]
     outer = psi[:, :, None] * psi[:, None, :]
     a = np.zeros((n, 2 * m, 2 * m))
     a[:, :m, m:] = np.eye(m)

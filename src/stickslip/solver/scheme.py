@@ -199,8 +199,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     drive, model = _drive_model(effects, model, modal_batch)
     if modal_batch is None:
         check_time_step(model, dt, params)
-    drive_args = _drive_arguments(drive, model, n, dt, modal_batch)
     modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
+    drive_args = _drive_arguments(drive, model, n, dt, modal_batch)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
     factor, factor_dt = _torque_factor(torque_factor, n, factor_rate or output_rate)
@@ -326,16 +326,18 @@ def _check_pi_stability(drive, model: ModalModel, modal_batch, kp, ki, dt: float
         limits = pi_stability_limits(modal_batch.omega, modal_batch.damping_ratio,
                                      modal_batch.phi_top, kp, ki)
         worst = int(np.argmin(limits))
-        cases = [(float(kp[worst]), float(ki[worst]), float(limits[worst]))]
+        cases = [(float(kp[worst]), float(ki[worst]), float(limits[worst]),
+                  f"(realization {worst}'s scaled modes)")]
     else:
         pairs = {(float(a), float(b)) for a, b in zip(kp, ki)}
         if len(pairs) > 64:  # the corners of the gains' range
             pairs = {(float(a), float(b)) for a in (kp.min(), kp.max()) for b in (ki.min(), ki.max())}
-        cases = [(a, b, pi_stability_limit(model, a, b)) for a, b in sorted(pairs, reverse=True)]
-    for a, b, limit in cases:
+        cases = [(a, b, pi_stability_limit(model, a, b), f"with inertia {drive.inertia:.4g}")
+                 for a, b in sorted(pairs, reverse=True)]
+    for a, b, limit, where in cases:
         if dt > limit:
             raise StickslipError(
-                f"[top_drive] kp {a:.4g}, ki {b:.4g} with inertia {drive.inertia:.4g} need "
+                f"[top_drive] kp {a:.4g}, ki {b:.4g} {where} need "
                 f"dt <= {limit:.4g} s (the explicit step's stability with the drive's feedback), "
                 f"got {dt:.4g} s; lower the gains or dt")
 
