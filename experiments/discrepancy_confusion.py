@@ -109,10 +109,12 @@ def make_record(well, hidden: dict, noise, seed, duration=300.0):
     rng = np.random.default_rng(seed)
     keep = out["time"] >= 20.0
     n = int(keep.sum())
-    return record_from_arrays(out["time"][keep] - 20.0,
-                              out["bit_speed"][0, keep] + noise[0] * rng.standard_normal(n),
-                              out["bit_torque"][0, keep] + noise[1] * rng.standard_normal(n), omega,
-                              source=f"{well}:{seed}")
+    w = out["bit_speed"][0, keep] + noise[0] * rng.standard_normal(n)
+    q = out["bit_torque"][0, keep] + noise[1] * rng.standard_normal(n)
+    # a compliant drive's record carries its top speed (a sensor as noisy as the bit's)
+    top = (out["top_speed"][0, keep] + noise[0] * rng.standard_normal(n)
+           if "top_drive" in hidden else omega)
+    return record_from_arrays(out["time"][keep] - 20.0, w, q, top, source=f"{well}:{seed}")
 
 
 def diagnose_one(case, significance, duration, law_significance=LAW_SIGNIFICANCE, gap_floor=None):

@@ -233,3 +233,39 @@ def test_a_random_torque_alone_is_explained_through_replicates_that_carry_it(mod
     assert d.explained_floor_ == pytest.approx(NULL_FACTOR * np.median(d.null_gaps_random_))
     payload = d.summary()["random_torque"]
     assert payload["torque_std"] == d.fluctuation_[0] and payload["floor"] == d.explained_floor_
+
+
+def test_a_swinging_top_speed_joins_the_gap_and_a_noisy_steady_one_does_not(model):
+    """A compliant drive's record (a PI drive, its top speed recorded with the bit's sensor
+    noise) gets the top speed's swing as a part of the gap: a stiff-drive simulation misses it
+    by many spreads, the record's own run does not; the same record with a steady, noisy top
+    channel has no such part."""
+    from stickslip.config.parse import Config
+    from stickslip.diagnose.target import RecordTarget
+    from stickslip.model.top_drive import TopDrive
+
+    from stickslip.model.bitrock.effects import SolverEffects
+    from stickslip.model.bitrock.effects.top_drive import string_inertia
+
+    j = 1.5 * string_inertia(model)
+    drive = SolverEffects(top_drive=TopDrive("pi", inertia=j, kp=5.0 * j, ki=6.0 * j))
+    out = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=100.0, effects=drive)
+    stiff = integrate(model, ReversibleLaw(), top_speed=OMEGA, duration=100.0)
+    keep = out["time"] >= 20
+    rng = np.random.default_rng(3)
+    n = int(keep.sum())
+    w, q = out["bit_speed"][0, keep], out["bit_torque"][0, keep]
+    top = out["top_speed"][0, keep] + 0.05 * rng.standard_normal(n)
+    config = Config()
+    swinging = RecordTarget(record_from_arrays(out["time"][keep] - 20, w, q, top), config)
+    steady = RecordTarget(record_from_arrays(out["time"][keep] - 20, w, q,
+                                             OMEGA + 0.05 * rng.standard_normal(n)), config)
+    assert steady.top_swing is None and swinging.top_swing is not None
+    sample, cycle = np.ones(n, bool), np.ones(swinging.seg.n_cycles, bool)
+    residual = np.zeros(n)
+    own = {"cycles": swinging.cycles, "speed": w, "torque": q, "top_speed": top}
+    still = {"cycles": swinging.cycles, "speed": w, "torque": q,
+             "top_speed": stiff["top_speed"][0, keep] + 0.05 * rng.standard_normal(n)}
+    assert abs(swinging.gap(own, residual, sample, cycle)[1]["top_swing"]) < 1.0
+    assert swinging.gap(still, residual, sample, cycle)[1]["top_swing"] < -5.0
+    assert "top_swing" not in steady.gap(own, residual, sample, cycle)[1]

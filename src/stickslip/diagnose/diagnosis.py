@@ -164,7 +164,9 @@ class DiagnosisResult:
 
     GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
                   "torque std, (simulated - measured) / cycle std of period, peak speed, "
-                  "stick duration, breakaway torque, and SWA distance / torque std")
+                  "stick duration, breakaway torque, and SWA distance / torque std; with a "
+                  "top-speed channel that swings, (simulated - measured) / window std of the "
+                  "top speed's range in cycle-long windows")
 
     def to_json(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -273,14 +275,16 @@ class Diagnosis:
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
         noise_w = self.target.noise[0] * rng.standard_normal(int(keep.sum()))
         noise_q = self.target.noise[1] * rng.standard_normal(int(keep.sum()))
+        noise_top = self.target.top_noise * rng.standard_normal(int(keep.sum()))
         for r in range(n):
             w = out["bit_speed"][r, keep] + noise_w
             q = out["bit_torque"][r, keep] + noise_q
             if out["status"][r] != Status.OK or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
+            top = out["top_speed"][r, keep] + noise_top
             sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.target.omega),
-                         "speed": w, "torque": q})
+                         "speed": w, "torque": q, "top_speed": top})
         return sims
 
     def _floor(self, names) -> tuple[float, list]:
@@ -510,10 +514,13 @@ def null_gaps(diagnosis, names, fluctuation=(0.0, 0.0)) -> list:
             break
         if run["status"][row] != Status.OK or not np.all(np.isfinite(w)):
             continue
-        record = record_from_arrays(np.arange(length) / target.rate,
-                                    w + target.noise[0] * rng.standard_normal(length),
-                                    q + target.noise[1] * rng.standard_normal(length),
-                                    target.omega, source=f"null replicate {k}")
+        w, q = (w + target.noise[0] * rng.standard_normal(length),
+                q + target.noise[1] * rng.standard_normal(length))
+        top = target.omega  # the model's own top speed where the record's swings (a drive)
+        if target.top_swing is not None:
+            top = run["top_speed"][row, i0:i0 + length] + target.top_noise * rng.standard_normal(length)
+        record = record_from_arrays(np.arange(length) / target.rate, w, q, top,
+                                    source=f"null replicate {k}")
         replica = copy.copy(diagnosis)
         try:
             replica.target = RecordTarget(record, diagnosis.config, target.omega)
@@ -613,7 +620,8 @@ def localise(parts: dict) -> str:
     words = {"law": "the slip-phase torque law", "period": "the stick-slip period",
              "speed_max": "the peak bit speed (high-speed slip)",
              "stick_duration": "the stick phase", "breakaway_torque": "the breakaway",
-             "swa": "the torque-speed curve of the slip phase"}
+             "swa": "the torque-speed curve of the slip phase",
+             "top_swing": "the top speed's swing (the drive)"}
     ranked = sorted(((abs(v), k) for k, v in parts.items() if np.isfinite(v)), reverse=True)
     top = [f"{words[k]} ({'+' if parts[k] > 0 else ''}{parts[k]:.2f})" for _, k in ranked[:2]
            if k in words]

@@ -26,6 +26,28 @@ PHASE_BINS = 20  # of a cycle's slip phase: the law's misfit repeats with the cy
 # a residual whose autocorrelation falls below minus this within 5 s holds a periodic forcing
 # (a 2 Hz bit bounce: -0.9), not a random torque (an Ornstein-Uhlenbeck one stays above -0.1)
 PERIODIC_ACF = 0.3
+# a top-speed channel that swings within the cycles (a compliant drive) joins the gap: its
+# swing (the median over cycle-long windows of the top speed's std) must exceed its white noise
+# by this factor (a window of pure noise: 1 +- 1/sqrt(2 n), n its samples) and be this share of
+# the set speed at least
+TOP_SWING_NOISE = 1.1
+TOP_SWING_SHARE = 0.002
+TOP_SWING_PRECISION = 0.1  # of the swing: its spread's floor (the catalogue's drive is one-parameter)
+
+
+def top_swing(top, window: int) -> np.ndarray:
+    """The top speed's std in consecutive windows of ``window`` samples."""
+    n = top.size // window
+    if n < 1:
+        return np.array([])
+    return np.std(np.asarray(top[: n * window], float).reshape(n, window), axis=1)
+
+
+def white_noise(x) -> float:
+    """Robust white-noise std from the fourth differences (as :func:`sensor_noise`)."""
+    d = np.diff(np.asarray(x, float), 4)
+    d = d[np.isfinite(d)]
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(70.0)) if d.size else 0.0
 
 
 class SlipData(NamedTuple):
@@ -64,6 +86,15 @@ class RecordTarget:
         # the simulations are seen through the record's sensors (as in the report): extremes
         # such as the breakaway torque and the peak speed are biased upward by white noise
         self.noise = sensor_noise(record, self.omega)
+        self.top_window = max(int(round(float(np.median(self.cycles["period"])) * self.rate)), 2)
+        self.top_noise, self.top_swing = 0.0, None
+        if "top_speed" in record and np.all(np.isfinite(record.top_speed.values)):
+            top = record.top_speed.values
+            swings = top_swing(top, self.top_window)
+            self.top_noise = white_noise(top)
+            level = float(np.median(swings)) if swings.size >= 2 * FOLDS else 0.0
+            if level > max(TOP_SWING_NOISE * self.top_noise, TOP_SWING_SHARE * abs(self.omega)):
+                self.top_swing = (level, max(float(np.std(swings, ddof=1)), TOP_SWING_PRECISION * level))
 
     def residual_structure(self, residual) -> dict:
         """What the size of the gap does not show: a periodic component of the slip-torque
@@ -180,7 +211,10 @@ class RecordTarget:
         law_part = float(np.sqrt(np.mean(residual[sample_mask] ** 2))) / self.torque_scale
         parts = {"law": law_part}
         if sim is None:  # diverged: as far as a model can be
-            return NO_STICK_SLIP, {**parts, **{k: NO_STICK_SLIP for k in DYNAMIC}, "swa": NO_STICK_SLIP}
+            far = {**parts, **{k: NO_STICK_SLIP for k in DYNAMIC}, "swa": NO_STICK_SLIP}
+            if self.top_swing is not None:
+                far["top_swing"] = NO_STICK_SLIP
+            return NO_STICK_SLIP, far
         for k in DYNAMIC:
             if sim["cycles"]["period"].size < 2:  # the model does not stick and slip at all
                 parts[k] = NO_STICK_SLIP
@@ -196,5 +230,10 @@ class RecordTarget:
         both = np.isfinite(m_meas) & np.isfinite(m_sim)
         parts["swa"] = (float(np.sqrt(np.mean((m_meas[both] - m_sim[both]) ** 2))) / self.torque_scale
                         if both.any() else 1.0)
+        if self.top_swing is not None:  # a compliant drive's record: its top speed swings
+            level, spread = self.top_swing
+            swings = top_swing(sim["top_speed"], self.top_window)
+            parts["top_swing"] = (float((np.median(swings) - level) / spread) if swings.size
+                                  else NO_STICK_SLIP)
         values = np.array(list(parts.values()))
         return float(np.sqrt(np.mean(values**2))), parts
