@@ -69,10 +69,14 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     }
     if (!failed)
         for (int g = 1; g < G; g++) SUFFIX(lanes_share)(&L[g], &L[0], m);
+    /* a folded drive whose rows every lane holds alike: those doubles broadcast, as `shared` */
+    drive_rows R;
+    const int rows = !failed && A->drive && SUFFIX(drive_rows_init)(&R, L, G, m);
     VD *scratch = failed ? NULL : aligned_malloc_(sizeof(VD), sizeof(VD) * 8 * (size_t)m * G);
     if (scratch == NULL) {
         for (int64_t r = r0; r < r0 + W * G && r < A->n_real; r++) A->status[r] = 1;  /* G = 1: padded */
         UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
+        if (rows) aligned_free_(R.memory);
         return;
     }
     /* per group g: modes [g m, (g + 1) m) of each array */
@@ -165,10 +169,12 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (pi) {  /* lanes.h's block */
                 VD tm1, a2;
                 SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
-                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
+                alpha3[g] = rows ? SUFFIX(drive_shared2)(&R, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed)
+                                 : SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
             } else if (measured) {
-                alpha3[g] = SUFFIX(drive_stage2)(Lg, kicked[g], tm1_measured, a2_measured, vp, q, base,
-                                                 qb, m, top3);
+                VD tm1 = tm1_measured, a2 = a2_measured;
+                alpha3[g] = rows ? SUFFIX(drive_shared2)(&R, kicked[g], tm1, a2, vp, q, base, qb, m, top3)
+                                 : SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top3);
             } else {
                 alpha3[g] = shared ? SUFFIX(stiff_shared2)(C, kicked[g], vp, q, base, qb, m, top_speed)
                                    : SUFFIX(stiff_stage2)(Lg, kicked[g], vp, q, base, qb, m, top_speed);
@@ -187,9 +193,12 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             wb3[g] = alpha3[g] + Lg->beta3 * torque2;
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
             if (pi) {
-                alpha2[g] = SUFFIX(pi_stage3)(Lg, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
+                VD t0 = Lg->pi_alpha2_t0;
+                alpha2[g] = rows ? SUFFIX(pi_shared3)(&R, t0, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g])
+                                 : SUFFIX(pi_stage3)(Lg, t0, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
             } else {
                 VD sum = shared ? SUFFIX(stiff_shared3)(C, torque2, base, qb, vp, q, m)
+                         : rows ? SUFFIX(stiff_rows3)(&R, torque2, base, qb, vp, q, m)
                                 : SUFFIX(stiff_stage3)(Lg, torque2, base, qb, vp, q, m);
                 alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
             }
@@ -244,6 +253,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         }
     }
     aligned_free_(scratch);
+    if (rows) aligned_free_(R.memory);
     UNROLL_G for (int g = 0; g < G; g++) SUFFIX(lanes_free)(&L[g]);
 }
 #undef BLOCK_G

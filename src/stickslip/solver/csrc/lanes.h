@@ -6,6 +6,24 @@
  * multiply-adds are written out as FMA). */
 
 
+#ifndef STICKSLIP_DRIVE_ROWS
+#define STICKSLIP_DRIVE_ROWS
+/* a folded drive's modal rows as doubles, where every lane of a block holds the same ones
+ * (lanes.h's drive_rows_init) */
+#define DRIVE_ROWS 17
+typedef struct {
+    double *kick, *bq, *bv, *qq, *qv, *phi, *psi_d1, *dr_psi, *drg_psi, *cv, *cq, *c1, *c2;
+    double *x1_vp, *x1_q, *x2_vp, *x2_q, *memory;
+} drive_rows;
+static inline void drive_rows_fields(drive_rows *R, double **rows[DRIVE_ROWS])
+{
+    double **f[DRIVE_ROWS] = {&R->kick, &R->bq, &R->bv, &R->qq, &R->qv, &R->phi, &R->psi_d1,
+                              &R->dr_psi, &R->drg_psi, &R->cv, &R->cq, &R->c1, &R->c2,
+                              &R->x1_vp, &R->x1_q, &R->x2_vp, &R->x2_q};
+    memcpy(rows, f, sizeof f);
+}
+#endif
+
 ALWAYS VD SUFFIX(vmin)(VD a, VD b) { return SEL(LT(a, b), a, b); }
 ALWAYS VD SUFFIX(vmax)(VD a, VD b) { return SEL(GT(a, b), a, b); }
 
@@ -278,6 +296,15 @@ typedef struct {
     VD kp_psi_kick, pi_y, pi_tm1_gain, pi_alpha2_t0, gdt_phi_psi;
 } SUFFIX(lanes_t);
 
+/* a block's rows in drive_rows_fields's order */
+static inline void SUFFIX(drive_rows_of)(const SUFFIX(lanes_t) *L, const VD *src[DRIVE_ROWS])
+{
+    const VD *f[DRIVE_ROWS] = {L->kick, L->bq, L->bv, L->qq, L->qv, L->phi, L->psi_d1, L->dr_psi,
+                               L->drg_psi, L->cv, L->cq, L->c1, L->c2, L->x1_vp, L->x1_q,
+                               L->x2_vp, L->x2_q};
+    memcpy(src, f, sizeof f);
+}
+
 static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
 {
     aligned_free_(L->factor);
@@ -379,31 +406,6 @@ ALWAYS VD SUFFIX(pi_end_sums)(const SUFFIX(lanes_t) *L, const VD *q, const VD *v
     return (top_speed + SUFFIX(sum)(terms, m)) + L->pi_alpha2_t0;
 }
 
-/* one mode of a folded drive's stage 2 (the explicit stages with the drive's torques):
- * base, qb, and the term phi base of alpha3 */
-ALWAYS VD SUFFIX(drive_stage2_mode)(const SUFFIX(lanes_t) *L, int i, VD kicked, VD tm1, VD a2,
-                                    const VD *vp, const VD *q, VD *base, VD *qb)
-{
-    VD v = FMA(-L->kick[i], kicked, vp[i]), qi = q[i];
-    VD b = FMA(L->bq[i], qi, L->bv[i] * v), c = FMA(L->qq[i], qi, L->qv[i] * v);
-    b = FMA(L->dr_psi[i], a2, FMA(L->psi_d1[i], tm1, b));
-    base[i] = b;
-    qb[i] = FMA(L->drg_psi[i], tm1, c);
-    return L->phi[i] * b;
-}
-
-/* one mode of a folded PI step's stage 3: vp, q, and the terms of alpha2, X1, X2 */
-ALWAYS void SUFFIX(pi_stage3_mode)(const SUFFIX(lanes_t) *L, int i, VD torque2, const VD *base,
-                                   const VD *qb, VD *vp, VD *q, VD *t)
-{
-    VD vpi = FMA(L->cv[i], torque2, base[i]), qi = FMA(L->cq[i], torque2, qb[i]);
-    vp[i] = vpi;
-    q[i] = qi;
-    t[0] = FMA(L->c1[i], vpi, L->c2[i] * qi);
-    t[1] = FMA(L->x1_vp[i], vpi, L->x1_q[i] * qi);
-    t[2] = FMA(L->x2_vp[i], vpi, L->x2_q[i] * qi);
-}
-
 /* partial sums y[k][j] over modes i = j mod 4, in sum()'s order, of `terms` terms a mode:
  * MODE(i, t) writes mode i's terms to t[0..terms) */
 #define MODE_SUMS(y, terms, m, MODE)                                                      \
@@ -470,35 +472,89 @@ STIFF_STAGES(stiff_stage2, stiff_stage3, const SUFFIX(lanes_t) *)
 #define K(name, i) BCAST(Kc->name[i])
 STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
 #undef K
+
+/* a folded drive's stages over all modes, given the stage torques (PI: Tm1, A2; a measured
+ * speed: -a_top at t_n, t_n + gdt), the modes' terms summed in registers (MODE_SUMS) as the
+ * stiff drive's: stage 2 writes base, qb and returns alpha3 (top3 + sum(phi base)); a PI
+ * step's stage 3 writes vp, q and returns alpha2, with X1, X2 (pi_end_sums's). K(name, i):
+ * the lanes' rows, or (DRIVE_ROWS) one set of doubles every lane of the block holds */
+#define DRIVE_STAGES(NAME2, NAME3, KTYPE)                                                 \
+ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
+                        VD *base, VD *qb, int m, VD top3)                            \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_SUMS(y, 1, m, DRIVE_MODE2);                                                 \
+    return top3 + MODE_TOTAL(y, 0);                                                  \
+}                                                                                    \
+ALWAYS VD SUFFIX(NAME3)(KTYPE Kc, VD pi_alpha2_t0, VD torque2, const VD *base, const VD *qb, \
+                        VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)          \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[3][4];                                                                      \
+    MODE_SUMS(y, 3, m, PI_MODE3);                                                    \
+    *X1 = MODE_TOTAL(y, 1);                                                          \
+    *X2 = MODE_TOTAL(y, 2);                                                          \
+    return (top_speed + MODE_TOTAL(y, 0)) + pi_alpha2_t0;                            \
+}
+#define DRIVE_MODE2(i, t)                                                            \
+    do {                                                                             \
+        VD v_ = FMA(-K(kick, i), kicked, vp[i]), q_ = q[i];                          \
+        VD b_ = FMA(K(bq, i), q_, K(bv, i) * v_), c_ = FMA(K(qq, i), q_, K(qv, i) * v_); \
+        b_ = FMA(K(dr_psi, i), a2, FMA(K(psi_d1, i), tm1, b_));                      \
+        base[i] = b_;                                                                \
+        qb[i] = FMA(K(drg_psi, i), tm1, c_);                                         \
+        (t)[0] = K(phi, i) * b_;                                                     \
+    } while (0)
+#define PI_MODE3(i, t)                                                               \
+    do {                                                                             \
+        VD vp_ = FMA(K(cv, i), torque2, base[i]), q_ = FMA(K(cq, i), torque2, qb[i]); \
+        vp[i] = vp_;                                                                 \
+        q[i] = q_;                                                                   \
+        (t)[0] = FMA(K(c1, i), vp_, K(c2, i) * q_);                                  \
+        (t)[1] = FMA(K(x1_vp, i), vp_, K(x1_q, i) * q_);                             \
+        (t)[2] = FMA(K(x2_vp, i), vp_, K(x2_q, i) * q_);                             \
+    } while (0)
+#define K(name, i) (Kc->name[i])
+DRIVE_STAGES(drive_stage2, pi_stage3, const SUFFIX(lanes_t) *)
+#undef K
+#define K(name, i) BCAST(Kc->name[i])
+DRIVE_STAGES(drive_shared2, pi_shared3, const drive_rows *)
+STIFF_STAGES(stiff_rows2, stiff_rows3, const drive_rows *)
+#undef K
+#undef DRIVE_MODE2
+#undef PI_MODE3
+#undef DRIVE_STAGES
 #undef STIFF_MODE2
 #undef STIFF_MODE3
 #undef STIFF_STAGES
 
-/* stage 2 of a folded drive's step over all modes, given its stage torques (PI: Tm1, A2; a
- * measured speed: -a_top at t_n, t_n + gdt): alpha3 (top3 + sum(phi base), as sum() adds it) */
-ALWAYS VD SUFFIX(drive_stage2)(const SUFFIX(lanes_t) *L, VD kicked, VD tm1, VD a2, const VD *vp,
-                               const VD *q, VD *base, VD *qb, int m, VD top3)
+/* Where every lane of a block's G vectors holds the same fold rows (one model, the same
+ * gains), lane 0's doubles in R (allocated; free R->memory): 1, else 0 */
+static inline int SUFFIX(drive_rows_init)(drive_rows *R, const SUFFIX(lanes_t) *L, int G_, int m)
 {
-    const VD zero = BCAST(0.0);
-    VD y[1][4];
-#define MODE2(i, t) (t)[0] = SUFFIX(drive_stage2_mode)(L, i, kicked, tm1, a2, vp, q, base, qb)
-    MODE_SUMS(y, 1, m, MODE2);
-#undef MODE2
-    return top3 + MODE_TOTAL(y, 0);
-}
-
-/* stage 3 of a folded PI step over all modes: alpha2 (returned), X1, X2 (pi_end_sums's) */
-ALWAYS VD SUFFIX(pi_stage3)(const SUFFIX(lanes_t) *L, VD torque2, const VD *base, const VD *qb,
-                            VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)
-{
-    const VD zero = BCAST(0.0);
-    VD y[3][4];
-#define MODE3(i, t) SUFFIX(pi_stage3_mode)(L, i, torque2, base, qb, vp, q, t)
-    MODE_SUMS(y, 3, m, MODE3);
-#undef MODE3
-    *X1 = MODE_TOTAL(y, 1);
-    *X2 = MODE_TOTAL(y, 2);
-    return (top_speed + MODE_TOTAL(y, 0)) + L->pi_alpha2_t0;
+    R->memory = NULL;
+    double *mem = aligned_malloc_(64, sizeof(double) * DRIVE_ROWS * (size_t)m);
+    if (mem == NULL) return 0;
+    double **rows[DRIVE_ROWS];
+    drive_rows_fields(R, rows);
+    for (int f = 0; f < DRIVE_ROWS; f++) *rows[f] = mem + (size_t)f * m;
+    for (int g = 0; g < G_; g++) {
+        const VD *src[DRIVE_ROWS];
+        SUFFIX(drive_rows_of)(&L[g], src);
+        for (int f = 0; f < DRIVE_ROWS; f++)
+            for (int i = 0; i < m; i++)
+                for (int l = 0; l < W; l++) {
+                    double x = LANE(src[f][i], l);
+                    if (g == 0 && l == 0) (*rows[f])[i] = x;
+                    else if (memcmp(&x, &(*rows[f])[i], sizeof x) != 0) {
+                        aligned_free_(mem);
+                        return 0;
+                    }
+                }
+    }
+    R->memory = mem;
+    return 1;
 }
 
 /* the top speed at time t: the set point, or the measured series (linear between samples,
@@ -802,7 +858,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
             wb = alpha3 + beta3 * torque2;
             wbe3 = SEL(alive, p3 - slope3 * w2, zero);
             if (pi) {  /* for the next step */
-                alpha2 = SUFFIX(pi_stage3)(&L, torque2, base, qb, vp, q, m, top_speed, &X1, &X2);
+                alpha2 = SUFFIX(pi_stage3)(&L, L.pi_alpha2_t0, torque2, base, qb, vp, q, m, top_speed, &X1, &X2);
             } else {
                 for (int i = 0; i < m; i++) {
                     vp[i] = FMA(L.cv[i], torque2, base[i]);
