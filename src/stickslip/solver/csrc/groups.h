@@ -22,11 +22,12 @@
 #define UNROLL_G
 #endif
 
-/* the Newton iterations of the G groups' solves in lockstep, each group iterating while it
- * has an active lane, as it would alone */
-ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
+/* iterations [it0, it1) of the G groups' solves in lockstep, each group iterating while it
+ * has an active lane, as it would alone (split so that the modal work goes between the
+ * first iteration and the rest: the next solve's chain is issued first) */
+ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L, int it0, int it1)
 {
-    for (int it = 0; it < MAX_NEWTON; it++) {
+    for (int it = it0; it < it1; it++) {
         int any = 0;
 #if defined(STICKSLIP_COUNT)
         {   /* the vectors' iterations and their active lanes; the vectors these lanes
@@ -48,7 +49,7 @@ ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L)
         }
         if (!any) break;
     }
-    COUNT(CNT_SOLVES, G);
+    COUNT(CNT_SOLVES, it0 == 0 ? G : 0);
 }
 
 static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
@@ -83,7 +84,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     VD *Q = scratch, *VP = Q + m * G, *V = VP + m * G, *TERMS = V + m * G;
     VD *BASE = TERMS + m * G, *QB = BASE + m * G, *X1T = QB + m * G, *X2T = X1T + m * G;
     VD k2[G], k3[G], slope2[G], slope3[G], alpha2[G], alpha3[G], p2[G], p3[G], wb3[G];
-    VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G];
+    VD torque3[G], w2[G], w3[G], kicked[G], hyst[G], fac3[G], wb2[G], torque2[G];
     /* what the stages' begin takes that the steps do not change: cg t_static, and with a
      * constant torque factor c without H (scale) and the guess's ratio to the last stage's
      * (scale * (1 / scale_old), or scale * 0 where scale_old is 0: the first solve, a restart) */
@@ -134,7 +135,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             a2_measured = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
             top3 = BCAST(SUFFIX(top_at)(A, (n + 1) * dt));
         }
-        /* stage 2: the explicit part (see lanes.h's block), then the solve's begin */
+        /* stage 2: the solve's begin, its first iteration, the explicit part (see lanes.h's
+         * block), the other iterations */
         UNROLL_G for (int g = 0; g < G; g++) {
             live[g] = ANY(alive[g]);
             if (!live[g]) {
@@ -143,7 +145,6 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
-            VD *base = BASE + g * m, *qb = QB + g * m;
             hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
             VD s2, r2;
             if (const_factor) {
@@ -163,9 +164,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 VD sum = SUFFIX(sum)(terms, m);
                 alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, 0) : top_speed + sum;
             }
-            VD wb = alpha2[g] + Lg->beta2 * kicked[g];
-            VD wbe = n == 0 ? (wb - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
+            wb2[g] = alpha2[g] + Lg->beta2 * kicked[g];
+            VD wbe = n == 0 ? (wb2[g] - Lg->cg * (one - Lg->mu2) * torque3[g]) * Lg->inv2
                             : SEL(alive[g], p2[g] - slope2[g] * w3[g], zero);
+            SUFFIX(stage_begin_k)(&S[g], wb2[g], wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
+        }
+        SOLVE_G(S, L, 0, 1);  /* the G solves in lockstep: the first iteration */
+        UNROLL_G for (int g = 0; g < G; g++) {  /* the explicit part: alpha3 */
+            if (!live[g]) continue;
+            SUFFIX(lanes_t) *Lg = &L[g];
+            VD *q = Q + g * m, *vp = VP + g * m, *base = BASE + g * m, *qb = QB + g * m;
             if (pi) {  /* lanes.h's block */
                 VD tm1, a2;
                 SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
@@ -179,29 +187,16 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 alpha3[g] = shared ? SUFFIX(stiff_shared2)(C, kicked[g], vp, q, base, qb, m, top_speed)
                                    : SUFFIX(stiff_stage2)(Lg, kicked[g], vp, q, base, qb, m, top_speed);
             }
-            p3[g] = (alpha3[g] + k3[g] * wb) * Lg->inv3;
-            SUFFIX(stage_begin_k)(&S[g], wb, wbe, s2, r2, hyst[g], cg_ts[g], &stuck[g], &last[g]);
+            p3[g] = (alpha3[g] + k3[g] * wb2[g]) * Lg->inv3;
         }
-        SOLVE_G(S, L);  /* the G solves in lockstep */
-        /* stage 3: the modal updates with T2, then the solve's begin */
+        SOLVE_G(S, L, 1, MAX_NEWTON);
+        /* stage 3: the solve's begin, then the modal updates with T2 */
         UNROLL_G for (int g = 0; g < G; g++) {
             if (!live[g]) continue;
             SUFFIX(lanes_t) *Lg = &L[g];
-            VD *q = Q + g * m, *vp = VP + g * m;
-            VD *base = BASE + g * m, *qb = QB + g * m;
-            VD torque2 = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
-            wb3[g] = alpha3[g] + Lg->beta3 * torque2;
+            torque2[g] = SUFFIX(stage_end)(&S[g], Lg->inv_cg, alive[g], &w2[g], &last[g]);
+            wb3[g] = alpha3[g] + Lg->beta3 * torque2[g];
             VD wbe3 = SEL(alive[g], p3[g] - slope3[g] * w2[g], zero);
-            if (pi) {
-                VD t0 = Lg->pi_alpha2_t0;
-                alpha2[g] = rows ? SUFFIX(pi_shared3)(&R, t0, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g])
-                                 : SUFFIX(pi_stage3)(Lg, t0, torque2, base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
-            } else {
-                VD sum = shared ? SUFFIX(stiff_shared3)(C, torque2, base, qb, vp, q, m)
-                         : rows ? SUFFIX(stiff_rows3)(&R, torque2, base, qb, vp, q, m)
-                                : SUFFIX(stiff_stage3)(Lg, torque2, base, qb, vp, q, m);
-                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
-            }
             VD s3, r3;
             if (const_factor) {
                 s3 = scale3[g];
@@ -212,7 +207,23 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             SUFFIX(stage_begin_k)(&S[g], wb3[g], wbe3, s3, r3, hyst[g], cg_ts[g], &stuck[g], &last[g]);
         }
-        SOLVE_G(S, L);
+        SOLVE_G(S, L, 0, 1);
+        UNROLL_G for (int g = 0; g < G; g++) {  /* the modal updates with T2: the next alpha2 */
+            if (!live[g]) continue;
+            SUFFIX(lanes_t) *Lg = &L[g];
+            VD *q = Q + g * m, *vp = VP + g * m, *base = BASE + g * m, *qb = QB + g * m;
+            if (pi) {
+                VD t0 = Lg->pi_alpha2_t0;
+                alpha2[g] = rows ? SUFFIX(pi_shared3)(&R, t0, torque2[g], base, qb, vp, q, m, top_speed, &X1[g], &X2[g])
+                                 : SUFFIX(pi_stage3)(Lg, t0, torque2[g], base, qb, vp, q, m, top_speed, &X1[g], &X2[g]);
+            } else {
+                VD sum = shared ? SUFFIX(stiff_shared3)(C, torque2[g], base, qb, vp, q, m)
+                         : rows ? SUFFIX(stiff_rows3)(&R, torque2[g], base, qb, vp, q, m)
+                                : SUFFIX(stiff_stage3)(Lg, torque2[g], base, qb, vp, q, m);
+                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
+            }
+        }
+        SOLVE_G(S, L, 1, MAX_NEWTON);
         /* end of step: outputs, divergence; the top torque only where an output sample needs
          * it (this step's or the next one's: record interpolates from the last step's) */
         const int due = n == due_step, want_top = due || n + 1 == due_step;
