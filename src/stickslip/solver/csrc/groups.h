@@ -177,8 +177,8 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             if (pi) {  /* lanes.h's block */
                 VD tm1, a2;
                 SUFFIX(pi_stage_torques)(Lg, X1[g], X2[g], kicked[g], &tm1, &a2);
-                alpha3[g] = rows ? SUFFIX(drive_shared2)(&R, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed)
-                                 : SUFFIX(drive_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
+                alpha3[g] = rows ? SUFFIX(pi_shared2)(&R, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed)
+                                 : SUFFIX(pi_stage2)(Lg, kicked[g], tm1, a2, vp, q, base, qb, m, top_speed);
             } else if (measured) {
                 VD tm1 = tm1_measured, a2 = a2_measured;
                 alpha3[g] = rows ? SUFFIX(drive_shared2)(&R, kicked[g], tm1, a2, vp, q, base, qb, m, top3)

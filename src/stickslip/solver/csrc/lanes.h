@@ -473,12 +473,26 @@ STIFF_STAGES(stiff_stage2, stiff_stage3, const SUFFIX(lanes_t) *)
 STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
 #undef K
 
-/* a folded drive's stages over all modes, given the stage torques (PI: Tm1, A2; a measured
- * speed: -a_top at t_n, t_n + gdt), the modes' terms summed in registers (MODE_SUMS) as the
- * stiff drive's: stage 2 writes base, qb and returns alpha3 (top3 + sum(phi base)); a PI
- * step's stage 3 writes vp, q and returns alpha2, with X1, X2 (pi_end_sums's). K(name, i):
- * the lanes' rows, or (DRIVE_ROWS) one set of doubles every lane of the block holds */
-#define DRIVE_STAGES(NAME2, NAME3, KTYPE)                                                 \
+/* partial sums as MODE_SUMS's (y[k][j] over modes i = j mod 4, then MODE_TOTAL) with each
+ * mode's terms fused into them: ACC(i, y, j) adds mode i's products to y[k][j] by
+ * multiply-adds; absent modes add nothing */
+#define MODE_FUSED(y, terms, m, ACC)                                                      \
+    do {                                                                                \
+        for (int k = 0; k < (terms); k++)                                               \
+            for (int j = 0; j < 4; j++) y[k][j] = zero;                                 \
+        int i_ = 0;                                                                     \
+        for (; i_ + 4 <= (m); i_ += 4)                                                  \
+            for (int j = 0; j < 4; j++) ACC(i_ + j, y, j);                              \
+        for (int j = 0; j < 4; j++)                                                     \
+            if (i_ + j < (m)) ACC(i_ + j, y, j);                                        \
+    } while (0)
+
+/* a folded drive's stage 2 over all modes, given the stage torques (PI: Tm1, A2; a measured
+ * speed: -a_top at t_n, t_n + gdt): base, qb, and alpha3 (top3 + sum(phi base)), the sum in
+ * registers: the measured drive's as the stiff drive's (MODE_SUMS), a PI drive's fused
+ * (MODE_FUSED, NAME2 _fused). A PI step's stage 3: vp, q, alpha2, X1 and X2 (MODE_FUSED).
+ * K(name, i): the lanes' rows, or (drive_rows) one set of doubles every lane holds */
+#define DRIVE_STAGES(NAME2, NAME2F, NAME3, KTYPE)                                         \
 ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
                         VD *base, VD *qb, int m, VD top3)                            \
 {                                                                                    \
@@ -487,43 +501,61 @@ ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const 
     MODE_SUMS(y, 1, m, DRIVE_MODE2);                                                 \
     return top3 + MODE_TOTAL(y, 0);                                                  \
 }                                                                                    \
+ALWAYS VD SUFFIX(NAME2F)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
+                         VD *base, VD *qb, int m, VD top3)                           \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    MODE_FUSED(y, 1, m, PI_ACC2);                                                    \
+    return top3 + MODE_TOTAL(y, 0);                                                  \
+}                                                                                    \
 ALWAYS VD SUFFIX(NAME3)(KTYPE Kc, VD pi_alpha2_t0, VD torque2, const VD *base, const VD *qb, \
                         VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)          \
 {                                                                                    \
     const VD zero = BCAST(0.0);                                                      \
     VD y[3][4];                                                                      \
-    MODE_SUMS(y, 3, m, PI_MODE3);                                                    \
+    MODE_FUSED(y, 3, m, PI_ACC3);                                                    \
     *X1 = MODE_TOTAL(y, 1);                                                          \
     *X2 = MODE_TOTAL(y, 2);                                                          \
     return (top_speed + MODE_TOTAL(y, 0)) + pi_alpha2_t0;                            \
 }
+/* mode i's base and qb (the explicit stages with the drive's torques) */
+#define DRIVE_BASE(i, b_)                                                            \
+    VD v_ = FMA(-K(kick, i), kicked, vp[i]), q_ = q[i];                              \
+    VD b_ = FMA(K(bq, i), q_, K(bv, i) * v_), c_ = FMA(K(qq, i), q_, K(qv, i) * v_); \
+    b_ = FMA(K(dr_psi, i), a2, FMA(K(psi_d1, i), tm1, b_));                          \
+    base[i] = b_;                                                                    \
+    qb[i] = FMA(K(drg_psi, i), tm1, c_)
 #define DRIVE_MODE2(i, t)                                                            \
     do {                                                                             \
-        VD v_ = FMA(-K(kick, i), kicked, vp[i]), q_ = q[i];                          \
-        VD b_ = FMA(K(bq, i), q_, K(bv, i) * v_), c_ = FMA(K(qq, i), q_, K(qv, i) * v_); \
-        b_ = FMA(K(dr_psi, i), a2, FMA(K(psi_d1, i), tm1, b_));                      \
-        base[i] = b_;                                                                \
-        qb[i] = FMA(K(drg_psi, i), tm1, c_);                                         \
+        DRIVE_BASE(i, b_);                                                           \
         (t)[0] = K(phi, i) * b_;                                                     \
     } while (0)
-#define PI_MODE3(i, t)                                                               \
+#define PI_ACC2(i, y, j)                                                             \
+    do {                                                                             \
+        DRIVE_BASE(i, b_);                                                           \
+        y[0][j] = FMA(K(phi, i), b_, y[0][j]);                                       \
+    } while (0)
+#define PI_ACC3(i, y, j)                                                             \
     do {                                                                             \
         VD vp_ = FMA(K(cv, i), torque2, base[i]), q_ = FMA(K(cq, i), torque2, qb[i]); \
         vp[i] = vp_;                                                                 \
         q[i] = q_;                                                                   \
-        (t)[0] = FMA(K(c1, i), vp_, K(c2, i) * q_);                                  \
-        (t)[1] = FMA(K(x1_vp, i), vp_, K(x1_q, i) * q_);                             \
-        (t)[2] = FMA(K(x2_vp, i), vp_, K(x2_q, i) * q_);                             \
+        y[0][j] = FMA(K(c1, i), vp_, FMA(K(c2, i), q_, y[0][j]));                    \
+        y[1][j] = FMA(K(x1_vp, i), vp_, FMA(K(x1_q, i), q_, y[1][j]));               \
+        y[2][j] = FMA(K(x2_vp, i), vp_, FMA(K(x2_q, i), q_, y[2][j]));               \
     } while (0)
 #define K(name, i) (Kc->name[i])
-DRIVE_STAGES(drive_stage2, pi_stage3, const SUFFIX(lanes_t) *)
+DRIVE_STAGES(drive_stage2, pi_stage2, pi_stage3, const SUFFIX(lanes_t) *)
 #undef K
 #define K(name, i) BCAST(Kc->name[i])
-DRIVE_STAGES(drive_shared2, pi_shared3, const drive_rows *)
+DRIVE_STAGES(drive_shared2, pi_shared2, pi_shared3, const drive_rows *)
 STIFF_STAGES(stiff_rows2, stiff_rows3, const drive_rows *)
 #undef K
 #undef DRIVE_MODE2
-#undef PI_MODE3
+#undef DRIVE_BASE
+#undef PI_ACC2
+#undef PI_ACC3
 #undef DRIVE_STAGES
 #undef STIFF_MODE2
 #undef STIFF_MODE3
@@ -838,7 +870,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
             if (pi) {  /* the drive's torques folded in */
                 VD tm1, a2;
                 SUFFIX(pi_stage_torques)(&L, X1, X2, kicked, &tm1, &a2);
-                alpha3 = SUFFIX(drive_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m, top_speed);
+                alpha3 = SUFFIX(pi_stage2)(&L, kicked, tm1, a2, vp, q, base, qb, m, top_speed);
             } else if (measured) {
                 VD tm1 = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
                 VD a2 = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));

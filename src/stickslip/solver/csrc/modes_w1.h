@@ -12,6 +12,9 @@ ALWAYS double sum_modes(const VD4 *x, int blocks)
     return (y[0] + y[2]) + (y[1] + y[3]);
 }
 
+/* the total of four partial sums, as sum_modes's */
+ALWAYS double total_w4(VD4 y) { return (y[0] + y[2]) + (y[1] + y[3]); }
+
 /* lanes.h's dot: the products' sum in sum_modes's order (padded products are +0.0) */
 ALWAYS double dot_modes(const VD4 *a, const VD4 *b, int blocks)
 {
@@ -114,7 +117,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         }
         double wb = alpha2 + beta2 * kicked;
         double wbe = n == 0 ? (wb - cg * (1.0 - L.mu2) * torque3) * L.inv2 : (alive ? p2 - slope2 * w3 : 0.0);
-        double top3 = top_speed;
+        double top3 = top_speed, sum3;
         if (A->drive) {  /* the drive's stage torques (lanes.h's block) */
             double tm1, a2;
             if (pi) {
@@ -125,21 +128,25 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
                 top3 = top_at_w1(A, (n + 1) * dt);
             }
             const VD4 tm1_4 = bcast_w4(tm1), a2_4 = bcast_w4(a2);
+            VD4 y = bcast_w4(0.0);  /* a PI drive's sum fused (lanes.h's MODE_FUSED) */
             for (int b = 0; b < nb; b++) {
                 base[b] = fma_w4(bq[b], q[b], bv[b] * v[b]);
                 qb[b] = fma_w4(qq[b], q[b], qv[b] * v[b]);
                 base[b] = fma_w4(P.dr_psi[b], a2_4, fma_w4(P.psi_d1[b], tm1_4, base[b]));
                 qb[b] = fma_w4(P.drg_psi[b], tm1_4, qb[b]);
-                terms3[b] = phi[b] * base[b];
+                if (pi) y = fma_w4(phi[b], base[b], y);
+                else terms3[b] = phi[b] * base[b];
             }
+            sum3 = pi ? total_w4(y) : sum_modes(terms3, nb);
         } else {
             for (int b = 0; b < nb; b++) {
                 base[b] = fma_w4(bq[b], q[b], bv[b] * v[b]);
                 qb[b] = fma_w4(qq[b], q[b], qv[b] * v[b]);
                 terms3[b] = phi[b] * base[b];
             }
+            sum3 = sum_modes(terms3, nb);
         }
-        double alpha3 = top3 + sum_modes(terms3, nb);
+        double alpha3 = top3 + sum3;
         double p3 = (alpha3 + k3 * wb) * L.inv3;
         double r2 = const_factor ? (last.scale == 0.0 ? zero2 : ratio2)
                                  : s2 * (last.scale == 0.0 ? 0.0 : 1.0 / last.scale);
@@ -149,16 +156,17 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
         double wbe3 = alive ? p3 - slope3 * w2 : 0.0;
         VD4 torque2_4 = bcast_w4(torque2);
         if (pi) {
+            VD4 y0 = bcast_w4(0.0), y1 = y0, y2 = y0;  /* fused (lanes.h's MODE_FUSED) */
             for (int b = 0; b < nb; b++) {
                 vp[b] = fma_w4(cv[b], torque2_4, base[b]);
                 q[b] = fma_w4(cq[b], torque2_4, qb[b]);
-                terms[b] = fma_w4(c1[b], vp[b], c2[b] * q[b]);
-                x1[b] = fma_w4(P.x1_vp[b], vp[b], P.x1_q[b] * q[b]);
-                x2[b] = fma_w4(P.x2_vp[b], vp[b], P.x2_q[b] * q[b]);
+                y0 = fma_w4(c1[b], vp[b], fma_w4(c2[b], q[b], y0));
+                y1 = fma_w4(P.x1_vp[b], vp[b], fma_w4(P.x1_q[b], q[b], y1));
+                y2 = fma_w4(P.x2_vp[b], vp[b], fma_w4(P.x2_q[b], q[b], y2));
             }
-            X1 = sum_modes(x1, nb);
-            X2 = sum_modes(x2, nb);
-            alpha2 = (top_speed + sum_modes(terms, nb)) + L.pi_alpha2_t0;
+            X1 = total_w4(y1);
+            X2 = total_w4(y2);
+            alpha2 = (top_speed + total_w4(y0)) + L.pi_alpha2_t0;
         } else {
             for (int b = 0; b < nb; b++) {
                 vp[b] = fma_w4(cv[b], torque2_4, base[b]);
