@@ -126,14 +126,20 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
     /* the output samples: record's test evaluated once a step for the block (k is the
      * same in every live group) as "n is the step of the next sample" */
     int64_t k_block = 1, due_step = next_sample_step(A, 1, 0);
+    /* a measured drive's slopes kept a stage time (top_accel_kept) */
+    int64_t j2 = -1, j3 = -1;
+    double slope2_ = 0.0, slope3_ = 0.0, acc_next = 0.0, top2_next = 0.0;
 
     for (int64_t n = 0; n < A->n_steps && any_live; n++) {
-        /* a measured drive's stage torques (-a_top) and top speed at the step's end */
+        /* a measured drive's stage torques (-a_top) and top speed at the step's end; a_top at
+         * t_{n+1} and the top speed at t_{n+1} + gdt for alpha2 (the block's once a step) */
         VD tm1_measured = zero, a2_measured = zero, top3 = top_speed;
         if (measured) {
-            tm1_measured = BCAST(-SUFFIX(top_accel_at)(A, n * dt));
-            a2_measured = BCAST(-SUFFIX(top_accel_at)(A, (n + gamma) * dt));
+            tm1_measured = BCAST(-(n == 0 ? SUFFIX(top_accel_at)(A, n * dt) : acc_next));
+            a2_measured = BCAST(-SUFFIX(top_accel_kept)(A, (n + gamma) * dt, &j2, &slope2_));
             top3 = BCAST(SUFFIX(top_at)(A, (n + 1) * dt));
+            acc_next = SUFFIX(top_accel_kept)(A, (n + 1) * dt, &j3, &slope3_);
+            top2_next = SUFFIX(top_at)(A, (n + 1 + gamma) * dt);
         }
         /* stage 2: the solve's begin, its first iteration, the explicit part (see lanes.h's
          * block), the other iterations */
@@ -220,7 +226,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
                 VD sum = shared ? SUFFIX(stiff_shared3)(C, torque2[g], base, qb, vp, q, m)
                          : rows ? SUFFIX(stiff_rows3)(&R, torque2[g], base, qb, vp, q, m)
                                 : SUFFIX(stiff_stage3)(Lg, torque2[g], base, qb, vp, q, m);
-                alpha2[g] = measured ? SUFFIX(measured_alpha2)(Lg, A, sum, n + 1) : top_speed + sum;
+                alpha2[g] = measured ? SUFFIX(measured_alpha2_at)(Lg, acc_next, top2_next, sum) : top_speed + sum;
             }
         }
         SOLVE_G(S, L, 1, MAX_NEWTON);

@@ -607,12 +607,30 @@ ALWAYS double SUFFIX(top_accel_at)(const kernel_args *A, double t)
     return j >= A->n_drive - 1 ? 0.0 : (A->drive_speed[j + 1] - A->drive_speed[j]) / A->drive_dt;
 }
 
+/* top_accel_at with the slope of the last interval kept (*j, *slope; *j = -1 at first): a
+ * division only when t enters another interval */
+ALWAYS double SUFFIX(top_accel_kept)(const kernel_args *A, double t, int64_t *j, double *slope)
+{
+    int64_t i = (int64_t)(t / A->drive_dt);
+    if (i != *j) {
+        *j = i;
+        *slope = i >= A->n_drive - 1 ? 0.0 : (A->drive_speed[i + 1] - A->drive_speed[i]) / A->drive_dt;
+    }
+    return *slope;
+}
+
+/* alpha2 of a folded measured drive from a_top(t_n) and the top speed at t_n + gdt */
+ALWAYS VD SUFFIX(measured_alpha2_at)(const SUFFIX(lanes_t) *L, double acc, double top2, VD sum)
+{
+    return FMA(L->gdt_phi_psi, BCAST(-acc), BCAST(top2) + sum);
+}
+
 /* alpha2 of a folded measured drive: the stiff sum at the next stage-2 time, with its
  * -gdt (phi.Gamma) a_top(t_n) */
 ALWAYS VD SUFFIX(measured_alpha2)(const SUFFIX(lanes_t) *L, const kernel_args *A, VD sum, int64_t n_next)
 {
     const double t = (double)n_next * A->dt, t2 = (n_next + A->gamma) * A->dt;
-    return FMA(L->gdt_phi_psi, BCAST(-SUFFIX(top_accel_at)(A, t)), BCAST(SUFFIX(top_at)(A, t2)) + sum);
+    return SUFFIX(measured_alpha2_at)(L, SUFFIX(top_accel_at)(A, t), SUFFIX(top_at)(A, t2), sum);
 }
 
 /* a PI drive's top speed (returned) and torque at the end of a step; v a work array */
