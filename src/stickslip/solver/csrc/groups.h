@@ -68,8 +68,6 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             L[g].factor = NULL;
         }
     }
-    if (!failed)
-        for (int g = 1; g < G; g++) SUFFIX(lanes_share)(&L[g], &L[0], m);
     /* a folded drive whose rows every lane holds alike: those doubles broadcast, as `shared` */
     drive_rows R;
     const int rows = !failed && A->drive && SUFFIX(drive_rows_init)(&R, L, G, m);

@@ -313,22 +313,6 @@ static void SUFFIX(lanes_free)(SUFFIX(lanes_t) *L)
     L->modal = NULL;
 }
 
-/* Where a block's vector L has the same modal coefficients as its first vector L0 (one model
- * for all lanes: the same bits), it uses L0's: a wide block (groups.h) then keeps one copy
- * in cache. The same doubles, so the same operations and bits. */
-static inline void SUFFIX(lanes_share)(SUFFIX(lanes_t) *L, const SUFFIX(lanes_t) *L0, int m)
-{
-    const size_t bytes = sizeof(VD) * 22 * (size_t)m;
-    if (L == L0 || L->modal == NULL || L0->modal == NULL || memcmp(L->modal, L0->modal, bytes) != 0)
-        return;
-    VD **fields[] = {&L->phi, &L->top_row, &L->om2, &L->txo, &L->kick, &L->kick3, &L->c1,
-                     &L->c2, &L->bq, &L->bv, &L->qq, &L->qv, &L->cv, &L->cq, &L->dphi,
-                     &L->x1_vp, &L->x1_q, &L->x2_vp, &L->x2_q, &L->psi_d1, &L->dr_psi, &L->drg_psi};
-    for (int f = 0; f < 22; f++) *fields[f] = L0->modal + (*fields[f] - L->modal);
-    aligned_free_(L->modal);
-    L->modal = NULL;
-}
-
 /* A PI drive in the folded step (docs/top_drive.md, "The fold"): with psi = phi_top the
  * feedback adds psi Tm1 and psi Tm2 to the explicit stages' accelerations, where
  * Tm1 = T0 - X1 + kp (psi.kick) T3_prev, Tm2 = A2 + kp (psi.kick) T2 and
