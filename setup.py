@@ -16,8 +16,9 @@ from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
 
 # no -ffast-math and no FMA contraction: a realization's bits must not depend on the lane
-# width or the batch it is computed in
-GNU_FLAGS = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-Wno-psabi"]
+# width or the batch it is computed in; -fno-wrapv undoes Python's CFLAGS' -fwrapv (the kernel
+# needs no wrapping integers, and its loops ran 3-4 % slower with it; no effect on the bits)
+GNU_FLAGS = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-fno-wrapv", "-Wno-psabi"]
 NATIVE = ["-march=native", "-mtune=native"]
 MSVC_FLAGS = ["/O2", "/fp:precise"]  # MSVC contracts nothing under /fp:precise
 

@@ -100,7 +100,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
         k3[g] = (L[g].beta3 - L[g].cg * (one - L[g].mu3)) * L[g].inv_cg;
         slope2[g] = k2[g] * L[g].inv2;
         slope3[g] = k3[g] * L[g].inv3;
-        alpha2[g] = p2[g] = zero;
+        alpha2[g] = p2[g] = wb2[g] = torque2[g] = zero;
         X1[g] = X2[g] = zero;
         torque3[g] = L[g].t_old;
         w3[g] = L[g].w_old;  /* the top speed at t = 0 */
