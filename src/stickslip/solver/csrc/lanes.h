@@ -473,8 +473,8 @@ STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
 
 /* a folded drive's stage 2 over all modes, given the stage torques (PI: Tm1, A2; a measured
  * speed: -a_top at t_n, t_n + gdt): base, qb, and alpha3 (top3 + sum(phi base)), the sum in
- * registers: the measured drive's as the stiff drive's (MODE_SUMS), a PI drive's fused
- * (MODE_FUSED, NAME2 _fused). A PI step's stage 3: vp, q, alpha2, X1 and X2 (MODE_FUSED).
+ * registers: the measured drive's (NAME2) as the stiff drive's (MODE_SUMS), a PI drive's
+ * (NAME2F) fused (MODE_FUSED). A PI step's stage 3 (NAME3): vp, q, alpha2, X1, X2, fused.
  * K(name, i): the lanes' rows, or (drive_rows) one set of doubles every lane holds */
 #define DRIVE_STAGES(NAME2, NAME2F, NAME3, KTYPE)                                         \
 ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
