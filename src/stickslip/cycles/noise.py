@@ -22,6 +22,10 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
         ok &= inner[j:j + n]
     if ok.sum() < 50:
         ok = np.ones(max(n, 0), dtype=bool)
-    mad = lambda x: 1.4826 * np.median(np.abs(x - np.median(x))) if x.size else 0.0  # noqa: E731
-    scale = np.sqrt(70.0)
-    return (float(mad(np.diff(w, order)[ok]) / scale), float(mad(np.diff(q, order)[ok]) / scale))
+    return (difference_noise(np.diff(w, order)[ok]), difference_noise(np.diff(q, order)[ok]))
+
+
+def difference_noise(d) -> float:
+    """White-noise std from fourth differences ``d``: ``1.4826 MAD / sqrt(70)``."""
+    mad = 1.4826 * np.median(np.abs(d - np.median(d))) if d.size else 0.0
+    return float(mad / np.sqrt(70.0))

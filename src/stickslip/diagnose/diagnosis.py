@@ -165,8 +165,8 @@ class DiagnosisResult:
     GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
                   "torque std, (simulated - measured) / cycle std of period, peak speed, "
                   "stick duration, breakaway torque, and SWA distance / torque std; with a "
-                  "top-speed channel that swings, (simulated - measured) / window std of the "
-                  "top speed's range in cycle-long windows")
+                  "top-speed channel that swings, (simulated - measured) median std of the top "
+                  "speed in cycle-long windows / its spread over the windows")
 
     def to_json(self) -> dict:
         out = {f.name: getattr(self, f.name) for f in fields(self)}

@@ -8,7 +8,7 @@ from typing import NamedTuple
 import numpy as np
 
 from stickslip.cycles.indicators import cycle_indicators
-from stickslip.cycles.noise import sensor_noise
+from stickslip.cycles.noise import difference_noise, sensor_noise
 from stickslip.cycles.segmentation import segment, sliding_window_average
 from stickslip.errors import check
 from stickslip.arrays import runs
@@ -44,10 +44,9 @@ def top_swing(top, window: int) -> np.ndarray:
 
 
 def white_noise(x) -> float:
-    """Robust white-noise std from the fourth differences (as :func:`sensor_noise`)."""
+    """Robust white-noise std of a series from its finite fourth differences."""
     d = np.diff(np.asarray(x, float), 4)
-    d = d[np.isfinite(d)]
-    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(70.0)) if d.size else 0.0
+    return difference_noise(d[np.isfinite(d)])
 
 
 class SlipData(NamedTuple):
