@@ -475,24 +475,20 @@ STIFF_STAGES(stiff_shared2, stiff_shared3, const modal_coefs *)
  * speed: -a_top at t_n, t_n + gdt): base, qb, and alpha3 (top3 + sum(phi base)), the sum in
  * registers: the measured drive's (NAME2) as the stiff drive's (MODE_SUMS), a PI drive's
  * (NAME2F) fused (MODE_FUSED). A PI step's stage 3 (NAME3): vp, q, alpha2, X1, X2, fused.
- * K(name, i): the lanes' rows, or (drive_rows) one set of doubles every lane holds */
+ * K(name, i): the lanes' rows, or (drive_rows) one set of doubles every lane holds.
+ * DRIVE_STAGE2: one stage 2, SUMS (MODE_SUMS or MODE_FUSED) over the modes with its per-mode STEP */
+#define DRIVE_STAGE2(NAME, SUMS, STEP, KTYPE)                                            \
+ALWAYS VD SUFFIX(NAME)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q,  \
+                       VD *base, VD *qb, int m, VD top3)                             \
+{                                                                                    \
+    const VD zero = BCAST(0.0);                                                      \
+    VD y[1][4];                                                                      \
+    SUMS(y, 1, m, STEP);                                                             \
+    return top3 + MODE_TOTAL(y, 0);                                                  \
+}
 #define DRIVE_STAGES(NAME2, NAME2F, NAME3, KTYPE)                                         \
-ALWAYS VD SUFFIX(NAME2)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
-                        VD *base, VD *qb, int m, VD top3)                            \
-{                                                                                    \
-    const VD zero = BCAST(0.0);                                                      \
-    VD y[1][4];                                                                      \
-    MODE_SUMS(y, 1, m, DRIVE_MODE2);                                                 \
-    return top3 + MODE_TOTAL(y, 0);                                                  \
-}                                                                                    \
-ALWAYS VD SUFFIX(NAME2F)(KTYPE Kc, VD kicked, VD tm1, VD a2, const VD *vp, const VD *q, \
-                         VD *base, VD *qb, int m, VD top3)                           \
-{                                                                                    \
-    const VD zero = BCAST(0.0);                                                      \
-    VD y[1][4];                                                                      \
-    MODE_FUSED(y, 1, m, PI_ACC2);                                                    \
-    return top3 + MODE_TOTAL(y, 0);                                                  \
-}                                                                                    \
+DRIVE_STAGE2(NAME2, MODE_SUMS, DRIVE_MODE2, KTYPE)                                   \
+DRIVE_STAGE2(NAME2F, MODE_FUSED, PI_ACC2, KTYPE)                                     \
 ALWAYS VD SUFFIX(NAME3)(KTYPE Kc, VD pi_alpha2_t0, VD torque2, const VD *base, const VD *qb, \
                         VD *vp, VD *q, int m, VD top_speed, VD *X1, VD *X2)          \
 {                                                                                    \
@@ -541,6 +537,7 @@ STIFF_STAGES(stiff_rows2, stiff_rows3, const drive_rows *)
 #undef PI_ACC2
 #undef PI_ACC3
 #undef DRIVE_STAGES
+#undef DRIVE_STAGE2
 #undef STIFF_MODE2
 #undef STIFF_MODE3
 #undef STIFF_STAGES
