@@ -275,14 +275,15 @@ class Diagnosis:
         rng = np.random.default_rng(0)  # the same noise for every candidate (fair comparison)
         noise_w = self.target.noise[0] * rng.standard_normal(int(keep.sum()))
         noise_q = self.target.noise[1] * rng.standard_normal(int(keep.sum()))
-        noise_top = self.target.top_noise * rng.standard_normal(int(keep.sum()))
+        swings = self.target.top_swing is not None  # only then does the gap read the top speed
+        noise_top = self.target.top_noise * rng.standard_normal(int(keep.sum())) if swings else None
         for r in range(n):
             w = out["bit_speed"][r, keep] + noise_w
             q = out["bit_torque"][r, keep] + noise_q
             if out["status"][r] != Status.OK or not np.all(np.isfinite(w)):
                 sims.append(None)
                 continue
-            top = out["top_speed"][r, keep] + noise_top
+            top = out["top_speed"][r, keep] + noise_top if swings else None
             sims.append({"cycles": cycle_indicators(out["time"][keep], w, q, self.target.omega),
                          "speed": w, "torque": q, "top_speed": top})
         return sims
