@@ -304,3 +304,21 @@ def test_kernel_tanh_against_numpy_over_the_unsaturated_range(model):
     p = law.kernel_parameters(64)
     expected = p["a0"] * (np.tanh(a1 * OMEGA) + p["a2"] * OMEGA / (1 + p["a3"] * OMEGA**2))
     np.testing.assert_allclose(out["bit_torque"][:, 0], expected, rtol=4e-16 * 8, atol=0)
+
+
+@both
+def test_a_weakening_law_runs_alike_on_both_kernels_and_static_friction_holds_to_ratio_a0(model):
+    # a2 < 0: the torque falls from a0 at rest (its peak) to a0 (1 + a2 / (2 sqrt(a3))) at
+    # 1 / sqrt(a3) = 18 rad/s, past the top speed: stick-slip without the seed's hump
+    law = hysteretic_law(a0=np.full(3, 4705.8), a2=np.array([-0.05, -0.08, -0.1]),
+                         a3=np.full(3, 0.003), g1=np.zeros(3), g2=np.zeros(3))
+    ratio = np.array([1.0, 1.2, 1.3])
+    kw = dict(top_speed=OMEGA, duration=30.0, effects={"static_ratio": ratio})
+    c, py = integrate(model, law, kernel_name="c", **kw), integrate(model, law, kernel_name="numpy", **kw)
+    assert c["status"].tolist() == [0, 0, 0]
+    w, torque = c["bit_speed"], c["bit_torque"]
+    assert np.max(np.abs(w - py["bit_speed"])) / np.max(np.abs(w)) < 1e-9
+    for i in (1, 2):  # held at rest (w = 0) until the holding torque reaches ratio x a0
+        held = torque[i][w[i] == 0.0]
+        assert held.size > 0.1 * w.shape[1]
+        assert ratio[i] * 4705.8 * 0.98 < held.max() <= ratio[i] * 4705.8 * (1 + 1e-12)

@@ -48,3 +48,33 @@ def test_bad_parameters_are_refused():
         ReversibleLaw(a0=-1.0)
     with pytest.raises(ValueError, match="g2 must be >= 0"):
         hysteretic_law(g2=-1.0)
+
+
+def test_a_weakening_law_is_accepted_inside_its_edge_and_refused_beyond():
+    from stickslip.config.parse import parse_config
+
+    law = ReversibleLaw(a0=3.0, a1=8000.0, a2=-0.06, a3=0.001)  # edge -2 sqrt(a3) = -0.0632
+    w = np.linspace(1e-3, 200.0, 20001)
+    assert np.all(law.torque(w) > 0)  # resists at every positive speed
+    assert law.torque(1 / np.sqrt(0.001)) == pytest.approx(3.0 * (1 - 0.06 / (2 * np.sqrt(0.001))), rel=1e-9)
+    with pytest.raises(ValueError, match=r"a2 must be >= 0, or > -2 sqrt\(a3\) = -0.06325 with a3 = 0.001"):
+        ReversibleLaw(a0=3.0, a2=-0.1, a3=0.001)
+    with pytest.raises(ValueError, match=r"realization 1"):
+        ReversibleLaw(a0=3.0, a2=np.array([-0.01, -0.1]), a3=0.001)
+    with pytest.raises(ValueError, match="a2"):  # no a3: the fall would never end
+        ReversibleLaw(a0=3.0, a2=-0.01, a3=0.0)
+    parse_config("[bit]\na2 = -0.05\na3 = 0.001\n").bit.build()
+    with pytest.raises(ValueError, match="a2"):
+        parse_config("[bit]\na2 = -0.5\na3 = 0.001\n").bit.build()
+
+
+@pytest.mark.parametrize("a2", [4.02, -0.3])
+def test_the_steepest_fall_and_the_peak_match_a_fine_grid(a2):
+    from stickslip.model.bitrock.laws import falling_slope, peak_excess, reversible_torque
+
+    a0, a3, g1 = 10.0, 4.0 if a2 > 0 else 0.04, 0.5
+    w = np.linspace(0.01, 100.0, 2_000_001)  # tanh saturated (a1 w > 80): the Stribeck term alone
+    torque = reversible_torque(w, a0, 8105.7, a2, a3)
+    slope = np.diff(torque) / np.diff(w)
+    assert falling_slope(a0, a2, g1) == pytest.approx(-slope.min() * (1 + g1), rel=1e-3)
+    assert a0 * (1 + peak_excess(a2, a3)) == pytest.approx(max(torque.max(), a0), rel=1e-6)

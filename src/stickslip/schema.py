@@ -45,7 +45,8 @@ class BitParameter:
 BIT_PARAMETERS = {p.name: p for p in (
     BitParameter("a0", "N m", "bit torque scale a0", 4705.80, 0.0, True, 1e8),
     BitParameter("a1", "s rad-1", "Coulomb regularisation a1", 8105.70, 0.0, False, 1e8),
-    BitParameter("a2", "s rad-1", "Stribeck slope a2", 4.02, 0.0, False, 1e4),
+    # a2 < 0: a weakening law (the torque falls from rest), with a2 > -2 sqrt(a3) (laws.py)
+    BitParameter("a2", "s rad-1", "Stribeck slope a2", 4.02, -1e4, False, 1e4),
     BitParameter("a3", "s2 rad-2", "Stribeck decay a3", 4.00, 0.0, False, 1e4),
     BitParameter("g1", "1", "hysteresis amplitude g1", 1.95, 0.0, False, 1e3, True),
     BitParameter("g2", "s2 rad-1", "hysteresis acceleration scale g2", 3.00e-3, 0.0, False, 1e3, True),

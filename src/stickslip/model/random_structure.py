@@ -47,6 +47,7 @@ from threadpoolctl import threadpool_limits
 
 from stickslip.errors import StickslipError, check
 from stickslip.model.fem import build_mesh
+from stickslip.model.bitrock.laws import falling_slope
 from stickslip.model.modal import ModalModel, expand_damping_ratios
 from stickslip.stochastic.matrices import germ_draws, germs_from_draws
 
@@ -323,8 +324,7 @@ def check_batch_time_step(batch: ModalBatch, dt: float, law_parameters: dict | N
             f"retained modes (mode {mode + 1} at {batch.frequencies_hz[r, mode]:.4g} Hz), got "
             f"{dt:.4g} s; reduce dt, the number of modes or the structural dispersion")
     if law_parameters is not None:
-        slope = np.asarray(law_parameters["a0"]) * np.asarray(law_parameters["a2"]) / 8.0 \
-            * (1.0 + np.asarray(law_parameters["g1"]))
+        slope = falling_slope(law_parameters["a0"], law_parameters["a2"], law_parameters["g1"])
         c = gamma * dt * batch.bit_compliance * slope
         if np.max(c) >= 1.0:
             worst = int(np.argmax(c))

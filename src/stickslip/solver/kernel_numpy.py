@@ -23,6 +23,8 @@ import mmap
 
 import numpy as np
 
+from stickslip.model.bitrock.laws import peak_excess
+
 try:  # einsum and count_nonzero without their Python wrappers (the same C functions)
     from numpy._core.multiarray import c_einsum as _einsum, count_nonzero as _cnz
 except ImportError:  # pragma: no cover
@@ -348,9 +350,7 @@ class _Run:
         self.a0, self.a1, self.a2, self.a3 = (np.asarray(a[k], float) for k in ("a0", "a1", "a2", "a3"))
         self.g1, self.g2, self.visc = np.asarray(a["g1"], float), np.asarray(a["g2"], float), np.asarray(a["visc"], float)
         ratio, tau = np.asarray(a["static_ratio"], float), np.asarray(a["tau"], float)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            peak = np.where(self.a3 > 0.0, self.a2 / (2.0 * np.sqrt(self.a3)), 0.0)
-        self.t_static = ratio * (self.a0 * (1.0 + peak))
+        self.t_static = ratio * (self.a0 * (1.0 + peak_excess(self.a2, self.a3)))
         self.static_lane = ratio > 1.0
         self.any_static = bool(self.static_lane.any())
         self.hyst_on = self.g1 != 0.0

@@ -57,6 +57,7 @@ import numpy as np
 from stickslip import __version__
 from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
+from stickslip.model.bitrock.laws import falling_slope
 from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
@@ -111,9 +112,8 @@ def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = 
             f"(mode {mode} at {model.frequencies_hz[mode - 1]:.4g} Hz), got {dt:.4g} s; "
             "reduce dt or the number of modes")
     if law_parameters is not None:
-        # the implicit bit equation stays monotone while 1 + c H T'(w) > 0 on the Stribeck branch
-        slope = np.max(np.asarray(law_parameters["a0"]) * np.asarray(law_parameters["a2"]) / 8.0
-                       * (1.0 + np.asarray(law_parameters["g1"])))
+        # the implicit bit equation stays monotone while 1 + c H T'(w) > 0 where the torque falls
+        slope = np.max(falling_slope(law_parameters["a0"], law_parameters["a2"], law_parameters["g1"]))
         c = GAMMA * dt * model.bit_compliance
         if c * slope >= 1.0:
             raise StickslipError(f"dt must be < {1.0 / (GAMMA * model.bit_compliance * slope):.4g} s "

@@ -24,6 +24,32 @@ def reversible_torque(w, a0, a1, a2, a3):
     return a0 * (np.tanh(a1 * w) + a2 * w / (1.0 + a3 * w * w))
 
 
+def weakening_ok(a2, a3):
+    """Where the law keeps a positive torque at every positive speed: ``a2 >= 0`` (the seed's
+    hump), or ``a2 < 0`` (a weakening law: the torque falls from ``a0`` at rest to its least,
+    ``a0 (1 + a2 / (2 sqrt(a3)))`` at ``w = 1 / sqrt(a3)``, and recovers) with
+    ``a2 > -2 sqrt(a3)``."""
+    a2, a3 = np.asarray(a2, float), np.asarray(a3, float)
+    return (a2 >= 0.0) | (a2 * a2 < 4.0 * a3)
+
+
+def peak_excess(a2, a3):
+    """The law's peak over ``a0``, less one: ``a2 / (2 sqrt(a3))`` for the seed's hump (at
+    ``w = 1 / sqrt(a3)``), 0 where a3 = 0 or a2 <= 0 (the peak is ``a0`` itself, at rest or at
+    high speed). The kernels hold the same (``t_static``)."""
+    a2, a3 = np.asarray(a2, float), np.asarray(a3, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where((a3 > 0.0) & (a2 > 0.0), a2 / (2.0 * np.sqrt(np.where(a3 > 0.0, a3, 1.0))), 0.0)
+
+
+def falling_slope(a0, a2, g1):
+    """The steepest fall of the law's torque with speed (N m s/rad, >= 0), the hysteresis
+    factor at its largest (1 + g1): ``a0 a2 / 8`` on the seed's Stribeck branch (the least of
+    ``d/dw [w / (1 + a3 w^2)]`` is -1/8), ``-a0 a2`` for a weakening law (its slope at rest)."""
+    a0, a2, g1 = (np.asarray(x, float) for x in (a0, a2, g1))
+    return a0 * np.maximum(a2 / 8.0, -a2) * (1.0 + g1)
+
+
 def hysteresis_factor(w, a, g1, g2):
     """Seed Eq. 13 with a floor at zero: ``max(0, 1 + sign(w) g1 tanh(g2 a))``."""
     return np.maximum(0.0, 1.0 + np.sign(w) * g1 * np.tanh(g2 * a))
@@ -91,6 +117,13 @@ class ReversibleLaw(BitRockLaw):
             spec = BIT_PARAMETERS[name]
             object.__setattr__(self, name, _as_parameter(name, getattr(self, name), spec.allows,
                                                          f"be {spec.rule}"))
+        a2, a3 = (np.ravel(x) for x in np.broadcast_arrays(self.a2, self.a3))
+        bad = np.flatnonzero(~weakening_ok(a2, a3))
+        if bad.size:
+            i = int(bad[0])
+            where = f" (realization {i})" if a2.size > 1 else ""
+            check(False, "a2", float(a2[i]), f"be >= 0, or > -2 sqrt(a3) = {-2.0 * np.sqrt(a3[i]):.4g} "
+                  f"with a3 = {a3[i]:.4g}{where} (a weakening law whose torque stays positive)")
 
     def torque(self, speed, acceleration=None):
         return reversible_torque(np.asarray(speed, dtype=float), self.a0, self.a1, self.a2, self.a3)

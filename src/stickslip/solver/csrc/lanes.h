@@ -643,8 +643,8 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     LOAD(tau, A->tau); LOAD(L->escale, A->extra_scale);
     L->kp = L->ki = zero;
     if (A->drive == 1) { LOAD(L->kp, A->drive_kp); LOAD(L->ki, A->drive_ki); }
-    for (int l = 0; l < W; l++) {  /* static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3))) */
-        double p = LANE(L->a3, l) > 0.0 ? LANE(L->a2, l) / (2.0 * sqrt(LANE(L->a3, l))) : 0.0;
+    for (int l = 0; l < W; l++) {  /* static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3))), a0 for a2 <= 0 */
+        double p = LANE(L->a3, l) > 0.0 && LANE(L->a2, l) > 0.0 ? LANE(L->a2, l) / (2.0 * sqrt(LANE(L->a3, l))) : 0.0;
         LANE(L->t_static, l) = LANE(ratio, l) * (LANE(L->a0, l) * (1.0 + p));
     }
     L->static_lane = GT(ratio, one);
