@@ -93,3 +93,26 @@ def test_rig_reversible_fit_is_plausible():
     residual = torque - ident.law_.torque(rec.bit_speed.values[slip])
     assert np.var(residual) < 0.9 * np.var(torque)
     assert p["a0"] > 0
+
+
+def test_a_weakening_law_is_identified_on_its_own_branch(simulated_record):
+    # the torque falls from rest (a2 < 0): the seed's hump (a2 >= 0) cannot follow it
+    from stickslip.model.bitrock import ReversibleLaw
+
+    truth = dict(a0=4705.8, a2=-0.08, a3=0.003)
+    ds = simulate(modal_model(field_case()), ReversibleLaw(**truth), top_speed=12.57, duration=120.0)
+    rng = np.random.default_rng(3)
+    keep = ds.time.values >= 20
+    n = int(keep.sum())
+    record = record_from_arrays(ds.time.values[keep], ds.bit_speed.values[keep] + 0.05 * rng.standard_normal(n),
+                                ds.bit_torque.values[keep] + 30 * rng.standard_normal(n), 12.57)
+    ident = LawIdentification(law="reversible", per_cycle=False).fit(record)
+    assert ident.branch_ == "weakening" and "weakening branch" in ident.identifiability_["a2"]
+    p = ident.parameters_
+    assert p["a0"] == pytest.approx(truth["a0"], rel=0.02)
+    assert p["a2"] == pytest.approx(truth["a2"], rel=0.05) and p["a3"] == pytest.approx(truth["a3"], rel=0.1)
+    sds = ident.branch_residual_std_
+    assert sds["weakening"] < 0.9 * sds["hump"]
+    # the seed's law keeps its hump
+    seed = LawIdentification(law="reversible", per_cycle=False).fit(simulated_record)
+    assert seed.branch_ == "hump" and seed.parameters_["a2"] > 0

@@ -12,6 +12,13 @@ estimates beyond 0.98) and then the product is fitted and reported alone, not an
 split. For simulation such a law is built with ``g1`` at the seed's 1.95 and
 ``g2 = (g1 g2) / 1.95``, which is the same law over the accelerations the record holds.
 
+Two branches of the law are fitted, each on its own: the seed's hump (``a2 >= 0``: the torque
+rises from ``a0`` at rest to a peak and falls back) and the weakening law (``a2 < 0`` with
+``a2 > -2 sqrt(a3)``: the torque falls from ``a0`` at rest to its least at ``1 / sqrt(a3)`` and
+recovers), which a record whose slip torque falls from rest needs (the test rig's: about 3 N m
+near rest to 0.5-1 N m at 20 rad/s). The weakening branch is kept only where its residual sd is below
+0.9 x the hump's (``branch`` and ``branch_residual_std`` in the JSON).
+
 The fit: ``scipy.optimize.least_squares`` with a soft-L1 loss (scale from the MAD of a
 first fit's residuals), bounds, several starts; confidence intervals from the Jacobian at
 the optimum (``s^2 (J^T J)^-1``; optimistic when residuals are correlated in time) and, more
@@ -56,16 +63,38 @@ BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0,
           "g2": (0.0, 10.0), "g1g2": (-1.0, 1.0)}
 
 
-def _fit(kind, w, a, torque, a1, starts):
+# The law's two branches, fitted each on its own: the seed's hump (a2 >= 0) and the weakening
+# law (a2 < 0: the torque falls from rest), there with a3 = r + WEAKENING_EDGE a2^2, r >= 0, so
+# that every iterate keeps a2 > -2 sqrt(a3) (laws.weakening_ok)
+BRANCHES = ("hump", "weakening")
+WEAKENING_EDGE = 0.25 * (1.0 + 1e-6)
+WEAKENING_MARGIN = 0.9  # the weakening branch is taken where its residual sd is below 0.9 x the hump's
+
+
+def _law_point(p, branch):
+    """The parameters (a0, a2, a3, ...) of the fitted vector ``p`` (``r`` for a3 on the
+    weakening branch) and the Jacobian of that map."""
+    if branch == "hump":
+        return p, None
+    x = np.array(p, float)
+    x[2] = p[2] + WEAKENING_EDGE * p[1] ** 2
+    jac = np.eye(len(p))
+    jac[2, 1] = 2.0 * WEAKENING_EDGE * p[1]
+    return x, jac
+
+
+def _fit(kind, w, a, torque, a1, starts, branch="hump"):
     names, model = MODELS[kind]
     lower = [BOUNDS[n][0] for n in names]
     upper = [BOUNDS[n][1] for n in names]
+    if branch == "weakening":
+        lower[1], upper[1] = -BOUNDS["a2"][1], 0.0
     best = None
     for x0 in starts:
         x0 = np.clip(x0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
 
         def residual(p):
-            return model(p, w, a, a1) - torque
+            return model(_law_point(p, branch)[0], w, a, a1) - torque
 
         first = optimize.least_squares(residual, x0, bounds=(lower, upper), method="trf")
         scale = 1.4826 * np.median(np.abs(first.fun - np.median(first.fun))) or 1.0
@@ -73,7 +102,7 @@ def _fit(kind, w, a, torque, a1, starts):
                                      f_scale=scale, method="trf")
         if best is None or res.cost < best.cost:
             best = res
-    p = best.x
+    p, to_law = _law_point(best.x, branch)
     resid = best.fun
     dof = max(resid.size - p.size, 1)
     s2 = float(np.sum(resid**2) / dof)
@@ -82,7 +111,38 @@ def _fit(kind, w, a, torque, a1, starts):
         cov = s2 * np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
         cov = np.full((p.size, p.size), np.nan)
+    if to_law is not None:
+        cov = to_law @ cov @ to_law.T
     return dict(zip(names, p.tolist())), cov, float(np.sqrt(s2)), names
+
+
+def _weakening_starts(kind, w, torque):
+    """Deterministic starts of the weakening branch: the slip torque's straight line
+    ``A + B w`` (a0 = A, a2 = B / A) and a fall to half at the top slip speed; the
+    hysteresis at the seed's (fitted vector: r in place of a3)."""
+    slope, level = np.polyfit(w, torque, 1) if np.ptp(w) > 0 else (0.0, float(np.median(torque)))
+    level = max(float(level), float(np.median(np.abs(torque))))
+    top = max(float(np.max(np.abs(w))), 1e-6)
+    out = []
+    for a2 in (min(slope / level, -1e-3 / top), -1.0 / top):
+        base = [level, a2, a2 * a2]
+        if kind == "hysteretic":
+            base += [SEED_G1, SEED_VALUES["g2"]]
+        elif kind == "hysteretic_linear":
+            base += [5e-3]
+        out.append(np.array(base))
+    return out
+
+
+def _fit_branches(kind, w, a, torque, a1, starts):
+    """The branch's fit, the branch and both branches' residual sd: the weakening branch only
+    where it fits clearly better (residual sd below ``WEAKENING_MARGIN`` x the hump's). On
+    records of the seed's law whose slip speeds lie past the hump's peak the two fit alike
+    (within 0.1 %, seen on 2 of 16 such records), and the seed's hump is kept."""
+    hump = _fit(kind, w, a, torque, a1, starts)
+    weak = _fit(kind, w, a, torque, a1, _weakening_starts(kind, w, torque), branch="weakening")
+    sds = {"hump": hump[2], "weakening": weak[2]}
+    return (weak, "weakening", sds) if weak[2] < WEAKENING_MARGIN * hump[2] else (hump, "hump", sds)
 
 
 def _starts(kind, torque, rng, n_starts):
@@ -186,8 +246,8 @@ class LawIdentification:
                                      "speeds, accelerations or torques are too large to fit "
                                      f"(max |torque| {np.max(np.abs(torque)):.3g} N m)") from None
         try:
-            params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
-                                          _starts(kind, torque, rng, self.n_starts))
+            (params, cov, sd, names), branch, self.branch_residual_std_ = _fit_branches(
+                kind, w, a, torque, self.a1, _starts(kind, torque, rng, self.n_starts))
         except (ValueError, np.linalg.LinAlgError) as err:
             raise StickslipError(f"{record.attrs.get('source', 'record')}: the least-squares fit "
                                  f"failed ({str(err).splitlines()[0]})") from None
@@ -201,8 +261,9 @@ class LawIdentification:
                 why = (f"95th percentile of |g2 a| = {g2a:.3g} < {LINEAR_TANH}, tanh is linear there"
                        if g2a < LINEAR_TANH else f"corr(g1, g2) = {corr:.3f}")
                 kind = "hysteretic_linear"
-                params, cov, sd, names = _fit(kind, w, a, torque, self.a1,
-                                              _starts(kind, torque, rng, self.n_starts))
+                params, cov, sd, names = _fit(kind, w, a, torque, self.a1, _starts(
+                    kind, torque, rng, self.n_starts) if branch == "hump" else
+                    _weakening_starts(kind, w, torque), branch=branch)
                 identifiability["g1"] = identifiability["g2"] = f"only the product g1*g2 ({why})"
             else:
                 identifiability["g1"] = identifiability["g2"] = "identified"
@@ -218,20 +279,25 @@ class LawIdentification:
         self.correlation_ = {a: {b: float(corr[i, j]) for j, b in enumerate(names)}
                              for i, a in enumerate(names)}
         half = 1.96 * np.sqrt(np.clip(np.diag(cov), 0, None))
-        self.kind_ = kind
+        self.kind_, self.branch_ = kind, branch
+        if branch == "weakening":
+            identifiability["a2"] = (identifiability.get("a2", "identified")
+                                     + " (weakening branch: the torque falls from rest, a2 < 0)")
         self.parameters_ = {**params, "a1": float(self.a1)}
         self.intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
         self.identifiability_ = identifiability
         self.residual_std_ = sd
         self.per_cycle_, self.cycle_intervals_ = {}, {}
         if self.per_cycle:
-            self._fit_cycles(seg, w_all, a_all, t_all, slip, kind, names, params)
+            self._fit_cycles(seg, w_all, a_all, t_all, slip, kind, names, params, branch)
         self.law_ = self._law(params)
         return self
 
-    def _fit_cycles(self, seg, w_all, a_all, t_all, slip, kind, names, params):
+    def _fit_cycles(self, seg, w_all, a_all, t_all, slip, kind, names, params, branch):
         estimates = {n: [] for n in names}
         x0 = np.array([params[n] for n in names])
+        if branch == "weakening":  # the fitted vector holds r = a3 - WEAKENING_EDGE a2^2
+            x0[2] = max(x0[2] - WEAKENING_EDGE * x0[1] ** 2, 0.0)
         for c in range(seg.n_cycles):
             lo, hi = seg.starts[c], seg.starts[c + 1]  # slices: O(cycle), not O(record)
             sel = slip[lo:hi]
@@ -243,7 +309,8 @@ class LawIdentification:
                     index = index[np.linspace(0, index.size - 1, MAX_CYCLE_SAMPLES).round().astype(int)]
                 index += lo
                 try:
-                    p, _, _, _ = _fit(kind, w_all[index], a_all[index], t_all[index], self.a1, [x0])
+                    p, _, _, _ = _fit(kind, w_all[index], a_all[index], t_all[index], self.a1, [x0],
+                                      branch=branch)
                     values = [p[n] for n in names]
                 except (ValueError, np.linalg.LinAlgError):
                     values = [np.nan] * len(names)
@@ -270,6 +337,8 @@ class LawIdentification:
         out = {
             "law": self.law,
             "form": self.kind_,
+            "branch": self.branch_,
+            "branch_residual_std": self.branch_residual_std_,
             "parameters": self.parameters_,
             "confidence_intervals_95": self.intervals_,
             "identifiability": self.identifiability_,
