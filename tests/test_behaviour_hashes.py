@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from stickslip.solver import kernel
-from tests.reference.behaviour_hashes import compute
+from tests.reference.behaviour_hashes import compute, instruction_set
 
 RECORDED = Path(__file__).parent / "reference" / "behaviour_hashes.json"
 
@@ -18,7 +18,14 @@ RECORDED = Path(__file__).parent / "reference" / "behaviour_hashes.json"
 @pytest.mark.skipif(kernel.resolve() != "c", reason="recorded with the C kernel (the NumPy "
                     "kernel's bits are checked against it in test_kernel.py)")
 def test_simulate_campaign_and_diagnose_are_bit_identical_to_the_recorded_hashes():
-    recorded = json.loads(RECORDED.read_text())
+    by_set = json.loads(RECORDED.read_text())
+    here = instruction_set()
+    if here not in by_set:
+        pytest.skip(f"no hashes recorded for this instruction set ({here!r}; recorded: "
+                    f"{', '.join(sorted(by_set))}): the C kernel's bits depend on it; record them "
+                    "with `python -m tests.reference.behaviour_hashes tests/reference/behaviour_hashes.json`"
+                    " on the commit before a change")
+    recorded = by_set[here]
     now = compute()
     for part in ("simulate", "campaign"):
         changed = sorted(k for k in recorded[part] if recorded[part][k] != now[part].get(k))

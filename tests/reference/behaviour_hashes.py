@@ -1,7 +1,9 @@
 """SHA-256 of the arrays of a simulate output, a small campaign store and a diagnose JSON,
 made through the command line only (so that the same script runs before and after a
-refactoring). ``python tests/reference/behaviour_hashes.py OUT.json`` writes them; the hashes
-recorded before the package layout moved sit in ``behaviour_hashes.json``."""
+refactoring). ``python -m tests.reference.behaviour_hashes OUT.json`` writes them under this
+machine's instruction set (:func:`instruction_set`); ``behaviour_hashes.json`` holds those
+recorded before the package layout moved (an AVX-512 machine) and on an AVX2 + FMA machine
+(made by the code of commit f27029c, before the weakening law)."""
 
 from __future__ import annotations
 
@@ -74,5 +76,22 @@ def compute() -> dict:
     return hashes
 
 
-if __name__ == "__main__":
-    Path(sys.argv[1]).write_text(json.dumps(compute(), indent=1, sort_keys=True) + "\n")
+def instruction_set() -> str:
+    """The machine and the CPU features that the C kernel's ``-march=native`` build depends on:
+    its bits do (vector width, fused multiply-adds), so hashes are recorded per such set."""
+    import platform
+    import re
+
+    try:
+        found = re.search(r"^flags\s*:(.*)$", Path("/proc/cpuinfo").read_text(), re.M)
+        flags = set(found.group(1).split()) if found else set()
+    except OSError:
+        flags = set()
+    return " ".join([platform.machine()] + [f for f in ("avx512f", "avx2", "fma") if f in flags])
+
+
+if __name__ == "__main__":  # OUT.json: this instruction set's entry added (or replaced)
+    out = Path(sys.argv[1])
+    recorded = json.loads(out.read_text()) if out.exists() else {}
+    recorded[instruction_set()] = compute()
+    out.write_text(json.dumps(recorded, indent=1, sort_keys=True) + "\n")
