@@ -5,7 +5,7 @@
 | ``hysteresis`` | seed Eq. 13, ``T_rev (1 + sign(w) g1 tanh(g2 a))`` | ``g1g2`` (s^2/rad; linear range) | slip-phase law |
 | ``viscous_friction`` | ``+ c w`` | ``viscous`` (N m s/rad) | slip-phase law, high speed |
 | ``frictional_memory`` | ``tau dT/dt = T_law(w) - T`` | ``memory_time`` (s) | slip-phase law, accelerating/decelerating branches |
-| ``static_friction`` | the bit is held at rest (w = 0) until the holding torque exceeds ``T_s = ratio x`` the law's peak ``a0 (1 + a2 / (2 sqrt(a3)))`` | ``static_ratio`` (1) | stick phase and breakaway |
+| ``static_friction`` | the bit is held at rest (w = 0) until the holding torque exceeds ``T_s = ratio x`` the law's peak ``a0 (1 + a2 / (2 sqrt(a3)))`` (``a0`` where a2 <= 0) | ``static_ratio`` (1) | stick phase and breakaway |
 | ``mud_damping`` | distributed viscous torque ``-c_m (Omega + du/dt)`` per metre of string | ``mud_damping`` (N m s/rad/m) | dynamics only |
 | ``top_drive_compliance`` | a PI-controlled top-drive inertia (2 x the string's) instead of a stiff speed source | ``top_drive_response_time`` (s, ``J / kp``) | dynamics only |
 

@@ -12,7 +12,8 @@ from stickslip.model.bitrock.effects.base import Effect, SolverEffects
 @dataclass(frozen=True)
 class StaticFriction(Effect):
     """The bit is held at rest (w = 0) until the holding torque exceeds ``T_s = ratio x`` the
-    law's peak ``a0 (1 + a2 / (2 sqrt(a3)))``; ``ratio`` = ``[bit] static_ratio`` (>= 1)."""
+    law's peak ``a0 (1 + a2 / (2 sqrt(a3)))`` (``a0`` for a weakening law, a2 <= 0);
+    ``ratio`` = ``[bit] static_ratio`` (>= 1)."""
 
     name: str = "static_friction"
     parameter: str = "static_ratio"
