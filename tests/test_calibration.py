@@ -38,6 +38,56 @@ def test_prior_widens_to_hold_a_starting_estimate_far_from_the_config():
     assert prior.lower[i] == pytest.approx(SEED_BIT["a0"] / 2)
 
 
+def test_a_weakening_start_gives_a2_a_negative_box_and_only_laws_inside_the_edge_are_drawn():
+    from stickslip.identify.calibration import _propose
+    from stickslip.model.bitrock.laws import weakening_ok
+
+    start = {"a0": 3.0, "a2": -0.036, "a3": 0.00033}  # the rig's least squares, at the edge
+    prior = default_prior("reversible", SEED_BIT, start=start)
+    i, j = prior.names.index("a2"), prior.names.index("a3")
+    # the record's branch: a2's box on its magnitude about the start, a3's about the start
+    assert prior.lower[i] == pytest.approx(-0.036 * 2) and prior.upper[i] == pytest.approx(-0.036 / 2)
+    assert prior.lower[j] == pytest.approx(0.00033 / 2) and prior.upper[j] == pytest.approx(0.00033 * 2)
+    assert "magnitude" in prior.table()["a2"]["law"]
+    rng = np.random.default_rng(4)
+    x = prior.sample(20000, rng)
+    assert np.all((x >= prior.lower) & (x <= prior.upper))
+    np.testing.assert_allclose(prior.from_z(prior.to_z(x)), x, rtol=1e-9)
+    # log-uniform on |a2|: the log-magnitude's quartiles are the box's
+    q = np.quantile(np.log(-x[:, i]), [0.25, 0.75])
+    np.testing.assert_allclose(q, np.log(0.036) + np.log(2.0) * np.array([-0.5, 0.5]), atol=0.02)
+    valid = prior.valid(x)
+    np.testing.assert_array_equal(valid, x[:, i] ** 2 < 4 * x[:, j])
+    assert 0.2 < valid.mean() < 0.9  # the box crosses the edge ...
+    z = _propose(0, 400, prior.to_z(np.clip([start[k] if k in start else x[0, n] for n, k in
+                                             enumerate(prior.names)], prior.lower, prior.upper)),
+                 None, None, prior, rng)
+    drawn = prior.from_z(z)
+    assert np.all(weakening_ok(drawn[:, i], drawn[:, j]))  # ... and only laws inside it are drawn
+    # a start on the config's branch leaves the documented box unchanged
+    same = default_prior("reversible", SEED_BIT, start={"a2": 4.0, "a3": 4.0})
+    assert same.lower[i] == pytest.approx(4.02 / 2) and same.valid(same.sample(10, rng)).all()
+
+
+def test_a_summary_the_model_cannot_reach_has_its_variance_adjusted():
+    rng = np.random.default_rng(6)
+    z = rng.standard_normal((3000, 2))
+    s = np.column_stack([z[:, 0], z[:, 1], z[:, 0] + z[:, 1]]) + 0.1 * rng.standard_normal((3000, 3))
+    em = Emulator.fit(z, s, np.ones(len(z)))
+    at = np.zeros(2)
+    near = em.mean(at)[0] * em.s_scale + em.s_mean
+    same, far = em.variance_adjusted(at, near + 0.1 * np.array([1.0, -1.0, 0.5]))
+    assert same is em and not far.any()  # within 3 sd: the emulator as it was
+    off = near + np.array([0.0, 0.0, 5.0])  # 50 sd off in the third summary only
+    adjusted, far = em.variance_adjusted(at, off)
+    assert far.tolist() == [False, False, True]
+    cov, cov0 = np.linalg.inv(adjusted.precision), np.linalg.inv(em.precision)
+    r = (em.mean(at)[0] - (off - em.s_mean) / em.s_scale)[2]
+    assert cov[2, 2] == pytest.approx(r * r, rel=1e-9)  # its residual is now one sd
+    np.testing.assert_allclose(cov[:2, :2], cov0[:2, :2], rtol=1e-12)
+    assert adjusted.log_likelihood(at[None], off)[0] > em.log_likelihood(at[None], off)[0]
+
+
 def test_emulator_recovers_a_linear_gaussian_model():
     rng = np.random.default_rng(1)
     a = rng.standard_normal((3, 5))
@@ -144,6 +194,9 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     assert consistent >= 8
     summary = cal.summary()
     json.dumps(summary, allow_nan=False)
+    # rounds that did not settle pool their last three posteriors (docs/calibration.md)
+    assert summary["pooled_rounds"] == (1 if summary["settled"] else min(3, len(summary["rounds"])))
+    assert cal.samples_.shape[0] == cal.posterior_size
     assert set(summary["posterior"]) == {"a0", "a2", "a3", "g1g2", "torque_std",
                                          "torque_correlation_time"}
     model, samples = cal.write_model(tmp_path / "model.toml")

@@ -15,8 +15,9 @@ with ``mu`` quadratic in the transformed parameters ``z`` (fitted by kernel-weig
 squares on the simulations near the current posterior) and ``Sigma`` the covariance of the
 residuals (the simulations' own aleatory scatter). The posterior ``p(z) N(s_obs; mu(z),
 Sigma)`` is sampled by many Metropolis chains at no simulation cost; the next round simulates
-where that posterior lies (widened), and rounds stop when the posterior no longer moves.
-The least-squares fit only places the first round.
+where that posterior lies (widened), and rounds stop when the posterior no longer moves
+(else the last rounds are pooled). Summaries the model cannot reach have their variance
+adjusted [4]. The least-squares fit only places the first round.
 
 References
 ----------
@@ -26,6 +27,8 @@ References
    likelihood. J. Comput. Graph. Stat. 27, 1-11.
 .. [3] Talts, S. et al. (2018). Validating Bayesian inference algorithms with
    simulation-based calibration. arXiv:1804.06788.
+.. [4] Frazier, D. T., Drovandi, C. (2021). Robust approximate Bayesian inference with
+   synthetic likelihood. J. Comput. Graph. Stat. 30, 958-976 (the variance adjustment).
 """
 
 from __future__ import annotations
@@ -77,8 +80,22 @@ class Prior:
     log: np.ndarray
 
     def _t(self, x):
+        """log |x| where log-uniform (a negative box, a weakening law's a2: on its magnitude)."""
         x = np.asarray(x, float)
-        return np.where(self.log, np.log(np.where(self.log, np.maximum(x, 1e-300), 1.0)), x)
+        return np.where(self.log, np.log(np.where(self.log, np.maximum(np.abs(x), 1e-300), 1.0)), x)
+
+    @property
+    def _sign(self):
+        return np.where(self.log & (np.asarray(self.upper) < 0), -1.0, 1.0)
+
+    def valid(self, x) -> np.ndarray:
+        """Rows of ``x`` whose law keeps a positive torque (a2 > -2 sqrt(a3) where a2 < 0)."""
+        from stickslip.model.bitrock.laws import weakening_ok
+
+        x = np.atleast_2d(np.asarray(x, float))
+        if "a2" not in self.names or not np.any(np.asarray(self.lower)[self.names.index("a2")] < 0):
+            return np.ones(x.shape[0], bool)
+        return weakening_ok(x[:, self.names.index("a2")], x[:, self.names.index("a3")])
 
     def to_z(self, x):
         lo, hi = self._t(self.lower), self._t(self.upper)
@@ -88,7 +105,7 @@ class Prior:
     def from_z(self, z):
         lo, hi = self._t(self.lower), self._t(self.upper)
         t = lo + (hi - lo) / (1.0 + np.exp(-np.asarray(z, float)))
-        return np.where(self.log, np.exp(t), t)
+        return np.where(self.log, self._sign * np.exp(t), t)
 
     def log_density_z(self, z):
         """Log prior density on the z scale (uniform on t: the logistic density)."""
@@ -98,14 +115,16 @@ class Prior:
     def sample(self, n, rng):
         lo, hi = self._t(self.lower), self._t(self.upper)
         t = lo + (hi - lo) * rng.random((n, len(self.names)))
-        return np.where(self.log, np.exp(t), t)
+        return np.where(self.log, self._sign * np.exp(t), t)
 
     def table(self) -> dict:
         return {n: {"lower": float(lo), "upper": float(hi),
-                    "law": "log-uniform" if lg else "uniform"}
+                    "law": ("log-uniform" + (" (on the magnitude)" if hi < 0 else "")) if lg else "uniform"}
                 for n, lo, hi, lg in zip(self.names, self.lower, self.upper, self.log)}
 
 
+UNSETTLED_POOL = 3  # rounds whose posteriors are pooled when the rounds have not settled
+MISFIT_SD = 3.0  # a summary this many emulator sd from the record: its variance adjusted
 EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static_ratio - 1 alike)
 # structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
 # stiffness and inertia, the first elastic mode's damping ratio and a PI drive's kp within a
@@ -129,12 +148,17 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
     """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
     the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
     ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
-    further factor 1.5 (so that a config far from the record cannot exclude the truth)."""
+    further factor 1.5 (so that a config far from the record cannot exclude the truth). A
+    weakening law (a2 < 0, from the config or from a start on that branch) has its a2 box on
+    the magnitude, and only laws with ``a2 > -2 sqrt(a3)`` are drawn (:meth:`Prior.valid`)."""
     names, lower, upper, log = [], [], [], []
+    bit = _branch_centre(bit, start)
     for name, f in PRIOR_FACTORS.items():
         v = float(bit[name])
-        check(v > 0, name, v, "be > 0 for calibration (its prior is log-uniform about it)")
-        names.append(name), lower.append(v / f), upper.append(v * f), log.append(True)
+        check(v > 0 or name == "a2" and v < 0, name, v, "be > 0 for calibration (its prior is "
+              "log-uniform about it)" + (", or < 0 (a weakening law)" if name == "a2" else ""))
+        names.append(name), lower.append(min(v / f, v * f)), upper.append(max(v / f, v * f))
+        log.append(True)
     if law == "hysteretic":
         names.append("g1g2"), lower.append(0.0), log.append(False)
         upper.append(max(G1G2_PRIOR_MAX * float(bit["g1"]) * float(bit["g2"]), 1e-4))
@@ -157,9 +181,22 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
         v = (start or {}).get(name)
         if v is None or not np.isfinite(v) or name == "g1g2" and v <= 0:
             continue
+        if log[i] and lower[i] < 0:  # a weakening a2: the box on its magnitude
+            lower[i], upper[i] = min(lower[i], v * 1.5), max(upper[i], v / 1.5)
+            continue
         lower[i] = min(lower[i], v / 1.5) if log[i] else min(lower[i], max(0.0, v - 0.5 * abs(v)))
         upper[i] = max(upper[i], v * 1.5)
     return Prior(tuple(names), lower, upper, np.array(log))
+
+
+def _branch_centre(bit: dict, start: dict | None) -> dict:
+    """The values the law's prior is centred on: the config's, but the starting estimate's
+    a2 and a3 where the two lie on different branches (hump a2 > 0, weakening a2 < 0: the
+    record's least squares decide the branch). A negative a2's box is on its magnitude."""
+    a2 = (start or {}).get("a2")
+    if a2 is None or not np.isfinite(a2) or a2 == 0 or (a2 < 0) == (float(bit["a2"]) < 0):
+        return bit
+    return {**bit, "a2": float(a2), "a3": float(start["a3"])}
 
 
 # ------------------------------------------------------------------------- summaries
@@ -441,6 +478,23 @@ class Emulator:
         r = self.mean(z) - (s_obs - self.s_mean) / self.s_scale
         return -0.5 * np.einsum("ij,jk,ik->i", r, self.precision, r)
 
+    def variance_adjusted(self, z, s_obs, limit: float | None = None):
+        """The emulator with the variance of each summary that lies more than ``limit`` sd from
+        the record at ``z`` raised to that distance squared (robust synthetic likelihood's
+        variance adjustment, Frazier and Drovandi 2021, at its conditional mode): a summary the
+        model cannot reach no longer pins the posterior. Returns (emulator, adjusted mask)."""
+        limit = MISFIT_SD if limit is None else limit
+        r = (self.mean(z) - (s_obs - self.s_mean) / self.s_scale)[0]
+        cov = np.linalg.inv(self.precision)
+        sd = np.sqrt(np.diag(cov))
+        far = np.abs(r) > limit * sd
+        if not far.any():
+            return self, far
+        cov = cov + np.diag(np.where(far, r * r - sd * sd, 0.0))
+        return dataclasses.replace(self, precision=np.linalg.inv(cov),
+                                   logdet=float(np.linalg.slogdet(cov)[1]),
+                                   residual_std=np.sqrt(np.diag(cov))), far
+
 
 def metropolis(log_post, starts: np.ndarray, steps: int, rng, scale=None):
     """Vectorised random-walk Metropolis: one chain per row of ``starts``; the proposal's
@@ -510,14 +564,21 @@ def _propose(r: int, n: int, z_start, mean, cov, prior: Prior, rng) -> np.ndarra
     """Round ``r``'s parameter draws (z scale): the first about the start (a quarter from
     the prior), the later ones from the current posterior widened twofold."""
     k = len(z_start)
-    if r == 0:
-        n_prior = n // 4
-        z = np.vstack([z_start + 0.6 * rng.standard_normal((n - n_prior, k)),
-                       prior.to_z(prior.sample(n_prior, rng))])
-    else:
-        chol = np.linalg.cholesky(4.0 * cov + 1e-8 * np.eye(k))
-        z = mean + rng.standard_normal((n, k)) @ chol.T
-    return np.clip(z, -12, 12)
+    chol = None if r == 0 else np.linalg.cholesky(4.0 * cov + 1e-8 * np.eye(k))
+
+    def draw(m):
+        if chol is not None:
+            return mean + rng.standard_normal((m, k)) @ chol.T
+        return np.vstack([z_start + 0.6 * rng.standard_normal((m - m // 4, k)),
+                          prior.to_z(prior.sample(m // 4, rng))])
+
+    z = np.clip(draw(n), -12, 12)
+    for _ in range(100):  # a weakening law's draws below its edge (a2 <= -2 sqrt(a3)): drawn again
+        bad = ~prior.valid(prior.from_z(z))
+        if not bad.any():
+            break
+        z[bad] = np.clip(draw(max(int(bad.sum()), 4))[:int(bad.sum())], -12, 12)
+    return z
 
 
 def _emulated_posterior(z, s, weights, prior: Prior, s_obs, rng, chains: int = 32,
@@ -532,11 +593,15 @@ def _emulated_posterior(z, s, weights, prior: Prior, s_obs, rng, chains: int = 3
     def log_post(zz):
         d = np.sqrt(np.einsum("ij,jk,ik->i", zz - t_mean, t_prec, zz - t_mean))
         trust = -5.0 * np.maximum(d - 3.0, 0.0) ** 2
-        return prior.log_density_z(zz) + emulator.log_likelihood(zz, s_obs) + trust
+        edge = np.where(prior.valid(prior.from_z(zz)), 0.0, -np.inf)
+        return prior.log_density_z(zz) + emulator.log_likelihood(zz, s_obs) + trust + edge
 
     starts = z[np.argsort(log_post(z))[-chains:]]
     draws, acceptance = metropolis(log_post, starts, steps, rng)
-    return emulator, draws, acceptance
+    emulator, far = emulator.variance_adjusted(draws.reshape(-1, z.shape[1]).mean(axis=0), s_obs)
+    if far.any():  # summaries the model misses: sampled again with their variance adjusted
+        draws, acceptance = metropolis(log_post, draws[-1], steps, rng)
+    return emulator, draws, acceptance, far
 
 
 def describe(x, z_post, names, held, acceleration):
@@ -756,7 +821,8 @@ class Calibration:
             rounds=self.rounds_, simulations=self.simulations_ + self.predictive,
             wall_time_s=self.wall_time_s_, record_length=self.record_length_,
             record_step=self.record_step_, rate=self.rate_, sensor_noise=self.sensor_noise_,
-            predictive_check=self.predictive_check_, seed=self.seed)
+            predictive_check=self.predictive_check_, seed=self.seed, held=dict(setup.held),
+            settled=self.settled_, pooled_rounds=self.pooled_rounds_)
         return self
 
     def _rounds(self, setup, prior, start, s_obs, rng, say):
@@ -765,7 +831,8 @@ class Calibration:
         names, n = prior.names, self.simulations_per_round
         z_start = prior.to_z(np.clip([start[k] for k in names], prior.lower, prior.upper))
         mean, cov = z_start, np.eye(len(names)) * 0.6 ** 2
-        z_all, s_all, self.rounds_ = [], [], []
+        z_all, s_all, self.rounds_, flats = [], [], [], []
+        self.settled_ = False
         for r in range(self.max_rounds):
             z_new = _propose(r, n, z_start, mean, cov, prior, rng)
             s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed,
@@ -785,7 +852,8 @@ class Calibration:
             else:  # the neighbourhood of the current posterior (3 sd) weighs most
                 d2 = np.einsum("ij,jk,ik->i", z - mean, np.linalg.inv(cov), z - mean)
                 weights = np.exp(-0.5 * d2 / 9.0) + 1e-12
-            self.emulator_, draws, acceptance = _emulated_posterior(z, s, weights, prior, s_obs, rng)
+            self.emulator_, draws, acceptance, far = _emulated_posterior(z, s, weights, prior,
+                                                                         s_obs, rng)
             flat = draws.reshape(-1, len(names))
             new_mean, new_cov = flat.mean(axis=0), np.cov(flat.T)
             shift = float(np.max(np.abs(new_mean - mean) / np.sqrt(np.diag(new_cov))))
@@ -795,16 +863,22 @@ class Calibration:
                                  "acceptance": float(acceptance),
                                  "mean_shift_sd": shift, "log_sd_ratio": ratio,
                                  "rhat_max": float(np.max(split_rhat(draws))),
+                                 "variance_adjusted": [k for k, f in zip(setup.spec.names, far) if f],
                                  "posterior_mean": dict(zip(names, prior.from_z(new_mean).tolist()))})
             shown = ", ".join(f"{k} {v:.4g}" for k, v in self.rounds_[-1]["posterior_mean"].items())
             say(f"[calibrate] round {r + 1}: {z.shape[0]} simulations"
                 + (f" ({failed} of this round's failed, left out)" if failed else "")
                 + f", posterior mean {shown}")
             mean, cov = new_mean, new_cov
+            flats.append(flat)
             if r >= 2 and shift < 0.15 and ratio < 0.2:
+                self.settled_ = True
                 break
         self.simulations_ = int(sum(len(x) for x in z_all))
-        return flat
+        # not settled: the rounds' posteriors still move by more than their own spread, so
+        # the last rounds are pooled (the emulator's uncertainty about where the posterior lies)
+        self.pooled_rounds_ = 1 if self.settled_ else min(UNSETTLED_POOL, len(flats))
+        return np.vstack(flats[-self.pooled_rounds_:])
 
     def _predictive(self, record, setup, rng):
         from stickslip.comparison.report import percentile_rank, verdict

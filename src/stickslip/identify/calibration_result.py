@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from stickslip.model.bitrock.effects import configurable
+from stickslip.model.bitrock.laws import weakening_ok
 from stickslip.schema import BIT_PARAMETERS, SEED_VALUES, finite
 
 TRANSIENT = 10.0  # s cut at the start of every simulation (the report's transient)
@@ -44,6 +45,9 @@ class CalibrationResult:
     sensor_noise: dict
     predictive_check: list
     seed: int
+    held: dict | None = None  # a1 and g1 as the calibration held them (default: the config's)
+    settled: bool = True  # whether the rounds' posterior stopped moving
+    pooled_rounds: int = 1  # rounds whose draws make the posterior (> 1 where not settled)
 
     def summary(self) -> dict:
         """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
@@ -58,6 +62,8 @@ class CalibrationResult:
             "start": self.start,
             "simulations": self.simulations,
             "rounds": self.rounds,
+            "settled": self.settled,
+            "pooled_rounds": self.pooled_rounds,
             "wall_time_s": self.wall_time_s,
             "record_length_s": self.record_length,
             "sampling_rate": self.rate,
@@ -68,6 +74,8 @@ class CalibrationResult:
         })
 
     def _held(self) -> dict:
+        if self.held is not None:
+            return {"a1": float(self.held["a1"]), "g1": float(self.held["g1"])}
         return {"a1": float(self.config.bit.a1), "g1": float(self.config.bit.g1) or SEED_VALUES["g1"]}
 
     def posterior_table(self):
@@ -91,6 +99,8 @@ class CalibrationResult:
         from stickslip.config.write import replace
 
         med = {n: v["median"] for n, v in self.posterior.items()}
+        if not weakening_ok(med["a2"], med["a3"]):  # medians of a weakening law beyond its edge
+            med.update(self._central_draw("a2", "a3"))
         bit = {"a0": med["a0"], "a2": med["a2"], "a3": med["a3"]}
         if "g1g2" in med:
             g1 = self._held()["g1"]
@@ -103,6 +113,13 @@ class CalibrationResult:
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
+
+    def _central_draw(self, *names) -> dict:
+        """The values of ``names`` in the posterior draw nearest the medians (in posterior sd)."""
+        cols = np.array([self.samples[:, self.names.index(n)] for n in names]).T
+        spread = np.std(cols, axis=0)
+        d = np.sum(((cols - np.median(cols, axis=0)) / np.where(spread > 0, spread, 1.0)) ** 2, axis=1)
+        return dict(zip(names, cols[int(np.argmin(d))].tolist()))
 
     def write_model(self, path) -> tuple:
         """Write MODEL.toml and its samples file ``<stem>.posterior.csv`` beside it; returns
