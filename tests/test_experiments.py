@@ -181,11 +181,11 @@ def test_calibration_structure_main_tiny():
 
 
 @pytest.mark.slow
-def test_rig_pipeline_leaves_the_model_and_the_store_or_skips(tmp_path):
+def test_rig_pipeline_with_a_stiff_drive_leaves_the_model_and_the_store_or_skips(tmp_path):
     rig = EXPERIMENTS.parents[1] / "shared" / "data" / "rig" / "175_completo_1.mat"
     if not rig.exists():
         pytest.skip(f"test-rig record not found at {rig}")
-    result = load("rig/run_rig").main(out=tmp_path, samples=16, rounds=1, per_round=200)
+    result = load("rig/run_rig").main(out=tmp_path, samples=16, rounds=1, per_round=200, drive="stiff")
     assert (tmp_path / "model.toml").exists() and (tmp_path / "predictive.zarr").is_dir()
     assert result["indicators"] == 10 and 0 <= result["inside"] <= 10
 
@@ -196,8 +196,10 @@ def test_rig_pipeline_with_a_pi_drive_from_the_records_balances_or_skips(tmp_pat
         pytest.skip(f"test-rig record not found at {rig}")
     from stickslip.config.parse import load_config
 
-    result = load("rig/run_rig").main(out=tmp_path, samples=16, rounds=1, per_round=200, drive="pi")
+    result = load("rig/run_rig").main(out=tmp_path, samples=16, rounds=1, per_round=200)  # the default
     model = load_config(tmp_path / "model.toml")
     assert model.top_drive.model == "pi" and model.top_drive.kp == pytest.approx(result["drive_line"]["kp"])
+    # the law on its weakening branch, g1 the record's (the rig's accelerations saturate tanh)
+    assert model.bit.a2 < 0 and model.bit.g1 == pytest.approx(result["hysteresis"]["g1"]) and model.bit.g1 < 1
     assert result["damping_ratio"] <= 0.9 + 1e-12 and result["top_inertia"] > 0
     assert result["indicators"] == 10 and 0 <= result["inside"] <= 10

@@ -1,9 +1,10 @@
 """The laboratory record end to end (issue 13): the test-rig record of ``../shared/data/rig``
-calibrated on 30-39 s (law, torque fluctuation and the rig's equivalent stiffness, inertia and
-first-mode damping: its geometry is not published), its posterior-predictive campaign over the
-held-out 39-48 s, the comparison report against that window and its diagnosis.
+calibrated on 30-39 s (law, torque fluctuation and the shaft's stiffness; the rest of the
+structure and the drive from the record's balances, since the rig's geometry is not published),
+its posterior-predictive campaign over the held-out 39-48 s and the comparison report against
+that window.
 
-    python experiments/rig/run_rig.py --out DIR        # about 2-4 minutes on 2 cores
+    python experiments/rig/run_rig.py --out DIR        # about 40 s on 2 cores
 
 leaves ``DIR/model.toml`` (the calibrated model) and ``DIR/predictive.zarr`` (its campaign for
 the held-out window), so that anyone can run::
@@ -11,16 +12,16 @@ the held-out window), so that anyone can run::
     stickslip report DIR/predictive.zarr ../shared/data/rig/175_completo_1.mat --speed-unit rpm \\
         --start 39 --end 48 --map time=Time_Sample_175_complete ... --out DIR/report
 
-The rig's motor is no stiff speed source (its speed swings within every cycle). By default the
-top is held at the record's mean top speed (``--drive stiff``); ``--drive measured`` makes the
-model's top follow the record's top-speed channel (dropouts cleaned, 20 Hz low-pass), from 10 s
-(the simulations' start-up) before each window. On this record the measured drive fits worse
-(``docs/top_drive.md``, ``experiments/RESULTS.md``): driven by the encoder's top speed, the
-stand-in's bit torque swings about 3 times the measured one. ``--drive pi`` takes the structure
-and the drive from the record's momentum balances (``stickslip.identify.momentum``: bit inertia,
-shaft stiffness and damping, the motor's torque-speed line) and calibrates the law only; it
-prints the stand-in's cycle under the law's least-squares fit (the seed law, which cannot hold
-the record's flat low-speed torque, lets the bit turn round before it stops).
+The rig's motor is no stiff speed source (its speed swings within every cycle). By default
+(``--drive pi``) the structure and the drive come from the record's momentum balances
+(``stickslip.identify.momentum``: bit inertia, shaft stiffness and damping, the motor's
+torque-speed line as a PI drive's kp), the hysteresis amplitude g1 from the record's least
+squares (``record_hysteresis``), and the calibration takes the law (on its weakening branch,
+a2 < 0: the rig's slip torque falls from rest), the torque fluctuation and the shaft's
+stiffness scale. ``--drive stiff`` holds the top at the record's mean top speed and calibrates
+the stand-in's stiffness, inertia and damping; ``--drive measured`` makes the model's top follow
+the record's top-speed channel (dropouts cleaned, 20 Hz low-pass) from 10 s (the simulations'
+start-up) before each window. Both fit worse (``experiments/RESULTS.md``).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 
 RATE = 1000.0  # Hz: the least-squares cycle's output
 MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
+STRUCTURE = {"pi": ("stiffness",)}  # calibrated beside the law (the balances give the rest)
 
 
 def pi_standin(config, record) -> tuple:
@@ -71,8 +73,26 @@ def pi_standin(config, record) -> tuple:
                                    "inertia_scale": shaft["inertia"] / j_b})
     config = replace(config, **scaled, model={"damping_ratios": (float(ratio),)},
                      top_drive={"model": "pi", "inertia": float(inertia), "kp": line["kp"],
-                                "ki": line["kp"] / 1.0})
-    return config, {"shaft": shaft, "drive_line": line, "top_inertia": inertia, "damping_ratio": ratio}
+                                "ki": line["kp"] / 1.0}, bit=record_hysteresis(config, record))
+    return config, {"shaft": shaft, "drive_line": line, "top_inertia": inertia, "damping_ratio": ratio,
+                    "hysteresis": {k: config.bit.g1 if k == "g1" else config.bit.g2 for k in ("g1", "g2")}}
+
+
+def record_hysteresis(config, record) -> dict:
+    """The hysteresis amplitude the calibration holds (it calibrates only g1 g2): the record's
+    least-squares g1 and g2 where the record determines them apart (its accelerations reach
+    tanh's saturation: 95th percentile of |g2 a| above 0.3), else the config's; g2 such that
+    the product keeps the config's value, which centres the calibration's prior of g1 g2. On
+    the rig g1 = 0.12: the seed's 1.95 doubles the breakaway torque at the rig's accelerations."""
+    from stickslip.cycles.segmentation import segment
+    from stickslip.identify.least_squares import LawIdentification
+
+    ident = LawIdentification(law=config.bit.law, a1=config.bit.a1, per_cycle=False, n_starts=3).fit(
+        record, segment(record, omega=config.operation.top_speed))
+    if ident.kind_ != "hysteretic":
+        return {}
+    g1 = float(ident.parameters_["g1"])  # g2 keeps the config's product g1 g2 (its prior's scale)
+    return {"g1": g1, "g2": float(config.bit.g1 * config.bit.g2) / g1}
 
 
 def least_squares_cycle(config, record, top: float, figure=None) -> dict:
@@ -147,7 +167,7 @@ def _drive(config, start: float, drive: str):
 
 
 def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
-         per_round: int = 384, drive: str = "stiff") -> dict:
+         per_round: int = 384, drive: str = "pi") -> dict:
     import numpy as np
 
     from stickslip.campaign.runner import Campaign
@@ -185,7 +205,7 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
         print(_pi_text(facts))
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
-                      structure=() if drive == "pi" else ("stiffness", "inertia", "damping")).fit(fit)
+                      structure=STRUCTURE.get(drive, ("stiffness", "inertia", "damping"))).fit(fit)
     model_path, _ = cal.write_model(out / "model.toml")
     (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
     store = out / "predictive.zarr"
@@ -232,7 +252,8 @@ def _pi_text(facts: dict) -> str:
             f"N m/rad, damping {sh['damping']:.3g} N m s/rad (R2 {sh['r2']:.2f}); motor line kp "
             f"{ln['kp']:.3g} N m s/rad, no-load speed {ln['no_load_speed']:.3g} rad/s, top inertia "
             f"{ln['inertia']:.2g} kg m2, ki {ln['ki']:.2g} (R2 {ln['r2']:.2f}); PI stand-in: top "
-            f"inertia {facts['top_inertia']:.3g} kg m2, elastic mode's ratio {facts['damping_ratio']:.3g}"
+            f"inertia {facts['top_inertia']:.3g} kg m2, elastic mode's ratio {facts['damping_ratio']:.3g}, "
+            f"hysteresis g1 {facts['hysteresis']['g1']:.3g} (held)"
             + "\n  its cycle with the law's least-squares fit (no fluctuation): bit speed {:.3g} to {:.3g}, "
               "top speed {:.3g} to {:.3g} rad/s, bit torque {:.3g} to {:.3g} N m, period {:.3g} s".format(
                 *c["bit_speed"], *c["top_speed"], *c["bit_torque"], c["period"]))
@@ -242,10 +263,10 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="rig-out")
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--drive", choices=("stiff", "measured", "pi"), default="stiff",
-                        help="hold the top at the record's mean speed (default), follow the "
-                             "record's top-speed channel, or a PI drive and structure from the "
-                             "record's momentum balances (the law calibrated)")
+    parser.add_argument("--drive", choices=("stiff", "measured", "pi"), default="pi",
+                        help="a PI drive and structure from the record's momentum balances "
+                             "(default; the law and the shaft's stiffness calibrated), the top "
+                             "held at the record's mean speed, or following its top-speed channel")
     parser.add_argument("--seed", type=int, default=1)
     args = parser.parse_args()
     main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed)
