@@ -269,3 +269,28 @@ def test_a_swinging_top_speed_joins_the_gap_and_a_noisy_steady_one_does_not(mode
     assert abs(swinging.gap(own, residual, sample, cycle)[1]["top_swing"]) < 1.0
     assert swinging.gap(still, residual, sample, cycle)[1]["top_swing"] < -5.0
     assert "top_swing" not in steady.gap(own, residual, sample, cycle)[1]
+
+
+def test_the_diagnosis_law_fit_takes_the_weakening_branch_only_where_the_record_needs_it():
+    from stickslip.diagnose.diagnosis import fit_law, shaped
+    from stickslip.model.bitrock import reversible_torque
+    from stickslip.model.bitrock.laws import weakening_ok
+
+    rng = np.random.default_rng(8)
+    w = rng.uniform(0.5, 30.0, 3000)
+    a = np.zeros_like(w)
+    mask = np.ones(w.size, bool)
+    for truth in ({"a0": 3.0, "a2": -0.04, "a3": 0.002}, {"a0": 4705.8, "a2": 4.02, "a3": 4.0}):
+        torque = reversible_torque(w, truth["a0"], 8105.7, truth["a2"], truth["a3"])
+        torque = torque + 0.01 * truth["a0"] * rng.standard_normal(w.size)
+        law, _, residual = fit_law((w, a, torque, 50.0), mask, [])
+        assert np.sign(law["a2"]) == np.sign(truth["a2"])
+        for k in ("a0", "a2", "a3"):
+            assert law[k] == pytest.approx(truth[k], rel=0.05), (truth, k, law[k])
+        assert np.std(residual) < 0.02 * truth["a0"]
+        again, _, _ = fit_law((w, a, torque, 50.0), mask, [], start_law=law)  # a start keeps its branch
+        assert np.sign(again["a2"]) == np.sign(truth["a2"])
+    edge = {"a2": -0.04, "a3": 0.04 ** 2 / 4 * 1.001}  # at the edge: the shape's grid stays inside
+    grid = shaped(edge, np.array([0.6, 1.0, 1.6]))
+    assert np.all(weakening_ok(grid["a2"], grid["a3"]))
+    np.testing.assert_allclose(grid["a2"] / (2 * np.sqrt(grid["a3"])), edge["a2"] / (2 * np.sqrt(edge["a3"])))

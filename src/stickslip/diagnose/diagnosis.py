@@ -76,7 +76,8 @@ from stickslip.arrays import runs
 from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
 from stickslip.diagnose.target import FOLDS, NO_STICK_SLIP, TRANSIENT, RecordTarget
-from stickslip.identify.least_squares import HELD_A1
+from stickslip.identify.least_squares import (HELD_A1, WEAKENING_EDGE, WEAKENING_MARGIN, _law_point,
+                                              _weakening_starts)
 from stickslip.cycles.indicators import cycle_indicators
 
 # calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
@@ -197,26 +198,53 @@ def run_candidates(target, config, law: dict, effects, n: int, duration: float |
 
 def fit_law(record_arrays, mask, names, start_law=None):
     """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
-    samples in ``mask``; returns (law dict, effect dict, residual series)."""
+    samples in ``mask``; returns (law dict, effect dict, residual series). Without a start both
+    branches of the law are fitted and the weakening one (a2 < 0) kept only where it fits
+    clearly better (``least_squares.WEAKENING_MARGIN``); a start keeps its own branch."""
     w, a, t, rate = record_arrays
     names = [n for n in law_effects() if n in names]
-    start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
-    x0 = [start["a0"], start["a2"], start["a3"]] + [EFFECTS[n].fit_start for n in names]
-    lo = [1e-9, 0.0, 0.0] + [EFFECTS[n].fit_bounds[0] for n in names]
-    hi = [np.inf, 1e3, 1e3] + [EFFECTS[n].fit_bounds[1] for n in names]
+    if start_law is not None:
+        branches = ["weakening" if start_law["a2"] < 0 else "hump"]
+    else:
+        branches = ["hump", "weakening"]
+    fits = {b: _fit_law_branch(record_arrays, mask, names, start_law, b) for b in branches}
+    branch = branches[0]
+    if len(fits) == 2 and fits["weakening"][1] < WEAKENING_MARGIN * fits["hump"][1]:
+        branch = "weakening"
+    p = fits[branch][0]
+    law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
+    return (law, {n: float(v) for n, v in zip(names, p[3:])},
+            _law_torque(p, names, w, a, rate, t, runs(np.isfinite(w) & np.isfinite(a))) - t)
+
+
+def _fit_law_branch(record_arrays, mask, names, start_law, branch):
+    """(law-scale parameters, rms residual over ``mask``) of one branch's fit; on the weakening
+    branch a3 = r + WEAKENING_EDGE a2^2 with r >= 0 (``least_squares._law_point``)."""
+    w, a, t, rate = record_arrays
+    if branch == "hump":
+        start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
+        x0 = [start["a0"], start["a2"], start["a3"]]
+        lo, hi = [1e-9, 0.0, 0.0], [np.inf, 1e3, 1e3]
+    else:
+        if start_law is not None:
+            x0 = [start_law["a0"], start_law["a2"],
+                  max(start_law["a3"] - WEAKENING_EDGE * start_law["a2"] ** 2, 0.0)]
+        else:
+            x0 = list(_weakening_starts("reversible", w[mask], t[mask])[0])
+        lo, hi = [1e-9, -1e3, 0.0], [np.inf, 0.0, 1e3]
+    x0 = x0 + [EFFECTS[n].fit_start for n in names]
+    lo = lo + [EFFECTS[n].fit_bounds[0] for n in names]
+    hi = hi + [EFFECTS[n].fit_bounds[1] for n in names]
     x0 = np.clip(x0, np.array(lo) + 1e-12, np.array(hi) - 1e-12)
     scale = float(np.std(t[mask])) or 1.0
 
     slip_runs = runs(mask)
 
     def residual(p):
-        return (_law_torque(p, names, w, a, rate, t, slip_runs) - t)[mask]
+        return (_law_torque(_law_point(p, branch)[0], names, w, a, rate, t, slip_runs) - t)[mask]
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
-    p = res.x
-    law = {"a0": float(p[0]), "a1": HELD_A1, "a2": float(p[1]), "a3": float(p[2])}
-    return (law, {n: float(v) for n, v in zip(names, p[3:])},
-            _law_torque(p, names, w, a, rate, t, runs(np.isfinite(w) & np.isfinite(a))) - t)
+    return _law_point(res.x, branch)[0], float(np.sqrt(np.mean(res.fun ** 2)))
 
 
 class Diagnosis:
@@ -302,7 +330,7 @@ class Diagnosis:
         sims = self._simulate(state, {"shape": SHAPE})
         gaps = [self.target.gap(sim, residual, train_s, train_c)[0] for sim in sims]
         f = float(SHAPE[int(np.argmin(gaps))])
-        state.law = {**state.law, "a2": state.law["a2"] * f, "a3": state.law["a3"] * f}
+        state.law = {**state.law, **shaped(state.law, f)}
         return state
 
     def _fit_and_score(self, names, extra, fold, start=None):
@@ -441,6 +469,15 @@ class Diagnosis:
         return augmented_config(self)
 
 
+def shaped(law: dict, factor) -> dict:
+    """a2 and a3 of ``law`` with its low-speed shape scaled by ``factor``: both by it on the
+    seed's hump (the slip tail a2 / (a3 w) stays, the peak moves); a2 by it and a3 by its
+    square on the weakening branch (the fall's depth stays, so the law stays inside its edge)."""
+    factor = np.asarray(factor, float)
+    a3_factor = factor * factor if law["a2"] < 0 else factor
+    return {"a2": law["a2"] * factor, "a3": law["a3"] * a3_factor}
+
+
 def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration=None,
                torque_factor=None):
     """(kernel output, n) of ``state`` on ``diagnosis``'s record, one realization per value of
@@ -454,7 +491,7 @@ def state_runs(diagnosis, state: ModelState, batch: dict | None = None, duration
         grid = np.asarray(grid, float)
         n = grid.size
         if name == "shape":  # the law's low-speed shape
-            law = {**law, "a2": law["a2"] * grid, "a3": law["a3"] * grid}
+            law = {**law, **shaped(law, grid)}
         else:
             values[name] = grid
     # one value a realization for every effect (a distributed effect scales unit terms)
