@@ -1,5 +1,10 @@
 """Diagnose the real test-rig record (``../shared/data/rig``, 30-48 s) against the rig stand-in
-(``rig_standin.toml``) from both baselines; prints what is found. See RESULTS.md."""
+(``rig_standin.toml``) from both baselines; prints what is found. See RESULTS.md.
+
+    python experiments/rig/diagnose_rig.py [--drive pi]
+
+``--drive pi``: against the PI stand-in of ``run_rig.py`` (structure and drive from the
+record's balances on 30-39 s, g1 the record's), the hysteretic baseline only."""
 
 from __future__ import annotations
 
@@ -16,12 +21,14 @@ MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_co
        "bit_torque": "Bit_Torque_Sample_175_complete", "top_speed": "Top_Speed_Sample_175_complete"}
 
 
-def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic")) -> dict:
+def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic"), drive="stiff") -> dict:
     if not RIG.exists():
         print(f"rig record not found at {RIG}: nothing to do")
         return {}
     record = load_record(RIG, mapping=MAP, speed_unit="rpm", start=start, end=end)
     config = load_config(HERE / "rig_standin.toml")
+    if drive == "pi":
+        config = _pi_standin(config, start, end)
     out = {}
     for baseline in baselines:
         d = Diagnosis(config, baseline=baseline).fit(record)
@@ -36,5 +43,28 @@ def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic")) -> dict:
     return out
 
 
+def _pi_standin(config, start: float, end: float):
+    import sys
+
+    import numpy as np
+
+    from stickslip.config.write import replace
+
+    sys.path.insert(0, str(HERE))
+    from run_rig import CALIBRATE, pi_standin
+
+    def cleaned(a, b):
+        return load_record(RIG, mapping=MAP, speed_unit="rpm", start=a, end=b, clean=True,
+                           nan="interpolate")
+
+    top = float(np.mean(cleaned(start, end).top_speed.values))
+    return pi_standin(replace(config, operation={"top_speed": top}), cleaned(*CALIBRATE))[0]
+
+
 if __name__ == "__main__":
-    main()
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--drive", choices=("stiff", "pi"), default="stiff")
+    args = parser.parse_args()
+    main(drive=args.drive, **({"baselines": ("hysteretic",)} if args.drive == "pi" else {}))

@@ -196,14 +196,18 @@ def run_candidates(target, config, law: dict, effects, n: int, duration: float |
                              f"the record ({shown}); set a smaller dt in the config") from None
 
 
-def fit_law(record_arrays, mask, names, start_law=None):
+def fit_law(record_arrays, mask, names, start_law=None, branch=None):
     """Least-squares fit (soft L1) of a0, a2, a3 and the law-level effects in ``names`` on the
-    samples in ``mask``; returns (law dict, effect dict, residual series). Without a start both
-    branches of the law are fitted and the weakening one (a2 < 0) kept only where it fits
-    clearly better (``least_squares.WEAKENING_MARGIN``); a start keeps its own branch."""
+    samples in ``mask``; returns (law dict, effect dict, residual series). On ``branch``
+    ("hump": a2 >= 0, "weakening": a2 < 0) where given, else on a start's; without either both
+    are fitted and the weakening one kept only where it fits clearly better
+    (``least_squares.WEAKENING_MARGIN``). A diagnosis holds its baseline's branch throughout
+    (:attr:`Diagnosis.branch_`), so that no candidate wins by changing it."""
     w, a, t, rate = record_arrays
     names = [n for n in law_effects() if n in names]
-    if start_law is not None:
+    if branch is not None:
+        branches = [branch]
+    elif start_law is not None:
         branches = ["weakening" if start_law["a2"] < 0 else "hump"]
     else:
         branches = ["hump", "weakening"]
@@ -290,6 +294,9 @@ class Diagnosis:
               "be 'reversible' or 'hysteretic'")
         self.target = RecordTarget(record, self.config, self.top_speed)
         self.drive_ = self.config.drive()  # None for the stiff drive
+        base = ["hysteresis"] if self.baseline == "hysteretic" else []
+        law, _, _ = fit_law(self.target.arrays, self.target.slip, base)
+        self.branch_ = "weakening" if law["a2"] < 0 else "hump"  # the law's branch, held
 
     # -- simulation and gap ----------------------------------------------------------------
     def _simulate(self, state: ModelState, batch: dict | None = None):
@@ -337,7 +344,7 @@ class Diagnosis:
         """Fit the model ``names + [extra]`` on the training cycles of ``fold``; held-out gap."""
         train_s, held_s, train_c, held_c = self.target.fold_masks(fold)
         wanted = list(names) + ([extra] if extra else [])
-        law, law_eff, residual = fit_law(self.target.arrays, train_s, wanted, start)
+        law, law_eff, residual = fit_law(self.target.arrays, train_s, wanted, start, self.branch_)
         fixed = {k: v for k, v in self.fixed.items() if k in wanted and k not in law_effects()}
         state = ModelState(law=law, effects={**law_eff, **fixed})
         if self.effects_ and names:  # after a first effect: refine the weakly known low-speed shape
@@ -388,7 +395,13 @@ class Diagnosis:
             for name in EFFECTS:
                 if name in names:
                     continue
-                g, p, states = self._cv(names, name)
+                try:
+                    g, p, states = self._cv(names, name)
+                except StickslipError as err:  # a candidate law the time step cannot take
+                    if "set a smaller dt" not in str(err):
+                        raise
+                    candidates.append(_failed_candidate(name, str(err)))
+                    continue
                 value = float(np.median([s.effects.get(name, np.nan) for s in states]))
                 law_gain = (current_law - p["law"]) / current_law if current_law > 0 else 0.0
                 candidates.append({"effect": name, "score": g, "gap_after": g,
@@ -428,7 +441,8 @@ class Diagnosis:
         self.gap_after_ = current_gap
         self.missing_effect_ = self.effects_[0] if self.effects_ else None
         # the final model, identified on all cycles
-        law, law_eff, residual = fit_law(self.target.arrays, self.target.slip, names)
+        law, law_eff, residual = fit_law(self.target.arrays, self.target.slip, names,
+                                         branch=self.branch_)
         # explained only when the final model is as close as models without a missing effect
         # and its slip-torque residual holds neither a periodic component nor a drift
         self.structure_ = self.target.residual_structure(residual)
@@ -467,6 +481,14 @@ class Diagnosis:
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
         return augmented_config(self)
+
+
+def _failed_candidate(name: str, why: str) -> dict:
+    """A candidate whose fitted model could not be run: recorded, never named."""
+    return {"effect": name, "score": float("inf"), "gap_after": float("inf"),
+            "improvement": float("-inf"), "law_improvement": float("-inf"),
+            "parameter": EFFECTS[name].parameter, "value": float("nan"), "parts": {},
+            "failed": why}
 
 
 def shaped(law: dict, factor) -> dict:
@@ -526,7 +548,7 @@ def null_gaps(diagnosis, names, fluctuation=(0.0, 0.0)) -> list:
     from stickslip.stochastic.posterior import lognormal_ou_paths
 
     target = diagnosis.target
-    law, law_eff, _ = fit_law(target.arrays, target.slip, names)
+    law, law_eff, _ = fit_law(target.arrays, target.slip, names, branch=diagnosis.branch_)
     fixed = {k: v for k, v in diagnosis.fixed.items() if k in names}
     period = float(np.median(target.cycles["period"]))
     length = target.record.time.size
@@ -697,7 +719,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     w, a, t, rate = d.target.arrays
     base_names = ["hysteresis"] if d.baseline == "hysteretic" else []
-    _, _, residual = fit_law(d.target.arrays, d.target.slip, base_names)
+    _, _, residual = fit_law(d.target.arrays, d.target.slip, base_names, branch=d.branch_)
     fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
     lim = np.percentile(np.abs(residual[d.target.slip]), 98)
     sc = ax[0].scatter(w[d.target.slip], a[d.target.slip], c=residual[d.target.slip], s=3, cmap="coolwarm", vmin=-lim, vmax=lim)
@@ -725,7 +747,7 @@ def write_report(diagnosis: Diagnosis, out_dir) -> Path:
     ct, ms, mt = _mean_cycle(d.target.record.time.values, w, t, d.target.omega, rate, duration)
     ax[0].plot(ct, ms, "k", lw=2, label="measured mean cycle")
     ax[1].plot(ct, mt, "k", lw=2, label="measured mean cycle")
-    base_law, base_eff, _ = fit_law(d.target.arrays, d.target.slip, base_names)
+    base_law, base_eff, _ = fit_law(d.target.arrays, d.target.slip, base_names, branch=d.branch_)
     for label, state, color in (("before (baseline)", ModelState(law=base_law, effects=base_eff), "C0"),
                                 (f"after (+ {', '.join(d.effects_) or 'nothing'})", d.state_, "C3")):
         sim = d._simulate(state)[0]
