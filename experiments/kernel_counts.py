@@ -26,7 +26,14 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 NAMES = ("solves", "iterations", "lane_iterations", "exp_iterations", "exp_lanes", "pooled")
-W = 8  # lanes a vector (AVX-512); the figures below assume the AVX-512 build
+
+
+def lanes_a_vector(build: str) -> int:
+    """Lanes of one vector of a kernel build (kernel.c's VEC_LANES): 8 with AVX-512, 4 with
+    the other vector-extension builds, 1 in plain C."""
+    if "vector extensions" not in build:
+        return 1
+    return 8 if "AVX-512" in build else 4
 
 
 def build(out: Path) -> Path:
@@ -47,9 +54,11 @@ def measure(duration: float, structure_batch: int = 64) -> dict:
     from stickslip.model.modal import modal_model
     from stickslip.solver.scheme import integrate
 
-    if "AVX-512" not in (kernel.BUILD or ""):
-        print(f"this build is {kernel.BUILD}: the figures assume 8 lanes a vector (AVX-512)")
     lib = ctypes.CDLL(os.environ["STICKSLIP_KERNEL_LIB"])
+    lib.stickslip_kernel_build.restype = ctypes.c_char_p
+    W = lanes_a_vector(lib.stickslip_kernel_build().decode())  # noqa: N806 - the C name
+    if W != 8:
+        print(f"this build has {W} lanes a vector (RESULTS.md's figures: AVX-512, 8)")
     lib.stickslip_kernel_counts.restype = ctypes.POINTER(ctypes.c_longlong)
     last = [0] * len(NAMES)
 
