@@ -15,9 +15,9 @@ split. For simulation such a law is built with ``g1`` at the seed's 1.95 and
 Two branches of the law are fitted, each on its own: the seed's hump (``a2 >= 0``: the torque
 rises from ``a0`` at rest to a peak and falls back) and the weakening law (``a2 < 0`` with
 ``a2 > -2 sqrt(a3)``: the torque falls from ``a0`` at rest to its least at ``1 / sqrt(a3)`` and
-recovers), which a record whose slip torque falls from rest needs (the test rig's: about 3 N m
-near rest to 0.5-1 N m at 20 rad/s). The weakening branch is kept only where its residual sd is below
-0.9 x the hump's (``branch`` and ``branch_residual_std`` in the JSON).
+recovers), which a record whose slip torque falls from rest needs (the test rig's: about
+3 N m near rest to 0.5-1 N m at 20 rad/s). The weakening branch is kept only where its
+residual sd is below 0.9 x the hump's (``branch`` and ``branch_residual_std`` in the JSON).
 
 The fit: ``scipy.optimize.least_squares`` with a soft-L1 loss (scale from the MAD of a
 first fit's residuals), bounds, several starts; confidence intervals from the Jacobian at
@@ -66,7 +66,6 @@ BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0,
 # The law's two branches, fitted each on its own: the seed's hump (a2 >= 0) and the weakening
 # law (a2 < 0: the torque falls from rest), there with a3 = r + WEAKENING_EDGE a2^2, r >= 0, so
 # that every iterate keeps a2 > -2 sqrt(a3) (laws.weakening_ok)
-BRANCHES = ("hump", "weakening")
 WEAKENING_EDGE = 0.25 * (1.0 + 1e-6)
 WEAKENING_MARGIN = 0.9  # the weakening branch is taken where its residual sd is below 0.9 x the hump's
 
