@@ -76,8 +76,8 @@ from stickslip.arrays import runs
 from stickslip.errors import StickslipError, check
 from stickslip.schema import Status
 from stickslip.diagnose.target import FOLDS, NO_STICK_SLIP, TRANSIENT, RecordTarget
-from stickslip.identify.least_squares import (HELD_A1, WEAKENING_EDGE, WEAKENING_MARGIN, _law_point,
-                                              _weakening_starts)
+from stickslip.identify.least_squares import (HELD_A1, WEAKENING_EDGE, WEAKENING_MARGIN, law_point,
+                                              weakening_starts)
 from stickslip.cycles.indicators import cycle_indicators
 
 # calibrated on the no-effect controls of experiments/discrepancy_confusion.py (1.25 x the largest
@@ -223,7 +223,7 @@ def fit_law(record_arrays, mask, names, start_law=None, branch=None):
 
 def _fit_law_branch(record_arrays, mask, names, start_law, branch):
     """(law-scale parameters, rms residual over ``mask``) of one branch's fit; on the weakening
-    branch a3 = r + WEAKENING_EDGE a2^2 with r >= 0 (``least_squares._law_point``)."""
+    branch a3 = r + WEAKENING_EDGE a2^2 with r >= 0 (``least_squares.law_point``)."""
     w, a, t, rate = record_arrays
     if branch == "hump":
         start = start_law or {"a0": float(np.median(t[mask])) / 2, "a2": 4.0, "a3": 4.0}
@@ -234,7 +234,7 @@ def _fit_law_branch(record_arrays, mask, names, start_law, branch):
             x0 = [start_law["a0"], start_law["a2"],
                   max(start_law["a3"] - WEAKENING_EDGE * start_law["a2"] ** 2, 0.0)]
         else:
-            x0 = list(_weakening_starts("reversible", w[mask], t[mask])[0])
+            x0 = list(weakening_starts("reversible", w[mask], t[mask])[0])
         lo, hi = [1e-9, -1e3, 0.0], [np.inf, 0.0, 1e3]
     x0 = x0 + [EFFECTS[n].fit_start for n in names]
     lo = lo + [EFFECTS[n].fit_bounds[0] for n in names]
@@ -245,10 +245,10 @@ def _fit_law_branch(record_arrays, mask, names, start_law, branch):
     slip_runs = runs(mask)
 
     def residual(p):
-        return (_law_torque(_law_point(p, branch)[0], names, w, a, rate, t, slip_runs) - t)[mask]
+        return (_law_torque(law_point(p, branch)[0], names, w, a, rate, t, slip_runs) - t)[mask]
 
     res = optimize.least_squares(residual, x0, bounds=(lo, hi), loss="soft_l1", f_scale=scale)
-    return _law_point(res.x, branch)[0], float(np.sqrt(np.mean(res.fun ** 2)))
+    return law_point(res.x, branch)[0], float(np.sqrt(np.mean(res.fun ** 2)))
 
 
 class Diagnosis:
@@ -391,30 +391,7 @@ class Diagnosis:
         while len(self.effects_) < self.max_effects:
             if self.effects_ and current_gap < self.gap_floor_:
                 break  # the augmented model is as close as models without a missing effect
-            candidates = []
-            for name in EFFECTS:
-                if name in names:
-                    continue
-                try:
-                    g, p, states = self._cv(names, name)
-                except StickslipError as err:  # a candidate law the time step cannot take
-                    if "set a smaller dt" not in str(err):
-                        raise
-                    candidates.append(_failed_candidate(name, str(err)))
-                    continue
-                value = float(np.median([s.effects.get(name, np.nan) for s in states]))
-                law_gain = (current_law - p["law"]) / current_law if current_law > 0 else 0.0
-                candidates.append({"effect": name, "score": g, "gap_after": g,
-                                   "improvement": (current_gap - g) / current_gap,
-                                   "law_improvement": law_gain,
-                                   "parameter": EFFECTS[name].parameter, "value": value,
-                                   "parts": p})
-            candidates.sort(key=lambda c: c["score"])
-            for c in candidates:
-                c["significant"] = bool(
-                    current_gap >= self.gap_floor_ and c["improvement"] > self.significance
-                    and (EFFECTS[c["effect"]].level != "law"
-                         or c["law_improvement"] > self.law_significance))
+            candidates = score_candidates(self, names, current_gap, current_law)
             if self.candidates_ is None:
                 self.candidates_ = candidates
             self.history_.append({"gap": current_gap, "candidates": candidates})
@@ -481,6 +458,35 @@ class Diagnosis:
     def config_text(self) -> str:
         """The augmented model as a TOML config that ``stickslip simulate`` runs."""
         return augmented_config(self)
+
+
+def score_candidates(d, names, current_gap: float, current_law: float) -> list:
+    """Every effect not in ``names`` added to the model of diagnosis ``d``: its held-out gap,
+    its improvements of the gap and of the slip-torque residual, and whether it is
+    significant; best first."""
+    candidates = []
+    for name in EFFECTS:
+        if name in names:
+            continue
+        try:
+            g, p, states = d._cv(names, name)
+        except StickslipError as err:  # a candidate law the time step cannot take
+            if "set a smaller dt" not in str(err):
+                raise
+            candidates.append(_failed_candidate(name, str(err)))
+            continue
+        value = float(np.median([s.effects.get(name, np.nan) for s in states]))
+        law_gain = (current_law - p["law"]) / current_law if current_law > 0 else 0.0
+        candidates.append({"effect": name, "score": g, "gap_after": g,
+                           "improvement": (current_gap - g) / current_gap,
+                           "law_improvement": law_gain,
+                           "parameter": EFFECTS[name].parameter, "value": value, "parts": p})
+    candidates.sort(key=lambda c: c["score"])
+    for c in candidates:
+        c["significant"] = bool(
+            current_gap >= d.gap_floor_ and c["improvement"] > d.significance
+            and (EFFECTS[c["effect"]].level != "law" or c["law_improvement"] > d.law_significance))
+    return candidates
 
 
 def _failed_candidate(name: str, why: str) -> dict:

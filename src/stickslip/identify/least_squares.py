@@ -70,7 +70,7 @@ WEAKENING_EDGE = 0.25 * (1.0 + 1e-6)
 WEAKENING_MARGIN = 0.9  # the weakening branch is taken where its residual sd is below 0.9 x the hump's
 
 
-def _law_point(p, branch):
+def law_point(p, branch):
     """The parameters (a0, a2, a3, ...) of the fitted vector ``p`` (``r`` for a3 on the
     weakening branch) and the Jacobian of that map."""
     if branch == "hump":
@@ -93,7 +93,7 @@ def _fit(kind, w, a, torque, a1, starts, branch="hump"):
         x0 = np.clip(x0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
 
         def residual(p):
-            return model(_law_point(p, branch)[0], w, a, a1) - torque
+            return model(law_point(p, branch)[0], w, a, a1) - torque
 
         first = optimize.least_squares(residual, x0, bounds=(lower, upper), method="trf")
         scale = 1.4826 * np.median(np.abs(first.fun - np.median(first.fun))) or 1.0
@@ -101,7 +101,7 @@ def _fit(kind, w, a, torque, a1, starts, branch="hump"):
                                      f_scale=scale, method="trf")
         if best is None or res.cost < best.cost:
             best = res
-    p, to_law = _law_point(best.x, branch)
+    p, to_law = law_point(best.x, branch)
     resid = best.fun
     dof = max(resid.size - p.size, 1)
     s2 = float(np.sum(resid**2) / dof)
@@ -115,7 +115,7 @@ def _fit(kind, w, a, torque, a1, starts, branch="hump"):
     return dict(zip(names, p.tolist())), cov, float(np.sqrt(s2)), names
 
 
-def _weakening_starts(kind, w, torque):
+def weakening_starts(kind, w, torque):
     """Deterministic starts of the weakening branch: the slip torque's straight line
     ``A + B w`` (a0 = A, a2 = B / A) and a fall to half at the top slip speed; the
     hysteresis at the seed's (fitted vector: r in place of a3)."""
@@ -139,7 +139,7 @@ def _fit_branches(kind, w, a, torque, a1, starts):
     records of the seed's law whose slip speeds lie past the hump's peak the two fit alike
     (within 0.1 %, seen on 2 of 16 such records), and the seed's hump is kept."""
     hump = _fit(kind, w, a, torque, a1, starts)
-    weak = _fit(kind, w, a, torque, a1, _weakening_starts(kind, w, torque), branch="weakening")
+    weak = _fit(kind, w, a, torque, a1, weakening_starts(kind, w, torque), branch="weakening")
     sds = {"hump": hump[2], "weakening": weak[2]}
     return (weak, "weakening", sds) if weak[2] < WEAKENING_MARGIN * hump[2] else (hump, "hump", sds)
 
@@ -262,7 +262,7 @@ class LawIdentification:
                 kind = "hysteretic_linear"
                 params, cov, sd, names = _fit(kind, w, a, torque, self.a1, _starts(
                     kind, torque, rng, self.n_starts) if branch == "hump" else
-                    _weakening_starts(kind, w, torque), branch=branch)
+                    weakening_starts(kind, w, torque), branch=branch)
                 identifiability["g1"] = identifiability["g2"] = f"only the product g1*g2 ({why})"
             else:
                 identifiability["g1"] = identifiability["g2"] = "identified"
