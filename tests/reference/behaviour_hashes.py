@@ -2,8 +2,8 @@
 made through the command line only (so that the same script runs before and after a
 refactoring). ``python -m tests.reference.behaviour_hashes OUT.json`` writes them under this
 machine's instruction set (:func:`instruction_set`); ``behaviour_hashes.json`` holds those
-recorded before the package layout moved (an AVX-512 machine) and on an AVX2 + FMA machine
-(made by the code of commit f27029c, before the weakening law)."""
+recorded before the package layout moved (an AVX-512 machine, taken to be an Intel one) and
+on an AMD AVX2 + FMA machine (made by the code of commit f27029c, before the weakening law)."""
 
 from __future__ import annotations
 
@@ -77,17 +77,21 @@ def compute() -> dict:
 
 
 def instruction_set() -> str:
-    """The machine and the CPU features that the C kernel's ``-march=native`` build depends on:
-    its bits do (vector width, fused multiply-adds), so hashes are recorded per such set."""
+    """The machine, the CPU's vendor and the features that the C kernel's ``-march=native``
+    build depends on: its bits do (the compiler fuses multiply-adds as the target's tuning
+    says), so hashes are recorded per such set."""
     import platform
     import re
 
     try:
-        found = re.search(r"^flags\s*:(.*)$", Path("/proc/cpuinfo").read_text(), re.M)
-        flags = set(found.group(1).split()) if found else set()
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        flags = set()
-    return " ".join([platform.machine()] + [f for f in ("avx512f", "avx2", "fma") if f in flags])
+        text = ""
+    found = re.search(r"^flags\s*:(.*)$", text, re.M)
+    flags = set(found.group(1).split()) if found else set()
+    vendor = re.search(r"^vendor_id\s*:\s*(\S+)", text, re.M)
+    return " ".join([platform.machine()] + ([vendor.group(1)] if vendor else [])
+                    + [f for f in ("avx512f", "avx2", "fma") if f in flags])
 
 
 if __name__ == "__main__":  # OUT.json: this instruction set's entry added (or replaced)

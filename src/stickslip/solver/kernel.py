@@ -65,8 +65,11 @@ def _load():
 
 _LIB, _MISSING = _load()
 LANES_FROM = 4  # batches of at least this many realizations use the SIMD lanes
-BLOCK_LANES = 16  # the widest block (8, 16, 24 or 32 lanes): see experiments/bench_solver.py
 BUILD = _LIB.stickslip_kernel_build().decode() if _LIB is not None else None
+# the widest block (8, 16, 24 or 32 lanes), two vectors in flight as measured by
+# experiments/bench_solver.py: 16 lanes with AVX-512 (8 a vector), 8 with AVX2 (4 a vector;
+# 16 there is 0.87x as fast on an AMD EPYC)
+BLOCK_LANES = 16 if "AVX-512" in (BUILD or "") else 8
 MAX_LANES = int(_LIB.stickslip_kernel_max_lanes()) if _LIB is not None else 1
 _noticed = False
 
