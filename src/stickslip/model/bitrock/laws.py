@@ -122,7 +122,7 @@ class ReversibleLaw(BitRockLaw):
         if bad.size:
             i = int(bad[0])
             where = f" (realization {i})" if a2.size > 1 else ""
-            check(False, "a2", float(a2[i]), f"be >= 0, or > -2 sqrt(a3) = {-2.0 * np.sqrt(a3[i]):.4g} "
+            check(False, "a2", float(a2[i]), f"be >= 0, or > -2 sqrt(a3) = {0.0 - 2.0 * np.sqrt(a3[i]):.4g} "
                   f"with a3 = {a3[i]:.4g}{where} (a weakening law whose torque stays positive)")
 
     def torque(self, speed, acceleration=None):
