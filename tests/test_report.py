@@ -93,3 +93,25 @@ def test_the_convergence_figure_of_a_campaign_without_cycles(tmp_path):
     fig = plot_convergence({}, None)
     assert "nothing converges" in fig.axes[0].texts[0].get_text()
     assert plot_convergence({}, tmp_path / "c.png") is not None and (tmp_path / "c.png").is_file()
+
+
+@pytest.fixture(scope="module")
+def filtered_record():
+    """The model's record seen through a 1 Hz zero-phase low-pass: its stops rounded into
+    dips below zero (speed_min -0.28 rad/s against -0.11 raw) and its breakaway peaks cut."""
+    from stickslip.records.sensor import low_pass
+
+    frame = make_record(duration=200.0, seed=99)
+    w, q = (low_pass(frame[k].values, 50.0, 1.0) for k in ("bit_speed", "bit_torque"))
+    return record_from_arrays(frame.time.values, w, q, frame.top_speed.values, source="filtered")
+
+
+def test_a_filtered_record_is_matched_only_through_its_sensor_model(right, filtered_record,
+                                                                     tmp_path_factory):
+    raw, _ = verdicts(right, filtered_record)
+    assert raw["speed_min"] == "measured below the simulated 95 % band", raw
+    seen = campaign(tmp_path_factory, MODEL + "[sensor]\ncutoff = 1.0\n", "sensor")
+    v, result = verdicts(seen, filtered_record)
+    assert result["sensor_low_pass_hz"] == 1.0
+    key = ("period", "speed_max", "speed_min", "stick_fraction", "torque_mean", "breakaway_torque")
+    assert all(v[k] == "consistent" for k in key), v

@@ -13,7 +13,8 @@ Numbers (:func:`compare`):
 - the coverage of the measured cycles by the simulated 95 % envelope on the cycle grid
   (fraction of each measured cycle's samples inside), for bit speed and torque.
 
-Measurement model: the simulations are seen through the record's sensors. The white-noise
+Measurement model: the simulations are seen through the record's sensors: the config's
+``[sensor]`` low-pass first, where it names one (:mod:`stickslip.records.sensor`). The white-noise
 level of the record's bit speed (from the stick phase, where the true speed is ~0) and torque
 (from second differences) is estimated robustly and added to the simulated series that the
 comparison reads (at most 200 realizations, fixed seed) before their indicators are taken;
@@ -88,10 +89,15 @@ class CampaignData:
         self.omega = config.operation.top_speed
         self.rate = config.simulation.output_rate
         self.transient = config.simulation.start_up if transient is None else transient
+        self.sensor = config.sensor
 
     def add_sensor_noise(self, speed_std: float, torque_std: float, seed: int = 0) -> None:
-        """See the simulations through sensors of the given white-noise levels: noise is added
-        to the read series and the indicators are taken again from them."""
+        """See the simulations through sensors of the given white-noise levels (after the
+        config's ``[sensor]`` low-pass, if it names one): the read series are filtered, noise
+        is added, and the indicators are taken again from them."""
+        from stickslip.records.sensor import seen_by_sensor
+
+        self.speed, self.torque = seen_by_sensor(self.speed, self.torque, self.rate, self.sensor)
         rng = np.random.default_rng(seed)
         self.speed = self.speed + speed_std * rng.standard_normal(self.speed.shape)
         self.torque = self.torque + torque_std * rng.standard_normal(self.torque.shape)
@@ -107,6 +113,12 @@ class CampaignData:
             for k in pooled:
                 pooled[k].append(ind[k])
         return {k: np.concatenate(v) if v else np.array([]) for k, v in pooled.items()}
+
+
+def _low_pass_text(comparison) -> str:
+    cutoff = comparison.summary.get("sensor_low_pass_hz") if isinstance(comparison, Comparison) \
+        else comparison.get("sensor_low_pass_hz")
+    return "" if cutoff is None else f", after the config's {cutoff:.3g} Hz zero-phase low-pass"
 
 
 def _record_summary(record, omega=None):
@@ -190,6 +202,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
     coverage, bands = _cycle_coverage(campaign, record, omega)
     summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
             "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
+            "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
             "swa_distance_relative": swa_distance, "coverage": coverage,
             "realizations": campaign.n, "realizations_ok": campaign.n_ok,
             "realizations_not_run": getattr(campaign, "n_not_run", 0),
@@ -496,7 +509,7 @@ indicators are consistent with the campaign's central 95 %; the simulated cycle 
 {100 * cov['speed_mean']:.0f} % of the measured bit-speed samples and {100 * cov['torque_mean']:.0f} %
 of the torque samples; SWA curve distance {_fmt(comparison['swa_distance_relative'])} of the mean
 measured torque. The simulations are compared as seen through the record's sensors (white
-noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['sensor_noise']['torque_std']:.3g} N m, estimated from the record).</p>
+noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['sensor_noise']['torque_std']:.3g} N m, estimated from the record{_low_pass_text(comparison)}).</p>
 <h2>Indicators</h2><table><tr><th>indicator</th><th>unit</th><th>measured</th><th>simulated 2.5 %</th>
 <th>simulated median</th><th>simulated 97.5 %</th><th>percentile of measured</th><th>verdict</th></tr>
 {rows}</table>

@@ -188,6 +188,27 @@ class TopDriveSettings:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SensorSettings:
+    """``[sensor]``: how the record's bit speed and torque were measured, so that simulations
+    compared with it are seen the same way (:mod:`stickslip.records.sensor`): ``cutoff`` (Hz)
+    of the zero-phase Butterworth low-pass of ``order`` the channels went through (none: not
+    filtered)."""
+
+    cutoff: float | None = None
+    order: int = 4
+
+    def __post_init__(self):
+        if self.cutoff is not None:
+            _number(self.cutoff, "cutoff", lambda v: v > 0, "be a number > 0 Hz")
+        check(isinstance(self.order, int) and not isinstance(self.order, bool)
+              and 1 <= self.order <= 8, "order", self.order, "be an integer in 1..8")
+
+    def written(self) -> dict:
+        """The keys a config file needs (none without a filter)."""
+        return {} if self.cutoff is None else {"cutoff": float(self.cutoff), "order": self.order}
+
+
+@dataclass(frozen=True, kw_only=True)
 class Config:
     """A whole configuration; ``effects`` maps the config key of every catalogued effect to its
     value (neutral when the file does not set it); ``text`` is the TOML it was read from."""
@@ -198,6 +219,7 @@ class Config:
     bit: BitSettings = field(default_factory=BitSettings)
     simulation: SimulationSettings = field(default_factory=SimulationSettings)
     top_drive: TopDriveSettings = field(default_factory=TopDriveSettings)
+    sensor: SensorSettings = field(default_factory=SensorSettings)
     uncertainty: dict = field(default_factory=dict)
     effects: dict = field(default_factory=_neutral_effects)
     text: str = ""
@@ -249,7 +271,7 @@ class Config:
 
 
 TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
-          "simulation": SimulationSettings, "top_drive": TopDriveSettings}
+          "simulation": SimulationSettings, "top_drive": TopDriveSettings, "sensor": SensorSettings}
 
 
 def _drive_record(config):
@@ -459,6 +481,10 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if config.model.modes > config.model.elements:
         raise StickslipError(f"{source}: [model] modes must be <= elements ({config.model.elements}"
                              f", the degrees of freedom with the top clamped), got {config.model.modes}")
+    cutoff = config.sensor.cutoff
+    if cutoff is not None and not cutoff < 0.5 * config.simulation.output_rate:
+        raise StickslipError(f"{source}: [sensor] cutoff must be below half [simulation] "
+                             f"output_rate ({0.5 * config.simulation.output_rate:g} Hz), got {cutoff:g}")
     if config.top_drive.model != "stiff":
         from stickslip.model.random_structure import STRUCTURE_TABLES
 

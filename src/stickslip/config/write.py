@@ -69,6 +69,8 @@ def write_config(config, header: str = "") -> str:
     if drive:
         lines += ["", "[top_drive]"] + [f"{k} = {_inline(v) if isinstance(v, dict) else toml_value(v)}"
                                         for k, v in drive.items()]
+    if config.sensor.written():
+        lines += [""] + _table("sensor", config.sensor.written())
     for name, spec in config.uncertainty.items():
         lines += [""] + _table(f"uncertainty.{name}", spec)
     return "\n".join(lines) + "\n"

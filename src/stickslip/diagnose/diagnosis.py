@@ -179,15 +179,22 @@ def run_candidates(target, config, law: dict, effects, n: int, duration: float |
                    torque_factor=None) -> dict:
     """The kernel run of ``n`` candidate models (law parameter arrays, solver effects) over
     the record's duration (or ``duration``), with a torque factor sampled at the record's
-    rate if given; a time step the identified law cannot take names the config."""
+    rate if given, the speed and torque seen through the config's ``[sensor]`` low-pass; a time
+    step the identified law cannot take names the config."""
     from stickslip.model.bitrock import law_from_parameters
     from stickslip.solver.scheme import integrate
 
     try:
-        return integrate(target.model, law_from_parameters("hysteretic", **law),
-                         top_speed=target.omega, duration=duration or target.duration,
-                         dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
-                         effects=effects, torque_factor=torque_factor, factor_rate=target.rate)
+        out = integrate(target.model, law_from_parameters("hysteretic", **law),
+                        top_speed=target.omega, duration=duration or target.duration,
+                        dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
+                        effects=effects, torque_factor=torque_factor, factor_rate=target.rate)
+        if config.sensor.cutoff is None:
+            return out
+        from stickslip.records.sensor import seen_by_sensor  # the record's own low-pass
+
+        speed, torque = seen_by_sensor(out["bit_speed"], out["bit_torque"], target.rate, config.sensor)
+        return {**out, "bit_speed": speed, "bit_torque": torque}
     except StickslipError as err:
         if not str(err).startswith("dt must be"):
             raise

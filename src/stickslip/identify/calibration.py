@@ -8,8 +8,8 @@ and correlation time ``torque_correlation_time`` (the aleatory part), jointly.
 
 Method: Bayesian synthetic likelihood with a local regression emulator (docs/calibration.md).
 Each simulated record has the measured record's length, sampling rate and sensor noise (white
-noise of the std estimated from the record, as the report sees simulations) after a start-up
-that is cut. Its summaries ``s`` (cycles, the SWA curve, the fluctuation about the SWA; see
+noise of the std estimated from the record, after the config's ``[sensor]`` low-pass where it
+names one, as the report sees simulations) after a start-up that is cut. Its summaries ``s`` (cycles, the SWA curve, the fluctuation about the SWA; see
 :func:`summaries`) are modelled at fixed parameters as Gaussian, ``s | z ~ N(mu(z), Sigma)``
 with ``mu`` quadratic in the transformed parameters ``z`` (fitted by kernel-weighted least
 squares on the simulations near the current posterior) and ``Sigma`` the covariance of the
@@ -59,12 +59,12 @@ MIN_RATE = 100.0  # Hz: records sampled faster are read every k-th sample, down 
 SAMPLES_PER_CYCLE = 200  # ... this many samples per median stick-slip cycle at least
 
 
-def calibration_step(rate: float, dt: float, period: float) -> int:
+def calibration_step(rate: float, dt: float, period: float, cutoff: float | None = None) -> int:
     """Every how many samples the record (and so every simulation) is read: simulations
-    cannot be sampled faster than 1/dt, and beyond max(100 Hz, 200 samples a cycle) a faster
-    rate costs memory and time without informing the summaries."""
+    cannot be sampled faster than 1/dt, and beyond max(100 Hz, 200 samples a cycle, 4 x a
+    ``[sensor]`` cutoff) a faster rate costs memory and time without informing the summaries."""
     by_dt = math.ceil(rate * dt * (1 - 1e-9))
-    by_rate = math.floor(rate / max(MIN_RATE, SAMPLES_PER_CYCLE / period))
+    by_rate = math.floor(rate / max(MIN_RATE, SAMPLES_PER_CYCLE / period, 4.0 * (cutoff or 0.0)))
     return max(1, by_dt, by_rate)
 
 
@@ -393,6 +393,10 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
             speed[rows], torque[rows], status[rows] = res["bit_speed"], res["bit_torque"], res["status"]
         if not failed:
             break
+    if config.sensor.cutoff is not None:  # the record's own low-pass (stickslip.records.sensor)
+        from stickslip.records.sensor import seen_by_sensor
+
+        speed, torque = seen_by_sensor(speed, torque, setup.rate, config.sensor)
     keep = np.arange(n_times) / setup.rate >= setup.transient - 1e-9
     speed, torque = speed[:, keep], torque[:, keep]
     noisy_w = np.empty_like(speed)
@@ -729,7 +733,7 @@ class Calibration:
         sim = config.simulation
         rate = float(record.attrs["sampling_rate"])
         period = float(np.median(segment(record, omega=config.operation.top_speed).periods))
-        step = calibration_step(rate, sim.dt, period)
+        step = calibration_step(rate, sim.dt, period, config.sensor.cutoff)
         self.record_step_ = step
         if step > 1:
             from stickslip.records.read import record_from_arrays

@@ -1,0 +1,48 @@
+"""The record's measurement model (``[sensor]``): a zero-phase Butterworth low-pass."""
+
+import numpy as np
+import pytest
+
+from stickslip.config.parse import parse_config
+from stickslip.errors import StickslipError
+from stickslip.records.sensor import low_pass
+
+
+@pytest.mark.parametrize("order", [2, 4])
+def test_the_gain_is_butterworths_squared(order):
+    # zero-phase: |H|^2 of the digital Butterworth (bilinear, prewarped at fc), analytic:
+    # 1 / (1 + (tan(pi f / rate) / tan(pi fc / rate))^(2 order)); 1/2 at the cutoff
+    rate, fc, t = 1000.0, 20.0, np.arange(20000) / 1000.0
+    for f in (5.0, 20.0, 30.0):
+        x = np.sin(2 * np.pi * f * t)
+        y = low_pass(x, rate, fc, order)[5000:-5000]
+        gain = np.sqrt(2.0) * np.std(y)
+        warped = np.tan(np.pi * f / rate) / np.tan(np.pi * fc / rate)
+        assert gain == pytest.approx(1.0 / (1.0 + warped ** (2 * order)), rel=1e-3)
+
+
+def test_no_cutoff_no_change_and_failed_rows_stay_nan():
+    x = np.vstack([np.linspace(0, 1, 500), np.full(500, np.nan)])
+    assert np.array_equal(low_pass(x, 100.0, None), x, equal_nan=True)
+    y = low_pass(x, 100.0, 10.0)
+    assert np.all(np.isfinite(y[0])) and np.all(np.isnan(y[1]))
+
+
+def test_bad_cutoffs_are_one_line_errors():
+    with pytest.raises(StickslipError, match=r"\[sensor\] cutoff must be below half the sampling rate \(25 Hz\), got 30"):
+        low_pass(np.zeros(100), 50.0, 30.0)
+    with pytest.raises(StickslipError, match=r"\[sensor\] cutoff must be a number > 0 Hz, got -1"):
+        parse_config("[sensor]\ncutoff = -1\n")
+    with pytest.raises(StickslipError, match=r"\[sensor\] cutoff must be below half \[simulation\] output_rate \(25 Hz\), got 40"):
+        parse_config("[sensor]\ncutoff = 40.0\n")
+    with pytest.raises(StickslipError, match=r"\[sensor\] order must be an integer in 1..8, got 9"):
+        parse_config("[sensor]\ncutoff = 4.0\norder = 9\n")
+
+
+def test_the_sensor_table_round_trips_and_is_absent_by_default():
+    from stickslip.config.write import replace, write_config
+
+    assert "[sensor]" not in write_config(parse_config(""))
+    config = replace(parse_config(""), sensor={"cutoff": 7.5})
+    again = parse_config(config.text)
+    assert again.sensor.cutoff == 7.5 and again.sensor.order == 4
