@@ -3,6 +3,7 @@
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
@@ -203,3 +204,22 @@ def test_rig_pipeline_with_a_pi_drive_from_the_records_balances_or_skips(tmp_pat
     assert model.bit.a2 < 0 and model.bit.g1 == pytest.approx(result["hysteresis"]["g1"]) and model.bit.g1 < 1
     assert result["damping_ratio"] <= 0.9 + 1e-12 and result["top_inertia"] > 0
     assert result["indicators"] == 10 and 0 <= result["inside"] <= 10
+    # the record's low-pass, estimated from its spectrum, is the model's [sensor]
+    assert model.sensor.cutoff == result["sensor_low_pass_hz"] and 5 < model.sensor.cutoff < 60
+
+
+@pytest.mark.parametrize("cutoff", [12.0, 30.0])
+def test_the_rigs_low_pass_estimate_recovers_a_known_filter(cutoff):
+    from stickslip.records.read import record_from_arrays
+    from stickslip.records.sensor import low_pass
+
+    # a stick-slip-like bit speed with kinks where it stops and breaks free, 0.37 s cycles
+    t = np.arange(20000) / 1000.0
+    w = np.maximum(0.0, 20.0 * np.sin(2 * np.pi * t / 0.37) - 4.0)
+    q = 2.5 - 0.08 * w
+    record = record_from_arrays(t, low_pass(w, 1000.0, cutoff), low_pass(q, 1000.0, cutoff))
+    found = load("rig/run_rig").record_low_pass(record, t, w, q, 8.0)
+    assert found["cutoff"] == pytest.approx(cutoff, rel=0.07)  # the grid's step is 5.8 %
+    assert found["filtered"]["speed_min"] < 0 <= found["raw"]["speed_min"]
+    unfiltered = load("rig/run_rig").record_low_pass(record_from_arrays(t, w, q), t, w, q, 8.0)
+    assert unfiltered["cutoff"] is None

@@ -4,7 +4,9 @@
     python experiments/rig/diagnose_rig.py [--drive pi]
 
 ``--drive pi``: against the PI stand-in of ``run_rig.py`` (structure and drive from the
-record's balances on 30-39 s, g1 the record's), the hysteretic baseline only."""
+record's balances on 30-39 s, g1 the record's), the hysteretic baseline only; with
+``--low-pass record`` the simulations seen through the record's low-pass as ``run_rig.py``
+estimates it (``[sensor]``)."""
 
 from __future__ import annotations
 
@@ -21,14 +23,15 @@ MAP = {"time": "Time_Sample_175_complete", "bit_speed": "Bit_Speed_Sample_175_co
        "bit_torque": "Bit_Torque_Sample_175_complete", "top_speed": "Top_Speed_Sample_175_complete"}
 
 
-def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic"), drive="stiff") -> dict:
+def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic"), drive="stiff",
+         low_pass="none") -> dict:
     if not RIG.exists():
         print(f"rig record not found at {RIG}: nothing to do")
         return {}
     record = load_record(RIG, mapping=MAP, speed_unit="rpm", start=start, end=end)
     config = load_config(HERE / "rig_standin.toml")
     if drive == "pi":
-        config = _pi_standin(config, start, end)
+        config = _pi_standin(config, start, end, low_pass == "record")
     out = {}
     for baseline in baselines:
         d = Diagnosis(config, baseline=baseline).fit(record)
@@ -43,7 +46,7 @@ def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic"), drive="st
     return out
 
 
-def _pi_standin(config, start: float, end: float):
+def _pi_standin(config, start: float, end: float, sensor: bool = False):
     import sys
 
     import numpy as np
@@ -51,14 +54,19 @@ def _pi_standin(config, start: float, end: float):
     from stickslip.config.write import replace
 
     sys.path.insert(0, str(HERE))
-    from run_rig import CALIBRATE, pi_standin
+    from run_rig import CALIBRATE, RATE, least_squares_cycle, pi_standin
 
     def cleaned(a, b):
         return load_record(RIG, mapping=MAP, speed_unit="rpm", start=a, end=b, clean=True,
                            nan="interpolate")
 
     top = float(np.mean(cleaned(start, end).top_speed.values))
-    return pi_standin(replace(config, operation={"top_speed": top}), cleaned(*CALIBRATE))[0]
+    config = pi_standin(replace(config, operation={"top_speed": top}), cleaned(*CALIBRATE))[0]
+    if not sensor:
+        return config
+    cutoff = least_squares_cycle(config, cleaned(*CALIBRATE), top)["sensor_cutoff"]["cutoff"]
+    print(f"the record's low-pass (run_rig.record_low_pass): {cutoff:.3g} Hz")
+    return replace(config, sensor={"cutoff": cutoff}, simulation={"output_rate": RATE})
 
 
 if __name__ == "__main__":
@@ -66,5 +74,8 @@ if __name__ == "__main__":
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--drive", choices=("stiff", "pi"), default="stiff")
+    parser.add_argument("--low-pass", choices=("none", "record"), default="none",
+                        help="with --drive pi: the simulations seen through the record's low-pass")
     args = parser.parse_args()
-    main(drive=args.drive, **({"baselines": ("hysteretic",)} if args.drive == "pi" else {}))
+    main(drive=args.drive, low_pass=args.low_pass,
+         **({"baselines": ("hysteretic",)} if args.drive == "pi" else {}))

@@ -1,10 +1,11 @@
 """The laboratory record end to end (issue 13): the test-rig record of ``../shared/data/rig``
-calibrated on 30-39 s (law, torque fluctuation and the shaft's stiffness; the rest of the
-structure and the drive from the record's balances, since the rig's geometry is not published),
+calibrated on 30-39 s (law, torque fluctuation and scales of the shaft's stiffness and of the
+inertias; the structure and the drive they scale from the record's balances, since the rig's
+geometry is not published; the simulations seen through the record's low-pass),
 its posterior-predictive campaign over the held-out 39-48 s and the comparison report against
 that window.
 
-    python experiments/rig/run_rig.py --out DIR        # about 40 s on 2 cores
+    python experiments/rig/run_rig.py --out DIR        # about 50 s on 2 cores
 
 leaves ``DIR/model.toml`` (the calibrated model) and ``DIR/predictive.zarr`` (its campaign for
 the held-out window), so that anyone can run::
@@ -16,9 +17,10 @@ The rig's motor is no stiff speed source (its speed swings within every cycle). 
 (``--drive pi``) the structure and the drive come from the record's momentum balances
 (``stickslip.identify.momentum``: bit inertia, shaft stiffness and damping, the motor's
 torque-speed line as a PI drive's kp), the hysteresis amplitude g1 from the record's least
-squares (``record_hysteresis``), and the calibration takes the law (on its weakening branch,
-a2 < 0: the rig's slip torque falls from rest), the torque fluctuation and the shaft's
-stiffness scale. ``--drive stiff`` holds the top at the record's mean top speed and calibrates
+squares (``record_hysteresis``), the record's low-pass from its spectrum (``record_low_pass``:
+the simulations are seen through it, ``[sensor]``), and the calibration takes the law (on its
+weakening branch, a2 < 0: the rig's slip torque falls from rest), the torque fluctuation and
+the stiffness and inertia scales. ``--drive stiff`` holds the top at the record's mean top speed and calibrates
 the stand-in's stiffness, inertia and damping; ``--drive measured`` makes the model's top follow
 the record's top-speed channel (dropouts cleaned, 20 Hz low-pass) from 10 s (the simulations'
 start-up) before each window. Both fit worse (``experiments/RESULTS.md``).
@@ -42,7 +44,7 @@ CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 
 RATE = 1000.0  # Hz: the least-squares cycle's output
 MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
-STRUCTURE = {"pi": ("stiffness",)}  # calibrated beside the law (the balances give the rest)
+STRUCTURE = {"pi": ("stiffness", "inertia")}  # scales calibrated beside the law (of the balances')
 
 
 def pi_standin(config, record) -> tuple:
@@ -117,18 +119,60 @@ def least_squares_cycle(config, record, top: float, figure=None) -> dict:
     bit, top_w = ds.bit_speed.values[late], ds.top_speed.values[late]
     torque = ds.bit_torque.values[late]
     peaks, _ = find_peaks(bit, prominence=0.2 * float(np.ptp(bit)) + 1e-12)
+    sensor = record_low_pass(record, ds.time.values[late], bit, torque, top)
     if figure is not None:
-        _cycle_figure(record, ds.time.values[late], bit, top_w, torque, figure)
-    return {"law": {k: float(fitted[k]) for k in keys if k in fitted},
+        _cycle_figure(record, ds.time.values[late], bit, top_w, torque, figure, sensor["cutoff"])
+    return {"law": {k: float(fitted[k]) for k in keys if k in fitted}, "sensor_cutoff": sensor,
             "bit_speed": (float(bit.min()), float(bit.max())),
             "top_speed": (float(top_w.min()), float(top_w.max())),
             "bit_torque": (float(torque.min()), float(torque.max())),
             "period": float(np.median(np.diff(peaks))) / RATE if peaks.size > 2 else float("nan")}
 
 
-def _cycle_figure(record, t, bit, top, torque, path, span: float = 1.5) -> None:
-    """Measured and simulated cycles: bit and top speed, bit torque, torque against speed."""
+CUTOFFS = np.geomspace(4.0, 120.0, 61)  # Hz: the low-passes tried on the record's channels
+
+
+def record_low_pass(record, t, bit, torque, omega: float) -> dict:
+    """The record's low-pass, estimated on its window: the cutoff (Hz, zero-phase Butterworth
+    of order 4, ``stickslip.records.sensor``) at which the bit speed of the stand-in's
+    least-squares cycle (``bit``, ``torque`` over ``t``, no fluctuation) falls as steeply from
+    5-15 Hz to 25-35 Hz as the record's does (in decades of power: the band ratio is set by
+    the cycle's kinks, where the bit stops and breaks free, and by the filter). The minimum
+    bit speed and the breakaway torque, filtered and raw, against the record's are the check
+    on what the estimate was not fitted to: a low-pass rounds the raw stop at 0 into a dip
+    below zero and cuts the torque's peak."""
+    from scipy.signal import welch
+
+    from stickslip.cycles.indicators import cycle_indicators
+    from stickslip.records.sensor import low_pass
+
+    rate = 1.0 / float(np.median(np.diff(t)))
+
+    def fall(x, fs):
+        f, p = welch(x - np.mean(x), fs=fs, nperseg=min(x.size, 2048))
+        band = lambda lo, hi: float(np.sum(p[(f >= lo) & (f < hi)]))  # noqa: E731
+        return float(np.log10(band(5, 15) / max(band(25, 35), 1e-300)))
+
+    def cycles(w, q, time=t):
+        ind = cycle_indicators(time, w, q, omega)
+        return {k: float(np.median(ind[k])) for k in ("speed_min", "breakaway_torque")}
+
+    measured = fall(record.bit_speed.values, float(record.attrs["sampling_rate"]))
+    falls = np.array([fall(low_pass(bit, rate, fc), rate) for fc in CUTOFFS])  # falls with fc
+    steeper = np.nonzero(falls >= measured)[0]
+    cutoff = None if steeper.size == 0 or fall(bit, rate) >= measured else float(CUTOFFS[steeper[-1]])
+    return {"cutoff": cutoff, "spectral_fall": {"record": measured, "raw": fall(bit, rate)},
+            "record": cycles(record.bit_speed.values, record.bit_torque.values, record.time.values),
+            "raw": cycles(bit, torque),
+            "filtered": cycles(low_pass(bit, rate, cutoff), low_pass(torque, rate, cutoff))}
+
+
+def _cycle_figure(record, t, bit, top, torque, path, cutoff=None, span: float = 1.5) -> None:
+    """Measured and simulated cycles: bit and top speed, bit torque, torque against speed; the
+    stand-in's bit also as seen through the record's low-pass (``cutoff``, Hz)."""
     import matplotlib
+
+    from stickslip.records.sensor import low_pass
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -140,6 +184,12 @@ def _cycle_figure(record, t, bit, top, torque, path, span: float = 1.5) -> None:
     ax[0].plot(tm[sel] - tm[0], record.top_speed.values[sel], color="0.6", lw=1, label="top, measured")
     ax[0].plot(t[sim] - t[0], bit[sim], "C3", lw=1, label="bit, PI stand-in")
     ax[0].plot(t[sim] - t[0], top[sim], "C0", lw=1, label="top, PI stand-in")
+    if cutoff is not None:
+        rate = 1.0 / float(np.median(np.diff(t)))
+        ax[0].plot(t[sim] - t[0], low_pass(bit, rate, cutoff)[sim], "C1--", lw=1,
+                   label=f"bit, stand-in through the {cutoff:.3g} Hz low-pass")
+        ax[1].plot(t[sim] - t[0], low_pass(torque, rate, cutoff)[sim], "C1--", lw=1,
+                   label=f"stand-in through the {cutoff:.3g} Hz low-pass")
     ax[0].set(xlabel="time (s)", ylabel="speed (rad/s)")
     ax[1].plot(tm[sel] - tm[0], record.bit_torque.values[sel], "k", lw=1, label="measured")
     ax[1].plot(t[sim] - t[0], torque[sim], "C3", lw=1, label="PI stand-in")
@@ -167,7 +217,7 @@ def _drive(config, start: float, drive: str):
 
 
 def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
-         per_round: int = 384, drive: str = "pi") -> dict:
+         per_round: int = 384, drive: str = "pi", structure=None, low_pass: str = "record") -> dict:
     import numpy as np
 
     from stickslip.campaign.runner import Campaign
@@ -203,9 +253,16 @@ def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, roun
         facts["least_squares_cycle"] = least_squares_cycle(config, cleaned, top,
                                                            figure=out / "pi_cycle.png")
         print(_pi_text(facts))
+        sensor = facts["least_squares_cycle"]["sensor_cutoff"]
+        cutoff = sensor["cutoff"] if low_pass == "record" else None if low_pass == "none" else float(low_pass)
+        if cutoff is not None:
+            config = replace(config, sensor={"cutoff": cutoff}, simulation={"output_rate": RATE})
+        facts["sensor_low_pass_hz"] = cutoff
+        print(_sensor_text(sensor, cutoff))
     cal = Calibration(config, n_jobs=n_jobs, seed=seed, max_rounds=rounds,
                       simulations_per_round=per_round, progress=False,
-                      structure=STRUCTURE.get(drive, ("stiffness", "inertia", "damping"))).fit(fit)
+                      structure=structure or STRUCTURE.get(drive, ("stiffness", "inertia", "damping"))
+                      ).fit(fit)
     model_path, _ = cal.write_model(out / "model.toml")
     (out / "calibration.json").write_text(json.dumps(cal.summary(), indent=1, default=str))
     store = out / "predictive.zarr"
@@ -246,6 +303,17 @@ def _ratio(row: dict) -> float:
     return float("nan") if row["simulated_median"] is None else row["simulated_median"] / row["measured"]
 
 
+def _sensor_text(sensor: dict, cutoff) -> str:
+    fall, rec, raw, fil = sensor["spectral_fall"], sensor["record"], sensor["raw"], sensor["filtered"]
+    used = "none" if cutoff is None else f"{cutoff:.3g} Hz"
+    return (f"  the record's low-pass, from its spectrum's fall from 5-15 to 25-35 Hz ({fall['record']:.2f} "
+            f"decades; the stand-in's raw cycle {fall['raw']:.2f}): estimated "
+            + ("none" if sensor["cutoff"] is None else f"{sensor['cutoff']:.3g} Hz") + f", in use {used}"
+            + f"\n    check: minimum bit speed record {rec['speed_min']:.3g}, cycle raw {raw['speed_min']:.2g}, "
+              f"filtered {fil['speed_min']:.3g} rad/s; breakaway torque record {rec['breakaway_torque']:.3g}, "
+              f"raw {raw['breakaway_torque']:.3g}, filtered {fil['breakaway_torque']:.3g} N m")
+
+
 def _pi_text(facts: dict) -> str:
     sh, ln, c = facts["shaft"], facts["drive_line"], facts["least_squares_cycle"]
     return (f"  momentum balances, 30-39 s: bit inertia {sh['inertia']:.3g} kg m2, shaft {sh['stiffness']:.3g} "
@@ -268,5 +336,15 @@ if __name__ == "__main__":
                              "(default; the law and the shaft's stiffness calibrated), the top "
                              "held at the record's mean speed, or following its top-speed channel")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--rounds", type=int, default=6, help="the calibration's largest number of rounds")
+    parser.add_argument("--per-round", type=int, default=384, help="the calibration's simulations a round")
+    parser.add_argument("--structure", default=None,
+                        help="structural unknowns calibrated beside the law, comma-separated "
+                             "(stiffness, inertia, damping, drive_gain); default by drive")
+    parser.add_argument("--low-pass", default="record",
+                        help="the record's channels' low-pass seen on the simulations: 'record' "
+                             "(estimated on 30-39 s, default), 'none', or a cutoff in Hz")
     args = parser.parse_args()
-    main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed)
+    main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed, rounds=args.rounds,
+         per_round=args.per_round, low_pass=args.low_pass,
+         structure=tuple(args.structure.split(",")) if args.structure else None)
