@@ -393,17 +393,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
             speed[rows], torque[rows], status[rows] = res["bit_speed"], res["bit_torque"], res["status"]
         if not failed:
             break
-    if config.sensor.cutoff is not None:  # the record's own low-pass (stickslip.records.sensor)
-        from stickslip.records.sensor import seen_by_sensor
-
-        speed, torque = seen_by_sensor(speed, torque, setup.rate, config.sensor)
-    keep = np.arange(n_times) / setup.rate >= setup.transient - 1e-9
-    speed, torque = speed[:, keep], torque[:, keep]
-    noisy_w = np.empty_like(speed)
-    noisy_q = np.empty_like(torque)
-    for i, rng in enumerate(rngs):
-        noisy_w[i] = speed[i] + setup.speed_noise * rng.standard_normal(speed.shape[1])
-        noisy_q[i] = torque[i] + setup.torque_noise * rng.standard_normal(torque.shape[1])
+    noisy_w, noisy_q = _seen_by_sensors(speed, torque, setup, config.sensor, rngs)
     d = len(setup.spec.names)
     out = np.full((n, d), np.nan)
     for i in range(n):
@@ -415,6 +405,22 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
     for k in ind:
         ind[k][bad] = np.nan
     return out, ind, ((noisy_w, noisy_q) if want_series else None)
+
+
+def _seen_by_sensors(speed, torque, setup: SimulationSetup, sensor, rngs):
+    """The simulated series after the start-up as the record's sensors show them: through
+    the ``[sensor]`` low-pass (where set, :mod:`stickslip.records.sensor`), then white noise
+    of the record's estimated levels, row i from ``rngs[i]``."""
+    from stickslip.records.sensor import seen_by_sensor
+
+    speed, torque = seen_by_sensor(speed, torque, setup.rate, sensor)
+    keep = np.arange(speed.shape[1]) / setup.rate >= setup.transient - 1e-9
+    speed, torque = speed[:, keep], torque[:, keep]
+    noisy_w, noisy_q = np.empty_like(speed), np.empty_like(torque)
+    for i, rng in enumerate(rngs):
+        noisy_w[i] = speed[i] + setup.speed_noise * rng.standard_normal(speed.shape[1])
+        noisy_q[i] = torque[i] + setup.torque_noise * rng.standard_normal(torque.shape[1])
+    return noisy_w, noisy_q
 
 
 def _structure_batch(model, values: dict, n: int, drive=None):
