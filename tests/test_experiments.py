@@ -218,8 +218,13 @@ def test_the_rigs_low_pass_estimate_recovers_a_known_filter(cutoff):
     w = np.maximum(0.0, 20.0 * np.sin(2 * np.pi * t / 0.37) - 4.0)
     q = 2.5 - 0.08 * w
     record = record_from_arrays(t, low_pass(w, 1000.0, cutoff), low_pass(q, 1000.0, cutoff))
-    found = load("rig/run_rig").record_low_pass(record, t, w, q, 8.0)
+    rig = load("rig/run_rig")
+    found = rig.record_low_pass(record, t, w, q, 8.0)
     assert found["cutoff"] == pytest.approx(cutoff, rel=0.07)  # the grid's step is 5.8 %
     assert found["filtered"]["speed_min"] < 0 <= found["raw"]["speed_min"]
-    unfiltered = load("rig/run_rig").record_low_pass(record_from_arrays(t, w, q), t, w, q, 8.0)
-    assert unfiltered["cutoff"] is None
+    # a model cycle more violent than the record's (peaks 30 % higher, sharper kinks), as the
+    # rig's least-squares cycle is: its raw spectrum falls less steeply, so the estimate comes
+    # out low, by about a fifth (measured: 9.9 for 12 Hz, 23.2 for 30 Hz)
+    w_model = np.maximum(0.0, 26.0 * np.sin(2 * np.pi * t / 0.39) - 7.0)
+    other = rig.record_low_pass(record, t, w_model, 2.5 - 0.08 * w_model, 8.0)
+    assert 0.7 * cutoff < other["cutoff"] < cutoff

@@ -33,8 +33,8 @@ def test_bad_cutoffs_are_one_line_errors():
         low_pass(np.zeros(100), 50.0, 30.0)
     with pytest.raises(StickslipError, match=r"\[sensor\] cutoff must be a number > 0 Hz, got -1"):
         parse_config("[sensor]\ncutoff = -1\n")
-    with pytest.raises(StickslipError, match=r"\[sensor\] cutoff must be below half \[simulation\] output_rate \(25 Hz\), got 40"):
-        parse_config("[sensor]\ncutoff = 40.0\n")
+    with pytest.raises(StickslipError, match=r"^cfg: \[sensor\] cutoff must be below 0.4 x \[simulation\] output_rate \(20 Hz\), got 40 Hz$"):
+        parse_config("[sensor]\ncutoff = 40.0\n", "cfg")
     with pytest.raises(StickslipError, match=r"\[sensor\] order must be an integer in 1..8, got 9"):
         parse_config("[sensor]\ncutoff = 4.0\norder = 9\n")
 
@@ -46,3 +46,35 @@ def test_the_sensor_table_round_trips_and_is_absent_by_default():
     config = replace(parse_config(""), sensor={"cutoff": 7.5})
     again = parse_config(config.text)
     assert again.sensor.cutoff == 7.5 and again.sensor.order == 4
+
+
+def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config():
+    from stickslip.diagnose.diagnosis import Diagnosis
+    from stickslip.identify.calibration import Calibration
+    from stickslip.reference import make_record
+    from stickslip.records.read import record_from_arrays
+
+    frame = make_record(duration=60.0, seed=3)  # 50 Hz
+    record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values)
+    config = parse_config("[simulation]\noutput_rate = 100.0\n[sensor]\ncutoff = 30.0\n", "my.toml")
+    rule = r"^my.toml: \[sensor\] cutoff must be below 0.4 x the record's sampling rate"
+    with pytest.raises(StickslipError, match=rule + r" as the calibration reads it \(every 1 sample\) \(20 Hz\), got 30 Hz$"):
+        Calibration(config, progress=False).fit(record)
+    with pytest.raises(StickslipError, match=rule + r" \(20 Hz\), got 30 Hz$"):
+        Diagnosis(config).fit(record)
+
+
+def test_a_calibration_reads_a_filtered_record_at_20_times_its_cutoff_at_least():
+    from stickslip.identify.calibration import calibration_step
+
+    assert calibration_step(1000.0, 0.512e-3, 8.0) == 10  # 100 Hz without a filter
+    assert calibration_step(1000.0, 0.512e-3, 8.0, cutoff=10.0) == 5  # 200 Hz = 20 x 10 Hz
+    assert calibration_step(1000.0, 0.512e-3, 8.0, cutoff=60.0) == 1
+
+
+def test_the_order_reaches_the_filter_and_short_series_are_refused():
+    x = np.sin(2 * np.pi * 30.0 * np.arange(4000) / 1000.0)
+    # order 2 and 4 attenuate a tone 1.5 x the cutoff differently (0.165 and 0.0376 in |H|^2)
+    assert np.std(low_pass(x, 1000.0, 20.0, 2)) > 3 * np.std(low_pass(x, 1000.0, 20.0, 4))
+    with pytest.raises(StickslipError, match=r"a series of 10 samples is too short to filter \(at least 16\)"):
+        low_pass(np.zeros(10), 100.0, 10.0)

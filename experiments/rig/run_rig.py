@@ -140,7 +140,8 @@ def record_low_pass(record, t, bit, torque, omega: float) -> dict:
     the cycle's kinks, where the bit stops and breaks free, and by the filter). The minimum
     bit speed and the breakaway torque, filtered and raw, against the record's are the check
     on what the estimate was not fitted to: a low-pass rounds the raw stop at 0 into a dip
-    below zero and cuts the torque's peak."""
+    below zero and cuts the torque's peak. The torque's own fall and the cutoff it would give
+    are reported beside it (one cutoff is used on both channels)."""
     from scipy.signal import welch
 
     from stickslip.cycles.indicators import cycle_indicators
@@ -157,11 +158,20 @@ def record_low_pass(record, t, bit, torque, omega: float) -> dict:
         ind = cycle_indicators(time, w, q, omega)
         return {k: float(np.median(ind[k])) for k in ("speed_min", "breakaway_torque")}
 
-    measured = fall(record.bit_speed.values, float(record.attrs["sampling_rate"]))
-    falls = np.array([fall(low_pass(bit, rate, fc), rate) for fc in CUTOFFS])  # falls with fc
-    steeper = np.nonzero(falls >= measured)[0]
-    cutoff = None if steeper.size == 0 or fall(bit, rate) >= measured else float(CUTOFFS[steeper[-1]])
+    def matched(series, measured):  # the highest cutoff whose filtered cycle falls as steeply
+        if fall(series, rate) >= measured:
+            return None  # the raw cycle is already as smooth: no filter seen
+        falls = np.array([fall(low_pass(series, rate, fc), rate) for fc in CUTOFFS])
+        steeper = np.nonzero(falls >= measured)[0]
+        return float(CUTOFFS[steeper[-1] if steeper.size else 0])  # at worst the grid's lowest
+
+    rec_rate = float(record.attrs["sampling_rate"])
+    measured = fall(record.bit_speed.values, rec_rate)
+    cutoff = matched(bit, measured)
+    torque_fall = fall(record.bit_torque.values, rec_rate)
     return {"cutoff": cutoff, "spectral_fall": {"record": measured, "raw": fall(bit, rate)},
+            "torque": {"record_fall": torque_fall, "filtered_fall": fall(low_pass(torque, rate, cutoff), rate),
+                       "cutoff": matched(torque, torque_fall)},
             "record": cycles(record.bit_speed.values, record.bit_torque.values, record.time.values),
             "raw": cycles(bit, torque),
             "filtered": cycles(low_pass(bit, rate, cutoff), low_pass(torque, rate, cutoff))}
@@ -311,7 +321,11 @@ def _sensor_text(sensor: dict, cutoff) -> str:
             + ("none" if sensor["cutoff"] is None else f"{sensor['cutoff']:.3g} Hz") + f", in use {used}"
             + f"\n    check: minimum bit speed record {rec['speed_min']:.3g}, cycle raw {raw['speed_min']:.2g}, "
               f"filtered {fil['speed_min']:.3g} rad/s; breakaway torque record {rec['breakaway_torque']:.3g}, "
-              f"raw {raw['breakaway_torque']:.3g}, filtered {fil['breakaway_torque']:.3g} N m")
+              f"raw {raw['breakaway_torque']:.3g}, filtered {fil['breakaway_torque']:.3g} N m"
+            + "\n    the torque's fall: record {:.2f} decades, the cycle filtered {:.2f}; the torque alone "
+              "would give {}".format(sensor["torque"]["record_fall"], sensor["torque"]["filtered_fall"],
+                                     "none" if sensor["torque"]["cutoff"] is None else
+                                     f"{sensor['torque']['cutoff']:.3g} Hz"))
 
 
 def _pi_text(facts: dict) -> str:
@@ -333,7 +347,7 @@ if __name__ == "__main__":
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--drive", choices=("stiff", "measured", "pi"), default="pi",
                         help="a PI drive and structure from the record's momentum balances "
-                             "(default; the law and the shaft's stiffness calibrated), the top "
+                             "(default; the law and the stiffness and inertia scales calibrated), the top "
                              "held at the record's mean speed, or following its top-speed channel")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=6, help="the calibration's largest number of rounds")
@@ -342,9 +356,16 @@ if __name__ == "__main__":
                         help="structural unknowns calibrated beside the law, comma-separated "
                              "(stiffness, inertia, damping, drive_gain); default by drive")
     parser.add_argument("--low-pass", default="record",
-                        help="the record's channels' low-pass seen on the simulations: 'record' "
-                             "(estimated on 30-39 s, default), 'none', or a cutoff in Hz")
+                        help="with --drive pi, the record's channels' low-pass seen on the simulations: "
+                             "'record' (estimated on 30-39 s, default), 'none', or a cutoff in Hz")
     args = parser.parse_args()
+    if args.low_pass not in ("record", "none"):
+        try:
+            float(args.low_pass)
+        except ValueError:
+            parser.error(f"--low-pass must be 'record', 'none' or a cutoff in Hz, got {args.low_pass!r}")
+    if args.drive != "pi" and args.low_pass != "record":
+        parser.error(f"--low-pass applies with --drive pi only (got --drive {args.drive})")
     main(out=args.out, n_jobs=args.jobs, drive=args.drive, seed=args.seed, rounds=args.rounds,
          per_round=args.per_round, low_pass=args.low_pass,
          structure=tuple(args.structure.split(",")) if args.structure else None)

@@ -481,10 +481,9 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if config.model.modes > config.model.elements:
         raise StickslipError(f"{source}: [model] modes must be <= elements ({config.model.elements}"
                              f", the degrees of freedom with the top clamped), got {config.model.modes}")
-    cutoff = config.sensor.cutoff
-    if cutoff is not None and not cutoff < 0.5 * config.simulation.output_rate:
-        raise StickslipError(f"{source}: [sensor] cutoff must be below half [simulation] "
-                             f"output_rate ({0.5 * config.simulation.output_rate:g} Hz), got {cutoff:g}")
+    from stickslip.records.sensor import check_rate
+
+    check_rate(config.sensor, config.simulation.output_rate, source, "[simulation] output_rate")
     if config.top_drive.model != "stiff":
         from stickslip.model.random_structure import STRUCTURE_TABLES
 

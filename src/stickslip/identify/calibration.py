@@ -57,14 +57,18 @@ SWA_BINS = 6
 
 MIN_RATE = 100.0  # Hz: records sampled faster are read every k-th sample, down to ...
 SAMPLES_PER_CYCLE = 200  # ... this many samples per median stick-slip cycle at least
+SENSOR_RATE_FACTOR = 20.0  # ... and this many times a [sensor] cutoff
 
 
 def calibration_step(rate: float, dt: float, period: float, cutoff: float | None = None) -> int:
     """Every how many samples the record (and so every simulation) is read: simulations
-    cannot be sampled faster than 1/dt, and beyond max(100 Hz, 200 samples a cycle, 4 x a
-    ``[sensor]`` cutoff) a faster rate costs memory and time without informing the summaries."""
+    cannot be sampled faster than 1/dt, and beyond max(100 Hz, 200 samples a cycle, 20 x a
+    ``[sensor]`` cutoff) a faster rate costs memory and time without informing the summaries.
+    (At 20 x its cutoff the low-pass applied at the reduced rate is the record's, applied
+    before it was thinned, to about 1 %.)"""
     by_dt = math.ceil(rate * dt * (1 - 1e-9))
-    by_rate = math.floor(rate / max(MIN_RATE, SAMPLES_PER_CYCLE / period, 4.0 * (cutoff or 0.0)))
+    by_rate = math.floor(rate / max(MIN_RATE, SAMPLES_PER_CYCLE / period,
+                                    SENSOR_RATE_FACTOR * (cutoff or 0.0)))
     return max(1, by_dt, by_rate)
 
 
@@ -748,6 +752,10 @@ class Calibration:
                                         record.bit_torque.values[::step],
                                         source=record.attrs.get("source", "record"))
             rate = float(record.attrs["sampling_rate"])
+        from stickslip.records.sensor import check_rate
+
+        check_rate(config.sensor, rate, config.source, "the record's sampling rate as the calibration "
+                   f"reads it (every {step} sample{'s' if step > 1 else ''})")
         omega = config.operation.top_speed
         t = record.time.values
         length = float(t[-1] - t[0]) + 1.0 / rate
