@@ -1,6 +1,8 @@
 import json
 import re
 
+import numpy as np
+
 import pytest
 
 from stickslip.campaign.runner import Campaign
@@ -115,3 +117,19 @@ def test_a_filtered_record_is_matched_only_through_its_sensor_model(right, filte
     assert result["sensor_low_pass_hz"] == 1.0
     key = ("period", "speed_max", "speed_min", "stick_fraction", "torque_mean", "breakaway_torque")
     assert all(v[k] == "consistent" for k in key), v
+
+
+def test_the_time_figure_shows_the_simulations_as_the_sensors_see_them(tmp_path_factory):
+    from stickslip.comparison.report import _time_envelopes
+
+    seen = campaign(tmp_path_factory, MODEL + "[sensor]\ncutoff = 1.0\n", "sensor_time", samples=20)
+    with open_store(seen) as ds:
+        data = CampaignData(ds)
+    raw_speed, _, raw_label = _time_envelopes(data)
+    assert raw_label == "" and raw_speed is data.speed_envelope  # before the sensors: the store's
+    data.add_sensor_noise(0.0, 0.0)
+    speed, torque, label = _time_envelopes(data)
+    assert "1 Hz sensor, 20 realizations" in label
+    # the low-pass rounds each stop into a dip below zero that the raw envelope never has
+    assert np.nanmin(speed[0]) < np.nanmin(data.speed_envelope[0]) - 0.1
+    assert np.nanmax(torque[-1]) < np.nanmax(data.torque_envelope[-1])  # the breakaway peaks cut

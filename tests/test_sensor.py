@@ -46,6 +46,15 @@ def test_the_sensor_table_round_trips_and_is_absent_by_default():
     config = replace(parse_config(""), sensor={"cutoff": 7.5})
     again = parse_config(config.text)
     assert again.sensor.cutoff == 7.5 and again.sensor.order == 4
+    order_alone = parse_config(write_config(parse_config("[sensor]\norder = 2\n")))
+    assert order_alone.sensor.cutoff is None and order_alone.sensor.order == 2
+
+
+def test_a_bad_sensor_through_replace_names_the_config_and_the_table():
+    from stickslip.config.write import replace
+
+    with pytest.raises(StickslipError, match=r"^cfg: \[sensor\] order must be an integer in 1..8, got 0$"):
+        replace(parse_config("", "cfg"), sensor={"cutoff": 5.0, "order": 0})
 
 
 def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config():

@@ -90,6 +90,7 @@ class CampaignData:
         self.rate = config.simulation.output_rate
         self.transient = config.simulation.start_up if transient is None else transient
         self.sensor = config.sensor
+        self.noise = None  # the sensors' noise, once the read series are seen through them
 
     def add_sensor_noise(self, speed_std: float, torque_std: float, seed: int = 0) -> None:
         """See the simulations through sensors of the given white-noise levels (after the
@@ -159,7 +160,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
 
     omega, measured, measured_cycles = _record_summary(record, omega)
     noise = sensor_noise(record, omega)
-    if not hasattr(campaign, "noise"):
+    if campaign.noise is None:
         campaign.add_sensor_noise(*noise)
     rows = []
     for name, (unit, label) in INDICATORS.items():
@@ -269,6 +270,17 @@ def _plt():
     return plt
 
 
+def _time_envelopes(campaign):
+    """The 2.5, 50 and 97.5 % envelopes in time: the store's (raw series), or, where the
+    config names a ``[sensor]`` low-pass, those of the read series as the sensors see them."""
+    if campaign.sensor.cutoff is None or campaign.noise is None or not len(campaign.speed):
+        return campaign.speed_envelope, campaign.torque_envelope, ""
+    quantiles = (0.025, 0.5, 0.975)
+    return (np.nanquantile(campaign.speed, quantiles, axis=0),
+            np.nanquantile(campaign.torque, quantiles, axis=0),
+            f" (seen through the {campaign.sensor.cutoff:.3g} Hz sensor, {len(campaign.speed)} realizations)")
+
+
 def figure_time(campaign, record, path, window=60.0):
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
@@ -280,13 +292,14 @@ def figure_time(campaign, record, path, window=60.0):
     length = min(window, float(tm[-1])) if tm.size else window
     span = (campaign.time >= campaign.transient) & (campaign.time <= campaign.transient + length)
     ts = campaign.time[span] - campaign.transient
-    for ax, env, meas, label in ((axes[0], campaign.speed_envelope, record.bit_speed.values[sel],
+    speed_env, torque_env, seen = _time_envelopes(campaign)
+    for ax, env, meas, label in ((axes[0], speed_env, record.bit_speed.values[sel],
                                   "bit speed (rad/s)"),
-                                 (axes[1], campaign.torque_envelope, record.bit_torque.values[sel],
+                                 (axes[1], torque_env, record.bit_torque.values[sel],
                                   "torque on bit (N m)")):
         if env is not None:
             ax.fill_between(ts, env[0, span], env[-1, span], color="C0",
-                            alpha=0.25, label="simulated 95 % band")
+                            alpha=0.25, label="simulated 95 % band" + seen)
             ax.plot(ts, env[1, span], color="C0", lw=1, label="simulated median")
         ax.plot(tm, meas, color="k", lw=0.8, label="measured")
         ax.set_ylabel(label)

@@ -204,8 +204,9 @@ class SensorSettings:
               and 1 <= self.order <= 8, "order", self.order, "be an integer in 1..8")
 
     def written(self) -> dict:
-        """The keys a config file needs (none without a filter)."""
-        return {} if self.cutoff is None else {"cutoff": float(self.cutoff), "order": self.order}
+        """The keys a config file needs (none at the defaults)."""
+        out = {} if self.cutoff is None else {"cutoff": float(self.cutoff)}
+        return {**out, "order": self.order} if out or self.order != 4 else out
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from stickslip.errors import StickslipError
 from stickslip.model.bitrock.effects import configurable
 
 TABLE_ORDER = ("model", "operation", "bit", "simulation")
@@ -86,7 +87,10 @@ def replace(config, **tables):
         if name == "effects":
             value = {**config.effects, **value}
         elif isinstance(value, dict) and name != "uncertainty":
-            value = dataclasses.replace(getattr(config, name), **value)
+            try:
+                value = dataclasses.replace(getattr(config, name), **value)
+            except StickslipError as err:
+                raise StickslipError(f"{config.source}: [{name}] {err}") from None
         changes[name] = value
     copy = dataclasses.replace(config, **changes)
     return dataclasses.replace(copy, text=write_config(copy))
