@@ -294,3 +294,18 @@ def test_the_diagnosis_law_fit_takes_the_weakening_branch_only_where_the_record_
     grid = shaped(edge, np.array([0.6, 1.0, 1.6]))
     assert np.all(weakening_ok(grid["a2"], grid["a3"]))
     np.testing.assert_allclose(grid["a2"] / (2 * np.sqrt(grid["a3"])), edge["a2"] / (2 * np.sqrt(edge["a3"])))
+
+
+@pytest.mark.parametrize("torque, message", [
+    (5000.0, r"^const.csv: column 'bit_torque' is constant over the slip phase \(5000 N m\)"),
+    (0.0, r"^const.csv: column 'bit_torque' has a slip-phase median of 0 N m; it must be > 0")])
+def test_the_diagnosis_refuses_a_torque_no_law_fits_as_calibrate_does(torque, message):
+    from stickslip.diagnose.diagnosis import Diagnosis
+    from stickslip.errors import StickslipError
+    from stickslip.reference import make_record
+
+    frame = make_record(duration=60.0, seed=3)
+    record = record_from_arrays(frame.time.values, frame.bit_speed.values,
+                                np.full(frame.time.size, torque), source="const.csv")
+    with pytest.raises(StickslipError, match=message):
+        Diagnosis(parse_config("")).fit(record)

@@ -12,6 +12,7 @@ from stickslip.records.read import record_from_arrays
 from stickslip.reference import make_record
 from stickslip.comparison.report import CampaignData, build_report, compare
 from stickslip.cycles.indicators import indicators
+from stickslip.errors import StickslipError
 
 MODEL = """
 [simulation]
@@ -133,3 +134,11 @@ def test_the_time_figure_shows_the_simulations_as_the_sensors_see_them(tmp_path_
     # the low-pass rounds each stop into a dip below zero that the raw envelope never has
     assert np.nanmin(speed[0]) < np.nanmin(data.speed_envelope[0]) - 0.1
     assert np.nanmax(torque[-1]) < np.nanmax(data.torque_envelope[-1])  # the breakaway peaks cut
+    # a record sampled too slowly for the config's filter is refused, naming both
+    frame = make_record(duration=200.0, seed=99)
+    slow = record_from_arrays(frame.time.values[::25], frame.bit_speed.values[::25],
+                              frame.bit_torque.values[::25], source="slow.csv")  # 2 Hz
+    with open_store(seen) as ds:
+        with pytest.raises(StickslipError, match=r"^campaign config: \[sensor\] cutoff must be below "
+                           r"0.4 x the sampling rate of slow.csv \(0.8 Hz\), got 1 Hz$"):
+            compare(CampaignData(ds), slow)

@@ -57,6 +57,57 @@ def test_a_bad_sensor_through_replace_names_the_config_and_the_table():
         replace(parse_config("", "cfg"), sensor={"cutoff": 5.0, "order": 0})
 
 
+def test_replace_checks_the_whole_config_and_names_unknown_keys():
+    from stickslip.config.write import replace
+
+    with pytest.raises(StickslipError, match=r"^cfg: \[sensor\] cutoff must be below 0.4 x \[simulation\] output_rate \(20 Hz\), got 30 Hz$"):
+        replace(parse_config("", "cfg"), sensor={"cutoff": 30.0})
+    with pytest.raises(StickslipError, match=r"^cfg: \[sensor\] cutoff must be below 0.4 x \[simulation\] output_rate \(4 Hz\), got 15 Hz$"):
+        replace(parse_config("[sensor]\ncutoff = 15.0\n", "cfg"), simulation={"output_rate": 10.0})
+    with pytest.raises(StickslipError, match=r"^cfg: \[sensor\] has no key 'bogus'$"):
+        replace(parse_config("", "cfg"), sensor={"cutoff": 5.0, "bogus": 1})
+
+
+def test_the_filters_arguments_are_checked_in_one_line():
+    x = np.sin(np.arange(2000) / 10.0)
+    bad = [((x, 100.0, 0.0), r"cutoff must be a finite number > 0 Hz, got 0.0"),
+           ((x, 100.0, "10"), r"cutoff must be a finite number > 0 Hz, got '10'"),
+           ((x, np.inf, 10.0), r"sampling rate must be a finite number > 0 Hz, got inf"),
+           ((x, 100.0, 10.0, 2.5), r"order must be an integer in 1..8, got 2.5"),
+           ((x, 100.0, 10.0, True), r"order must be an integer in 1..8, got True"),
+           ((x, 100.0, 1e-9), r"cutoff must be at least 0.001 x the sampling rate \(0.1 Hz"),
+           ((3.0, 100.0, 10.0), r"cutoff 10 Hz: a series must be an array over time, got a single value"),
+           ((np.array([]), 100.0, 10.0), r"cutoff 10 Hz: a series of 0 samples is too short")]
+    for args, message in bad:
+        with pytest.raises(StickslipError, match=r"^\[sensor\] " + message):
+            low_pass(*args)
+    assert low_pass(np.empty((0, 100)), 100.0, 10.0).shape == (0, 100)
+    with pytest.raises(StickslipError, match=r"order must be an integer in 1..8, got 4.0 \(a float\)"):
+        parse_config("[sensor]\ncutoff = 10.0\norder = 4.0\n")
+
+
+def test_a_cutoff_below_the_records_cycle_is_refused():
+    """Below 2 x the stick-slip frequency the filter erases the cycle the comparison reads;
+    below 1e-3 x the rate the digital filter is not accurate (scipy's sosfiltfilt: 1e-10 at
+    1e-3, 1e-4 at 1e-4 of the rate, order 8, on a tone a fifth of the cutoff)."""
+    from stickslip.diagnose.diagnosis import Diagnosis
+    from stickslip.reference import make_record
+    from stickslip.records.read import record_from_arrays
+    from stickslip.records.sensor import check_rate
+
+    frame = make_record(duration=60.0, seed=3)  # 50 Hz, a period of about 4.6 s
+    record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
+                                source="rec.csv")
+    config = parse_config("[sensor]\ncutoff = 0.2\n", "my.toml")
+    with pytest.raises(StickslipError, match=r"^my.toml: \[sensor\] cutoff must be above 2 x the record's stick-slip frequency \(0\.\d+ Hz: its median period is \d\.\d+ s"):
+        Diagnosis(config).fit(record)
+    with pytest.raises(StickslipError, match=r"^my.toml: \[sensor\] cutoff must be above 2 x"):
+        check_rate(config.sensor, 50.0, "my.toml", "the rate", period=5.0)
+    check_rate(config.sensor, 50.0, "my.toml", "the rate", period=20.0)  # 0.1 Hz: passes
+    with pytest.raises(StickslipError, match=r"^c: \[sensor\] cutoff must be at least 0.001 x \[simulation\] output_rate \(0.05 Hz"):
+        parse_config("[sensor]\ncutoff = 0.01\n", "c")
+
+
 def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config():
     from stickslip.diagnose.diagnosis import Diagnosis
     from stickslip.identify.calibration import Calibration

@@ -98,7 +98,9 @@ class CampaignData:
         is added, and the indicators are taken again from them."""
         from stickslip.records.sensor import seen_by_sensor
 
-        self.speed, self.torque = seen_by_sensor(self.speed, self.torque, self.rate, self.sensor)
+        self.speed, self.torque = seen_by_sensor(
+            self.speed, self.torque, self.rate, self.sensor, "campaign config: [sensor]",
+            f"the campaign's simulated series (at [simulation] output_rate {self.rate:g} Hz)")
         rng = np.random.default_rng(seed)
         self.speed = self.speed + speed_std * rng.standard_normal(self.speed.shape)
         self.torque = self.torque + torque_std * rng.standard_normal(self.torque.shape)
@@ -127,6 +129,10 @@ def _record_summary(record, omega=None):
     t, w, q = record.time.values, record.bit_speed.values, record.bit_torque.values
     series = {k: float(v[0]) for k, v in indicators(t, w, q, omega, transient=t[0]).items()}
     return omega, series, cycle_indicators(t, w, q, omega)
+
+
+def _sampling_rate(record) -> float:
+    return float(record.attrs.get("sampling_rate", 1.0 / np.median(np.diff(record.time.values))))
 
 
 def _swa_curve(speed, torque, grid):
@@ -161,6 +167,10 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
     omega, measured, measured_cycles = _record_summary(record, omega)
     noise = sensor_noise(record, omega)
     if campaign.noise is None:
+        from stickslip.records.sensor import check_rate
+
+        check_rate(campaign.sensor, _sampling_rate(record), "campaign config", "the sampling rate "
+                   f"of {record.attrs.get('source', 'the record')}", period=measured["period"])
         campaign.add_sensor_noise(*noise)
     rows = []
     for name, (unit, label) in INDICATORS.items():

@@ -200,8 +200,10 @@ class SensorSettings:
     def __post_init__(self):
         if self.cutoff is not None:
             _number(self.cutoff, "cutoff", lambda v: v > 0, "be a number > 0 Hz")
-        check(isinstance(self.order, int) and not isinstance(self.order, bool)
-              and 1 <= self.order <= 8, "order", self.order, "be an integer in 1..8")
+        if isinstance(self.order, bool) or not isinstance(self.order, int):
+            raise StickslipError(f"order must be an integer in 1..8, got {self.order!r} "
+                                 f"(a {type(self.order).__name__})")
+        check(1 <= self.order <= 8, "order", self.order, "be an integer in 1..8")
 
     def written(self) -> dict:
         """The keys a config file needs (none at the defaults)."""
@@ -460,21 +462,10 @@ def _uncertainty(table: dict, source: str) -> dict:
     return out
 
 
-def parse_config(text: str, source: str = "<string>") -> Config:
-    """Parse TOML ``text`` into a checked :class:`Config` (errors name ``source``)."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise StickslipError(f"{source}: not valid TOML: {err}") from None
-    _unknown(raw, {"drillstring", *TABLES, "uncertainty"}, "top level:", source)
-    effects = _neutral_effects()
-    kwargs = {name: _build(cls, raw[name], f"[{name}]", source, effects)
-              for name, cls in TABLES.items() if name in raw}
-    if "drillstring" in raw:
-        kwargs["drillstring"] = _drillstring(raw["drillstring"], source)
-    if "uncertainty" in raw:
-        kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
-    config = Config(**kwargs, effects=effects, text=text, source=source)
+def check_whole(config: Config) -> None:
+    """The checks that span tables (a one-line error naming ``config.source``): run on every
+    parsed config and on every copy that :func:`stickslip.config.write.replace` makes."""
+    source = config.source
     n_sections = len(config.drillstring.sections)
     if config.model.elements < n_sections:
         raise StickslipError(f"{source}: [model] elements must be >= the number of sections "
@@ -502,6 +493,24 @@ def parse_config(text: str, source: str = "<string>") -> Config:
 
         check_matrix_dispersions(config.uncertainty["matrices"], config.model.modes,
                                  f"{source}: [uncertainty.matrices]")
+
+
+def parse_config(text: str, source: str = "<string>") -> Config:
+    """Parse TOML ``text`` into a checked :class:`Config` (errors name ``source``)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise StickslipError(f"{source}: not valid TOML: {err}") from None
+    _unknown(raw, {"drillstring", *TABLES, "uncertainty"}, "top level:", source)
+    effects = _neutral_effects()
+    kwargs = {name: _build(cls, raw[name], f"[{name}]", source, effects)
+              for name, cls in TABLES.items() if name in raw}
+    if "drillstring" in raw:
+        kwargs["drillstring"] = _drillstring(raw["drillstring"], source)
+    if "uncertainty" in raw:
+        kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
+    config = Config(**kwargs, effects=effects, text=text, source=source)
+    check_whole(config)
     return config
 
 

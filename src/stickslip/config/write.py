@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from stickslip.config.parse import check_whole
 from stickslip.errors import StickslipError
 from stickslip.model.bitrock.effects import configurable
 
@@ -87,10 +88,15 @@ def replace(config, **tables):
         if name == "effects":
             value = {**config.effects, **value}
         elif isinstance(value, dict) and name != "uncertainty":
+            settings = getattr(config, name)
+            unknown = sorted(set(value) - {f.name for f in dataclasses.fields(settings)})
+            if unknown:
+                raise StickslipError(f"{config.source}: [{name}] has no key {unknown[0]!r}")
             try:
-                value = dataclasses.replace(getattr(config, name), **value)
+                value = dataclasses.replace(settings, **value)
             except StickslipError as err:
                 raise StickslipError(f"{config.source}: [{name}] {err}") from None
         changes[name] = value
     copy = dataclasses.replace(config, **changes)
+    check_whole(copy)
     return dataclasses.replace(copy, text=write_config(copy))

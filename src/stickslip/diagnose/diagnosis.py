@@ -302,7 +302,8 @@ class Diagnosis:
         self.target = RecordTarget(record, self.config, self.top_speed)
         from stickslip.records.sensor import check_rate
 
-        check_rate(self.config.sensor, self.target.rate, self.config.source, "the record's sampling rate")
+        check_rate(self.config.sensor, self.target.rate, self.config.source, "the record's sampling rate",
+                   period=float(np.median(self.target.cycles["period"])))
         self.drive_ = self.config.drive()  # None for the stiff drive
         base = ["hysteresis"] if self.baseline == "hysteretic" else []
         law, _, _ = fit_law(self.target.arrays, self.target.slip, base)

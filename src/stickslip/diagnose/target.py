@@ -11,6 +11,7 @@ from stickslip.cycles.indicators import cycle_indicators
 from stickslip.cycles.noise import difference_noise, sensor_noise
 from stickslip.cycles.segmentation import segment, sliding_window_average
 from stickslip.errors import check
+from stickslip.identify.least_squares import check_slip_torque
 from stickslip.arrays import runs
 
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
@@ -77,6 +78,9 @@ class RecordTarget:
         for c in range(n):
             self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c
         self.slip = (~self.seg.stick) & (self.cycle_of_sample >= 0) & np.isfinite(self.arrays.acceleration)
+        check(int(self.slip.sum()) >= 10, "slip samples", int(self.slip.sum()),
+              "number at least 10 (the record has too little slip phase to fit a law)")
+        check_slip_torque(self.arrays.torque[self.slip], record.attrs.get("source", "record"))
         self.torque_scale = float(np.std(self.arrays.torque[self.slip]))
         self.spread = {k: max(float(np.std(self.cycles[k], ddof=1)), 0.02 * abs(float(np.median(self.cycles[k]))))
                        for k in DYNAMIC}

@@ -755,7 +755,7 @@ class Calibration:
         from stickslip.records.sensor import check_rate
 
         check_rate(config.sensor, rate, config.source, "the record's sampling rate as the calibration "
-                   f"reads it (every {step} sample{'s' if step > 1 else ''})")
+                   f"reads it (every {step} sample{'s' if step > 1 else ''})", period=period)
         omega = config.operation.top_speed
         t = record.time.values
         length = float(t[-1] - t[0]) + 1.0 / rate

@@ -159,6 +159,19 @@ def _starts(kind, torque, rng, n_starts):
     return out
 
 
+def check_slip_torque(torque, source: str) -> None:
+    """A one-line error naming ``source`` unless the slip phase's torque (finite samples) has a
+    positive median and varies: a law cannot be identified otherwise."""
+    median, spread = float(np.median(torque)), float(np.std(torque))
+    if not median > 0:
+        raise StickslipError(f"{source}: column 'bit_torque' has a slip-phase median of "
+                             f"{median:.4g} N m; it must be > 0 (the torque on bit resists "
+                             "the rotation: is its sign flipped?)")
+    if not spread > 1e-6 * median:
+        raise StickslipError(f"{source}: column 'bit_torque' is constant over the slip phase "
+                             f"({median:.4g} N m); a law cannot be identified from it")
+
+
 class LawIdentification:
     """Identify a bit-rock law from a record (scikit-learn style: work in ``fit``).
 
@@ -220,15 +233,7 @@ class LawIdentification:
         check(self.slip_samples_ >= 10, "slip samples", self.slip_samples_,
               "number at least 10 (the record has too little slip phase to fit a law)")
         w, a, torque = w_all[slip], a_all[slip], t_all[slip]
-        source = record.attrs.get("source", "record")
-        median, spread = float(np.median(torque)), float(np.std(torque))
-        if not median > 0:
-            raise StickslipError(f"{source}: column 'bit_torque' has a slip-phase median of "
-                                 f"{median:.4g} N m; it must be > 0 (the torque on bit resists "
-                                 "the rotation: is its sign flipped?)")
-        if not spread > 1e-6 * median:
-            raise StickslipError(f"{source}: column 'bit_torque' is constant over the slip phase "
-                                 f"({median:.4g} N m); a law cannot be identified from it")
+        check_slip_torque(torque, record.attrs.get("source", "record"))
         if w.size > MAX_FIT_SAMPLES:  # the fit's cost is linear in the samples: thin evenly
             keep = np.linspace(0, w.size - 1, MAX_FIT_SAMPLES).round().astype(int)
             w, a, torque = w[keep], a[keep], torque[keep]
