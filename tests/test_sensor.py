@@ -108,16 +108,17 @@ def test_a_cutoff_below_the_records_cycle_is_refused():
         parse_config("[sensor]\ncutoff = 0.01\n", "c")
 
 
-def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config():
+def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config_and_the_record():
     from stickslip.diagnose.diagnosis import Diagnosis
     from stickslip.identify.calibration import Calibration
     from stickslip.reference import make_record
     from stickslip.records.read import record_from_arrays
 
     frame = make_record(duration=60.0, seed=3)  # 50 Hz
-    record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values)
+    record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
+                                source="well7.csv")
     config = parse_config("[simulation]\noutput_rate = 100.0\n[sensor]\ncutoff = 30.0\n", "my.toml")
-    rule = r"^my.toml: \[sensor\] cutoff must be below 0.4 x the record's sampling rate"
+    rule = r"^my.toml: \[sensor\] cutoff must be below 0.4 x the sampling rate of well7.csv"
     with pytest.raises(StickslipError, match=rule + r" as the calibration reads it \(every 1 sample\) \(20 Hz\), got 30 Hz$"):
         Calibration(config, progress=False).fit(record)
     with pytest.raises(StickslipError, match=rule + r" \(20 Hz\), got 30 Hz$"):

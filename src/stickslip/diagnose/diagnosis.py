@@ -162,6 +162,7 @@ class DiagnosisResult:
     significance: float
     law_significance: float
     residual_structure: dict
+    sensor: dict  # the [sensor] filter the simulations were seen through (cutoff None: none)
 
     GAP_METRIC = ("cross-validated sqrt(mean of squared parts): slip-torque residual / "
                   "torque std, (simulated - measured) / cycle std of period, peak speed, "
@@ -302,7 +303,8 @@ class Diagnosis:
         self.target = RecordTarget(record, self.config, self.top_speed)
         from stickslip.records.sensor import check_rate
 
-        check_rate(self.config.sensor, self.target.rate, self.config.source, "the record's sampling rate",
+        check_rate(self.config.sensor, self.target.rate, self.config.source,
+                   f"the sampling rate of {record.attrs.get('source', 'the record')}",
                    period=float(np.median(self.target.cycles["period"])))
         self.drive_ = self.config.drive()  # None for the stiff drive
         base = ["hysteresis"] if self.baseline == "hysteretic" else []
@@ -460,7 +462,8 @@ class Diagnosis:
             candidates=[{k: v for k, v in c.items() if k != "parts"} for c in (self.candidates_ or [])],
             parameters=self.parameters_, gap_parts_before=self.parts_before_,
             baseline=self.baseline, significance=self.significance,
-            law_significance=self.law_significance, residual_structure=dict(self.structure_))
+            law_significance=self.law_significance, residual_structure=dict(self.structure_),
+            sensor={"cutoff": self.config.sensor.cutoff, "order": self.config.sensor.order})
 
     def summary(self) -> dict:
         """The JSON of ``stickslip diagnose``."""

@@ -754,7 +754,8 @@ class Calibration:
             rate = float(record.attrs["sampling_rate"])
         from stickslip.records.sensor import check_rate
 
-        check_rate(config.sensor, rate, config.source, "the record's sampling rate as the calibration "
+        name = record.attrs.get("source", "the record")
+        check_rate(config.sensor, rate, config.source, f"the sampling rate of {name} as the calibration "
                    f"reads it (every {step} sample{'s' if step > 1 else ''})", period=period)
         omega = config.operation.top_speed
         t = record.time.values
