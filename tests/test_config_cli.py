@@ -131,3 +131,19 @@ def test_simulation_transient_is_read_written_and_checked():
     assert "transient" not in write_config(parse_config(""))
     with pytest.raises(StickslipError, match=r"transient must be a number in \[0, duration = 19\)"):
         parse_config("[simulation]\nduration = 19.0\ntransient = 19.0\n", "c.toml")
+
+
+def test_replace_takes_effect_keys_in_their_table_and_names_unknown_ones():
+    from stickslip.config.write import replace
+    from stickslip.errors import StickslipError
+
+    config = parse_config("", "cfg")
+    changed = replace(config, bit={"viscous": 1.5, "a0": 9000.0})
+    assert changed.effects["viscous"] == 1.5 and changed.bit.a0 == 9000.0
+    assert parse_config(changed.text).effects["viscous"] == 1.5  # written back where it was given
+    with pytest.raises(StickslipError, match=r"^cfg: effects has no key 'visocus'; allowed: "):
+        replace(config, effects={"visocus": 1.0})
+    with pytest.raises(StickslipError, match=r"^cfg: \[bit\] viscous"):
+        replace(config, bit={"viscous": -1.0})
+    with pytest.raises(StickslipError, match=r"^cfg: \[operation\] mud_damping"):
+        replace(config, effects={"mud_damping": "x"})

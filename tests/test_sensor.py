@@ -75,7 +75,7 @@ def test_the_filters_arguments_are_checked_in_one_line():
            ((x, np.inf, 10.0), r"sampling rate must be a finite number > 0 Hz, got inf"),
            ((x, 100.0, 10.0, 2.5), r"order must be an integer in 1..8, got 2.5"),
            ((x, 100.0, 10.0, True), r"order must be an integer in 1..8, got True"),
-           ((x, 100.0, 1e-9), r"cutoff must be at least 0.001 x the sampling rate \(0.1 Hz"),
+           ((x, 100.0, 1e-9), r"cutoff must be at least 1e-05 x the sampling rate \(0.001 Hz"),
            ((3.0, 100.0, 10.0), r"cutoff 10 Hz: a series must be an array over time, got a single value"),
            ((np.array([]), 100.0, 10.0), r"cutoff 10 Hz: a series of 0 samples is too short")]
     for args, message in bad:
@@ -88,24 +88,63 @@ def test_the_filters_arguments_are_checked_in_one_line():
 
 def test_a_cutoff_below_the_records_cycle_is_refused():
     """Below 2 x the stick-slip frequency the filter erases the cycle the comparison reads;
-    below 1e-3 x the rate the digital filter is not accurate (scipy's sosfiltfilt: 1e-10 at
-    1e-3, 1e-4 at 1e-4 of the rate, order 8, on a tone a fifth of the cutoff)."""
+    below 1e-5 x the rate where the filter runs, the digital filter is not trusted (see
+    test_the_filter_is_accurate_down_to_its_floor)."""
     from stickslip.diagnose.diagnosis import Diagnosis
     from stickslip.reference import make_record
     from stickslip.records.read import record_from_arrays
     from stickslip.records.sensor import check_rate
 
-    frame = make_record(duration=60.0, seed=3)  # 50 Hz, a period of about 4.6 s
+    frame = make_record(duration=60.0, seed=3)  # 50 Hz, a median period of 8.27 s
     record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
                                 source="rec.csv")
     config = parse_config("[sensor]\ncutoff = 0.2\n", "my.toml")
-    with pytest.raises(StickslipError, match=r"^my.toml: \[sensor\] cutoff must be above 2 x the record's stick-slip frequency \(0\.\d+ Hz: its median period is \d\.\d+ s"):
+    with pytest.raises(StickslipError, match=r"^my.toml: \[sensor\] cutoff must be above 2 x the stick-slip frequency of rec.csv \(0\.24\d\d Hz: its median period is 8\.2\d+ s"):
         Diagnosis(config).fit(record)
     with pytest.raises(StickslipError, match=r"^my.toml: \[sensor\] cutoff must be above 2 x"):
         check_rate(config.sensor, 50.0, "my.toml", "the rate", period=5.0)
     check_rate(config.sensor, 50.0, "my.toml", "the rate", period=20.0)  # 0.1 Hz: passes
-    with pytest.raises(StickslipError, match=r"^c: \[sensor\] cutoff must be at least 0.001 x \[simulation\] output_rate \(0.05 Hz"):
-        parse_config("[sensor]\ncutoff = 0.01\n", "c")
+    with pytest.raises(StickslipError, match=r"^c: \[sensor\] cutoff must be at least 1e-05 x \[simulation\] output_rate \(0.0005 Hz"):
+        parse_config("[sensor]\ncutoff = 0.0001\n", "c")
+    slow = parse_config("[sensor]\ncutoff = 0.005\n")  # at output_rate 50 Hz
+    with pytest.raises(StickslipError, match=r"at least 1e-05 x the rate \(0.01 Hz"):
+        check_rate(slow.sensor, 1000.0, "my.toml", "the rate")
+    # the report filters at output_rate, not at the record's rate: no floor against the record's
+    check_rate(slow.sensor, 1000.0, "my.toml", "the rate", filtered_at_rate=False)
+    check_rate(config.sensor, 50.0, "my.toml", "the rate", period=0.0)  # no period: no rule
+
+
+def test_the_filter_is_accurate_down_to_its_floor():
+    """A tone at a fifth of the cutoff over 40 cutoff periods comes out scaled by the analogue
+    Butterworth's |H|^2 = 1 / (1 + 0.2^(2 order)) at MIN_CUTOFF_SHARE x the rate (1e-7 measured
+    for order 8; the tan warping is 1e-10 there)."""
+    from stickslip.records.sensor import MIN_CUTOFF_SHARE
+
+    rate = 1000.0
+    cutoff = MIN_CUTOFF_SHARE * rate
+    t = np.arange(int(40 * rate / cutoff)) / rate
+    x = np.sin(2 * np.pi * cutoff / 5 * t)
+    mid = slice(t.size // 4, 3 * t.size // 4)
+    for order in (4, 8):
+        gain = 1.0 / (1.0 + 0.2 ** (2 * order))
+        assert np.max(np.abs(low_pass(x, rate, cutoff, order)[mid] - gain * x[mid])) < 1e-6
+
+
+def test_a_series_that_ends_is_filtered_as_if_its_stream_went_on():
+    """The record was cut from a longer filtered stream; a simulation of the record's length
+    ends. Filtering the 50 Hz reference record's first 60 s against filtering 120 s and cutting:
+    its last 2 s move 0.44 rad/s at a 0.5 Hz cutoff (scipy's default padding: 4.7)."""
+    from scipy.signal import butter, sosfiltfilt
+
+    from stickslip.reference import make_record
+
+    w = make_record(duration=120.0, seed=3).bit_speed.values
+    n = 3000  # 60 s
+    sos = butter(4, 0.5, fs=50.0, output="sos")
+    stream = sosfiltfilt(sos, w)[:n]
+    end = slice(n - 100, n)
+    assert np.max(np.abs(low_pass(w[:n], 50.0, 0.5)[end] - stream[end])) < 0.6
+    assert np.max(np.abs(sosfiltfilt(sos, w[:n])[end] - stream[end])) > 3.0  # why the padding
 
 
 def test_a_cutoff_beyond_the_records_rate_is_refused_naming_the_config_and_the_record():

@@ -169,8 +169,10 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
     if campaign.noise is None:
         from stickslip.records.sensor import check_rate
 
-        check_rate(campaign.sensor, _sampling_rate(record), "campaign config", "the sampling rate "
-                   f"of {record.attrs.get('source', 'the record')}", period=measured["period"])
+        name = record.attrs.get("source", "the record")
+        check_rate(campaign.sensor, _sampling_rate(record), "campaign config",
+                   f"the sampling rate of {name}", period=measured["period"], record=name,
+                   filtered_at_rate=False)  # the simulations are filtered at their output_rate
         campaign.add_sensor_noise(*noise)
     rows = []
     for name, (unit, label) in INDICATORS.items():

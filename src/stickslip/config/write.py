@@ -83,12 +83,17 @@ def replace(config, **tables):
     fields of one table changed, e.g. ``simulation={"duration": 310.0}``; ``effects`` changes
     the values of the effect keys it names. The copy's ``text`` is its own TOML (what a
     campaign's workers and a calibration's simulations parse), not the original's."""
-    changes = {}
+    changes, effects = {}, dict(config.effects)
     for name, value in tables.items():
         if name == "effects":
-            value = {**config.effects, **value}
-        elif isinstance(value, dict) and name != "uncertainty":
+            effects.update(_effect_values(config.source, value, None))
+            continue
+        if isinstance(value, dict) and name != "uncertainty":
             settings = getattr(config, name)
+            own = {k for k, e in configurable().items() if e.table == name}
+            effects.update(_effect_values(config.source, {k: v for k, v in value.items() if k in own},
+                                          name))
+            value = {k: v for k, v in value.items() if k not in own}
             unknown = sorted(set(value) - {f.name for f in dataclasses.fields(settings)})
             if unknown:
                 raise StickslipError(f"{config.source}: [{name}] has no key {unknown[0]!r}")
@@ -97,6 +102,23 @@ def replace(config, **tables):
             except StickslipError as err:
                 raise StickslipError(f"{config.source}: [{name}] {err}") from None
         changes[name] = value
-    copy = dataclasses.replace(config, **changes)
+    copy = dataclasses.replace(config, **changes, effects=effects)
     check_whole(copy)
     return dataclasses.replace(copy, text=write_config(copy))
+
+
+def _effect_values(source: str, values: dict, table: str | None) -> dict:
+    """``values`` of effect keys checked as the config's parser checks them (``table``: the
+    table they were given in; None: given as ``effects=``)."""
+    known = configurable()
+    out = {}
+    for key, value in values.items():
+        if key not in known:
+            raise StickslipError(f"{source}: effects has no key {key!r}; allowed: "
+                                 + ", ".join(sorted(known)))
+        where = f"[{table or known[key].table}]"
+        try:
+            out[key] = known[key].check(value)
+        except StickslipError as err:
+            raise StickslipError(f"{source}: {where} {err}") from None
+    return out

@@ -303,8 +303,9 @@ class Diagnosis:
         self.target = RecordTarget(record, self.config, self.top_speed)
         from stickslip.records.sensor import check_rate
 
+        name = record.attrs.get("source", "the record")
         check_rate(self.config.sensor, self.target.rate, self.config.source,
-                   f"the sampling rate of {record.attrs.get('source', 'the record')}",
+                   f"the sampling rate of {name}", record=name,
                    period=float(np.median(self.target.cycles["period"])))
         self.drive_ = self.config.drive()  # None for the stiff drive
         base = ["hysteresis"] if self.baseline == "hysteretic" else []

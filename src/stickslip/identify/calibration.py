@@ -756,7 +756,7 @@ class Calibration:
 
         name = record.attrs.get("source", "the record")
         check_rate(config.sensor, rate, config.source, f"the sampling rate of {name} as the calibration "
-                   f"reads it (every {step} sample{'s' if step > 1 else ''})", period=period)
+                   f"reads it (every {step} sample{'s' if step > 1 else ''})", period=period, record=name)
         omega = config.operation.top_speed
         t = record.time.values
         length = float(t[-1] - t[0]) + 1.0 / rate

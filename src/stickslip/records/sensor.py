@@ -19,7 +19,9 @@ import numpy as np
 from stickslip.errors import StickslipError
 
 
-MIN_CUTOFF_SHARE = 1e-3  # of the rate: below it the digital Butterworth loses its accuracy
+MIN_CUTOFF_SHARE = 1e-5  # of the rate: below it the digital Butterworth loses its accuracy
+# (a tone at a fifth of the cutoff, order 8: 5e-6 relative error at 1e-5 and 1e-4, 2e-3 at 1e-6)
+EDGE_PERIODS = 3.0  # the series is extended by this many 1/cutoff at each end before filtering
 CYCLE_FACTOR = 2.0  # the cutoff must exceed this x the record's stick-slip frequency
 
 
@@ -69,15 +71,21 @@ def low_pass(series, rate: float, cutoff: float | None, order: int = 4, where: s
     out = np.full_like(flat, np.nan)
     good = np.all(np.isfinite(flat), axis=1)
     if good.any():
-        out[good] = sosfiltfilt(sos, flat[good], axis=-1)
+        # the record was cut from a longer filtered stream; a series that ends here is extended
+        # (odd reflection) over EDGE_PERIODS / cutoff, not scipy's 3 x the order's samples: on the
+        # 50 Hz reference record at 0.5 Hz its last second moves 0.44 rad/s instead of 4.7
+        pad = min(x.shape[-1] - 1, int(np.ceil(EDGE_PERIODS * rate / cutoff)))
+        out[good] = sosfiltfilt(sos, flat[good], axis=-1, padlen=max(pad, shortest - 1))
     return out.reshape(x.shape)
 
 
-def check_rate(sensor, rate: float, source: str, what: str, period: float | None = None) -> None:
+def check_rate(sensor, rate: float, source: str, what: str, period: float | None = None,
+               record: str = "the record", filtered_at_rate: bool = True) -> None:
     """A one-line error naming ``source`` unless the ``[sensor]`` cutoff lies below 0.4 x
     ``rate`` (Hz, ``what`` says whose: a zero-phase Butterworth closer to half the rate is
-    distorted by its digital design and no longer the record's filter) and above
-    :data:`MIN_CUTOFF_SHARE` x ``rate``; with the record's median ``period`` (s), also above
+    distorted by its digital design and no longer the record's filter) and, when the
+    simulations are filtered at this rate (``filtered_at_rate``), above
+    :data:`MIN_CUTOFF_SHARE` x ``rate``; with ``record``'s median ``period`` (s), also above
     :data:`CYCLE_FACTOR` x its stick-slip frequency (a lower cutoff erases the very cycle that
     the comparison reads)."""
     cutoff = sensor.cutoff
@@ -86,13 +94,14 @@ def check_rate(sensor, rate: float, source: str, what: str, period: float | None
     if not cutoff < 0.4 * rate:
         raise StickslipError(f"{source}: [sensor] cutoff must be below 0.4 x {what} "
                              f"({0.4 * rate:.10g} Hz), got {cutoff:.10g} Hz")
-    if not cutoff >= MIN_CUTOFF_SHARE * rate:
+    if filtered_at_rate and not cutoff >= MIN_CUTOFF_SHARE * rate:
         raise StickslipError(f"{source}: [sensor] cutoff must be at least {MIN_CUTOFF_SHARE:g} x "
                              f"{what} ({MIN_CUTOFF_SHARE * rate:.4g} Hz; below it the digital "
                              f"filter is not accurate), got {cutoff:.4g} Hz")
-    if period is not None and np.isfinite(period) and not cutoff > CYCLE_FACTOR / period:
+    if period is not None and np.isfinite(period) and period > 0 \
+            and not cutoff > CYCLE_FACTOR / period:
         raise StickslipError(f"{source}: [sensor] cutoff must be above {CYCLE_FACTOR:g} x the "
-                             f"record's stick-slip frequency ({CYCLE_FACTOR / period:.4g} Hz: its "
+                             f"stick-slip frequency of {record} ({CYCLE_FACTOR / period:.4g} Hz: its "
                              f"median period is {period:.4g} s; a lower cutoff erases the cycle), "
                              f"got {cutoff:.4g} Hz")
 
