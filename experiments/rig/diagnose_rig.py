@@ -40,6 +40,9 @@ def main(start=30.0, end=48.0, baselines=("reversible", "hysteretic"), drive="st
         print(f"baseline {baseline}: missing effect {s['missing_effect']}, effects {s['effects']}, "
               f"gap {s['gap_before']:.3g} -> {s['gap_after']:.3g}; {s['where']}")
         for c in s["candidates"]:
+            if c.get("failed"):
+                print(f"    {c['effect']:18s} not scored: {c['failed']}")
+                continue
             print(f"    {c['effect']:18s} held-out gap {c['score']:.3g}  improvement "
                   f"{100 * c['improvement']:6.1f} %  {c['parameter']} = {c['value']:.4g}")
         print("    parts before:", json.dumps({k: round(v, 2) for k, v in s["gap_parts_before"].items()}))

@@ -5,7 +5,7 @@ geometry is not published; the simulations seen through the record's low-pass),
 its posterior-predictive campaign over the held-out 39-48 s and the comparison report against
 that window.
 
-    python experiments/rig/run_rig.py --out DIR        # about 50 s on 2 cores
+    python experiments/rig/run_rig.py --out DIR        # about 1 min on 2 cores
 
 leaves ``DIR/model.toml`` (the calibrated model) and ``DIR/predictive.zarr`` (its campaign for
 the held-out window), so that anyone can run::
@@ -45,6 +45,9 @@ CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 RATE = 1000.0  # Hz: the least-squares cycle's output
 MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
 STRUCTURE = {"pi": ("stiffness", "inertia")}  # scales calibrated beside the law (of the balances')
+# 384 a round left seeds 1-5 of 8 unknowns 7-10 of 10 with the period -13 to +7 %; 768, 9-10 and
+# -2 to +4 % (experiments/RESULTS.md)
+PER_ROUND = 768
 
 
 def pi_standin(config, record) -> tuple:
@@ -227,7 +230,7 @@ def _drive(config, start: float, drive: str):
 
 
 def main(out="rig-out", n_jobs: int = 2, samples: int = 200, seed: int = 1, rounds: int = 6,
-         per_round: int = 384, drive: str = "pi", structure=None, low_pass: str = "record") -> dict:
+         per_round: int = PER_ROUND, drive: str = "pi", structure=None, low_pass: str = "record") -> dict:
     import numpy as np
 
     from stickslip.campaign.runner import Campaign
@@ -351,7 +354,7 @@ if __name__ == "__main__":
                              "held at the record's mean speed, or following its top-speed channel")
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=6, help="the calibration's largest number of rounds")
-    parser.add_argument("--per-round", type=int, default=384, help="the calibration's simulations a round")
+    parser.add_argument("--per-round", type=int, default=PER_ROUND, help="the calibration's simulations a round")
     parser.add_argument("--structure", default=None,
                         help="structural unknowns calibrated beside the law, comma-separated "
                              "(stiffness, inertia, damping, drive_gain); default by drive")
