@@ -162,8 +162,6 @@ class Comparison:
 
 def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
     """The comparison table and distances (see module doc)."""
-    from scipy import stats
-
     omega, measured, measured_cycles = _record_summary(record, omega)
     noise = sensor_noise(record, omega)
     if campaign.noise is None:
@@ -184,6 +182,24 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
                      "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
                      "simulated_q975": float(q[2]), "percentile": pct, "verdict": verdict(pct)})
     sim_cycles = campaign.cycles()
+    distances = _cycle_distances(measured_cycles, sim_cycles)
+    grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
+    coverage, bands = _cycle_coverage(campaign, record, omega)
+    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
+               "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
+               "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
+               "swa_distance_relative": swa_distance, "coverage": coverage,
+               "realizations": campaign.n, "realizations_ok": campaign.n_ok,
+               "realizations_not_run": getattr(campaign, "n_not_run", 0),
+               "measured_cycles": int(measured_cycles["period"].size)}
+    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
+                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
+
+
+def _cycle_distances(measured_cycles: dict, sim_cycles: dict) -> dict:
+    """Per cycle indicator: Wasserstein and Kolmogorov-Smirnov distances, measured to simulated."""
+    from scipy import stats
+
     distances = {}
     for name in CYCLE_INDICATORS:
         a, b = measured_cycles[name], sim_cycles[name]
@@ -197,7 +213,12 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
         distances[name] = {"wasserstein": w, "wasserstein_relative": w / (np.std(a, ddof=1) or 1.0),
                            "ks_statistic": float(ks.statistic), "ks_pvalue": float(ks.pvalue),
                            "measured_cycles": int(a.size), "simulated_cycles": int(b.size)}
-    # SWA curves on a common speed grid
+    return distances
+
+
+def _swa_comparison(campaign, record, omega: float):
+    """SWA curves on a common speed grid: (grid, measured, simulated per realization, RMS
+    distance of the simulated median relative to the record's mean |torque|)."""
     w_meas, q_meas = record.bit_speed.values, record.bit_torque.values
     hi = float(np.nanpercentile(w_meas, 99))
     grid = np.arange(0.1 * omega, hi, SWA_WIDTH)
@@ -212,16 +233,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
     both = np.isfinite(swa_meas) & np.isfinite(swa_sim_median)
     swa_distance = (float(np.sqrt(np.mean((swa_meas[both] - swa_sim_median[both]) ** 2))
                          / np.mean(np.abs(q_meas))) if both.any() else np.nan)
-    coverage, bands = _cycle_coverage(campaign, record, omega)
-    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
-            "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
-            "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
-            "swa_distance_relative": swa_distance, "coverage": coverage,
-            "realizations": campaign.n, "realizations_ok": campaign.n_ok,
-            "realizations_not_run": getattr(campaign, "n_not_run", 0),
-            "measured_cycles": int(measured_cycles["period"].size)}
-    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
-                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
+    return grid, swa_meas, swa_sim, swa_distance
 
 
 def _cycle_envelopes(campaign, omega, duration):
