@@ -34,7 +34,7 @@ OMEGA = 12.57
 
 def cases():
     return (("stiff", None),
-            ("measured, constant speed", TopDrive("measured", speed=np.full(10, OMEGA), rate=1.0)),
+            ("measured, constant speed", TopDrive("measured", speed=np.full(61, OMEGA), rate=1.0)),
             ("PI, 1e7 kg m2 (stiff dynamics)", critically_damped(1e7, 0.01)),
             ("PI, Well A (2900 kg m2, 38e3, 100e3)", TopDrive("pi", inertia=2900.0, kp=38e3, ki=100e3)))
 

@@ -45,7 +45,7 @@ def run(model, law, drive=None, duration=10.0, **kw):
 def test_a_constant_measured_speed_is_the_stiff_drive(field, name):
     model, law = field
     stiff = run(model, law, kernel_name=name)
-    measured = run(model, law, TopDrive("measured", speed=np.full(5, OMEGA), rate=1.0),
+    measured = run(model, law, TopDrive("measured", speed=np.full(11, OMEGA), rate=1.0),
                    kernel_name=name)
     assert np.max(np.abs(measured["bit_speed"] - stiff["bit_speed"])) < 1e-9 * OMEGA
     assert np.all(measured["top_speed"] == OMEGA)
@@ -375,6 +375,14 @@ def test_simulate_and_a_campaign_with_a_pi_drive_write_its_speed_and_torque(tmp_
     speeds = store.top_speed.values
     assert speeds.shape == (4, 1001) and np.all(np.ptp(speeds[:, 500:], axis=1) > 0.05)
     assert np.isfinite(store.top_torque.values).all()
+
+
+def test_a_measured_channel_shorter_than_the_run_is_refused(field):
+    model, law = field  # the kernel would hold its last sample for the rest of the run
+    drive = TopDrive("measured", speed=np.full(6, OMEGA), rate=1.0)  # 5 s
+    with pytest.raises(StickslipError, match=r"\[top_drive\] record must cover the run's 10 s.*5 s"):
+        run(model, law, drive, duration=10.0)
+    assert np.isfinite(run(model, law, drive, duration=5.0)["bit_speed"]).all()
 
 
 def test_a_measured_drive_starting_before_its_record_holds_the_first_sample():

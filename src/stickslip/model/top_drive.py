@@ -61,6 +61,17 @@ class TopDrive:
             check(_positive(self.rate), "[top_drive] rate", self.rate, "be a number > 0 Hz")
             object.__setattr__(self, "speed", np.ascontiguousarray(speed))
 
+    def check_covers(self, duration: float) -> None:
+        """Refuse a measured series that ends before a run of ``duration`` s does (the kernel
+        would hold its last sample)."""
+        if self.model != "measured":
+            return
+        covered = (self.speed.size - 1) / self.rate
+        check(covered >= duration - 1.0 / self.rate, "[top_drive] record",
+              f"a top-speed channel of {covered:.6g} s from the run's start",
+              f"cover the run's {duration:.6g} s (a longer record, an earlier start or a shorter "
+              "duration)")
+
     @property
     def is_stiff(self) -> bool:
         return self.model == "stiff"
