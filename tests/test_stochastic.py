@@ -131,6 +131,19 @@ def test_lognormal_field_along_the_string():
     assert abs(empirical_correlation(logs, 50, 60) - rho) < 4 * (1 - rho**2) / math.sqrt(n) + 0.01
 
 
+def test_a_correlation_length_far_below_the_spacing_gives_independent_points():
+    # 52 m between points, 0.1 m correlation: the covariance is diagonal (exp(-520) off it), so
+    # every point is its own lognormal of the asked dispersion (a truncation left some at 0/0)
+    x = np.linspace(0, 5200, 101)
+    field = LognormalField(x, mean=85.3e9, dispersion=0.1, correlation_length=0.1)
+    g = field.sample(4000, rng=3)
+    assert np.isfinite(g).all() and g.min() > 0
+    log_std = math.sqrt(math.log1p(0.1**2))
+    sd = np.log(g).std(axis=0)
+    assert np.all(np.abs(sd / log_std - 1) < 5 / math.sqrt(2 * g.shape[0]))
+    assert abs(empirical_correlation(np.log(g), 0, 1)) < 5 / math.sqrt(g.shape[0])
+
+
 def test_stochastic_bit_model_draws_ordinary_laws():
     model = StochasticBitModel(parameters={"a0": Gamma(mean=4705.8, dispersion=0.1)})
     law = model.sample(16, rng=9)

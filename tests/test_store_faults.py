@@ -314,3 +314,13 @@ def test_zarr_temporary_metadata_is_not_someone_elses_data(tmp_path):
     (store / "notes.txt").write_text("mine")
     with pytest.raises(StickslipError, match="not a campaign store .it holds notes.txt"):
         refuse_foreign(store)
+
+
+def test_a_chunk_checksum_does_not_depend_on_the_bits_of_its_nans():
+    # an all-NaN chunk is not written and reads back as the fill value's NaN; a computed NaN
+    # may carry the sign bit (x86's 0 * inf is -nan): both must verify alike
+    from stickslip.campaign.store import checksum
+
+    negative = np.frombuffer(np.uint64(0xFFF8000000000000).tobytes(), dtype=np.float64)
+    assert checksum(np.r_[negative, negative], "f8") == checksum(np.full(2, np.nan), "f8")
+    assert checksum(np.r_[negative, 1.0], "f8") != checksum(np.r_[negative, 2.0], "f8")

@@ -67,8 +67,13 @@ def envelope_of_store(store, name: str, block: int) -> np.ndarray:
 
 
 def checksum(values, dtype) -> str:
-    """SHA-256 (32 hex digits) of ``values`` as the store holds them (``dtype``, C order)."""
-    return hashlib.sha256(np.ascontiguousarray(values, dtype=dtype).tobytes()).hexdigest()[:32]
+    """SHA-256 (32 hex digits) of ``values`` as the store holds them (``dtype``, C order), every
+    NaN as the one NaN (a chunk that is all NaN is not written, and reads back as the fill
+    value's NaN, whose bits need not be the computed one's)."""
+    values = np.ascontiguousarray(values, dtype=dtype)
+    if values.dtype.kind == "f":
+        values = np.where(np.isnan(values), np.array(np.nan, values.dtype), values)
+    return hashlib.sha256(values.tobytes()).hexdigest()[:32]
 
 
 def write_result(root, result) -> dict:

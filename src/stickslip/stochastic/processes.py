@@ -68,6 +68,9 @@ class LognormalFactor:
         return np.exp(self.process.sample(n, n_times, rng) - 0.5 * s * s)
 
 
+MIN_POINT_SHARE = 0.5  # least share of a point's variance a truncated expansion may keep
+
+
 def exponential_correlation(lag, correlation_length):
     """``exp(-|lag| / correlation_length)``."""
     return np.exp(-np.abs(lag) / correlation_length)
@@ -147,6 +150,12 @@ class KarhunenLoeve:
         values, vectors = np.clip(values[order], 0, None), vectors[:, order]
         share = np.cumsum(values) / values.sum()
         self.n_modes = int(np.searchsorted(share, captured_variance - 1e-12) + 1)
+        kept = np.sum(vectors[:, : self.n_modes] ** 2 * values[: self.n_modes], axis=1)
+        if np.min(kept / np.diag(cov)) < MIN_POINT_SHARE:
+            # a correlation length far below the grid's spacing: the covariance is nearly
+            # diagonal, its eigenvalues nearly equal, and a truncation would leave points
+            # without variance; every mode is kept (each point's own value)
+            self.n_modes = int(values.size)
         self.eigenvalues = values[: self.n_modes]
         self.basis = vectors[:, : self.n_modes] * np.sqrt(self.eigenvalues)
         self._basis_c = np.ascontiguousarray(self.basis)
