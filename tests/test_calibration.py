@@ -12,6 +12,7 @@ from stickslip.config.parse import example_config_path, load_config, parse_confi
 from stickslip.config.write import write_config
 from stickslip.records.read import record_from_arrays
 from stickslip.reference import synthetic_record
+from stickslip.errors import StickslipError
 from stickslip.stochastic import PosteriorBitModel, lognormal_ou_paths
 
 SEED_BIT = {"a0": 4705.80, "a2": 4.02, "a3": 4.00, "g1": 1.95, "g2": 3.0e-3}
@@ -160,6 +161,15 @@ def test_posterior_model_draws_whole_rows():
     assert len(set(p["a0"])) == 3
     with pytest.raises(ValueError, match="missing column"):
         PosteriorBitModel("hysteretic", table.drop(columns="torque_std"))
+    text = table.astype(object)
+    text.loc[1, "a2"] = "abc"
+    with pytest.raises(StickslipError, match=r"s.csv: column a2, line 3: 'abc' is not a number"):
+        PosteriorBitModel("hysteretic", text, "s.csv")
+    for column, value, rule in (("a0", -4000.0, "a0 must be > 0"), ("a2", -50.0, r"a2 must be >= 0, or > -2 sqrt")):
+        bad = table.copy()
+        bad.loc[2, column] = value
+        with pytest.raises(StickslipError, match=rf"s.csv: line 4: {rule}"):
+            PosteriorBitModel("hysteretic", bad, "s.csv")
 
 
 def _truth_record(duration, seed, torque_std=0.08):

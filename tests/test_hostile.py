@@ -84,6 +84,8 @@ SECTION = "[[drillstring.sections]]\nlength = {length}\nouter_diameter = {od}\ni
     ("[model]\nelements = 1000000\n", "elements must be <= 200000"),
     ("[uncertainty.a0]\ndistribution = \"uniform\"\nlower = -10.0\nupper = 5000.0\n",
      "[uncertainty.a0] lower must be > 0 N m (the support of the law of a0), got -10"),
+    ("[uncertainty.a2]\ndistribution = \"uniform\"\nlower = -100.0\nupper = 10.0\n",
+     "[uncertainty.a2] lower must be > -2 sqrt(a3) = -4 with [bit] a3 = 4"),
     ("[drillstring]\ndensity = 1e300\n", "density must lie in [1, 1e+06] kg/m^3"),
     ("[bit]\na0 = 1e300\n", "[bit] a0 must be a number of magnitude <= 1e+08, got 1e+300"),
     ("[operation]\ntop_speed = 1e300\n", "top_speed must be a number in (0, 1000] rad/s"),

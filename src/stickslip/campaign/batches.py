@@ -53,20 +53,15 @@ def stochastic_model(config: Config) -> StochasticBitModel:
     """The config's stochastic bit model: ``[bit]`` values, ``[uncertainty.<param>]`` laws, and an
     optional ``[uncertainty.torque_factor]`` process (dispersion, correlation_length)."""
     if "posterior" in config.uncertainty:
-        import pandas as pd
-
         from stickslip.config.parse import posterior_path
         from stickslip.stochastic import PosteriorBitModel
+        from stickslip.stochastic.posterior import read_posterior_table
 
         path = posterior_path(config.uncertainty["posterior"], config.source)
         if not path.is_file():
             raise StickslipError(f"{config.source}: [uncertainty.posterior] samples file "
                                  f"{str(path)!r} not found")
-        try:
-            table = pd.read_csv(path)
-        except (OSError, ValueError) as err:
-            raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
-        return PosteriorBitModel(config.bit.law, table, str(path))
+        return PosteriorBitModel(config.bit.law, read_posterior_table(path), str(path))
     parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_NAMES}
     fluctuation = None
     for name, spec in config.uncertainty.items():

@@ -488,6 +488,13 @@ def check_whole(config: Config) -> None:
             raise StickslipError(f"{source}: [top_drive] model = {config.top_drive.model!r} cannot "
                                  "run with [operation] mud_damping > 0 (its terms assume a constant "
                                  "top speed); set one of them off")
+    a2 = config.uncertainty.get("a2")
+    if isinstance(a2, dict) and "lower" in a2 and "a3" not in config.uncertainty:
+        edge = -2.0 * math.sqrt(config.bit.a3)  # the weakening branch's edge (Eq. 11's domain)
+        if not a2["lower"] > edge:
+            raise StickslipError(f"{source}: [uncertainty.a2] lower must be > -2 sqrt(a3) = "
+                                 f"{edge:.4g} with [bit] a3 = {config.bit.a3:g} (beyond it the "
+                                 f"law's torque turns negative), got {a2['lower']:g}")
     if "matrices" in config.uncertainty:
         from stickslip.model.random_structure import check_matrix_dispersions
 

@@ -38,12 +38,11 @@ def mean_parameters(config: Config) -> dict[str, float]:
     values = {k: float(getattr(config.bit, k)) for k in RANDOM_PARAMETERS}
     posterior = config.uncertainty.get("posterior")
     if posterior is not None:
-        import pandas as pd
+        from stickslip.campaign.batches import stochastic_model
 
-        from stickslip.config.parse import posterior_path
-
-        table = pd.read_csv(posterior_path(posterior, config.source))
-        values.update({k: float(table[k].mean()) for k in RANDOM_PARAMETERS if k in table})
+        draws = stochastic_model(config)  # the samples file read and checked
+        values.update({k: float(draws.values[:, draws.columns.index(k)].mean())
+                       for k in RANDOM_PARAMETERS if k in draws.columns})
         return values
     for name, spec in config.uncertainty.items():
         if name in RANDOM_PARAMETERS:

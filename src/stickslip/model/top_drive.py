@@ -170,8 +170,11 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
     if cutoff_hz is not None:
         from scipy.signal import butter, sosfiltfilt
 
-        check(_positive(cutoff_hz) and cutoff_hz < rate / 2, "[top_drive] cutoff", cutoff_hz,
-              f"be a number in (0, {rate / 2:g}) Hz (half the record's rate)")
+        from stickslip.records.sensor import MIN_CUTOFF_SHARE
+
+        low = MIN_CUTOFF_SHARE * rate  # below it the filter's design is singular
+        check(_positive(cutoff_hz) and low <= cutoff_hz < rate / 2, "[top_drive] cutoff", cutoff_hz,
+              f"be a number in [{low:.3g}, {rate / 2:g}) Hz (1e-5 of the record's rate to half of it)")
         if speed.size > 30:
             speed = sosfiltfilt(butter(4, cutoff_hz, fs=rate, output="sos"), speed)
     if start is None:

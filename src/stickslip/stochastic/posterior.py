@@ -41,6 +41,46 @@ class _NoExpansion:
         return None
 
 
+def read_posterior_table(path):
+    """The samples file (CSV, a header of column names) as a DataFrame; one line on failure."""
+    import pandas as pd
+
+    try:
+        return pd.read_csv(path)
+    except (OSError, ValueError) as err:
+        raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
+
+
+def _numbers(samples, columns, source: str) -> np.ndarray:
+    """``columns`` of ``samples`` as floats; a cell that is not a number is named (column and
+    line of the file, the header being line 1)."""
+    import pandas as pd
+
+    for c in columns:
+        parsed = pd.to_numeric(samples[c], errors="coerce")
+        bad = np.flatnonzero(parsed.isna().to_numpy() & samples[c].notna().to_numpy())
+        if bad.size:
+            raise StickslipError(f"{source}: column {c}, line {bad[0] + 2}: "
+                                 f"{samples[c].iloc[bad[0]]!r} is not a number")
+    return samples[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+
+
+def _check_laws(law: str, values: np.ndarray, columns, source: str) -> None:
+    """Refuse a row whose law the solver would refuse (a0 <= 0, a2 beyond its edge, ...),
+    naming its line, rather than have its realizations fail one by one."""
+    keys = LAW_COLUMNS if law == "hysteretic" else LAW_COLUMNS[:4]
+    p = {k: values[:, columns.index(k)] for k in keys}
+    try:
+        law_from_parameters(law, **p)
+    except StickslipError:
+        for i in range(values.shape[0]):
+            try:
+                law_from_parameters(law, **{k: float(v[i]) for k, v in p.items()})
+            except StickslipError as err:
+                raise StickslipError(f"{source}: line {i + 2}: {err}") from None
+        raise
+
+
 class PosteriorBitModel:
     """Random bit-rock laws drawn jointly from posterior samples.
 
@@ -60,16 +100,17 @@ class PosteriorBitModel:
         if missing:
             raise StickslipError(f"{source}: missing column(s) {', '.join(missing)}; columns: "
                                  + ", ".join(samples.columns))
-        values = samples[list(needed)].to_numpy(float)
+        values = _numbers(samples, needed, source)
         if values.shape[0] == 0 or not np.all(np.isfinite(values)):
             raise StickslipError(f"{source}: posterior samples must be a non-empty table of "
                                  "finite numbers")
         if np.any(values[:, needed.index("torque_std")] <= 0) or \
                 np.any(values[:, needed.index("torque_correlation_time")] <= 0):
             raise StickslipError(f"{source}: torque_std and torque_correlation_time must be > 0")
+        _check_laws(law, values, needed, source)
         effects = tuple(c for c in configurable() if c in samples.columns)  # optional columns
         if effects:
-            values = np.column_stack([values, samples[list(effects)].to_numpy(float)])
+            values = np.column_stack([values, _numbers(samples, effects, source)])
             needed = needed + effects
             if not np.all(np.isfinite(values)):
                 raise StickslipError(f"{source}: effect columns must hold finite numbers")
