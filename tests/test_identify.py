@@ -46,6 +46,18 @@ def test_round_trip_hysteretic(simulated_record):
     assert lo < TRUE["a0"] * 1.02 and hi > TRUE["a0"] * 0.98
 
 
+def test_a_negative_hysteresis_product_is_not_called_identified(simulated_record):
+    # the seed's hysteresis term a0 g1 g2 a taken off twice: the torque falls as the bit speeds up
+    rec = simulated_record
+    product = TRUE["g1"] * TRUE["g2"]
+    torque = rec.bit_torque.values - 2 * TRUE["a0"] * product * rec.bit_acceleration.values
+    flipped = record_from_arrays(rec.time.values, rec.bit_speed.values, torque, 12.57)
+    ident = LawIdentification(law="hysteretic").fit(flipped)
+    assert ident.parameters_["g1g2"] == pytest.approx(-product, rel=0.3)
+    assert ident.identifiability_["g1g2"].startswith("not physical: g1*g2 = -")
+    assert ident.law_.g2 == 0.0
+
+
 def test_saturating_hysteresis_is_identified_with_both_parameters():
     # with g2 large enough that tanh saturates, g1 and g2 are separately determined
     rng = np.random.default_rng(5)

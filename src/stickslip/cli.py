@@ -230,6 +230,9 @@ def cmd_identify(args) -> None:
     _write_json(args.json, summary)
     shown = ", ".join(f"{k} = {v:.4g}" for k, v in ident.parameters_.items())
     print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles: {shown}; wrote {args.json}")
+    for name, why in ident.identifiability_.items():
+        if why.startswith("not physical"):
+            print(f"warning: {name} {why}", file=sys.stderr)
 
 
 def cmd_campaign(args) -> None:

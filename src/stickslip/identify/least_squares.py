@@ -287,6 +287,10 @@ class LawIdentification:
         if branch == "weakening":
             identifiability["a2"] = (identifiability.get("a2", "identified")
                                      + " (weakening branch: the torque falls from rest, a2 < 0)")
+        if kind == "hysteretic_linear" and params["g1g2"] < 0:
+            identifiability["g1g2"] = (f"not physical: g1*g2 = {params['g1g2']:.3g} < 0 (the torque "
+                                       "falls as the bit accelerates); law_for_simulation holds it "
+                                       "at 0, no hysteresis")
         self.parameters_ = {**params, "a1": float(self.a1)}
         self.intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
         self.identifiability_ = identifiability
