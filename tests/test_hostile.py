@@ -225,6 +225,16 @@ def test_mat_columns_of_unequal_length_get_one_line(capsys, tmp_path):
             "segment", path, "--json", tmp_path / "s.json")
 
 
+def test_a_complex_mat_column_gets_one_line(capsys, tmp_path):
+    import scipy.io
+
+    path = tmp_path / "r.mat"  # its imaginary part was dropped with a numpy warning
+    scipy.io.savemat(path, {"time": np.arange(100) * 0.02, "bit_speed": np.ones(100) + 1j,
+                            "bit_torque": np.ones(100)})
+    refused(capsys, "column 'bit_speed' holds complex numbers; a record's columns must be real",
+            "segment", path, "--json", tmp_path / "s.json")
+
+
 def _csv(tmp_path, time, speed, torque, name="r.csv"):
     path = tmp_path / name
     rows = "\n".join(f"{float(t)!r},{float(w)!r},{float(q)!r}" for t, w, q in zip(time, speed, torque))

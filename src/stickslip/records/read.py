@@ -114,6 +114,9 @@ def _numeric(path, column, values) -> np.ndarray:
         return values.astype(float)
     if values.dtype.kind == "b":
         raise RecordError(f"{path}: column {column!r} holds booleans, not numbers")
+    if values.dtype.kind == "c":
+        raise RecordError(f"{path}: column {column!r} holds complex numbers; a record's columns "
+                          "must be real")
     numbers = pd.to_numeric(pd.Series(values), errors="coerce").to_numpy(dtype=float)
     blank = pd.isna(pd.Series(values)).to_numpy()
     bad = np.nonzero(np.isnan(numbers) & ~blank)[0]
