@@ -553,6 +553,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # -- map and sensitivity (issue 14) ---------------------------------------------------------
 def cmd_map(args) -> None:
+    import numpy as np
+
     from stickslip.config.parse import load_config
     from stickslip.maps.figures import MAP_FILES, map_summary, write_map_report
     from stickslip.maps.grid import Grid, parse_vary
@@ -567,8 +569,11 @@ def cmd_map(args) -> None:
     axes = [parse_vary(v) for v in args.vary]
     config = load_config(args.config)
     grid = Grid(config, axes)
+    durations = [a.values for a in axes if a.key == "simulation.duration"]
+    length = (f"{min(map(min, durations)):g}-{max(map(max, durations)):g} s" if durations
+              else f"{config.simulation.duration:g} s")
     print(f"map: {' x '.join(str(n) for n in grid.shape)} points x {args.samples} realizations "
-          f"of {config.simulation.duration:g} s on {args.jobs} job(s)", file=sys.stderr)
+          f"of {length} on {args.jobs} job(s)", file=sys.stderr)
     ds = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
                       n_jobs=args.jobs, backend=args.backend, transient=args.transient,
                       progress=not args.no_progress).run()
@@ -579,7 +584,11 @@ def cmd_map(args) -> None:
     p = ds.probability.values
     found = f", {grid.size - ds.attrs['computed_points']} points found done" \
         if ds.attrs["computed_points"] < grid.size else ""
-    print(f"map {args.out}: P(stick-slip) from {p.min():.2f} to {p.max():.2f} over "
+    undefined = int(np.sum(~np.isfinite(p)))
+    shown = ("undefined at every point" if undefined == p.size else
+             f"from {np.nanmin(p):.2f} to {np.nanmax(p):.2f}"
+             + (f" ({undefined} point(s) undefined: no realization there could be classified)" if undefined else ""))
+    print(f"map {args.out}: P(stick-slip) {shown} over "
           f"{grid.size} points ({int((ds.stability_class.values == 1).sum())} linearly unstable, "
           f"{int((ds.stability_class.values == 2).sum())} bistable{found}) in "
           f"{ds.attrs['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})"

@@ -37,6 +37,7 @@ import json
 import math
 import os
 import time as _time
+import warnings
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -363,7 +364,8 @@ class StabilityMap:
             data[f"{label}probability_high"] = (dims, high, {"units": "1", "long_name":
                                                              f"upper end of the 95 % Wilson interval of the probability of {long}"})
         sev = data["speed_swing"][1]
-        with np.errstate(all="ignore"):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a point with no swing: NaN is the answer
             quant = np.stack([np.nanquantile(sev, q, axis=-1) for q in SEVERITY_QUANTILES], axis=-1) \
                 if np.isfinite(sev).any() else np.full(shape + (len(SEVERITY_QUANTILES),), np.nan)
         data["severity_quantile"] = ((*dims, "quantile"), quant, {
