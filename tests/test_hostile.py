@@ -172,9 +172,9 @@ def test_segment_options_out_of_range_get_one_line(capsys, tmp_path, extra, frag
     refused(capsys, fragment, "segment", RECORD, "--json", tmp_path / "s.json", *extra)
 
 
-@pytest.mark.parametrize("a1", ["0", "nan", "-1"])
+@pytest.mark.parametrize("a1", ["0", "nan", "-1", "1e+20"])
 def test_identify_a1_is_checked(capsys, tmp_path, a1):
-    refused(capsys, f"--a1 must be a finite number > 0 s/rad, got {a1}", "identify", RECORD,
+    refused(capsys, f"--a1 must be a finite number in (0, 1e+08] s/rad, got {a1}", "identify", RECORD,
             "--json", tmp_path / "i.json", "--a1", a1)
     assert not (tmp_path / "i.json").exists()
 
@@ -233,6 +233,15 @@ def test_a_complex_mat_column_gets_one_line(capsys, tmp_path):
                             "bit_torque": np.ones(100)})
     refused(capsys, "column 'bit_speed' holds complex numbers; a record's columns must be real",
             "segment", path, "--json", tmp_path / "s.json")
+
+
+def test_nan_drop_on_a_column_without_a_finite_value_names_it(capsys, tmp_path):
+    path = tmp_path / "r.csv"
+    t = np.arange(200) * 0.02
+    path.write_text("time,bit_speed,bit_torque,wob\n"
+                    + "".join(f"{a!r},{10 + np.sin(a)!r},{1000.0 + a!r},nan\n" for a in t))
+    refused(capsys, "r.csv: column 'wob' has no finite value; --nan drop would drop every row",
+            "segment", path, "--nan", "drop", "--json", tmp_path / "s.json")
 
 
 def _csv(tmp_path, time, speed, torque, name="r.csv"):

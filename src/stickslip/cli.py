@@ -221,7 +221,10 @@ def cmd_identify(args) -> None:
     from stickslip.identify.least_squares import LawIdentification
 
     _guard_outputs(args, [("--json", args.json)])
-    _finite("--a1", args.a1, lambda v: v > 0, "be a finite number > 0 s/rad")
+    from stickslip.schema import BIT_PARAMETERS
+
+    limit = BIT_PARAMETERS["a1"].limit  # the config's
+    _finite("--a1", args.a1, lambda v: 0 < v <= limit, f"be a finite number in (0, {limit:g}] s/rad")
     record = _record(args)
     seg = _segmentation(args, record)
     ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
@@ -347,6 +350,9 @@ def cmd_calibrate(args) -> None:
     _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
                           ("--json", args.json), ("--posterior", args.posterior)])
     _guard_outputs(args, [("--report/", args.report)], CALIBRATE_FILES)
+    for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
+                             ("--max-rounds", args.max_rounds, 1)):
+        check(value >= low, flag, value, f"be an integer >= {low}")
     record = _record(args)
     from stickslip.identify.calibration_result import TRANSIENT
 

@@ -72,8 +72,8 @@ class RecordTarget:
                                record.bit_torque.values, self.rate)
         self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
         n = self.seg.n_cycles
-        check(n >= 2 * FOLDS, "record", f"{n} cycles", f"hold at least {2 * FOLDS} complete cycles "
-              "for cross-validation")
+        check(n >= 2 * FOLDS, record.attrs.get("source", "record"), f"{n} cycles",
+              f"hold at least {2 * FOLDS} complete cycles for cross-validation")
         self.cycle_of_sample = np.full(t.size, -1)
         for c in range(n):
             self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c

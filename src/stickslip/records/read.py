@@ -379,6 +379,10 @@ def _non_finite(reading: _Reading, nan: str) -> int:
             reading.cleaning.append(f"{name}: {count} non-finite values interpolated")
     if nan != "drop":
         return 0
+    for name, values in reading.columns.items():
+        if values.size and not np.isfinite(values).any():
+            raise RecordError(f"{reading.path}: column {reading.source_of(name)!r} has no finite "
+                              "value; --nan drop would drop every row (leave the column out)")
     finite = np.all([np.isfinite(v) for v in reading.columns.values()], axis=0)
     dropped = int((~finite).sum())
     if dropped:
