@@ -239,7 +239,7 @@ def test_nan_drop_on_a_column_without_a_finite_value_names_it(capsys, tmp_path):
     path = tmp_path / "r.csv"
     t = np.arange(200) * 0.02
     path.write_text("time,bit_speed,bit_torque,wob\n"
-                    + "".join(f"{a!r},{10 + np.sin(a)!r},{1000.0 + a!r},nan\n" for a in t))
+                    + "".join(f"{a:.6f},{10 + np.sin(a):.6f},{1000.0 + a:.6f},nan\n" for a in t))
     refused(capsys, "r.csv: column 'wob' has no finite value; --nan drop would drop every row",
             "segment", path, "--nan", "drop", "--json", tmp_path / "s.json")
 
