@@ -1,6 +1,7 @@
 """Calibration: its pieces against analytic references, and the whole against a known truth."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -163,12 +164,12 @@ def test_posterior_model_draws_whole_rows():
         PosteriorBitModel("hysteretic", table.drop(columns="torque_std"))
     text = table.astype(object)
     text.loc[1, "a2"] = "abc"
-    with pytest.raises(StickslipError, match=r"s.csv: column a2, line 3: 'abc' is not a number"):
+    with pytest.raises(StickslipError, match=r"s.csv: column a2, data row 2: 'abc' is not a finite number"):
         PosteriorBitModel("hysteretic", text, "s.csv")
     for column, value, rule in (("a0", -4000.0, "a0 must be > 0"), ("a2", -50.0, r"a2 must be >= 0, or > -2 sqrt")):
         bad = table.copy()
         bad.loc[2, column] = value
-        with pytest.raises(StickslipError, match=rf"s.csv: line 4: {rule}"):
+        with pytest.raises(StickslipError, match=rf"s.csv: data row 3: {rule}"):
             PosteriorBitModel("hysteretic", bad, "s.csv")
 
 
@@ -254,6 +255,32 @@ def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path, capsys):
         assert rec.read_text() == "time,bit_speed,bit_torque\n0,1,1\n"
     err = capsys.readouterr().err
     assert err.count("an output never replaces an input") == 2
+
+
+def test_calibrate_follows_the_records_top_speed_and_its_model_runs(tmp_path):
+    # a measured drive without a record follows the command line's, from 10 s before it; the
+    # run ends one output sample past the record's last (its coverage check allows that)
+    import pandas as pd
+
+    from stickslip.campaign.runner import Campaign
+    from stickslip.campaign.store import open_store
+    from stickslip.cli import main
+
+    reference = Path(__file__).resolve().parents[1] / "data" / "field_reference_120rpm.csv"
+    frame = pd.read_csv(reference)
+    frame[frame.time < 30.0].to_csv(tmp_path / "r.csv", index=False)
+    (tmp_path / "c.toml").write_text(example_config_path().read_text()
+                                     + '\n[top_drive]\nmodel = "measured"\n')
+    code = main(["calibrate", str(tmp_path / "r.csv"), "--config", str(tmp_path / "c.toml"),
+                 "--out", str(tmp_path / "m.toml"), "--json", str(tmp_path / "s.json"),
+                 "--simulations-per-round", "96", "--max-rounds", "1", "--jobs", "2", "--quiet"])
+    assert code == 0
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["simulations"] >= 96 and summary["predictive_check"]
+    model = load_config(tmp_path / "m.toml")
+    assert model.top_drive.model == "measured" and model.top_drive.start == pytest.approx(-10.0)
+    Campaign(model, tmp_path / "p.zarr", samples=2, seed=1, n_jobs=1, progress=False).run()
+    assert (open_store(tmp_path / "p.zarr").status.values == 0).all()
 
 
 def test_calibration_takes_the_config_effects_along(tmp_path):

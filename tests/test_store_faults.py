@@ -319,8 +319,13 @@ def test_zarr_temporary_metadata_is_not_someone_elses_data(tmp_path):
 def test_a_chunk_checksum_does_not_depend_on_the_bits_of_its_nans():
     # an all-NaN chunk is not written and reads back as the fill value's NaN; a computed NaN
     # may carry the sign bit (x86's 0 * inf is -nan): both must verify alike
-    from stickslip.campaign.store import checksum
+    from stickslip.campaign.store import checksum, matches
 
     negative = np.frombuffer(np.uint64(0xFFF8000000000000).tobytes(), dtype=np.float64)
     assert checksum(np.r_[negative, negative], "f8") == checksum(np.full(2, np.nan), "f8")
     assert checksum(np.r_[negative, 1.0], "f8") != checksum(np.r_[negative, 2.0], "f8")
+    # a marker written before the rule hashed the raw bits: it still verifies
+    old_marker = checksum(np.r_[negative, 1.0], "f8", canonical=False)
+    assert old_marker != checksum(np.r_[negative, 1.0], "f8")
+    assert matches(old_marker, np.r_[negative, 1.0], "f8")
+    assert not matches(old_marker, np.r_[negative, 2.0], "f8")

@@ -377,12 +377,30 @@ def test_simulate_and_a_campaign_with_a_pi_drive_write_its_speed_and_torque(tmp_
     assert np.isfinite(store.top_torque.values).all()
 
 
-def test_a_measured_channel_shorter_than_the_run_is_refused(field):
-    model, law = field  # the kernel would hold its last sample for the rest of the run
-    drive = TopDrive("measured", speed=np.full(6, OMEGA), rate=1.0)  # 5 s
-    with pytest.raises(StickslipError, match=r"\[top_drive\] record must cover the run's 10 s.*5 s"):
-        run(model, law, drive, duration=10.0)
-    assert np.isfinite(run(model, law, drive, duration=5.0)["bit_speed"]).all()
+def test_a_measured_channel_shorter_than_the_run_is_refused(tmp_path):
+    from stickslip.campaign.runner import Campaign
+    from stickslip.config.parse import load_config
+    from stickslip.model.top_drive import measured_drive
+
+    t = np.arange(3001) / 100.0  # 30 s; the median step makes the rate 100 to rounding
+    drive = measured_drive(t, np.full(t.size, OMEGA), cutoff_hz=None)
+    drive.check_covers(30.0)
+    drive.check_covers(30.0 + 1 / 50, output_rate=50.0)  # a run over the whole record (calibrate)
+    with pytest.raises(StickslipError, match=r"\[top_drive\] record: its top-speed channel covers "
+                                             r"30 s from the run's start \(3001 samples at 100 Hz\), "
+                                             r"the run lasts 31 s"):
+        drive.check_covers(31.0, output_rate=50.0)
+    # from a config: refused before a campaign starts (the kernel would hold the last sample)
+    with open(tmp_path / "rec.csv", "w") as f:
+        f.write("time,bit_speed,bit_torque,top_speed\n")
+        f.writelines(f"{x:.2f},{OMEGA},5000.0,{OMEGA}\n" for x in t[:1201])  # 12 s
+    (tmp_path / "c.toml").write_text('[top_drive]\nmodel = "measured"\nrecord = "rec.csv"\n'
+                                     'start = 8.0\n[simulation]\nduration = 5.0\n')
+    config = load_config(tmp_path / "c.toml")
+    with pytest.raises(StickslipError, match=r"c.toml: \[top_drive\] record .*rec.csv: its "
+                                             r"top-speed channel covers 4 s .* the run lasts 5 s"):
+        Campaign(config, tmp_path / "s.zarr", samples=2, seed=1, n_jobs=1, progress=False).run()
+    assert not (tmp_path / "s.zarr").exists()
 
 
 def test_a_measured_drive_cutoff_below_the_filters_floor_is_refused():

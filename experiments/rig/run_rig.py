@@ -45,8 +45,8 @@ CALIBRATE, HELD_OUT = (30.0, 39.0), (39.0, 48.0)
 RATE = 1000.0  # Hz: the least-squares cycle's output
 MAX_RATIO = 0.9  # the elastic mode's damping ratio the PI stand-in may take (modal ratios < 1)
 STRUCTURE = {"pi": ("stiffness", "inertia")}  # scales calibrated beside the law (of the balances')
-# 384 a round left seeds 1-5 of 8 unknowns 7-10 of 10 with the period -13 to +7 %; 768, 9-10 and
-# -2 to +4 % (experiments/RESULTS.md)
+# 384 a round left seeds 1-8 at 7-10 of 10, the period -13 to +7 %; 768: 9-10 and -4.6 to +4.1 %
+# (experiments/RESULTS.md)
 PER_ROUND = 768
 
 

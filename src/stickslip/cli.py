@@ -114,6 +114,7 @@ def cmd_simulate(args) -> None:
     sim = config.simulation
     duration = sim.duration if args.duration is None else args.duration
     dt = sim.dt if args.dt is None else args.dt
+    config.drive_covering(duration, sim.output_rate)
     effects = config.solver_effects()  # its errors name their own table
     try:
         ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,

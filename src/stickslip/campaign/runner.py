@@ -171,12 +171,7 @@ class Campaign:
         sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
         step_counts(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
         check_time_step(model, sim.dt)
-        drive = self.config.drive()
-        if drive is not None:  # a measured channel shorter than the run: refused, not "failed"
-            try:
-                drive.check_covers(sim.duration)
-            except StickslipError as err:
-                raise StickslipError(f"{self.config.source}: {err}") from None
+        self.config.drive_covering(sim.duration, sim.output_rate)  # refused, not "failed"
         if not (self.store / MANIFEST).exists():
             check_room(self.store, self.samples, n_time)
         self._lock()

@@ -66,14 +66,22 @@ def envelope_of_store(store, name: str, block: int) -> np.ndarray:
     return out
 
 
-def checksum(values, dtype) -> str:
+def checksum(values, dtype, canonical: bool = True) -> str:
     """SHA-256 (32 hex digits) of ``values`` as the store holds them (``dtype``, C order), every
     NaN as the one NaN (a chunk that is all NaN is not written, and reads back as the fill
-    value's NaN, whose bits need not be the computed one's)."""
+    value's NaN, whose bits need not be the computed one's); ``canonical=False``: the raw
+    bits, as markers before that rule hashed them."""
     values = np.ascontiguousarray(values, dtype=dtype)
-    if values.dtype.kind == "f":
+    if canonical and values.dtype.kind == "f":
         values = np.where(np.isnan(values), np.array(np.nan, values.dtype), values)
     return hashlib.sha256(values.tobytes()).hexdigest()[:32]
+
+
+def matches(expected, values, dtype) -> bool:
+    """Whether ``values`` match a marker's checksum, of either rule (older markers hashed the
+    raw bits)."""
+    return expected is not None and expected in (checksum(values, dtype),
+                                                 checksum(values, dtype, canonical=False))
 
 
 def write_result(root, result) -> dict:
@@ -240,7 +248,7 @@ def verify_chunks(store, batches, root=None) -> list[tuple[int, int, str]]:
         for name in (*CHECKED, *(k for k in structural.STRUCTURE_ENTRIES if k in sums)):
             try:
                 array = root[name]
-                ok = sums.get(name) == checksum(array[a:b], array.dtype)
+                ok = matches(sums.get(name), array[a:b], array.dtype)
             except Exception:  # noqa: BLE001 - an unreadable chunk or array
                 ok = False
             if not ok:
@@ -269,7 +277,7 @@ def verify_envelopes(store, root=None) -> list[str]:
         return list(ENVELOPES)
     for name in ENVELOPES:
         try:
-            ok = sums.get(name) == checksum(root[name][:], "float64")
+            ok = matches(sums.get(name), root[name][:], "float64")
         except Exception:  # noqa: BLE001
             ok = False
         if not ok:

@@ -258,11 +258,23 @@ class Config:
                                      f"top_speed column; {record.attrs.get('source', 'the record')} "
                                      "has none")
             return measured_drive(record.time.values, record.top_speed.values,
-                                  start=td.start if td.record else None, cutoff_hz=td.cutoff)
+                                  start=td.start if td.record else None, cutoff_hz=td.cutoff,
+                                  source=str(record.attrs.get("source", "")))
         except StickslipError as err:
             text = str(err)
             raise StickslipError(text if text.startswith(self.source) else
                                  f"{self.source}: {text}") from None
+
+    def drive_covering(self, duration: float, output_rate: float | None = None):
+        """:meth:`drive`, refused (naming this config) where a measured channel ends before a
+        run of ``duration`` s does."""
+        drive = self.drive()
+        if drive is not None:
+            try:
+                drive.check_covers(duration, output_rate)
+            except StickslipError as err:
+                raise StickslipError(f"{self.source}: {err}") from None
+        return drive
 
     def modal_model(self) -> ModalModel:
         """The reduced model of this config's drillstring."""
@@ -491,7 +503,7 @@ def check_whole(config: Config) -> None:
     a2 = config.uncertainty.get("a2")
     if isinstance(a2, dict) and "lower" in a2 and "a3" not in config.uncertainty:
         edge = -2.0 * math.sqrt(config.bit.a3)  # the weakening branch's edge (Eq. 11's domain)
-        if not a2["lower"] > edge:
+        if a2["lower"] < 0 and not a2["lower"] > edge:
             raise StickslipError(f"{source}: [uncertainty.a2] lower must be > -2 sqrt(a3) = "
                                  f"{edge:.4g} with [bit] a3 = {config.bit.a3:g} (beyond it the "
                                  f"law's torque turns negative), got {a2['lower']:g}")

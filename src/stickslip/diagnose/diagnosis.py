@@ -307,7 +307,8 @@ class Diagnosis:
         check_rate(self.config.sensor, self.target.rate, self.config.source,
                    f"the sampling rate of {name}", record=name,
                    period=float(np.median(self.target.cycles["period"])))
-        self.drive_ = self.config.drive()  # None for the stiff drive
+        # None for the stiff drive; the null runs' extra cycle past the record holds its last sample
+        self.drive_ = self.config.drive_covering(self.target.duration, self.target.rate)
         base = ["hysteresis"] if self.baseline == "hysteretic" else []
         law, _, _ = fit_law(self.target.arrays, self.target.slip, base)
         self.branch_ = "weakening" if law["a2"] < 0 else "hump"  # the law's branch, held

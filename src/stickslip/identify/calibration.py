@@ -761,6 +761,7 @@ class Calibration:
         t = record.time.values
         length = float(t[-1] - t[0]) + 1.0 / rate
         check(length >= 5.0, "record", f"{length:.3g} s", "be at least 5 s long for calibration")
+        config.drive_covering(TRANSIENT + length, rate)  # once here, not simulation by simulation
         speed_noise, torque_noise = sensor_noise(record, omega)
         spec = summary_spec(record, omega)
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}

@@ -281,6 +281,7 @@ class StabilityMap:
             check_time_step(c.modal_model(), c.simulation.dt)
             check(c.simulation.dt * c.simulation.output_rate <= 1 + 1e-9, "dt", c.simulation.dt,
                   f"be <= 1 / output_rate = {1 / c.simulation.output_rate:.6g} s")
+            c.drive_covering(c.simulation.duration, c.simulation.output_rate)  # a measured channel
         _warm_fluctuation(configs[0])
         texts = [write_config(c) for c in configs]
         means = [write_config(mean_config(c)) for c in configs]

@@ -16,11 +16,11 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from stickslip.errors import check
+from stickslip.errors import StickslipError, check
 
 MODELS = ("stiff", "pi", "measured")
 KERNEL_CODE = {"stiff": 0, "pi": 1, "measured": 2}
@@ -40,6 +40,7 @@ class TopDrive:
     ki: object = 0.0
     speed: np.ndarray | None = None
     rate: float = 0.0
+    source: str = field(default="", compare=False)  # the record a measured series came from
 
     def __post_init__(self):
         check(self.model in MODELS, "[top_drive] model", self.model, "be one of " + ", ".join(MODELS))
@@ -61,16 +62,20 @@ class TopDrive:
             check(_positive(self.rate), "[top_drive] rate", self.rate, "be a number > 0 Hz")
             object.__setattr__(self, "speed", np.ascontiguousarray(speed))
 
-    def check_covers(self, duration: float) -> None:
+    def check_covers(self, duration: float, output_rate: float | None = None) -> None:
         """Refuse a measured series that ends before a run of ``duration`` s does (the kernel
-        would hold its last sample)."""
+        would hold its last sample): one sample of the series or of the output, and rounding,
+        allowed (a run over a whole record ends one output sample past its last sample)."""
         if self.model != "measured":
             return
         covered = (self.speed.size - 1) / self.rate
-        check(covered >= duration - 1.0 / self.rate, "[top_drive] record",
-              f"a top-speed channel of {covered:.6g} s from the run's start",
-              f"cover the run's {duration:.6g} s (a longer record, an earlier start or a shorter "
-              "duration)")
+        slack = max(1.0 / self.rate, 1.0 / output_rate if output_rate else 0.0) + 1e-9 * max(1.0, duration)
+        if covered + slack < duration:
+            where = f" {self.source}" if self.source else ""
+            raise StickslipError(
+                f"[top_drive] record{where}: its top-speed channel covers {covered:.6g} s from the "
+                f"run's start ({self.speed.size} samples at {self.rate:.6g} Hz), the run lasts "
+                f"{duration:.6g} s; give a longer record, an earlier start or a shorter duration")
 
     @property
     def is_stiff(self) -> bool:
@@ -156,7 +161,8 @@ def _positive(x) -> bool:
             and math.isfinite(x) and x > 0)
 
 
-def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float | None = 20.0) -> TopDrive:
+def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float | None = 20.0,
+                   source: str = "") -> TopDrive:
     """The measured drive of a top-speed channel (already cleaned of its dropouts, e.g. by
     ``load_record(..., clean=True)``): the samples from ``start`` (the record time at t = 0 of
     the simulation; default the first), low-passed zero-phase below ``cutoff_hz`` (the modes
@@ -183,4 +189,5 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
     first = int(np.searchsorted(time, start - 0.5 / rate))
     # a start before the record: its first sample held until the record begins
     pad = np.full(max(int(round((time[0] - start) * rate)), 0), speed[0])
-    return TopDrive(model="measured", speed=np.concatenate([pad, speed[first:]]), rate=rate)
+    return TopDrive(model="measured", speed=np.concatenate([pad, speed[first:]]), rate=rate,
+                    source=source)

@@ -200,8 +200,6 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     if modal_batch is None:
         check_time_step(model, dt, params)
     modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
-    if drive is not None:
-        drive.check_covers(duration)
     drive_args = _drive_arguments(drive, model, n, dt, modal_batch)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)

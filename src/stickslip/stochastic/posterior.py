@@ -52,17 +52,18 @@ def read_posterior_table(path):
 
 
 def _numbers(samples, columns, source: str) -> np.ndarray:
-    """``columns`` of ``samples`` as floats; a cell that is not a number is named (column and
-    line of the file, the header being line 1)."""
+    """``columns`` of ``samples`` as floats; the first cell that is not a finite number is named
+    (column and data row, 1 the first after the header)."""
     import pandas as pd
 
-    for c in columns:
-        parsed = pd.to_numeric(samples[c], errors="coerce")
-        bad = np.flatnonzero(parsed.isna().to_numpy() & samples[c].notna().to_numpy())
-        if bad.size:
-            raise StickslipError(f"{source}: column {c}, line {bad[0] + 2}: "
-                                 f"{samples[c].iloc[bad[0]]!r} is not a number")
-    return samples[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    values = samples[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(float)
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row, col = (int(i[0]) for i in np.nonzero(bad))
+        cell = samples[columns[col]].iloc[row]
+        raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {cell!r} is not "
+                             "a finite number")
+    return values
 
 
 def _check_laws(law: str, values: np.ndarray, columns, source: str) -> None:
@@ -77,7 +78,7 @@ def _check_laws(law: str, values: np.ndarray, columns, source: str) -> None:
             try:
                 law_from_parameters(law, **{k: float(v[i]) for k, v in p.items()})
             except StickslipError as err:
-                raise StickslipError(f"{source}: line {i + 2}: {err}") from None
+                raise StickslipError(f"{source}: data row {i + 1}: {err}") from None
         raise
 
 
