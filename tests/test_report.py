@@ -142,3 +142,26 @@ def test_the_time_figure_shows_the_simulations_as_the_sensors_see_them(tmp_path_
         with pytest.raises(StickslipError, match=r"^campaign config: \[sensor\] cutoff must be below "
                            r"0.4 x the sampling rate of slow.csv \(0.8 Hz\), got 1 Hz$"):
             compare(CampaignData(ds), slow)
+
+
+def test_the_verdict_follows_the_printed_band_and_the_percentile_inverts_np_quantile():
+    from stickslip.comparison.report import percentile_rank, verdict
+
+    rng = np.random.default_rng(3)
+    # the fuzz case: 8 realizations, the measured value above the printed 97.5 % quantile and
+    # below the largest realization (a rank percentile of 87.5 had called it consistent)
+    sims = np.arange(8.0)
+    q975 = np.quantile(sims, 0.975)
+    assert verdict(percentile_rank(sims, 0.5 * (q975 + 7.0))) == "measured above the simulated 95 % band"
+    for n in (1, 2, 3, 8, 40, 1000):
+        for trial in range(300):
+            values = rng.normal(size=n)
+            if trial % 3 == 0:
+                values = np.round(values, 1)  # ties
+            lo, hi = np.quantile(values, [0.025, 0.975])
+            for x in (rng.normal() * 1.5, lo, hi, values[rng.integers(n)], hi + 1e-6, lo - 1e-6):
+                inside = lo <= x <= hi
+                p = percentile_rank(values, x)
+                assert (verdict(p) == "consistent") == inside, (n, x, lo, hi, p)
+                if 0 < p < 100 and not np.any(values == x):
+                    assert np.quantile(values, p / 100) == pytest.approx(x, rel=1e-9, abs=1e-12)

@@ -29,12 +29,27 @@ def _same_path(a, b) -> bool:
         return False
 
 
-def _guard_outputs(args, outputs, written=("*",)) -> None:
-    """Refuse an output that is one of the command's inputs (an output never replaces an
-    input). ``outputs``: (option, path) pairs; for a folder (option ending in ``/``) an input
-    inside it whose name matches one of the ``written`` patterns is refused too."""
+def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
+    """Refuse, before any work, an output that is one of the command's inputs (an output never
+    replaces an input), two outputs on one path, a folder output that is a file and a file
+    output that is a folder. ``outputs``: (option, path) pairs; for a folder (option ending in
+    ``/``) an input inside it whose name matches one of the ``written`` patterns is refused
+    too; ``stores``: the options that name a store directory (their own checks apply)."""
     inputs = [(name, getattr(args, name, None)) for name in ("config", "record", "campaign")]
     inputs = [(n, p) for n, p in inputs if p]
+    given = [(option, out) for option, out in outputs if out]
+    for i, (option, out) in enumerate(given):
+        name = option.rstrip("/")
+        for other, other_out in given[:i]:
+            if _same_path(out, other_out):
+                raise StickslipError(f"{name} {out}: is also {other.rstrip('/')}; give two paths")
+        if option in stores:
+            continue
+        if option.endswith("/") and os.path.exists(out) and not os.path.isdir(out):
+            raise StickslipError(f"{name} {out}: exists and is not a folder; give a folder "
+                                 "(made if missing)")
+        if not option.endswith("/") and os.path.isdir(out):
+            raise StickslipError(f"{name} {out}: is a folder; give a file path")
     for option, out in outputs:
         if not out:
             continue
@@ -202,8 +217,6 @@ def cmd_segment(args) -> None:
     from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment_summary
 
     _guard_outputs(args, [("--json", args.json), ("--out", args.out)])
-    if args.out and _same_path(args.json, args.out):
-        raise StickslipError(f"--out {args.out}: is also --json; give two paths")
     _finite("--cycle-duration", args.cycle_duration, lambda v: v > 0, "be a finite number > 0 s")
     record = _record(args)
     seg = _segmentation(args, record)
@@ -242,7 +255,7 @@ def cmd_identify(args) -> None:
 def cmd_campaign(args) -> None:
     from stickslip.campaign.workers import resolve_backend, start_local_workers
 
-    _guard_outputs(args, [("--out", args.out)])
+    _guard_outputs(args, [("--out", args.out)], stores=("--out",))
     check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0 (a SeedSequence entropy)")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
@@ -349,8 +362,8 @@ def cmd_calibrate(args) -> None:
     args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
     samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
     _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
-                          ("--json", args.json), ("--posterior", args.posterior)])
-    _guard_outputs(args, [("--report/", args.report)], CALIBRATE_FILES)
+                          ("--json", args.json), ("--posterior", args.posterior),
+                          ("--report/", args.report)], CALIBRATE_FILES)
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
                              ("--max-rounds", args.max_rounds, 1)):
         check(value >= low, flag, value, f"be an integer >= {low}")
@@ -398,6 +411,7 @@ def cmd_calibrate(args) -> None:
 def cmd_demo(args) -> None:
     from stickslip.demo import run
 
+    _guard_outputs(args, [("--out/", args.out)])
     check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
     check(args.jobs >= 1, "--jobs", args.jobs, "be an integer >= 1")
     _finite("--duration", args.duration, lambda v: v > 0, "be a finite number > 0 s")
@@ -568,7 +582,7 @@ def cmd_map(args) -> None:
     from stickslip.maps.map import StabilityMap
 
     _guard_outputs(args, [("--out", args.out), ("--json", args.json), ("--report/", args.report)],
-                   MAP_FILES)
+                   MAP_FILES, stores=("--out",))
     check(args.samples >= 2, "--samples", args.samples, "be an integer >= 2 (realizations a point)")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0 (a SeedSequence entropy)")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")

@@ -43,20 +43,43 @@ MAX_CYCLE_REALIZATIONS = 200  # realizations read for cycle envelopes and SWA ba
 SWA_WIDTH = 0.05  # rad/s; wider than the seed's 0.01 so that each realization's curve is smooth
 
 
+PERCENT_ROUNDING = 1e-9  # a value on the band's edge stays inside it despite the rounding
+
+
 def percentile_rank(values, x):
-    """The percentile (0-100, ties counted half) of ``x`` among the finite ``values``."""
-    v = values[np.isfinite(values)]
+    """The percentile (0-100) of ``x`` among the finite ``values``: the inverse of
+    ``np.quantile``'s linear interpolation, so that ``x`` lies inside the printed band
+    ``np.quantile(values, [q, 1 - q])`` exactly when its percentile lies in [100 q, 100 (1 - q)].
+    A value equal to several samples takes the middle of their percentiles, moved to the
+    nearest point of [2.5, 97.5] when that range meets theirs (so a tie at a band's edge stays
+    inside it)."""
+    v = np.sort(values[np.isfinite(values)])
     if v.size == 0 or not np.isfinite(x):
         return np.nan
-    return float(100.0 * (np.sum(v < x) + 0.5 * np.sum(v == x)) / v.size)
+    if x < v[0]:
+        return 0.0
+    if x > v[-1]:
+        return 100.0
+    if v.size == 1:
+        return 50.0
+    first, last = np.searchsorted(v, x, "left"), np.searchsorted(v, x, "right") - 1
+    if first <= last:  # x equals v[first:last + 1]
+        lo, hi = 100.0 * first / (v.size - 1), 100.0 * last / (v.size - 1)
+        middle = 0.5 * (lo + hi)
+        if hi >= 2.5 and lo <= 97.5:
+            middle = min(max(middle, 2.5, lo), 97.5, hi)
+        return float(middle)
+    below = last  # v[below] < x < v[below + 1]
+    frac = (x - v[below]) / (v[below + 1] - v[below])
+    return float(100.0 * (below + frac) / (v.size - 1))
 
 
 def verdict(percentile: float) -> str:
     if not np.isfinite(percentile):
         return "not available"
-    if percentile < 2.5:
+    if percentile < 2.5 - PERCENT_ROUNDING:
         return "measured below the simulated 95 % band"
-    if percentile > 97.5:
+    if percentile > 97.5 + PERCENT_ROUNDING:
         return "measured above the simulated 95 % band"
     return "consistent"
 
