@@ -171,6 +171,13 @@ def test_posterior_model_draws_whole_rows():
         bad.loc[2, column] = value
         with pytest.raises(StickslipError, match=rf"s.csv: data row 3: {rule}"):
             PosteriorBitModel("hysteretic", bad, "s.csv")
+    for column, value, rule in (("g1", 1e9, r"1e\+09 must be of magnitude <= 1000 \(the config's limit of g1\)"),
+                                ("torque_std", -1.0, "-1 must be > 0"),
+                                ("torque_correlation_time", 0.0, "0 must be > 0")):
+        bad = table.copy()
+        bad.loc[1, column] = value
+        with pytest.raises(StickslipError, match=rf"s.csv: column {column}, data row 2: {rule}"):
+            PosteriorBitModel("hysteretic", bad, "s.csv")
 
 
 def _truth_record(duration, seed, torque_std=0.08):

@@ -371,3 +371,102 @@ def test_a_time_step_beyond_the_stability_limit_names_the_config(capsys, tmp_pat
     path.write_text("[simulation]\ndt = 0.05\nduration = 5.0\noutput_rate = 10.0\n")
     err = refused(capsys, "dt must be <=", "simulate", path, "--out", tmp_path / "r.nc")
     assert err.split(": ")[1].endswith("c.toml") or f"{path}: [simulation]" in err, err
+
+
+def test_outputs_on_one_path_or_of_the_wrong_kind_are_refused_before_any_work(capsys, tmp_path):
+    a_file = tmp_path / "afile"
+    a_file.write_text("kept")
+    a_folder = tmp_path / "adir"
+    a_folder.mkdir()
+    model = tmp_path / "m.toml"
+    budget = ["--simulations-per-round", "96", "--max-rounds", "1", "--jobs", "1", "--quiet"]
+    refused(capsys, f"--json {model}: is also --out; give two paths", "calibrate", RECORD,
+            "--config", example_config_path(), "--out", model, "--json", model, *budget)
+    refused(capsys, f"--posterior {model}: is also --out", "calibrate", RECORD, "--config",
+            example_config_path(), "--out", model, "--json", tmp_path / "s.json",
+            "--posterior", model, *budget)
+    refused(capsys, f"--report {a_file}: exists and is not a folder", "calibrate", RECORD,
+            "--config", example_config_path(), "--out", model, "--json", tmp_path / "s.json",
+            "--report", a_file, *budget)
+    refused(capsys, f"--report {a_file}: exists and is not a folder", "diagnose", RECORD,
+            "--config", example_config_path(), "--json", tmp_path / "d.json", "--report", a_file)
+    refused(capsys, f"--json {a_folder}: is a folder; give a file path", "diagnose", RECORD,
+            "--config", example_config_path(), "--json", a_folder)
+    refused(capsys, f"--out {a_file}: exists and is not a folder", "demo", "--out", a_file)
+    assert not model.exists() and a_file.read_text() == "kept"
+    assert not (tmp_path / "s.json").exists() and not (tmp_path / "d.json").exists()
+
+
+def test_a_top_speed_option_far_from_the_records_mean_bit_speed_is_refused(capsys, tmp_path):
+    # the reference record's bit turns at 12.6 rad/s on average; 1e-9 (or rpm given as rad/s)
+    # would cut its noise into cycles
+    for value in ("1e-9", "120"):
+        refused(capsys, f"--top-speed {float(value):g}: must lie within a factor 2 of the record's "
+                "mean bit speed (12.", "segment", RECORD, "--json", tmp_path / "s.json",
+                "--top-speed", value)
+    code, err = run(capsys, "segment", RECORD, "--json", tmp_path / "s.json", "--top-speed", "13")
+    assert code == 0, err
+
+
+def test_calibrate_refuses_a_structural_unknown_named_twice(capsys, tmp_path):
+    refused(capsys, "--structure stiffness,stiffness: names stiffness more than once", "calibrate",
+            RECORD, "--config", example_config_path(), "--out", tmp_path / "m.toml", "--json",
+            tmp_path / "s.json", "--structure", "stiffness,stiffness")
+    for flag, value, rule in (("--seed", "-1", "--seed must be an integer >= 0"),
+                              ("--jobs", "0", "--jobs must be an integer in [1, 1024]")):
+        refused(capsys, f"{rule}, got {value}", "calibrate", RECORD, "--config",
+                example_config_path(), "--out", tmp_path / "m.toml", "--json", tmp_path / "s.json",
+                flag, value)
+
+
+def test_a_campaign_prints_why_its_realizations_failed(capsys, tmp_path, monkeypatch):
+    from stickslip.campaign import batches
+    from stickslip.errors import StickslipError
+
+    def refusing(*args, **kwargs):
+        raise StickslipError("a refusal made by this test")
+
+    monkeypatch.setattr(batches, "integrate", refusing)
+    config = tmp_path / "c.toml"
+    config.write_text(EXAMPLE.replace("duration = 60.0", "duration = 2.0", 1))
+    code, err = run(capsys, "campaign", config, "--samples", "5", "--seed", "1", "--jobs", "1",
+                    "--out", tmp_path / "s.zarr", "--no-progress")
+    assert code == 0, err
+    failed = [line for line in err.splitlines() if line.startswith("stickslip campaign: failed:")]
+    assert failed[0] == "stickslip campaign: failed: realization 0: a refusal made by this test"
+    assert len(failed) == 4 and failed[-1].endswith("... and 2 more"), err
+
+
+def test_report_warns_when_the_runs_hold_fewer_than_three_of_the_records_cycles(capsys, tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text(EXAMPLE.replace("duration = 60.0", "duration = 3.0", 1))
+    code, err = run(capsys, "campaign", config, "--samples", "2", "--seed", "1", "--jobs", "1",
+                    "--out", tmp_path / "s.zarr", "--no-progress")
+    assert code == 0, err
+    code, err = run(capsys, "report", "--campaign", tmp_path / "s.zarr", "--record", RECORD,
+                    "--out", tmp_path / "rep")
+    assert code == 0, err
+    assert "fewer than 3 of the cycles of" in err and "run longer ([simulation] duration)" in err
+
+
+def test_sensitivity_says_n_a_where_no_indicator_varied(capsys, tmp_path):
+    config = tmp_path / "a1.toml"  # a1 does not reach a 3 s run's indicators (all not available)
+    config.write_text('[simulation]\nduration = 3.0\n[uncertainty.a1]\ndistribution = "gamma"\n'
+                      'mean = 8000.0\ndispersion = 0.1\n')
+    code = main(["sensitivity", str(config), "--samples", "4", "--out", str(tmp_path / "a1.nc"),
+                 "--jobs", "1", "--no-progress", "--resamples", "10"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "a1 n/a (no indicator varied" in out and "nan" not in out
+
+
+def test_sensitivity_runs_on_the_dask_backend(capsys, tmp_path):
+    pytest.importorskip("dask.distributed", reason="dask.distributed is not installed")
+    config = tmp_path / "s.toml"  # --backend dask had raised joblib's "first create a Dask Client"
+    config.write_text('[simulation]\nduration = 3.0\n[uncertainty.a0]\ndistribution = "gamma"\n'
+                      'mean = 4705.8\ndispersion = 0.1\n')
+    code = main(["sensitivity", str(config), "--samples", "4", "--out", str(tmp_path / "s.nc"),
+                 "--jobs", "2", "--backend", "dask", "--no-progress", "--resamples", "10"])
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    assert "largest total index per input: a0" in captured.out

@@ -198,7 +198,27 @@ def _record(args):
                              nan=args.nan, resample=args.resample, clean=args.clean)
     for warning in caught:
         print(f"stickslip {args.verb}: warning: {warning.message}", file=sys.stderr)
+    _check_top_speed_option(args.top_speed, record)
     return record
+
+
+TOP_SPEED_FACTOR = 2.0  # how far --top-speed may lie from the record's mean bit speed
+
+
+def _check_top_speed_option(top_speed, record) -> None:
+    """Over whole cycles the bit turns on average at the top's speed (the string does not
+    wind up for ever): a --top-speed far from the record's mean bit speed is a wrong unit or
+    a typing error, and would cut noise into cycles."""
+    if top_speed is None:
+        return
+    import numpy as np
+
+    mean = float(np.nanmean(record.bit_speed.values))
+    if mean > 0 and not 1 / TOP_SPEED_FACTOR <= top_speed / mean <= TOP_SPEED_FACTOR:
+        raise StickslipError(
+            f"--top-speed {top_speed:g}: must lie within a factor {TOP_SPEED_FACTOR:g} of the "
+            f"record's mean bit speed ({mean:.4g} rad/s over {record.attrs.get('source', 'it')}), "
+            "which the bit follows on average; give it in rad/s")
 
 
 def _glitch_report(record) -> dict:
@@ -252,6 +272,18 @@ def cmd_identify(args) -> None:
             print(f"warning: {name} {why}", file=sys.stderr)
 
 
+FAILURES_SHOWN = 3  # failed realizations' reasons printed by campaign
+
+
+def _dask_client(backend: str, jobs: int, scheduler=None):
+    """A dask client for ``--backend dask`` (the scheduler's, or local workers), else None."""
+    if backend != "dask":
+        return None
+    from dask.distributed import Client
+
+    return Client(scheduler) if scheduler else Client(n_workers=jobs, threads_per_worker=1)
+
+
 def cmd_campaign(args) -> None:
     from stickslip.campaign.workers import resolve_backend, start_local_workers
 
@@ -270,13 +302,7 @@ def cmd_campaign(args) -> None:
     from stickslip.config.parse import load_config
 
     config = load_config(args.config)
-    if args.backend == "dask":
-        from dask.distributed import Client
-
-        client = Client(args.scheduler) if args.scheduler else Client(n_workers=args.jobs,
-                                                                      threads_per_worker=1)
-    else:
-        client = None
+    client = _dask_client(args.backend, args.jobs, args.scheduler)
     try:
         summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,
                            batch_size=args.batch_size, n_jobs=args.jobs, backend=args.backend,
@@ -289,6 +315,12 @@ def cmd_campaign(args) -> None:
         stop_local_workers()
     for line in summary.get("repaired", []):
         print(f"stickslip campaign: warning: {args.out}: {line}", file=sys.stderr)
+    errors = summary.get("errors", [])
+    for line in errors[:FAILURES_SHOWN]:
+        print(f"stickslip campaign: failed: {line}", file=sys.stderr)
+    if len(errors) > FAILURES_SHOWN:
+        print(f"stickslip campaign: failed: ... and {len(errors) - FAILURES_SHOWN} more",
+              file=sys.stderr)
     resumed = f", {summary['resumed_with']} found done" if summary["resumed_with"] else ""
     print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
           f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
@@ -351,6 +383,7 @@ def cmd_diagnose(args) -> None:
         print(f"stickslip diagnose: {summary['unexplained']}")
 
 
+MAX_SIMULATIONS_PER_ROUND = 10**6
 CALIBRATE_FILES = ("index.html", "calibration.json", "*.png")  # what --report writes
 
 
@@ -365,8 +398,16 @@ def cmd_calibrate(args) -> None:
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES)
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
-                             ("--max-rounds", args.max_rounds, 1)):
+                             ("--max-rounds", args.max_rounds, 1), ("--seed", args.seed, 0)):
         check(value >= low, flag, value, f"be an integer >= {low}")
+    check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
+    check(args.simulations_per_round <= MAX_SIMULATIONS_PER_ROUND, "--simulations-per-round",
+          args.simulations_per_round, f"be <= {MAX_SIMULATIONS_PER_ROUND:g}")
+    structure = tuple(k.strip() for k in args.structure.split(",") if k.strip())
+    twice = sorted({k for k in structure if structure.count(k) > 1})
+    if twice:
+        raise StickslipError(f"--structure {args.structure}: names {', '.join(twice)} more than "
+                             "once; give each unknown once")
     record = _record(args)
     from stickslip.identify.calibration_result import TRANSIENT
 
@@ -389,8 +430,7 @@ def cmd_calibrate(args) -> None:
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
-                      structure=tuple(k.strip() for k in args.structure.split(",") if k.strip())
-                      ).fit(record)
+                      structure=structure).fit(record)
     model, samples = cal.write_model(args.out)
     summary = {**cal.summary(), "record": str(args.record), "model": str(model),
                "posterior_samples": str(samples)}
@@ -595,9 +635,14 @@ def cmd_map(args) -> None:
               else f"{config.simulation.duration:g} s")
     print(f"map: {' x '.join(str(n) for n in grid.shape)} points x {args.samples} realizations "
           f"of {length} on {args.jobs} job(s)", file=sys.stderr)
-    ds = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
-                      n_jobs=args.jobs, backend=args.backend, transient=args.transient,
-                      progress=not args.no_progress).run()
+    client = _dask_client(args.backend, args.jobs)
+    try:
+        ds = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
+                          n_jobs=args.jobs, backend=args.backend, transient=args.transient,
+                          progress=not args.no_progress).run()
+    finally:
+        if client is not None:
+            client.close()
     if args.json:
         _write_json(args.json, map_summary(ds))
     if args.report:
@@ -617,27 +662,38 @@ def cmd_map(args) -> None:
 
 
 def cmd_sensitivity(args) -> None:
+    import numpy as np
+
     from stickslip.config.parse import load_config
     from stickslip.maps.figures import SENSITIVITY_FILES, write_sensitivity_report
     from stickslip.maps.sensitivity import sensitivity
 
     _guard_outputs(args, [("--out", args.out), ("--report/", args.report)], SENSITIVITY_FILES)
-    check(args.samples >= 4 and args.samples & (args.samples - 1) == 0, "--samples",
-          args.samples, "be a power of 2 >= 4 (the Sobol' base sample)")
+    check(4 <= args.samples <= 2**24 and args.samples & (args.samples - 1) == 0, "--samples",
+          args.samples, "be a power of 2 in [4, 2^24] (the Sobol' base sample)")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
     check(args.resamples >= 10, "--resamples", args.resamples, "be an integer >= 10")
     config = load_config(args.config)
-    ds = sensitivity(config, samples=args.samples, seed=args.seed, n_jobs=args.jobs,
-                     resamples=args.resamples, backend=args.backend,
-                     progress=not args.no_progress)
+    client = _dask_client(args.backend, args.jobs)
+    try:
+        ds = sensitivity(config, samples=args.samples, seed=args.seed, n_jobs=args.jobs,
+                         resamples=args.resamples, backend=args.backend,
+                         progress=not args.no_progress)
+    finally:
+        if client is not None:
+            client.close()
     _to_netcdf(ds, args.out)
     if args.report:
         write_sensitivity_report(ds, args.report)
     st = ds.total_order.max("indicator").values
-    lead = ", ".join(f"{p} {v:.2f}" for p, v in zip(ds.parameter.values, st))
+    lead = ", ".join(f"{p} {v:.2f}" if np.isfinite(v) else f"{p} n/a"
+                     for p, v in zip(ds.parameter.values, st))
+    none = "" if np.isfinite(st).any() else (" (no indicator varied across the runs, or none "
+                                              "could be computed: check the duration and the "
+                                              "inputs' spread)")
     print(f"sensitivity {args.out}: {ds.attrs['runs']} runs in {ds.attrs['wall_time_s']:.1f} s; "
-          f"largest total index per input: {lead}")
+          f"largest total index per input: {lead}{none}")
 
 
 def _add_map_verbs(sub) -> None:

@@ -59,8 +59,9 @@ def stochastic_model(config: Config) -> StochasticBitModel:
 
         path = posterior_path(config.uncertainty["posterior"], config.source)
         if not path.is_file():
+            state = "is a folder, not a file" if path.is_dir() else "not found"
             raise StickslipError(f"{config.source}: [uncertainty.posterior] samples file "
-                                 f"{str(path)!r} not found")
+                                 f"{str(path)!r} {state}")
         return PosteriorBitModel(config.bit.law, read_posterior_table(path), str(path))
     parameters = {k: float(getattr(config.bit, k)) for k in PARAMETER_NAMES}
     fluctuation = None

@@ -183,9 +183,26 @@ class Comparison:
         return public(self)
 
 
+MIN_RUN_CYCLES = 3  # record cycles a run should hold after its transient to be compared
+
+
+def _warn_if_runs_are_short(campaign: CampaignData, period: float, name: str) -> None:
+    """A run holding fewer than MIN_RUN_CYCLES of the record's cycles after its transient
+    yields few or no cycle indicators: said, not left to a table of "not available"."""
+    import warnings
+
+    span = float(campaign.time[-1] - campaign.transient) if campaign.time.size else 0.0
+    if np.isfinite(period) and span < MIN_RUN_CYCLES * period:
+        warnings.warn(f"the campaign's runs hold {span:.3g} s after their transient "
+                      f"({campaign.transient:g} s), fewer than {MIN_RUN_CYCLES} of the cycles of "
+                      f"{name} (period {period:.3g} s): their indicators are few or missing; run "
+                      "longer ([simulation] duration)", UserWarning, stacklevel=2)
+
+
 def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
     """The comparison table and distances (see module doc)."""
     omega, measured, measured_cycles = _record_summary(record, omega)
+    _warn_if_runs_are_short(campaign, measured["period"], record.attrs.get("source", "the record"))
     noise = sensor_noise(record, omega)
     if campaign.noise is None:
         from stickslip.records.sensor import check_rate

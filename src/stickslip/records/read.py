@@ -353,7 +353,9 @@ def _window(reading: _Reading, start, end) -> None:
     if end is not None:
         keep &= time <= end
     if (start is not None or end is not None) and not keep.any():
-        raise RecordError(f"{path}: window --start {start} --end {end} holds no samples "
+        window = " ".join(f"--{name} {value:g}" for name, value in (("start", start), ("end", end))
+                          if value is not None)
+        raise RecordError(f"{path}: window {window} holds no samples "
                           f"(time runs {time.min():g} to {time.max():g} s)")
     reading.keep(keep)
     if start is not None or end is not None:

@@ -11,7 +11,7 @@ import numpy as np
 from stickslip.model.bitrock import BitRockLaw, law_from_parameters
 from stickslip.model.bitrock.effects import configurable
 from stickslip.errors import StickslipError
-from stickslip.schema import PARAMETER_NAMES
+from stickslip.schema import BIT_PARAMETERS, PARAMETER_NAMES
 
 LAW_COLUMNS = PARAMETER_NAMES
 FLUCTUATION_COLUMNS = ("torque_std", "torque_correlation_time")
@@ -66,10 +66,24 @@ def _numbers(samples, columns, source: str) -> np.ndarray:
     return values
 
 
+def _check_rule(values, columns, name, ok, rule, source: str) -> None:
+    """The first data row whose ``name`` cell breaks ``rule``, named with its value."""
+    column = values[:, columns.index(name)]
+    bad = np.nonzero(~ok(column))[0]
+    if bad.size:
+        raise StickslipError(f"{source}: column {name}, data row {bad[0] + 1}: "
+                             f"{column[bad[0]]:g} must {rule}")
+
+
 def _check_laws(law: str, values: np.ndarray, columns, source: str) -> None:
-    """Refuse a row whose law the solver would refuse (a0 <= 0, a2 beyond its edge, ...),
-    naming its line, rather than have its realizations fail one by one."""
+    """Refuse a row whose law the solver would refuse (a0 <= 0, a2 beyond its edge, a
+    magnitude beyond the config's limit, ...), naming its line, rather than have its
+    realizations fail one by one."""
     keys = LAW_COLUMNS if law == "hysteretic" else LAW_COLUMNS[:4]
+    for k in keys:
+        limit = BIT_PARAMETERS[k].limit
+        _check_rule(values, columns, k, lambda v, b=limit: np.abs(v) <= b,
+                    f"be of magnitude <= {limit:g} (the config's limit of {k})", source)
     p = {k: values[:, columns.index(k)] for k in keys}
     try:
         law_from_parameters(law, **p)
@@ -105,9 +119,8 @@ class PosteriorBitModel:
         if values.shape[0] == 0 or not np.all(np.isfinite(values)):
             raise StickslipError(f"{source}: posterior samples must be a non-empty table of "
                                  "finite numbers")
-        if np.any(values[:, needed.index("torque_std")] <= 0) or \
-                np.any(values[:, needed.index("torque_correlation_time")] <= 0):
-            raise StickslipError(f"{source}: torque_std and torque_correlation_time must be > 0")
+        for name in FLUCTUATION_COLUMNS:
+            _check_rule(values, needed, name, lambda v: v > 0, "be > 0", source)
         _check_laws(law, values, needed, source)
         effects = tuple(c for c in configurable() if c in samples.columns)  # optional columns
         if effects:
