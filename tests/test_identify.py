@@ -128,3 +128,48 @@ def test_a_weakening_law_is_identified_on_its_own_branch(simulated_record):
     # the seed's law keeps its hump
     seed = LawIdentification(law="reversible", per_cycle=False).fit(simulated_record)
     assert seed.branch_ == "hump" and seed.parameters_["a2"] > 0
+
+
+def test_the_cycle_robust_covariance_matches_the_scatter_of_estimates_under_correlated_noise():
+    # independent reference: the spread of ordinary least-squares estimates over many noise
+    # draws, the noise an AR(1) (rho 0.95) within each of 40 clusters of 50 samples
+    from stickslip.identify.least_squares import cluster_covariance
+
+    rng = np.random.default_rng(11)
+    n_clusters, size = 40, 50
+    phase = np.repeat(rng.uniform(0, 2 * np.pi, n_clusters), size)  # a smooth regressor, as
+    x = np.column_stack([np.ones(n_clusters * size),  # a speed is over a cycle
+                         np.sin(phase + np.tile(np.linspace(0, np.pi, size), n_clusters))])
+    clusters = np.repeat(np.arange(n_clusters), size)
+    estimates, robust, independent = [], [], []
+    for _ in range(400):
+        e = np.empty(n_clusters * size)
+        for c in range(n_clusters):
+            z = rng.standard_normal(size)
+            for k in range(1, size):
+                z[k] = 0.95 * z[k - 1] + np.sqrt(1 - 0.95**2) * z[k]
+            e[c * size:(c + 1) * size] = z
+        y = x @ np.array([1.0, 2.0]) + e
+        b, *_ = np.linalg.lstsq(x, y, rcond=None)
+        r = x @ b - y
+        iid = np.sum(r**2) / (r.size - 2) * np.linalg.inv(x.T @ x)
+        estimates.append(b)
+        independent.append(np.diag(iid))
+        robust.append(np.diag(cluster_covariance(x, r, clusters, iid)))
+    scatter = np.var(np.array(estimates), axis=0)
+    assert np.mean(robust, axis=0) == pytest.approx(scatter, rel=0.25)
+    assert np.all(np.mean(independent, axis=0) < 0.2 * scatter)  # what the intervals had used
+    # too few clusters: the independent covariance is kept
+    assert np.array_equal(cluster_covariance(x, r, clusters % 3, iid), iid)
+
+
+def test_a_saturating_fit_barely_better_than_the_linear_product_is_called_weak():
+    from pathlib import Path
+
+    from stickslip.records.read import load_record
+
+    rec = load_record(Path(__file__).parents[1] / "data" / "field_reference_120rpm.csv")
+    ident = LawIdentification(law="hysteretic", per_cycle=False).fit(rec)
+    assert ident.interval_cycles_ >= 30
+    if ident.kind_ == "hysteretic":  # the 1 % better saturating fit is not called identified
+        assert ident.identifiability_["g1"].startswith("weakly identified: the linear product g1*g2")

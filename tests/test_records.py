@@ -113,6 +113,10 @@ def test_too_few_cycles_is_refused_by_segmentation(tmp_path):
     rec = load_record(write(tmp_path, sawtooth_record(300)))  # 6 s: one complete cycle at most
     with pytest.raises(StickslipError, match="too short: 1 complete stick-slip cycles found"):
         segment(rec)
+    steady = sawtooth_record(2000)
+    steady["bit_speed"] = 12.57  # turning steadily: no stick at all, however long
+    with pytest.raises(StickslipError, match=r"no stick-slip: the bit speed never falls below 0\.628 rad/s"):
+        segment(load_record(write(tmp_path, steady)))
 
 
 def test_nan_policies_drop_and_interpolate_are_recorded(tmp_path):
@@ -147,6 +151,19 @@ def test_rpm_declared_as_rad_s_warns(tmp_path):
     frame["bit_speed"] *= 30 / math.pi  # rpm values, declared rad/s
     with pytest.warns(UserWarning, match="looks like rpm"):
         load_record(write(tmp_path, frame))
+
+
+def test_a_time_column_in_milliseconds_warns(tmp_path):
+    frame = sawtooth_record()
+    frame["time"] *= 1000.0  # ms, where seconds are expected
+    with pytest.warns(UserWarning, match="looks like milliseconds: the time column must be in seconds"):
+        rec = load_record(write(tmp_path, frame))
+    assert "milliseconds" in rec.attrs["warnings"]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_record(write(tmp_path, sawtooth_record()))  # seconds: no warning
 
 
 def test_glitches_are_reported_and_removed_only_when_asked(tmp_path):

@@ -93,6 +93,11 @@ def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: floa
               "be a fraction of the top speed in [0, 1]")
     stick = stick_mask(speed, omega, stick_level, slip_level)
     breakaways, onsets = transitions(stick)  # stick -> slip, slip -> stick
+    if not stick.any():
+        raise StickslipError(f"{source}: no stick-slip: the bit speed never falls below "
+                             f"{stick_level * omega:.3g} rad/s (stick level {stick_level:g} x the top "
+                             f"speed {omega:.3g} rad/s; its least is {np.nanmin(speed):.3g}): the "
+                             "record has no cycles to cut")
     if breakaways.size - 1 < min_cycles:
         raise StickslipError(f"{source}: too short: {max(breakaways.size - 1, 0)} complete "
                              f"stick-slip cycles found, need at least {min_cycles} (top speed "

@@ -67,6 +67,12 @@ BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0,
 # law (a2 < 0: the torque falls from rest), there with a3 = r + WEAKENING_EDGE a2^2, r >= 0, so
 # that every iterate keeps a2 > -2 sqrt(a3) (laws.weakening_ok)
 WEAKENING_EDGE = 0.25 * (1.0 + 1e-6)
+# g1 and g2 are called weakly identified where a saturating tanh's residual sd is not below
+# 0.95 x the linear product's: the residuals are correlated over a cycle (the torque's
+# fluctuation), so a 1 % better fit (the reference record: 396 against 401 N m, g1 0.074 against
+# the truth's 1.95) is little evidence
+SATURATION_MARGIN = 0.95
+MIN_CLUSTERS = 5  # cycles below which the intervals take the residuals as independent
 WEAKENING_MARGIN = 0.9  # the weakening branch is taken where its residual sd is below 0.9 x the hump's
 
 
@@ -82,7 +88,34 @@ def law_point(p, branch):
     return x, jac
 
 
-def _fit(kind, w, a, torque, a1, starts, branch="hump"):
+def cluster_covariance(jac, resid, clusters, fallback):
+    """The least squares' covariance robust to residuals correlated within a cluster (a
+    stick-slip cycle: the torque's fluctuation is), the sandwich
+    ``(J'J)^-1 (sum_c u_c u_c') (J'J)^-1 C / (C - 1)``, ``u_c = J_c' r_c`` (Liang and Zeger
+    1986); ``fallback`` (the independent residuals' covariance) below MIN_CLUSTERS clusters."""
+    labels, index = np.unique(clusters, return_inverse=True)
+    if labels.size < MIN_CLUSTERS:
+        return fallback
+    scores = np.zeros((labels.size, jac.shape[1]))
+    np.add.at(scores, index, jac * resid[:, None])
+    try:
+        bread = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return fallback
+    return labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread
+
+
+def interval_multiplier(n_clusters: int | None) -> float:
+    """The 97.5 % point of Student's t with C - 1 degrees of freedom (C clusters), or of the
+    normal without clusters."""
+    from scipy import stats
+
+    if n_clusters is None or n_clusters < MIN_CLUSTERS:
+        return float(stats.norm.ppf(0.975))
+    return float(stats.t.ppf(0.975, n_clusters - 1))
+
+
+def _fit(kind, w, a, torque, a1, starts, branch="hump", clusters=None):
     names, model = MODELS[kind]
     lower = [BOUNDS[n][0] for n in names]
     upper = [BOUNDS[n][1] for n in names]
@@ -111,8 +144,15 @@ def _fit(kind, w, a, torque, a1, starts, branch="hump"):
     except np.linalg.LinAlgError:
         cov = np.full((p.size, p.size), np.nan)
     if to_law is not None:
-        cov = to_law @ cov @ to_law.T
-    return dict(zip(names, p.tolist())), cov, float(np.sqrt(s2)), names
+        cov_law = lambda c: to_law @ c @ to_law.T  # noqa: E731
+    else:
+        cov_law = lambda c: c  # noqa: E731
+    fitted = dict(zip(names, p.tolist())), cov_law(cov), float(np.sqrt(s2)), names
+    if clusters is None:
+        return fitted
+    # with clusters: the cycle-robust covariance in place, the independent one after (the
+    # identifiability rules read the problem's geometry from it, as before)
+    return fitted[0], cov_law(cluster_covariance(jac, resid, clusters, cov)), fitted[2], names, fitted[1]
 
 
 def weakening_starts(kind, w, torque):
@@ -133,13 +173,14 @@ def weakening_starts(kind, w, torque):
     return out
 
 
-def _fit_branches(kind, w, a, torque, a1, starts):
+def _fit_branches(kind, w, a, torque, a1, starts, clusters=None):
     """The branch's fit, the branch and both branches' residual sd: the weakening branch only
     where it fits clearly better (residual sd below ``WEAKENING_MARGIN`` x the hump's). On
     records of the seed's law whose slip speeds lie past the hump's peak the two fit alike
     (within 0.1 %, seen on 2 of 16 such records), and the seed's hump is kept."""
-    hump = _fit(kind, w, a, torque, a1, starts)
-    weak = _fit(kind, w, a, torque, a1, weakening_starts(kind, w, torque), branch="weakening")
+    hump = _fit(kind, w, a, torque, a1, starts, clusters=clusters)
+    weak = _fit(kind, w, a, torque, a1, weakening_starts(kind, w, torque), branch="weakening",
+                clusters=clusters)
     sds = {"hump": hump[2], "weakening": weak[2]}
     return (weak, "weakening", sds) if weak[2] < WEAKENING_MARGIN * hump[2] else (hump, "hump", sds)
 
@@ -233,10 +274,12 @@ class LawIdentification:
         check(self.slip_samples_ >= 10, "slip samples", self.slip_samples_,
               "number at least 10 (the record has too little slip phase to fit a law)")
         w, a, torque = w_all[slip], a_all[slip], t_all[slip]
+        cycle = np.searchsorted(seg.starts, np.flatnonzero(slip), side="right") - 1
         check_slip_torque(torque, record.attrs.get("source", "record"))
         if w.size > MAX_FIT_SAMPLES:  # the fit's cost is linear in the samples: thin evenly
             keep = np.linspace(0, w.size - 1, MAX_FIT_SAMPLES).round().astype(int)
-            w, a, torque = w[keep], a[keep], torque[keep]
+            w, a, torque, cycle = w[keep], a[keep], torque[keep], cycle[keep]
+        self.interval_cycles_ = int(np.unique(cycle).size)
         self.fit_samples_ = int(w.size)
         identifiability = {"a1": f"held at {self.a1:g} (tanh(a1 w) = 1 to 1e-6 over the slip "
                                  f"phase: min |a1 w| = {np.min(np.abs(self.a1 * w)):.3g})"}
@@ -250,8 +293,9 @@ class LawIdentification:
                                      "speeds, accelerations or torques are too large to fit "
                                      f"(max |torque| {np.max(np.abs(torque)):.3g} N m)") from None
         try:
-            (params, cov, sd, names), branch, self.branch_residual_std_ = _fit_branches(
-                kind, w, a, torque, self.a1, _starts(kind, torque, rng, self.n_starts))
+            (params, cov, sd, names, cov_independent), branch, self.branch_residual_std_ = _fit_branches(
+                kind, w, a, torque, self.a1, _starts(kind, torque, rng, self.n_starts),
+                clusters=cycle)
         except (ValueError, np.linalg.LinAlgError) as err:
             raise StickslipError(f"{record.attrs.get('source', 'record')}: the least-squares fit "
                                  f"failed ({str(err).splitlines()[0]})") from None
@@ -259,16 +303,24 @@ class LawIdentification:
             g2a = float(np.percentile(np.abs(params["g2"] * a), 95))
             i, j = names.index("g1"), names.index("g2")
             with np.errstate(invalid="ignore"):
-                corr = cov[i, j] / np.sqrt(cov[i, i] * cov[j, j])
+                corr = cov_independent[i, j] / np.sqrt(cov_independent[i, i] * cov_independent[j, j])
             self.g2a_p95_ = g2a
+            linear = _fit("hysteretic_linear", w, a, torque, self.a1, _starts(
+                "hysteretic_linear", torque, rng, self.n_starts) if branch == "hump" else
+                weakening_starts("hysteretic_linear", w, torque), branch=branch, clusters=cycle)
+            self.linear_residual_std_ = float(linear[2])
             if g2a < LINEAR_TANH or not np.isfinite(corr) or abs(corr) > 0.98:
                 why = (f"95th percentile of |g2 a| = {g2a:.3g} < {LINEAR_TANH}, tanh is linear there"
                        if g2a < LINEAR_TANH else f"corr(g1, g2) = {corr:.3f}")
                 kind = "hysteretic_linear"
-                params, cov, sd, names = _fit(kind, w, a, torque, self.a1, _starts(
-                    kind, torque, rng, self.n_starts) if branch == "hump" else
-                    weakening_starts(kind, w, torque), branch=branch)
+                params, cov, sd, names = linear[:4]
                 identifiability["g1"] = identifiability["g2"] = f"only the product g1*g2 ({why})"
+            elif sd > SATURATION_MARGIN * linear[2]:
+                identifiability["g1"] = identifiability["g2"] = (
+                    f"weakly identified: the linear product g1*g2 = {linear[0]['g1g2']:.3g} fits "
+                    f"almost as well (residual sd {linear[2]:.4g} against {sd:.4g}, within "
+                    f"{100 * (1 - SATURATION_MARGIN):.0f} %), so g1 and g2 apart rest on that "
+                    f"difference; g1*g2 here {params['g1'] * params['g2']:.3g}")
             else:
                 identifiability["g1"] = identifiability["g2"] = "identified"
         sd_est = np.sqrt(np.clip(np.diag(cov), 0, None))
@@ -282,7 +334,7 @@ class LawIdentification:
             identifiability.setdefault(name, "identified")
         self.correlation_ = {a: {b: float(corr[i, j]) for j, b in enumerate(names)}
                              for i, a in enumerate(names)}
-        half = 1.96 * np.sqrt(np.clip(np.diag(cov), 0, None))
+        half = interval_multiplier(self.interval_cycles_) * np.sqrt(np.clip(np.diag(cov), 0, None))
         self.kind_, self.branch_ = kind, branch
         if branch == "weakening":
             identifiability["a2"] = (identifiability.get("a2", "identified")

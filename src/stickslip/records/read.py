@@ -271,7 +271,7 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     dropped = _non_finite(reading, nan)
     time, step = _uniform_time(reading, resample, dropped)
     rate = 1.0 / step
-    warned = _rpm_warning(path, reading.columns, speed_unit)
+    warned = _rpm_warning(path, reading.columns, speed_unit) + _step_warning(path, step)
     glitches = _glitches(reading, time, rate, clean)
     columns = reading.columns
     data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
@@ -446,6 +446,20 @@ def _rpm_warning(path, columns, speed_unit) -> list[str]:
         return []
     message = (f"{path}: bit_speed reaches {top:.4g} 'rad/s' ({top * 30 / math.pi:.0f} rpm)"
                "; it looks like rpm: pass --speed-unit rpm if so")
+    warnings.warn(message, stacklevel=3)
+    return [message]
+
+
+SLOW_STEP = 1.0  # s; a record sampled more slowly than this is more likely in ms than in s
+
+
+def _step_warning(path, step: float) -> list[str]:
+    """A warning when the time step looks like milliseconds (drilling records sample at
+    1-1000 Hz)."""
+    if step <= SLOW_STEP:
+        return []
+    message = (f"{path}: column time steps by {step:g} s (a {1 / step:.3g} Hz record); it "
+               "looks like milliseconds: the time column must be in seconds")
     warnings.warn(message, stacklevel=3)
     return [message]
 

@@ -1,0 +1,64 @@
+"""How often identify's 95 % intervals hold the law that made the record.
+
+Records of the seed's hysteretic law with the reference recipe (a lognormal Ornstein-Uhlenbeck
+torque fluctuation inside the dynamics, white sensor noise; ``stickslip.reference``), each
+identified by least squares. The intervals are counted twice: as the independent residuals'
+(``s^2 (J'J)^-1``, normal quantile) and as identify's, robust to residuals correlated within a
+cycle (the cluster sandwich, Student's t with C - 1 degrees of freedom).
+
+    python experiments/identify_coverage.py [--records 20] [--duration 300]
+"""
+
+import argparse
+
+import numpy as np
+
+from stickslip.identify import least_squares as ls
+from stickslip.records.read import record_from_arrays
+from stickslip.reference import make_record
+from stickslip.schema import SEED_VALUES
+
+TRUTH = {"a0": SEED_VALUES["a0"], "a2": SEED_VALUES["a2"], "a3": SEED_VALUES["a3"],
+         "g1g2": SEED_VALUES["g1"] * SEED_VALUES["g2"]}
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--records", type=int, default=20)
+    parser.add_argument("--duration", type=float, default=300.0)
+    args = parser.parse_args()
+    held = {"independent": dict.fromkeys(TRUTH, 0), "cluster": dict.fromkeys(TRUTH, 0)}
+    widths = {"independent": [], "cluster": []}
+    real_cluster = ls.cluster_covariance
+    n = 0
+    for seed in range(1, args.records + 1):
+        frame = make_record(duration=args.duration, seed=1000 + seed)
+        record = record_from_arrays(frame.time.values, frame.bit_speed.values,
+                                    frame.bit_torque.values, frame.top_speed.values)
+        for name in held:
+            ls.cluster_covariance = real_cluster if name == "cluster" else \
+                (lambda jac, resid, clusters, fallback: fallback)
+            fit = ls.LawIdentification(law="hysteretic", per_cycle=False).fit(record)
+            if name == "independent":  # the normal quantile of the old intervals
+                scale = ls.interval_multiplier(None) / ls.interval_multiplier(fit.interval_cycles_)
+                lo_hi = {k: (fit.parameters_[k] - scale * (fit.parameters_[k] - v[0]),
+                             fit.parameters_[k] + scale * (v[1] - fit.parameters_[k]))
+                         for k, v in fit.intervals_.items()}
+            else:
+                lo_hi = fit.intervals_
+            for k, truth in TRUTH.items():
+                if k in lo_hi:
+                    held[name][k] += int(lo_hi[k][0] <= truth <= lo_hi[k][1])
+            widths[name].append((lo_hi["a0"][1] - lo_hi["a0"][0]) / TRUTH["a0"])
+        ls.cluster_covariance = real_cluster
+        n += 1
+        print(f"record {seed}: {fit.interval_cycles_} cycles, kind {fit.kind_}; a0 {fit.parameters_['a0']:.0f}"
+              f" [{fit.intervals_['a0'][0]:.0f}, {fit.intervals_['a0'][1]:.0f}]", flush=True)
+    print(f"{n} records of {args.duration:g} s (truth: " + ", ".join(f"{k} {v:.4g}" for k, v in TRUTH.items()) + ")")
+    for name in held:
+        print(f"  {name:12s} intervals hold the truth: " + ", ".join(f"{k} {v}/{n}" for k, v in held[name].items())
+              + f"; a0's interval width, median {100 * np.median(widths[name]):.2f} % of a0")
+
+
+if __name__ == "__main__":
+    main()
