@@ -363,3 +363,51 @@ def test_a_pi_drives_gain_is_a_structural_unknown_only_with_a_pi_drive():
     # the calibrated model: the drive's inertia scales with every other inertia, kp is written
     written = structure_at(pi, {"inertia_scale": 2.0, "drive_kp": 5e4})["top_drive"]
     assert written == {"model": "pi", "inertia": 5800.0, "kp": 5e4, "ki": 100e3}
+
+
+def test_an_interrupted_calibration_resumes_from_its_finished_rounds_with_the_same_bits(tmp_path, monkeypatch):
+    from stickslip.identify import calibration as calibration_module
+
+    config = load_config(example_config_path())
+    record = _truth_record(30.0, seed=1)
+    settings = dict(simulations_per_round=96, max_rounds=3, n_jobs=1, seed=4, progress=False)
+    whole = Calibration(config, **settings).fit(record)
+
+    real = calibration_module._parallel_simulate
+    calls = []
+
+    def stopping(setup, theta, entropy, keys, n_jobs, want_series=False):
+        calls.append(keys[0][0])
+        if keys[0][0] == 2:  # the third round: interrupted as by Ctrl-C
+            raise KeyboardInterrupt
+        return real(setup, theta, entropy, keys, n_jobs, want_series)
+
+    kept = tmp_path / "m.rounds.npz"
+    monkeypatch.setattr(calibration_module, "_parallel_simulate", stopping)
+    with pytest.raises(KeyboardInterrupt):
+        Calibration(config, checkpoint=kept, **settings).fit(record)
+    assert kept.is_file() and calls == [0, 1, 2]
+    monkeypatch.setattr(calibration_module, "_parallel_simulate", real)
+    resumed_calls = []
+    monkeypatch.setattr(calibration_module, "_parallel_simulate",
+                        lambda setup, theta, entropy, keys, n_jobs, want_series=False:
+                        resumed_calls.append(keys[0][0]) or real(setup, theta, entropy, keys, n_jobs, want_series))
+    resumed = Calibration(config, checkpoint=kept, **settings).fit(record)
+    assert resumed_calls[0] == 2  # rounds 0 and 1 read back, not run again
+    assert np.array_equal(resumed.samples_, whole.samples_)
+    resumed.forget_checkpoint()
+    assert not kept.exists()
+
+
+def test_round_cache_refuses_another_calibrations_file_and_other_parameters(tmp_path):
+    from stickslip.identify.checkpoint import RoundCache
+
+    path = tmp_path / "r.npz"
+    z, s = np.arange(6.0).reshape(3, 2), np.ones((3, 4))
+    RoundCache(path, "key-a").put(0, z, s)
+    again = RoundCache(path, "key-a")
+    assert np.array_equal(again.get(0, z), s) and again.get(0, z + 1e-12) is None
+    other = RoundCache(path, "key-b")
+    assert other.stale and not other.rounds
+    path.write_bytes(b"not a npz file")
+    assert RoundCache(path, "key-a").stale

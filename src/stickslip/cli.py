@@ -394,7 +394,9 @@ def cmd_calibrate(args) -> None:
 
     args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
     samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
+    rounds_kept = Path(args.out).with_name(Path(args.out).stem + ".rounds.npz")
     _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
+                          ("--out (its finished rounds)", str(rounds_kept)),
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES)
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
@@ -430,7 +432,14 @@ def cmd_calibrate(args) -> None:
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
-                      structure=structure).fit(record)
+                      structure=structure, checkpoint=rounds_kept)
+    try:
+        cal.fit(record)
+    except KeyboardInterrupt:
+        if rounds_kept.is_file():
+            print(f"stickslip calibrate: the finished rounds are kept in {rounds_kept}; the same "
+                  "command resumes from them", file=sys.stderr)
+        raise
     model, samples = cal.write_model(args.out)
     summary = {**cal.summary(), "record": str(args.record), "model": str(model),
                "posterior_samples": str(samples)}
@@ -441,6 +450,7 @@ def cmd_calibrate(args) -> None:
         from stickslip.identify.calibration_report import write_report
 
         write_report(cal, record, args.report)
+    cal.forget_checkpoint()  # every output written: the rounds are no longer needed
     shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
                       for k, v in summary["posterior"].items())
     print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "

@@ -705,8 +705,9 @@ class Calibration:
 
     def __init__(self, config, *, simulations_per_round: int = 384, max_rounds: int = 6,
                  predictive: int = 200, posterior_size: int = 4000, n_jobs: int = 1,
-                 seed: int = 0, progress: bool = True, structure: tuple = ()):
+                 seed: int = 0, progress: bool = True, structure: tuple = (), checkpoint=None):
         self.config = config
+        self.checkpoint = checkpoint  # a file keeping the finished rounds (resume), or None
         self.structure = tuple(structure)
         self.simulations_per_round = simulations_per_round
         self.max_rounds = max_rounds
@@ -821,6 +822,7 @@ class Calibration:
               "(three simulations per coefficient of the quadratic emulator)")
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
+        self._open_checkpoint(setup, prior, s_obs, say)
         post_z = self._rounds(setup, prior, start, s_obs, rng, say)
         keep = rng.choice(post_z.shape[0], size=self.posterior_size,
                           replace=post_z.shape[0] < self.posterior_size)
@@ -845,6 +847,31 @@ class Calibration:
             settled=self.settled_, pooled_rounds=self.pooled_rounds_)
         return self
 
+    def _open_checkpoint(self, setup, prior, s_obs, say):
+        from stickslip.identify.checkpoint import RoundCache, fingerprint
+
+        key = fingerprint(setup, prior.names, prior.lower, prior.upper, s_obs, self.seed,
+                          self.simulations_per_round, self.structure)
+        self._cache = RoundCache(self.checkpoint, key)
+        if self._cache.rounds:
+            say(f"[calibrate] {len(self._cache.rounds)} finished round(s) found in "
+                f"{self.checkpoint}: reused where the rounds draw the same parameters")
+        elif self._cache.stale:
+            say(f"[calibrate] {self.checkpoint} holds another calibration's rounds: replaced")
+
+    def _round_summaries(self, setup, prior, z_new, r, say):
+        """Round ``r``'s summaries: kept from an interrupted run, else simulated and kept."""
+        cache = getattr(self, "_cache", None)
+        s_new = cache.get(r, z_new) if cache is not None else None
+        if s_new is not None:
+            say(f"[calibrate] round {r + 1}: its {z_new.shape[0]} simulations found done")
+            return s_new
+        s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed,
+                                         [(r, i) for i in range(z_new.shape[0])], self.n_jobs)
+        if cache is not None:
+            cache.put(r, z_new, s_new)
+        return s_new
+
     def _rounds(self, setup, prior, start, s_obs, rng, say):
         """Simulate, emulate, sample; repeat where the posterior lies until it settles.
         Returns the last round's posterior draws on the z scale."""
@@ -855,8 +882,7 @@ class Calibration:
         self.settled_ = False
         for r in range(self.max_rounds):
             z_new = _propose(r, n, z_start, mean, cov, prior, rng)
-            s_new, _, _ = _parallel_simulate(setup, prior.from_z(z_new), self.seed,
-                                             [(r, i) for i in range(n)], self.n_jobs)
+            s_new = self._round_summaries(setup, prior, z_new, r, say)
             z_all.append(z_new), s_all.append(s_new)
             z, s = np.vstack(z_all), np.vstack(s_all)
             good = np.all(np.isfinite(s), axis=1)
@@ -936,6 +962,12 @@ class Calibration:
 
     def model_config(self, samples_name: str):
         return self.result_.model_config(samples_name)
+
+    def forget_checkpoint(self) -> None:
+        """Remove the file of finished rounds (once every output is written)."""
+        cache = getattr(self, "_cache", None)
+        if cache is not None:
+            cache.remove()
 
     def write_model(self, path) -> tuple:
         return self.result_.write_model(path)
