@@ -400,7 +400,7 @@ def test_an_interrupted_calibration_resumes_from_its_finished_rounds_with_the_sa
 
 
 def test_round_cache_refuses_another_calibrations_file_and_other_parameters(tmp_path):
-    from stickslip.identify.checkpoint import RoundCache
+    from stickslip.checkpoint import RoundCache
 
     path = tmp_path / "r.npz"
     z, s = np.arange(6.0).reshape(3, 2), np.ones((3, 4))

@@ -281,6 +281,29 @@ def test_sensitivity_small_and_its_errors(tmp_path):
         sensitivity(small_config(), samples=8)
 
 
+def test_sensitivity_takes_its_finished_batches_from_its_checkpoint(tmp_path, monkeypatch):
+    sensitivity_module = importlib.import_module("stickslip.maps.sensitivity")
+
+    config = parse_config(SHORT.format(duration=4.0) + "[model]\nmodes = 3\n" + A0_GAMMA.format(cv=0.2)
+                          + FLUCT, "<t>")
+    kept = tmp_path / "s.runs.npz"
+    whole = sensitivity(config, samples=8, seed=1, batch_size=8, checkpoint=kept)
+    real = sensitivity_module.run_tasks
+    ran = []
+
+    def counting(function, tasks, **kw):
+        ran.extend(t[-1] for t in tasks)
+        return real(function, tasks, **kw)
+
+    monkeypatch.setattr(sensitivity_module, "run_tasks", counting)
+    again = sensitivity(config, samples=8, seed=1, batch_size=8, checkpoint=kept)
+    assert ran == []  # every batch read back
+    for name in ("run_torque_mean", "run_period", "status", "total_order"):
+        np.testing.assert_array_equal(again[name].values, whole[name].values)
+    other = sensitivity(config, samples=8, seed=2, batch_size=8, checkpoint=kept)  # another seed
+    assert ran == [0, 8, 16, 24] and not np.array_equal(other.design.values, whole.design.values)
+
+
 # -- command line ----------------------------------------------------------------------------
 def test_cli_map_and_sensitivity(tmp_path, capsys):
     cfg = tmp_path / "c.toml"

@@ -678,7 +678,9 @@ def cmd_sensitivity(args) -> None:
     from stickslip.maps.figures import SENSITIVITY_FILES, write_sensitivity_report
     from stickslip.maps.sensitivity import sensitivity
 
-    _guard_outputs(args, [("--out", args.out), ("--report/", args.report)], SENSITIVITY_FILES)
+    runs_kept = Path(args.out).with_name(Path(args.out).stem + ".runs.npz")
+    _guard_outputs(args, [("--out", args.out), ("--out (its finished runs)", str(runs_kept)),
+                          ("--report/", args.report)], SENSITIVITY_FILES)
     check(4 <= args.samples <= 2**24 and args.samples & (args.samples - 1) == 0, "--samples",
           args.samples, "be a power of 2 in [4, 2^24] (the Sobol' base sample)")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0")
@@ -689,13 +691,19 @@ def cmd_sensitivity(args) -> None:
     try:
         ds = sensitivity(config, samples=args.samples, seed=args.seed, n_jobs=args.jobs,
                          resamples=args.resamples, backend=args.backend,
-                         progress=not args.no_progress)
+                         progress=not args.no_progress, checkpoint=runs_kept)
+    except KeyboardInterrupt:
+        if runs_kept.is_file():
+            print(f"stickslip sensitivity: the finished runs are kept in {runs_kept}; the same "
+                  "command resumes from them", file=sys.stderr)
+        raise
     finally:
         if client is not None:
             client.close()
     _to_netcdf(ds, args.out)
     if args.report:
         write_sensitivity_report(ds, args.report)
+    runs_kept.unlink(missing_ok=True)  # every output written
     st = ds.total_order.max("indicator").values
     lead = ", ".join(f"{p} {v:.2f}" if np.isfinite(v) else f"{p} n/a"
                      for p, v in zip(ds.parameter.values, st))

@@ -848,7 +848,7 @@ class Calibration:
         return self
 
     def _open_checkpoint(self, setup, prior, s_obs, say):
-        from stickslip.identify.checkpoint import RoundCache, fingerprint
+        from stickslip.checkpoint import RoundCache, fingerprint
 
         key = fingerprint(setup, prior.names, prior.lower, prior.upper, s_obs, self.seed,
                           self.simulations_per_round, self.structure)

@@ -23,6 +23,7 @@ import time as _time
 
 import numpy as np
 
+from stickslip.checkpoint import RoundCache, fingerprint
 from stickslip.config.parse import RANDOM_PARAMETERS, Config
 from stickslip.config.write import write_config
 from stickslip.cycles.indicators import INDICATORS, indicators
@@ -135,9 +136,19 @@ def run_rows(text: str, source: str, seed: int, names: tuple, rows: np.ndarray,
     return {"indicators": ind, "status": res["status"], "start": start}
 
 
+def _packed(result: dict) -> np.ndarray:
+    """A batch's indicators and status as one array (rows x (indicators + 1)), to be kept."""
+    return np.column_stack([result["indicators"][k] for k in INDICATORS] + [result["status"]])
+
+
+def _unpacked(kept: np.ndarray, start: int) -> dict:
+    return {"start": start, "indicators": {k: kept[:, i] for i, k in enumerate(INDICATORS)},
+            "status": kept[:, -1].astype(np.int8)}
+
+
 def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
                 batch_size: int = 256, resamples: int = 200, transient: float | None = None,
-                progress: bool = False, backend: str = "auto"):
+                progress: bool = False, backend: str = "auto", checkpoint=None):
     """First-order and total Sobol indices of every indicator to every uncertain input.
 
     Parameters
@@ -148,6 +159,9 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
         SALib's base sample size N (a power of 2, >= 4): ``N (D + 2)`` runs.
     seed : int
         Seeds the design's scrambling, the fluctuation paths and the bootstrap.
+    checkpoint : path, optional
+        A file keeping the finished batches (written after each): a rerun with the same
+        config, samples and seed takes them from it (an interrupted run resumes).
 
     Returns
     -------
@@ -177,16 +191,23 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
     tasks = [(text, config.source, seed, names, design[a:b], transient, a)
              for a, b in zip(edges[:-1], edges[1:])]
     bar = None
-    results = []
+    cache = RoundCache(checkpoint, fingerprint(text, seed, names, float(transient), samples,
+                                               batch_size), chained=False)
+    kept = {t[-1]: cache.get(t[-1], t[4]) for t in tasks}  # batch start -> its kept result
+    results = [_unpacked(v, a) for a, v in kept.items() if v is not None]
+    tasks = [t for t in tasks if kept[t[-1]] is None]
     _prepared(text, config.source)  # the model and the fluctuation's expansion, inherited by forked workers
     running = run_tasks(run_rows, tasks, backend=backend, n_jobs=n_jobs)
     try:
         for res in running:
             results.append(res)
+            cache.put(res["start"], design[res["start"]:res["start"] + res["status"].size], _packed(res))
             if progress:  # the bar's thread starts after the workers are forked
                 from tqdm import tqdm
 
-                bar = bar or tqdm(total=design.shape[0], unit="run", desc="sensitivity")
+                done = sum(r["status"].size for r in results)
+                bar = bar or tqdm(total=design.shape[0], unit="run", desc="sensitivity",
+                                  initial=done - res["status"].size)
                 bar.update(res["status"].size)
     finally:
         running.close()  # on Ctrl-C too: the workers are stopped now

@@ -1,8 +1,9 @@
-"""The calibration's finished rounds kept on disk, so that an interrupted ``calibrate`` resumes.
+"""Finished work kept on disk, so that an interrupted ``calibrate`` or ``sensitivity`` resumes:
+the calibration's rounds, the sensitivity design's batches.
 
 A round is reused only where the rerun draws the very same parameters for it (the same
-record, config, seed and budget replay the same random path), so a resumed calibration gives
-the bits of an uninterrupted one and nothing of another calibration is mixed in."""
+record, config, seed and budget replay the same random path), so a resumed run gives the
+bits of an uninterrupted one and nothing of another run is mixed in."""
 
 from __future__ import annotations
 
@@ -26,9 +27,10 @@ class RoundCache:
     """Rounds ``r -> (z, s)`` (the drawn parameters on the z scale, their summaries) in one
     ``.npz`` file, written after each round (atomically: a kill leaves the last whole file)."""
 
-    def __init__(self, path, key: str):
+    def __init__(self, path, key: str, chained: bool = True):
         self.path = Path(path) if path else None
         self.key = key
+        self.chained = chained  # a round follows from the earlier ones (calibration), or not
         self.rounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.stale = False  # a file of another calibration (or unreadable): replaced, not used
         if self.path is None or not self.path.is_file():
@@ -52,7 +54,8 @@ class RoundCache:
         return kept[1]
 
     def put(self, r: int, z: np.ndarray, s: np.ndarray) -> None:
-        self.rounds = {k: v for k, v in self.rounds.items() if k < r}  # later rounds follow from it
+        if self.chained:  # the later rounds followed from the one replaced
+            self.rounds = {k: v for k, v in self.rounds.items() if k < r}
         self.rounds[r] = (np.array(z), np.array(s))
         if self.path is None:
             return
