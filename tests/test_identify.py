@@ -168,8 +168,15 @@ def test_a_saturating_fit_barely_better_than_the_linear_product_is_called_weak()
 
     from stickslip.records.read import load_record
 
+    # the reference record (the seed's law, g2 a within tanh's linear range): a saturating
+    # tanh fits 1 % better (g1 0.074 against the truth's 1.95); only the product is reported
     rec = load_record(Path(__file__).parents[1] / "data" / "field_reference_120rpm.csv")
     ident = LawIdentification(law="hysteretic", per_cycle=False).fit(rec)
     assert ident.interval_cycles_ >= 30
-    if ident.kind_ == "hysteretic":  # the 1 % better saturating fit is not called identified
-        assert ident.identifiability_["g1"].startswith("weakly identified: the linear product g1*g2")
+    assert ident.kind_ == "hysteretic_linear", ident.identifiability_
+    assert "a saturating tanh fits almost as well as the linear product" in ident.identifiability_["g1"]
+    lo, hi = ident.intervals_["g1g2"]
+    assert lo < 1.95 * 3e-3 * 1.2 and hi > 1.95 * 3e-3 * 0.8
+    best = LawIdentification(law="hysteretic", per_cycle=False, saturation_margin=1.0).fit(rec)
+    assert best.kind_ == "hysteretic"  # kept where asked (calibrate's start), but called weak
+    assert best.identifiability_["g1"].startswith("weakly identified: the linear product g1*g2")

@@ -88,11 +88,16 @@ def record_hysteresis(config, record) -> dict:
     least-squares g1 and g2 where the record determines them apart (its accelerations reach
     tanh's saturation: 95th percentile of |g2 a| above 0.3), else the config's; g2 such that
     the product keeps the config's value, which centres the calibration's prior of g1 g2. On
-    the rig g1 = 0.12: the seed's 1.95 doubles the breakaway torque at the rig's accelerations."""
+    the rig g1 = 0.12: the seed's 1.95 doubles the breakaway torque at the rig's accelerations.
+    The best-fitting law is taken (saturation_margin 1): on 30-39 s the saturating tanh fits
+    only 2 % better than the linear product (0.315 against 0.321 N m), so `stickslip identify`
+    alone reports the product; the cap g1 rests on the breakaway, which the product cannot
+    hold."""
     from stickslip.cycles.segmentation import segment
     from stickslip.identify.least_squares import LawIdentification
 
-    ident = LawIdentification(law=config.bit.law, a1=config.bit.a1, per_cycle=False, n_starts=3).fit(
+    ident = LawIdentification(law=config.bit.law, a1=config.bit.a1, per_cycle=False, n_starts=3,
+                              saturation_margin=1.0).fit(
         record, segment(record, omega=config.operation.top_speed))
     if ident.kind_ != "hysteretic":
         return {}
@@ -112,7 +117,8 @@ def least_squares_cycle(config, record, top: float, figure=None) -> dict:
     from stickslip.solver.scheme import simulate
 
     law = config.bit.law
-    fitted = LawIdentification(law=law, a1=config.bit.a1, per_cycle=False, n_starts=3).fit(
+    fitted = LawIdentification(law=law, a1=config.bit.a1, per_cycle=False, n_starts=3,
+                               saturation_margin=1.0).fit(
         record, segment(record, omega=top)).parameters_
     keys = ("a0", "a2", "a3") + (("g1", "g2") if law == "hysteretic" else ())
     config = replace(config, bit={k: float(fitted[k]) for k in keys if k in fitted})

@@ -787,8 +787,10 @@ class Calibration:
         from stickslip.stochastic import estimate_torque_fluctuation
 
         seg = segment(record, omega=self.config.operation.top_speed)
-        ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False,
-                                  n_starts=3).fit(record, seg)
+        # the best-fitting law as the start (its product g1 g2 too), even where tanh's
+        # saturation barely improves the fit
+        ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False, n_starts=3,
+                                  saturation_margin=1.0).fit(record, seg)
         p = ident.parameters_
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values

@@ -67,10 +67,10 @@ BOUNDS = {"a0": (1e-12, np.inf), "a2": (0.0, 1e3), "a3": (0.0, 1e3), "g1": (0.0,
 # law (a2 < 0: the torque falls from rest), there with a3 = r + WEAKENING_EDGE a2^2, r >= 0, so
 # that every iterate keeps a2 > -2 sqrt(a3) (laws.weakening_ok)
 WEAKENING_EDGE = 0.25 * (1.0 + 1e-6)
-# g1 and g2 are called weakly identified where a saturating tanh's residual sd is not below
-# 0.95 x the linear product's: the residuals are correlated over a cycle (the torque's
-# fluctuation), so a 1 % better fit (the reference record: 396 against 401 N m, g1 0.074 against
-# the truth's 1.95) is little evidence
+# g1 and g2 apart only where a saturating tanh's residual sd is below 0.95 x the linear
+# product's: the residuals are correlated over a cycle (the torque's fluctuation), so a 1 %
+# better fit (the reference record: 396 against 401 N m, g1 0.074 against the truth's 1.95,
+# and a2, a3 biased with it) is little evidence (experiments/identify_coverage.py)
 SATURATION_MARGIN = 0.95
 MIN_CLUSTERS = 5  # cycles below which the intervals take the residuals as independent
 WEAKENING_MARGIN = 0.9  # the weakening branch is taken where its residual sd is below 0.9 x the hump's
@@ -231,6 +231,11 @@ class LawIdentification:
         Also fit each cycle alone (spread and confidence interval over cycles).
     rng : int or numpy.random.Generator
         For the random starts.
+    saturation_margin : float
+        g1 and g2 are fitted apart only where the saturating tanh's residual sd is below this
+        times the linear product's (default ``SATURATION_MARGIN``); 1 keeps the best-fitting
+        law whenever tanh reaches saturation (calibrate's start, the rig's hysteresis cap),
+        marked weakly identified where it is not below ``SATURATION_MARGIN`` x it.
 
     Attributes
     ----------
@@ -238,7 +243,8 @@ class LawIdentification:
         Identified parameters (``g1g2`` instead of ``g1, g2`` when only the product is
         determined), ``a1`` included (held).
     intervals_ : dict
-        95 % confidence intervals from the Jacobian of the global fit.
+        95 % confidence intervals from the Jacobian of the global fit, robust to residuals
+        correlated within a cycle (the cluster sandwich over the cycles, Student's t).
     per_cycle_ : dict of ndarray
         Per-cycle estimates (NaN where a cycle's fit failed).
     cycle_intervals_ : dict
@@ -252,7 +258,8 @@ class LawIdentification:
     """
 
     def __init__(self, law: str = "hysteretic", a1: float = HELD_A1, n_starts: int = 6,
-                 per_cycle: bool = True, rng=0):
+                 per_cycle: bool = True, rng=0, saturation_margin: float = None):
+        self.saturation_margin = SATURATION_MARGIN if saturation_margin is None else saturation_margin
         self.law = law
         self.a1 = a1
         self.n_starts = n_starts
@@ -309,9 +316,14 @@ class LawIdentification:
                 "hysteretic_linear", torque, rng, self.n_starts) if branch == "hump" else
                 weakening_starts("hysteretic_linear", w, torque), branch=branch, clusters=cycle)
             self.linear_residual_std_ = float(linear[2])
-            if g2a < LINEAR_TANH or not np.isfinite(corr) or abs(corr) > 0.98:
+            close = (f"a saturating tanh fits almost as well as the linear product: residual sd "
+                     f"{sd:.4g} against {linear[2]:.4g}")
+            if g2a < LINEAR_TANH or not np.isfinite(corr) or abs(corr) > 0.98 \
+                    or sd > self.saturation_margin * linear[2]:
                 why = (f"95th percentile of |g2 a| = {g2a:.3g} < {LINEAR_TANH}, tanh is linear there"
-                       if g2a < LINEAR_TANH else f"corr(g1, g2) = {corr:.3f}")
+                       if g2a < LINEAR_TANH else f"corr(g1, g2) = {corr:.3f}"
+                       if not np.isfinite(corr) or abs(corr) > 0.98
+                       else f"{close}, not below {self.saturation_margin:g} x it")
                 kind = "hysteretic_linear"
                 params, cov, sd, names = linear[:4]
                 identifiability["g1"] = identifiability["g2"] = f"only the product g1*g2 ({why})"
