@@ -387,11 +387,9 @@ MAX_SIMULATIONS_PER_ROUND = 10**6
 CALIBRATE_FILES = ("index.html", "calibration.json", "*.png")  # what --report writes
 
 
-def cmd_calibrate(args) -> None:
-    from stickslip.identify.calibration import Calibration
-    from stickslip.config.parse import load_config
-    from stickslip.config.write import replace
-
+def _calibrate_arguments(args) -> tuple:
+    """calibrate's flags checked before the record is read: the structural unknowns and the
+    file that keeps the finished rounds."""
     args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
     samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
     rounds_kept = Path(args.out).with_name(Path(args.out).stem + ".rounds.npz")
@@ -410,6 +408,15 @@ def cmd_calibrate(args) -> None:
     if twice:
         raise StickslipError(f"--structure {args.structure}: names {', '.join(twice)} more than "
                              "once; give each unknown once")
+    return structure, rounds_kept
+
+
+def cmd_calibrate(args) -> None:
+    from stickslip.identify.calibration import Calibration
+    from stickslip.config.parse import load_config
+    from stickslip.config.write import replace
+
+    structure, rounds_kept = _calibrate_arguments(args)
     record = _record(args)
     from stickslip.identify.calibration_result import TRANSIENT
 
