@@ -245,7 +245,7 @@ def test_calibration_refuses_bad_settings():
     with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         Calibration(config, seed=-1).fit(record)
     short = record.isel(time=slice(0, 100))
-    with pytest.raises(ValueError, match="complete stick-slip cycles found, need at least 2"):
+    with pytest.raises(ValueError, match="no stick-slip: the bit speed never falls below"):
         Calibration(config).fit(short)
 
 
