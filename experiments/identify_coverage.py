@@ -7,6 +7,11 @@ identified by least squares. The intervals are counted twice: as the independent
 cycle (the cluster sandwich, Student's t with C - 1 degrees of freedom).
 
     python experiments/identify_coverage.py [--records 20] [--duration 300]
+    python experiments/identify_coverage.py --bias-sources [--records 4]
+
+``--bias-sources`` instead averages the estimates over the records with each source of error
+switched off in turn (sensor noise on speed or torque, the torque fluctuation), to tell which
+one biases the fit.
 """
 
 import argparse
@@ -15,7 +20,10 @@ import numpy as np
 
 from stickslip.identify import least_squares as ls
 from stickslip.records.read import record_from_arrays
-from stickslip.reference import make_record
+from stickslip.model.bitrock import hysteretic_law
+from stickslip.model.drillstring import field_case
+from stickslip.model.modal import modal_model
+from stickslip.reference import make_record, synthetic_record
 from stickslip.schema import SEED_VALUES
 
 TRUTH = {"a0": SEED_VALUES["a0"], "a2": SEED_VALUES["a2"], "a3": SEED_VALUES["a3"],
@@ -26,7 +34,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=20)
     parser.add_argument("--duration", type=float, default=300.0)
+    parser.add_argument("--bias-sources", action="store_true",
+                        help="mean estimates with each source of error switched off in turn")
     args = parser.parse_args()
+    if args.bias_sources:
+        return bias_sources(args.records, args.duration)
     held = {"independent": dict.fromkeys(TRUTH, 0), "cluster": dict.fromkeys(TRUTH, 0)}
     widths = {"independent": [], "cluster": []}
     real_cluster = ls.cluster_covariance
@@ -58,6 +70,28 @@ def main():
     for name in held:
         print(f"  {name:12s} intervals hold the truth: " + ", ".join(f"{k} {v}/{n}" for k, v in held[name].items())
               + f"; a0's interval width, median {100 * np.median(widths[name]):.2f} % of a0")
+
+
+BIAS_CASES = {"reference recipe": {}, "no speed noise": {"speed_noise": 0.0},
+              "no torque noise": {"torque_noise": 0.0}, "no fluctuation": {"torque_std": 1e-6},
+              "no noise, no fluctuation": {"speed_noise": 0.0, "torque_noise": 0.0, "torque_std": 1e-6}}
+
+
+def bias_sources(records, duration):
+    model, law = modal_model(field_case()), hysteretic_law()
+    print(f"mean estimates over {records} records of {duration:g} s (truth: "
+          + ", ".join(f"{k} {v:.4g}" for k, v in TRUTH.items()) + ")")
+    for name, settings in BIAS_CASES.items():
+        estimates = []
+        for seed in range(1001, 1001 + records):
+            frame = synthetic_record(model, law, duration=duration, seed=seed, **settings)
+            record = record_from_arrays(frame.time.values, frame.bit_speed.values,
+                                        frame.bit_torque.values, frame.top_speed.values)
+            p = ls.LawIdentification(law="hysteretic", per_cycle=False).fit(record).parameters_
+            estimates.append([p["a0"], p["a2"], p["a3"], p.get("g1g2", p.get("g1", np.nan) * p.get("g2", np.nan))])
+        mean = np.mean(estimates, axis=0)
+        print(f"  {name:26s} " + ", ".join(f"{k} {v:.4g} ({100 * (v / TRUTH[k] - 1):+.1f} %)"
+                                             for k, v in zip(TRUTH, mean)), flush=True)
 
 
 if __name__ == "__main__":
