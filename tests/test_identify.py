@@ -88,6 +88,22 @@ def test_identify_cli_json(tmp_path, simulated_record):
     assert "held" in payload["identifiability"]["a1"]
 
 
+def test_identify_notes_the_bias_of_a_large_torque_scatter_only(tmp_path, simulated_record, capsys):
+    path = tmp_path / "rec.nc"
+    simulated_record.drop_vars("bit_acceleration").to_netcdf(path)
+    assert main(["identify", str(path), "--json", str(tmp_path / "a.json")]) == 0
+    assert "note:" not in capsys.readouterr().err  # sensor noise 30 N m: 0.6 % of a0
+    factor = np.exp(0.08 * np.random.default_rng(3).standard_normal(simulated_record.time.size))
+    scattered = simulated_record.drop_vars("bit_acceleration")
+    scattered["bit_torque"] = scattered.bit_torque * factor
+    scattered.to_netcdf(tmp_path / "scattered.nc")
+    assert main(["identify", str(tmp_path / "scattered.nc"), "--json", str(tmp_path / "b.json")]) == 0
+    err = capsys.readouterr().err
+    assert "note: the torque scatters" in err and "calibrate" in err
+    scatter = float(err.split("scatters ")[1].split(" %")[0])
+    assert 5 < scatter < 15  # about 8 % of a torque between a0 and 2 a0
+
+
 @needs_rig
 def test_rig_reversible_fit_is_plausible():
     from stickslip.records.read import load_record

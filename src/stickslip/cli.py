@@ -270,6 +270,15 @@ def cmd_identify(args) -> None:
     for name, why in ident.identifiability_.items():
         if why.startswith("not physical"):
             print(f"warning: {name} {why}", file=sys.stderr)
+    scatter = ident.residual_std_ / abs(ident.parameters_["a0"])
+    if scatter > SCATTER_NOTED:
+        print(f"note: the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
+              "is a fluctuation of the rock's torque, not sensor noise, it biases the fit beyond the "
+              "95 % intervals (8 % on the reference recipe's records: a2 and a3 25 % low on average); stickslip "
+              "calibrate simulates it and gives intervals that hold it", file=sys.stderr)
+
+
+SCATTER_NOTED = 0.02  # identify's residual sd / a0 above which the fluctuation's bias is noted
 
 
 FAILURES_SHOWN = 3  # failed realizations' reasons printed by campaign
