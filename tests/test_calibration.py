@@ -411,3 +411,20 @@ def test_round_cache_refuses_another_calibrations_file_and_other_parameters(tmp_
     assert other.stale and not other.rounds
     path.write_bytes(b"not a npz file")
     assert RoundCache(path, "key-a").stale
+
+
+def test_calibrate_says_when_its_rounds_did_not_settle_and_what_its_own_record_falls_outside(capsys):
+    from stickslip.cli import _calibration_warnings
+
+    check = [{"indicator": "period", "percentile": 40.0, "verdict": "consistent"},
+             {"indicator": "torque_range", "percentile": 100.0,
+              "verdict": "measured above the simulated 95 % band"}]
+    _calibration_warnings({"settled": False, "pooled_rounds": 3, "predictive_check": check,
+                           "rounds": [{"mean_shift_sd": 1.7, "variance_adjusted": ["log_torque_range"]}]})
+    err = capsys.readouterr().err
+    assert "did not settle" in err and "1.7 posterior sd" in err and "last 3 rounds" in err
+    assert "torque_range (percentile 100.0)" in err and "log_torque_range" in err
+    assert "period" not in err.split("own record's")[1].split("in its")[0]
+    _calibration_warnings({"settled": True, "pooled_rounds": 1, "rounds": [{"mean_shift_sd": 0.1}],
+                           "predictive_check": check[:1]})
+    assert capsys.readouterr().err == ""

@@ -470,3 +470,18 @@ def test_sensitivity_runs_on_the_dask_backend(capsys, tmp_path):
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "largest total index per input: a0" in captured.out
+
+
+def test_report_warns_of_a_record_much_shorter_than_the_runs_or_of_another_top_speed(capsys, tmp_path):
+    code, err = run(capsys, "campaign", example_config_path(), "--samples", "2", "--seed", "1",
+                    "--jobs", "1", "--out", tmp_path / "s.zarr", "--no-progress")
+    assert code == 0, err
+    args = ("report", "--campaign", tmp_path / "s.zarr", "--record", RECORD)
+    code, err = run(capsys, *args, "--out", tmp_path / "whole")
+    assert code == 0 and "the campaign's runs" not in err and "another operation" not in err, err
+    code, err = run(capsys, *args, "--start", "0", "--end", "25", "--out", tmp_path / "short")
+    assert code == 0, err
+    assert "spans 25 s, the campaign's runs" in err and "run the campaign at the record's length" in err
+    code, err = run(capsys, *args, "--top-speed", "15.1", "--out", tmp_path / "fast")
+    assert code == 0, err
+    assert "differs from the campaign's [operation] top_speed 12.57 rad/s" in err

@@ -467,11 +467,33 @@ def cmd_calibrate(args) -> None:
 
         write_report(cal, record, args.report)
     cal.forget_checkpoint()  # every output written: the rounds are no longer needed
+    _calibration_warnings(summary)
     shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
                       for k, v in summary["posterior"].items())
     print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "
           f"consistent; {summary['simulations']} simulations in {summary['wall_time_s']:.0f} s; "
           f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
+
+
+def _calibration_warnings(summary: dict) -> None:
+    """What a calibration's summary says that its one-line result does not: rounds that did not
+    settle, and indicators of the record that its own posterior predictive does not hold."""
+    rounds = summary.get("rounds") or [{}]
+    if not summary.get("settled", True):
+        print(f"stickslip calibrate: note: the rounds did not settle (the last moved the posterior "
+              f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "
+              f"is below 0.15): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
+              "draws, which widens it by where the emulator's posterior lies", file=sys.stderr)
+    outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})"
+               for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
+    if outside:
+        adjusted = rounds[-1].get("variance_adjusted") or []
+        print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
+              f"{', '.join(outside)} in its 95 % predictive band"
+              + (f" (summaries it could not reach: {', '.join(adjusted)})" if adjusted else "")
+              + ": the model lacks something the record has, and its bands for these will not "
+              "hold other records either (stickslip diagnose names catalogued effects; --structure "
+              "calibrates the string's stiffness, inertia or damping)", file=sys.stderr)
 
 
 def cmd_demo(args) -> None:

@@ -199,10 +199,36 @@ def _warn_if_runs_are_short(campaign: CampaignData, period: float, name: str) ->
                       "longer ([simulation] duration)", UserWarning, stacklevel=2)
 
 
+TOP_SPEED_MISMATCH = 0.10  # relative difference of the record's and the campaign's top speed warned of
+LENGTH_MISMATCH = 1.5  # runs this many times the record's length after their transient: warned of
+
+
+def _warn_if_record_is_of_another_run(campaign: CampaignData, record, omega: float, name: str) -> None:
+    """A record of another top speed, or much shorter than the runs (whose whole-run indicators
+    then scatter less than the record's): said, since the bands are not of that record."""
+    import warnings
+
+    if np.isfinite(campaign.omega) and abs(omega - campaign.omega) > TOP_SPEED_MISMATCH * abs(campaign.omega):
+        warnings.warn(f"the top speed of {name}, {omega:.4g} rad/s, differs from the campaign's "
+                      f"[operation] top_speed {campaign.omega:.4g} rad/s by more than "
+                      f"{100 * TOP_SPEED_MISMATCH:g} %: the bands are of another operation",
+                      UserWarning, stacklevel=3)
+    span = float(record.time.values[-1] - record.time.values[0]) if record.time.size else 0.0
+    runs = float(campaign.time[-1] - campaign.transient) if campaign.time.size else 0.0
+    if span > 0 and runs > LENGTH_MISMATCH * span:
+        warnings.warn(f"{name} spans {span:.4g} s, the campaign's runs {runs:.4g} s after their "
+                      f"transient: the whole-run indicators of a record that short scatter about "
+                      f"{np.sqrt(runs / span):.2g} times as much as the bands show; run the campaign "
+                      f"at the record's length ([simulation] duration {span + campaign.transient:.4g})",
+                      UserWarning, stacklevel=3)
+
+
 def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
     """The comparison table and distances (see module doc)."""
     omega, measured, measured_cycles = _record_summary(record, omega)
-    _warn_if_runs_are_short(campaign, measured["period"], record.attrs.get("source", "the record"))
+    name = record.attrs.get("source", "the record")
+    _warn_if_runs_are_short(campaign, measured["period"], name)
+    _warn_if_record_is_of_another_run(campaign, record, omega, name)
     noise = sensor_noise(record, omega)
     if campaign.noise is None:
         from stickslip.records.sensor import check_rate

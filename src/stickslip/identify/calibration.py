@@ -923,7 +923,7 @@ class Calibration:
                 self.settled_ = True
                 break
         self.simulations_ = int(sum(len(x) for x in z_all))
-        # not settled: the rounds' posteriors still move by more than their own spread, so
+        # not settled: the rounds' posteriors still move by more than 0.15 of their spread, so
         # the last rounds are pooled (the emulator's uncertainty about where the posterior lies)
         self.pooled_rounds_ = 1 if self.settled_ else min(UNSETTLED_POOL, len(flats))
         return np.vstack(flats[-self.pooled_rounds_:])
