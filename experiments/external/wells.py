@@ -1,0 +1,29 @@
+"""The two external wells (not the project's shipped geometries) and their base truths.
+
+- ``w3km``: a 3.05 km well, 2700 m of 5 1/2" drill pipe (OD 0.140, ID 0.1214 m), 150 m of
+  5 1/2" heavy-weight pipe (ID 0.0825 m) and a heavy BHA of 200 m of 8" collars
+  (OD 0.2032, ID 0.0714 m), at 100 rpm.
+- ``w2km``: a 2.0 km well, 1800 m of 4 1/2" drill pipe (OD 0.1143, ID 0.0972 m) and 200 m of
+  6 1/4" collars (OD 0.1588, ID 0.0714 m), at 80 rpm.
+
+Steel: rho 7850 kg/m^3, G 80 GPa (the project's field case uses 7800 and 85.3 GPa).
+"""
+import math
+
+from simulator import Law, Well
+
+WELLS = {
+    "w3km": Well("w3km", (("drill pipe", 2700.0, 0.1397, 0.1214),
+                          ("heavy-weight pipe", 150.0, 0.1397, 0.0825),
+                          ("collars", 200.0, 0.2032, 0.0714)),
+                 top_speed=100 * 2 * math.pi / 60, density=7850.0, shear_modulus=80.0e9),
+    "w2km": Well("w2km", (("drill pipe", 1800.0, 0.1143, 0.0972),
+                          ("collars", 200.0, 0.1588, 0.0714)),
+                 top_speed=80 * 2 * math.pi / 60, density=7850.0, shear_modulus=80.0e9),
+}
+
+# base truths near (not at) the seed's values; run_chain.py perturbs them per truth seed
+TRUTH_BASE = {
+    "w3km": Law(a0=5200.0, a1=8000.0, a2=3.6, a3=4.5, g1=1.5, g2=3.2e-3),
+    "w2km": Law(a0=4300.0, a1=8000.0, a2=4.5, a3=3.4, g1=1.2, g2=2.8e-3),
+}
