@@ -260,7 +260,16 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                out_acc=out["bit_acceleration"], out_top=out["top_torque"], status=status, lanes=lanes,
                kernel=kernel_name, out_top_speed=out_top_speed, **drive_args, **state, **modal)
     _top_outputs(out, out_top_speed, drive, effects.has_extra, top_speed)
-    out["status"] = _final_status(out, status, unstable)
+    # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
+    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (
+        ("top_torque",) if np.isfinite(out["top_torque"][:, 0]).all() else ())
+    finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
+    status[~finite] = Status.DIVERGED
+    if unstable.any():  # run in their lanes (the others' bits do not depend on them), not kept
+        status[unstable] = Status.DIVERGED
+        for k in ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "top_speed"):
+            out[k][unstable] = np.nan
+    out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
     out["kernel"] = kernel.resolve(kernel_name)
@@ -269,21 +278,6 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
         out["modal_v"] = state["out_modal"][:, :, 1]
         out["model"] = model
     return out
-
-
-def _final_status(out: dict, status: np.ndarray, unstable: np.ndarray) -> np.ndarray:
-    """The kernel's status, with a realization whose outputs hold a non-finite value diverged
-    (whatever the kernel said) and the lag-unstable ones diverged and blanked (they ran in
-    their lanes, which the others' bits do not depend on)."""
-    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (
-        ("top_torque",) if np.isfinite(out["top_torque"][:, 0]).all() else ())
-    finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
-    status[~finite] = Status.DIVERGED
-    if unstable.any():
-        status[unstable] = Status.DIVERGED
-        for k in ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "top_speed"):
-            out[k][unstable] = np.nan
-    return status
 
 
 def _modal_state_output(wanted: bool, kernel_name, n: int, n_out: int, m: int) -> dict:
