@@ -110,9 +110,8 @@ def test_dt_beyond_the_stability_limit_is_refused():
     assert 0 < limit < 0.512e-3
     with pytest.raises(StickslipError, match=r"dt must be <= .* stability limit of the 200 retained"):
         simulate(model, hysteretic_law(), top_speed=OMEGA, duration=1.0)
-    # just inside the limit it runs and stays bounded (g1 lowered: with the seed's, B g1 g2 T_peak
-    # is 16.5 over 200 modes, which the lagged acceleration cannot take)
-    ds = simulate(model, hysteretic_law(g1=0.05), top_speed=OMEGA, duration=1.0, dt=0.9 * limit)
+    # just inside the limit it runs and stays bounded
+    ds = simulate(model, hysteretic_law(), top_speed=OMEGA, duration=1.0, dt=0.9 * limit)
     assert np.all(np.isfinite(ds.bit_speed.values))
 
 
@@ -150,26 +149,3 @@ def test_torque_factor_scales_the_law(field_model):
     before = plain.time.values < 9.97
     np.testing.assert_array_equal(stepped.bit_speed.values[before], plain.bit_speed.values[before])
     assert np.abs(stepped.bit_torque.values[~before] - plain.bit_torque.values[~before]).max() > 100
-
-
-def test_the_lagged_acceleration_is_refused_where_its_loop_gain_reaches_one():
-    """B g1 g2 T_peak: the field case's 30 modes (0.96) run with accelerations of the 10 modes'
-    size; at 40 modes (1.49) the lag's period-2 oscillation had saturated tanh (|a| 309 against
-    29-36 rad/s^2, the torque 2.3 times the law's peak), so a single run is refused, and in a
-    batch only the unstable realization is dropped (diverged), the others' bits unchanged."""
-    from stickslip.solver.scheme import lag_gain
-
-    law = hysteretic_law()
-    m30, m40 = modal_model(field_case(), modes=30), modal_model(field_case(), modes=40)
-    assert 0.9 < lag_gain(m30.bit_compliance, law.parameters) < 1.0 < lag_gain(m40.bit_compliance, law.parameters)
-    ds = simulate(m30, law, top_speed=12.57, duration=40.0)
-    late = ds.time.values > 20
-    assert np.abs(ds.bit_acceleration.values[..., late]).max() < 100.0
-    with pytest.raises(StickslipError, match=r"lagged acceleration is unstable .* 1.49 must be < 1"):
-        simulate(m40, law, top_speed=12.57, duration=2.0)
-    g1 = np.array([0.5, 1.95, 0.8])  # the middle one beyond the limit at 40 modes
-    batch = integrate(m40, hysteretic_law(a0=np.full(3, 4705.8), g1=g1), top_speed=12.57, duration=5.0)
-    assert list(batch["status"]) == [0, 1, 0]
-    assert np.isnan(batch["bit_speed"][1]).all()
-    alone = integrate(m40, hysteretic_law(a0=np.full(1, 4705.8), g1=g1[:1]), top_speed=12.57, duration=5.0)
-    assert np.array_equal(batch["bit_speed"][0], alone["bit_speed"][0])

@@ -28,11 +28,6 @@ step: both stages of step n use the backward difference ``(w_n - w_{n-1}) / dt``
 speed (one tanh per step). ``sign(w)`` is exact in each stage (the root of the stage
 equation has the sign of ``w_b``). The lag makes the hysteretic law first order in dt while
 the reversible law keeps order 2; ``tests/test_solver.py`` shows both converge as dt shrinks.
-The lag is stable only while ``B g1 g2 T < 1`` (:func:`lag_gain`): the term acts like an added
-bit inertia ``T g1 g2`` taken explicitly, and ``B = sum phi_i^2`` grows with the retained modes
-(the field case: 0.30 at 10 modes, 1.5 at 40, where a period-2 oscillation saturates tanh and
-doubles the torque). A realization at or beyond 1 is not run: its status is ``diverged``, and a
-run made only of such realizations is refused with one line.
 
 Output is sampled on the regular grid ``k / output_rate`` by linear interpolation between
 steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed.
@@ -62,7 +57,7 @@ import numpy as np
 from stickslip import __version__
 from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
-from stickslip.model.bitrock.laws import falling_slope, peak_excess
+from stickslip.model.bitrock.laws import falling_slope
 from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
@@ -123,35 +118,6 @@ def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = 
         if c * slope >= 1.0:
             raise StickslipError(f"dt must be < {1.0 / (GAMMA * model.bit_compliance * slope):.4g} s "
                                  f"for the negative friction slope of this law, got {dt:.4g} s")
-
-
-LAG_GAIN_LIMIT = 1.0  # the lagged acceleration's loop gain at which its period-2 mode grows
-
-
-def lag_gain(bit_compliance, law_parameters: dict) -> np.ndarray:
-    """The loop gain ``B |g1 g2| T_peak`` of the hysteretic factor's one-step-lagged
-    acceleration, per realization: a torque change dT moves the next acceleration by -B dT, and
-    the factor turns an acceleration change da into ``T g1 g2 da`` (tanh's slope at most 1;
-    ``T_peak = a0 (1 + peak_excess)``, the reversible law's largest torque)."""
-    p = {k: np.asarray(law_parameters[k], float) for k in ("a0", "a2", "a3", "g1", "g2")}
-    return np.asarray(bit_compliance, float) * np.abs(p["g1"] * p["g2"]) * np.abs(p["a0"]) * (
-        1.0 + peak_excess(p["a2"], p["a3"]))
-
-
-def _lag_unstable(model: ModalModel, modal_batch, params: dict, n: int) -> np.ndarray:
-    """Realizations whose lagged acceleration is unstable (:func:`lag_gain`); a run of only such
-    realizations is refused."""
-    compliance = model.bit_compliance if modal_batch is None else modal_batch.bit_compliance
-    gain = np.broadcast_to(lag_gain(compliance, params), (n,))
-    unstable = gain >= LAG_GAIN_LIMIT
-    if unstable.all():
-        worst = int(np.argmax(gain))
-        raise StickslipError(
-            f"the hysteretic law's lagged acceleration is unstable with these modes: B g1 g2 T_peak "
-            f"= {gain[worst]:.3g} must be < {LAG_GAIN_LIMIT:g} (B = sum phi_bit^2 = "
-            f"{np.broadcast_to(compliance, (n,))[worst]:.4g} 1/(kg m^2) over {model.modes} modes"
-            + (f", realization {worst}" if n > 1 else "") + "); retain fewer modes or lower g1 g2")
-    return unstable
 
 
 def _is_number(x) -> bool:
@@ -234,7 +200,6 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     if modal_batch is None:
         check_time_step(model, dt, params)
     modal = kernel_modes(model, modal_batch, n, dt, params, GAMMA)  # checks a batch's dt too
-    unstable = _lag_unstable(model, modal_batch, params, n)
     drive_args = _drive_arguments(drive, model, n, dt, modal_batch)
     if speed_limit is None:
         speed_limit = 100.0 * max(abs(top_speed), 1.0)
@@ -265,10 +230,6 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
         ("top_torque",) if np.isfinite(out["top_torque"][:, 0]).all() else ())
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
     status[~finite] = Status.DIVERGED
-    if unstable.any():  # run in their lanes (the others' bits do not depend on them), not kept
-        status[unstable] = Status.DIVERGED
-        for k in ("bit_speed", "bit_torque", "bit_acceleration", "top_torque", "top_speed"):
-            out[k][unstable] = np.nan
     out["status"] = status
     out["time"] = np.arange(n_out) / output_rate
     out["parameters"] = params
