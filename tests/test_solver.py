@@ -149,3 +149,28 @@ def test_torque_factor_scales_the_law(field_model):
     before = plain.time.values < 9.97
     np.testing.assert_array_equal(stepped.bit_speed.values[before], plain.bit_speed.values[before])
     assert np.abs(stepped.bit_torque.values[~before] - plain.bit_torque.values[~before]).max() > 100
+
+
+def test_the_lagged_acceleration_warns_where_its_loop_gain_reaches_one(tmp_path, capsys):
+    """B g1 g2 T_peak: the field case's 30 modes (0.96) run with accelerations of the 10 modes'
+    size; at 40 modes (1.49) the lag's period-2 oscillation saturates tanh (|a| about 300
+    against 29-36 rad/s^2) and simulate warns of it."""
+    from stickslip.cli import main
+    from stickslip.config.parse import example_config_path
+    from stickslip.solver.scheme import lag_gain, lag_warning
+
+    law = hysteretic_law()
+    m30, m40 = modal_model(field_case(), modes=30), modal_model(field_case(), modes=40)
+    assert 0.9 < lag_gain(m30.bit_compliance, law.parameters) < 1.0 < lag_gain(m40.bit_compliance, law.parameters)
+    assert lag_warning(m30, law.parameters) is None
+    acc = {}
+    for name, model in (("30", m30), ("40", m40)):
+        ds = simulate(model, law, top_speed=OMEGA, duration=40.0)
+        acc[name] = np.abs(ds.bit_acceleration.values[..., ds.time.values > 20]).max()
+    assert acc["30"] < 100.0 < acc["40"]
+    config = tmp_path / "c.toml"
+    config.write_text(example_config_path().read_text().replace("modes = 10", "modes = 40", 1)
+                      .replace("duration = 60.0", "duration = 1.0", 1))
+    assert main(["simulate", str(config), "--out", str(tmp_path / "r.nc")]) == 0
+    err = capsys.readouterr().err
+    assert "loop gain B g1 g2 T_peak = 1.49 >= 1 with 40 modes" in err and "retain fewer modes" in err

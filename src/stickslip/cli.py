@@ -116,6 +116,16 @@ def cmd_modes(args) -> None:
     print(f"{model.modes} modes, first frequencies {freqs} Hz; wrote {args.json}")
 
 
+def _warn_of_lag(config, verb: str) -> None:
+    """Say where the config's nominal law and modes make the lagged acceleration unstable."""
+    from stickslip.solver.scheme import lag_warning
+
+    if config.bit.law == "hysteretic":
+        text = lag_warning(config.modal_model(), config.bit.build().parameters)
+        if text:
+            print(f"stickslip {verb}: warning: {config.source}: {text}", file=sys.stderr)
+
+
 def cmd_simulate(args) -> None:
     import numpy as np
 
@@ -131,6 +141,7 @@ def cmd_simulate(args) -> None:
     dt = sim.dt if args.dt is None else args.dt
     config.drive_covering(duration, sim.output_rate)
     effects = config.solver_effects()  # its errors name their own table
+    _warn_of_lag(config, "simulate")
     try:
         ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
                       duration=duration, dt=dt, output_rate=sim.output_rate,
@@ -311,6 +322,7 @@ def cmd_campaign(args) -> None:
     from stickslip.config.parse import load_config
 
     config = load_config(args.config)
+    _warn_of_lag(config, "campaign")
     client = _dask_client(args.backend, args.jobs, args.scheduler)
     try:
         summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,

@@ -28,6 +28,11 @@ step: both stages of step n use the backward difference ``(w_n - w_{n-1}) / dt``
 speed (one tanh per step). ``sign(w)`` is exact in each stage (the root of the stage
 equation has the sign of ``w_b``). The lag makes the hysteretic law first order in dt while
 the reversible law keeps order 2; ``tests/test_solver.py`` shows both converge as dt shrinks.
+The lag is stable only while ``B g1 g2 T < 1`` (:func:`lag_gain`): the term acts like an added
+bit inertia ``T g1 g2`` taken explicitly, and ``B = sum phi_i^2`` grows with the retained modes
+(the field case: 0.30 at 10 modes, 0.96 at 30, 1.49 at 40). Beyond 1 a period-2 oscillation can
+grow until tanh saturates, a torque ripple of up to ``g1 sqrt(1 - 1/gain)``: the field case at
+40 modes doubled its peak torque. ``simulate`` and ``campaign`` warn of it (:func:`lag_warning`).
 
 Output is sampled on the regular grid ``k / output_rate`` by linear interpolation between
 steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed.
@@ -57,7 +62,7 @@ import numpy as np
 from stickslip import __version__
 from stickslip.solver import kernel
 from stickslip.model.bitrock import BitRockLaw
-from stickslip.model.bitrock.laws import falling_slope
+from stickslip.model.bitrock.laws import falling_slope, peak_excess
 from stickslip.model.bitrock.effects import SolverEffects
 from stickslip.errors import StickslipError, check
 from stickslip.model.modal import ModalModel
@@ -118,6 +123,27 @@ def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = 
         if c * slope >= 1.0:
             raise StickslipError(f"dt must be < {1.0 / (GAMMA * model.bit_compliance * slope):.4g} s "
                                  f"for the negative friction slope of this law, got {dt:.4g} s")
+
+
+def lag_gain(bit_compliance, law_parameters: dict) -> np.ndarray:
+    """The loop gain ``B |g1 g2| T_peak`` of the hysteretic factor's one-step-lagged
+    acceleration: a torque change dT moves the next acceleration by -B dT, and the factor turns
+    an acceleration change da into ``T g1 g2 da`` (tanh's slope at most 1; ``T_peak = a0 (1 +
+    peak_excess)``, the reversible law's largest torque)."""
+    p = {k: np.asarray(law_parameters[k], float) for k in ("a0", "a2", "a3", "g1", "g2")}
+    return np.asarray(bit_compliance, float) * np.abs(p["g1"] * p["g2"]) * np.abs(p["a0"]) * (
+        1.0 + peak_excess(p["a2"], p["a3"]))
+
+
+def lag_warning(model: ModalModel, law_parameters: dict) -> str | None:
+    """The warning for a lag gain >= 1 (:func:`lag_gain`), or None."""
+    gain = float(np.max(lag_gain(model.bit_compliance, law_parameters)))
+    if gain < 1.0:
+        return None
+    ripple = float(np.max(np.abs(law_parameters["g1"]))) * math.sqrt(1.0 - 1.0 / gain)
+    return (f"the hysteretic law's lagged acceleration has loop gain B g1 g2 T_peak = {gain:.3g} >= 1 "
+            f"with {model.modes} modes (B = {model.bit_compliance:.4g} 1/(kg m^2)): a period-2 "
+            f"oscillation can ripple the torque by up to {100 * ripple:.3g} %; retain fewer modes")
 
 
 def _is_number(x) -> bool:
