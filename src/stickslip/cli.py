@@ -116,14 +116,19 @@ def cmd_modes(args) -> None:
     print(f"{model.modes} modes, first frequencies {freqs} Hz; wrote {args.json}")
 
 
-def _warn_of_lag(config, verb: str) -> None:
-    """Say where the config's nominal law and modes make the lagged acceleration unstable."""
+def _warn_of_lag(config, verb: str, model=None, law=None) -> None:
+    """Say where the config's nominal law and modes make the lagged acceleration unstable
+    (``model`` and ``law``: the config's, where the caller has built them)."""
     from stickslip.solver.scheme import lag_warning
 
-    if config.bit.law == "hysteretic":
-        text = lag_warning(config.modal_model(), config.bit.build().parameters)
-        if text:
-            print(f"stickslip {verb}: warning: {config.source}: {text}", file=sys.stderr)
+    if config.bit.law != "hysteretic":
+        return
+    try:
+        text = lag_warning(model or config.modal_model(), (law or config.bit.build()).parameters)
+    except StickslipError:  # the run itself refuses such a config, naming its table
+        return
+    if text:
+        print(f"stickslip {verb}: warning: {config.source}: {text}", file=sys.stderr)
 
 
 def cmd_simulate(args) -> None:
@@ -141,9 +146,10 @@ def cmd_simulate(args) -> None:
     dt = sim.dt if args.dt is None else args.dt
     config.drive_covering(duration, sim.output_rate)
     effects = config.solver_effects()  # its errors name their own table
-    _warn_of_lag(config, "simulate")
     try:
-        ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
+        model, law = config.modal_model(), config.bit.build()
+        _warn_of_lag(config, "simulate", model, law)
+        ds = simulate(model, law, top_speed=config.operation.top_speed,
                       duration=duration, dt=dt, output_rate=sim.output_rate,
                       config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
@@ -490,11 +496,13 @@ def cmd_calibrate(args) -> None:
 def _calibration_warnings(summary: dict) -> None:
     """What a calibration's summary says that its one-line result does not: rounds that did not
     settle, and indicators of the record that its own posterior predictive does not hold."""
+    from stickslip.identify.calibration import SETTLED_SHIFT_SD
+
     rounds = summary.get("rounds") or [{}]
     if not summary.get("settled", True):
         print(f"stickslip calibrate: note: the rounds did not settle (the last moved the posterior "
               f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "
-              f"is below 0.15): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
+              f"is below {SETTLED_SHIFT_SD:g}): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
               "draws, which widens it by where the emulator's posterior lies", file=sys.stderr)
     outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})"
                for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]

@@ -128,6 +128,7 @@ class Prior:
 
 
 UNSETTLED_POOL = 3  # rounds whose posteriors are pooled when the rounds have not settled
+SETTLED_SHIFT_SD = 0.15  # settled: a round moves the posterior mean by less (posterior sd)
 MISFIT_SD = 3.0  # a summary this many emulator sd from the record: its variance adjusted
 EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static_ratio - 1 alike)
 # structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
@@ -919,11 +920,11 @@ class Calibration:
                 + f", posterior mean {shown}")
             mean, cov = new_mean, new_cov
             flats.append(flat)
-            if r >= 2 and shift < 0.15 and ratio < 0.2:
+            if r >= 2 and shift < SETTLED_SHIFT_SD and ratio < 0.2:
                 self.settled_ = True
                 break
         self.simulations_ = int(sum(len(x) for x in z_all))
-        # not settled: the rounds' posteriors still move by more than 0.15 of their spread, so
+        # not settled: the rounds' posteriors still move by SETTLED_SHIFT_SD of their spread or more, so
         # the last rounds are pooled (the emulator's uncertainty about where the posterior lies)
         self.pooled_rounds_ = 1 if self.settled_ else min(UNSETTLED_POOL, len(flats))
         return np.vstack(flats[-self.pooled_rounds_:])
