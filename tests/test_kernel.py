@@ -322,3 +322,21 @@ def test_a_weakening_law_runs_alike_on_both_kernels_and_static_friction_holds_to
         held = torque[i][w[i] == 0.0]
         assert held.size > 0.1 * w.shape[1]
         assert ratio[i] * 4705.8 * 0.98 < held.max() <= ratio[i] * 4705.8 * (1 + 1e-12)
+
+
+@both
+def test_the_relaxed_lag_gives_the_same_bits_in_every_layout_and_agrees_with_numpy():
+    """40 modes of the field case (loop gain 1.49 for the seed's law, so beta < 1): the C kernel's
+    blocks of 1 and 8 lanes give the same bits, the NumPy kernel the same equations."""
+    from stickslip.solver.scheme import lag_relaxation
+
+    m40 = modal_model(field_case(), modes=40)
+    law = hysteretic_law(g1=np.array([1.95, 1.2, 0.0]), a0=np.array([4705.8, 5200.0, 4705.8]))
+    beta = lag_relaxation(m40.bit_compliance, law.kernel_parameters(3))
+    assert beta[0] < 0.6 and beta[1] < 1.0 and beta[2] == 1.0
+    kw = dict(top_speed=OMEGA, duration=6.0)
+    one, eight = (integrate(m40, law, kernel_name="c", lanes=w, **kw) for w in (1, 8))
+    _assert_same(one, eight)
+    py = integrate(m40, law, kernel_name="numpy", **kw)
+    scale = np.max(np.abs(one["bit_speed"]))
+    assert np.max(np.abs(one["bit_speed"] - py["bit_speed"])) / scale < 1e-9

@@ -30,7 +30,7 @@ _INTS = ("m", "n_real", "n_steps", "n_out", "n_factor", "has_extra", "modal_per_
 _SCALARS = ("top_speed", "dt", "out_dt", "factor_dt", "speed_limit", "top_bit", "gamma", "delta",
             "drive_dt")
 _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", "g1", "g2",
-            "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale",
+            "lag_relax", "factor", "visc", "static_ratio", "tau", "extra_damping", "extra_force", "extra_scale",
             "top_bits", "drive_phi", "drive_kp", "drive_ki", "drive_speed")
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top", "out_top_speed")
 # what the NumPy kernel costs, measured by experiments/bench_solver.py on the project's 2-core
@@ -113,6 +113,8 @@ def run(lanes: int | None = None, kernel: str | None = None, **arrays) -> str:
     # per-realization modal data (omega, damping_ratio, phi, top_row of shape (n_real, m) and
     # top_bits (n_real,)) with modal_per_real=1; without it one modal model for all
     arrays.setdefault("modal_per_real", 0)
+    # the relaxation of the hysteresis's lagged acceleration (1: none, the plain lag)
+    arrays.setdefault("lag_relax", np.ones(int(arrays["n_real"])))
     # the top drive (0 stiff, 1 PI, 2 measured speed); stiff needs none of its arrays
     if not arrays.get("drive", 0):
         for key, value in (("drive", 0), ("n_drive", 1), ("drive_dt", 1.0)):

@@ -354,6 +354,9 @@ class _Run:
         self.static_lane = ratio > 1.0
         self.any_static = bool(self.static_lane.any())
         self.hyst_on = self.g1 != 0.0
+        # the hysteresis's acceleration relaxes towards the last step's by lag_relax a step
+        self.relax = np.broadcast_to(np.asarray(a.get("lag_relax", 1.0), float), (self.n,))
+        self.keep_hyst = 1.0 - self.relax
         self.mu2 = gdt / (tau + gdt)
         self.mu3 = (dt - gdt) / (tau + dt - gdt)
         self.inv2 = 1.0 / (1.0 + self.cg * self.mu2 * self.visc)
@@ -553,6 +556,7 @@ def _integrate(a) -> None:
     torque0 = t_old.copy()  # a PI drive starts at the starting bit torque
     top_old = torque0.copy() if drive == 1 else top_bit * t_old
     w_old, a_old = np.full(n, top0), np.zeros(n)
+    a_hyst = np.zeros(n)
     firsts = (w_old, t_old, a_old, top_old) + ((np.full(n, top0),) if drive else ())
     for out, first in zip(outs, firsts):
         out[:, 0] = first
@@ -576,7 +580,7 @@ def _integrate(a) -> None:
             break
         hyst = None
         if any_hyst:
-            hyst = R.g1 * np.tanh(R.g2 * a_old)
+            hyst = R.g1 * np.tanh(R.g2 * a_hyst)
             if not R.hyst_on.all():
                 hyst = np.where(R.hyst_on, hyst, 0.0)
         fac2 = R.factor_at((step + gamma) * dt)
@@ -667,8 +671,9 @@ def _integrate(a) -> None:
             q_old, v_old = q.copy(), v_end
         if speed_new is not None:
             speed_old = speed_new
-        w_old, t_old, a_old, top_old = _kept(R, (w3, torque3, a_new, top_acc),
-                                             (w_old, t_old, a_old, top_old))
+        w_old, t_old, a_old, top_old, a_hyst = _kept(
+            R, (w3, torque3, a_new, top_acc, R.relax * a_new + R.keep_hyst * a_hyst),
+            (w_old, t_old, a_old, top_old, a_hyst))
         if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
             torque3 = np.where(bad, 0.0, torque3)
             q = np.where(bad, 0.0, q)
@@ -692,6 +697,7 @@ def _integrate_decoupled(a) -> None:
     t_old = R.a0 * R.factor[0] * f0 + R.visc * top
     top_old = top_bit * t_old
     w_old, a_old = np.full(n, top), np.zeros(n)
+    a_hyst = np.zeros(n)
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[:, 0] = first
     # the modal states, work arrays and (spread) coefficients in one buffer: vp and q stacked
@@ -725,7 +731,7 @@ def _integrate_decoupled(a) -> None:
         hyst = hyst_plus = None
         hyst_plus_nonzero = False
         if any_hyst:
-            hyst = _mul(np.tanh(_mul(R.g2, a_old, tmp1), tmp1), R.g1)
+            hyst = _mul(np.tanh(_mul(R.g2, a_hyst, tmp1), tmp1), R.g1)
             if not all_hyst:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
             hyst_plus = np.maximum(_add(hyst, _ONE), _ZERO)
@@ -774,8 +780,9 @@ def _integrate_decoupled(a) -> None:
                 for out, old, new in zip(outs, olds, news):
                     out[rows, k] = (old + theta * (new - old))[rows]
                 k += 1
-        w_old, t_old, a_old, top_old = _kept(R, (w3, torque3, a_new, top_acc),
-                                             (w_old, t_old, a_old, top_old))
+        w_old, t_old, a_old, top_old, a_hyst = _kept(
+            R, (w3, torque3, a_new, top_acc, R.relax * a_new + R.keep_hyst * a_hyst),
+            (w_old, t_old, a_old, top_old, a_hyst))
         if bad is not None:  # a diverged lane restarts from rest, its outputs no longer written
             torque3 = np.where(bad, 0.0, torque3)
             q[:, bad] = 0.0
@@ -865,6 +872,8 @@ def _integrate_one(a) -> None:
     t_old = a0 * factor[0] * f0 + visc * top
     top_old = top_bit * t_old
     w_old, a_old = top, 0.0
+    a_hyst, relax = 0.0, one(R.relax)
+    keep_hyst = 1.0 - relax
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[0] = first
     q, vp = [0.0] * m, [0.0] * m
@@ -902,7 +911,7 @@ def _integrate_one(a) -> None:
     k = 1
     alpha2 = p2 = 0.0
     for step in range(n_steps):
-        hyst = g1 * _tanh(g2 * a_old) if hyst_on else None
+        hyst = g1 * _tanh(g2 * a_hyst) if hyst_on else None
         fac2 = factor_at((step + gamma) * dt)
         fac3 = factor_at((step + 1) * dt)
         v = [vp[i] - kick[i] * kicked for i in range(m)]
@@ -937,4 +946,5 @@ def _integrate_one(a) -> None:
                 out[k] = old + theta * (new - old)
             k += 1
         w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
+        a_hyst = relax * a_new + keep_hyst * a_hyst
         kicked = torque3

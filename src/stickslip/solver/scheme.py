@@ -28,11 +28,16 @@ step: both stages of step n use the backward difference ``(w_n - w_{n-1}) / dt``
 speed (one tanh per step). ``sign(w)`` is exact in each stage (the root of the stage
 equation has the sign of ``w_b``). The lag makes the hysteretic law first order in dt while
 the reversible law keeps order 2; ``tests/test_solver.py`` shows both converge as dt shrinks.
-The lag is stable only while ``B g1 g2 T < 1`` (:func:`lag_gain`): the term acts like an added
-bit inertia ``T g1 g2`` taken explicitly, and ``B = sum phi_i^2`` grows with the retained modes
-(the field case: 0.30 at 10 modes, 0.96 at 30, 1.49 at 40). Beyond 1 a period-2 oscillation can
-grow until tanh saturates, a torque ripple of up to ``g1 sqrt(1 - 1/gain)``: the field case at
-40 modes doubled its peak torque. ``simulate`` and ``campaign`` warn of it (:func:`lag_warning`).
+The plain lag is stable only while its loop gain ``G = B g1 g2 T_peak < 1`` (:func:`lag_gain`):
+the term acts like an added bit inertia ``T g1 g2`` taken explicitly, and ``B = sum phi_i^2``
+grows with the retained modes (the field case: 0.30 at 10 modes, 0.96 at 30, 1.49 at 40). Beyond
+1 a period-2 oscillation grows until tanh saturates (the field case at 40 modes doubled its peak
+torque). So the acceleration the factor sees is relaxed: ``a_h <- a_h + beta (a_n - a_h)`` each
+step, ``beta = min(1, 2 / (1 + 2 G))`` per realization (:func:`lag_relaxation`). A perturbation
+of ``a_h`` is multiplied by ``1 - beta (1 + G)`` a step, ``-G`` (the plain lag, beta = 1) below
+G = 1/2 and ``-1 / (1 + 2 G)`` above: stable at every gain. ``beta`` does not depend on dt, so the
+relaxation's delay ``dt (1 - beta) / beta`` vanishes with dt and the scheme stays first order in
+the hysteresis. Below G = 1/2 (the field case at 10 modes) the bits are the plain lag's.
 
 Output is sampled on the regular grid ``k / output_rate`` by linear interpolation between
 steps; ``bit_acceleration`` is the per-step difference quotient of the bit speed.
@@ -135,15 +140,14 @@ def lag_gain(bit_compliance, law_parameters: dict) -> np.ndarray:
         1.0 + peak_excess(p["a2"], p["a3"]))
 
 
-def lag_warning(model: ModalModel, law_parameters: dict) -> str | None:
-    """The warning for a lag gain >= 1 (:func:`lag_gain`), or None."""
-    gain = float(np.max(lag_gain(model.bit_compliance, law_parameters)))
-    if gain < 1.0:
-        return None
-    ripple = float(np.max(np.abs(law_parameters["g1"]))) * math.sqrt(1.0 - 1.0 / gain)
-    return (f"the hysteretic law's lagged acceleration has loop gain B g1 g2 T_peak = {gain:.3g} >= 1 "
-            f"with {model.modes} modes (B = {model.bit_compliance:.4g} 1/(kg m^2)): a period-2 "
-            f"oscillation can ripple the torque by up to {100 * ripple:.3g} %; retain fewer modes")
+FREE_LAG_GAIN = 0.5  # below this loop gain the lag is left unrelaxed (beta = 1)
+
+
+def lag_relaxation(bit_compliance, law_parameters: dict) -> np.ndarray:
+    """``beta = min(1, 2 / (1 + 2 G))`` of the relaxed acceleration (module doc), G the loop
+    gain :func:`lag_gain`; continuous in G, 1 up to :data:`FREE_LAG_GAIN`."""
+    gain = lag_gain(bit_compliance, law_parameters)
+    return np.where(gain < FREE_LAG_GAIN, 1.0, 2.0 / (1.0 + 2.0 * np.maximum(gain, FREE_LAG_GAIN)))
 
 
 def _is_number(x) -> bool:
@@ -239,6 +243,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
     out_top_speed = np.full((n, n_out) if drive is not None else (1,), np.nan)
     status = np.zeros(n, dtype=np.int8)
     p = {k: np.ascontiguousarray(params[k], dtype=float) for k in PARAMETER_NAMES}
+    compliance = model.bit_compliance if modal_batch is None else modal_batch.bit_compliance
+    p["lag_relax"] = np.ascontiguousarray(np.broadcast_to(lag_relaxation(compliance, params), (n,)))
     state = _modal_state_output(modal_state, kernel_name, n, n_out, model.modes)
     kernel.run(m=model.modes, n_real=n, n_steps=n_steps, n_out=n_out, n_factor=factor.shape[1],
                has_extra=int(has_extra), top_speed=float(top_speed), dt=float(dt),

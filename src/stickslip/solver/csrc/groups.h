@@ -149,7 +149,7 @@ static void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
             }
             SUFFIX(lanes_t) *Lg = &L[g];
             VD *q = Q + g * m, *vp = VP + g * m, *terms = TERMS + g * m;
-            hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_old), zero);
+            hyst[g] = SEL(Lg->hyst_on, Lg->g1 * SUFFIX(vtanh)(Lg->g2 * Lg->a_hyst), zero);
             VD s2, r2;
             if (const_factor) {
                 s2 = scale2[g];

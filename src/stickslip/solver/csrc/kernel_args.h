@@ -11,6 +11,7 @@ typedef struct {
     double drive_dt;         /* the measured speed's sample interval */
     const double *omega, *damping_ratio, *phi, *top_row;
     const double *a0, *a1, *a2, *a3, *g1, *g2;
+    const double *lag_relax;                  /* (n_real,) the lagged acceleration's relaxation */
     const double *factor;                     /* (n_real, n_factor) */
     const double *visc, *static_ratio, *tau;  /* (n_real,) */
     const double *extra_damping, *extra_force, *extra_scale;  /* (m, m), (m,), (n_real,) */

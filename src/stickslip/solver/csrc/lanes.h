@@ -284,6 +284,7 @@ typedef struct {
     VL static_lane, hyst_on;
     VD *factor;  /* (n_factor, W) */
     VD w_old, t_old, a_old, top_old;
+    VD relax, a_hyst;  /* the hysteresis's acceleration: relaxed towards a_old by relax a step */
     VD kp, ki, torque0, speed_old, speed_new;  /* the top drive: PI gains, starting torque, top speeds */
     /* the modal coefficients of each lane (modal_coefs's, per realization or shared: the same
      * doubles either way, so the same bits), 14 arrays of m; cg, 1 / cg, the betas, top_bit */
@@ -640,7 +641,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     VD ratio, tau;
     LOAD(L->a0, A->a0); LOAD(L->a1, A->a1); LOAD(L->a2, A->a2); LOAD(L->a3, A->a3);
     LOAD(L->g1, A->g1); LOAD(L->g2, A->g2); LOAD(L->visc, A->visc); LOAD(ratio, A->static_ratio);
-    LOAD(tau, A->tau); LOAD(L->escale, A->extra_scale);
+    LOAD(tau, A->tau); LOAD(L->escale, A->extra_scale); LOAD(L->relax, A->lag_relax);
     L->kp = L->ki = zero;
     if (A->drive == 1) { LOAD(L->kp, A->drive_kp); LOAD(L->ki, A->drive_ki); }
     for (int l = 0; l < W; l++) {  /* static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3))), a0 for a2 <= 0 */
@@ -700,6 +701,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     L->top_old = A->drive == 1 ? L->torque0 : L->top_bit * L->t_old;
     L->w_old = top_speed;
     L->a_old = zero;
+    L->a_hyst = zero;
     L->speed_old = L->speed_new = top_speed;
     for (int l = 0; l < L->n_valid; l++) {
         int64_t o = (r0 + l) * A->n_out;
@@ -750,6 +752,7 @@ ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, 
     L->w_old = SEL(*alive, w3, L->w_old);
     L->t_old = SEL(*alive, torque3, L->t_old);
     L->a_old = SEL(*alive, a_new, L->a_old);
+    L->a_hyst = SEL(*alive, L->relax * a_new + (BCAST(1.0) - L->relax) * L->a_hyst, L->a_hyst);
     L->top_old = SEL(*alive, top_acc, L->top_old);
     if (A->drive) L->speed_old = SEL(*alive, L->speed_new, L->speed_old);
     return bad;
@@ -850,7 +853,7 @@ static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0
 
     for (int64_t n = 0; n < A->n_steps && ANY(alive); n++) {
         /* stage 2: explicit part to gamma dt, then the implicit bit torque */
-        VD hyst = SEL(L.hyst_on, L.g1 * SUFFIX(vtanh)(L.g2 * L.a_old), zero);
+        VD hyst = SEL(L.hyst_on, L.g1 * SUFFIX(vtanh)(L.g2 * L.a_hyst), zero);
         VD wb, fac2 = SUFFIX(factor_at)(A, L.factor, (n + gamma) * dt);
         VD fac3 = SUFFIX(factor_at)(A, L.factor, (n + 1) * dt);
         if (!extra) {

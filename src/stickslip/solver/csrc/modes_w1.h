@@ -92,7 +92,7 @@ static void block_w1v(const kernel_args *A, const modal_coefs *Cs, int64_t r0)
     const double zero2 = scale2 * 0.0, zero3 = scale3 * 0.0;
 
     for (int64_t n = 0; n < A->n_steps && alive; n++) {
-        double hyst = L.hyst_on ? L.g1 * vtanh_w1(L.g2 * L.a_old) : 0.0;
+        double hyst = L.hyst_on ? L.g1 * vtanh_w1(L.g2 * L.a_hyst) : 0.0;
         double s2 = scale2, s3 = scale3, fac3 = 0.0;
         if (!const_factor) {
             double fac2 = factor_at_w1(A, L.factor, (n + gamma) * dt);
