@@ -151,26 +151,48 @@ def test_torque_factor_scales_the_law(field_model):
     assert np.abs(stepped.bit_torque.values[~before] - plain.bit_torque.values[~before]).max() > 100
 
 
-def test_the_lagged_acceleration_warns_where_its_loop_gain_reaches_one(tmp_path, capsys):
-    """B g1 g2 T_peak: the field case's 30 modes (0.96) run with accelerations of the 10 modes'
-    size; at 40 modes (1.49) the lag's period-2 oscillation saturates tanh (|a| about 300
-    against 29-36 rad/s^2) and simulate warns of it."""
-    from stickslip.cli import main
-    from stickslip.config.parse import example_config_path
-    from stickslip.solver.scheme import lag_gain, lag_warning
+def test_the_relaxed_lag_is_stable_beyond_the_plain_lags_loop_gain_and_converges_in_dt():
+    """B g1 g2 T_peak: the field case's 40 modes (1.49) made the plain lag's period-2 oscillation
+    saturate tanh (|a| about 300 against 29-36 rad/s^2, the peak torque doubled). Relaxed
+    (beta = 2 / (1 + 2 G)), 40 and 60 modes run with the accelerations of 10 and 30 modes, and
+    the torque converges as dt shrinks."""
+    from stickslip.solver.scheme import FREE_LAG_GAIN, lag_gain, lag_relaxation
 
     law = hysteretic_law()
-    m30, m40 = modal_model(field_case(), modes=30), modal_model(field_case(), modes=40)
-    assert 0.9 < lag_gain(m30.bit_compliance, law.parameters) < 1.0 < lag_gain(m40.bit_compliance, law.parameters)
-    assert lag_warning(m30, law.parameters) is None
-    acc = {}
-    for name, model in (("30", m30), ("40", m40)):
-        ds = simulate(model, law, top_speed=OMEGA, duration=40.0)
-        acc[name] = np.abs(ds.bit_acceleration.values[..., ds.time.values > 20]).max()
-    assert acc["30"] < 100.0 < acc["40"]
-    config = tmp_path / "c.toml"
-    config.write_text(example_config_path().read_text().replace("modes = 10", "modes = 40", 1)
-                      .replace("duration = 60.0", "duration = 1.0", 1))
-    assert main(["simulate", str(config), "--out", str(tmp_path / "r.nc")]) == 0
-    err = capsys.readouterr().err
-    assert "loop gain B g1 g2 T_peak = 1.49 >= 1 with 40 modes" in err and "retain fewer modes" in err
+    gains = {m: float(lag_gain(modal_model(field_case(), modes=m).bit_compliance, law.parameters))
+             for m in (10, 40, 60)}
+    assert gains[10] < FREE_LAG_GAIN < 1.0 < gains[40] < gains[60]
+    for m in (40, 60):
+        model = modal_model(field_case(), modes=m)
+        runs = [simulate(model, law, top_speed=OMEGA, duration=40.0, dt=dt, output_rate=200.0)
+                for dt in (0.512e-3, 0.128e-3)]
+        late = runs[0].time.values > 20
+        acc = [np.abs(r.bit_acceleration.values[late]).max() for r in runs]
+        peak = [r.bit_torque.values[late].max() for r in runs]
+        assert max(acc) < 60.0, (m, acc)
+        assert abs(peak[0] - peak[1]) < 0.005 * peak[1], (m, peak)
+    # a perturbation of the relaxed acceleration is multiplied by 1 - beta (1 + G) a step
+    g = np.linspace(0.0, 50.0, 2001)
+    beta = lag_relaxation(g, {"a0": 1.0, "a2": 0.0, "a3": 1.0, "g1": 1.0, "g2": 1.0})
+    assert np.all(np.abs(1.0 - beta * (1.0 + g)) < 1.0)
+    assert np.all(beta[g < FREE_LAG_GAIN] == 1.0) and np.all(np.diff(beta) <= 0)
+
+
+@pytest.mark.skipif(__import__("stickslip.solver.kernel", fromlist=["x"]).resolve() != "c",
+                    reason="the mode check runs with the C kernel only (none here, or STICKSLIP_KERNEL=numpy)")
+def test_the_mode_check_finds_the_examples_ten_modes_too_few_and_forty_enough():
+    """The stick phase's torque range needs more modes than the example's 10 (its nominal run
+    gains about 13 % at 40 modes, experiments/external/mode_convergence.py shows the same
+    against an unreduced chain); at 40 modes, 80 move no indicator by 5 %."""
+    from stickslip.config.parse import example_config_path, parse_config
+    from stickslip.solver.modes_check import mode_convergence, mode_note
+
+    text = example_config_path().read_text()
+    coarse = mode_convergence(parse_config(text))
+    assert coarse["finer"] == 40 and coarse["changes"]["torque_range"] > 0.08
+    assert abs(coarse["changes"]["period"]) < 0.01
+    assert "[model] modes = 10 is too few" in mode_note(parse_config(text))
+    fine = parse_config(text.replace("modes = 10", "modes = 40", 1))
+    check = mode_convergence(fine)
+    assert check["finer"] == 80 and max(abs(v) for v in check["changes"].values()) < 0.05
+    assert mode_note(fine) is None
