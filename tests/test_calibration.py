@@ -224,6 +224,12 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     from stickslip.identify.calibration_result import TRANSIENT
 
     assert model_config.simulation.start_up == TRANSIENT
+    # the model discrepancy on the record: its value minus the predictive median, every indicator
+    gaps = {r["indicator"]: r["measured"] - r["predictive_median"] for r in cal.predictive_check_}
+    from stickslip.records.read import record_fingerprint
+
+    assert model_config.discrepancy.pop("record") == record_fingerprint(record)
+    assert model_config.discrepancy == pytest.approx({"records": 1, **gaps}, rel=1e-12)
     store = tmp_path / "pred.zarr"
     Campaign(model_config, store, samples=16, seed=1, n_jobs=1, progress=False).run()
     with open_store(store) as ds:

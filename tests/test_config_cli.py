@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -8,6 +9,7 @@ import xarray as xr
 
 from stickslip.cli import main
 from stickslip.config.parse import example_config_path, load_config, parse_config
+from stickslip.errors import StickslipError
 
 EXAMPLE = example_config_path().read_text()
 
@@ -147,3 +149,19 @@ def test_replace_takes_effect_keys_in_their_table_and_names_unknown_ones():
         replace(config, bit={"viscous": -1.0})
     with pytest.raises(StickslipError, match=r"^cfg: \[operation\] mud_damping"):
         replace(config, effects={"mud_damping": "x"})
+
+
+def test_discrepancy_table_round_trips_and_is_checked():
+    from stickslip.config.write import replace, write_config
+
+    base = parse_config("")
+    text = write_config(replace(base, discrepancy={"records": 2, "torque_range": 2100.5,
+                                                  "period": -0.25}))
+    assert parse_config(text).discrepancy == {"records": 2, "torque_range": 2100.5, "period": -0.25}
+    assert parse_config("[discrepancy]\nperiod = 0.1\n").discrepancy == {"period": 0.1, "records": 1}
+    for bad, words in (("torque = 1.0", "unknown key 'torque'"),
+                       ("records = 0", "records must be a whole number >= 1, got 0"),
+                       ("period = nan", "period must be a finite number, got nan"),
+                       ("record = 3", "record must be a 'sha256:...' fingerprint, got 3")):
+        with pytest.raises(StickslipError, match=re.escape(f"[discrepancy] {words}")):
+            parse_config(f"[discrepancy]\n{bad}\n")

@@ -165,3 +165,55 @@ def test_the_verdict_follows_the_printed_band_and_the_percentile_inverts_np_quan
                 assert (verdict(p) == "consistent") == inside, (n, x, lo, hi, p)
                 if 0 < p < 100 and not np.any(values == x):
                     assert np.quantile(values, p / 100) == pytest.approx(x, rel=1e-9, abs=1e-12)
+
+
+def test_with_discrepancy_moves_the_median_by_the_gap_and_widens_by_sqrt_two():
+    from stickslip.comparison.report import with_discrepancy
+
+    sim = np.random.default_rng(0).normal(10.0, 2.0, 4001)
+    moved = with_discrepancy(sim, 3.0, records=1)
+    assert np.median(moved) == pytest.approx(np.median(sim) + 3.0, abs=1e-12)
+    spread = lambda x: np.subtract(*np.quantile(x, [0.975, 0.025]))
+    assert spread(moved) == pytest.approx(np.sqrt(2.0) * spread(sim), rel=1e-12)
+    # measured on many records, the gap is known better: the spread tends to the model's own
+    assert spread(with_discrepancy(sim, 3.0, records=100)) == pytest.approx(
+        np.sqrt(1.01) * spread(sim), rel=1e-12)
+
+
+def test_a_gap_measured_on_one_record_makes_bands_that_hold_another(wrong):
+    """The wrong model (a0 30 % low) misses a new record's torque_mean; with the gap measured on
+    a calibration record of the same truth (another seed) as its [discrepancy], the band holds
+    the new record, the row keeps the model's own verdict, and the report names the gap."""
+    from stickslip.comparison.report import discrepancy_lines
+
+    def record_of(seed):
+        frame = make_record(duration=200.0, seed=seed)
+        return record_from_arrays(frame.time.values, frame.bit_speed.values,
+                                  frame.bit_torque.values, frame.top_speed.values, source=f"s{seed}")
+
+    with open_store(wrong) as ds:
+        data = CampaignData(ds)
+    calibration = compare(data, record_of(3), discrepancy=False)["indicators"]
+    assert not calibration[0].get("discrepancy") and "model_verdict" not in calibration[0]
+    data.discrepancy = {"records": 1, **{r["indicator"]: r["measured"] - r["simulated_median"]
+                                         for r in calibration}}
+    new = record_of(99)
+    own = {r["indicator"]: r for r in compare(data, new, discrepancy=False)["indicators"]}
+    moved = compare(data, new)
+    rows = {r["indicator"]: r for r in moved["indicators"]}
+    assert own["torque_mean"]["verdict"] == "measured above the simulated 95 % band"
+    assert rows["torque_mean"]["verdict"] == "consistent"
+    assert rows["torque_mean"]["model_verdict"] == own["torque_mean"]["verdict"]
+    assert rows["torque_mean"]["model_median"] == own["torque_mean"]["simulated_median"]
+    assert moved["discrepancy"]["torque_mean"] == data.discrepancy["torque_mean"]
+    assert any(line.startswith("torque_mean: the model's own band") for line in
+               discrepancy_lines(moved["indicators"]))
+    # the calibration record itself is compared with the model's own bands
+    from stickslip.records.read import record_fingerprint
+
+    calibration_record = record_of(3)
+    data.discrepancy["record"] = record_fingerprint(calibration_record)
+    assert compare(data, new)["discrepancy"] and not compare(data, new)["discrepancy_not_applied"]
+    same = compare(data, calibration_record)
+    assert not same["discrepancy"] and "the one calibrate measured" in same["discrepancy_not_applied"]
+    assert [r["verdict"] for r in same["indicators"]] == [r["verdict"] for r in calibration]

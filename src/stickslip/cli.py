@@ -116,19 +116,13 @@ def cmd_modes(args) -> None:
     print(f"{model.modes} modes, first frequencies {freqs} Hz; wrote {args.json}")
 
 
-def _warn_of_lag(config, verb: str, model=None, law=None) -> None:
-    """Say where the config's nominal law and modes make the lagged acceleration unstable
-    (``model`` and ``law``: the config's, where the caller has built them)."""
-    from stickslip.solver.scheme import lag_warning
+def _note_modes(config, verb: str) -> None:
+    """Say where the config's modes are too few for its indicators (solver/modes_check.py)."""
+    from stickslip.solver.modes_check import mode_note
 
-    if config.bit.law != "hysteretic":
-        return
-    try:
-        text = lag_warning(model or config.modal_model(), (law or config.bit.build()).parameters)
-    except StickslipError:  # the run itself refuses such a config, naming its table
-        return
+    text = mode_note(config)
     if text:
-        print(f"stickslip {verb}: warning: {config.source}: {text}", file=sys.stderr)
+        print(f"stickslip {verb}: note: {config.source}: {text}", file=sys.stderr)
 
 
 def cmd_simulate(args) -> None:
@@ -147,9 +141,7 @@ def cmd_simulate(args) -> None:
     config.drive_covering(duration, sim.output_rate)
     effects = config.solver_effects()  # its errors name their own table
     try:
-        model, law = config.modal_model(), config.bit.build()
-        _warn_of_lag(config, "simulate", model, law)
-        ds = simulate(model, law, top_speed=config.operation.top_speed,
+        ds = simulate(config.modal_model(), config.bit.build(), top_speed=config.operation.top_speed,
                       duration=duration, dt=dt, output_rate=sim.output_rate,
                       config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
@@ -328,7 +320,6 @@ def cmd_campaign(args) -> None:
     from stickslip.config.parse import load_config
 
     config = load_config(args.config)
-    _warn_of_lag(config, "campaign")
     client = _dask_client(args.backend, args.jobs, args.scheduler)
     try:
         summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,
@@ -342,6 +333,7 @@ def cmd_campaign(args) -> None:
         stop_local_workers()
     for line in summary.get("repaired", []):
         print(f"stickslip campaign: warning: {args.out}: {line}", file=sys.stderr)
+    _note_modes(config, "campaign")
     errors = summary.get("errors", [])
     for line in errors[:FAILURES_SHOWN]:
         print(f"stickslip campaign: failed: {line}", file=sys.stderr)
@@ -357,7 +349,7 @@ def cmd_campaign(args) -> None:
 def cmd_report(args) -> None:
     import warnings
 
-    from stickslip.comparison.report import build_report
+    from stickslip.comparison.report import build_report, discrepancy_lines
 
     if _same_path(args.out, args.campaign):
         raise StickslipError(f"--out {args.out}: is the campaign store; choose another folder")
@@ -366,7 +358,8 @@ def cmd_report(args) -> None:
     replaced = _existing(args.out, REPORT_FILES)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UserWarning)
-        index = build_report(args.campaign, record, args.out, omega=args.top_speed)
+        index = build_report(args.campaign, record, args.out, omega=args.top_speed,
+                             discrepancy=not args.no_discrepancy)
     for warning in caught:
         print(f"stickslip report: warning: {warning.message}", file=sys.stderr)
     if replaced:
@@ -375,7 +368,12 @@ def cmd_report(args) -> None:
     payload = json.loads((Path(args.out) / "comparison.json").read_text())
     n_ok = sum(r["verdict"] == "consistent" for r in payload["indicators"])
     print(f"report {index}: {n_ok} of {len(payload['indicators'])} indicators consistent with the "
-          "campaign's central 95 %")
+          "campaign's central 95 %" + (" (with the model discrepancy calibrate measured)"
+                                       if payload.get("discrepancy") else ""))
+    for line in discrepancy_lines(payload["indicators"]):
+        print(f"  {line}")
+    if payload.get("discrepancy_not_applied"):
+        print(f"  {payload['discrepancy_not_applied']}")
 
 
 def cmd_diagnose(args) -> None:
@@ -467,6 +465,7 @@ def cmd_calibrate(args) -> None:
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
                       structure=structure, checkpoint=rounds_kept)
+    _note_modes(config, "calibrate")
     try:
         cal.fit(record)
     except KeyboardInterrupt:
@@ -511,8 +510,9 @@ def _calibration_warnings(summary: dict) -> None:
         print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
               f"{', '.join(outside)} in its 95 % predictive band"
               + (f" (summaries it could not reach: {', '.join(adjusted)})" if adjusted else "")
-              + ": the model lacks something the record has, and its bands for these will not "
-              "hold other records either (stickslip diagnose names catalogued effects; --structure "
+              + ": the model lacks something the record has. MODEL.toml carries the gaps as "
+              "[discrepancy], so that report's bands for new records hold them; the model's own "
+              "bands will not (stickslip diagnose names catalogued effects; --structure "
               "calibrates the string's stiffness, inertia or damping)", file=sys.stderr)
 
 
@@ -605,6 +605,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder (made if missing): its index.html, "
                                                 "PNG figures and comparison.json are replaced if "
                                                 "they exist; other files are left alone")
+    p.add_argument("--no-discrepancy", action="store_true",
+                   help="compare with the model's own bands, without the [discrepancy] that "
+                        "calibrate measured on its record (default: a new record's bands)")
     p.set_defaults(run=cmd_report)
 
     p = sub.add_parser("diagnose", help="find the physical effect the model lacks, add it, "

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 
 import html
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +36,7 @@ from stickslip.comparison.htmlpage import image, page
 from stickslip.schema import Status, finite
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
-from stickslip.records.read import record_from_arrays
+from stickslip.records.read import record_fingerprint, record_from_arrays
 from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
                          indicators, plot_convergence)
 
@@ -113,6 +114,7 @@ class CampaignData:
         self.rate = config.simulation.output_rate
         self.transient = config.simulation.start_up if transient is None else transient
         self.sensor = config.sensor
+        self.discrepancy = dict(config.discrepancy)  # measured by calibrate on its record
         self.noise = None  # the sensors' noise, once the read series are seen through them
 
     def add_sensor_noise(self, speed_std: float, torque_std: float, seed: int = 0) -> None:
@@ -223,8 +225,24 @@ def _warn_if_record_is_of_another_run(campaign: CampaignData, record, omega: flo
                       UserWarning, stacklevel=3)
 
 
-def compare(campaign: CampaignData, record, omega: float | None = None) -> Comparison:
-    """The comparison table and distances (see module doc)."""
+def with_discrepancy(sim: np.ndarray, gap: float, records: int) -> np.ndarray:
+    """The simulated values of an indicator as a prediction of a new record, given the model
+    discrepancy ``gap`` measured on ``records`` calibration records: moved by the gap and
+    spread about their median by ``sqrt(1 + 1 / records)``, since the gap was measured on
+    records with their own scatter (one record: a new record and the calibration record
+    differ by twice the variance of one)."""
+    median = np.median(sim)
+    return median + gap + math.sqrt(1.0 + 1.0 / records) * (sim - median)
+
+
+def compare(campaign: CampaignData, record, omega: float | None = None,
+            discrepancy: bool = True) -> Comparison:
+    """The comparison table and distances (see module doc). Where the campaign's config
+    carries a ``[discrepancy]`` (from ``stickslip calibrate``) and ``discrepancy`` is true,
+    the bands are those of a new record, moved and widened by it (:func:`with_discrepancy`);
+    each such row keeps the model's own band and verdict as ``model_*``. The calibration record
+    itself (its fingerprint, ``[discrepancy] record``) is compared with the model's own bands:
+    its gap is its own deviation, and moving the bands by it would hold it by construction."""
     omega, measured, measured_cycles = _record_summary(record, omega)
     name = record.attrs.get("source", "the record")
     _warn_if_runs_are_short(campaign, measured["period"], name)
@@ -239,14 +257,26 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
                    filtered_at_rate=False)  # the simulations are filtered at their output_rate
         campaign.add_sensor_noise(*noise)
     rows = []
+    gaps = {k: v for k, v in campaign.discrepancy.items() if k != "record"} if discrepancy else {}
+    own_record = bool(gaps) and campaign.discrepancy.get("record") == record_fingerprint(record)
+    if own_record:  # its gap is the record's own deviation: in-sample, the model's own bands
+        gaps = {}
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
-        sim = sim[np.isfinite(sim)]
+        sim = model_sim = sim[np.isfinite(sim)]
+        if name in gaps and sim.size:
+            sim = with_discrepancy(sim, gaps[name], gaps["records"])
         pct = percentile_rank(sim, measured[name])
         q = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
-        rows.append({"indicator": name, "label": label, "unit": unit, "measured": measured[name],
-                     "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
-                     "simulated_q975": float(q[2]), "percentile": pct, "verdict": verdict(pct)})
+        row = {"indicator": name, "label": label, "unit": unit, "measured": measured[name],
+               "simulated_q025": float(q[0]), "simulated_median": float(q[1]),
+               "simulated_q975": float(q[2]), "percentile": pct, "verdict": verdict(pct)}
+        if name in gaps:
+            model_q = np.quantile(model_sim, [0.025, 0.5, 0.975]) if model_sim.size else [np.nan] * 3
+            row.update(discrepancy=gaps[name], model_q025=float(model_q[0]),
+                       model_median=float(model_q[1]), model_q975=float(model_q[2]),
+                       model_verdict=verdict(percentile_rank(model_sim, measured[name])))
+        rows.append(row)
     sim_cycles = campaign.cycles()
     distances = _cycle_distances(measured_cycles, sim_cycles)
     grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
@@ -257,7 +287,10 @@ def compare(campaign: CampaignData, record, omega: float | None = None) -> Compa
                "swa_distance_relative": swa_distance, "coverage": coverage,
                "realizations": campaign.n, "realizations_ok": campaign.n_ok,
                "realizations_not_run": getattr(campaign, "n_not_run", 0),
-               "measured_cycles": int(measured_cycles["period"].size)}
+               "measured_cycles": int(measured_cycles["period"].size),
+               "discrepancy": dict(gaps),
+               "discrepancy_not_applied": "the record is the one calibrate measured the discrepancy "
+                                          "on: compared with the model's own bands" if own_record else ""}
     return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
                       measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
 
@@ -480,13 +513,18 @@ def figure_histograms(comparison, campaign, path):
         if sim.size:
             ax.hist(sim, bins=max(5, min(30, int(np.sqrt(sim.size)))), color="C0", alpha=0.6)
         ax.axvline(row["measured"], color="k", lw=2, label="measured")
+        if "discrepancy" in row:  # the band of a new record, moved by the measured gap
+            ax.axvspan(row["simulated_q025"], row["simulated_q975"], color="C1", alpha=0.2,
+                       label="95 % with the discrepancy")
         ax.set_title(row["label"], fontsize=8)
         ax.set_xlabel(row["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
     for ax in list(axes.flat)[len(rows):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle("Indicators over realizations; the black line is the measured value")
+    fig.suptitle("Indicators over realizations; the black line is the measured value"
+                 + ("; shaded: a new record's 95 % band with the model discrepancy"
+                    if comparison["discrepancy"] else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -515,6 +553,21 @@ def public(comparison) -> dict:
     return finite(comparison.summary if isinstance(comparison, Comparison) else comparison)
 
 
+def _discrepancy_html(comparison) -> str:
+    if comparison["discrepancy_not_applied"]:
+        return f"<p>{html.escape(comparison['discrepancy_not_applied'])}.</p>"
+    if not comparison["discrepancy"]:
+        return ""
+    lines = discrepancy_lines(comparison["indicators"])
+    items = "".join(f"<li>{html.escape(line)}</li>" for line in lines)
+    return ("<p>The bands are those of a new record like the calibration record: the model's "
+            "simulations moved by the model discrepancy that <code>stickslip calibrate</code> "
+            "measured on its record (<code>[discrepancy]</code> of the campaign's config) and "
+            f"widened by its uncertainty (<code>--no-discrepancy</code>: the model's own bands)."
+            + (f" The model itself misses:</p><ul>{items}</ul>" if items else
+               " The model's own bands hold the record on every indicator.</p>"))
+
+
 def _appendix(pages, out: Path) -> str:
     import os
 
@@ -528,10 +581,27 @@ def _appendix(pages, out: Path) -> str:
     return "".join(parts)
 
 
+def discrepancy_lines(rows: list) -> list[str]:
+    """What the bands owe to the model discrepancy: one line for each indicator whose record
+    the model's own band misses, with the gap calibrate measured (none without a gap)."""
+    lines = []
+    for r in rows:
+        if "discrepancy" in r and r["model_verdict"] != "consistent":
+            lines.append(f"{r['indicator']}: the model's own band [{r['model_q025']:.4g}, "
+                         f"{r['model_q975']:.4g}] {r['unit']} misses the record "
+                         f"({r['measured']:.4g}); the band "
+                         f"[{r['simulated_q025']:.4g}, {r['simulated_q975']:.4g}] holds the gap "
+                         f"calibrate measured on its record ({r['discrepancy']:+.4g}): a missing "
+                         "effect (stickslip diagnose), not a chance deviation")
+    return lines
+
+
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
-                 omega: float | None = None, appendix: list | None = None) -> Path:
+                 omega: float | None = None, appendix: list | None = None,
+                 discrepancy: bool = True) -> Path:
     """Write ``index.html``, the PNG figures and ``comparison.json`` into ``out_dir``;
-    ``appendix`` lists (caption, path of another page) to link, with that page's figures."""
+    ``appendix`` lists (caption, path of another page) to link, with that page's figures;
+    ``discrepancy``: see :func:`compare`."""
     from stickslip.campaign.store import open_store
 
     out = Path(out_dir)
@@ -557,7 +627,7 @@ def build_report(store, record, out_dir, *, title: str = "stickslip comparison r
         raise StickslipError(f"{store}: no realization ran ok ({campaign.n} ran, "
                              f"{campaign.n_not_run} not yet); nothing to compare")
     out.mkdir(parents=True, exist_ok=True)
-    comparison = compare(campaign, record, omega)
+    comparison = compare(campaign, record, omega, discrepancy=discrepancy)
     figures = {
         "time": ("Bit speed and torque in time against the envelopes", figure_time, (campaign, record)),
         "torque_speed": ("Torque against bit speed with the SWA (cf. seed Figs. 3-6, 8)",
@@ -613,6 +683,7 @@ indicators are consistent with the campaign's central 95 %; the simulated cycle 
 of the torque samples; SWA curve distance {_fmt(comparison['swa_distance_relative'])} of the mean
 measured torque. The simulations are compared as seen through the record's sensors (white
 noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['sensor_noise']['torque_std']:.3g} N m, estimated from the record{_low_pass_text(comparison)}).</p>
+{_discrepancy_html(comparison)}
 <h2>Indicators</h2><table><tr><th>indicator</th><th>unit</th><th>measured</th><th>simulated 2.5 %</th>
 <th>simulated median</th><th>simulated 97.5 %</th><th>percentile of measured</th><th>verdict</th></tr>
 {rows}</table>

@@ -224,6 +224,7 @@ class Config:
     top_drive: TopDriveSettings = field(default_factory=TopDriveSettings)
     sensor: SensorSettings = field(default_factory=SensorSettings)
     uncertainty: dict = field(default_factory=dict)
+    discrepancy: dict = field(default_factory=dict)  # [discrepancy]: see _discrepancy
     effects: dict = field(default_factory=_neutral_effects)
     text: str = ""
     source: str = "<defaults>"
@@ -474,6 +475,33 @@ def _uncertainty(table: dict, source: str) -> dict:
     return out
 
 
+def _discrepancy(table: dict, source: str) -> dict:
+    """``[discrepancy]``: the model discrepancy that ``stickslip calibrate`` measured on its
+    record, one key an indicator of the report (the record's value minus the model's
+    predictive median, in the indicator's unit), and ``records``, the number of records it
+    was measured on, ``record`` that record's fingerprint. ``stickslip report`` moves the simulated bands by it and widens them
+    for its uncertainty (docs/calibration.md, "Model discrepancy")."""
+    from stickslip.cycles.indicators import INDICATORS
+
+    _unknown(table, {"records", "record", *INDICATORS}, "[discrepancy]", source)
+    out = {}
+    for key, value in table.items():
+        if key == "record":  # the calibration record's fingerprint (records.read.record_fingerprint)
+            if not (isinstance(value, str) and value.startswith("sha256:")):
+                raise StickslipError(f"{source}: [discrepancy] record must be a 'sha256:...' "
+                                     f"fingerprint, got {value!r:.40}")
+            out[key] = value
+            continue
+        rule = (lambda v: v >= 1 and float(v).is_integer(), "be a whole number >= 1") \
+            if key == "records" else (lambda v: True, "be a finite number")
+        try:
+            out[key] = _number(value, key, rule[0], rule[1])
+        except StickslipError as err:
+            raise StickslipError(f"{source}: [discrepancy] {err}") from None
+    out["records"] = int(out.get("records", 1))
+    return out
+
+
 def check_whole(config: Config) -> None:
     """The checks that span tables (a one-line error naming ``config.source``): run on every
     parsed config and on every copy that :func:`stickslip.config.write.replace` makes."""
@@ -520,7 +548,7 @@ def parse_config(text: str, source: str = "<string>") -> Config:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise StickslipError(f"{source}: not valid TOML: {err}") from None
-    _unknown(raw, {"drillstring", *TABLES, "uncertainty"}, "top level:", source)
+    _unknown(raw, {"drillstring", *TABLES, "uncertainty", "discrepancy"}, "top level:", source)
     effects = _neutral_effects()
     kwargs = {name: _build(cls, raw[name], f"[{name}]", source, effects)
               for name, cls in TABLES.items() if name in raw}
@@ -528,6 +556,8 @@ def parse_config(text: str, source: str = "<string>") -> Config:
         kwargs["drillstring"] = _drillstring(raw["drillstring"], source)
     if "uncertainty" in raw:
         kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
+    if "discrepancy" in raw:
+        kwargs["discrepancy"] = _discrepancy(raw["discrepancy"], source)
     config = Config(**kwargs, effects=effects, text=text, source=source)
     check_whole(config)
     return config

@@ -75,6 +75,9 @@ def write_config(config, header: str = "") -> str:
         lines += [""] + _table("sensor", config.sensor.written())
     for name, spec in config.uncertainty.items():
         lines += [""] + _table(f"uncertainty.{name}", spec)
+    if config.discrepancy:
+        lines += ["", "# the calibration record's indicators minus the model's predictive medians",
+                  "[discrepancy]"] + [f"{k} = {toml_value(v)}" for k, v in config.discrepancy.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -88,7 +91,7 @@ def replace(config, **tables):
         if name == "effects":
             effects.update(_effect_values(config.source, value, None))
             continue
-        if isinstance(value, dict) and name != "uncertainty":
+        if isinstance(value, dict) and name not in ("uncertainty", "discrepancy"):
             settings = getattr(config, name)
             own = {k for k, e in configurable().items() if e.table == name}
             effects.update(_effect_values(config.source, {k: v for k, v in value.items() if k in own},

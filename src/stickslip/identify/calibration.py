@@ -810,6 +810,9 @@ class Calibration:
     # -- the work ------------------------------------------------------------------------
     def fit(self, record):
         """Calibrate on ``record`` (a Dataset from :func:`stickslip.records.read.load_record`)."""
+        from stickslip.records.read import record_fingerprint
+
+        self.record_fingerprint_ = record_fingerprint(record)
         started = _time.perf_counter()
         self._check()
         say = print if self.progress else (lambda *a, **k: None)
@@ -847,7 +850,8 @@ class Calibration:
             wall_time_s=self.wall_time_s_, record_length=self.record_length_,
             record_step=self.record_step_, rate=self.rate_, sensor_noise=self.sensor_noise_,
             predictive_check=self.predictive_check_, seed=self.seed, held=dict(setup.held),
-            settled=self.settled_, pooled_rounds=self.pooled_rounds_)
+            settled=self.settled_, pooled_rounds=self.pooled_rounds_,
+            record_fingerprint=self.record_fingerprint_)
         return self
 
     def _open_checkpoint(self, setup, prior, s_obs, say):

@@ -48,6 +48,7 @@ class CalibrationResult:
     held: dict | None = None  # a1 and g1 as the calibration held them (default: the config's)
     settled: bool = True  # whether the rounds' posterior stopped moving
     pooled_rounds: int = 1  # rounds whose draws make the posterior (> 1 where not settled)
+    record_fingerprint: str = ""  # of the calibration record (records.read.record_fingerprint)
 
     def summary(self) -> dict:
         """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
@@ -71,6 +72,7 @@ class CalibrationResult:
             "sensor_noise": self.sensor_noise,
             "predictive_check": self.predictive_check,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
+            "discrepancy": discrepancy_of(self.predictive_check),
         })
 
     def _held(self) -> dict:
@@ -110,6 +112,7 @@ class CalibrationResult:
         effects = {k: med[k] for k in self.config.effects if k in med}
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
+                       discrepancy=discrepancy_of(self.predictive_check, self.record_fingerprint),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
@@ -152,6 +155,19 @@ class CalibrationResult:
                          "simulations": self.simulations,
                          "seed_entropy": str(self.seed), "config": self.config.text})
         return ds
+
+
+def discrepancy_of(predictive_check: list, fingerprint: str = "") -> dict:
+    """The model discrepancy measured on the calibration record: per indicator, the record's
+    value minus the posterior-predictive median (``[discrepancy]`` of MODEL.toml). It is kept
+    for every indicator, not only where the record lies outside its band: a record at the
+    band's edge is as much evidence of a gap as one beyond it, and a new record's band must
+    hold the gap's uncertainty either way (docs/calibration.md, "Model discrepancy")."""
+    gaps = {r["indicator"]: float(r["measured"] - r["predictive_median"]) for r in predictive_check
+            if np.isfinite(r["measured"]) and np.isfinite(r["predictive_median"])}
+    if not gaps:
+        return {}
+    return {"records": 1, **({"record": fingerprint} if fingerprint else {}), **gaps}
 
 
 def structure_at(config, values: dict) -> dict:

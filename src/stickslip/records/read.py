@@ -40,6 +40,17 @@ class RecordError(StickslipError):
     """A record that cannot be used as it is; the message names file, column and row."""
 
 
+def record_fingerprint(record) -> str:
+    """``sha256:`` of the record's time, bit speed and torque as read (after its window and
+    cleaning): the same file read with the same options gives the same fingerprint."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name in ("time", "bit_speed", "bit_torque"):
+        digest.update(np.ascontiguousarray(record[name].values, dtype=float).tobytes())
+    return "sha256:" + digest.hexdigest()
+
+
 def parse_mapping(items) -> dict[str, str]:
     """``["time=Time_Sample", ...]`` -> ``{"time": "Time_Sample", ...}`` (CLI ``--map``)."""
     mapping = {}
