@@ -229,6 +229,8 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     from stickslip.records.read import record_fingerprint
 
     assert model_config.discrepancy.pop("record") == record_fingerprint(record)
+    assert summary["discrepancy"].pop("record") == record_fingerprint(record)
+    assert summary["discrepancy"] == model_config.discrepancy
     assert model_config.discrepancy == pytest.approx({"records": 1, **gaps}, rel=1e-12)
     store = tmp_path / "pred.zarr"
     Campaign(model_config, store, samples=16, seed=1, n_jobs=1, progress=False).run()

@@ -72,7 +72,7 @@ class CalibrationResult:
             "sensor_noise": self.sensor_noise,
             "predictive_check": self.predictive_check,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
-            "discrepancy": discrepancy_of(self.predictive_check),
+            "discrepancy": discrepancy_of(self.predictive_check, self.record_fingerprint),
         })
 
     def _held(self) -> dict:
