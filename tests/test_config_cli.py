@@ -159,9 +159,35 @@ def test_discrepancy_table_round_trips_and_is_checked():
                                                   "period": -0.25}))
     assert parse_config(text).discrepancy == {"records": 2, "torque_range": 2100.5, "period": -0.25}
     assert parse_config("[discrepancy]\nperiod = 0.1\n").discrepancy == {"period": 0.1, "records": 1}
+    # a changed model drops the discrepancy measured on the old one, unless it brings its own
+    measured = parse_config(text)
+    assert replace(measured, simulation={"duration": 30.0}).discrepancy == measured.discrepancy
+    for change in ({"effects": {"viscous": 10.0}}, {"model": {"modes": 12}}):
+        assert replace(measured, **change).discrepancy == {}
+    assert replace(measured, model={"modes": 12}, discrepancy={"period": 1.0}).discrepancy == {
+        "period": 1.0, "records": 1}
+    with pytest.raises(StickslipError, match=re.escape("[discrepancy] records must be a whole number")):
+        replace(measured, discrepancy={"records": 0})
     for bad, words in (("torque = 1.0", "unknown key 'torque'"),
-                       ("records = 0", "records must be a whole number >= 1, got 0"),
-                       ("period = nan", "period must be a finite number, got nan"),
-                       ("record = 3", "record must be a 'sha256:...' fingerprint, got 3")):
+                       ("records = 0", "records must be a whole number from 1 to 1000000, got 0"),
+                       ("records = 2.5", "records must be a whole number"),
+                       ("period = nan", "period must be a finite number, |gap| <= 1e+09, got nan"),
+                       ("period = 1e300", "period must be a finite number, |gap| <= 1e+09"),
+                       ("record = 3", "record must be a 'sha256:' and 64 hex digits fingerprint, got 3"),
+                       ('record = "sha256:"', "record must be a 'sha256:' and 64 hex digits"),
+                       ("top_speed = -1.0", "top_speed must be > 0")):
         with pytest.raises(StickslipError, match=re.escape(f"[discrepancy] {words}")):
             parse_config(f"[discrepancy]\n{bad}\n")
+
+
+def test_a_failing_modes_check_is_said_and_does_not_end_the_verb(monkeypatch, capsys):
+    import stickslip.solver.modes_check as modes_check
+    from stickslip.cli import _note_modes
+
+    def broken(config):
+        raise ValueError("injected")
+
+    monkeypatch.setattr(modes_check, "mode_convergence", broken)
+    _note_modes(parse_config("", "cfg.toml"), "campaign")
+    err = capsys.readouterr().err
+    assert "stickslip campaign: note: cfg.toml: the modes check could not run (ValueError: injected)" in err

@@ -167,17 +167,46 @@ def test_the_verdict_follows_the_printed_band_and_the_percentile_inverts_np_quan
                     assert np.quantile(values, p / 100) == pytest.approx(x, rel=1e-9, abs=1e-12)
 
 
-def test_with_discrepancy_moves_the_median_by_the_gap_and_widens_by_sqrt_two():
+def test_with_discrepancy_is_the_median_and_gap_plus_the_differences_of_two_draws():
     from stickslip.comparison.report import with_discrepancy
 
-    sim = np.random.default_rng(0).normal(10.0, 2.0, 4001)
+    sim = np.random.default_rng(0).normal(10.0, 2.0, 401)
     moved = with_discrepancy(sim, 3.0, records=1)
-    assert np.median(moved) == pytest.approx(np.median(sim) + 3.0, abs=1e-12)
+    pairs = [np.median(sim) + 3.0 + a - b for i, a in enumerate(sim) for j, b in enumerate(sim) if i != j]
+    assert np.sort(moved) == pytest.approx(np.sort(pairs), rel=1e-12)
+    # for a normal indicator: the median moved by the gap, the spread sqrt(2) times the model's
     spread = lambda x: np.subtract(*np.quantile(x, [0.975, 0.025]))
-    assert spread(moved) == pytest.approx(np.sqrt(2.0) * spread(sim), rel=1e-12)
+    assert np.median(moved) == pytest.approx(np.median(sim) + 3.0, abs=0.05)
+    assert spread(moved) / spread(sim) == pytest.approx(np.sqrt(2.0), rel=0.05)
     # measured on many records, the gap is known better: the spread tends to the model's own
-    assert spread(with_discrepancy(sim, 3.0, records=100)) == pytest.approx(
-        np.sqrt(1.01) * spread(sim), rel=1e-12)
+    assert spread(with_discrepancy(sim, 3.0, records=100)) / spread(sim) == pytest.approx(
+        np.sqrt(1.01), rel=0.05)
+    # held to the indicator's domain
+    assert with_discrepancy(sim / 20.0, 0.6, 1, domain=(0.0, 1.0)).max() == 1.0
+
+
+@pytest.mark.parametrize("draw", ["normal", "lognormal", "exponential", "bimodal"])
+def test_a_band_moved_by_one_records_gap_holds_95_percent_of_new_records_whatever_its_shape(draw):
+    """Kennedy and O'Hagan's model with a constant discrepancy: the model's draws X, the truth's
+    records delta + X. The band from one calibration record's gap holds a new record in 95 %
+    of trials for skewed and bimodal indicators too (a sqrt(2) stretch about the median held
+    the lognormal's in 78 %)."""
+    from stickslip.comparison.report import percentile_rank, verdict, with_discrepancy
+
+    rng = np.random.default_rng(7)
+    make = {"normal": lambda k: rng.normal(0.0, 1.0, k),
+            "lognormal": lambda k: rng.lognormal(0.0, 1.0, k),
+            "exponential": lambda k: rng.exponential(1.0, k),
+            "bimodal": lambda k: np.where(rng.random(k) < 0.85, rng.normal(0, 1, k), rng.normal(6, 1, k))}[draw]
+    trials, held, delta = 1500, 0, 2.5
+    for _ in range(trials):
+        sim = make(150)
+        calibration, new = delta + make(2)
+        gap = calibration - np.median(sim)
+        held += verdict(percentile_rank(with_discrepancy(sim, gap, 1), new)) == "consistent"
+    # 95 % within 3.5 binomial standard deviations of 1500 trials (0.56 %), and the finite
+    # ensemble's own looseness (150 draws: about +0.5 %)
+    assert 0.93 <= held / trials <= 0.97, held / trials
 
 
 def test_a_gap_measured_on_one_record_makes_bands_that_hold_another(wrong):
@@ -217,3 +246,27 @@ def test_a_gap_measured_on_one_record_makes_bands_that_hold_another(wrong):
     same = compare(data, calibration_record)
     assert not same["discrepancy"] and "the one calibrate measured" in same["discrepancy_not_applied"]
     assert [r["verdict"] for r in same["indicators"]] == [r["verdict"] for r in calibration]
+    # a gap measured at another top speed is not applied: the gap there is not known
+    data.discrepancy["top_speed"] = 1.5 * data.omega
+    other = compare(data, new)
+    assert not other["discrepancy"] and "at a top speed of" in other["discrepancy_not_applied"]
+    assert [r["verdict"] for r in other["indicators"]] == [own[r["indicator"]]["verdict"]
+                                                           for r in other["indicators"]]
+    data.discrepancy["top_speed"] = 1.05 * data.omega
+    assert compare(data, new)["discrepancy"]
+
+
+def test_discrepancy_lines_say_what_each_band_does_and_skip_what_is_not_available():
+    from stickslip.comparison.report import discrepancy_lines
+
+    row = {"indicator": "stick_fraction", "unit": "1", "measured": 0.27, "discrepancy": 0.011,
+           "model_q025": 0.284, "model_q975": 0.322, "model_verdict": "measured below the simulated 95 % band",
+           "simulated_q025": 0.285, "simulated_q975": 0.339,
+           "verdict": "measured below the simulated 95 % band"}
+    assert discrepancy_lines([row])[0].endswith("[0.285, 0.339] misses it too")
+    assert discrepancy_lines([{**row, "verdict": "consistent", "simulated_q025": 0.2}])[0].endswith("holds it")
+    # as read back from comparison.json: NaN is null
+    gone = {**row, "measured": None, "model_q025": None, "model_q975": None,
+            "model_verdict": "not available", "verdict": "not available"}
+    assert discrepancy_lines([gone, {**row, "model_verdict": "consistent"}]) == []
+    assert "n/a" in discrepancy_lines([{**row, "simulated_q975": None}])[0]

@@ -120,7 +120,10 @@ def _note_modes(config, verb: str) -> None:
     """Say where the config's modes are too few for its indicators (solver/modes_check.py)."""
     from stickslip.solver.modes_check import mode_note
 
-    text = mode_note(config)
+    try:
+        text = mode_note(config)
+    except Exception as err:  # a note must not end the verb it follows; said, not hidden
+        text = f"the modes check could not run ({type(err).__name__}: {err})"
     if text:
         print(f"stickslip {verb}: note: {config.source}: {text}", file=sys.stderr)
 
@@ -406,6 +409,7 @@ def cmd_diagnose(args) -> None:
         print(random_torque_text(summary))
     if not summary["explained"]:
         print(f"stickslip diagnose: {summary['unexplained']}")
+    _note_modes(config, "diagnose")  # a gap the catalogue cannot close may be the modes'
 
 
 MAX_SIMULATIONS_PER_ROUND = 10**6

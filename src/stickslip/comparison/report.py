@@ -225,14 +225,55 @@ def _warn_if_record_is_of_another_run(campaign: CampaignData, record, omega: flo
                       UserWarning, stacklevel=3)
 
 
-def with_discrepancy(sim: np.ndarray, gap: float, records: int) -> np.ndarray:
+INDICATOR_DOMAINS = {"period": (0.0, math.inf), "period_spectrum": (0.0, math.inf),
+                     "severity": (0.0, math.inf), "stick_fraction": (0.0, 1.0),
+                     "torque_range": (0.0, math.inf)}  # the others may take any sign
+MAX_PAIRS = 1_000_000  # differences of simulated values that make a moved band
+PAIRING_SEED = 20261224  # beyond MAX_PAIRS the differences are drawn, the same ones every report
+
+
+def with_discrepancy(sim: np.ndarray, gap: float, records: int,
+                     domain: tuple = (-math.inf, math.inf)) -> np.ndarray:
     """The simulated values of an indicator as a prediction of a new record, given the model
-    discrepancy ``gap`` measured on ``records`` calibration records: moved by the gap and
-    spread about their median by ``sqrt(1 + 1 / records)``, since the gap was measured on
-    records with their own scatter (one record: a new record and the calibration record
-    differ by twice the variance of one)."""
-    median = np.median(sim)
-    return median + gap + math.sqrt(1.0 + 1.0 / records) * (sim - median)
+    discrepancy ``gap`` measured on ``records`` calibration records (Kennedy and O'Hagan's
+    model with a constant discrepancy): the gap is the discrepancy plus those records' own
+    deviation, so a new record is ``median + gap + X - mean(X'_1..X'_records)`` with X, X'
+    independent draws of the model. The values are those differences (every ordered pair of
+    distinct draws for one record, up to MAX_PAIRS; else as many drawn with a fixed seed),
+    held to the indicator's ``domain``. For a normal indicator this is the median and gap plus
+    sqrt(1 + 1 / records) times the spread; a skewed one keeps its shape."""
+    sim = np.asarray(sim, float)
+    n = sim.size
+    if n < 2:
+        return np.clip(sim + gap, *domain)
+    if records == 1 and n * (n - 1) <= MAX_PAIRS:
+        diffs = (sim[:, None] - sim[None, :])[~np.eye(n, dtype=bool)]
+    else:
+        rng = np.random.default_rng(PAIRING_SEED)
+        draws = max(1, MAX_PAIRS // records)
+        others = np.mean([sim[rng.integers(n, size=draws)] for _ in range(records)], axis=0)
+        diffs = sim[rng.integers(n, size=draws)] - others
+    return np.clip(np.median(sim) + gap + diffs, *domain)
+
+
+def discrepancy_gaps(discrepancy: dict) -> dict:
+    """The per-indicator gaps of a ``[discrepancy]`` table (without its bookkeeping keys)."""
+    return {k: float(v) for k, v in discrepancy.items() if k in INDICATORS}
+
+
+def _discrepancy_refused(campaign: "CampaignData", record) -> str:
+    """Why the campaign's ``[discrepancy]`` does not move this record's bands ("": it does)."""
+    table = campaign.discrepancy
+    if table.get("record") == record_fingerprint(record):
+        return ("the record is the one calibrate measured the discrepancy on: compared with the "
+                "model's own bands")
+    measured_at = table.get("top_speed")
+    if (measured_at is not None and np.isfinite(campaign.omega)
+            and abs(campaign.omega - measured_at) > TOP_SPEED_MISMATCH * abs(measured_at)):
+        return (f"calibrate measured the discrepancy at a top speed of {measured_at:.4g} rad/s and "
+                f"the campaign runs at {campaign.omega:.4g} rad/s: the gap at another operation is "
+                "not known, so the bands are the model's own")
+    return ""
 
 
 def compare(campaign: CampaignData, record, omega: float | None = None,
@@ -257,15 +298,16 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
                    filtered_at_rate=False)  # the simulations are filtered at their output_rate
         campaign.add_sensor_noise(*noise)
     rows = []
-    gaps = {k: v for k, v in campaign.discrepancy.items() if k != "record"} if discrepancy else {}
-    own_record = bool(gaps) and campaign.discrepancy.get("record") == record_fingerprint(record)
-    if own_record:  # its gap is the record's own deviation: in-sample, the model's own bands
+    gaps = discrepancy_gaps(campaign.discrepancy) if discrepancy else {}
+    records = int(campaign.discrepancy.get("records", 1))
+    refused = _discrepancy_refused(campaign, record) if gaps else ""
+    if refused:  # e.g. the calibration record: its gap is its own deviation, in-sample
         gaps = {}
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
         sim = model_sim = sim[np.isfinite(sim)]
         if name in gaps and sim.size:
-            sim = with_discrepancy(sim, gaps[name], gaps["records"])
+            sim = with_discrepancy(sim, gaps[name], records, INDICATOR_DOMAINS.get(name, (-math.inf, math.inf)))
         pct = percentile_rank(sim, measured[name])
         q = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
         row = {"indicator": name, "label": label, "unit": unit, "measured": measured[name],
@@ -288,9 +330,8 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
                "realizations": campaign.n, "realizations_ok": campaign.n_ok,
                "realizations_not_run": getattr(campaign, "n_not_run", 0),
                "measured_cycles": int(measured_cycles["period"].size),
-               "discrepancy": dict(gaps),
-               "discrepancy_not_applied": "the record is the one calibrate measured the discrepancy "
-                                          "on: compared with the model's own bands" if own_record else ""}
+               "discrepancy": {**gaps, "records": records} if gaps else {},
+               "discrepancy_not_applied": refused}
     return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
                       measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
 
@@ -563,9 +604,11 @@ def _discrepancy_html(comparison) -> str:
     return ("<p>The bands are those of a new record like the calibration record: the model's "
             "simulations moved by the model discrepancy that <code>stickslip calibrate</code> "
             "measured on its record (<code>[discrepancy]</code> of the campaign's config) and "
-            f"widened by its uncertainty (<code>--no-discrepancy</code>: the model's own bands)."
+            "widened by its uncertainty (<code>--no-discrepancy</code>: the model's own bands). "
+            "Only the indicator table and its verdicts are moved; the histograms, the cycle "
+            "distances, the coverage and the time envelopes are the model's own."
             + (f" The model itself misses:</p><ul>{items}</ul>" if items else
-               " The model's own bands hold the record on every indicator.</p>"))
+               " The model's own bands miss the record on none of the indicators with a gap.</p>"))
 
 
 def _appendix(pages, out: Path) -> str:
@@ -583,17 +626,22 @@ def _appendix(pages, out: Path) -> str:
 
 def discrepancy_lines(rows: list) -> list[str]:
     """What the bands owe to the model discrepancy: one line for each indicator whose record
-    the model's own band misses, with the gap calibrate measured (none without a gap)."""
+    the model's own band misses (below or above it), with the gap calibrate measured."""
     lines = []
     for r in rows:
-        if "discrepancy" in r and r["model_verdict"] != "consistent":
-            lines.append(f"{r['indicator']}: the model's own band [{r['model_q025']:.4g}, "
-                         f"{r['model_q975']:.4g}] {r['unit']} misses the record "
-                         f"({r['measured']:.4g}); the band "
-                         f"[{r['simulated_q025']:.4g}, {r['simulated_q975']:.4g}] holds the gap "
-                         f"calibrate measured on its record ({r['discrepancy']:+.4g}): a missing "
-                         "effect (stickslip diagnose), not a chance deviation")
+        if "discrepancy" not in r or r["model_verdict"] in ("consistent", "not available"):
+            continue
+        held = "holds it" if r["verdict"] == "consistent" else "misses it too"
+        lines.append(f"{r['indicator']}: the model's own band [{_g(r['model_q025'])}, "
+                     f"{_g(r['model_q975'])}] {r['unit']} misses the record ({_g(r['measured'])}); "
+                     f"moved by the gap calibrate measured on its record ({_g(r['discrepancy'], '+.4g')}) "
+                     f"the band [{_g(r['simulated_q025'])}, {_g(r['simulated_q975'])}] {held}")
     return lines
+
+
+def _g(value, spec: str = ".4g") -> str:
+    """A number as text; "n/a" for a missing one (NaN, or None as read back from JSON)."""
+    return format(value, spec) if value is not None and np.isfinite(value) else "n/a"
 
 
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",

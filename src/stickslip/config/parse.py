@@ -9,6 +9,7 @@ Errors are one line: ``file: [table] key must <rule>, got <value>``.
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields
 from importlib import resources
@@ -44,6 +45,8 @@ def _number(value, name, rule_ok=lambda v: True, rule="be a number"):
 PARAMETER_LIMIT = {name: p.limit for name, p in BIT_PARAMETERS.items()}
 MAX_TOP_SPEED = 1e3  # rad/s, ~10,000 rpm
 MAX_DISPERSION = 10.0  # coefficient of variation of a random parameter or process
+MAX_DISCREPANCY_RECORDS = 10**6  # records a [discrepancy] was measured on
+MAX_GAP = 1e9  # an indicator's gap beyond any indicator's scale (N m, s, rad/s)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -479,26 +482,31 @@ def _discrepancy(table: dict, source: str) -> dict:
     """``[discrepancy]``: the model discrepancy that ``stickslip calibrate`` measured on its
     record, one key an indicator of the report (the record's value minus the model's
     predictive median, in the indicator's unit), and ``records``, the number of records it
-    was measured on, ``record`` that record's fingerprint. ``stickslip report`` moves the simulated bands by it and widens them
-    for its uncertainty (docs/calibration.md, "Model discrepancy")."""
+    was measured on, ``record`` that record's fingerprint, ``top_speed`` its top speed (rad/s).
+    ``stickslip report`` moves the simulated bands by it and widens them for its uncertainty
+    (docs/calibration.md, "Model discrepancy")."""
     from stickslip.cycles.indicators import INDICATORS
 
-    _unknown(table, {"records", "record", *INDICATORS}, "[discrepancy]", source)
+    _unknown(table, {"records", "record", "top_speed", *INDICATORS}, "[discrepancy]", source)
     out = {}
     for key, value in table.items():
         if key == "record":  # the calibration record's fingerprint (records.read.record_fingerprint)
-            if not (isinstance(value, str) and value.startswith("sha256:")):
-                raise StickslipError(f"{source}: [discrepancy] record must be a 'sha256:...' "
-                                     f"fingerprint, got {value!r:.40}")
+            if not (isinstance(value, str) and re.fullmatch(r"sha256:[0-9a-f]{64}", value)):
+                raise StickslipError(f"{source}: [discrepancy] record must be a 'sha256:' and 64 "
+                                     f"hex digits fingerprint, got {value!r:.40}")
             out[key] = value
             continue
-        rule = (lambda v: v >= 1 and float(v).is_integer(), "be a whole number >= 1") \
-            if key == "records" else (lambda v: True, "be a finite number")
+        rule = {"records": (lambda v: isinstance(v, int) and 1 <= v <= MAX_DISCREPANCY_RECORDS,
+                            f"be a whole number from 1 to {MAX_DISCREPANCY_RECORDS}"),
+                "top_speed": (lambda v: 0 < v <= MAX_TOP_SPEED,
+                              f"be > 0 and <= {MAX_TOP_SPEED:g} (rad/s, the calibration record's)")
+                }.get(key, (lambda v: abs(v) <= MAX_GAP, f"be a finite number, |gap| <= {MAX_GAP:g}"))
         try:
             out[key] = _number(value, key, rule[0], rule[1])
         except StickslipError as err:
             raise StickslipError(f"{source}: [discrepancy] {err}") from None
-    out["records"] = int(out.get("records", 1))
+    if out:
+        out["records"] = int(out.get("records", 1))
     return out
 
 

@@ -81,13 +81,23 @@ def write_config(config, header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
+MODEL_TABLES = {"bit", "effects", "drillstring", "model", "top_drive"}  # what makes the model
+
+
 def replace(config, **tables):
     """A copy of ``config`` with whole settings replaced, e.g. ``bit=BitSettings(...)``, or
     fields of one table changed, e.g. ``simulation={"duration": 310.0}``; ``effects`` changes
     the values of the effect keys it names. The copy's ``text`` is its own TOML (what a
-    campaign's workers and a calibration's simulations parse), not the original's."""
+    campaign's workers and a calibration's simulations parse), not the original's. A change
+    of the model (MODEL_TABLES) drops its ``[discrepancy]`` unless it gives a new one."""
     changes, effects = {}, dict(config.effects)
+    if "discrepancy" not in tables and MODEL_TABLES & set(tables):
+        changes["discrepancy"] = {}  # measured on the model before the change: not this one's
     for name, value in tables.items():
+        if name == "discrepancy":
+            from stickslip.config.parse import _discrepancy
+
+            value = _discrepancy(dict(value), config.source)
         if name == "effects":
             effects.update(_effect_values(config.source, value, None))
             continue

@@ -72,7 +72,8 @@ class CalibrationResult:
             "sensor_noise": self.sensor_noise,
             "predictive_check": self.predictive_check,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
-            "discrepancy": discrepancy_of(self.predictive_check, self.record_fingerprint),
+            "discrepancy": discrepancy_of(self.predictive_check, self.record_fingerprint,
+                                          self.config.operation.top_speed),
         })
 
     def _held(self) -> dict:
@@ -112,7 +113,8 @@ class CalibrationResult:
         effects = {k: med[k] for k in self.config.effects if k in med}
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
-                       discrepancy=discrepancy_of(self.predictive_check, self.record_fingerprint),
+                       discrepancy=discrepancy_of(self.predictive_check, self.record_fingerprint,
+                                                  self.config.operation.top_speed),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
@@ -157,17 +159,19 @@ class CalibrationResult:
         return ds
 
 
-def discrepancy_of(predictive_check: list, fingerprint: str = "") -> dict:
+def discrepancy_of(predictive_check: list, fingerprint: str = "", top_speed: float | None = None) -> dict:
     """The model discrepancy measured on the calibration record: per indicator, the record's
     value minus the posterior-predictive median (``[discrepancy]`` of MODEL.toml). It is kept
     for every indicator, not only where the record lies outside its band: a record at the
     band's edge is as much evidence of a gap as one beyond it, and a new record's band must
-    hold the gap's uncertainty either way (docs/calibration.md, "Model discrepancy")."""
+    hold the gap's uncertainty either way (docs/calibration.md, "Model discrepancy"). It
+    names the record (``fingerprint``) and the top speed it was measured at."""
     gaps = {r["indicator"]: float(r["measured"] - r["predictive_median"]) for r in predictive_check
             if np.isfinite(r["measured"]) and np.isfinite(r["predictive_median"])}
     if not gaps:
         return {}
-    return {"records": 1, **({"record": fingerprint} if fingerprint else {}), **gaps}
+    return {"records": 1, **({"record": fingerprint} if fingerprint else {}),
+            **({"top_speed": float(top_speed)} if top_speed else {}), **gaps}
 
 
 def structure_at(config, values: dict) -> dict:

@@ -5,7 +5,9 @@ every mode takes part in: where the modes lie close together (long strings) the 
 modes miss a tenth to a fifth of the torque range (experiments/external/mode_convergence.py).
 :func:`mode_convergence` runs the config's nominal law without fluctuation at its own modes and
 at ``CHECK_MODES`` (or 2x, fewer where the config's dt would be beyond the explicit part's
-stability limit) and returns how far the report's indicators move.
+stability limit) and returns how far the report's indicators move. The added modes take the
+config's own damping rule (the last of ``damping_ratios`` holds for further modes), as they
+would if the config asked for them.
 """
 
 from __future__ import annotations
@@ -44,7 +46,10 @@ def mode_convergence(config) -> dict | None:
 
     if kernel.resolve() != "c":  # 2 runs of 60-120 s would cost the NumPy kernel 10-40 s
         return None
-    finer = _finer_modes(config)
+    try:  # e.g. a finer model beyond the banded solve's size
+        finer = _finer_modes(config)
+    except StickslipError:
+        return None
     if finer <= config.model.modes:
         return None
     sim = config.simulation
@@ -77,4 +82,4 @@ def mode_note(config) -> str | None:
     shown = ", ".join(f"{k} {100 * v:+.1f} %" for k, v in moved.items())
     return (f"[model] modes = {check['modes']} is too few for this well: with {check['finer']} "
             f"modes the nominal run's {shown} (a deterministic run at [bit]); raise [model] modes "
-            f"(40 modes cost about 1.6x the time of 10)")
+            f"(the time grows with them: on the field case 40 modes cost about 1.6x the time of 10)")
