@@ -8,8 +8,12 @@ the simulated indicator values first moved by the gap d = A - predictive median 
 - out95 / out80: moved by d and widened by sqrt(2) where A lies outside its central 95 % / 80 %;
 - shrink: the positive-part James-Stein gap k d, k = max(0, 1 - s^2 / d^2) with s the predictive
   sd, widened by sqrt(1 + k);
-- every: moved by d and widened by sqrt(2) on every indicator (what report does with
-  [discrepancy], stickslip.comparison.report.with_discrepancy).
+- every: moved by d and widened by sqrt(2) about the median on every indicator (what report did
+  with [discrepancy] until the pairs rule);
+- pairs: the median moved by d plus the differences of two model draws, on every indicator
+  (what report does now, stickslip.comparison.report.with_discrepancy: the same as "every" for a
+  normal indicator, and right for skewed ones too; chosen on theory and a synthetic test, not on
+  these pairs).
 
     python experiments/external/discrepancy_rules.py [--runs experiments/external/runs]
 """
@@ -33,6 +37,10 @@ def moved(rule, sim, check):
     p = check["percentile"]
     if rule == "none":
         return sim
+    if rule == "pairs":
+        from stickslip.comparison.report import INDICATOR_DOMAINS, with_discrepancy
+
+        return with_discrepancy(sim, d, 1, INDICATOR_DOMAINS.get(check["indicator"], (-np.inf, np.inf)))
     if rule == "shrink":
         sd = (check["predictive_q975"] - check["predictive_q025"]) / (2 * 1.96)
         k = max(0.0, 1.0 - sd ** 2 / d ** 2) if d else 0.0
@@ -52,7 +60,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", default=str(HERE / "runs"))
     args = ap.parse_args()
-    rules = ("none", "out95", "out80", "shrink", "every")
+    rules = ("none", "out95", "out80", "shrink", "every", "pairs")
     inside = {r: [0, 0] for r in rules}
     outside = {r: {} for r in rules}
     for run in sorted(Path(args.runs).glob("w*_s*")):
