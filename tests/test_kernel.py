@@ -335,8 +335,16 @@ def test_the_relaxed_lag_gives_the_same_bits_in_every_layout_and_agrees_with_num
     beta = lag_relaxation(m40.bit_compliance, law.kernel_parameters(3))
     assert beta[0] < 0.6 and beta[1] < 1.0 and beta[2] == 1.0
     kw = dict(top_speed=OMEGA, duration=6.0)
-    one, eight = (integrate(m40, law, kernel_name="c", lanes=w, **kw) for w in (1, 8))
+    one, eight, sixteen = (integrate(m40, law, kernel_name="c", lanes=w, **kw) for w in (1, 8, 16))
     _assert_same(one, eight)
+    _assert_same(one, sixteen)
     py = integrate(m40, law, kernel_name="numpy", **kw)
     scale = np.max(np.abs(one["bit_speed"]))
+    assert np.max(np.abs(one["bit_speed"] - py["bit_speed"])) / scale < 1e-9
+    # the coupled path (mud damping) relaxes the same way
+    damping, force = mud_damping_terms(m40, 0.02, OMEGA)
+    mud = dict(kw, effects={"extra_damping": damping, "extra_force": force})
+    one, eight = (integrate(m40, law, kernel_name="c", lanes=w, **mud) for w in (1, 8))
+    _assert_same(one, eight)
+    py = integrate(m40, law, kernel_name="numpy", **mud)
     assert np.max(np.abs(one["bit_speed"] - py["bit_speed"])) / scale < 1e-9

@@ -145,7 +145,9 @@ FREE_LAG_GAIN = 0.5  # below this loop gain the lag is left unrelaxed (beta = 1)
 
 def lag_relaxation(bit_compliance, law_parameters: dict) -> np.ndarray:
     """``beta = min(1, 2 / (1 + 2 G))`` of the relaxed acceleration (module doc), G the loop
-    gain :func:`lag_gain`; continuous in G, 1 up to :data:`FREE_LAG_GAIN`."""
+    gain :func:`lag_gain`; continuous in G, 1 up to :data:`FREE_LAG_GAIN`. G leaves out the
+    torque fluctuation's factor: the relaxed lag stays stable up to twice the computed gain, so
+    factors up to about 2 (far beyond a lognormal factor of a few per cent) are covered."""
     gain = lag_gain(bit_compliance, law_parameters)
     return np.where(gain < FREE_LAG_GAIN, 1.0, 2.0 / (1.0 + 2.0 * np.maximum(gain, FREE_LAG_GAIN)))
 
