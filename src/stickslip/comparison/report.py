@@ -230,6 +230,7 @@ INDICATOR_DOMAINS = {"period": (0.0, math.inf), "period_spectrum": (0.0, math.in
                      "torque_range": (0.0, math.inf)}  # the others may take any sign
 MAX_PAIRS = 1_000_000  # differences of simulated values that make a moved band
 PAIRING_SEED = 20261224  # beyond MAX_PAIRS the differences are drawn, the same ones every report
+MAX_AVERAGED = 100  # gaps of more records are taken as of this many (a band at most 0.5 % wider)
 
 
 def with_discrepancy(sim: np.ndarray, gap: float, records: int,
@@ -250,8 +251,9 @@ def with_discrepancy(sim: np.ndarray, gap: float, records: int,
         diffs = (sim[:, None] - sim[None, :])[~np.eye(n, dtype=bool)]
     else:
         rng = np.random.default_rng(PAIRING_SEED)
-        draws = max(1, MAX_PAIRS // records)
-        others = np.mean([sim[rng.integers(n, size=draws)] for _ in range(records)], axis=0)
+        k = min(records, MAX_AVERAGED)
+        draws = MAX_PAIRS // k
+        others = sim[rng.integers(n, size=(k, draws))].mean(axis=0)
         diffs = sim[rng.integers(n, size=draws)] - others
     return np.clip(np.median(sim) + gap + diffs, *domain)
 
