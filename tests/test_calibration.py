@@ -231,6 +231,9 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     assert model_config.discrepancy.pop("record") == record_fingerprint(record)
     assert summary["discrepancy"].pop("record") == record_fingerprint(record)
     assert model_config.discrepancy.pop("top_speed") == config.operation.top_speed
+    span = [float(record.time.values[0]), float(record.time.values[-1])]
+    assert model_config.discrepancy.pop("record_span") == summary["discrepancy"].pop("record_span") == span
+    assert model_config.discrepancy.pop("record_file") == summary["discrepancy"].pop("record_file")
     assert summary["discrepancy"].pop("top_speed") == config.operation.top_speed
     assert summary["discrepancy"] == model_config.discrepancy
     assert model_config.discrepancy == pytest.approx({"records": 1, **gaps}, rel=1e-12)

@@ -156,8 +156,10 @@ def test_discrepancy_table_round_trips_and_is_checked():
 
     base = parse_config("")
     text = write_config(replace(base, discrepancy={"records": 2, "torque_range": 2100.5,
-                                                  "period": -0.25}))
-    assert parse_config(text).discrepancy == {"records": 2, "torque_range": 2100.5, "period": -0.25}
+                                                  "period": -0.25, "record_file": "a.csv",
+                                                  "record_span": [20.0, 140.0]}))
+    assert parse_config(text).discrepancy == {"records": 2, "torque_range": 2100.5, "period": -0.25,
+                                              "record_file": "a.csv", "record_span": [20.0, 140.0]}
     assert parse_config("[discrepancy]\nperiod = 0.1\n").discrepancy == {"period": 0.1, "records": 1}
     # a changed model drops the discrepancy measured on the old one, unless it brings its own
     measured = parse_config(text)
@@ -175,7 +177,9 @@ def test_discrepancy_table_round_trips_and_is_checked():
                        ("period = 1e300", "period must be a finite number, |gap| <= 1e+09"),
                        ("record = 3", "record must be a 'sha256:' and 64 hex digits fingerprint, got 3"),
                        ('record = "sha256:"', "record must be a 'sha256:' and 64 hex digits"),
-                       ("top_speed = -1.0", "top_speed must be > 0")):
+                       ("top_speed = -1.0", "top_speed must be > 0"),
+                       ("record_span = [5.0, 1.0]", "record_span must be [first, last] times in s"),
+                       ("record_file = 3", "record_file must be a file name")):
         with pytest.raises(StickslipError, match=re.escape(f"[discrepancy] {words}")):
             parse_config(f"[discrepancy]\n{bad}\n")
 

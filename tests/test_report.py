@@ -254,6 +254,13 @@ def test_a_gap_measured_on_one_record_makes_bands_that_hold_another(wrong):
                                                            for r in other["indicators"]]
     data.discrepancy["top_speed"] = 1.05 * data.omega
     assert compare(data, new)["discrepancy"]
+    # a record that shares most of its time with the calibration span of the same file is in-sample
+    t0, t1 = float(new.time.values[0]), float(new.time.values[-1])
+    data.discrepancy.update(record_file="s99", record_span=[t0 + 0.3 * (t1 - t0), t1 + 50.0])
+    overlapping = compare(data, new)
+    assert not overlapping["discrepancy"] and "shares 70 % of its time" in overlapping["discrepancy_not_applied"]
+    data.discrepancy["record_span"] = [t1 + 1.0, t1 + 100.0]  # a later window of the file
+    assert compare(data, new)["discrepancy"]
 
 
 def test_discrepancy_lines_say_what_each_band_does_and_skip_what_is_not_available():

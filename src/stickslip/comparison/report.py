@@ -230,6 +230,7 @@ INDICATOR_DOMAINS = {"period": (0.0, math.inf), "period_spectrum": (0.0, math.in
                      "torque_range": (0.0, math.inf)}  # the others may take any sign
 MAX_PAIRS = 1_000_000  # differences of simulated values that make a moved band
 PAIRING_SEED = 20261224  # beyond MAX_PAIRS the differences are drawn, the same ones every report
+IN_SAMPLE_SHARE = 0.5  # a record sharing more of its time with the calibration span is in-sample
 MAX_AVERAGED = 100  # gaps of more records are taken as of this many (a band at most 0.5 % wider)
 
 
@@ -269,6 +270,14 @@ def _discrepancy_refused(campaign: "CampaignData", record) -> str:
     if table.get("record") == record_fingerprint(record):
         return ("the record is the one calibrate measured the discrepancy on: compared with the "
                 "model's own bands")
+    span = table.get("record_span")
+    if span and table.get("record_file") == Path(str(record.attrs.get("source", ""))).name:
+        t = record.time.values
+        shared = min(span[1], t[-1]) - max(span[0], t[0]) if t.size else 0.0
+        if t.size and shared > IN_SAMPLE_SHARE * (t[-1] - t[0]):
+            return (f"the record shares {100 * shared / max(t[-1] - t[0], 1e-300):.0f} % of its time "
+                    f"with the span calibrate measured the discrepancy on ({table['record_file']}, "
+                    f"{span[0]:.6g}-{span[1]:.6g} s): in-sample, compared with the model's own bands")
     measured_at = table.get("top_speed")
     if (measured_at is not None and np.isfinite(campaign.omega)
             and abs(campaign.omega - measured_at) > TOP_SPEED_MISMATCH * abs(measured_at)):

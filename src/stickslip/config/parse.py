@@ -482,14 +482,31 @@ def _discrepancy(table: dict, source: str) -> dict:
     """``[discrepancy]``: the model discrepancy that ``stickslip calibrate`` measured on its
     record, one key an indicator of the report (the record's value minus the model's
     predictive median, in the indicator's unit), and ``records``, the number of records it
-    was measured on, ``record`` that record's fingerprint, ``top_speed`` its top speed (rad/s).
+    was measured on, ``record`` that record's fingerprint, ``record_file`` and ``record_span``
+    its file's name and its first and last time there (s), ``top_speed`` its top speed (rad/s).
     ``stickslip report`` moves the simulated bands by it and widens them for its uncertainty
     (docs/calibration.md, "Model discrepancy")."""
     from stickslip.cycles.indicators import INDICATORS
 
-    _unknown(table, {"records", "record", "top_speed", *INDICATORS}, "[discrepancy]", source)
+    _unknown(table, {"records", "record", "record_file", "record_span", "top_speed", *INDICATORS},
+             "[discrepancy]", source)
     out = {}
     for key, value in table.items():
+        if key == "record_file":  # the calibration record's file name
+            if not (isinstance(value, str) and 0 < len(value) <= 255):
+                raise StickslipError(f"{source}: [discrepancy] record_file must be a file name, "
+                                     f"got {value!r:.40}")
+            out[key] = value
+            continue
+        if key == "record_span":  # its first and last time in that file, s
+            ok = (isinstance(value, list) and len(value) == 2
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                          for v in value) and value[0] <= value[1])
+            if not ok:
+                raise StickslipError(f"{source}: [discrepancy] record_span must be [first, last] "
+                                     f"times in s, first <= last, got {value!r:.60}")
+            out[key] = [float(v) for v in value]
+            continue
         if key == "record":  # the calibration record's fingerprint (records.read.record_fingerprint)
             if not (isinstance(value, str) and re.fullmatch(r"sha256:[0-9a-f]{64}", value)):
                 raise StickslipError(f"{source}: [discrepancy] record must be a 'sha256:' and 64 "

@@ -810,9 +810,10 @@ class Calibration:
     # -- the work ------------------------------------------------------------------------
     def fit(self, record):
         """Calibrate on ``record`` (a Dataset from :func:`stickslip.records.read.load_record`)."""
-        from stickslip.records.read import record_fingerprint
+        from stickslip.records.read import record_fingerprint, record_span
 
         self.record_fingerprint_ = record_fingerprint(record)
+        self.record_span_ = record_span(record)
         started = _time.perf_counter()
         self._check()
         say = print if self.progress else (lambda *a, **k: None)
@@ -851,7 +852,7 @@ class Calibration:
             record_step=self.record_step_, rate=self.rate_, sensor_noise=self.sensor_noise_,
             predictive_check=self.predictive_check_, seed=self.seed, held=dict(setup.held),
             settled=self.settled_, pooled_rounds=self.pooled_rounds_,
-            record_fingerprint=self.record_fingerprint_)
+            record_fingerprint=self.record_fingerprint_, record_span=self.record_span_)
         return self
 
     def _open_checkpoint(self, setup, prior, s_obs, say):

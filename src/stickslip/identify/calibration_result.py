@@ -49,6 +49,7 @@ class CalibrationResult:
     settled: bool = True  # whether the rounds' posterior stopped moving
     pooled_rounds: int = 1  # rounds whose draws make the posterior (> 1 where not settled)
     record_fingerprint: str = ""  # of the calibration record (records.read.record_fingerprint)
+    record_span: dict | None = None  # its file and times (records.read.record_span)
 
     def summary(self) -> dict:
         """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
@@ -73,7 +74,7 @@ class CalibrationResult:
             "predictive_check": self.predictive_check,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
             "discrepancy": discrepancy_of(self.predictive_check, self.record_fingerprint,
-                                          self.config.operation.top_speed),
+                                          self.config.operation.top_speed, self.record_span),
         })
 
     def _held(self) -> dict:
@@ -114,7 +115,7 @@ class CalibrationResult:
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
                        discrepancy=discrepancy_of(self.predictive_check, self.record_fingerprint,
-                                                  self.config.operation.top_speed),
+                                                  self.config.operation.top_speed, self.record_span),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
@@ -159,18 +160,20 @@ class CalibrationResult:
         return ds
 
 
-def discrepancy_of(predictive_check: list, fingerprint: str = "", top_speed: float | None = None) -> dict:
+def discrepancy_of(predictive_check: list, fingerprint: str = "", top_speed: float | None = None,
+                   span: dict | None = None) -> dict:
     """The model discrepancy measured on the calibration record: per indicator, the record's
     value minus the posterior-predictive median (``[discrepancy]`` of MODEL.toml). It is kept
     for every indicator, not only where the record lies outside its band: a record at the
     band's edge is as much evidence of a gap as one beyond it, and a new record's band must
     hold the gap's uncertainty either way (docs/calibration.md, "Model discrepancy"). It
-    names the record (``fingerprint``) and the top speed it was measured at."""
+    names the record (``fingerprint``; ``span``, its file and times) and the top speed it was
+    measured at."""
     gaps = {r["indicator"]: float(r["measured"] - r["predictive_median"]) for r in predictive_check
             if np.isfinite(r["measured"]) and np.isfinite(r["predictive_median"])}
     if not gaps:
         return {}
-    return {"records": 1, **({"record": fingerprint} if fingerprint else {}),
+    return {"records": 1, **({"record": fingerprint} if fingerprint else {}), **(span or {}),
             **({"top_speed": float(top_speed)} if top_speed else {}), **gaps}
 
 

@@ -51,6 +51,16 @@ def record_fingerprint(record) -> str:
     return "sha256:" + digest.hexdigest()
 
 
+def record_span(record) -> dict:
+    """``{"record_file": its file's name, "record_span": [first, last time]}``: where a record
+    lies in its file (times are the file's, whatever the window)."""
+    t = record.time.values
+    name = Path(str(record.attrs.get("source", ""))).name
+    if not name or t.size == 0:
+        return {}
+    return {"record_file": name, "record_span": [float(t[0]), float(t[-1])]}
+
+
 def parse_mapping(items) -> dict[str, str]:
     """``["time=Time_Sample", ...]`` -> ``{"time": "Time_Sample", ...}`` (CLI ``--map``)."""
     mapping = {}
