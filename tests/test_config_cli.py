@@ -164,8 +164,11 @@ def test_discrepancy_table_round_trips_and_is_checked():
     # a changed model drops the discrepancy measured on the old one, unless it brings its own
     measured = parse_config(text)
     assert replace(measured, simulation={"duration": 30.0}).discrepancy == measured.discrepancy
-    for change in ({"effects": {"viscous": 10.0}}, {"model": {"modes": 12}}):
-        assert replace(measured, **change).discrepancy == {}
+    for change in ({"effects": {"viscous": 10.0}}, {"model": {"modes": 12}},
+                   {"operation": {"mud_damping": 0.02}},
+                   {"uncertainty": {"a0": {"distribution": "gamma", "mean": 4705.8, "dispersion": 0.1}}}):
+        assert replace(measured, **change).discrepancy == {}, change
+    assert replace(measured, model={"modes": measured.model.modes}).discrepancy == measured.discrepancy
     assert replace(measured, model={"modes": 12}, discrepancy={"period": 1.0}).discrepancy == {
         "period": 1.0, "records": 1}
     with pytest.raises(StickslipError, match=re.escape("[discrepancy] records must be a whole number")):

@@ -178,21 +178,27 @@ def test_with_discrepancy_is_the_median_and_gap_plus_the_differences_of_two_draw
     spread = lambda x: np.subtract(*np.quantile(x, [0.975, 0.025]))
     assert np.median(moved) == pytest.approx(np.median(sim) + 3.0, abs=0.05)
     assert spread(moved) / spread(sim) == pytest.approx(np.sqrt(2.0), rel=0.05)
-    # measured on many records, the gap is known better: the spread tends to the model's own
+    # measured on more records, the gap is known better: the spread tends to the model's own
+    assert spread(with_discrepancy(sim, 3.0, records=4)) / spread(sim) == pytest.approx(
+        np.sqrt(1.25), rel=0.03)
     assert spread(with_discrepancy(sim, 3.0, records=100)) / spread(sim) == pytest.approx(
-        np.sqrt(1.01), rel=0.05)
+        np.sqrt(1.01), rel=0.03)
     # held to the indicator's domain
     assert with_discrepancy(sim / 20.0, 0.6, 1, domain=(0.0, 1.0)).max() == 1.0
 
 
+@pytest.mark.parametrize("records", [1, 3])
 @pytest.mark.parametrize("draw", ["normal", "lognormal", "exponential", "bimodal"])
-def test_a_band_moved_by_one_records_gap_holds_95_percent_of_new_records_whatever_its_shape(draw):
+def test_a_band_moved_by_a_measured_gap_holds_95_percent_of_new_records_whatever_its_shape(
+        draw, records, monkeypatch):
     """Kennedy and O'Hagan's model with a constant discrepancy: the model's draws X, the truth's
-    records delta + X. The band from one calibration record's gap holds a new record in 95 %
-    of trials for skewed and bimodal indicators too (a sqrt(2) stretch about the median held
-    the lognormal's in 78 %)."""
+    records delta + X. The band from the gap measured on ``records`` calibration records (the
+    mean of their gaps) holds a new record in 95 % of trials for skewed and bimodal indicators
+    too (a sqrt(2) stretch about the median held the lognormal's in 76 %, no widening 69-82 %)."""
+    import stickslip.comparison.report as report
     from stickslip.comparison.report import percentile_rank, verdict, with_discrepancy
 
+    monkeypatch.setattr(report, "MAX_PAIRS", 20_000)  # drawn pairs for records > 1: fast enough
     rng = np.random.default_rng(7)
     make = {"normal": lambda k: rng.normal(0.0, 1.0, k),
             "lognormal": lambda k: rng.lognormal(0.0, 1.0, k),
@@ -201,11 +207,11 @@ def test_a_band_moved_by_one_records_gap_holds_95_percent_of_new_records_whateve
     trials, held, delta = 1500, 0, 2.5
     for _ in range(trials):
         sim = make(150)
-        calibration, new = delta + make(2)
-        gap = calibration - np.median(sim)
-        held += verdict(percentile_rank(with_discrepancy(sim, gap, 1), new)) == "consistent"
-    # 95 % within 3.5 binomial standard deviations of 1500 trials (0.56 %), and the finite
-    # ensemble's own looseness (150 draws: about +0.5 %)
+        calibration, new = delta + make(records), delta + make(1)[0]
+        gap = float(np.mean(calibration)) - np.median(sim)
+        held += verdict(percentile_rank(with_discrepancy(sim, gap, records), new)) == "consistent"
+    # 95 % within 3.5 binomial standard deviations of 1500 trials (0.56 %); seeds 0-7 gave
+    # 93.6-95.9 % for one record
     assert 0.93 <= held / trials <= 0.97, held / trials
 
 

@@ -12,7 +12,8 @@ the simulated indicator values first moved by the gap d = A - predictive median 
   with [discrepancy] until the pairs rule);
 - pairs: the median moved by d plus the differences of two model draws, on every indicator
   (what report does now, stickslip.comparison.report.with_discrepancy: the same as "every" for a
-  normal indicator, and right for skewed ones too; chosen on theory and a synthetic test, not on
+  normal indicator, and right for skewed ones too, whose new records' deviation from median +
+  gap is the symmetric X - X'; chosen on theory and a synthetic test, not on
   these pairs).
 
     python experiments/external/discrepancy_rules.py [--runs experiments/external/runs]

@@ -243,7 +243,8 @@ def with_discrepancy(sim: np.ndarray, gap: float, records: int,
     independent draws of the model. The values are those differences (every ordered pair of
     distinct draws for one record, up to MAX_PAIRS; else as many drawn with a fixed seed),
     held to the indicator's ``domain``. For a normal indicator this is the median and gap plus
-    sqrt(1 + 1 / records) times the spread; a skewed one keeps its shape."""
+    sqrt(1 + 1 / records) times the spread; for any indicator it is symmetric about median +
+    gap, the law of a new record's deviation from it however skewed the indicator."""
     sim = np.asarray(sim, float)
     n = sim.size
     if n < 2:

@@ -513,7 +513,7 @@ def _discrepancy(table: dict, source: str) -> dict:
                                      f"hex digits fingerprint, got {value!r:.40}")
             out[key] = value
             continue
-        rule = {"records": (lambda v: isinstance(v, int) and 1 <= v <= MAX_DISCREPANCY_RECORDS,
+        rule = {"records": (lambda v: float(v).is_integer() and 1 <= v <= MAX_DISCREPANCY_RECORDS,
                             f"be a whole number from 1 to {MAX_DISCREPANCY_RECORDS}"),
                 "top_speed": (lambda v: 0 < v <= MAX_TOP_SPEED,
                               f"be > 0 and <= {MAX_TOP_SPEED:g} (rad/s, the calibration record's)")

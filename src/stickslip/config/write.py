@@ -81,7 +81,8 @@ def write_config(config, header: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-MODEL_TABLES = {"bit", "effects", "drillstring", "model", "top_drive"}  # what makes the model
+# what makes the model and its predictive distribution, which a [discrepancy] was measured on
+MODEL_TABLES = ("bit", "effects", "drillstring", "model", "top_drive", "uncertainty")
 
 
 def replace(config, **tables):
@@ -89,10 +90,9 @@ def replace(config, **tables):
     fields of one table changed, e.g. ``simulation={"duration": 310.0}``; ``effects`` changes
     the values of the effect keys it names. The copy's ``text`` is its own TOML (what a
     campaign's workers and a calibration's simulations parse), not the original's. A change
-    of the model (MODEL_TABLES) drops its ``[discrepancy]`` unless it gives a new one."""
+    of the model (any of MODEL_TABLES, effects in any table) drops its ``[discrepancy]``
+    unless it gives a new one."""
     changes, effects = {}, dict(config.effects)
-    if "discrepancy" not in tables and MODEL_TABLES & set(tables):
-        changes["discrepancy"] = {}  # measured on the model before the change: not this one's
     for name, value in tables.items():
         if name == "discrepancy":
             from stickslip.config.parse import _discrepancy
@@ -116,6 +116,8 @@ def replace(config, **tables):
                 raise StickslipError(f"{config.source}: [{name}] {err}") from None
         changes[name] = value
     copy = dataclasses.replace(config, **changes, effects=effects)
+    if "discrepancy" not in tables and any(getattr(copy, t) != getattr(config, t) for t in MODEL_TABLES):
+        copy = dataclasses.replace(copy, discrepancy={})  # measured on the old model, not this one
     check_whole(copy)
     return dataclasses.replace(copy, text=write_config(copy))
 
