@@ -283,3 +283,6 @@ def test_discrepancy_lines_say_what_each_band_does_and_skip_what_is_not_availabl
             "model_verdict": "not available", "verdict": "not available"}
     assert discrepancy_lines([gone, {**row, "model_verdict": "consistent"}]) == []
     assert "n/a" in discrepancy_lines([{**row, "simulated_q975": None}])[0]
+    # a record just outside an edge is printed apart from it
+    close = discrepancy_lines([{**row, "measured": 0.28399, "model_q025": 0.284012}])[0]
+    assert "misses the record (0.28399)" in close and "[0.28401," in close

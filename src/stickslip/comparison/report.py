@@ -644,11 +644,22 @@ def discrepancy_lines(rows: list) -> list[str]:
         if "discrepancy" not in r or r["model_verdict"] in ("consistent", "not available"):
             continue
         held = "holds it" if r["verdict"] == "consistent" else "misses it too"
-        lines.append(f"{r['indicator']}: the model's own band [{_g(r['model_q025'])}, "
-                     f"{_g(r['model_q975'])}] {r['unit']} misses the record ({_g(r['measured'])}); "
-                     f"moved by the gap calibrate measured on its record ({_g(r['discrepancy'], '+.4g')}) "
-                     f"the band [{_g(r['simulated_q025'])}, {_g(r['simulated_q975'])}] {held}")
+        edges = (r["model_q025"], r["model_q975"], r["simulated_q025"], r["simulated_q975"])
+        spec = _digits_apart(r["measured"], edges)
+        lo, hi, mlo, mhi = (_g(v, spec) for v in edges)
+        lines.append(f"{r['indicator']}: the model's own band [{lo}, {hi}] {r['unit']} misses the "
+                     f"record ({_g(r['measured'], spec)}); moved by the gap calibrate measured on its "
+                     f"record ({_g(r['discrepancy'], '+.4g')}) the band [{mlo}, {mhi}] {held}")
     return lines
+
+
+def _digits_apart(value, edges, least: int = 4, most: int = 10) -> str:
+    """The fewest significant digits (from ``least``) that print ``value`` unlike every edge."""
+    for digits in range(least, most + 1):
+        spec = f".{digits}g"
+        if all(_g(value, spec) != _g(e, spec) for e in edges if e != value):
+            return spec
+    return f".{most}g"
 
 
 def _g(value, spec: str = ".4g") -> str:
