@@ -102,6 +102,9 @@ def test_identify_notes_the_bias_of_a_large_torque_scatter_only(tmp_path, simula
     assert "note: the torque scatters" in err and "calibrate" in err
     scatter = float(err.split("scatters ")[1].split(" %")[0])
     assert 5 < scatter < 15  # about 8 % of a torque between a0 and 2 a0
+    # the JSON carries the same caveat beside its intervals
+    assert json.loads((tmp_path / "b.json").read_text())["intervals_caveat"].startswith("the torque scatters")
+    assert json.loads((tmp_path / "a.json").read_text())["intervals_caveat"] == ""
 
 
 @needs_rig

@@ -274,20 +274,22 @@ def cmd_identify(args) -> None:
     record = _record(args)
     seg = _segmentation(args, record)
     ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
+    scatter = ident.residual_std_ / abs(ident.parameters_["a0"])
+    caveat = (f"the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
+              "is a fluctuation of the rock's torque, not sensor noise, it biases the fit beyond the "
+              "95 % intervals (8 % on the reference recipe's records: a2 and a3 25 % low on average); "
+              "stickslip calibrate simulates it and gives intervals that hold it"
+              if scatter > SCATTER_NOTED else "")
     summary = {**ident.summary(), "record": str(args.record), "cycles": seg.n_cycles,
-               **_glitch_report(record)}
+               "intervals_caveat": caveat, **_glitch_report(record)}
     _write_json(args.json, summary)
     shown = ", ".join(f"{k} = {v:.4g}" for k, v in ident.parameters_.items())
     print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles: {shown}; wrote {args.json}")
     for name, why in ident.identifiability_.items():
         if why.startswith("not physical"):
             print(f"warning: {name} {why}", file=sys.stderr)
-    scatter = ident.residual_std_ / abs(ident.parameters_["a0"])
-    if scatter > SCATTER_NOTED:
-        print(f"note: the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
-              "is a fluctuation of the rock's torque, not sensor noise, it biases the fit beyond the "
-              "95 % intervals (8 % on the reference recipe's records: a2 and a3 25 % low on average); stickslip "
-              "calibrate simulates it and gives intervals that hold it", file=sys.stderr)
+    if caveat:
+        print(f"note: {caveat}", file=sys.stderr)
 
 
 SCATTER_NOTED = 0.02  # identify's residual sd / a0 above which the fluctuation's bias is noted
