@@ -286,3 +286,15 @@ def test_discrepancy_lines_say_what_each_band_does_and_skip_what_is_not_availabl
     # a record just outside an edge is printed apart from it
     close = discrepancy_lines([{**row, "measured": 0.28399, "model_q025": 0.284012}])[0]
     assert "misses the record (0.28399)" in close and "[0.28401," in close
+
+
+def test_a_record_on_the_band_edge_up_to_rounding_is_inside():
+    """Periods are multiples of the sampling step; the record's and the simulations' differ by
+    rounding (2.88 as 2.8799999999999955 and 2.8799999999999386, found on an aluminium well)."""
+    from stickslip.comparison.report import percentile_rank, verdict
+
+    sim = np.round(np.random.default_rng(2).normal(2.84, 0.02, 200) / 0.02) * 0.02
+    edge = np.quantile(sim, 0.975)
+    sim = np.where(sim == edge, edge - 6e-14, sim)
+    assert verdict(percentile_rank(sim, edge)) == "consistent"
+    assert verdict(percentile_rank(sim, edge + 1e-6)) != "consistent"  # a real difference is not a tie

@@ -47,16 +47,24 @@ SWA_WIDTH = 0.05  # rad/s; wider than the seed's 0.01 so that each realization's
 PERCENT_ROUNDING = 1e-9  # a value on the band's edge stays inside it despite the rounding
 
 
+TIE_TOLERANCE = 1e-9  # relative: values this close to a record's are taken as equal to it
+
+
 def percentile_rank(values, x):
     """The percentile (0-100) of ``x`` among the finite ``values``: the inverse of
     ``np.quantile``'s linear interpolation, so that ``x`` lies inside the printed band
     ``np.quantile(values, [q, 1 - q])`` exactly when its percentile lies in [100 q, 100 (1 - q)].
     A value equal to several samples takes the middle of their percentiles, moved to the
     nearest point of [2.5, 97.5] when that range meets theirs (so a tie at a band's edge stays
-    inside it)."""
+    inside it). Values within TIE_TOLERANCE (relative) of ``x`` are ties: indicators on a
+    sampling grid (periods as multiples of 1/rate) differ there by rounding only."""
     v = np.sort(values[np.isfinite(values)])
     if v.size == 0 or not np.isfinite(x):
         return np.nan
+    near = np.abs(v - x) <= TIE_TOLERANCE * abs(x)
+    if near.any():
+        x = v[np.flatnonzero(near)[0]]
+        v = np.where(near, x, v)  # the whole tie one value (still sorted)
     if x < v[0]:
         return 0.0
     if x > v[-1]:
