@@ -5,11 +5,15 @@ from stickslip.model.bitrock import ReversibleLaw, hysteretic_law
 from stickslip.model.drillstring import field_case
 from stickslip.errors import StickslipError
 from stickslip.model.modal import modal_model
+from stickslip.solver import kernel
 from stickslip.solver.scheme import integrate, simulate, stability_limit
 
 from .helpers import upward_crossing_periods
 from .reference.linear_exact import bit_speed as exact_linear_bit_speed
 from .reference.stiff_reference import radau_bit_speed
+
+mode_check_runs = pytest.mark.skipif(kernel.resolve() != "c", reason="the mode check runs with the "
+                                     "C kernel only (none here, or STICKSLIP_KERNEL=numpy)")
 
 OMEGA = 12.57
 
@@ -178,8 +182,7 @@ def test_the_relaxed_lag_is_stable_beyond_the_plain_lags_loop_gain_and_converges
     assert np.all(beta[g < FREE_LAG_GAIN] == 1.0) and np.all(np.diff(beta) <= 0)
 
 
-@pytest.mark.skipif(__import__("stickslip.solver.kernel", fromlist=["x"]).resolve() != "c",
-                    reason="the mode check runs with the C kernel only (none here, or STICKSLIP_KERNEL=numpy)")
+@mode_check_runs
 def test_the_mode_check_finds_the_examples_ten_modes_too_few_and_forty_enough():
     """The stick phase's torque range needs more modes than the example's 10 (its nominal run
     gains about 13 % at 40 modes, experiments/external/mode_convergence.py shows the same
@@ -196,3 +199,39 @@ def test_the_mode_check_finds_the_examples_ten_modes_too_few_and_forty_enough():
     check = mode_convergence(fine)
     assert check["finer"] == 80 and max(abs(v) for v in check["changes"].values()) < 0.05
     assert mode_note(fine) is None
+
+
+@mode_check_runs
+def test_the_mode_check_halves_the_dt_where_the_finer_model_refuses_the_configs():
+    """A 500 m aluminium string at 5 modes: 40 modes refuse dt = 0.512 ms (the friction slope's
+    limit), so both runs are made at 0.256 ms; 5 modes miss 7.5 % of the peak speed."""
+    from stickslip.config.parse import parse_config
+    from stickslip.solver.modes_check import mode_convergence, mode_note
+
+    config = parse_config(ALUMINIUM_500M)
+    check = mode_convergence(config)
+    assert check["finer"] == 40 and check["dt"] == pytest.approx(0.256e-3)
+    assert check["changes"]["speed_max"] < -0.05
+    assert "dt = 0.000256 s, which 40 modes need" in mode_note(config)
+
+
+ALUMINIUM_500M = """
+[drillstring]
+density = 2700.0
+shear_modulus = 26e9
+[[drillstring.sections]]
+name = "pipe"
+length = 500.0
+outer_diameter = 0.089
+inner_diameter = 0.07
+[model]
+modes = 5
+damping_ratios = [0.01]
+[operation]
+top_speed = 3.0
+[bit]
+law = "reversible"
+a0 = 1000.0
+a2 = 4.02
+a3 = 4.0
+"""

@@ -18,6 +18,7 @@ CHECK_MODES = 40  # the finer model: within 2.5 % of an unreduced chain's torque
 CHECKED = ("period", "speed_max", "torque_range", "breakaway_torque")
 NOTE_CHANGE = 0.05  # a relative change of an indicator beyond which the modes are too few
 CHECK_DURATION = (60.0, 120.0)  # s after the start-up: at least, at most
+DT_HALVINGS = 2  # where the finer model's run refuses the config's dt: at dt/2, then dt/4
 
 
 def _finer_modes(config) -> int:
@@ -35,9 +36,10 @@ def _finer_modes(config) -> int:
 
 
 def mode_convergence(config) -> dict | None:
-    """``{"modes": m, "finer": M, "changes": {indicator: relative change from m to M modes}}``
-    of the config's nominal run, or None where it cannot tell (no finer model the dt allows,
-    no two stick-slip cycles, a config the run refuses, or only the NumPy kernel)."""
+    """``{"modes": m, "finer": M, "dt": dt, "changes": {indicator: relative change from m to M
+    modes}}`` of the config's nominal run (both at the config's dt, or at a half or a quarter of
+    it where the finer run refuses it), or None where it cannot tell (no finer model, no two
+    stick-slip cycles, a config the run refuses, or only the NumPy kernel)."""
     from stickslip.config.write import replace
     from stickslip.cycles.indicators import indicators
     from stickslip.errors import StickslipError
@@ -46,29 +48,35 @@ def mode_convergence(config) -> dict | None:
 
     if kernel.resolve() != "c":  # 2 runs of 60-120 s would cost the NumPy kernel 10-40 s
         return None
-    try:  # e.g. a finer model beyond the banded solve's size
-        finer = _finer_modes(config)
-    except StickslipError:
-        return None
-    if finer <= config.model.modes:
-        return None
     sim = config.simulation
     duration = sim.start_up + min(max(sim.duration - sim.start_up, CHECK_DURATION[0]),
                                   CHECK_DURATION[1])
-    values = []
-    for c in (config, replace(config, model={"modes": finer})):
-        try:
-            ds = simulate(c.modal_model(), c.bit.build(), top_speed=c.operation.top_speed,
-                          duration=duration, dt=sim.dt, output_rate=sim.output_rate,
-                          effects=c.solver_effects())
-        except StickslipError:
-            return None
+
+    def nominal(c):
+        ds = simulate(c.modal_model(), c.bit.build(), top_speed=c.operation.top_speed,
+                      duration=duration, dt=c.simulation.dt, output_rate=sim.output_rate,
+                      effects=c.solver_effects())
         ind = indicators(ds.time.values, ds.bit_speed.values, ds.bit_torque.values,
                          c.operation.top_speed, sim.start_up)
-        values.append({k: float(ind[k][0]) for k in CHECKED})
+        return {k: float(ind[k][0]) for k in CHECKED}
+
+    for halving in range(DT_HALVINGS + 1):  # a finer model the dt refuses: both at a smaller dt
+        dt = sim.dt / 2**halving
+        try:  # e.g. a finer model beyond the banded solve's size, or the law's dt limit
+            coarse = replace(config, simulation={"dt": dt}) if halving else config
+            finer = _finer_modes(coarse)
+            if finer <= config.model.modes:
+                continue
+            values = [nominal(coarse), nominal(replace(coarse, model={"modes": finer}))]
+        except StickslipError:
+            continue
+        break
+    else:
+        return None
     changes = {k: (values[1][k] - values[0][k]) / abs(values[0][k]) for k in CHECKED
                if np.isfinite(values[0][k]) and np.isfinite(values[1][k]) and values[0][k] != 0}
-    return {"modes": config.model.modes, "finer": finer, "changes": changes} if changes else None
+    return ({"modes": config.model.modes, "finer": finer, "dt": dt, "changes": changes}
+            if changes else None)
 
 
 def mode_note(config) -> str | None:
@@ -80,6 +88,8 @@ def mode_note(config) -> str | None:
     if not moved:
         return None
     shown = ", ".join(f"{k} {100 * v:+.1f} %" for k, v in moved.items())
+    at = ("" if check["dt"] == config.simulation.dt else
+          f", both at dt = {check['dt']:.4g} s, which {check['finer']} modes need")
     return (f"[model] modes = {check['modes']} is too few for this well: with {check['finer']} "
-            f"modes the nominal run's {shown} (a deterministic run at [bit]); raise [model] modes "
+            f"modes the nominal run's {shown} (a deterministic run at [bit]{at}); raise [model] modes "
             f"(the time grows with them: on the field case 40 modes cost about 1.6x the time of 10)")
