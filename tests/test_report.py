@@ -298,3 +298,16 @@ def test_a_record_on_the_band_edge_up_to_rounding_is_inside():
     sim = np.where(sim == edge, edge - 6e-14, sim)
     assert verdict(percentile_rank(sim, edge)) == "consistent"
     assert verdict(percentile_rank(sim, edge + 1e-6)) != "consistent"  # a real difference is not a tie
+
+
+def test_bands_of_few_realizations_are_warned_of(wrong):
+    frame = make_record(duration=200.0, seed=5)
+    record = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
+                                frame.top_speed.values, source="s5")
+    with open_store(wrong) as ds:
+        data = CampaignData(ds)
+    data.noise = (0.05, 30.0)  # as if seen through the sensors already: the indicators are kept
+    data.indicators["period"] = data.indicators["period"][:5]
+    data.indicators["stick_fraction"] = data.indicators["stick_fraction"][:7]
+    with pytest.warns(UserWarning, match=r"the bands of period, stick_fraction rest on 5-7 realizations"):
+        compare(data, record)

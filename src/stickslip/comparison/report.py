@@ -209,6 +209,7 @@ def _warn_if_runs_are_short(campaign: CampaignData, period: float, name: str) ->
                       "longer ([simulation] duration)", UserWarning, stacklevel=2)
 
 
+MIN_BAND_VALUES = 20  # realizations with a value below which an indicator's band is warned of
 TOP_SPEED_MISMATCH = 0.10  # relative difference of the record's and the campaign's top speed warned of
 LENGTH_MISMATCH = 1.5  # runs this many times the record's length after their transient: warned of
 
@@ -323,9 +324,12 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
     refused = _discrepancy_refused(campaign, record) if gaps else ""
     if refused:  # e.g. the calibration record: its gap is its own deviation, in-sample
         gaps = {}
+    thin = {}  # indicators whose band rests on few realizations
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
         sim = model_sim = sim[np.isfinite(sim)]
+        if 0 < sim.size < MIN_BAND_VALUES:
+            thin[name] = sim.size
         if name in gaps and sim.size:
             sim = with_discrepancy(sim, gaps[name], records, INDICATOR_DOMAINS.get(name, (-math.inf, math.inf)))
         pct = percentile_rank(sim, measured[name])
@@ -339,6 +343,12 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
                        model_median=float(model_q[1]), model_q975=float(model_q[2]),
                        model_verdict=verdict(percentile_rank(model_sim, measured[name])))
         rows.append(row)
+    if thin:
+        counts = sorted(set(thin.values()))
+        warnings.warn(f"the bands of {', '.join(thin)} rest on {'-'.join(map(str, counts[::max(1, len(counts) - 1)]))} "
+                      f"realizations with a value (of {campaign.n}; the others did not stick and "
+                      f"slip or failed), fewer than {MIN_BAND_VALUES}: such a band is the values' "
+                      "extremes, not a 95 % band; run more samples", UserWarning, stacklevel=2)
     sim_cycles = campaign.cycles()
     distances = _cycle_distances(measured_cycles, sim_cycles)
     grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
