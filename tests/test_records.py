@@ -151,6 +151,24 @@ def test_rpm_declared_as_rad_s_warns(tmp_path):
     frame["bit_speed"] *= 30 / math.pi  # rpm values, declared rad/s
     with pytest.warns(UserWarning, match="looks like rpm"):
         load_record(write(tmp_path, frame))
+    frame["top_speed"] = 12.0 * 30 / math.pi  # both channels in rpm
+    with pytest.warns(UserWarning, match="looks like rpm"):
+        load_record(write(tmp_path, frame))
+    frame["top_speed"] = 12.0  # rad/s beside rpm
+    with pytest.warns(UserWarning, match="looks like rpm"):
+        load_record(write(tmp_path, frame))
+
+
+def test_a_fast_well_in_rad_s_is_not_taken_for_rpm(tmp_path):
+    """A top speed of 25 rad/s and stick-slip peaks of 76 rad/s (found on a 10 km well)."""
+    import warnings
+
+    frame = sawtooth_record()
+    frame["bit_speed"] *= 76.0 / 25.0
+    frame["top_speed"] = 25.0
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_record(write(tmp_path, frame))
 
 
 def test_a_time_column_in_milliseconds_warns(tmp_path):

@@ -32,6 +32,7 @@ SPEED_FACTORS = {"rad/s": 1.0, "rpm": 2.0 * math.pi / 60.0, "hz": 2.0 * math.pi}
 NAN_POLICIES = ("error", "drop", "interpolate")
 MAX_INTERPOLATED_GAP = 5  # samples: "short gaps" for --nan interpolate
 RPM_SUSPICION = 60.0  # rad/s; a bit rotating above ~570 rpm is more likely rpm mislabelled
+STICK_SLIP_PEAK_RATIO = 8.0  # a bit's peak up to this many times the top speed is stick-slip (rpm: 9.5x)
 MAX_MAGNITUDE = 1e15  # any column: beyond this no value is physical (and squares overflow)
 STEP_RANGE = (1e-6, 3600.0)  # s: a sampling interval between 1 MHz and one sample an hour
 
@@ -465,6 +466,10 @@ def _rpm_warning(path, columns, speed_unit) -> list[str]:
     top = np.nanmax(np.abs(columns["bit_speed"]))
     if top <= RPM_SUSPICION:
         return []
+    if "top_speed" in columns:  # the same unit: a bit's peak of a few times the top speed is stick-slip
+        drive = float(np.nanmedian(np.abs(columns["top_speed"])))
+        if drive <= RPM_SUSPICION and top <= STICK_SLIP_PEAK_RATIO * drive:
+            return []
     message = (f"{path}: bit_speed reaches {top:.4g} 'rad/s' ({top * 30 / math.pi:.0f} rpm)"
                "; it looks like rpm: pass --speed-unit rpm if so")
     warnings.warn(message, stacklevel=3)
