@@ -69,6 +69,16 @@ def test_modes_json(tmp_path):
     assert len(payload["frequencies_hz"]) == 10
     assert 0.12 < payload["frequencies_hz"][0] < 0.14
     assert payload["stability_limit_dt"] > 0.512e-3
+    # a PI drive runs on a free top's modes with its inertia: the frequencies its runs use
+    pi = tmp_path / "pi.toml"
+    pi.write_text(example_config_path().read_text()
+                  + '\n[top_drive]\nmodel = "pi"\ninertia = 2900.0\nkp = 38e3\nki = 1e5\n')
+    assert main(["modes", str(pi), "--json", str(out)]) == 0
+    from stickslip.config.parse import load_config
+
+    expected = load_config(pi).modal_model().with_top_inertia(2900.0).frequencies_hz
+    assert json.loads(out.read_text())["frequencies_hz"] == pytest.approx(expected.tolist(), rel=1e-12)
+    assert json.loads(out.read_text())["frequencies_hz"][0] != pytest.approx(payload["frequencies_hz"][0])
 
 
 def test_simulate_writes_a_netcdf_that_xarray_opens(tmp_path):

@@ -101,6 +101,9 @@ def cmd_modes(args) -> None:
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
     model = config.modal_model()
+    drive = config.drive() if config.top_drive.model == "pi" else None
+    if drive is not None:  # the modes a PI drive's run uses: a free top with the drive's inertia
+        model = model.with_top_inertia(drive.inertia)
     limit, mode = stability_limit(model)
     payload = {
         "frequencies_hz": model.frequencies_hz.tolist(),
@@ -113,7 +116,8 @@ def cmd_modes(args) -> None:
     }
     _write_json(args.json, payload)
     freqs = ", ".join(f"{f:.4g}" for f in model.frequencies_hz[:5])
-    print(f"{model.modes} modes, first frequencies {freqs} Hz; wrote {args.json}")
+    print(f"{model.modes} modes{' (a free top with the PI drive inertia)' if drive else ''}, first "
+          f"frequencies {freqs} Hz; wrote {args.json}")
 
 
 def _note_modes(config, verb: str) -> None:
