@@ -438,6 +438,20 @@ def test_calibrate_says_when_its_rounds_did_not_settle_and_what_its_own_record_f
     assert "did not settle" in err and "1.7 posterior sd" in err and "last 3 rounds" in err
     assert "torque_range (percentile 100.0)" in err and "log_torque_range" in err
     assert "period" not in err.split("own record's")[1].split("in its")[0]
+    assert "the model lacks something" in err  # percentile 100: beyond chance
     _calibration_warnings({"settled": True, "pooled_rounds": 1, "rounds": [{"mean_shift_sd": 0.1}],
                            "predictive_check": check[:1]})
     assert capsys.readouterr().err == ""
+    # one indicator just outside its band may be chance, and is said so
+    near = [check[0], {**check[1], "percentile": 98.0}]
+    _calibration_warnings({"settled": True, "rounds": [{}], "predictive_check": near})
+    err = capsys.readouterr().err
+    assert "may be chance" in err and "lacks something" not in err
+    # a posterior at its prior's bound (a record without fluctuation: torque_std at 0.01)
+    _calibration_warnings({"settled": True, "rounds": [{}], "predictive_check": check[:1],
+                           "posterior": {"torque_std": {"q025": 0.0101, "q975": 0.0168},
+                                         "a0": {"q025": 4600.0, "q975": 4800.0}},
+                           "prior": {"torque_std": {"lower": 0.01, "upper": 0.3, "law": "log-uniform"},
+                                     "a0": {"lower": 2000.0, "upper": 9000.0, "law": "uniform"}}})
+    err = capsys.readouterr().err
+    assert "torque_std's posterior reaches its prior's bound 0.01" in err and "a0" not in err

@@ -513,17 +513,53 @@ def _calibration_warnings(summary: dict) -> None:
               f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "
               f"is below {SETTLED_SHIFT_SD:g}): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
               "draws, which widens it by where the emulator's posterior lies", file=sys.stderr)
-    outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})"
-               for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
+    for name, bound in _posteriors_at_prior_bounds(summary).items():
+        print(f"stickslip calibrate: note: {name}'s posterior reaches its prior's {bound}: the record "
+              f"may lie beyond it, and its interval cannot hold a value outside the prior's range",
+              file=sys.stderr)
+    missed = [row for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
+    outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})" for row in missed]
     if outside:
         adjusted = rounds[-1].get("variance_adjusted") or []
+        chance = len(missed) == 1 and CHANCE_PERCENTILES[0] <= missed[0]["percentile"] <= CHANCE_PERCENTILES[1]
         print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
               f"{', '.join(outside)} in its 95 % predictive band"
               + (f" (summaries it could not reach: {', '.join(adjusted)})" if adjusted else "")
-              + ": the model lacks something the record has. MODEL.toml carries the gaps as "
+              + (": that may be chance (one of ten indicators outside its band happens on up to "
+                 "40 % of a right model's records) or a gap of the model" if chance else
+                 ": the model lacks something the record has")
+              + ". MODEL.toml carries the gaps as "
               "[discrepancy], so that report's bands for new records hold them; the model's own "
               "bands will not (stickslip diagnose names catalogued effects; --structure "
               "calibrates the string's stiffness, inertia or damping)", file=sys.stderr)
+
+
+CHANCE_PERCENTILES = (0.5, 99.5)  # one indicator outside its band, but within these: maybe chance
+PRIOR_EDGE = 0.02  # a posterior quantile this close to its prior's bound (share of the box) reaches it
+
+
+def _posteriors_at_prior_bounds(summary: dict) -> dict:
+    """``{parameter: "bound 0.01"}`` where a posterior's 2.5 % or 97.5 % quantile lies within
+    PRIOR_EDGE of its prior's bound (in the prior's own scale: log for a log-uniform)."""
+    out = {}
+    for name, post in summary.get("posterior", {}).items():
+        box = summary.get("prior", {}).get(name)
+        if not box:
+            continue
+        scale = (lambda v: math.log(abs(v))) if box["law"].startswith("log") else float
+        try:
+            bounds = (box["lower"], box["upper"])
+            a, b = (scale(v) for v in bounds)
+            quantiles = [scale(post["q025"]), scale(post["q975"])]
+        except (TypeError, ValueError, KeyError):
+            continue
+        width = abs(b - a)
+        if not (math.isfinite(width) and width > 0):
+            continue
+        for bound, edge in zip(bounds, (a, b)):
+            if min(abs(q - edge) for q in quantiles) <= PRIOR_EDGE * width:
+                out[name] = f"bound {bound:.4g}"
+    return out
 
 
 def cmd_demo(args) -> None:
