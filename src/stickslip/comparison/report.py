@@ -318,13 +318,34 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
                    f"the sampling rate of {name}", period=measured["period"], record=name,
                    filtered_at_rate=False)  # the simulations are filtered at their output_rate
         campaign.add_sensor_noise(*noise)
-    rows = []
     gaps = discrepancy_gaps(campaign.discrepancy) if discrepancy else {}
     records = int(campaign.discrepancy.get("records", 1))
     refused = _discrepancy_refused(campaign, record) if gaps else ""
     if refused:  # e.g. the calibration record: its gap is its own deviation, in-sample
         gaps = {}
-    thin = {}  # indicators whose band rests on few realizations
+    rows = _indicator_rows(campaign, measured, gaps, records)
+    sim_cycles = campaign.cycles()
+    distances = _cycle_distances(measured_cycles, sim_cycles)
+    grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
+    coverage, bands = _cycle_coverage(campaign, record, omega)
+    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
+               "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
+               "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
+               "swa_distance_relative": swa_distance, "coverage": coverage,
+               "realizations": campaign.n, "realizations_ok": campaign.n_ok,
+               "realizations_not_run": getattr(campaign, "n_not_run", 0),
+               "measured_cycles": int(measured_cycles["period"].size),
+               "discrepancy": {**gaps, "records": records} if gaps else {},
+               "discrepancy_not_applied": refused}
+    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
+                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
+
+
+def _indicator_rows(campaign: CampaignData, measured: dict, gaps: dict, records: int) -> list:
+    """The comparison table's rows: each indicator's band (moved by its gap where ``gaps`` has
+    one, the model's own band then kept as ``model_*``), the record's percentile and verdict;
+    bands on fewer than MIN_BAND_VALUES realizations are warned of."""
+    rows, thin = [], {}
     for name, (unit, label) in INDICATORS.items():
         sim = campaign.indicators.get(name, np.array([]))
         sim = model_sim = sim[np.isfinite(sim)]
@@ -348,22 +369,8 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
         warnings.warn(f"the bands of {', '.join(thin)} rest on {'-'.join(map(str, counts[::max(1, len(counts) - 1)]))} "
                       f"realizations with a value (of {campaign.n}; the others did not stick and "
                       f"slip or failed), fewer than {MIN_BAND_VALUES}: such a band is the values' "
-                      "extremes, not a 95 % band; run more samples", UserWarning, stacklevel=2)
-    sim_cycles = campaign.cycles()
-    distances = _cycle_distances(measured_cycles, sim_cycles)
-    grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
-    coverage, bands = _cycle_coverage(campaign, record, omega)
-    summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
-               "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
-               "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
-               "swa_distance_relative": swa_distance, "coverage": coverage,
-               "realizations": campaign.n, "realizations_ok": campaign.n_ok,
-               "realizations_not_run": getattr(campaign, "n_not_run", 0),
-               "measured_cycles": int(measured_cycles["period"].size),
-               "discrepancy": {**gaps, "records": records} if gaps else {},
-               "discrepancy_not_applied": refused}
-    return Comparison(summary=summary, swa={"grid": grid, "measured": swa_meas, "simulated": swa_sim},
-                      measured_cycles=measured_cycles, simulated_cycles=sim_cycles, cycle_bands=bands)
+                      "extremes, not a 95 % band; run more samples", UserWarning, stacklevel=3)
+    return rows
 
 
 def _cycle_distances(measured_cycles: dict, sim_cycles: dict) -> dict:

@@ -227,7 +227,7 @@ class Config:
     top_drive: TopDriveSettings = field(default_factory=TopDriveSettings)
     sensor: SensorSettings = field(default_factory=SensorSettings)
     uncertainty: dict = field(default_factory=dict)
-    discrepancy: dict = field(default_factory=dict)  # [discrepancy]: see _discrepancy
+    discrepancy: dict = field(default_factory=dict)  # [discrepancy]: see discrepancy_table
     effects: dict = field(default_factory=_neutral_effects)
     text: str = ""
     source: str = "<defaults>"
@@ -478,7 +478,7 @@ def _uncertainty(table: dict, source: str) -> dict:
     return out
 
 
-def _discrepancy(table: dict, source: str) -> dict:
+def discrepancy_table(table: dict, source: str) -> dict:
     """``[discrepancy]``: the model discrepancy that ``stickslip calibrate`` measured on its
     record, one key an indicator of the report (the record's value minus the model's
     predictive median, in the indicator's unit), and ``records``, the number of records it
@@ -582,7 +582,7 @@ def parse_config(text: str, source: str = "<string>") -> Config:
     if "uncertainty" in raw:
         kwargs["uncertainty"] = _uncertainty(raw["uncertainty"], source)
     if "discrepancy" in raw:
-        kwargs["discrepancy"] = _discrepancy(raw["discrepancy"], source)
+        kwargs["discrepancy"] = discrepancy_table(raw["discrepancy"], source)
     config = Config(**kwargs, effects=effects, text=text, source=source)
     check_whole(config)
     return config

@@ -95,9 +95,9 @@ def replace(config, **tables):
     changes, effects = {}, dict(config.effects)
     for name, value in tables.items():
         if name == "discrepancy":
-            from stickslip.config.parse import _discrepancy
+            from stickslip.config.parse import discrepancy_table
 
-            value = _discrepancy(dict(value), config.source)
+            value = discrepancy_table(dict(value), config.source)
         if name == "effects":
             effects.update(_effect_values(config.source, value, None))
             continue
