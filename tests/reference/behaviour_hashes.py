@@ -3,7 +3,8 @@ made through the command line only (so that the same script runs before and afte
 refactoring). ``python -m tests.reference.behaviour_hashes OUT.json`` writes them under this
 machine's instruction set (:func:`instruction_set`); ``behaviour_hashes.json`` holds those
 recorded before the package layout moved (an AVX-512 machine, taken to be an Intel one) and
-on an AMD AVX2 + FMA machine (made by the code of commit f27029c, before the weakening law)."""
+on an AMD AVX2 + FMA machine (made by the code of commit f27029c, before the weakening law),
+and on an AMD Zen 5 AVX-512 machine (the code after the relaxed lag and the pairs band)."""
 
 from __future__ import annotations
 
