@@ -309,5 +309,5 @@ def test_bands_of_few_realizations_are_warned_of(wrong):
     data.noise = (0.05, 30.0)  # as if seen through the sensors already: the indicators are kept
     data.indicators["period"] = data.indicators["period"][:5]
     data.indicators["stick_fraction"] = data.indicators["stick_fraction"][:7]
-    with pytest.warns(UserWarning, match=r"the bands of period, stick_fraction rest on 5-7 realizations"):
+    with pytest.warns(UserWarning, match=r"the bands of period, stick_fraction rest on 5-7 of the campaign's \d+ realizations; the others"):
         compare(data, record)

@@ -366,10 +366,12 @@ def _indicator_rows(campaign: CampaignData, measured: dict, gaps: dict, records:
         rows.append(row)
     if thin:
         counts = sorted(set(thin.values()))
-        warnings.warn(f"the bands of {', '.join(thin)} rest on {'-'.join(map(str, counts[::max(1, len(counts) - 1)]))} "
-                      f"realizations with a value (of {campaign.n}; the others did not stick and "
-                      f"slip or failed), fewer than {MIN_BAND_VALUES}: such a band is the values' "
-                      "extremes, not a 95 % band; run more samples", UserWarning, stacklevel=3)
+        span = "-".join(map(str, counts[::max(1, len(counts) - 1)]))
+        others = "; the others did not stick and slip or failed" if counts[0] < campaign.n else ""
+        warnings.warn(f"the bands of {', '.join(thin)} rest on {span} of the campaign's "
+                      f"{campaign.n} realizations{others}, fewer than {MIN_BAND_VALUES}: such a "
+                      "band is the values' extremes, not a 95 % band; run more samples",
+                      UserWarning, stacklevel=3)
     return rows
 
 
