@@ -113,6 +113,11 @@ def test_too_few_cycles_is_refused_by_segmentation(tmp_path):
     rec = load_record(write(tmp_path, sawtooth_record(300)))  # 6 s: one complete cycle at most
     with pytest.raises(StickslipError, match="too short: 1 complete stick-slip cycles found"):
         segment(rec)
+    stuck = sawtooth_record(2000)
+    stuck.loc[stuck.time < 30.0, "bit_speed"] = 0.0  # stuck but for one slip at the end
+    stuck.loc[stuck.time > 34.5, "bit_speed"] = 0.0
+    with pytest.raises(StickslipError, match=r"the bit is stuck 9\d % of the record .* breaks away \d times?: fewer than"):
+        segment(load_record(write(tmp_path, stuck)))
     steady = sawtooth_record(2000)
     steady["bit_speed"] = 12.57  # turning steadily: no stick at all, however long
     with pytest.raises(StickslipError, match=r"no stick-slip: the bit speed never falls below 0\.628 rad/s"):

@@ -174,7 +174,8 @@ class TopDriveSettings:
         _number(self.cutoff, "cutoff", lambda v: v > 0, "be a number > 0 Hz")
         if self.model == "pi":
             _number(self.inertia, "inertia", lambda v: v > 0,
-                    "be a number > 0 kg m^2 with model = \"pi\"")
+                    "be a number > 0 kg m^2 with model = \"pi\" (0 where the key is missing: "
+                    "give the drive's inertia)")
         check(isinstance(self.record, str), "record", self.record, "be a path (a string)")
         check(isinstance(self.map, dict) and all(isinstance(v, str) for v in self.map.values()),
               "map", self.map, "be a table of record names -> column names")

@@ -64,6 +64,9 @@ class Segmentation:
         return (self.time[self.starts[1:]] - self.time[self.stick_onsets])
 
 
+STUCK_FRACTION = 0.8  # a record stuck this much of its time with too few cycles: said so
+
+
 def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: float = 0.05,
             slip_level: float = 0.25, min_cycles: int = 2) -> Segmentation:
     """Find the stick-slip cycles of ``record`` (see module doc).
@@ -98,6 +101,11 @@ def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: floa
                              f"{stick_level * omega:.3g} rad/s (stick level {stick_level:g} x the top "
                              f"speed {omega:.3g} rad/s; its least is {np.nanmin(speed):.3g}): the "
                              "record has no cycles to cut")
+    if stick.mean() > STUCK_FRACTION and breakaways.size - 1 < min_cycles:
+        raise StickslipError(f"{source}: the bit is stuck {100 * stick.mean():.0f} % of the record "
+                             f"(below {stick_level * omega:.3g} rad/s) and breaks away "
+                             f"{breakaways.size} time{'s' if breakaways.size != 1 else ''}: fewer "
+                             f"than {min_cycles} complete stick-slip cycles to cut")
     if breakaways.size - 1 < min_cycles:
         raise StickslipError(f"{source}: too short: {max(breakaways.size - 1, 0)} complete "
                              f"stick-slip cycles found, need at least {min_cycles} (top speed "
