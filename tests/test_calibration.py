@@ -262,6 +262,21 @@ def test_calibration_refuses_bad_settings():
         Calibration(config).fit(short)
 
 
+def test_calibrate_cli_names_its_structure_flag_in_the_error(tmp_path, capsys):
+    from stickslip.cli import main
+    from stickslip.config.parse import example_config_path
+
+    from pathlib import Path
+
+    record = Path(__file__).resolve().parents[1] / "data" / "field_reference_120rpm.csv"
+    code = main(["calibrate", str(record), "--end", "60", "--config",
+                 str(example_config_path()), "--out", str(tmp_path / "m.toml"), "--json",
+                 str(tmp_path / "s.json"), "--structure", "drive_gain"])
+    assert code == 2
+    assert "stickslip calibrate: error: --structure must name drive_gain only with [top_drive] model" \
+        in capsys.readouterr().err
+
+
 def test_calibrate_cli_refuses_to_overwrite_its_input(tmp_path, capsys):
     from stickslip.cli import main
 

@@ -478,6 +478,10 @@ def cmd_calibrate(args) -> None:
     _note_modes(config, "calibrate")
     try:
         cal.fit(record)
+    except StickslipError as err:  # Calibration names its argument; the command line, its flag
+        if str(err).startswith("structure "):
+            raise StickslipError(f"--{err}") from None
+        raise
     except KeyboardInterrupt:
         if rounds_kept.is_file():
             print(f"stickslip calibrate: the finished rounds are kept in {rounds_kept}; the same "
