@@ -36,7 +36,7 @@ from stickslip.comparison.htmlpage import image, page
 from stickslip.schema import Status, finite
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
-from stickslip.records.read import record_fingerprint, record_from_arrays
+from stickslip.records.read import record_fingerprint, record_from_arrays, record_span
 from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
                          indicators, plot_convergence)
 
@@ -280,12 +280,12 @@ def _discrepancy_refused(campaign: "CampaignData", record) -> str:
     if table.get("record") == record_fingerprint(record):
         return ("the record is the one calibrate measured the discrepancy on: compared with the "
                 "model's own bands")
-    span = table.get("record_span")
-    if span and table.get("record_file") == Path(str(record.attrs.get("source", ""))).name:
-        t = record.time.values
-        shared = min(span[1], t[-1]) - max(span[0], t[0]) if t.size else 0.0
-        if t.size and shared > IN_SAMPLE_SHARE * (t[-1] - t[0]):
-            return (f"the record shares {100 * shared / max(t[-1] - t[0], 1e-300):.0f} % of its time "
+    span, this = table.get("record_span"), record_span(record)
+    if span and this and table.get("record_file") == this["record_file"]:
+        t0, t1 = this["record_span"]
+        shared = min(span[1], t1) - max(span[0], t0)
+        if shared > IN_SAMPLE_SHARE * (t1 - t0):
+            return (f"the record shares {100 * shared / max(t1 - t0, 1e-300):.0f} % of its time "
                     f"with the span calibrate measured the discrepancy on ({table['record_file']}, "
                     f"{span[0]:.6g}-{span[1]:.6g} s): in-sample, compared with the model's own bands")
     measured_at = table.get("top_speed")

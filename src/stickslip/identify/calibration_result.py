@@ -73,9 +73,13 @@ class CalibrationResult:
             "sensor_noise": self.sensor_noise,
             "predictive_check": self.predictive_check,
             "predictive_consistent": f"{consistent} of {len(self.predictive_check)}",
-            "discrepancy": discrepancy_of(self.predictive_check, self.record_fingerprint,
-                                          self.config.operation.top_speed, self.record_span),
+            "discrepancy": self.discrepancy(),
         })
+
+    def discrepancy(self) -> dict:
+        """``[discrepancy]`` of MODEL.toml and SUMMARY.json (:func:`discrepancy_of`)."""
+        return discrepancy_of(self.predictive_check, self.record_fingerprint,
+                              self.config.operation.top_speed, self.record_span)
 
     def _held(self) -> dict:
         if self.held is not None:
@@ -114,8 +118,7 @@ class CalibrationResult:
         effects = {k: med[k] for k in self.config.effects if k in med}
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
-                       discrepancy=discrepancy_of(self.predictive_check, self.record_fingerprint,
-                                                  self.config.operation.top_speed, self.record_span),
+                       discrepancy=self.discrepancy(),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
                                    "output_rate": self.rate, "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})

@@ -44,12 +44,10 @@ class RecordError(StickslipError):
 def record_fingerprint(record) -> str:
     """``sha256:`` of the record's time, bit speed and torque as read (after its window and
     cleaning): the same file read with the same options gives the same fingerprint."""
-    import hashlib
+    from stickslip.checkpoint import fingerprint
 
-    digest = hashlib.sha256()
-    for name in ("time", "bit_speed", "bit_torque"):
-        digest.update(np.ascontiguousarray(record[name].values, dtype=float).tobytes())
-    return "sha256:" + digest.hexdigest()
+    return "sha256:" + fingerprint(*(np.asarray(record[name].values, dtype=float)
+                                     for name in ("time", "bit_speed", "bit_torque")))
 
 
 def record_span(record) -> dict:

@@ -872,8 +872,7 @@ def _integrate_one(a) -> None:
     t_old = a0 * factor[0] * f0 + visc * top
     top_old = top_bit * t_old
     w_old, a_old = top, 0.0
-    a_hyst, relax = 0.0, one(R.relax)
-    keep_hyst = 1.0 - relax
+    a_hyst, relax, keep_hyst = 0.0, one(R.relax), one(R.keep_hyst)
     for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
         out[0] = first
     q, vp = [0.0] * m, [0.0] * m

@@ -284,7 +284,7 @@ typedef struct {
     VL static_lane, hyst_on;
     VD *factor;  /* (n_factor, W) */
     VD w_old, t_old, a_old, top_old;
-    VD relax, a_hyst;  /* the hysteresis's acceleration: relaxed towards a_old by relax a step */
+    VD relax, keep_hyst, a_hyst;  /* the hysteresis's acceleration: relaxed towards a_old by relax a step (keep_hyst = 1 - relax) */
     VD kp, ki, torque0, speed_old, speed_new;  /* the top drive: PI gains, starting torque, top speeds */
     /* the modal coefficients of each lane (modal_coefs's, per realization or shared: the same
      * doubles either way, so the same bits), 14 arrays of m; cg, 1 / cg, the betas, top_bit */
@@ -642,6 +642,7 @@ static int SUFFIX(lanes_init)(const kernel_args *A, const modal_coefs *C, int64_
     LOAD(L->a0, A->a0); LOAD(L->a1, A->a1); LOAD(L->a2, A->a2); LOAD(L->a3, A->a3);
     LOAD(L->g1, A->g1); LOAD(L->g2, A->g2); LOAD(L->visc, A->visc); LOAD(ratio, A->static_ratio);
     LOAD(tau, A->tau); LOAD(L->escale, A->extra_scale); LOAD(L->relax, A->lag_relax);
+    L->keep_hyst = BCAST(1.0) - L->relax;
     L->kp = L->ki = zero;
     if (A->drive == 1) { LOAD(L->kp, A->drive_kp); LOAD(L->ki, A->drive_ki); }
     for (int l = 0; l < W; l++) {  /* static torque: ratio x the law's peak a0 (1 + a2 / (2 sqrt(a3))), a0 for a2 <= 0 */
@@ -752,7 +753,7 @@ ALWAYS VL SUFFIX(record_k)(const kernel_args *A, SUFFIX(lanes_t) *L, int64_t n, 
     L->w_old = SEL(*alive, w3, L->w_old);
     L->t_old = SEL(*alive, torque3, L->t_old);
     L->a_old = SEL(*alive, a_new, L->a_old);
-    L->a_hyst = SEL(*alive, L->relax * a_new + (BCAST(1.0) - L->relax) * L->a_hyst, L->a_hyst);
+    L->a_hyst = SEL(*alive, L->relax * a_new + L->keep_hyst * L->a_hyst, L->a_hyst);
     L->top_old = SEL(*alive, top_acc, L->top_old);
     if (A->drive) L->speed_old = SEL(*alive, L->speed_new, L->speed_old);
     return bad;
