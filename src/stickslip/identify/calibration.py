@@ -791,7 +791,7 @@ class Calibration:
         # the best-fitting law as the start (its product g1 g2 too), even where tanh's
         # saturation barely improves the fit
         ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False, n_starts=3,
-                                  saturation_margin=1.0).fit(record, seg)
+                                  saturation_margin=1.0, instruments=False).fit(record, seg)
         p = ident.parameters_
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values

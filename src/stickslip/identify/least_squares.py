@@ -20,9 +20,11 @@ recovers), which a record whose slip torque falls from rest needs (the test rig'
 residual sd is below 0.9 x the hump's (``branch`` and ``branch_residual_std`` in the JSON).
 
 The fit: ``scipy.optimize.least_squares`` with a soft-L1 loss (scale from the MAD of a
-first fit's residuals), bounds, several starts; confidence intervals from the Jacobian at
-the optimum (``s^2 (J^T J)^-1``; optimistic when residuals are correlated in time) and, more
-honest, from the spread of the per-cycle fits (t interval of the mean over cycles).
+first fit's residuals), bounds, several starts. Its own confidence intervals are the
+Jacobian's, robust to residuals correlated within a cycle (``least_squares_intervals_``); the
+reported ones are instrumental (:mod:`stickslip.identify.instruments`), since the torque's
+fluctuation moves the regressors and biases the fit; and the spread of the per-cycle fits
+gives a t interval of the mean over cycles.
 
 References
 ----------
@@ -115,12 +117,28 @@ def interval_multiplier(n_clusters: int | None) -> float:
     return float(stats.t.ppf(0.975, n_clusters - 1))
 
 
-def _fit(kind, w, a, torque, a1, starts, branch="hump", clusters=None):
-    names, model = MODELS[kind]
+def fit_bounds(kind, branch="hump"):
+    """The fitted vector's bounds (lower, upper) of a law's form and branch."""
+    names = MODELS[kind][0]
     lower = [BOUNDS[n][0] for n in names]
     upper = [BOUNDS[n][1] for n in names]
     if branch == "weakening":
         lower[1], upper[1] = -BOUNDS["a2"][1], 0.0
+    return lower, upper
+
+
+def fitted_vector(params: dict, names, branch="hump") -> np.ndarray:
+    """The fitted vector of a law's parameters (``r = a3 - WEAKENING_EDGE a2^2`` for a3 on the
+    weakening branch): the inverse of :func:`law_point`."""
+    x = np.array([params[n] for n in names], float)
+    if branch == "weakening":
+        x[2] = max(x[2] - WEAKENING_EDGE * x[1] ** 2, 0.0)
+    return x
+
+
+def _fit(kind, w, a, torque, a1, starts, branch="hump", clusters=None):
+    names, model = MODELS[kind]
+    lower, upper = fit_bounds(kind, branch)
     best = None
     for x0 in starts:
         x0 = np.clip(x0, np.array(lower) + 1e-12, np.array(upper) - 1e-12)
@@ -213,6 +231,63 @@ def check_slip_torque(torque, source: str) -> None:
                              f"({median:.4g} N m); a law cannot be identified from it")
 
 
+def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, samples, cycle, kind,
+                           branch, names, params):
+    """Set ``ident``'s (a :class:`LawIdentification` being fitted) intervals from the
+    instrumental estimate (:mod:`stickslip.identify.instruments`); the least-squares ones kept,
+    and the reason said, where it cannot be made."""
+    from stickslip.identify import instruments as iv
+    from stickslip.records.read import savgol_window
+
+    model = MODELS[kind][1]
+
+    def residual_of(p, at):
+        return model(law_point(p, branch)[0], w_all[at], a_all[at], ident.a1) - t_all[at]
+
+    lower, upper = fit_bounds(kind, branch)
+    x_fit = fitted_vector(params, names, branch)
+    min_lag = savgol_window(seg.rate) // 2 + 1
+    with np.errstate(all="ignore"):
+        try:
+            out, why, tau, lag = iv.instrumented(residual_of, x_fit, lower, upper, w_all,
+                                                 a_all, t_all, slip_samples, samples, cycle,
+                                                 1.0 / seg.rate, min_lag)
+        except (ValueError, np.linalg.LinAlgError) as err:
+            out, why, tau, lag = None, str(err).splitlines()[0], float("nan"), float("nan")
+    ident.instruments_ = {"used": out is not None, "fluctuation_time_s": float(tau),
+                         "lag_s": float(lag)}
+    if out is None:
+        ident.instruments_["reason"] = why
+        ident.interval_method_ = "least squares (cycle-robust)"
+        return
+    p, cov, n_cycles, strength = out
+    point, to_law = law_point(p, branch)
+    if to_law is not None:
+        cov = to_law @ cov @ to_law.T
+    half = iv.t_multiplier(n_cycles) * np.sqrt(np.clip(np.diag(cov), 0, None))
+    domain = dict(zip(names, zip(*fit_bounds(kind, branch))))
+    if branch == "weakening":
+        domain["a3"] = BOUNDS["a3"]
+    ident.instruments_.update(cycles=int(n_cycles), strength=float(strength),
+                             estimate=dict(zip(names, map(float, point))))
+    ident.interval_method_ = (f"instrumental: regressors lagged {lag:.3g} s "
+                             f"({iv.LAG_FACTOR:g} x the fluctuation's {tau:.3g} s)")
+    for n, c, h in zip(names, point, half):
+        lo, hi = min(c - h, params[n]), max(c + h, params[n])
+        lo, hi = max(lo, domain[n][0]), min(hi, domain[n][1])
+        ident.intervals_[n] = [float(lo), float(hi)]
+        plain = ident.least_squares_intervals_[n][1] - ident.least_squares_intervals_[n][0]
+        known = ident.identifiability_[n]
+        if plain > 0 and hi - lo > iv.WIDE * plain and not known.startswith(
+                ("held", "only", "not physical")):
+            ident.identifiability_[n] = (known + "; and " if known.startswith("weakly") else
+                                        "weakly identified: ") + (
+                f"with the torque's fluctuation feeding back on the speed "
+                f"the slip phase hardly determines it (its instrumental 95 % interval is "
+                f"{(hi - lo) / plain:.0f} x the plain fit's); stickslip calibrate simulates the "
+                f"fluctuation and does")
+
+
 class LawIdentification:
     """Identify a bit-rock law from a record (scikit-learn style: work in ``fit``).
 
@@ -236,6 +311,10 @@ class LawIdentification:
         times the linear product's (default ``SATURATION_MARGIN``); 1 keeps the best-fitting
         law whenever tanh reaches saturation (calibrate's start, the rig's hysteresis cap),
         marked weakly identified where it is not below ``SATURATION_MARGIN`` x it.
+    instruments : bool
+        The intervals from the instrumental estimate (``identify.instruments``), which hold
+        the truth where the torque's fluctuation feeds back on the speed (default); False
+        keeps the least squares' own (calibrate's start, which needs none).
 
     Attributes
     ----------
@@ -243,8 +322,13 @@ class LawIdentification:
         Identified parameters (``g1g2`` instead of ``g1, g2`` when only the product is
         determined), ``a1`` included (held).
     intervals_ : dict
-        95 % confidence intervals from the Jacobian of the global fit, robust to residuals
-        correlated within a cycle (the cluster sandwich over the cycles, Student's t).
+        95 % confidence intervals: the instrumental ones (``interval_method_`` says which were
+        made, ``instruments_`` the lag and the fluctuation time), widened to hold the point
+        estimate; where they cannot be made, ``least_squares_intervals_``.
+    least_squares_intervals_ : dict
+        The least squares' own, from the Jacobian of the global fit, robust to residuals
+        correlated within a cycle (the cluster sandwich over the cycles, Student's t), but
+        centred on its bias where the fluctuation moves the regressors.
     per_cycle_ : dict of ndarray
         Per-cycle estimates (NaN where a cycle's fit failed).
     cycle_intervals_ : dict
@@ -258,7 +342,9 @@ class LawIdentification:
     """
 
     def __init__(self, law: str = "hysteretic", a1: float = HELD_A1, n_starts: int = 6,
-                 per_cycle: bool = True, rng=0, saturation_margin: float = None):
+                 per_cycle: bool = True, rng=0, saturation_margin: float = None,
+                 instruments: bool = True):
+        self.instruments = instruments
         self.saturation_margin = SATURATION_MARGIN if saturation_margin is None else saturation_margin
         self.law = law
         self.a1 = a1
@@ -281,11 +367,12 @@ class LawIdentification:
         check(self.slip_samples_ >= 10, "slip samples", self.slip_samples_,
               "number at least 10 (the record has too little slip phase to fit a law)")
         w, a, torque = w_all[slip], a_all[slip], t_all[slip]
-        cycle = np.searchsorted(seg.starts, np.flatnonzero(slip), side="right") - 1
+        samples = slip_samples = np.flatnonzero(slip)
+        cycle = np.searchsorted(seg.starts, samples, side="right") - 1
         check_slip_torque(torque, record.attrs.get("source", "record"))
         if w.size > MAX_FIT_SAMPLES:  # the fit's cost is linear in the samples: thin evenly
             keep = np.linspace(0, w.size - 1, MAX_FIT_SAMPLES).round().astype(int)
-            w, a, torque, cycle = w[keep], a[keep], torque[keep], cycle[keep]
+            w, a, torque, cycle, samples = w[keep], a[keep], torque[keep], cycle[keep], samples[keep]
         self.interval_cycles_ = int(np.unique(cycle).size)
         self.fit_samples_ = int(w.size)
         identifiability = {"a1": f"held at {self.a1:g} (tanh(a1 w) = 1 to 1e-6 over the slip "
@@ -356,8 +443,15 @@ class LawIdentification:
                                        "falls as the bit accelerates); law_for_simulation holds it "
                                        "at 0, no hysteresis")
         self.parameters_ = {**params, "a1": float(self.a1)}
-        self.intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
+        self.least_squares_intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
+        self.intervals_ = dict(self.least_squares_intervals_)
         self.identifiability_ = identifiability
+        if self.instruments:
+            instrumental_intervals(self, seg, w_all, a_all, t_all, slip_samples, samples, cycle,
+                                   kind, branch, names, params)
+        else:
+            self.interval_method_ = "least squares (cycle-robust)"
+            self.instruments_ = {"used": False, "reason": "not asked for"}
         self.residual_std_ = sd
         self.per_cycle_, self.cycle_intervals_ = {}, {}
         if self.per_cycle:
@@ -367,9 +461,7 @@ class LawIdentification:
 
     def _fit_cycles(self, seg, w_all, a_all, t_all, slip, kind, names, params, branch):
         estimates = {n: [] for n in names}
-        x0 = np.array([params[n] for n in names])
-        if branch == "weakening":  # the fitted vector holds r = a3 - WEAKENING_EDGE a2^2
-            x0[2] = max(x0[2] - WEAKENING_EDGE * x0[1] ** 2, 0.0)
+        x0 = fitted_vector(params, names, branch)
         for c in range(seg.n_cycles):
             lo, hi = seg.starts[c], seg.starts[c + 1]  # slices: O(cycle), not O(record)
             sel = slip[lo:hi]
@@ -413,6 +505,9 @@ class LawIdentification:
             "branch_residual_std": self.branch_residual_std_,
             "parameters": self.parameters_,
             "confidence_intervals_95": self.intervals_,
+            "interval_method": self.interval_method_,
+            "least_squares_intervals_95": self.least_squares_intervals_,
+            "instruments": self.instruments_,
             "identifiability": self.identifiability_,
             "residual_std": self.residual_std_,
             "estimate_correlation": self.correlation_,

@@ -1,0 +1,112 @@
+"""identify's instrumental intervals (stickslip.identify.instruments)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stickslip.identify import instruments as iv
+
+ROOT = Path(__file__).parents[1]
+
+
+def ar1(n, tau, dt, rng):
+    phi = np.exp(-dt / tau)
+    x = np.empty(n)
+    x[0] = rng.standard_normal()
+    shocks = np.sqrt(1 - phi**2) * rng.standard_normal(n)
+    for k in range(1, n):
+        x[k] = phi * x[k - 1] + shocks[k]
+    return x
+
+
+def test_the_fluctuation_time_is_read_through_white_noise_along_runs_of_samples():
+    # reference: the Ornstein-Uhlenbeck process's correlation exp(-t / tau), tau 0.5 s, sampled
+    # at 50 Hz with as much white noise again, seen in runs of 3 s with gaps between them
+    rng = np.random.default_rng(3)
+    dt, tau = 0.02, 0.5
+    x = ar1(60_000, tau, dt, rng) + rng.standard_normal(60_000)
+    index = np.flatnonzero((np.arange(60_000) % 250) < 150)
+    assert iv.fluctuation_time(x[index], index, dt, max_lag=500) == pytest.approx(tau, rel=0.12)
+    # white noise alone: no time beyond a sample
+    white = rng.standard_normal(index.size)
+    assert iv.fluctuation_time(white, index, dt, max_lag=500) <= 2 * dt
+
+
+def endogenous_record(rng, periods=40, dt=0.02, period=5.0, tau=0.3):
+    """A periodic regressor moved by the regression's own correlated error: w = s - 2 xi,
+    T = 100 + 10 w + 20 xi + noise; least squares' slope is biased, the truth is (100, 10)."""
+    n = int(periods * period / dt)
+    t = np.arange(n) * dt
+    xi = ar1(n, tau, dt, rng)
+    s = 5.0 + 3.0 * np.sin(2 * np.pi * t / period)
+    w = s - 2.0 * xi + 0.1 * rng.standard_normal(n)
+    a = np.gradient(w, dt)
+    torque = 100.0 + 10.0 * w + 20.0 * xi + 5.0 * rng.standard_normal(n)
+    phase = (t % period) / period
+    samples = np.flatnonzero(phase < 0.6)  # the "slip" part of each cycle
+    cycle = (t[samples] // period).astype(int)
+    return w, a, torque, samples, cycle, dt
+
+
+def test_instrumental_intervals_hold_the_truth_where_least_squares_is_biased():
+    rng = np.random.default_rng(5)
+    truth = np.array([100.0, 10.0])
+    held_iv = held_ls = 0
+    reps = 40
+    for _ in range(reps):
+        w, a, torque, samples, cycle, dt = endogenous_record(rng)
+        x = np.column_stack([np.ones(samples.size), w[samples]])
+        ls, *_ = np.linalg.lstsq(x, torque[samples], rcond=None)
+        r = x @ ls - torque[samples]
+        from stickslip.identify.least_squares import cluster_covariance, interval_multiplier
+        cov = cluster_covariance(x, r, cycle, None)
+        half = interval_multiplier(np.unique(cycle).size) * np.sqrt(np.diag(cov))
+        held_ls += int(abs(ls[1] - truth[1]) <= half[1])
+
+        def residual_of(p, at):
+            return p[0] + p[1] * w[at] - torque[at]
+
+        out, why, tau, lag = iv.instrumented(residual_of, ls, [-np.inf, -np.inf], [np.inf, np.inf],
+                                             w, a, torque, samples, samples, cycle, dt, min_lag=2)
+        assert out is not None, why
+        p, cov_iv, n_cycles, strength = out
+        half_iv = iv.t_multiplier(n_cycles) * np.sqrt(np.diag(cov_iv))
+        held_iv += int(abs(p[1] - truth[1]) <= half_iv[1])
+        assert 0.25 <= tau <= 1.0  # the error's 0.3 s, read long by the biased fit's misfit
+    assert held_ls <= reps // 4  # the bias the instruments are for
+    assert held_iv >= 0.85 * reps  # nominal 95 %
+
+
+def test_identify_reports_instrumental_intervals_that_hold_the_reference_truth(tmp_path):
+    from stickslip.reference import truth
+
+    from stickslip.cli import main
+
+    out = tmp_path / "ident.json"
+    assert main(["identify", str(ROOT / "data" / "field_reference_120rpm.csv"), "--law",
+                 "hysteretic", "--json", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["interval_method"].startswith("instrumental")
+    assert result["instruments"]["used"]
+    assert result["instruments"]["fluctuation_time_s"] == pytest.approx(0.5, rel=0.3)
+    for name, value in truth().items():
+        if name in result["confidence_intervals_95"]:
+            lo, hi = result["confidence_intervals_95"][name]
+            assert lo <= value <= hi, (name, value, lo, hi)
+            plain = result["least_squares_intervals_95"][name]
+            assert lo <= plain[0] or hi >= plain[1]  # never narrower on both sides
+            assert lo <= result["parameters"][name] <= hi
+
+
+def test_without_instruments_the_least_squares_intervals_are_kept():
+    from stickslip.identify.least_squares import LawIdentification
+    from stickslip.records.read import load_record
+
+    rec = load_record(ROOT / "data" / "field_reference_120rpm.csv")
+    plain = LawIdentification(per_cycle=False, instruments=False).fit(rec)
+    assert plain.intervals_ == plain.least_squares_intervals_
+    assert plain.interval_method_.startswith("least squares")
+    with_iv = LawIdentification(per_cycle=False).fit(rec)
+    assert with_iv.parameters_ == plain.parameters_  # the points are the least squares'
