@@ -3,8 +3,9 @@
 Records of the seed's hysteretic law with the reference recipe (a lognormal Ornstein-Uhlenbeck
 torque fluctuation inside the dynamics, white sensor noise; ``stickslip.reference``), each
 identified by least squares. The intervals are counted twice: as the independent residuals'
-(``s^2 (J'J)^-1``, normal quantile) and as identify's, robust to residuals correlated within a
-cycle (the cluster sandwich, Student's t with C - 1 degrees of freedom).
+(``s^2 (J'J)^-1``, normal quantile), as the least squares', robust to residuals correlated
+within a cycle (the cluster sandwich, Student's t with C - 1 degrees of freedom), and as
+identify's, the instrumental ones (``stickslip.identify.instruments``).
 
     python experiments/identify_coverage.py [--records 20] [--duration 300]
     python experiments/identify_coverage.py --bias-sources [--records 4]
@@ -39,15 +40,16 @@ def main():
     args = parser.parse_args()
     if args.bias_sources:
         return bias_sources(args.records, args.duration)
-    held = {"independent": dict.fromkeys(TRUTH, 0), "cluster": dict.fromkeys(TRUTH, 0)}
-    widths = {"independent": [], "cluster": []}
+    held = {"independent": dict.fromkeys(TRUTH, 0), "cluster": dict.fromkeys(TRUTH, 0),
+            "instrumental": dict.fromkeys(TRUTH, 0)}
+    widths = {"independent": [], "cluster": [], "instrumental": []}
     real_cluster = ls.cluster_covariance
     n = 0
     for seed in range(1, args.records + 1):
         frame = make_record(duration=args.duration, seed=1000 + seed)
         record = record_from_arrays(frame.time.values, frame.bit_speed.values,
                                     frame.bit_torque.values, frame.top_speed.values)
-        for name in held:
+        for name in ("independent", "cluster"):
             ls.cluster_covariance = real_cluster if name == "cluster" else \
                 (lambda jac, resid, clusters, fallback: fallback)
             fit = ls.LawIdentification(law="hysteretic", per_cycle=False).fit(record)
@@ -55,13 +57,16 @@ def main():
                 scale = ls.interval_multiplier(None) / ls.interval_multiplier(fit.interval_cycles_)
                 lo_hi = {k: (fit.parameters_[k] - scale * (fit.parameters_[k] - v[0]),
                              fit.parameters_[k] + scale * (v[1] - fit.parameters_[k]))
-                         for k, v in fit.intervals_.items()}
+                         for k, v in fit.least_squares_intervals_.items()}
             else:
-                lo_hi = fit.intervals_
-            for k, truth in TRUTH.items():
-                if k in lo_hi:
-                    held[name][k] += int(lo_hi[k][0] <= truth <= lo_hi[k][1])
-            widths[name].append((lo_hi["a0"][1] - lo_hi["a0"][0]) / TRUTH["a0"])
+                lo_hi = fit.least_squares_intervals_
+            for tag, intervals in ((name, lo_hi), ("instrumental", fit.intervals_)):
+                if tag == "instrumental" and name != "cluster":
+                    continue
+                for k, truth in TRUTH.items():
+                    if k in intervals:
+                        held[tag][k] += int(intervals[k][0] <= truth <= intervals[k][1])
+                widths[tag].append((intervals["a0"][1] - intervals["a0"][0]) / TRUTH["a0"])
         ls.cluster_covariance = real_cluster
         n += 1
         print(f"record {seed}: {fit.interval_cycles_} cycles, kind {fit.kind_}; a0 {fit.parameters_['a0']:.0f}"
