@@ -224,6 +224,11 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
     from stickslip.identify.calibration_result import TRANSIENT
 
     assert model_config.simulation.start_up == TRANSIENT
+    # a record's rate read off a time column written to 6 digits is written as its rate
+    from dataclasses import replace as with_field
+
+    odd = with_field(cal.result_, rate=100.0000000000199)
+    assert load_config(odd.write_model(tmp_path / "rounded.toml")[0]).simulation.output_rate == 100.0
     # the model discrepancy on the record: its value minus the predictive median, every indicator
     gaps = {r["indicator"]: r["measured"] - r["predictive_median"] for r in cal.predictive_check_}
     from stickslip.records.read import record_fingerprint

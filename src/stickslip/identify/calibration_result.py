@@ -120,7 +120,8 @@ class CalibrationResult:
         return replace(self.config, bit=bit, effects=effects, **structure,
                        discrepancy=self.discrepancy(),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
-                                   "output_rate": self.rate, "transient": TRANSIENT},
+                                   # the record's rate, not its time column's rounding
+                                   "output_rate": float(f"{self.rate:.10g}"), "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
 
     def _central_draw(self, *names) -> dict:
