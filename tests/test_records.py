@@ -270,3 +270,27 @@ def test_rig_cli_segment_finds_cycles_of_about_0_37_s(tmp_path):
     with xr.open_dataset(tmp_path / "cycles.nc") as cycles:
         assert cycles.sizes["cycle"] == summary["cycles"]
         assert "torque_fluctuation_correlation" in cycles
+
+
+def test_the_torque_peaks_at_the_bit_arrests_are_physics_and_a_glitch_in_the_slip_is_not(tmp_path):
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.reference import synthetic_record
+
+    # a noise-free record of the model: every torque spike the Hampel filter sees sits at an
+    # arrest (the string's torque takes over from the law's), 14 of them in 120 s
+    frame = synthetic_record(modal_model(field_case()), hysteretic_law(), duration=120.0, seed=1,
+                             torque_std=1e-6, speed_noise=0.0, torque_noise=0.0,
+                             top_speed_noise=0.0)
+    found = detect_glitches(frame.bit_torque.values, 50.0)
+    assert len(found["spikes"]) >= 10  # what the filter alone flags
+    torque = json.loads(load_record(write(tmp_path, frame)).attrs["glitches"])["bit_torque"]
+    assert torque["spikes"] == 0 and torque["flagged_samples"] == 0
+    assert torque["arrest_peaks_kept"] == len(found["spikes"])
+    # three sensor spikes in the middle of slip phases are still glitches
+    slipping = np.flatnonzero(frame.bit_speed.values > 1.5 * 12.57)
+    chosen = slipping[[len(slipping) // 5, len(slipping) // 2, 4 * len(slipping) // 5]]
+    frame.loc[chosen, "bit_torque"] += 5000.0
+    torque = json.loads(load_record(write(tmp_path, frame)).attrs["glitches"])["bit_torque"]
+    assert torque["spikes"] == 3

@@ -167,10 +167,31 @@ def _fill_short_gaps(path, column, values, max_gap) -> tuple[np.ndarray, int]:
     return filled, int(bad.sum())
 
 
+def arrest_samples(speed: np.ndarray, rate: float, omega: float, *, stick_level: float = 0.05,
+                   slip_level: float = 0.25, window_s: float = 0.02) -> np.ndarray:
+    """Samples within half a glitch window of an arrest of the bit: the speed falls below
+    ``stick_level`` Omega after it was above ``slip_level`` Omega (segmentation's levels). The
+    torque on bit jumps there (the string's torque takes over from the law's), so a spike of
+    the torque at those samples is the physics, not a glitch."""
+    n = speed.size
+    out = np.zeros(n, dtype=bool)
+    if n == 0 or not np.isfinite(omega) or omega == 0:
+        return out
+    level = np.abs(speed) / abs(omega)
+    event = np.where(level > slip_level, 1, np.where(level < stick_level, -1, 0))
+    last = np.maximum.accumulate(np.where(event != 0, np.arange(n), -1))
+    state = np.where(last >= 0, event[np.maximum(last, 0)], 0)
+    arrests = np.flatnonzero((state[1:] == -1) & (state[:-1] == 1)) + 1
+    half = max(7, int(round(window_s * rate)) // 2 * 2 + 1) // 2
+    for a in arrests:
+        out[max(a - half, 0):a + half + 1] = True
+    return out
+
+
 def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
                     window_s: float = 0.02, stuck_s: float = 0.2,
                     dense_s: float = 0.25, dense_fraction: float = 0.1,
-                    one_way: bool = False) -> dict:
+                    one_way: bool = False, physical: np.ndarray | None = None) -> dict:
     """Find isolated spikes, stuck stretches and garbage stretches in one channel.
 
     Spikes: a Hampel filter, ``|x - median| > threshold * (1.4826 MAD + floor)`` over a centred
@@ -181,7 +202,9 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     are what a model with a true stick phase writes). With ``one_way`` (the
     top drive, which turns one way) a value of the opposite sign to the channel's median by
     more than 10 % of that median is a glitch too: dropouts that last longer than the Hampel
-    window are caught this way.
+    window are caught this way. Spikes at the samples ``physical`` marks (a bool array: the
+    torque at the bit's arrests, :func:`arrest_samples`) are not glitches; ``physical_spikes``
+    counts them.
 
     Returns
     -------
@@ -197,6 +220,10 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     low, high = np.nanpercentile(values, [1, 99]) if n else (0.0, 0.0)
     floor = 0.01 * max(high - low, 1e-12)
     spikes = deviation > threshold * (1.4826 * mad + floor)
+    kept = 0
+    if physical is not None:
+        kept = len(runs(spikes & physical)[0])
+        spikes &= ~physical
     if one_way and n:
         centre = float(np.nanmedian(values))
         spikes |= values * np.sign(centre) < -0.1 * abs(centre)
@@ -217,7 +244,8 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     isolated = spikes.copy()
     for a, b in garbage:
         isolated[a:b] = False
-    return {"spikes": long_runs(isolated, 1), "garbage": garbage, "stuck": stuck, "mask": mask}
+    return {"spikes": long_runs(isolated, 1), "garbage": garbage, "stuck": stuck, "mask": mask,
+            "physical_spikes": kept}
 
 
 def savgol_window(rate: float, window_s: float | None = None) -> int:
@@ -491,15 +519,24 @@ def _step_warning(path, step: float) -> list[str]:
 def _glitches(reading: _Reading, time, rate, clean: bool) -> dict:
     """Detected glitches per column (replaced by interpolation with ``clean``)."""
     glitches = {}
+    columns = reading.columns
+    arrests = None
+    if "bit_speed" in columns and "bit_torque" in columns:
+        omega = (float(np.nanmedian(columns["top_speed"])) if "top_speed" in columns
+                 else float(np.nanmean(columns["bit_speed"])))
+        arrests = arrest_samples(columns["bit_speed"], rate, omega)
     for name in ("bit_speed", "bit_torque", "top_speed", "wob"):
         if name not in reading.columns:
             continue
-        found = detect_glitches(reading.columns[name], rate, one_way=name == "top_speed")
+        found = detect_glitches(reading.columns[name], rate, one_way=name == "top_speed",
+                                physical=arrests if name == "bit_torque" else None)
         mask = found.pop("mask")
         glitches[name] = {"spikes": len(found["spikes"]),
                           "garbage_s": [[float(time[a]), float(time[b - 1])] for a, b in found["garbage"]],
                           "stuck_s": [[float(time[a]), float(time[b - 1])] for a, b in found["stuck"]],
                           "flagged_samples": int(mask.sum())}
+        if name == "bit_torque" and arrests is not None:
+            glitches[name]["arrest_peaks_kept"] = found["physical_spikes"]
         if clean and mask.any() and not mask.all():
             values = reading.columns[name].copy()
             values[mask] = np.interp(time[mask], time[~mask], values[~mask])
