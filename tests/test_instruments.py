@@ -28,10 +28,10 @@ def test_the_fluctuation_time_is_read_through_white_noise_along_runs_of_samples(
     dt, tau = 0.02, 0.5
     x = ar1(60_000, tau, dt, rng) + rng.standard_normal(60_000)
     index = np.flatnonzero((np.arange(60_000) % 250) < 150)
-    assert iv.fluctuation_time(x[index], index, dt, max_lag=500) == pytest.approx(tau, rel=0.12)
-    # white noise alone: no time beyond a sample
+    assert iv.fluctuation_time(x[index], index, dt) == pytest.approx(tau, rel=0.12)
+    # white noise alone: no correlated fluctuation to instrument against
     white = rng.standard_normal(index.size)
-    assert iv.fluctuation_time(white, index, dt, max_lag=500) <= 2 * dt
+    assert iv.fluctuation_time(white, index, dt) is None
 
 
 def endogenous_record(rng, periods=40, dt=0.02, period=5.0, tau=0.3):
@@ -110,3 +110,44 @@ def test_without_instruments_the_least_squares_intervals_are_kept():
     assert plain.interval_method_.startswith("least squares")
     with_iv = LawIdentification(per_cycle=False).fit(rec)
     assert with_iv.parameters_ == plain.parameters_  # the points are the least squares'
+
+
+def test_a_few_torque_spikes_do_not_carry_the_instrumental_equations(tmp_path):
+    # a fuzz run's record: four -1e7 N m samples in the reference record had made the
+    # fluctuation time one sample and the equations' solution a0 = 5 N m
+    import pandas as pd
+
+    from stickslip.identify.least_squares import LawIdentification
+    from stickslip.records.read import load_record
+    from stickslip.reference import truth
+
+    frame = pd.read_csv(ROOT / "data" / "field_reference_120rpm.csv")
+    frame.loc[[1000, 5000, 9000, 12000], "bit_torque"] = -1e7
+    frame.to_csv(tmp_path / "spiked.csv", index=False)
+    fit = LawIdentification(per_cycle=False).fit(load_record(tmp_path / "spiked.csv"))
+    assert fit.instruments_["used"], fit.instruments_
+    assert fit.instruments_["fluctuation_time_s"] == pytest.approx(0.5, rel=0.3)
+    for name, value in truth().items():
+        if name in fit.intervals_:
+            lo, hi = fit.intervals_[name]
+            assert lo <= value <= hi, (name, value, lo, hi)
+
+
+def test_intervals_stay_in_the_law_s_domain_where_the_instruments_cannot_be_made(tmp_path):
+    from stickslip.identify.least_squares import LawIdentification
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.records.read import record_from_arrays
+    from stickslip.reference import synthetic_record
+
+    # 27 s: four cycles, too few past the instruments' lag; the plain fit's a2 and a3 intervals
+    # reach below 0, where the hump branch has no law
+    frame = synthetic_record(modal_model(field_case()), hysteretic_law(), duration=27.0, seed=1)
+    rec = record_from_arrays(frame.time.values, frame.bit_speed.values, frame.bit_torque.values,
+                             frame.top_speed.values)
+    fit = LawIdentification(per_cycle=False).fit(rec)
+    assert not fit.instruments_["used"] and "too few" in fit.instruments_["reason"]
+    assert min(fit.least_squares_intervals_["a2"][0], fit.least_squares_intervals_["a3"][0]) < 0
+    assert fit.intervals_["a2"][0] == 0.0 and fit.intervals_["a3"][0] == 0.0
+    assert fit.intervals_["a2"][1] == fit.least_squares_intervals_["a2"][1]

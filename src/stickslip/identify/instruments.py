@@ -13,23 +13,33 @@ that depend on the record only through samples older than the fluctuation's memo
 
 - the fluctuation's time ``tau`` is read off the residuals' autocorrelation along runs of
   consecutive slip samples (its decay from lag 1 to 1/e of that, so white sensor noise does
-  not shorten it); the lag is ``LAG_FACTOR tau`` (an Ornstein-Uhlenbeck error keeps e^-3 =
-  5 % of its correlation there, which leaves 5 % of the least squares' bias; 4 tau held the
-  truth less often, the instruments being weaker) and at least past the acceleration's
-  filter;
+  not shorten it; the residuals clipped at ``CLIP`` robust sds, so a few spikes do not make
+  it; on a grid of at most 100 Hz, so a fast record costs what a slow one does). Where the
+  lag-1 autocorrelation is not ``SIGNIFICANT`` standard errors above 0 there is no correlated
+  fluctuation to instrument against (or the sensor noise hides it) and the least squares'
+  intervals are kept;
+- the lag is ``LAG_FACTOR tau`` (an Ornstein-Uhlenbeck error keeps e^-3 = 5 % of its
+  correlation there, which leaves 5 % of the least squares' bias; 4 tau held the truth less
+  often, the instruments being weaker) and at least past the acceleration's filter;
 - ``h_t`` is the expected Jacobian row ``E[df/dtheta | z_t]``, ``z_t`` the speed, acceleration
   and torque at that lag and at 1.5 times it, estimated by the mean over the ``NEIGHBOURS``
   nearest samples of the *other* cycles (cross-fitting by cycle, so that a sample's own
-  fluctuation cannot reach its instrument);
-- the covariance is the sandwich ``G^-1 S G^-T`` with ``G = sum h J'`` and ``S`` summed over
-  the cycles (the residuals are correlated within one), Student's t at C - 1 degrees of
+  fluctuation cannot reach its instrument); instruments whose R^2 against the Jacobian is
+  below ``MIN_STRENGTH`` are too weak to use;
+- the equations take the residuals soft-clipped at ``ROBUST`` robust sds (``u / sqrt(1 +
+  (u/s)^2)``: a few spikes do not carry them), are solved within the fit's bounds, and count
+  as solved where each is within ``SOLVED`` of its own sampling error (or a bound holds it);
+- the covariance is the sandwich ``G^-1 S G^-T`` with ``G = sum h psi' J'`` and ``S`` summed
+  over the cycles (the residuals are correlated within one), Student's t at C - 1 degrees of
   freedom.
 
 The point estimates stay the least squares' (the starting point; along a weakly determined
 direction they have far the smaller error); each interval is the instrumental one, widened
-where needed to hold the least-squares point, and clipped to the parameter's domain. Where
-the slip phase alone does not determine a parameter (a2 and a3 apart on the seed's law) the
-interval says so by its width.
+where needed to hold the least-squares point, and clipped to the parameter's domain. Where two
+instrumental estimates are correlated beyond ``TIED`` (a2 and a3 on the seed's law: the slip
+phase determines little more than their ratio), neither method's interval can be trusted
+alone, and the interval is the union of both. Where the slip phase alone does not determine a
+parameter, the interval says so by its width.
 """
 
 from __future__ import annotations
@@ -43,36 +53,58 @@ NEIGHBOURS = 30
 FOLDS = 5
 MIN_CYCLES = 5
 WIDE = 10.0  # an interval this many times the plain fit's is called weakly determined
+ACF_STEP_S = 0.01  # the autocorrelation's grid, s (at most 100 Hz)
+CLIP = 4.0  # residuals clipped at this many robust sds for the autocorrelation
+SIGNIFICANT = 4.0  # standard errors the first autocorrelation must clear
+ROBUST = 3.0  # the moments' residuals are soft-clipped at this many robust sds
+MIN_STRENGTH = 0.1  # instruments whose R^2 against the Jacobian falls below: too weak
+SOLVED = 0.1  # the equations' residual, in their sampling errors, taken as solved
+TIED = 0.98  # estimates correlated beyond: their interval is the union of both methods'
 
 
-def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag: int) -> float:
+def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag_s: float = 10.0):
     """The residuals' correlation time (s) along runs of consecutive samples (``index``: their
-    sample numbers, increasing): the lag over which the autocorrelation falls from its lag-1
-    value to 1/e of it, linearly interpolated; ``max_lag`` samples if it never does."""
-    r = resid - resid.mean()
+    sample numbers, increasing): the lag over which the autocorrelation falls from its first
+    value to 1/e of it, linearly interpolated; ``max_lag_s`` if it never does. The residuals
+    are clipped at ``CLIP`` robust sds (a few spikes do not make the time) and taken on a grid
+    of at least ``ACF_STEP_S`` (a fast record costs what a 100 Hz one does). None where the
+    first autocorrelation is not ``SIGNIFICANT`` standard errors above 0 (white noise, or a
+    fluctuation that the sensor noise hides)."""
+    stride = max(1, int(round(ACF_STEP_S / dt)))
+    on_grid = index % stride == 0
+    if on_grid.sum() < 50:
+        stride, on_grid = 1, np.ones(index.size, dtype=bool)
+    r = resid[on_grid]
+    grid = index[on_grid] // stride
+    scale = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    if scale > 0:
+        r = np.clip(r, np.median(r) - CLIP * scale, np.median(r) + CLIP * scale)
+    r = r - r.mean()
     var = float(np.mean(r * r))
-    if not var > 0 or index.size < 2:
-        return dt
+    step = stride * dt
+    if not var > 0 or grid.size < 2:
+        return None
 
     def rho(lag):
-        at = np.searchsorted(index, index + lag)
-        ok = at < index.size
-        ok[ok] = index[at[ok]] == index[ok] + lag
-        return (float(np.mean(r[ok] * r[at[ok]])) / var) if ok.sum() >= 20 else None
+        at = np.searchsorted(grid, grid + lag)
+        ok = at < grid.size
+        ok[ok] = grid[at[ok]] == grid[ok] + lag
+        n = int(ok.sum())
+        return (float(np.mean(r[ok] * r[at[ok]])) / var, n) if n >= 20 else (None, n)
 
-    first = rho(1)
-    if first is None or not first > 0:
-        return dt
+    first, pairs = rho(1)
+    if first is None or not first > SIGNIFICANT / np.sqrt(pairs):
+        return None
     target, previous = first / np.e, first
-    for lag in range(2, max_lag + 1):
-        now = rho(lag)
+    for lag in range(2, max(int(round(max_lag_s / step)), 2) + 1):
+        now, _ = rho(lag)
         if now is None:
-            return lag * dt
+            return lag * step
         if now < target:
             frac = (previous - target) / (previous - now)
-            return (lag - 2 + frac) * dt
+            return (lag - 2 + frac) * step
         previous = now
-    return max_lag * dt
+    return max_lag_s
 
 
 def _jacobian(residual, p):
@@ -95,8 +127,10 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
     ``residual_of(p, samples)`` is the fit's residual (model - torque) at the sample numbers
     ``samples``; ``slip_all`` are every slip sample's numbers (the autocorrelation's runs),
     ``index`` those fitted (``cycle`` their cycles)."""
-    tau = fluctuation_time(residual_of(x_fit, slip_all), slip_all, dt,
-                           max_lag=max(int(round(10.0 / dt)), 2))
+    tau = fluctuation_time(residual_of(x_fit, slip_all), slip_all, dt)
+    if tau is None:
+        return None, ("the residuals show no correlated fluctuation (white noise, or one the "
+                      "sensor noise hides), so none to instrument against"), float("nan"), float("nan")
     lag = max(int(np.ceil(LAG_FACTOR * tau / dt)), min_lag)
     second = lag + max(lag // 2, 1)
     keep = index >= second
@@ -126,17 +160,31 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
     if not np.all(norm > 0):
         return None, "an instrument is zero", tau, lag * dt
 
+    u0 = res(np.asarray(x_fit, float))
+    scale = ROBUST * 1.4826 * float(np.median(np.abs(u0 - np.median(u0)))) or 1.0
+
+    def psi(u):  # soft clipping: a few spikes do not carry the equations
+        return u / np.sqrt(1.0 + (u / scale) ** 2)
+
     def moments(p):
-        return (inst.T @ res(p)) / norm
+        return (inst.T @ psi(res(p))) / norm
 
     with np.errstate(all="ignore"):
         sol = optimize.least_squares(moments, x_fit, bounds=(lower, upper), method="trf",
-                                     x_scale=np.abs(x_fit) + 1e-12)
+                                     x_scale=np.abs(x_fit) + 1e-12, max_nfev=200 * x_fit.size,
+                                     ftol=1e-12, xtol=1e-12, gtol=1e-12)
     p = sol.x
+    if not np.all(np.isfinite(p)):
+        return None, "the instrumental equations did not converge", tau, lag * dt
     u = res(p)
-    gram = inst.T @ _jacobian(res, p)
     scores = np.zeros((labels.size, p.size))
-    np.add.at(scores, np.searchsorted(labels, cyc), inst * u[:, None])
+    np.add.at(scores, np.searchsorted(labels, cyc), inst * psi(u)[:, None])
+    # solved: each equation within a tenth of its own sampling error, or held by a bound
+    error = np.sqrt(np.sum(scores * scores, axis=0)) / norm
+    if not np.all((np.abs(sol.fun) <= SOLVED * error) | (sol.active_mask != 0)):
+        return None, "the instrumental equations did not converge", tau, lag * dt
+    slope = (1.0 + (u / scale) ** 2) ** -1.5
+    gram = inst.T @ (slope[:, None] * _jacobian(res, p))
     try:
         bread = np.linalg.inv(gram)
     except np.linalg.LinAlgError:
@@ -146,8 +194,11 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
         return None, "the instrumental covariance is not finite", tau, lag * dt
     with np.errstate(all="ignore"):
         strength = [np.corrcoef(inst[:, j], jac0[:, j])[0, 1] ** 2 for j in range(p.size)]
-    strength = [float(r) if np.isfinite(r) else 1.0 for r in strength]  # a constant column
-    return (p, cov, labels.size, min(strength)), "", tau, lag * dt
+    strength = min(float(r) if np.isfinite(r) else 1.0 for r in strength)  # a constant column: 1
+    if strength < MIN_STRENGTH:
+        return None, (f"the instruments are too weak (R^2 {strength:.2g} against the Jacobian, "
+                      f"below {MIN_STRENGTH:g})"), tau, lag * dt
+    return (p, cov, labels.size, strength), "", tau, lag * dt
 
 
 def t_multiplier(n_clusters: int) -> float:

@@ -255,7 +255,12 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
         except (ValueError, np.linalg.LinAlgError) as err:
             out, why, tau, lag = None, str(err).splitlines()[0], float("nan"), float("nan")
     ident.instruments_ = {"used": out is not None, "fluctuation_time_s": float(tau),
-                         "lag_s": float(lag)}
+                          "lag_s": float(lag)}
+    domain = dict(zip(names, zip(*fit_bounds(kind, branch))))
+    if branch == "weakening":
+        domain["a3"] = BOUNDS["a3"]
+    for n, (lo, hi) in ident.least_squares_intervals_.items():  # within the law's domain
+        ident.intervals_[n] = [float(max(lo, domain[n][0])), float(min(hi, domain[n][1]))]
     if out is None:
         ident.instruments_["reason"] = why
         ident.interval_method_ = "least squares (cycle-robust)"
@@ -264,16 +269,21 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
     point, to_law = law_point(p, branch)
     if to_law is not None:
         cov = to_law @ cov @ to_law.T
-    half = iv.t_multiplier(n_cycles) * np.sqrt(np.clip(np.diag(cov), 0, None))
-    domain = dict(zip(names, zip(*fit_bounds(kind, branch))))
-    if branch == "weakening":
-        domain["a3"] = BOUNDS["a3"]
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    half = iv.t_multiplier(n_cycles) * sd
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
     ident.instruments_.update(cycles=int(n_cycles), strength=float(strength),
-                             estimate=dict(zip(names, map(float, point))))
+                              estimate=dict(zip(names, map(float, point))))
     ident.interval_method_ = (f"instrumental: regressors lagged {lag:.3g} s "
-                             f"({iv.LAG_FACTOR:g} x the fluctuation's {tau:.3g} s)")
-    for n, c, h in zip(names, point, half):
+                              f"({iv.LAG_FACTOR:g} x the fluctuation's {tau:.3g} s)")
+    for i, (n, c, h) in enumerate(zip(names, point, half)):
         lo, hi = min(c - h, params[n]), max(c + h, params[n])
+        tied = any(j != i and abs(corr[i, j]) > iv.TIED for j in range(len(names))
+                   if np.isfinite(corr[i, j]))
+        if tied:  # a weak direction, where neither interval can be trusted alone: the union
+            lo = min(lo, ident.least_squares_intervals_[n][0])
+            hi = max(hi, ident.least_squares_intervals_[n][1])
         lo, hi = max(lo, domain[n][0]), min(hi, domain[n][1])
         ident.intervals_[n] = [float(lo), float(hi)]
         plain = ident.least_squares_intervals_[n][1] - ident.least_squares_intervals_[n][0]
@@ -281,7 +291,7 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
         if plain > 0 and hi - lo > iv.WIDE * plain and not known.startswith(
                 ("held", "only", "not physical")):
             ident.identifiability_[n] = (known + "; and " if known.startswith("weakly") else
-                                        "weakly identified: ") + (
+                                         "weakly identified: ") + (
                 f"with the torque's fluctuation feeding back on the speed "
                 f"the slip phase hardly determines it (its instrumental 95 % interval is "
                 f"{(hi - lo) / plain:.0f} x the plain fit's); stickslip calibrate simulates the "
