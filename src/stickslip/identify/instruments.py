@@ -118,6 +118,60 @@ def _jacobian(residual, p):
     return jac
 
 
+def cross_fitted_instruments(features, jac0, cycle):
+    """Each row's expected Jacobian given its ``features``: the mean of the rows of the
+    ``NEIGHBOURS`` nearest samples of the other folds of cycles (``FOLDS``)."""
+    labels = np.unique(cycle)
+    fold = np.searchsorted(labels, cycle) % FOLDS
+    inst = np.empty_like(jac0)
+    k = min(NEIGHBOURS, int(np.min([np.sum(fold != f) for f in range(FOLDS)])))
+    for f in range(FOLDS):
+        test = fold == f
+        if test.any():
+            _, near = cKDTree(features[~test]).query(features[test], k=k)
+            inst[test] = jac0[~test][near.reshape(test.sum(), k)].mean(axis=1)
+    return inst
+
+
+def solve_equations(res, x_fit, lower, upper, inst, cycle):
+    """The root of the robust estimating equations ``inst' psi(res(p)) = 0`` within the bounds
+    and its cycle sandwich covariance: ``(p, cov)``, or the reason it has none."""
+    norm = np.sqrt(np.sum(inst * inst, axis=0))
+    u0 = res(np.asarray(x_fit, float))
+    scale = ROBUST * 1.4826 * float(np.median(np.abs(u0 - np.median(u0)))) or 1.0
+
+    def psi(u):  # soft clipping: a few spikes do not carry the equations
+        return u / np.sqrt(1.0 + (u / scale) ** 2)
+
+    def moments(p):
+        return (inst.T @ psi(res(p))) / norm
+
+    with np.errstate(all="ignore"):
+        sol = optimize.least_squares(moments, x_fit, bounds=(lower, upper), method="trf",
+                                     x_scale=np.abs(x_fit) + 1e-12, max_nfev=200 * x_fit.size,
+                                     ftol=1e-12, xtol=1e-12, gtol=1e-12)
+    p = sol.x
+    if not np.all(np.isfinite(p)):
+        return "the instrumental equations did not converge"
+    u = res(p)
+    labels = np.unique(cycle)
+    scores = np.zeros((labels.size, p.size))
+    np.add.at(scores, np.searchsorted(labels, cycle), inst * psi(u)[:, None])
+    # solved: each equation within a tenth of its own sampling error, or held by a bound
+    error = np.sqrt(np.sum(scores * scores, axis=0)) / norm
+    if not np.all((np.abs(sol.fun) <= SOLVED * error) | (sol.active_mask != 0)):
+        return "the instrumental equations did not converge"
+    slope = (1.0 + (u / scale) ** 2) ** -1.5
+    try:
+        bread = np.linalg.inv(inst.T @ (slope[:, None] * _jacobian(res, p)))
+    except np.linalg.LinAlgError:
+        return "the instruments are collinear"
+    cov = labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread.T
+    if not np.all(np.isfinite(cov)):
+        return "the instrumental covariance is not finite"
+    return p, cov
+
+
 def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all, index, cycle,
                  dt, min_lag: int):
     """The instrumental estimate of the fitted vector and its covariance, with the fluctuation
@@ -146,59 +200,19 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
         return residual_of(p, idx)
 
     jac0 = _jacobian(res, np.asarray(x_fit, float))
-    labels = np.unique(cyc)
-    fold = np.searchsorted(labels, cyc) % FOLDS
-    inst = np.empty_like(jac0)
-    k = min(NEIGHBOURS, int(np.min([np.sum(fold != f) for f in range(FOLDS)])))
-    for f in range(FOLDS):
-        test = fold == f
-        if not test.any():
-            continue
-        _, near = cKDTree(features[~test]).query(features[test], k=k)
-        inst[test] = jac0[~test][near.reshape(test.sum(), k)].mean(axis=1)
-    norm = np.sqrt(np.sum(inst * inst, axis=0))
-    if not np.all(norm > 0):
+    inst = cross_fitted_instruments(features, jac0, cyc)
+    if not np.all(np.sum(inst * inst, axis=0) > 0):
         return None, "an instrument is zero", tau, lag * dt
-
-    u0 = res(np.asarray(x_fit, float))
-    scale = ROBUST * 1.4826 * float(np.median(np.abs(u0 - np.median(u0)))) or 1.0
-
-    def psi(u):  # soft clipping: a few spikes do not carry the equations
-        return u / np.sqrt(1.0 + (u / scale) ** 2)
-
-    def moments(p):
-        return (inst.T @ psi(res(p))) / norm
-
     with np.errstate(all="ignore"):
-        sol = optimize.least_squares(moments, x_fit, bounds=(lower, upper), method="trf",
-                                     x_scale=np.abs(x_fit) + 1e-12, max_nfev=200 * x_fit.size,
-                                     ftol=1e-12, xtol=1e-12, gtol=1e-12)
-    p = sol.x
-    if not np.all(np.isfinite(p)):
-        return None, "the instrumental equations did not converge", tau, lag * dt
-    u = res(p)
-    scores = np.zeros((labels.size, p.size))
-    np.add.at(scores, np.searchsorted(labels, cyc), inst * psi(u)[:, None])
-    # solved: each equation within a tenth of its own sampling error, or held by a bound
-    error = np.sqrt(np.sum(scores * scores, axis=0)) / norm
-    if not np.all((np.abs(sol.fun) <= SOLVED * error) | (sol.active_mask != 0)):
-        return None, "the instrumental equations did not converge", tau, lag * dt
-    slope = (1.0 + (u / scale) ** 2) ** -1.5
-    gram = inst.T @ (slope[:, None] * _jacobian(res, p))
-    try:
-        bread = np.linalg.inv(gram)
-    except np.linalg.LinAlgError:
-        return None, "the instruments are collinear", tau, lag * dt
-    cov = labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread.T
-    if not np.all(np.isfinite(cov)):
-        return None, "the instrumental covariance is not finite", tau, lag * dt
-    with np.errstate(all="ignore"):
-        strength = [np.corrcoef(inst[:, j], jac0[:, j])[0, 1] ** 2 for j in range(p.size)]
+        strength = [np.corrcoef(inst[:, j], jac0[:, j])[0, 1] ** 2 for j in range(jac0.shape[1])]
     strength = min(float(r) if np.isfinite(r) else 1.0 for r in strength)  # a constant column: 1
     if strength < MIN_STRENGTH:
         return None, (f"the instruments are too weak (R^2 {strength:.2g} against the Jacobian, "
                       f"below {MIN_STRENGTH:g})"), tau, lag * dt
-    return (p, cov, labels.size, strength), "", tau, lag * dt
+    solved = solve_equations(res, x_fit, lower, upper, inst, cyc)
+    if isinstance(solved, str):
+        return None, solved, tau, lag * dt
+    return (*solved, np.unique(cyc).size, strength), "", tau, lag * dt
 
 
 def t_multiplier(n_clusters: int) -> float:

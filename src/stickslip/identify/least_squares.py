@@ -286,16 +286,19 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
             hi = max(hi, ident.least_squares_intervals_[n][1])
         lo, hi = max(lo, domain[n][0]), min(hi, domain[n][1])
         ident.intervals_[n] = [float(lo), float(hi)]
-        plain = ident.least_squares_intervals_[n][1] - ident.least_squares_intervals_[n][0]
-        known = ident.identifiability_[n]
-        if plain > 0 and hi - lo > iv.WIDE * plain and not known.startswith(
-                ("held", "only", "not physical")):
-            ident.identifiability_[n] = (known + "; and " if known.startswith("weakly") else
-                                         "weakly identified: ") + (
-                f"with the torque's fluctuation feeding back on the speed "
-                f"the slip phase hardly determines it (its instrumental 95 % interval is "
-                f"{(hi - lo) / plain:.0f} x the plain fit's); stickslip calibrate simulates the "
-                f"fluctuation and does")
+        _note_wide(ident, n, hi - lo, iv.WIDE)
+
+
+def _note_wide(ident, name, width, wide):
+    """Call ``name`` weakly identified where its interval is ``wide`` times the plain fit's."""
+    plain = ident.least_squares_intervals_[name][1] - ident.least_squares_intervals_[name][0]
+    known = ident.identifiability_[name]
+    if plain > 0 and width > wide * plain and not known.startswith(("held", "only", "not physical")):
+        ident.identifiability_[name] = (known + "; and " if known.startswith("weakly") else
+                                        "weakly identified: ") + (
+            f"with the torque's fluctuation feeding back on the speed the slip phase hardly "
+            f"determines it (its instrumental 95 % interval is {width / plain:.0f} x the plain "
+            f"fit's); stickslip calibrate simulates the fluctuation and does")
 
 
 class LawIdentification:
