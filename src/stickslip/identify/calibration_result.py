@@ -120,7 +120,7 @@ class CalibrationResult:
         return replace(self.config, bit=bit, effects=effects, **structure,
                        discrepancy=self.discrepancy(),
                        simulation={"duration": round(TRANSIENT + self.record_length, 6),
-                                   # the record's rate, not its time column's rounding
+                                   # 10 digits: no float noise (100.0, not 100.0000000000199)
                                    "output_rate": float(f"{self.rate:.10g}"), "transient": TRANSIENT},
                        uncertainty={"posterior": {"samples": samples_name}})
 

@@ -20,15 +20,17 @@ that depend on the record only through samples older than the fluctuation's memo
   intervals are kept;
 - the lag is ``LAG_FACTOR tau`` (an Ornstein-Uhlenbeck error keeps e^-3 = 5 % of its
   correlation there, which leaves 5 % of the least squares' bias; 4 tau held the truth less
-  often, the instruments being weaker) and at least past the acceleration's filter;
+  often, the instruments being weaker) plus the samples the acceleration's filter reaches
+  ahead;
 - ``h_t`` is the expected Jacobian row ``E[df/dtheta | z_t]``, ``z_t`` the speed, acceleration
   and torque at that lag and at 1.5 times it, estimated by the mean over the ``NEIGHBOURS``
-  nearest samples of the *other* cycles (cross-fitting by cycle, so that a sample's own
-  fluctuation cannot reach its instrument); instruments whose R^2 against the Jacobian is
-  below ``MIN_STRENGTH`` are too weak to use;
+  nearest samples of the other folds, ``FOLDS`` blocks of consecutive cycles (cross-fitting,
+  so that a sample's own fluctuation reaches its instrument only across a block's edge);
+  instruments whose R^2 against the Jacobian is below ``MIN_STRENGTH`` are too weak to use;
 - the equations take the residuals soft-clipped at ``ROBUST`` robust sds (``u / sqrt(1 +
   (u/s)^2)``: a few spikes do not carry them), are solved within the fit's bounds, and count
-  as solved where each is within ``SOLVED`` of its own sampling error (or a bound holds it);
+  as solved where each is within ``SOLVED`` of its own sampling error; where a bound holds a
+  parameter (a2 or a3 along their ridge), the others solve their own equations with it held;
 - the covariance is the sandwich ``G^-1 S G^-T`` with ``G = sum h psi' J'`` and ``S`` summed
   over the cycles (the residuals are correlated within one), Student's t at C - 1 degrees of
   freedom.
@@ -38,7 +40,10 @@ direction they have far the smaller error); each interval is the instrumental on
 where needed to hold the least-squares point, and clipped to the parameter's domain. Where two
 instrumental estimates are correlated beyond ``TIED`` (a2 and a3 on the seed's law: the slip
 phase determines little more than their ratio), neither method's interval can be trusted
-alone, and the interval is the union of both. Where the slip phase alone does not determine a
+alone, and the interval is the union of both; so it is where a bound holds a parameter (its
+interval then runs from the plain fit's to the bound, and the others' are the union too). The
+intervals are therefore not 95 % by construction: their coverage is measured
+(``experiments/identify_coverage.py``, ``experiments/external/identify_intervals.py``). Where the slip phase alone does not determine a
 parameter, the interval says so by its width.
 """
 
@@ -98,8 +103,8 @@ def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag_s:
     target, previous = first / np.e, first
     for lag in range(2, max(int(round(max_lag_s / step)), 2) + 1):
         now, _ = rho(lag)
-        if now is None:
-            return lag * step
+        if now is None:  # the runs end before the decay: at least that long
+            return max_lag_s
         if now < target:
             frac = (previous - target) / (previous - now)
             return (lag - 2 + frac) * step
@@ -110,7 +115,7 @@ def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag_s:
 def _jacobian(residual, p):
     jac = np.empty((residual(p).size, p.size))
     for j in range(p.size):
-        h = 1e-6 * max(abs(p[j]), 1e-8)
+        h = 1e-6 * max(abs(p[j]), 1.0)
         up, down = p.copy(), p.copy()
         up[j] += h
         down[j] -= h
@@ -118,11 +123,22 @@ def _jacobian(residual, p):
     return jac
 
 
+def _strength(instrument, column) -> float:
+    """The instrument's R^2 against its Jacobian column (0 where they go opposite ways; 1 for a
+    constant column, an intercept's, which any constant instrument predicts)."""
+    if np.ptp(column) <= 1e-12 * max(float(np.max(np.abs(column))), 1e-300):
+        return 1.0
+    with np.errstate(all="ignore"):
+        r = np.corrcoef(instrument, column)[0, 1]
+    return float(r * r) if np.isfinite(r) and r > 0 else 0.0
+
+
 def cross_fitted_instruments(features, jac0, cycle):
     """Each row's expected Jacobian given its ``features``: the mean of the rows of the
-    ``NEIGHBOURS`` nearest samples of the other folds of cycles (``FOLDS``)."""
+    ``NEIGHBOURS`` nearest samples of the other folds (``FOLDS`` blocks of consecutive cycles,
+    so that only a block's two edges lie next to another's)."""
     labels = np.unique(cycle)
-    fold = np.searchsorted(labels, cycle) % FOLDS
+    fold = np.searchsorted(labels, cycle) * FOLDS // labels.size  # contiguous blocks of cycles
     inst = np.empty_like(jac0)
     k = min(NEIGHBOURS, int(np.min([np.sum(fold != f) for f in range(FOLDS)])))
     for f in range(FOLDS):
@@ -133,9 +149,19 @@ def cross_fitted_instruments(features, jac0, cycle):
     return inst
 
 
+def _root(moments, x0, lower, upper):
+    """scipy's bounded least squares on the equations, to their root where there is one."""
+    with np.errstate(all="ignore"):
+        return optimize.least_squares(moments, x0, bounds=(lower, upper), method="trf",
+                                      x_scale=np.abs(x0) + 1e-12, max_nfev=200 * np.size(x0),
+                                      ftol=1e-12, xtol=1e-12, gtol=1e-12)
+
+
 def solve_equations(res, x_fit, lower, upper, inst, cycle):
     """The root of the robust estimating equations ``inst' psi(res(p)) = 0`` within the bounds
-    and its cycle sandwich covariance: ``(p, cov)``, or the reason it has none."""
+    and its cycle sandwich covariance: ``(p, cov)``, or the reason it has none. Where a bound
+    holds a parameter, it stays there and the others solve their own equations (its
+    covariance rows are NaN)."""
     norm = np.sqrt(np.sum(inst * inst, axis=0))
     u0 = res(np.asarray(x_fit, float))
     scale = ROBUST * 1.4826 * float(np.median(np.abs(u0 - np.median(u0)))) or 1.0
@@ -146,35 +172,56 @@ def solve_equations(res, x_fit, lower, upper, inst, cycle):
     def moments(p):
         return (inst.T @ psi(res(p))) / norm
 
-    with np.errstate(all="ignore"):
-        sol = optimize.least_squares(moments, x_fit, bounds=(lower, upper), method="trf",
-                                     x_scale=np.abs(x_fit) + 1e-12, max_nfev=200 * x_fit.size,
-                                     ftol=1e-12, xtol=1e-12, gtol=1e-12)
+    sol = _root(moments, x_fit, lower, upper)
     p = sol.x
     if not np.all(np.isfinite(p)):
         return "the instrumental equations did not converge"
+    free = sol.active_mask == 0
+    if not free.all():  # a bound holds some: the others solve their own equations alone
+        if not free.any():
+            return "the instrumental solution sits on the bounds"
+        inst = inst[:, free]
+        norm = norm[free]
+        held = p.copy()
+
+        def moments_free(q):
+            full = held.copy()
+            full[free] = q
+            return (inst.T @ psi(res(full))) / norm
+
+        again = _root(moments_free, p[free], np.asarray(lower, float)[free],
+                      np.asarray(upper, float)[free])
+        if np.any(again.active_mask != 0) or not np.all(np.isfinite(again.x)):
+            return "the instrumental solution sits on the bounds"
+        p = held
+        p[free] = again.x
+        fun = again.fun
+    else:
+        fun = sol.fun
     u = res(p)
     labels = np.unique(cycle)
-    scores = np.zeros((labels.size, p.size))
+    scores = np.zeros((labels.size, int(free.sum())))
     np.add.at(scores, np.searchsorted(labels, cycle), inst * psi(u)[:, None])
-    # solved: each equation within a tenth of its own sampling error, or held by a bound
+    # solved: each equation within a tenth of its own sampling error
     error = np.sqrt(np.sum(scores * scores, axis=0)) / norm
-    if not np.all((np.abs(sol.fun) <= SOLVED * error) | (sol.active_mask != 0)):
+    if not np.all(np.abs(fun) <= SOLVED * error):
         return "the instrumental equations did not converge"
     slope = (1.0 + (u / scale) ** 2) ** -1.5
     try:
-        bread = np.linalg.inv(inst.T @ (slope[:, None] * _jacobian(res, p)))
+        bread = np.linalg.inv(inst.T @ (slope[:, None] * _jacobian(res, p)[:, free]))
     except np.linalg.LinAlgError:
         return "the instruments are collinear"
-    cov = labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread.T
-    if not np.all(np.isfinite(cov)):
+    cov = np.full((p.size, p.size), np.nan)  # a parameter a bound holds has none
+    cov[np.ix_(free, free)] = labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread.T
+    if not np.all(np.isfinite(cov[np.ix_(free, free)])):
         return "the instrumental covariance is not finite"
     return p, cov
 
 
 def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all, index, cycle,
                  dt, min_lag: int):
-    """The instrumental estimate of the fitted vector and its covariance, with the fluctuation
+    """The instrumental estimate (``min_lag``: the samples the acceleration's filter reaches
+    ahead, added to the lag) of the fitted vector and its covariance, with the fluctuation
     time and the lag (s): ``((p, cov, cycles, strength), "", tau, lag)``, or ``(None, reason,
     tau, lag)``.
 
@@ -185,7 +232,7 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
     if tau is None:
         return None, ("the residuals show no correlated fluctuation (white noise, or one the "
                       "sensor noise hides), so none to instrument against"), float("nan"), float("nan")
-    lag = max(int(np.ceil(LAG_FACTOR * tau / dt)), min_lag)
+    lag = int(np.ceil(LAG_FACTOR * tau / dt)) + min_lag  # past the acceleration's filter too
     second = lag + max(lag // 2, 1)
     keep = index >= second
     if np.unique(cycle[keep]).size < MIN_CYCLES or keep.sum() < 20 * x_fit.size:
@@ -203,9 +250,7 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
     inst = cross_fitted_instruments(features, jac0, cyc)
     if not np.all(np.sum(inst * inst, axis=0) > 0):
         return None, "an instrument is zero", tau, lag * dt
-    with np.errstate(all="ignore"):
-        strength = [np.corrcoef(inst[:, j], jac0[:, j])[0, 1] ** 2 for j in range(jac0.shape[1])]
-    strength = min(float(r) if np.isfinite(r) else 1.0 for r in strength)  # a constant column: 1
+    strength = min(_strength(inst[:, j], jac0[:, j]) for j in range(jac0.shape[1]))
     if strength < MIN_STRENGTH:
         return None, (f"the instruments are too weak (R^2 {strength:.2g} against the Jacobian, "
                       f"below {MIN_STRENGTH:g})"), tau, lag * dt

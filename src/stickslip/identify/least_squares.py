@@ -231,6 +231,15 @@ def check_slip_torque(torque, source: str) -> None:
                              f"({median:.4g} N m); a law cannot be identified from it")
 
 
+def law_domain(kind, branch) -> dict:
+    """Each parameter's (lower, upper) of a law's form and branch."""
+    names = MODELS[kind][0]
+    domain = dict(zip(names, zip(*fit_bounds(kind, branch))))
+    if branch == "weakening":
+        domain["a3"] = BOUNDS["a3"]
+    return domain
+
+
 def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, samples, cycle, kind,
                            branch, names, params):
     """Set ``ident``'s (a :class:`LawIdentification` being fitted) intervals from the
@@ -256,11 +265,7 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
             out, why, tau, lag = None, str(err).splitlines()[0], float("nan"), float("nan")
     ident.instruments_ = {"used": out is not None, "fluctuation_time_s": float(tau),
                           "lag_s": float(lag)}
-    domain = dict(zip(names, zip(*fit_bounds(kind, branch))))
-    if branch == "weakening":
-        domain["a3"] = BOUNDS["a3"]
-    for n, (lo, hi) in ident.least_squares_intervals_.items():  # within the law's domain
-        ident.intervals_[n] = [float(max(lo, domain[n][0])), float(min(hi, domain[n][1]))]
+    domain = law_domain(kind, branch)
     if out is None:
         ident.instruments_["reason"] = why
         ident.interval_method_ = "least squares (cycle-robust)"
@@ -269,7 +274,7 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
     point, to_law = law_point(p, branch)
     if to_law is not None:
         cov = to_law @ cov @ to_law.T
-    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))  # NaN where a bound holds the parameter
     half = iv.t_multiplier(n_cycles) * sd
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
@@ -281,6 +286,9 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
         lo, hi = min(c - h, params[n]), max(c + h, params[n])
         tied = any(j != i and abs(corr[i, j]) > iv.TIED for j in range(len(names))
                    if np.isfinite(corr[i, j]))
+        if not np.isfinite(h):  # a bound holds it: from the plain fit's interval to the bound
+            lo, hi = min(c, params[n]), max(c, params[n])
+        tied |= not np.all(np.isfinite(half))  # with one held, the others' equations are not theirs
         if tied:  # a weak direction, where neither interval can be trusted alone: the union
             lo = min(lo, ident.least_squares_intervals_[n][0])
             hi = max(hi, ident.least_squares_intervals_[n][1])
@@ -457,7 +465,9 @@ class LawIdentification:
                                        "at 0, no hysteresis")
         self.parameters_ = {**params, "a1": float(self.a1)}
         self.least_squares_intervals_ = {n: [params[n] - h, params[n] + h] for n, h in zip(names, half)}
-        self.intervals_ = dict(self.least_squares_intervals_)
+        domain = law_domain(kind, branch)  # reported within the law's domain
+        self.intervals_ = {n: [float(max(lo, domain[n][0])), float(min(hi, domain[n][1]))]
+                           for n, (lo, hi) in self.least_squares_intervals_.items()}
         self.identifiability_ = identifiability
         if self.instruments:
             instrumental_intervals(self, seg, w_all, a_all, t_all, slip_samples, samples, cycle,
