@@ -294,3 +294,22 @@ def test_the_torque_peaks_at_the_bit_arrests_are_physics_and_a_glitch_in_the_sli
     frame.loc[chosen, "bit_torque"] += 5000.0
     torque = json.loads(load_record(write(tmp_path, frame)).attrs["glitches"])["bit_torque"]
     assert torque["spikes"] == 3
+
+
+def test_a_dropout_of_both_channels_in_a_slip_phase_is_no_arrest():
+    from stickslip.records.read import arrest_samples
+
+    rate, omega = 50.0, 10.0
+    t = np.arange(0, 20, 1 / rate)
+    speed = np.where((t % 5) < 3.0, 15.0, 0.0)  # slip 3 s, stick 2 s, four cycles
+    arrests = arrest_samples(speed, rate, omega)
+    starts = np.flatnonzero(np.diff(arrests.astype(int)) == 1) + 1
+    assert starts.size == 4  # one a cycle: at 3, 8, 13 and 18 s
+    assert all(abs(t[s] % 5 - 3.0) < 0.1 for s in starts)
+    dropped = speed.copy()
+    dropped[[60, 61]] = 0.0  # two zero rows in the middle of the first slip
+    assert not arrest_samples(dropped, rate, omega)[55:67].any()
+    backward = speed.copy()
+    backward[(t % 5 > 3.0) & (t % 5 < 3.2)] = -4.0  # a backward swing at the arrest is stick
+    assert np.array_equal(np.flatnonzero(arrest_samples(backward, rate, omega)),
+                          np.flatnonzero(arrests))

@@ -170,21 +170,26 @@ def _fill_short_gaps(path, column, values, max_gap) -> tuple[np.ndarray, int]:
 def arrest_samples(speed: np.ndarray, rate: float, omega: float, *, stick_level: float = 0.05,
                    slip_level: float = 0.25, window_s: float = 0.02) -> np.ndarray:
     """Samples within half a glitch window of an arrest of the bit: the speed falls below
-    ``stick_level`` Omega after it was above ``slip_level`` Omega (segmentation's levels). The
+    ``stick_level`` Omega after it was above ``slip_level`` Omega (segmentation's levels, on the
+    signed speed) and stays below ``slip_level`` Omega for at least a glitch window. The
     torque on bit jumps there (the string's torque takes over from the law's), so a spike of
     the torque at those samples is the physics, not a glitch."""
     n = speed.size
     out = np.zeros(n, dtype=bool)
     if n == 0 or not np.isfinite(omega) or omega == 0:
         return out
-    level = np.abs(speed) / abs(omega)
+    level = speed / omega  # signed, as the segmentation's: a backward swing is stick
     event = np.where(level > slip_level, 1, np.where(level < stick_level, -1, 0))
     last = np.maximum.accumulate(np.where(event != 0, np.arange(n), -1))
     state = np.where(last >= 0, event[np.maximum(last, 0)], 0)
     arrests = np.flatnonzero((state[1:] == -1) & (state[:-1] == 1)) + 1
-    half = max(7, int(round(window_s * rate)) // 2 * 2 + 1) // 2
-    for a in arrests:
-        out[max(a - half, 0):a + half + 1] = True
+    window = max(7, int(round(window_s * rate)) // 2 * 2 + 1)
+    slips = np.flatnonzero((state[1:] == 1) & (state[:-1] == -1)) + 1
+    following = np.searchsorted(slips, arrests)
+    ends = np.where(following < slips.size, slips[np.minimum(following, slips.size - 1)], n)
+    for a, end in zip(arrests, ends):
+        if end - a >= window:  # a dropout of a sample or two to zero is no arrest
+            out[max(a - window // 2, 0):a + window // 2 + 1] = True
     return out
 
 
