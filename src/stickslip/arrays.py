@@ -16,3 +16,9 @@ def transitions(stick) -> tuple[np.ndarray, np.ndarray]:
     the first stick sample after each slip phase."""
     change = np.diff(np.asarray(stick).astype(np.int8))
     return np.nonzero(change == -1)[0] + 1, np.nonzero(change == 1)[0] + 1
+
+
+def robust_std(x) -> float:
+    """The normal-consistent robust standard deviation ``1.4826 MAD`` of ``x``."""
+    x = np.asarray(x)
+    return float(1.4826 * np.median(np.abs(x - np.median(x))))

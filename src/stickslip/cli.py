@@ -279,20 +279,19 @@ def cmd_identify(args) -> None:
     seg = _segmentation(args, record)
     ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
     scatter = ident.residual_std_ / abs(ident.parameters_["a0"])
+    scattered = f"the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
     if scatter <= SCATTER_NOTED:
         caveat = ""
     elif ident.instruments_["used"]:
-        caveat = (f"the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
-                  "is a fluctuation of the rock's torque it biases the least-squares point (on the "
-                  "reference recipe's records a2 and a3 25 % low on average); the intervals are "
-                  f"instrumental (regressors {ident.instruments_['lag_s']:.3g} s old), robust to it, "
-                  "so they are wide where the slip phase hardly determines a "
+        caveat = (scattered + "is a fluctuation of the rock's torque it biases the least-squares "
+                  "point (on the reference recipe's records a2 and a3 25 % low on average); the "
+                  f"intervals are instrumental (regressors {ident.instruments_['lag_s']:.3g} s old), "
+                  "robust to it, so they are wide where the slip phase hardly determines a "
                   "parameter; stickslip calibrate simulates the fluctuation")
     else:
-        caveat = (f"the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
-                  "is a fluctuation of the rock's torque, not sensor noise, it biases the fit beyond the "
-                  "95 % intervals (8 % on the reference recipe's records: a2 and a3 25 % low on average); "
-                  "instrumental intervals could not be made "
+        caveat = (scattered + "is a fluctuation of the rock's torque, not sensor noise, it biases the "
+                  "fit beyond the 95 % intervals (8 % on the reference recipe's records: a2 and a3 "
+                  "25 % low on average); instrumental intervals could not be made "
                   f"({ident.instruments_.get('reason', '')}); stickslip calibrate simulates it and "
                   "gives intervals that hold it")
     summary = {**ident.summary(), "record": str(args.record), "cycles": seg.n_cycles,

@@ -53,6 +53,8 @@ import numpy as np
 from scipy import optimize, stats
 from scipy.spatial import cKDTree
 
+from stickslip.arrays import robust_std
+
 LAG_FACTOR = 3.0
 NEIGHBOURS = 30
 FOLDS = 5
@@ -81,7 +83,7 @@ def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag_s:
         stride, on_grid = 1, np.ones(index.size, dtype=bool)
     r = resid[on_grid]
     grid = index[on_grid] // stride
-    scale = 1.4826 * float(np.median(np.abs(r - np.median(r))))
+    scale = robust_std(r)
     if scale > 0:
         r = np.clip(r, np.median(r) - CLIP * scale, np.median(r) + CLIP * scale)
     r = r - r.mean()
@@ -164,7 +166,7 @@ def solve_equations(res, x_fit, lower, upper, inst, cycle):
     covariance rows are NaN)."""
     norm = np.sqrt(np.sum(inst * inst, axis=0))
     u0 = res(np.asarray(x_fit, float))
-    scale = ROBUST * 1.4826 * float(np.median(np.abs(u0 - np.median(u0)))) or 1.0
+    scale = ROBUST * robust_std(u0) or 1.0
 
     def psi(u):  # soft clipping: a few spikes do not carry the equations
         return u / np.sqrt(1.0 + (u / scale) ** 2)

@@ -174,20 +174,16 @@ def arrest_samples(speed: np.ndarray, rate: float, omega: float, *, stick_level:
     signed speed) and stays below ``slip_level`` Omega for at least a glitch window. The
     torque on bit jumps there (the string's torque takes over from the law's), so a spike of
     the torque at those samples is the physics, not a glitch."""
-    n = speed.size
-    out = np.zeros(n, dtype=bool)
-    if n == 0 or not np.isfinite(omega) or omega == 0:
+    from stickslip.arrays import transitions
+    from stickslip.cycles.phases import stick_mask
+
+    out = np.zeros(speed.size, dtype=bool)
+    if speed.size == 0 or not np.isfinite(omega) or omega == 0:
         return out
-    level = speed / omega  # signed, as the segmentation's: a backward swing is stick
-    event = np.where(level > slip_level, 1, np.where(level < stick_level, -1, 0))
-    last = np.maximum.accumulate(np.where(event != 0, np.arange(n), -1))
-    state = np.where(last >= 0, event[np.maximum(last, 0)], 0)
-    arrests = np.flatnonzero((state[1:] == -1) & (state[:-1] == 1)) + 1
+    breakaways, onsets = transitions(stick_mask(speed, omega, stick_level, slip_level))
     window = max(7, int(round(window_s * rate)) // 2 * 2 + 1)
-    slips = np.flatnonzero((state[1:] == 1) & (state[:-1] == -1)) + 1
-    following = np.searchsorted(slips, arrests)
-    ends = np.where(following < slips.size, slips[np.minimum(following, slips.size - 1)], n)
-    for a, end in zip(arrests, ends):
+    ends = np.append(breakaways, speed.size)[np.searchsorted(breakaways, onsets)]  # next breakaway
+    for a, end in zip(onsets, ends):
         if end - a >= window:  # a dropout of a sample or two to zero is no arrest
             out[max(a - window // 2, 0):a + window // 2 + 1] = True
     return out
