@@ -100,3 +100,32 @@ def test_cycle_statistics_mean_std_and_fluctuation_covariance():
     i, j = np.argmax(shape) // 2, np.argmax(shape)
     # a rank-one fluctuation is perfectly correlated across cycle times where it is not zero
     assert corr[i, j] == pytest.approx(1.0, abs=0.05)
+
+
+@pytest.mark.parametrize("torque_noise", [10.0, 30.0, 100.0])
+def test_sensor_noise_recovers_the_white_noise_added_to_a_model_record(torque_noise):
+    # reference: the std of the noise synthetic_record adds; the bit breaking away shakes its
+    # torque at the sampling scale while its speed is far below the stick level, which raised
+    # the estimate taken over the whole stick by ~40 % at 30 N m (44.7, 42.7, 41.7 here)
+    from stickslip.cycles.noise import sensor_noise
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.reference import SETTINGS, synthetic_record
+
+    model = modal_model(field_case())
+    for seed in (1, 2, 3):
+        df = synthetic_record(model, hysteretic_law(), duration=120.0, seed=seed,
+                              torque_noise=torque_noise)
+        record = record_from_arrays(df.time.values, df.bit_speed.values, df.bit_torque.values,
+                                    df.top_speed.values)
+        speed, torque = sensor_noise(record, SETTINGS["top_speed"])
+        assert abs(speed / SETTINGS["speed_noise"] - 1) < 0.1
+        assert abs(torque / torque_noise - 1) < 0.15, (seed, torque)
+
+
+def test_sensor_noise_of_a_record_too_short_for_a_fourth_difference_is_zero():
+    from stickslip.cycles.noise import sensor_noise
+
+    record = record_from_arrays(np.arange(4) * 0.02, np.zeros(4), np.ones(4))
+    assert sensor_noise(record, 12.57) == (0.0, 0.0)
