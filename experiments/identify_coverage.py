@@ -35,6 +35,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--records", type=int, default=20)
     parser.add_argument("--duration", type=float, default=300.0)
+    parser.add_argument("--first-seed", type=int, default=1001,
+                        help="records are synthetic_record seeds first-seed .. first-seed + records - 1")
     parser.add_argument("--bias-sources", action="store_true",
                         help="mean estimates with each source of error switched off in turn")
     args = parser.parse_args()
@@ -45,8 +47,8 @@ def main():
     widths = {"independent": [], "cluster": [], "instrumental": []}
     real_cluster = ls.cluster_covariance
     n = 0
-    for seed in range(1, args.records + 1):
-        frame = make_record(duration=args.duration, seed=1000 + seed)
+    for seed in range(args.first_seed, args.first_seed + args.records):
+        frame = make_record(duration=args.duration, seed=seed)
         record = record_from_arrays(frame.time.values, frame.bit_speed.values,
                                     frame.bit_torque.values, frame.top_speed.values)
         for name in ("independent", "cluster"):
