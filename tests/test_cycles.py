@@ -129,3 +129,43 @@ def test_sensor_noise_of_a_record_too_short_for_a_fourth_difference_is_zero():
 
     record = record_from_arrays(np.arange(4) * 0.02, np.zeros(4), np.ones(4))
     assert sensor_noise(record, 12.57) == (0.0, 0.0)
+
+
+def _model_record(seed, **recipe):
+    from stickslip.model.bitrock import hysteretic_law
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.reference import synthetic_record
+
+    df = synthetic_record(modal_model(field_case()), hysteretic_law(), duration=60.0, seed=seed,
+                          **recipe)
+    return df, record_from_arrays(df.time.values, df.bit_speed.values, df.bit_torque.values,
+                                  source=f"seed{seed}.csv")
+
+
+def test_sensor_noise_of_a_noisy_speed_and_of_an_offset_speed():
+    # references: the added noise stds. Choosing the stick samples on their own noisy speed
+    # cut the noise's tails (0.59-0.73 x a 0.5 rad/s noise); a speed reading 0.1 rad/s at
+    # rest was taken for motion (the torque's estimate 1.4-2.1 x)
+    from stickslip.cycles.noise import sensor_noise
+
+    for seed in (1, 3):
+        _, record = _model_record(seed, speed_noise=0.5)
+        assert abs(sensor_noise(record, 12.57)[0] / 0.5 - 1) < 0.1
+        _, record = _model_record(seed)
+        offset = record.assign(bit_speed=record.bit_speed - 0.1)
+        assert abs(sensor_noise(offset, 12.57)[1] / 30.0 - 1) < 0.15
+
+
+def test_sensor_noise_says_so_where_the_record_is_too_slow_for_it():
+    from stickslip.cycles.noise import sensor_noise
+
+    _, record = _model_record(1, rate=10.0)
+    with pytest.warns(UserWarning, match="seed1.csv at 10 Hz"):
+        sensor_noise(record, 12.57)
+    _, record = _model_record(1)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        sensor_noise(record, 12.57)
