@@ -485,3 +485,34 @@ def test_report_warns_of_a_record_much_shorter_than_the_runs_or_of_another_top_s
     code, err = run(capsys, *args, "--top-speed", "15.1", "--out", tmp_path / "fast")
     assert code == 0, err
     assert "differs from the campaign's [operation] top_speed 12.57 rad/s" in err
+
+
+def test_a_record_whose_top_speed_is_not_positive_is_named_with_its_column():
+    from stickslip.cycles.segmentation import segment
+    from stickslip.errors import StickslipError
+    from stickslip.records.read import record_from_arrays
+
+    t = np.arange(500) * 0.02
+    record = record_from_arrays(t, np.abs(np.sin(t)), np.ones_like(t), -12.57 * np.ones_like(t),
+                                source="negtop.csv")
+    with pytest.raises(StickslipError, match=r"^negtop.csv: the top speed, the median of its "
+                                             r"top_speed column, must be > 0 rad/s, got -12.57"):
+        segment(record)
+
+
+def test_a_candidate_law_too_steep_for_dt_is_refused_alone():
+    from stickslip.diagnose.diagnosis import _within_time_step
+    from stickslip.model.drillstring import field_case
+    from stickslip.model.modal import modal_model
+    from stickslip.solver.scheme import GAMMA
+
+    model = modal_model(field_case())
+    dt = 0.5e-3
+    steep = 8.0 / (GAMMA * dt * model.bit_compliance * 4700.0 * 1.3) * 1.01  # just past the limit
+    law = {"a0": np.full(3, 4700.0), "a2": np.array([4.0, steep, 5.0]), "a3": np.array([4.0, 9.0, 5.0]),
+           "g1": np.full(3, 0.3)}
+    safe, refused = _within_time_step(model, dt, law)
+    assert refused.tolist() == [False, True, False]
+    assert safe["a2"].tolist() == [4.0, 4.0, 5.0] and safe["a3"].tolist() == [4.0, 4.0, 5.0]
+    alone, none = _within_time_step(model, dt, {k: v[1:2] for k, v in law.items()})
+    assert not none.any() and alone["a2"][0] == steep  # left for the solver's own error

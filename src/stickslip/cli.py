@@ -8,6 +8,7 @@ import math
 import os
 import signal
 import sys
+import warnings
 from pathlib import Path
 
 from stickslip.errors import StickslipError, check
@@ -297,8 +298,14 @@ def cmd_identify(args) -> None:
     summary = {**ident.summary(), "record": str(args.record), "cycles": seg.n_cycles,
                "intervals_caveat": caveat, **_glitch_report(record)}
     _write_json(args.json, summary)
-    shown = ", ".join(f"{k} = {v:.4g}" for k, v in ident.parameters_.items())
-    print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles: {shown}; wrote {args.json}")
+    shown = ", ".join(f"{k} = {v:.4g}" + (" [{:.4g}, {:.4g}]".format(*ident.intervals_[k])
+                                          if k in ident.intervals_ else "")
+                      for k, v in ident.parameters_.items())
+    ratio = ident.instruments_.get("a2_over_a3")
+    if ratio:
+        shown += ", a2/a3 = {:.4g} [{:.4g}, {:.4g}]".format(ratio["estimate"], *ratio["interval_95"])
+    print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles (95 % intervals): {shown}; "
+          f"wrote {args.json}")
     for name, why in ident.identifiability_.items():
         if why.startswith("not physical"):
             print(f"warning: {name} {why}", file=sys.stderr)
@@ -453,7 +460,28 @@ def _calibrate_arguments(args) -> tuple:
     if twice:
         raise StickslipError(f"--structure {args.structure}: names {', '.join(twice)} more than "
                              "once; give each unknown once")
+    try:  # the finished rounds are kept beside --out from the first round on
+        rounds_kept.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise StickslipError(f"--out {args.out}: cannot make its folder ({err.strerror or err})") from None
     return structure, rounds_kept
+
+
+def _warn_if_top_speeds_differ(record, config, given) -> None:
+    """calibrate's simulations run at the config's top speed: said where the record's differs."""
+    from stickslip.cycles.segmentation import reference_speed
+
+    try:
+        measured = reference_speed(record)
+    except StickslipError:
+        if given is None:
+            raise
+        measured = given  # the record's own is not > 0; the one given is used
+    omega = config.operation.top_speed
+    if abs(measured - omega) > 0.05 * omega:
+        print(f"stickslip calibrate: warning: the record's top speed {measured:.4g} rad/s differs "
+              f"from the config's {omega:.4g} rad/s by more than 5 %; the simulations use the "
+              "config's (set --top-speed or [operation] top_speed)", file=sys.stderr)
 
 
 def cmd_calibrate(args) -> None:
@@ -473,14 +501,7 @@ def cmd_calibrate(args) -> None:
               f"({', '.join(config.uncertainty)}) are not used: the law's parameters and the "
               "torque fluctuation are calibrated, their [bit] values centre the prior",
               file=sys.stderr)
-    from stickslip.cycles.segmentation import reference_speed
-
-    measured = reference_speed(record)
-    omega = config.operation.top_speed
-    if abs(measured - omega) > 0.05 * omega:
-        print(f"stickslip calibrate: warning: the record's top speed {measured:.4g} rad/s differs "
-              f"from the config's {omega:.4g} rad/s by more than 5 %; the simulations use the "
-              "config's (set --top-speed or [operation] top_speed)", file=sys.stderr)
+    _warn_if_top_speeds_differ(record, config, args.top_speed)
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
@@ -878,6 +899,19 @@ def _add_map_verbs(sub) -> None:
     p.set_defaults(run=cmd_sensitivity)
 
 
+def _one_line_warnings(verb: str):
+    """A ``warnings.showwarning`` that prints each distinct user warning once, on one line."""
+    seen = set()
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = str(message).splitlines()[0] if str(message) else category.__name__
+        if text not in seen:
+            seen.add(text)
+            print(f"stickslip {verb}: warning: {text}", file=sys.stderr)
+
+    return show
+
+
 def _sigterm(signum, frame):
     raise KeyboardInterrupt("SIGTERM")
 
@@ -891,7 +925,9 @@ def main(argv=None) -> int:
     except ValueError:  # not the main thread (an embedding caller): leave signals alone
         previous = None
     try:
-        args.run(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warnings(args.verb)
+            args.run(args)
     except KeyboardInterrupt as err:
         if args.debug:
             raise

@@ -30,13 +30,20 @@ from stickslip.records.read import RECORD_ATTRS
 
 def reference_speed(record: xr.Dataset) -> float:
     """Omega (rad/s) of a record: the median top speed (robust to glitches, which are a
-    minority), or the mean bit speed without that channel."""
+    minority), or the mean bit speed without that channel; a one-line error where it is not
+    > 0."""
+    omega, what = float("nan"), "the mean of its bit_speed column"
     if "top_speed" in record:
         top = record.top_speed.values
         top = top[np.isfinite(top)]
         if top.size:
-            return float(np.median(top))
-    return float(np.nanmean(record.bit_speed.values))
+            omega, what = float(np.median(top)), "the median of its top_speed column"
+    if not np.isfinite(omega):
+        omega = float(np.nanmean(record.bit_speed.values))
+    if not (np.isfinite(omega) and omega > 0):
+        raise StickslipError(f"{record.attrs.get('source', 'record')}: the top speed, {what}, must "
+                             f"be > 0 rad/s, got {omega:.6g}; pass --top-speed")
+    return omega
 
 
 @dataclass(frozen=True)
@@ -86,11 +93,6 @@ def segment(record: xr.Dataset, *, omega: float | None = None, stick_level: floa
               "be a finite number > 0 rad/s")
     else:
         omega = reference_speed(record)
-        if not (np.isfinite(omega) and omega > 0):
-            what = ("the median of its top_speed column" if "top_speed" in record
-                    else "the mean of its bit_speed column")
-            raise StickslipError(f"{source}: the top speed, {what}, must be > 0 rad/s, got "
-                                 f"{omega:.6g}; pass --top-speed")
     for name, level in (("stick_level", stick_level), ("slip_level", slip_level)):
         check(np.isfinite(level) and 0 <= level <= 1, name, level,
               "be a fraction of the top speed in [0, 1]")

@@ -63,6 +63,7 @@ not declared unexplained.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -176,6 +177,28 @@ class DiagnosisResult:
         return out
 
 
+def _within_time_step(model, dt: float, law: dict):
+    """``(law, refused)``: the candidates whose law falls too steeply for ``dt`` (the bit
+    equation's monotone limit) run with the first one that does not in their place and are
+    marked refused; every one refused leaves the law as it is, for the solver's error."""
+    from stickslip.model.bitrock.laws import falling_slope
+    from stickslip.solver.scheme import GAMMA
+
+    a0, a2 = np.asarray(law["a0"], float), np.asarray(law["a2"], float)
+    g1 = np.asarray(law.get("g1", 0.0), float)
+    refused = np.atleast_1d(GAMMA * dt * model.bit_compliance * falling_slope(a0, a2, g1) >= 1.0)
+    if not refused.any() or refused.all() or refused.size == 1:
+        return law, np.zeros(refused.shape, dtype=bool)
+    keep = int(np.flatnonzero(~refused)[0])
+    safe = {}
+    for k, v in law.items():
+        v = np.asarray(v, float)
+        if v.ndim and v.shape[0] == refused.size:
+            v = np.where(refused, v[keep], v)
+        safe[k] = v
+    return safe, refused
+
+
 def run_candidates(target, config, law: dict, effects, n: int, duration: float | None = None,
                    torque_factor=None) -> dict:
     """The kernel run of ``n`` candidate models (law parameter arrays, solver effects) over
@@ -185,11 +208,14 @@ def run_candidates(target, config, law: dict, effects, n: int, duration: float |
     from stickslip.model.bitrock import law_from_parameters
     from stickslip.solver.scheme import integrate
 
+    law, refused = _within_time_step(target.model, config.simulation.dt, law)
     try:
         out = integrate(target.model, law_from_parameters("hysteretic", **law),
                         top_speed=target.omega, duration=duration or target.duration,
                         dt=config.simulation.dt, output_rate=target.rate, n_realizations=n,
                         effects=effects, torque_factor=torque_factor, factor_rate=target.rate)
+        if refused.any():  # recorded as failed, not fatal to the others
+            out["status"] = np.where(refused, Status.FAILED, out["status"]).astype(out["status"].dtype)
         if config.sensor.cutoff is None:
             return out
         from stickslip.records.sensor import seen_by_sensor  # the record's own low-pass
@@ -605,7 +631,9 @@ def null_gaps(diagnosis, names, fluctuation=(0.0, 0.0)) -> list:
                                     source=f"null replicate {k}")
         replica = copy.copy(diagnosis)
         try:
-            replica.target = RecordTarget(record, diagnosis.config, target.omega)
+            with warnings.catch_warnings():  # its noise estimate's caveats are the record's
+                warnings.simplefilter("ignore", UserWarning)
+                replica.target = RecordTarget(record, diagnosis.config, target.omega)
         except StickslipError:  # too few cycles to cross-validate: no level from it
             continue
         replica.fixed, replica.effects_ = dict(fixed), list(diagnosis.effects_)
