@@ -53,7 +53,7 @@ def endogenous_record(rng, periods=40, dt=0.02, period=5.0, tau=0.3):
 def test_instrumental_intervals_hold_the_truth_where_least_squares_is_biased():
     rng = np.random.default_rng(5)
     truth = np.array([100.0, 10.0])
-    held_iv = held_ls = 0
+    held_iv = held_ls = held_score = 0
     reps = 40
     for _ in range(reps):
         w, a, torque, samples, cycle, dt = endogenous_record(rng)
@@ -71,12 +71,18 @@ def test_instrumental_intervals_hold_the_truth_where_least_squares_is_biased():
         out, why, tau, lag = iv.instrumented(residual_of, ls, [-np.inf, -np.inf], [np.inf, np.inf],
                                              w, a, torque, samples, samples, cycle, dt, min_lag=2)
         assert out is not None, why
-        p, cov_iv, n_cycles, strength = out
+        p, cov_iv, n_cycles, strength, statistic = out
         half_iv = iv.t_multiplier(n_cycles) * np.sqrt(np.diag(cov_iv))
         held_iv += int(abs(p[1] - truth[1]) <= half_iv[1])
+        lo, hi = iv.profile_interval(statistic, p, 1, [-np.inf, -np.inf], [np.inf, np.inf],
+                                     iv.t_multiplier(n_cycles) ** 2, half_iv[1])
+        held_score += int(lo <= truth[1] <= hi)
+        # the score interval of a linear model is the sandwich's, up to the centring of V
+        assert 0.7 * half_iv[1] <= 0.5 * (hi - lo) <= 1.3 * half_iv[1]
         assert 0.25 <= tau <= 1.0  # the error's 0.3 s, read long by the biased fit's misfit
     assert held_ls <= reps // 4  # the bias the instruments are for
     assert held_iv >= 0.85 * reps  # nominal 95 %
+    assert held_score >= 0.85 * reps
 
 
 def test_identify_reports_instrumental_intervals_that_hold_the_reference_truth(tmp_path):

@@ -36,15 +36,19 @@ that depend on the record only through samples older than the fluctuation's memo
   freedom.
 
 The point estimates stay the least squares' (the starting point; along a weakly determined
-direction they have far the smaller error); each interval is the instrumental one, widened
-where needed to hold the least-squares point, and clipped to the parameter's domain. Where two
-instrumental estimates are correlated beyond ``TIED`` (a2 and a3 on the seed's law: the slip
-phase determines little more than their ratio), neither method's interval can be trusted
-alone, and the interval is the union of both; so it is where a bound holds a parameter (its
-interval then runs from the plain fit's to the bound, and the others' are the union too). The
-intervals are therefore not 95 % by construction: their coverage is measured
-(``experiments/identify_coverage.py``, ``experiments/external/identify_intervals.py``). Where the slip phase alone does not determine a
-parameter, the interval says so by its width.
+direction they have far the smaller error). On the seed's hump branch each interval is the
+set the robust score test does not reject (:func:`score_statistic`, :func:`profile_interval`:
+the Anderson-Rubin statistic of the equations, clustered by cycle, minimised over the other
+parameters, within Student's t^2 at C - 1), widened to hold the least-squares point and
+clipped to the parameter's domain. Its size at the truth does not rest on the linearisation
+that the sandwich's interval does, which along the curved a2-a3 ridge (the slip phase
+determines little more than their ratio) held the truth on 14 of 20 records of 120 s; the
+ratio's own interval (:func:`ratio_interval`) says what is determined. On the weakening branch
+the sandwich's interval is kept, and where two instrumental estimates are correlated beyond
+``TIED`` (or a bound holds one) it is the union with the least squares'. The intervals'
+coverage is measured (``experiments/identify_coverage.py``,
+``experiments/external/identify_intervals.py``). Where the slip phase alone does not determine
+a parameter, the interval says so by its width.
 """
 
 from __future__ import annotations
@@ -67,6 +71,8 @@ ROBUST = 3.0  # the moments' residuals are soft-clipped at this many robust sds
 MIN_STRENGTH = 0.1  # instruments whose R^2 against the Jacobian falls below: too weak
 SOLVED = 0.1  # the equations' residual, in their sampling errors, taken as solved
 TIED = 0.98  # estimates correlated beyond: their interval is the union of both methods'
+BISECTIONS = 8  # halvings of a score interval's edge
+MAX_DOUBLINGS = 40  # steps doubling outward to an edge
 
 
 def fluctuation_time(resid: np.ndarray, index: np.ndarray, dt: float, max_lag_s: float = 10.0):
@@ -164,6 +170,7 @@ def solve_equations(res, x_fit, lower, upper, inst, cycle):
     and its cycle sandwich covariance: ``(p, cov)``, or the reason it has none. Where a bound
     holds a parameter, it stays there and the others solve their own equations (its
     covariance rows are NaN)."""
+    full_inst = inst
     norm = np.sqrt(np.sum(inst * inst, axis=0))
     u0 = res(np.asarray(x_fit, float))
     scale = ROBUST * robust_std(u0) or 1.0
@@ -217,7 +224,109 @@ def solve_equations(res, x_fit, lower, upper, inst, cycle):
     cov[np.ix_(free, free)] = labels.size / (labels.size - 1) * bread @ (scores.T @ scores) @ bread.T
     if not np.all(np.isfinite(cov[np.ix_(free, free)])):
         return "the instrumental covariance is not finite"
-    return p, cov
+    return p, cov, score_statistic(res, full_inst, cycle, psi)
+
+
+def score_statistic(res, inst, cycle, psi):
+    """``p -> z`` with ``|z|^2`` the robust score statistic of ``p`` (Anderson and Rubin's,
+    clustered): ``(C-1)/C m' V^-1 m`` with ``m`` the estimating equations at ``p`` and ``V``
+    their cycles' centred scatter, Hotelling's T^2 of the cycles' mean score, which is
+    Student's t^2 at C - 1 degrees of freedom for one equation. Its distribution at the truth
+    does not depend on how well the data determine the parameters."""
+    labels = np.unique(cycle)
+    where = np.searchsorted(labels, cycle)
+    c = labels.size
+    scale = np.sqrt(np.sum(inst * inst, axis=0))
+
+    def statistic(p):
+        scores = np.zeros((c, inst.shape[1]))
+        np.add.at(scores, where, inst * psi(res(p))[:, None])
+        scores /= scale
+        m = scores.sum(axis=0)
+        d = scores - m / c
+        vals, vecs = np.linalg.eigh(d.T @ d)
+        keep = vals > 1e-12 * max(float(vals.max()), 1e-300)
+        z = (vecs[:, keep].T @ m) / np.sqrt(vals[keep])
+        return np.sqrt((c - 1) / c) * z
+
+    return statistic
+
+
+def profile_interval(statistic, p, j, lower, upper, critical, step):
+    """The confidence interval of ``p[j]`` by inverting the score test: the values ``v`` where
+    the statistic, minimised over the other parameters, stays within ``critical``, searched
+    from the solution ``p`` outward (steps doubling from ``step``, then ``BISECTIONS``
+    halvings; a bound that is reached is the edge). Unlike the sandwich's interval it follows
+    a curved or weakly determined direction (a2 and a3 along their ridge)."""
+    p = np.asarray(p, float)
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    others = np.arange(p.size) != j
+
+    def profile(v, start):
+        if not others.any():
+            full = p.copy()
+            full[j] = v
+            return float(np.sum(statistic(full) ** 2)), start
+
+        def z(q):
+            full = p.copy()
+            full[j], full[others] = v, q
+            return statistic(full)
+
+        lo, hi = lower[others], upper[others]
+        x0 = np.clip(start, np.where(np.isfinite(lo), lo, -np.inf), hi)
+        with np.errstate(all="ignore"):
+            sol = optimize.least_squares(z, x0, bounds=(lo, hi), method="trf",
+                                         x_scale=np.abs(x0) + 1e-12, max_nfev=50 * x0.size)
+        return float(2.0 * sol.cost), sol.x
+
+    edges = []
+    for direction in (-1.0, 1.0):
+        inside, start, width = p[j], p[others], abs(step)
+        bound = lower[j] if direction < 0 else upper[j]
+        outside = None
+        for _ in range(MAX_DOUBLINGS):
+            v = float(np.clip(p[j] + direction * width, lower[j], upper[j]))
+            value, x = profile(v, start)
+            if not (value <= critical):
+                outside = v
+                break
+            inside, start = v, x
+            if v == bound:
+                break
+            width *= 2.0
+        if outside is None:
+            edges.append(inside)
+            continue
+        for _ in range(BISECTIONS):
+            mid = 0.5 * (inside + outside)
+            value, x = profile(mid, start)
+            if value <= critical:
+                inside, start = mid, x
+            else:
+                outside = mid
+        edges.append(outside)
+    return min(edges), max(edges)
+
+
+def ratio_interval(statistic, p, i, j, lower, upper, critical):
+    """The score-test interval of the ratio ``p[i] / p[j]`` (``p[j] > 0``): the same
+    inversion in coordinates where the ratio replaces ``p[i]``; the direction the data
+    determine where the two are tied (a2 / a3: the slip tail's height)."""
+    p = np.asarray(p, float)
+    lower, upper = np.asarray(lower, float).copy(), np.asarray(upper, float).copy()
+
+    def law(q):
+        full = np.array(q, float)
+        full[i] = q[i] * q[j]
+        return full
+
+    q = p.copy()
+    q[i] = p[i] / p[j]
+    ratio_bounds = (lower[i] / upper[j], upper[i] / max(lower[j], 1e-12 * upper[j]))
+    lower[i], upper[i] = ratio_bounds
+    return profile_interval(lambda x: statistic(law(x)), q, i, lower, upper, critical,
+                            0.05 * max(abs(q[i]), 1e-12))
 
 
 def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all, index, cycle,
@@ -259,7 +368,8 @@ def instrumented(residual_of, x_fit, lower, upper, w_all, a_all, t_all, slip_all
     solved = solve_equations(res, x_fit, lower, upper, inst, cyc)
     if isinstance(solved, str):
         return None, solved, tau, lag * dt
-    return (*solved, np.unique(cyc).size, strength), "", tau, lag * dt
+    p, cov, statistic = solved
+    return (p, cov, np.unique(cyc).size, strength, statistic), "", tau, lag * dt
 
 
 def t_multiplier(n_clusters: int) -> float:

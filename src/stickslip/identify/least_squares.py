@@ -270,7 +270,7 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
         ident.instruments_["reason"] = why
         ident.interval_method_ = "least squares (cycle-robust)"
         return
-    p, cov, n_cycles, strength = out
+    p, cov, n_cycles, strength, statistic = out
     point, to_law = law_point(p, branch)
     if to_law is not None:
         cov = to_law @ cov @ to_law.T
@@ -282,6 +282,36 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
                               estimate=dict(zip(names, map(float, point))))
     ident.interval_method_ = (f"instrumental: regressors lagged {lag:.3g} s "
                               f"({iv.LAG_FACTOR:g} x the fluctuation's {tau:.3g} s)")
+    if branch == "hump":  # the fitted vector is the law's: invert the score test
+        ident.interval_method_ += "; intervals by inverting the robust score test"
+        _score_intervals(ident, statistic, p, names, params, lower, upper, n_cycles, half, domain)
+    else:
+        _sandwich_intervals(ident, point, names, params, half, corr, domain)
+
+
+def _score_intervals(ident, statistic, p, names, params, lower, upper, n_cycles, half, domain):
+    """Each parameter's interval from the score test (widened to hold the least-squares
+    point, clipped to the domain), and a2 / a3's."""
+    from stickslip.identify import instruments as iv
+
+    critical = iv.t_multiplier(n_cycles) ** 2
+    for i, n in enumerate(names):
+        plain = ident.least_squares_intervals_[n]
+        step = half[i] if np.isfinite(half[i]) and half[i] > 0 else \
+            max(0.5 * (plain[1] - plain[0]), 1e-3 * max(abs(p[i]), 1e-12))
+        lo, hi = iv.profile_interval(statistic, p, i, lower, upper, critical, step)
+        lo, hi = min(lo, params[n]), max(hi, params[n])
+        ident.intervals_[n] = [float(max(lo, domain[n][0])), float(min(hi, domain[n][1]))]
+        _note_wide(ident, n, ident.intervals_[n][1] - ident.intervals_[n][0], iv.WIDE)
+    if {"a2", "a3"} <= set(names) and p[names.index("a3")] > 0:
+        _note_ratio(ident, statistic, p, names, lower, upper, critical)
+
+
+def _sandwich_intervals(ident, point, names, params, half, corr, domain):
+    """Each parameter's instrumental sandwich interval, widened to hold the least-squares
+    point; the union with the least squares' where estimates are tied or a bound holds one."""
+    from stickslip.identify import instruments as iv
+
     for i, (n, c, h) in enumerate(zip(names, point, half)):
         lo, hi = min(c - h, params[n]), max(c + h, params[n])
         tied = any(j != i and abs(corr[i, j]) > iv.TIED for j in range(len(names))
@@ -295,6 +325,22 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
         lo, hi = max(lo, domain[n][0]), min(hi, domain[n][1])
         ident.intervals_[n] = [float(lo), float(hi)]
         _note_wide(ident, n, hi - lo, iv.WIDE)
+
+
+def _note_ratio(ident, statistic, p, names, lower, upper, critical):
+    """The score-test interval of a2 / a3 in ``instruments_`` and, where a2 or a3 alone is
+    weakly identified, in their identifiability: the slip phase determines the ratio."""
+    from stickslip.identify import instruments as iv
+
+    i, j = names.index("a2"), names.index("a3")
+    lo, hi = iv.ratio_interval(statistic, p, i, j, lower, upper, critical)
+    point = ident.parameters_["a2"] / ident.parameters_["a3"] if ident.parameters_["a3"] > 0 else np.nan
+    lo, hi = (min(lo, point), max(hi, point)) if np.isfinite(point) else (lo, hi)
+    ident.instruments_["a2_over_a3"] = {"estimate": float(point), "interval_95": [float(lo), float(hi)]}
+    for n in ("a2", "a3"):
+        if ident.identifiability_[n].startswith("weakly"):
+            ident.identifiability_[n] += (f"; their ratio a2/a3 = {point:.3g} [{lo:.3g}, {hi:.3g}] "
+                                          "(95 %) is what the slip phase determines")
 
 
 def _note_wide(ident, name, width, wide):
