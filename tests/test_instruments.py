@@ -157,3 +157,29 @@ def test_intervals_stay_in_the_law_s_domain_where_the_instruments_cannot_be_made
     assert min(fit.least_squares_intervals_["a2"][0], fit.least_squares_intervals_["a3"][0]) < 0
     assert fit.intervals_["a2"][0] == 0.0 and fit.intervals_["a3"][0] == 0.0
     assert fit.intervals_["a2"][1] == fit.least_squares_intervals_["a2"][1]
+
+
+def test_score_interval_of_a_quadratic_statistic_is_the_analytic_one():
+    # reference: z = ((p0 - 0.5 p1 + 2.5), (p1 - 5) / s) has min over p0 of |z|^2 = ((p1 - 5)/s)^2,
+    # so the interval is 5 -+ s sqrt(critical); p0 must move from its start 0 to get there
+    s, critical = 0.3, 4.0
+
+    def statistic(p):
+        return np.array([p[0] - 0.5 * p[1] + 2.5, (p[1] - 5.0) / s])
+
+    lo, hi = iv.profile_interval(statistic, [0.0, 5.0], 1, [-np.inf, -np.inf], [np.inf, np.inf],
+                                 critical, step=0.01)
+    assert lo == pytest.approx(5.0 - 2 * s, abs=2e-3) and hi == pytest.approx(5.0 + 2 * s, abs=2e-3)
+
+
+def test_score_interval_refuses_a_rejected_start_and_says_unbounded():
+    def held(p):  # the solver held p1 at a bound of 8 where its equation wants 10
+        return np.array([p[0], p[1] - 10.0])
+
+    assert iv.profile_interval(held, [0.0, 8.0], 1, [-np.inf, 0.0], [np.inf, 8.0], 3.84, 0.1) is None
+    assert iv.profile_interval(held, [0.0, 10.0], 1, [-np.inf, 0.0], [np.inf, 8.0], 3.84, np.nan) is None
+
+    def flat(p):
+        return np.zeros(2)
+
+    assert iv.profile_interval(flat, [1.0, 2.0], 0, [0.0, 0.0], [np.inf, 5.0], 3.84, 0.5) == (0.0, np.inf)

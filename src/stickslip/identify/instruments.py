@@ -242,6 +242,8 @@ def score_statistic(res, inst, cycle, psi):
         scores = np.zeros((c, inst.shape[1]))
         np.add.at(scores, where, inst * psi(res(p))[:, None])
         scores /= scale
+        if not np.all(np.isfinite(scores)):  # a law the residuals cannot be taken of: rejected
+            return np.full(inst.shape[1], 1e150)
         m = scores.sum(axis=0)
         d = scores - m / c
         vals, vecs = np.linalg.eigh(d.T @ d)
@@ -256,33 +258,46 @@ def profile_interval(statistic, p, j, lower, upper, critical, step):
     """The confidence interval of ``p[j]`` by inverting the score test: the values ``v`` where
     the statistic, minimised over the other parameters, stays within ``critical``, searched
     from the solution ``p`` outward (steps doubling from ``step``, then ``BISECTIONS``
-    halvings; a bound that is reached is the edge). Unlike the sandwich's interval it follows
-    a curved or weakly determined direction (a2 and a3 along their ridge)."""
+    halvings; a bound that is reached, or ``MAX_DOUBLINGS`` steps, is the edge), so an
+    accepted set in pieces gives the piece that holds ``p``. Unlike the sandwich's interval it
+    follows a curved or weakly determined direction (a2 and a3 along their ridge). None where
+    the test rejects ``p`` itself (a bound held it, its equation unsolved) or ``step`` is not a
+    positive number."""
     p = np.asarray(p, float)
     lower, upper = np.asarray(lower, float), np.asarray(upper, float)
     others = np.arange(p.size) != j
+    if not (np.isfinite(step) and step > 0):
+        return None
+
+    def minimised(v, start):
+        def z(q):
+            full = p.copy()
+            full[j], full[others] = v, q
+            return statistic(full)
+
+        x0 = np.clip(start, lower[others], upper[others])
+        with np.errstate(all="ignore"):
+            sol = optimize.least_squares(z, x0, bounds=(lower[others], upper[others]),
+                                         method="trf", x_scale="jac", max_nfev=50 * x0.size)
+        return float(2.0 * sol.cost), sol.x
 
     def profile(v, start):
         if not others.any():
             full = p.copy()
             full[j] = v
             return float(np.sum(statistic(full) ** 2)), start
+        value, x = minimised(v, start)
+        if value > critical and not np.array_equal(start, p[others]):  # a rejection, confirmed
+            again, y = minimised(v, p[others])  # from the solution too (a warm start's minimum
+            if again < value:  # may be a local one)
+                value, x = again, y
+        return value, x
 
-        def z(q):
-            full = p.copy()
-            full[j], full[others] = v, q
-            return statistic(full)
-
-        lo, hi = lower[others], upper[others]
-        x0 = np.clip(start, np.where(np.isfinite(lo), lo, -np.inf), hi)
-        with np.errstate(all="ignore"):
-            sol = optimize.least_squares(z, x0, bounds=(lo, hi), method="trf",
-                                         x_scale=np.abs(x0) + 1e-12, max_nfev=50 * x0.size)
-        return float(2.0 * sol.cost), sol.x
-
+    if not profile(p[j], p[others])[0] <= critical:
+        return None
     edges = []
     for direction in (-1.0, 1.0):
-        inside, start, width = p[j], p[others], abs(step)
+        inside, start, width = p[j], p[others], float(step)
         bound = lower[j] if direction < 0 else upper[j]
         outside = None
         for _ in range(MAX_DOUBLINGS):
@@ -295,8 +310,8 @@ def profile_interval(statistic, p, j, lower, upper, critical, step):
             if v == bound:
                 break
             width *= 2.0
-        if outside is None:
-            edges.append(inside)
+        if outside is None:  # the bound, or as far as the steps go: unbounded on this side
+            edges.append(bound)
             continue
         for _ in range(BISECTIONS):
             mid = 0.5 * (inside + outside)
@@ -321,6 +336,8 @@ def ratio_interval(statistic, p, i, j, lower, upper, critical):
         full[i] = q[i] * q[j]
         return full
 
+    if not (np.isfinite(upper[j]) and upper[j] > 0 and p[j] > 0):
+        return None
     q = p.copy()
     q[i] = p[i] / p[j]
     ratio_bounds = (lower[i] / upper[j], upper[i] / max(lower[j], 1e-12 * upper[j]))

@@ -284,35 +284,56 @@ def instrumental_intervals(ident, seg, w_all, a_all, t_all, slip_samples, sample
                               f"({iv.LAG_FACTOR:g} x the fluctuation's {tau:.3g} s)")
     if branch == "hump":  # the fitted vector is the law's: invert the score test
         ident.interval_method_ += "; intervals by inverting the robust score test"
-        _score_intervals(ident, statistic, p, names, params, lower, upper, n_cycles, half, domain)
+        refused = _score_intervals(ident, statistic, p, names, params, lower, upper, n_cycles,
+                                   half, domain)
+        if refused:
+            _sandwich_intervals(ident, point, names, params, half, corr, domain, only=refused)
     else:
         _sandwich_intervals(ident, point, names, params, half, corr, domain)
 
 
 def _score_intervals(ident, statistic, p, names, params, lower, upper, n_cycles, half, domain):
     """Each parameter's interval from the score test (widened to hold the least-squares
-    point, clipped to the domain), and a2 / a3's."""
+    point, clipped to the domain), and a2 / a3's; the sandwich's where the test cannot give
+    one (it rejects the solution, as where a bound holds a parameter; fewer cycles than the
+    equations need to be told apart; a numerical failure), which ``score_test_refused`` names."""
     from stickslip.identify import instruments as iv
 
     critical = iv.t_multiplier(n_cycles) ** 2
+    refused = []
     for i, n in enumerate(names):
         plain = ident.least_squares_intervals_[n]
+        width = 0.5 * (plain[1] - plain[0])
         step = half[i] if np.isfinite(half[i]) and half[i] > 0 else \
-            max(0.5 * (plain[1] - plain[0]), 1e-3 * max(abs(p[i]), 1e-12))
-        lo, hi = iv.profile_interval(statistic, p, i, lower, upper, critical, step)
-        lo, hi = min(lo, params[n]), max(hi, params[n])
+            width if np.isfinite(width) and width > 0 else 1e-3 * max(abs(p[i]), 1e-9)
+        found = None
+        if n_cycles >= len(names) + 2:
+            try:
+                found = iv.profile_interval(statistic, p, i, lower, upper, critical, step)
+            except (ValueError, np.linalg.LinAlgError):
+                found = None
+        if found is None:
+            refused.append(n)
+            continue
+        lo, hi = min(found[0], params[n]), max(found[1], params[n])
         ident.intervals_[n] = [float(max(lo, domain[n][0])), float(min(hi, domain[n][1]))]
         _note_wide(ident, n, ident.intervals_[n][1] - ident.intervals_[n][0], iv.WIDE)
-    if {"a2", "a3"} <= set(names) and p[names.index("a3")] > 0:
+    if refused:
+        ident.instruments_["score_test_refused"] = refused
+    if {"a2", "a3"} <= set(names) and not {"a2", "a3"} & set(refused):
         _note_ratio(ident, statistic, p, names, lower, upper, critical)
+    return refused
 
 
-def _sandwich_intervals(ident, point, names, params, half, corr, domain):
-    """Each parameter's instrumental sandwich interval, widened to hold the least-squares
-    point; the union with the least squares' where estimates are tied or a bound holds one."""
+def _sandwich_intervals(ident, point, names, params, half, corr, domain, only=None):
+    """Each parameter's (of ``only``, if given) instrumental sandwich interval, widened to hold
+    the least-squares point; the union with the least squares' where estimates are tied or a
+    bound holds one."""
     from stickslip.identify import instruments as iv
 
     for i, (n, c, h) in enumerate(zip(names, point, half)):
+        if only is not None and n not in only:
+            continue
         lo, hi = min(c - h, params[n]), max(c + h, params[n])
         tied = any(j != i and abs(corr[i, j]) > iv.TIED for j in range(len(names))
                    if np.isfinite(corr[i, j]))
@@ -333,7 +354,13 @@ def _note_ratio(ident, statistic, p, names, lower, upper, critical):
     from stickslip.identify import instruments as iv
 
     i, j = names.index("a2"), names.index("a3")
-    lo, hi = iv.ratio_interval(statistic, p, i, j, lower, upper, critical)
+    try:
+        found = iv.ratio_interval(statistic, p, i, j, lower, upper, critical)
+    except (ValueError, np.linalg.LinAlgError):
+        found = None
+    if found is None:
+        return
+    lo, hi = found
     point = ident.parameters_["a2"] / ident.parameters_["a3"] if ident.parameters_["a3"] > 0 else np.nan
     lo, hi = (min(lo, point), max(hi, point)) if np.isfinite(point) else (lo, hi)
     ident.instruments_["a2_over_a3"] = {"estimate": float(point), "interval_95": [float(lo), float(hi)]}
