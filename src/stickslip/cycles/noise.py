@@ -6,7 +6,7 @@ import warnings
 from math import comb
 
 import numpy as np
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import convolve1d
 
 from stickslip.cycles.phases import stick_mask
 
@@ -43,9 +43,9 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
     rate = _rate(record)
     span = max(3, int(round(REST_SECONDS * rate)) if np.isfinite(rate) else 3)
     span += span % 2 == 0
-    mean = uniform_filter1d(np.where(np.isfinite(w), w, 0.0), span, mode="nearest")
+    mean = _running_mean(w, span)
     everywhere = np.ones(w.size, dtype=bool)
-    stick = stick_mask(mean, omega) & (np.abs(mean) < 0.05 * abs(omega))
+    stick = stick_mask(mean, omega) & (np.abs(mean) < 0.05 * abs(omega)) & np.isfinite(w)
     fallback = []
     if _windows(stick, ORDER).sum() < MIN_WINDOWS:
         stick = everywhere
@@ -72,7 +72,20 @@ def _rate(record) -> float:
     if rate:
         return float(rate)
     steps = np.diff(np.asarray(record.time.values, float))
-    return 1.0 / float(np.median(steps)) if steps.size else float("nan")
+    step = float(np.median(steps)) if steps.size else float("nan")
+    return 1.0 / step if np.isfinite(step) and step > 0 else float("nan")
+
+
+def _running_mean(x: np.ndarray, span: int) -> np.ndarray:
+    """The mean of the finite samples within ``span`` (odd) of each (NaN where none is); a
+    direct sum a window, so that one huge glitch does not spoil the rest as a running sum's
+    rounding would."""
+    finite = np.isfinite(x)
+    weights = np.ones(span)
+    with np.errstate(all="ignore"):
+        total = convolve1d(np.where(finite, x, 0.0), weights, mode="nearest")
+        count = convolve1d(finite.astype(float), weights, mode="nearest")
+        return np.where(count > 0, total / np.maximum(count, 1.0), np.nan)
 
 
 def _rest_level(mean: np.ndarray, standard_error: float) -> float:
@@ -82,8 +95,9 @@ def _rest_level(mean: np.ndarray, standard_error: float) -> float:
     mean = mean[np.isfinite(mean)]
     if mean.size == 0:
         return 0.0
-    width = max(0.5 * standard_error, 1e-12 * max(float(np.max(np.abs(mean))), 1.0))
-    lo, hi = float(mean.min()), float(mean.max())
+    lo, hi = (float(v) for v in np.percentile(mean, [0.5, 99.5]))  # a glitch's few do not set it
+    mean = mean[(mean >= lo) & (mean <= hi)]
+    width = max(0.5 * standard_error, 1e-12 * max(abs(lo), abs(hi), 1.0))
     bins = min(max(int(np.ceil((hi - lo) / width)), 1), 100_000)
     counts, edges = np.histogram(mean, bins=bins, range=(lo, hi + width))
     peak = 0.5 * (edges[np.argmax(counts)] + edges[np.argmax(counts) + 1])
