@@ -40,9 +40,10 @@ direction they have far the smaller error). On the seed's hump branch each inter
 set the robust score test does not reject (:func:`score_statistic`, :func:`profile_interval`:
 the Anderson-Rubin statistic of the equations, clustered by cycle, minimised over the other
 parameters, within Student's t^2 at C - 1), widened to hold the least-squares point and
-clipped to the parameter's domain. Its size at the truth does not rest on the linearisation
-that the sandwich's interval does, which along the curved a2-a3 ridge (the slip phase
-determines little more than their ratio) held the truth on 14 of 20 records of 120 s; the
+clipped to the parameter's domain. It does not linearise at the estimate as the sandwich's
+interval does, which along the curved a2-a3 ridge (the slip phase determines little more
+than their ratio) held the truth on 14 of 20 records of 120 s (t^2 after profiling is exact
+for a linear model only); the
 ratio's own interval (:func:`ratio_interval`) says what is determined. On the weakening branch
 the sandwich's interval is kept, and where two instrumental estimates are correlated beyond
 ``TIED`` (or a bound holds one) it is the union with the least squares'. The intervals'
