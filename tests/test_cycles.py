@@ -169,3 +169,17 @@ def test_sensor_noise_says_so_where_the_record_is_too_slow_for_it():
     with warnings.catch_warnings():
         warnings.simplefilter("error", UserWarning)
         sensor_noise(record, 12.57)
+
+
+def test_sensor_noise_leaves_out_the_spikes_the_loader_flags():
+    # +5000 N m on every 25th stick sample spoiled five differences each: +30-40 % before
+    from stickslip.cycles.noise import sensor_noise
+    from stickslip.cycles.phases import stick_mask
+
+    for seed in (1, 3):
+        df, record = _model_record(seed)
+        clean = sensor_noise(record, 12.57)[1]
+        torque = df.bit_torque.values.copy()
+        torque[np.flatnonzero(stick_mask(df.bit_speed.values, 12.57))[::25]] += 5000.0
+        spiked = record_from_arrays(df.time.values, df.bit_speed.values, torque)
+        assert abs(sensor_noise(spiked, 12.57)[1] / clean - 1) < 0.1

@@ -46,6 +46,7 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
     mean = _running_mean(w, span)
     everywhere = np.ones(w.size, dtype=bool)
     stick = stick_mask(mean, omega) & (np.abs(mean) < 0.05 * abs(omega)) & np.isfinite(w)
+    stick &= ~_glitched(w, rate) & ~_glitched(q, rate)  # a spike spoils five differences
     fallback = []
     if _windows(stick, ORDER).sum() < MIN_WINDOWS:
         stick = everywhere
@@ -74,6 +75,16 @@ def _rate(record) -> float:
     steps = np.diff(np.asarray(record.time.values, float))
     step = float(np.median(steps)) if steps.size else float("nan")
     return 1.0 / step if np.isfinite(step) and step > 0 else float("nan")
+
+
+def _glitched(x: np.ndarray, rate: float) -> np.ndarray:
+    """The samples the loader's glitch detector flags (spikes, stuck and garbage stretches;
+    the torque's peaks at the bit's arrests too, which are signal, not noise)."""
+    from stickslip.records.read import detect_glitches
+
+    if not np.isfinite(rate) or not np.any(np.isfinite(x)):
+        return np.zeros(x.size, dtype=bool)
+    return detect_glitches(np.where(np.isfinite(x), x, np.nanmedian(x)), rate)["mask"]
 
 
 def _running_mean(x: np.ndarray, span: int) -> np.ndarray:
