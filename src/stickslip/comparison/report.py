@@ -36,7 +36,8 @@ from stickslip.comparison.htmlpage import image, page
 from stickslip.schema import Status, finite
 from stickslip.cycles.noise import sensor_noise
 from stickslip.cycles.segmentation import cycle_grids, reference_speed, segment, sliding_window_average
-from stickslip.records.read import record_fingerprint, record_from_arrays, record_span
+from stickslip.records.read import (record_fingerprint, record_from_arrays, record_span,
+                                    sampling_rate)
 from stickslip.cycles.indicators import (CYCLE_INDICATORS, INDICATORS, convergence_table, cycle_indicators,
                          indicators, plot_convergence)
 
@@ -162,10 +163,6 @@ def _record_summary(record, omega=None):
     t, w, q = record.time.values, record.bit_speed.values, record.bit_torque.values
     series = {k: float(v[0]) for k, v in indicators(t, w, q, omega, transient=t[0]).items()}
     return omega, series, cycle_indicators(t, w, q, omega)
-
-
-def _sampling_rate(record) -> float:
-    return float(record.attrs.get("sampling_rate", 1.0 / np.median(np.diff(record.time.values))))
 
 
 def _swa_curve(speed, torque, grid):
@@ -314,7 +311,7 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
         from stickslip.records.sensor import check_rate
 
         name = record.attrs.get("source", "the record")
-        check_rate(campaign.sensor, _sampling_rate(record), "campaign config",
+        check_rate(campaign.sensor, sampling_rate(record), "campaign config",
                    f"the sampling rate of {name}", period=measured["period"], record=name,
                    filtered_at_rate=False)  # the simulations are filtered at their output_rate
         campaign.add_sensor_noise(*noise)

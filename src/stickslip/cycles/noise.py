@@ -40,7 +40,9 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
     if w.size <= CHECK_ORDER:
         return 0.0, 0.0
     name = record.attrs.get("source", "the record")
-    rate = _rate(record)
+    from stickslip.records.read import sampling_rate
+
+    rate = sampling_rate(record)
     span = max(3, int(round(REST_SECONDS * rate)) if np.isfinite(rate) else 3)
     span += span % 2 == 0
     mean = _running_mean(w, span)
@@ -66,15 +68,6 @@ def sensor_noise(record, omega: float) -> tuple[float, float]:
         "speed": (speed, _check(w, stick), "rad/s", abs(omega)),
         "torque": (torque, _check(q, rest), "N m", torque_level)})
     return speed, torque
-
-
-def _rate(record) -> float:
-    rate = record.attrs.get("sampling_rate")
-    if rate:
-        return float(rate)
-    steps = np.diff(np.asarray(record.time.values, float))
-    step = float(np.median(steps)) if steps.size else float("nan")
-    return 1.0 / step if np.isfinite(step) and step > 0 else float("nan")
 
 
 def _glitched(x: np.ndarray, rate: float) -> np.ndarray:

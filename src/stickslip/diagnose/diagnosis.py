@@ -181,12 +181,9 @@ def _within_time_step(model, dt: float, law: dict):
     """``(law, refused)``: the candidates whose law falls too steeply for ``dt`` (the bit
     equation's monotone limit) run with the first one that does not in their place and are
     marked refused; every one refused leaves the law as it is, for the solver's error."""
-    from stickslip.model.bitrock.laws import falling_slope
-    from stickslip.solver.scheme import GAMMA
+    from stickslip.solver.scheme import too_steep_for_step
 
-    a0, a2 = np.asarray(law["a0"], float), np.asarray(law["a2"], float)
-    g1 = np.asarray(law.get("g1", 0.0), float)
-    refused = np.atleast_1d(GAMMA * dt * model.bit_compliance * falling_slope(a0, a2, g1) >= 1.0)
+    refused = too_steep_for_step(model, dt, law)
     if not refused.any() or refused.all() or refused.size == 1:
         return law, np.zeros(refused.shape, dtype=bool)
     keep = int(np.flatnonzero(~refused)[0])

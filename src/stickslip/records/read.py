@@ -547,6 +547,17 @@ def _glitches(reading: _Reading, time, rate, clean: bool) -> dict:
     return glitches
 
 
+def sampling_rate(record) -> float:
+    """A record's sampling rate (Hz): its ``sampling_rate`` attribute, else the inverse of its
+    median time step (NaN where that is not > 0)."""
+    rate = record.attrs.get("sampling_rate")
+    if rate:
+        return float(rate)
+    steps = np.diff(np.asarray(record.time.values, float))
+    step = float(np.median(steps)) if steps.size else float("nan")
+    return 1.0 / step if np.isfinite(step) and step > 0 else float("nan")
+
+
 def record_from_arrays(time, bit_speed, bit_torque, top_speed=None, source="<arrays>") -> xr.Dataset:
     """A record Dataset from arrays already in SI units (no file checks beyond shapes)."""
     time = np.asarray(time, float)

@@ -121,13 +121,17 @@ def check_time_step(model: ModalModel, dt: float, law_parameters: dict | None = 
             f"dt must be <= {limit:.4g} s, the stability limit of the {model.modes} retained modes "
             f"(mode {mode} at {model.frequencies_hz[mode - 1]:.4g} Hz), got {dt:.4g} s; "
             "reduce dt or the number of modes")
-    if law_parameters is not None:
-        # the implicit bit equation stays monotone while 1 + c H T'(w) > 0 where the torque falls
+    if law_parameters is not None and np.any(too_steep_for_step(model, dt, law_parameters)):
         slope = np.max(falling_slope(law_parameters["a0"], law_parameters["a2"], law_parameters["g1"]))
-        c = GAMMA * dt * model.bit_compliance
-        if c * slope >= 1.0:
-            raise StickslipError(f"dt must be < {1.0 / (GAMMA * model.bit_compliance * slope):.4g} s "
-                                 f"for the negative friction slope of this law, got {dt:.4g} s")
+        raise StickslipError(f"dt must be < {1.0 / (GAMMA * model.bit_compliance * slope):.4g} s "
+                             f"for the negative friction slope of this law, got {dt:.4g} s")
+
+
+def too_steep_for_step(model: ModalModel, dt: float, law_parameters: dict) -> np.ndarray:
+    """Per realization, whether the law falls too steeply for ``dt``: the implicit bit equation
+    stays monotone while ``1 + c H T'(w) > 0`` where the torque falls."""
+    slope = falling_slope(law_parameters["a0"], law_parameters["a2"], law_parameters.get("g1", 0.0))
+    return np.atleast_1d(GAMMA * dt * model.bit_compliance * slope >= 1.0)
 
 
 def lag_gain(bit_compliance, law_parameters: dict) -> np.ndarray:
