@@ -366,11 +366,21 @@ def test_a_duplicated_column_and_a_sign_flipped_torque_are_refused(capsys, tmp_p
     refused(capsys, "is its sign flipped?", "identify", flipped, "--json", tmp_path / "i.json")
 
 
-def test_a_time_step_beyond_the_stability_limit_names_the_config(capsys, tmp_path):
+@pytest.mark.parametrize("verb", ["simulate", "campaign", "calibrate", "diagnose"])
+def test_a_time_step_beyond_the_stability_limit_names_the_config(capsys, tmp_path, verb):
     path = tmp_path / "c.toml"
     path.write_text("[simulation]\ndt = 0.05\nduration = 5.0\noutput_rate = 10.0\n")
-    err = refused(capsys, "dt must be <=", "simulate", path, "--out", tmp_path / "r.nc")
-    assert err.split(": ")[1].endswith("c.toml") or f"{path}: [simulation]" in err, err
+    argv = {"simulate": ["--out", tmp_path / "r.nc"],
+            "campaign": ["--samples", "2", "--seed", "1", "--out", tmp_path / "p.zarr"],
+            "calibrate": [RECORD, "--config", "--out", tmp_path / "m.toml", "--json", tmp_path / "s.json"],
+            "diagnose": [RECORD, "--config", "--json", tmp_path / "d.json"]}[verb]
+    if "--config" in argv:  # RECORD --config CONFIG ...
+        argv = [argv[0], "--config", path, *argv[2:]]
+    else:
+        argv = [path, *argv]
+    err = refused(capsys, "dt must be <=", verb, *argv)
+    assert f"{path}: [simulation] dt must be <=" in err, err
+    assert not (tmp_path / "p.zarr").exists() and not (tmp_path / "s.json").exists()
 
 
 def test_outputs_on_one_path_or_of_the_wrong_kind_are_refused_before_any_work(capsys, tmp_path):

@@ -133,6 +133,28 @@ def _note_modes(config, verb: str) -> None:
         print(f"stickslip {verb}: note: {config.source}: {text}", file=sys.stderr)
 
 
+def _in_config(config, err: StickslipError) -> StickslipError:
+    """The time grid's or stability limit's error, naming the config and its table."""
+    text = str(err)
+    table = "" if text.startswith("[") else "[model] " if text.startswith("damping_ratios") \
+        else "[simulation] "
+    return StickslipError(f"{config.source}: {table}{text}")
+
+
+def _check_time_grid(config, grid: bool = True) -> None:
+    """Refuse the config's dt (and, with ``grid``, its duration and output_rate) before a verb's
+    long work starts, with the config's name (``simulate``'s own errors, said up front)."""
+    from stickslip.solver.scheme import check_time_step, step_counts
+
+    sim = config.simulation
+    try:
+        if grid:
+            step_counts(sim.duration, sim.dt, sim.output_rate)
+        check_time_step(config.modal_model(), sim.dt)
+    except StickslipError as err:
+        raise _in_config(config, err) from None
+
+
 def cmd_simulate(args) -> None:
     import numpy as np
 
@@ -153,8 +175,7 @@ def cmd_simulate(args) -> None:
                       duration=duration, dt=dt, output_rate=sim.output_rate,
                       config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
-        table = "" if str(err).startswith("[") else "[simulation] "
-        raise StickslipError(f"{config.source}: {table}{err}") from None
+        raise _in_config(config, err) from None
     out = Path(args.out)
     _to_netcdf(ds, out)
     w = ds.bit_speed.values
@@ -346,6 +367,7 @@ def cmd_campaign(args) -> None:
     from stickslip.config.parse import load_config
 
     config = load_config(args.config)
+    _check_time_grid(config)
     client = _dask_client(args.backend, args.jobs, args.scheduler)
     try:
         summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,
@@ -408,6 +430,7 @@ def cmd_diagnose(args) -> None:
 
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
+    _check_time_grid(config)
     record = _record(args)
     from stickslip.diagnose.target import TRANSIENT as DIAGNOSIS_TRANSIENT
 
@@ -502,6 +525,7 @@ def cmd_calibrate(args) -> None:
               "torque fluctuation are calibrated, their [bit] values centre the prior",
               file=sys.stderr)
     _warn_if_top_speeds_differ(record, config, args.top_speed)
+    _check_time_grid(config, grid=False)  # its runs take the record's length and rate
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
@@ -829,6 +853,7 @@ def cmd_sensitivity(args) -> None:
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
     check(args.resamples >= 10, "--resamples", args.resamples, "be an integer >= 10")
     config = load_config(args.config)
+    _check_time_grid(config)
     client = _dask_client(args.backend, args.jobs)
     try:
         ds = sensitivity(config, samples=args.samples, seed=args.seed, n_jobs=args.jobs,
