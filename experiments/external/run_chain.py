@@ -23,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -89,9 +90,19 @@ def run_cmd(run: Path, tag: str, args: list, outputs: list):
     return entry
 
 
+def well_config(run: Path, well_key: str, modes: int | None) -> str:
+    """The well's config, or a copy in the run folder with ``[model] modes`` set to ``modes``."""
+    source = HERE / "configs" / f"{well_key}.toml"
+    if modes is None:
+        return str(source)
+    text = re.sub(r"(?m)^modes = \d+", f"modes = {modes}", source.read_text())
+    (run / "config.toml").write_text(text)
+    return str(run / "config.toml")
+
+
 def chain(run: Path, well_key: str, seed: int, samples: int, jobs: int, structure=None,
-          diagnose=True):
-    cfg = str(HERE / "configs" / f"{well_key}.toml")
+          diagnose=True, modes=None):
+    cfg = well_config(run, well_key, modes)
     extra = ["--structure", structure] if structure else []
     run_cmd(run, "identify", ["identify", "A.csv", "--law", "hysteretic", "--json", "identify.json"],
             ["identify.json"])
@@ -268,6 +279,8 @@ def main(argv=None):
                     "from --records-from where they exist there")
     ap.add_argument("--records-from", default=str(HERE / "runs"))
     ap.add_argument("--no-diagnose", action="store_true")
+    ap.add_argument("--modes", type=int, help="run the chain on the well's config with this many "
+                    "[model] modes (what a user following calibrate's modes note does)")
     ap.add_argument("--results", default=str(HERE / "results.txt"))
     args = ap.parse_args(argv)
     root = Path(args.out)
@@ -288,7 +301,8 @@ def main(argv=None):
             print(f"  truth a0 {tr['a0']:.0f} a2 {tr['a2']:.2f} a3 {tr['a3']:.2f} g1 {tr['g1']:.2f} "
                   f"g2 {tr['g2']:.2e} std {tr['torque_std']:.3f}; A: {tr['records']['A']}", flush=True)
             if not args.records_only:
-                chain(run, w, s, args.samples, args.jobs, args.structure, not args.no_diagnose)
+                chain(run, w, s, args.samples, args.jobs, args.structure, not args.no_diagnose,
+                      args.modes)
     text = table([r for r in runs if r.exists()])
     if not args.records_only:
         Path(args.results).write_text(text + "\n")
