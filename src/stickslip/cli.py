@@ -430,7 +430,7 @@ def cmd_diagnose(args) -> None:
 
     _guard_outputs(args, [("--json", args.json)])
     config = load_config(args.config)
-    _check_time_grid(config)
+    _check_time_grid(config, grid=False)  # its runs take the record's length and rate
     record = _record(args)
     from stickslip.diagnose.target import TRANSIENT as DIAGNOSIS_TRANSIENT
 
