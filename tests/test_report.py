@@ -311,3 +311,21 @@ def test_bands_of_few_realizations_are_warned_of(wrong):
     data.indicators["stick_fraction"] = data.indicators["stick_fraction"][:7]
     with pytest.warns(UserWarning, match=r"the bands of period, stick_fraction rest on 5-7 of the campaign's \d+ realizations; the others"):
         compare(data, record)
+
+
+def test_a_record_with_its_torque_sign_flipped_is_refused_as_identify_refuses_it(right, record):
+    flipped = record.copy()
+    flipped["bit_torque"] = -record.bit_torque
+    with open_store(right) as ds:
+        with pytest.raises(StickslipError, match=r"model record: column 'bit_torque' has a "
+                                                 r"slip-phase median of -\d+ N m; it must be > 0"):
+            compare(CampaignData(ds), flipped)
+
+
+def test_a_record_put_on_the_campaigns_rate_is_still_named_in_errors(right, record):
+    fast = record_from_arrays(record.time.values[:2000] / 1000.0, record.bit_speed.values[:2000],
+                              record.bit_torque.values[:2000], record.top_speed.values[:2000],
+                              source="fast.csv")  # 50 kHz, 0.04 s
+    with open_store(right) as ds:
+        with pytest.raises(StickslipError, match=r"^fast.csv \(at the campaign's 50 Hz\): no stick-slip"):
+            compare(CampaignData(ds), fast)

@@ -159,8 +159,14 @@ def _low_pass_text(comparison) -> str:
 
 
 def _record_summary(record, omega=None):
+    from stickslip.cycles.phases import stick_mask
+    from stickslip.identify.least_squares import check_slip_torque
+
     omega = reference_speed(record) if omega is None else omega
     t, w, q = record.time.values, record.bit_speed.values, record.bit_torque.values
+    slip = np.isfinite(w) & np.isfinite(q) & ~stick_mask(w, omega)
+    if slip.any():  # a flipped sign would be compared, not refused, as identify refuses it
+        check_slip_torque(q[slip], record.attrs.get("source", "the record"))
     series = {k: float(v[0]) for k, v in indicators(t, w, q, omega, transient=t[0]).items()}
     return omega, series, cycle_indicators(t, w, q, omega)
 
@@ -442,7 +448,9 @@ def _cycle_coverage(campaign, record, omega):
     if abs(rate - campaign.rate) > 1e-6 * rate:  # put the record on the campaign's rate
         t = np.arange(record.time.values[0], record.time.values[-1], 1.0 / campaign.rate)
         record = record_from_arrays(t, np.interp(t, record.time.values, record.bit_speed.values),
-                                    np.interp(t, record.time.values, record.bit_torque.values), omega)
+                                    np.interp(t, record.time.values, record.bit_torque.values), omega,
+                                    source=f"{record.attrs.get('source', 'the record')} (at the "
+                                           f"campaign's {campaign.rate:g} Hz)")
         seg = segment(record, omega=omega, min_cycles=1)
     measured = cycle_grids(record, seg, duration=duration, variables=("bit_speed", "bit_torque"))
     env = _cycle_envelopes(campaign, omega, duration)
