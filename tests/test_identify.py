@@ -199,3 +199,27 @@ def test_a_saturating_fit_barely_better_than_the_linear_product_is_called_weak()
     best = LawIdentification(law="hysteretic", per_cycle=False, saturation_margin=1.0).fit(rec)
     assert best.kind_ == "hysteretic"  # kept where asked (calibrate's start), but called weak
     assert best.identifiability_["g1"].startswith("weakly identified: the linear product g1*g2")
+
+
+def test_a_record_too_coarse_for_a_fit_is_refused_and_calibrate_starts_from_the_config(
+        simulated_record):
+    from stickslip.config.parse import parse_config
+    from stickslip.cycles.segmentation import segment
+    from stickslip.errors import StickslipError
+    from stickslip.identify.calibration import Calibration
+
+    r = simulated_record
+    coarse = record_from_arrays(r.time.values[::25], r.bit_speed.values[::25],
+                                r.bit_torque.values[::25], 12.57, source="coarse.csv")  # 2 Hz
+    with pytest.raises(StickslipError, match=r"^coarse.csv: 1\d samples per median stick-slip "
+                                             r"cycle \(.* s at 2 Hz\); a law's fit needs at least 30"):
+        LawIdentification(law="hysteretic").fit(coarse)
+    every_5th = record_from_arrays(r.time.values[::5], r.bit_speed.values[::5],
+                                   r.bit_torque.values[::5], 12.57)  # 10 Hz: fitted
+    assert LawIdentification(law="hysteretic", instruments=False).fit(every_5th).parameters_["a0"] > 0
+    cal = Calibration(parse_config("[bit]\na0 = 4000.0\n", "c.toml"), progress=False)
+    with pytest.warns(UserWarning, match=r"no least-squares start \(coarse.csv: .*the config's "
+                                         r"\[bit\] values start"):
+        start = cal._start(coarse, "hysteretic")
+    assert start["a0"] == 4000.0 and start["g1g2"] == pytest.approx(1.95 * 3.0e-3)
+    segment(coarse)  # the record itself is cut into cycles: only the fit is refused

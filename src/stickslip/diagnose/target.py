@@ -10,8 +10,8 @@ import numpy as np
 from stickslip.cycles.indicators import cycle_indicators
 from stickslip.cycles.noise import difference_noise, sensor_noise
 from stickslip.cycles.segmentation import segment, sliding_window_average
-from stickslip.errors import check
-from stickslip.identify.least_squares import check_slip_torque
+from stickslip.errors import StickslipError, check
+from stickslip.identify.least_squares import check_samples_per_cycle, check_slip_torque
 from stickslip.arrays import runs
 
 DYNAMIC = ("period", "speed_max", "stick_duration", "breakaway_torque")
@@ -72,8 +72,11 @@ class RecordTarget:
                                record.bit_torque.values, self.rate)
         self.cycles = cycle_indicators(t, self.arrays.speed, self.arrays.torque, self.omega)
         n = self.seg.n_cycles
-        check(n >= 2 * FOLDS, record.attrs.get("source", "record"), f"{n} cycles",
-              f"hold at least {2 * FOLDS} complete cycles for cross-validation")
+        if n < 2 * FOLDS:
+            raise StickslipError(f"{record.attrs.get('source', 'record')}: {n} complete stick-slip "
+                                 f"cycles; diagnose needs at least {2 * FOLDS} (its fits are "
+                                 "cross-validated over cycles): use a longer record")
+        check_samples_per_cycle(self.seg, record)
         self.cycle_of_sample = np.full(t.size, -1)
         for c in range(n):
             self.cycle_of_sample[self.seg.starts[c]:self.seg.starts[c + 1]] = c

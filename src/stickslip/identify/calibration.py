@@ -790,9 +790,15 @@ class Calibration:
         seg = segment(record, omega=self.config.operation.top_speed)
         # the best-fitting law as the start (its product g1 g2 too), even where tanh's
         # saturation barely improves the fit
-        ident = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False, n_starts=3,
-                                  saturation_margin=1.0, instruments=False).fit(record, seg)
-        p = ident.parameters_
+        try:
+            p = LawIdentification(law=law, a1=self.config.bit.a1, per_cycle=False, n_starts=3,
+                                  saturation_margin=1.0, instruments=False).fit(record, seg).parameters_
+        except StickslipError as err:  # e.g. too few samples a cycle for a fit: the config's law
+            import warnings
+
+            warnings.warn(f"no least-squares start ({err}); the config's [bit] values start the "
+                          "calibration", stacklevel=2)
+            p = {k: float(getattr(self.config.bit, k)) for k in ("a0", "a2", "a3", "g1", "g2")}
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values
         for kind in self.structure:  # the structure at the config's

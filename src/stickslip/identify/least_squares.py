@@ -218,6 +218,26 @@ def _starts(kind, torque, rng, n_starts):
     return out
 
 
+MIN_SAMPLES_PER_CYCLE = 30  # fewer and the slip phase's acceleration is not resolved: at 2 Hz
+# (17 a cycle) the fuzz run's intervals were narrow and excluded the truth, at 5 Hz (42) wide
+
+
+def check_samples_per_cycle(seg, record) -> None:
+    """A one-line error naming the record where its median cycle holds too few samples for a
+    law's fit (:data:`MIN_SAMPLES_PER_CYCLE`)."""
+    per_cycle = float(np.median(np.diff(seg.starts))) if len(seg.starts) > 1 else np.inf
+    if per_cycle >= MIN_SAMPLES_PER_CYCLE:
+        return
+    rate = float(record.attrs.get("sampling_rate", np.nan))
+    raise StickslipError(
+        f"{record.attrs.get('source', 'record')}: {per_cycle:.0f} samples per median stick-slip "
+        f"cycle ({per_cycle / rate:.3g} s at {rate:.3g} Hz); a law's fit needs at least "
+        f"{MIN_SAMPLES_PER_CYCLE}, or the slip phase's acceleration is not resolved and the "
+        f"intervals are narrow and wrong: use a record sampled at >= "
+        f"{MIN_SAMPLES_PER_CYCLE * rate / per_cycle:.2g} Hz (stickslip calibrate simulates at "
+        "the record's rate and takes coarser records)")
+
+
 def check_slip_torque(torque, source: str) -> None:
     """A one-line error naming ``source`` unless the slip phase's torque (finite samples) has a
     positive median and varies: a law cannot be identified otherwise."""
@@ -451,6 +471,7 @@ class LawIdentification:
               "be 'hysteretic' or 'reversible'")
         rng = np.random.default_rng(self.rng)
         seg = segmentation or segment(record)
+        check_samples_per_cycle(seg, record)
         w_all = record.bit_speed.values
         a_all = record.bit_acceleration.values
         t_all = record.bit_torque.values
@@ -613,8 +634,10 @@ class LawIdentification:
         if self.per_cycle_:
             out["per_cycle"] = {n: [None if not np.isfinite(x) else float(x) for x in v]
                                 for n, v in self.per_cycle_.items()}
-            out["per_cycle_mean"] = {n: float(np.nanmean(v)) for n, v in self.per_cycle_.items()}
-            out["per_cycle_median"] = {n: float(np.nanmedian(v)) for n, v in self.per_cycle_.items()}
+            some = {n: np.asarray(v, float)[np.isfinite(v)] for n, v in self.per_cycle_.items()}
+            out["per_cycle_mean"] = {n: float(np.mean(v)) if v.size else None for n, v in some.items()}
+            out["per_cycle_median"] = {n: float(np.median(v)) if v.size else None
+                                       for n, v in some.items()}
             out["per_cycle_std"] = {n: float(np.nanstd(v, ddof=1)) if np.sum(np.isfinite(v)) > 1
                                     else None for n, v in self.per_cycle_.items()}
             out["per_cycle_mean_interval_95"] = self.cycle_intervals_
