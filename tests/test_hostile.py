@@ -526,3 +526,19 @@ def test_a_candidate_law_too_steep_for_dt_is_refused_alone():
     assert safe["a2"].tolist() == [4.0, 4.0, 5.0] and safe["a3"].tolist() == [4.0, 4.0, 5.0]
     alone, none = _within_time_step(model, dt, {k: v[1:2] for k, v in law.items()})
     assert not none.any() and alone["a2"][0] == steep  # left for the solver's own error
+
+
+def test_a_campaign_without_cycles_or_randomness_says_so(capsys, tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text("[simulation]\nduration = 10.0\n")  # no [uncertainty]: every run the same
+    code, err = run(capsys, "campaign", path, "--samples", "3", "--jobs", "1", "--seed", "1",
+                    "--out", tmp_path / "s.zarr", "--no-progress")
+    assert code == 0, err
+    assert "3 of 3 ok runs have no two breakaways after the start-up (10 s runs, the first 2.5 s " \
+           "left out)" in err, err
+    assert f"every ok run is the same: {path} has nothing random" in err, err
+    path.write_text("[simulation]\nduration = 30.0\n[uncertainty.a0]\ndistribution = \"gamma\"\n"
+                    "mean = 4705.8\ndispersion = 0.1\n")
+    code, err = run(capsys, "campaign", path, "--samples", "3", "--jobs", "1", "--seed", "1",
+                    "--out", tmp_path / "t.zarr", "--no-progress")
+    assert code == 0 and "breakaways" not in err and "is the same" not in err, err

@@ -382,6 +382,7 @@ def cmd_campaign(args) -> None:
     for line in summary.get("repaired", []):
         print(f"stickslip campaign: warning: {args.out}: {line}", file=sys.stderr)
     _note_modes(config, "campaign")
+    _note_degenerate_campaign(args.out, config)
     errors = summary.get("errors", [])
     for line in errors[:FAILURES_SHOWN]:
         print(f"stickslip campaign: failed: {line}", file=sys.stderr)
@@ -392,6 +393,31 @@ def cmd_campaign(args) -> None:
     print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
           f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
           f"{summary['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})")
+
+
+def _note_degenerate_campaign(store, config) -> None:
+    """Say where the ok runs have no stick-slip cycles to measure, or are all the same run."""
+    import numpy as np
+
+    from stickslip.campaign.store import open_store
+
+    with open_store(store) as ds:
+        ok = ds.status.values == int(Status.OK)
+        if not ok.any():
+            return
+        no_cycles = int(np.sum(~np.isfinite(ds.period.values[ok])))
+        first_two = ds.bit_speed[np.flatnonzero(ok)[:2]].values  # random inputs: two runs differ
+    where = f"stickslip campaign: note: {store}:"
+    sim = config.simulation
+    if no_cycles:
+        print(f"{where} {no_cycles} of {int(ok.sum())} ok runs have no two breakaways after the "
+              f"start-up ({sim.duration:g} s runs, the first {sim.start_up:g} s left out), so their "
+              "cycle indicators (period, severity, stick_fraction, speed_min, ...) are NaN: the runs "
+              "are too short for a cycle, or the string does not stick-slip there", file=sys.stderr)
+    if len(first_two) == 2 and np.array_equal(first_two[0], first_two[1], equal_nan=True):
+        print(f"{where} every ok run is the same: {config.source} has nothing random (no "
+              "[uncertainty] table, no torque fluctuation), so the bands are one run's values",
+              file=sys.stderr)
 
 
 def cmd_report(args) -> None:
