@@ -542,3 +542,26 @@ def test_a_campaign_without_cycles_or_randomness_says_so(capsys, tmp_path):
     code, err = run(capsys, "campaign", path, "--samples", "3", "--jobs", "1", "--seed", "1",
                     "--out", tmp_path / "t.zarr", "--no-progress")
     assert code == 0 and "breakaways" not in err and "is the same" not in err, err
+
+
+@pytest.mark.parametrize("argv", [["campaign", "c.toml", "--seed", "1.5", "--samples", "2", "--out", "x"],
+                                  ["simulate"], ["bogus"], ["report", "--campaign", "s"]])
+def test_usage_errors_are_one_line(capsys, argv):
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("stickslip") and "error: " in err and "--help)" in err, err
+
+
+def test_diagnose_says_the_records_top_speed_is_used_where_the_configs_differs(capsys, tmp_path):
+    config = tmp_path / "fast.toml"
+    config.write_text("[operation]\ntop_speed = 20.0\n")
+    short = tmp_path / "short.csv"
+    with open(RECORD) as f:
+        short.write_text("".join(f.readlines()[:2501]))  # 50 s: too few cycles, refused after
+    code, err = run(capsys, "diagnose", short, "--config", config, "--json", tmp_path / "d.json")
+    assert code == 2, err
+    assert "warning: the record's top speed 12.57 rad/s differs from the config's 20 rad/s by " \
+           "more than 5 %; the simulations use the record's" in err, err
+    assert "complete stick-slip cycles; diagnose needs at least 6" in err, err

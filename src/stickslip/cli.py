@@ -461,6 +461,8 @@ def cmd_diagnose(args) -> None:
     from stickslip.diagnose.target import TRANSIENT as DIAGNOSIS_TRANSIENT
 
     config = _drive_from_record(config, args, record, DIAGNOSIS_TRANSIENT)
+    if args.top_speed is None:
+        _warn_if_top_speeds_differ(record, config, None, "diagnose")
     _guard_outputs(args, [("--json", args.json), ("--report/", args.report)], DIAGNOSE_FILES)
     diagnosis = Diagnosis(config, baseline=args.baseline, top_speed=args.top_speed).fit(record)
     summary = diagnosis.summary()
@@ -516,8 +518,9 @@ def _calibrate_arguments(args) -> tuple:
     return structure, rounds_kept
 
 
-def _warn_if_top_speeds_differ(record, config, given) -> None:
-    """calibrate's simulations run at the config's top speed: said where the record's differs."""
+def _warn_if_top_speeds_differ(record, config, given, verb: str = "calibrate") -> None:
+    """calibrate's simulations run at the config's top speed, diagnose's at the record's: said
+    where the two differ."""
     from stickslip.cycles.segmentation import reference_speed
 
     try:
@@ -527,10 +530,12 @@ def _warn_if_top_speeds_differ(record, config, given) -> None:
             raise
         measured = given  # the record's own is not > 0; the one given is used
     omega = config.operation.top_speed
+    used = "the config's (set --top-speed or [operation] top_speed)" if verb == "calibrate" else \
+        "the record's (or --top-speed); [operation] top_speed is not used"
     if abs(measured - omega) > 0.05 * omega:
-        print(f"stickslip calibrate: warning: the record's top speed {measured:.4g} rad/s differs "
-              f"from the config's {omega:.4g} rad/s by more than 5 %; the simulations use the "
-              "config's (set --top-speed or [operation] top_speed)", file=sys.stderr)
+        print(f"stickslip {verb}: warning: the record's top speed {measured:.4g} rad/s differs "
+              f"from the config's {omega:.4g} rad/s by more than 5 %; the simulations use {used}",
+              file=sys.stderr)
 
 
 def cmd_calibrate(args) -> None:
@@ -696,8 +701,15 @@ def _record_options(p, option: bool = False) -> None:
                    help="slip again above this fraction of Omega (default 0.25)")
 
 
+class _OneLineErrors(argparse.ArgumentParser):
+    """Usage errors on one line (the usage block stays behind --help), exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="stickslip", description=__doc__)
+    parser = _OneLineErrors(prog="stickslip", description=__doc__)
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = parser.add_subparsers(dest="verb", required=True, metavar="VERB")
 
