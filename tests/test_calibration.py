@@ -475,3 +475,35 @@ def test_calibrate_says_when_its_rounds_did_not_settle_and_what_its_own_record_f
                                      "a0": {"lower": 2000.0, "upper": 9000.0, "law": "uniform"}}})
     err = capsys.readouterr().err
     assert "torque_std's posterior reaches its prior's bound 0.01" in err and "a0" not in err
+
+
+def test_rayleigh_damping_sets_every_modes_ratio_in_the_runs_and_in_model_toml():
+    from stickslip.config.parse import parse_config
+    from stickslip.config.write import replace
+    from stickslip.errors import StickslipError
+    from stickslip.identify.calibration_result import structure_at
+    from stickslip.model.random_structure import rayleigh_ratios, scaled_batch
+
+    assert rayleigh_ratios(2.0, 0.04, 0.01) == pytest.approx(0.04 / 4 + 0.01)  # alpha/2w + beta w/2
+    assert rayleigh_ratios(1e4, 0.0, 1.0) == 0.95  # held below critical
+    config = parse_config("[model]\nmodes = 12\n")
+    alpha, beta = 0.02, 3e-3
+    batch = scaled_batch(config.modal_model(), np.array([1.2]), np.array([1.0]),
+                         rayleigh=(np.array([alpha]), np.array([beta])))
+    omega = batch.omega[0]
+    np.testing.assert_allclose(batch.damping_ratio[0], alpha / (2 * omega) + beta * omega / 2,
+                               rtol=1e-12)
+    values = {"stiffness_scale": 1.2, "rayleigh_alpha": alpha, "rayleigh_beta": beta}
+    written = structure_at(config, values)["model"]["damping_ratios"]
+    assert len(written) == 12  # every retained mode's ratio, not the config's rule
+    again = replace(config, **structure_at(config, values)).modal_model()  # MODEL.toml's string
+    np.testing.assert_allclose(again.damping_ratio, batch.damping_ratio[0], rtol=1e-12)
+    np.testing.assert_allclose(again.omega, omega, rtol=1e-10)
+    bit = {k: getattr(config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
+    w1 = float(config.modal_model().omega[0])
+    prior = default_prior("hysteretic", bit, structure=("rayleigh",), omega_1=w1)
+    i, j = prior.names.index("rayleigh_alpha"), prior.names.index("rayleigh_beta")
+    # each part gives the first mode 1e-4 to 0.05 of critical damping at its bounds
+    assert prior.lower[i] / (2 * w1) == pytest.approx(1e-4) and prior.upper[j] * w1 / 2 == pytest.approx(0.05)
+    with pytest.raises(StickslipError, match="structure must name one of them"):
+        Calibration(config, structure=("damping", "rayleigh"))._check()

@@ -5,6 +5,9 @@
   (OD 0.2032, ID 0.0714 m), at 100 rpm.
 - ``w2km``: a 2.0 km well, 1800 m of 4 1/2" drill pipe (OD 0.1143, ID 0.0972 m) and 200 m of
   6 1/4" collars (OD 0.1588, ID 0.0714 m), at 80 rpm.
+- ``w4km``: a 4.2 km well, 3900 m of 5" drill pipe (OD 0.127, ID 0.1086 m) and 300 m of
+  6 1/2" collars (OD 0.1651, ID 0.0714 m), at 60 rpm (added at stop 29: a third well, slower
+  and longer, that no choice was made on).
 
 Steel: rho 7850 kg/m^3, G 80 GPa (the project's field case uses 7800 and 85.3 GPa).
 """
@@ -20,10 +23,14 @@ WELLS = {
     "w2km": Well("w2km", (("drill pipe", 1800.0, 0.1143, 0.0972),
                           ("collars", 200.0, 0.1588, 0.0714)),
                  top_speed=80 * 2 * math.pi / 60, density=7850.0, shear_modulus=80.0e9),
+    "w4km": Well("w4km", (("drill pipe", 3900.0, 0.127, 0.1086),
+                          ("collars", 300.0, 0.1651, 0.0714)),
+                 top_speed=60 * 2 * math.pi / 60, density=7850.0, shear_modulus=80.0e9),
 }
 
 # base truths near (not at) the seed's values; run_chain.py perturbs them per truth seed
 TRUTH_BASE = {
     "w3km": Law(a0=5200.0, a1=8000.0, a2=3.6, a3=4.5, g1=1.5, g2=3.2e-3),
     "w2km": Law(a0=4300.0, a1=8000.0, a2=4.5, a3=3.4, g1=1.2, g2=2.8e-3),
+    "w4km": Law(a0=5000.0, a1=8000.0, a2=4.0, a3=4.0, g1=1.5, g2=3.0e-3),
 }

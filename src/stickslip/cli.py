@@ -621,7 +621,9 @@ def _calibration_warnings(summary: dict) -> None:
               + ". MODEL.toml carries the gaps as "
               "[discrepancy], so that report's bands for new records hold them; the model's own "
               "bands will not (stickslip diagnose names catalogued effects; --structure "
-              "calibrates the string's stiffness, inertia or damping)", file=sys.stderr)
+              "calibrates the string's stiffness, inertia or damping, --structure rayleigh every "
+              "mode's damping, which sets the period, the stick fraction and the torque range on "
+              "long strings)", file=sys.stderr)
 
 
 CHANCE_PERCENTILES = (0.5, 99.5)  # one indicator outside its band, but within these: maybe chance
@@ -786,8 +788,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--structure", default="",
                    help="structural unknowns calibrated with the law, comma-separated: stiffness "
                         "(a scale on every shear modulus), inertia (on every density and the bit "
-                        "inertia), damping (the first elastic mode's ratio), drive_gain (a PI "
-                        "top drive's kp); for a well or rig whose "
+                        "inertia), damping (the first elastic mode's ratio), rayleigh (every "
+                        "mode's ratio from a mass- and a stiffness-proportional damping, alpha and "
+                        "beta), drive_gain (a PI top drive's kp); for a well or rig whose "
                         "geometry is not known exactly (docs/calibration.md)")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)

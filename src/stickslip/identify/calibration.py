@@ -134,10 +134,19 @@ EFFECT_PRIOR_FACTOR = 2.0  # effect parameters: log-uniform on [v/2, 2v] (static
 # structural unknowns (``Calibration(structure=...)``): log-uniform scales of the config's
 # stiffness and inertia, the first elastic mode's damping ratio and a PI drive's kp within a
 # factor of the config's
-STRUCTURE = {"stiffness": "stiffness_scale", "inertia": "inertia_scale", "damping": "damping_ratio_1",
-             "drive_gain": "drive_kp"}
+STRUCTURE = {"stiffness": ("stiffness_scale",), "inertia": ("inertia_scale",),
+             "damping": ("damping_ratio_1",), "drive_gain": ("drive_kp",),
+             "rayleigh": ("rayleigh_alpha", "rayleigh_beta")}
 STRUCTURE_SCALE = 4.0
 STRUCTURE_DAMPING_FACTOR = 4.0
+# Rayleigh damping (every mode's ratio alpha / (2 omega) + beta omega / 2): alpha and beta
+# log-uniform, each part giving the first elastic mode a ratio from next to nothing to 5 %
+RAYLEIGH_PART_RATIO = (1e-4, 0.05)
+
+
+def structure_names(structure) -> tuple:
+    """The calibrated parameters of the structural unknowns ``structure`` (kinds)."""
+    return tuple(name for kind in structure for name in STRUCTURE[kind])
 
 
 def config_effects(config) -> dict:
@@ -149,7 +158,8 @@ def config_effects(config) -> dict:
 
 
 def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict | None = None,
-                  structure: tuple = (), damping_1: float = 0.005, kp: float = 1.0) -> Prior:
+                  structure: tuple = (), damping_1: float = 0.005, kp: float = 1.0,
+                  omega_1: float = 1.0) -> Prior:
     """The documented prior: ``a0, a2, a3`` log-uniform within a factor (``PRIOR_FACTORS``) of
     the config's values, ``g1g2`` uniform on ``[0, 2 g1 g2]``, the fluctuation as in
     ``FLUCTUATION_PRIOR``; each box widened to hold a starting estimate ``start`` within a
@@ -177,7 +187,13 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
         else:
             lower.append(v / f), upper.append(v * f)
     for kind in structure:
-        names.append(STRUCTURE[kind]), log.append(True)
+        if kind == "rayleigh":  # alpha / (2 omega_1) and beta omega_1 / 2 in RAYLEIGH_PART_RATIO
+            lo, hi = RAYLEIGH_PART_RATIO
+            names.extend(STRUCTURE[kind]), log.extend([True, True])
+            lower.extend([2 * lo * omega_1, 2 * lo / omega_1])
+            upper.extend([2 * hi * omega_1, 2 * hi / omega_1])
+            continue
+        names.append(STRUCTURE[kind][0]), log.append(True)
         f = STRUCTURE_DAMPING_FACTOR if kind == "damping" else STRUCTURE_SCALE
         v = {"damping": damping_1, "drive_gain": kp}.get(kind, 1.0)
         lower.append(v / f), upper.append(min(v * f, 0.5) if kind == "damping" else v * f)
@@ -192,6 +208,12 @@ def default_prior(law: str, bit: dict, start: dict | None = None, effects: dict 
         lower[i] = min(lower[i], v / 1.5) if log[i] else min(lower[i], max(0.0, v - 0.5 * abs(v)))
         upper[i] = max(upper[i], v * 1.5)
     return Prior(tuple(names), lower, upper, np.array(log))
+
+
+def _first_omega(config) -> float:
+    """The first elastic mode's circular frequency, rad/s (Rayleigh damping's scale)."""
+    omega = config.modal_model().omega
+    return float(omega[omega > 0][0])
 
 
 def _branch_centre(bit: dict, start: dict | None) -> dict:
@@ -431,7 +453,7 @@ def _seen_by_sensors(speed, torque, setup: SimulationSetup, sensor, rngs):
 def _structure_batch(model, values: dict, n: int, drive=None):
     """Per-row modes for calibrated structural unknowns (None without any; a PI drive's gain
     alone needs none): the free-top modes under a PI ``drive``."""
-    if not any(name in values for name in STRUCTURE.values() if name != "drive_kp"):
+    if not any(name in values for name in structure_names(STRUCTURE) if name != "drive_kp"):
         return None
     from stickslip.model.random_structure import scaled_batch
 
@@ -439,7 +461,9 @@ def _structure_batch(model, values: dict, n: int, drive=None):
         model = model.with_top_inertia(drive.inertia)
     one = np.ones(n)
     return scaled_batch(model, values.get("stiffness_scale", one), values.get("inertia_scale", one),
-                        values.get("damping_ratio_1"))
+                        values.get("damping_ratio_1"),
+                        (values["rayleigh_alpha"], values["rayleigh_beta"]) if "rayleigh_alpha" in values
+                        else None)
 
 
 # ------------------------------------------------------------------------- emulator
@@ -729,6 +753,8 @@ class Calibration:
               "be an integer >= 0")
         unknown = [k for k in self.structure if k not in STRUCTURE]
         check(not unknown, "structure", ",".join(unknown), f"name only {', '.join(STRUCTURE)}")
+        check(not {"damping", "rayleigh"} <= set(self.structure), "structure", "damping,rayleigh",
+              "name one of them (both set the first mode's ratio)")
         check("drive_gain" not in self.structure or self.config.top_drive.model == "pi",
               "structure", "drive_gain", "name drive_gain only with [top_drive] model = \"pi\" "
               f"(its kp; the config's drive is {self.config.top_drive.model!r})")
@@ -769,7 +795,7 @@ class Calibration:
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}
         names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
             tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + \
-            tuple(STRUCTURE[k] for k in self.structure)
+            structure_names(self.structure)
         from stickslip.config.write import write_config
 
         # the simulations re-read the text away from the config's folder: a measured drive's
@@ -802,8 +828,12 @@ class Calibration:
         start = {k: p[k] for k in ("a0", "a2", "a3")}
         start.update(config_effects(self.config))  # effects start at the config's values
         for kind in self.structure:  # the structure at the config's
-            start[STRUCTURE[kind]] = {"damping": float(self.config.modal_model().damping_ratio[0]),
-                                      "drive_gain": float(self.config.top_drive.kp)}.get(kind, 1.0)
+            if kind == "rayleigh":  # half of the first mode's ratio from each part
+                xi, omega_1 = float(self.config.modal_model().damping_ratio[0]), _first_omega(self.config)
+                start.update(rayleigh_alpha=xi * omega_1, rayleigh_beta=xi / omega_1)
+                continue
+            start[STRUCTURE[kind][0]] = {"damping": float(self.config.modal_model().damping_ratio[0]),
+                                         "drive_gain": float(self.config.top_drive.kp)}.get(kind, 1.0)
         if law == "hysteretic":
             start["g1g2"] = p["g1g2"] if "g1g2" in p else p["g1"] * p["g2"]
         try:
@@ -828,7 +858,7 @@ class Calibration:
         bit = {k: getattr(self.config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
                               self.structure, float(self.config.modal_model().damping_ratio[0]),
-                              float(self.config.top_drive.kp))
+                              float(self.config.top_drive.kp), _first_omega(self.config))
         need = 3 * _features(np.zeros((1, len(prior.names)))).shape[1]
         check(self.simulations_per_round >= need, "simulations_per_round",
               self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "

@@ -185,7 +185,8 @@ def structure_at(config, values: dict) -> dict:
     """``drillstring`` and ``model`` settings of ``config`` with calibrated structural unknowns
     applied (``stiffness_scale`` on every shear modulus, ``inertia_scale`` on every density and
     the bit inertia and a PI drive's inertia, ``damping_ratio_1`` as the first elastic mode's
-    ratio, ``drive_kp`` as the PI drive's kp); {} without any."""
+    ratio, ``drive_kp`` as the PI drive's kp, ``rayleigh_alpha`` and ``rayleigh_beta`` as every
+    mode's ratio); {} without any."""
     import dataclasses
 
     out = {}
@@ -210,4 +211,21 @@ def structure_at(config, values: dict) -> dict:
             ratios = ratios * 2  # the rest keep the one value
         ratios[0] = float(values["damping_ratio_1"])
         out["model"] = {"damping_ratios": tuple(ratios)}
+    if "rayleigh_alpha" in values:  # every retained mode's ratio, written out
+        out["model"] = {"damping_ratios": _rayleigh_at(config, values, out)}
     return out
+
+
+def _rayleigh_at(config, values: dict, settings: dict) -> tuple:
+    """The retained elastic modes' Rayleigh ratios, at the frequencies of the string as
+    calibrated (its stiffness and inertia scales; a PI drive's free top) as its runs had them."""
+    from stickslip.config.write import replace
+    from stickslip.model.random_structure import rayleigh_ratios
+
+    model = replace(config, **{k: v for k, v in settings.items() if k != "top_drive"}).modal_model()
+    if config.top_drive.model == "pi":
+        model = model.with_top_inertia(settings.get("top_drive", {}).get("inertia",
+                                                                          config.top_drive.inertia))
+    omega = model.omega[model.omega > 0]
+    return tuple(float(r) for r in rayleigh_ratios(omega, values["rayleigh_alpha"],
+                                                   values["rayleigh_beta"]))

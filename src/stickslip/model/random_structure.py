@@ -111,13 +111,26 @@ class ModalBatch:
                    top_torque_bit=np.full(n, float(model.top_torque_bit)), **optional)
 
 
-def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> ModalBatch:
+MAX_DAMPING_RATIO = 0.95  # a Rayleigh ratio is held below critical ([model] needs < 1)
+
+
+def rayleigh_ratios(omega, alpha, beta):
+    """Rayleigh damping's modal ratios ``alpha / (2 omega) + beta omega / 2`` (``C = alpha M +
+    beta K``: a mass- and a stiffness-proportional part), held below critical damping."""
+    omega = np.asarray(omega, float)
+    with np.errstate(divide="ignore"):
+        ratio = 0.5 * np.asarray(alpha, float) / omega + 0.5 * np.asarray(beta, float) * omega
+    return np.minimum(ratio, MAX_DAMPING_RATIO)
+
+
+def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None, rayleigh=None) -> ModalBatch:
     """The modes of ``model`` with every stiffness scaled by ``stiffness`` and every inertia by
     ``inertia`` (arrays over realizations): ``omega sqrt(s_k / s_j)``, mass-normalised shapes
     ``phi / sqrt(s_j)``, participations ``sqrt(s_j) Gamma``; ``damping_1`` replaces the first
     elastic mode's damping ratio. Exact for a uniform scaling of G (and of the densities and the
     bit inertia, and a free top's drive inertia), the equivalent stiffness and inertia a
-    calibration identifies."""
+    calibration identifies. ``rayleigh`` = (alpha, beta), arrays over realizations, replaces
+    every elastic mode's ratio by :func:`rayleigh_ratios` at its scaled frequency."""
     s_k, s_j = (np.asarray(v, float)[:, None] for v in (stiffness, inertia))
     n = s_k.shape[0]
     base = ModalBatch.repeat(model, n)
@@ -126,6 +139,9 @@ def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None) -> Modal
         ratio[:, int(np.argmax(model.omega > 0))] = np.asarray(damping_1, float)
     omega = base.omega * np.sqrt(s_k / s_j)
     elastic = base.omega > 0  # a rigid rotation's top-torque row is 0
+    if rayleigh is not None:
+        alpha, beta = (np.asarray(v, float)[:, None] for v in rayleigh)
+        ratio = np.where(elastic, rayleigh_ratios(np.where(elastic, omega, 1.0), alpha, beta), ratio)
     with np.errstate(divide="ignore", invalid="ignore"):
         participation = np.where(elastic, -base.top_torque_row / (base.omega * base.omega), 0.0) * np.sqrt(s_j)
     row = -participation * omega * omega
