@@ -507,3 +507,47 @@ def test_rayleigh_damping_sets_every_modes_ratio_in_the_runs_and_in_model_toml()
     assert prior.lower[i] / (2 * w1) == pytest.approx(1e-4) and prior.upper[j] * w1 / 2 == pytest.approx(0.05)
     with pytest.raises(StickslipError, match="structure must name one of them"):
         Calibration(config, structure=("damping", "rayleigh"))._check()
+
+
+def test_a_calibrated_strings_campaign_draws_each_realizations_structure(tmp_path):
+    """MODEL.toml holds the posterior medians of the string; each realization scales it by its
+    own draw over those medians (the posterior predictive), not the medians for all."""
+    import pandas as pd
+    import xarray as xr
+
+    from stickslip.campaign.runner import Campaign
+
+    law = {"a0": 4705.8, "a1": 8105.7, "a2": 4.02, "a3": 4.0, "g1": 1.95, "g2": 3e-3,
+           "torque_std": 1e-4, "torque_correlation_time": 0.5}
+    table = pd.DataFrame([{**law, "stiffness_scale": s, "rayleigh_alpha": 0.02, "rayleigh_beta": b}
+                          for s, b in ((1.0, 2e-3), (2.0, 2e-3), (2.0, 2e-3))])
+    table.to_csv(tmp_path / "m.posterior.csv", index=False)
+    text = ("[simulation]\nduration = 40.0\n[uncertainty.posterior]\nsamples = \"m.posterior.csv\"\n")
+    (tmp_path / "m.toml").write_text(text)
+    config = load_config(tmp_path / "m.toml")
+    Campaign(config, tmp_path / "p.zarr", samples=12, seed=3, n_jobs=1, progress=False).run()
+    with xr.open_zarr(tmp_path / "p.zarr") as ds:
+        period = ds.period.values
+    # the median row (2.0) runs the config's string; the row at 1.0 one half as stiff: its
+    # stick-slip period is longer (sqrt(2) on the string's first mode, more with the law)
+    groups = np.unique(np.round(period, 1))
+    assert groups.size == 2 and groups[1] / groups[0] > 1.2, period
+    with pytest.raises(StickslipError, match=r"columns rayleigh_alpha and rayleigh_beta come together"):
+        PosteriorBitModel("hysteretic", table.drop(columns="rayleigh_beta"), "s.csv")
+    bad = table.copy()
+    bad.loc[1, "stiffness_scale"] = -1.0
+    with pytest.raises(StickslipError, match=r"s.csv: column stiffness_scale, data row 2: -1 must be > 0"):
+        PosteriorBitModel("hysteretic", bad, "s.csv")
+    (tmp_path / "both.toml").write_text(text + "[uncertainty.shear_modulus]\nfield = \"lognormal\"\ndispersion = 0.05\n"
+                                        "correlation_length = 500.0\n")
+    with pytest.raises(StickslipError, match=r"samples draw the string \(stiffness_scale, "
+                                             r"rayleigh_alpha, rayleigh_beta\); remove"):
+        Campaign(load_config(tmp_path / "both.toml"), tmp_path / "q.zarr", samples=2, seed=3,
+                 n_jobs=1, progress=False).run()
+
+
+def test_the_posterior_structure_columns_are_the_calibrations_structural_parameters():
+    from stickslip.identify.calibration import STRUCTURE, structure_names
+    from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS
+
+    assert set(structure_names(STRUCTURE)) - {"drive_kp"} == set(POSTERIOR_STRUCTURE_COLUMNS)

@@ -80,6 +80,20 @@ def stochastic_model(config: Config) -> StochasticBitModel:
     return StochasticBitModel(law=config.bit.law, parameters=parameters, fluctuation=fluctuation)
 
 
+def posterior_structure(config: Config, stochastic) -> tuple:
+    """The structural columns of a posterior table that each realization draws (a PI drive's
+    string keeps the medians its MODEL.toml holds: its free top's modes are not rescaled per
+    realization); refused beside a structural [uncertainty] table, which draws the string too."""
+    columns = getattr(stochastic, "structure_columns", ())
+    if not columns or config.top_drive.model == "pi":
+        return ()
+    if structural.structure_for(config.text, config.source) is not None:
+        raise StickslipError(f"{config.source}: [uncertainty.posterior]'s samples draw the "
+                             f"string ({', '.join(columns)}); remove the structural [uncertainty] "
+                             "tables, or those columns")
+    return columns
+
+
 def realization_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
 
@@ -89,6 +103,7 @@ def prepared_config(config_text: str, source: str):
     config = parse_config(config_text, source)
     model = config.modal_model()
     stochastic = stochastic_model(config)
+    posterior_structure(config, stochastic)  # its refusal before any realization
     sim = config.simulation
     n_time = int(math.floor(sim.duration * sim.output_rate + 1e-9)) + 1
     expansion = (stochastic.fluctuation.expansion(n_time, sim.output_rate)
@@ -108,6 +123,7 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     n = stop - start
     params = {k: np.empty(n) for k in PARAMETER_NAMES}
     drawn_effects = {k: np.empty(n) for k in effect_columns}
+    drawn_structure = {k: np.empty(n) for k in posterior_structure(config, stochastic)}
     factors = np.ones((n, n_time)) if stochastic.fluctuation is not None else None
     for j in range(n):
         rng = realization_rng(seed, start + j)
@@ -116,6 +132,8 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
             params[k][j] = drawn[k][0]
         for k in effect_columns:
             drawn_effects[k][j] = drawn[k][0]
+        for k in drawn_structure:
+            drawn_structure[k][j] = drawn[k][0]
         if factors is not None:
             factors[j] = stochastic.sample_fluctuation(1, n_time, sim.output_rate, rng, expansion,
                                                        parameters=drawn)[0]
@@ -125,6 +143,10 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     effects = config.solver_effects(drawn_effects)
     structure = structural.draw(structural.structure_for(config_text, source), seed, start, stop)
     modal_batch = None if structure is None else structure["batch"]
+    if drawn_structure:  # a calibrated string: each realization its posterior draw's
+        from stickslip.model.random_structure import calibrated_batch
+
+        modal_batch = calibrated_batch(model, drawn_structure, n, stochastic.structure_reference)
 
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
     status = np.full(n, Status.FAILED, dtype=np.int8)

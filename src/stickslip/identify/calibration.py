@@ -453,17 +453,13 @@ def _seen_by_sensors(speed, torque, setup: SimulationSetup, sensor, rngs):
 def _structure_batch(model, values: dict, n: int, drive=None):
     """Per-row modes for calibrated structural unknowns (None without any; a PI drive's gain
     alone needs none): the free-top modes under a PI ``drive``."""
-    if not any(name in values for name in structure_names(STRUCTURE) if name != "drive_kp"):
-        return None
-    from stickslip.model.random_structure import scaled_batch
+    from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS, calibrated_batch
 
+    if not any(name in values for name in POSTERIOR_STRUCTURE_COLUMNS):
+        return None
     if drive is not None and drive.model == "pi":
         model = model.with_top_inertia(drive.inertia)
-    one = np.ones(n)
-    return scaled_batch(model, values.get("stiffness_scale", one), values.get("inertia_scale", one),
-                        values.get("damping_ratio_1"),
-                        (values["rayleigh_alpha"], values["rayleigh_beta"]) if "rayleigh_alpha" in values
-                        else None)
+    return calibrated_batch(model, values, n)
 
 
 # ------------------------------------------------------------------------- emulator

@@ -152,6 +152,30 @@ def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None, rayleigh
                       phi_top=None if phi_top is None else phi_top / np.sqrt(s_j))
 
 
+# structural unknowns a calibration leaves in its posterior draws (a PI drive's kp aside)
+POSTERIOR_STRUCTURE_COLUMNS = ("stiffness_scale", "inertia_scale", "damping_ratio_1",
+                               "rayleigh_alpha", "rayleigh_beta")
+
+
+def calibrated_batch(model: ModalModel, values: dict, n: int, reference: dict | None = None):
+    """Per-row modes for calibrated structural unknowns ``values`` (arrays over rows, any of
+    :data:`POSTERIOR_STRUCTURE_COLUMNS`), None without any. ``reference`` holds the scales
+    ``model`` has already (a MODEL.toml's medians): its rows are scaled by value / reference;
+    ratios are absolute."""
+    if not any(name in values for name in POSTERIOR_STRUCTURE_COLUMNS):
+        return None
+    reference = reference or {}
+    one = np.ones(n)
+
+    def scale(name):
+        return np.asarray(values.get(name, one), float) / float(reference.get(name, 1.0))
+
+    rayleigh = ((values["rayleigh_alpha"], values["rayleigh_beta"]) if "rayleigh_alpha" in values
+                else None)
+    return scaled_batch(model, scale("stiffness_scale"), scale("inertia_scale"),
+                        values.get("damping_ratio_1"), rayleigh)
+
+
 # -- the reduction ---------------------------------------------------------------------------
 
 def _bands(h, density, shear_modulus, polar_moment, tip_inertia=0.0):

@@ -128,6 +128,22 @@ class PosteriorBitModel:
             needed = needed + effects
             if not np.all(np.isfinite(values)):
                 raise StickslipError(f"{source}: effect columns must hold finite numbers")
+        from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS
+
+        structure = tuple(c for c in POSTERIOR_STRUCTURE_COLUMNS if c in samples.columns)
+        if ("rayleigh_alpha" in structure) != ("rayleigh_beta" in structure):
+            raise StickslipError(f"{source}: columns rayleigh_alpha and rayleigh_beta come "
+                                 "together (Rayleigh damping has both); the table has one")
+        if structure:
+            drawn = _numbers(samples, structure, source)
+            for name in structure:
+                _check_rule(drawn, structure, name, lambda v: v > 0, "be > 0", source)
+            values = np.column_stack([values, drawn])
+            needed = needed + structure
+        self.structure_columns = structure
+        # the scales a MODEL.toml's [drillstring] holds already: its draws' medians
+        self.structure_reference = {c: float(np.median(values[:, needed.index(c)]))
+                                    for c in structure}
         self.effect_columns = effects
         self.law = law
         self.columns = needed
