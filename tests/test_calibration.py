@@ -551,3 +551,43 @@ def test_the_posterior_structure_columns_are_the_calibrations_structural_paramet
     from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS
 
     assert set(structure_names(STRUCTURE)) - {"drive_kp"} == set(POSTERIOR_STRUCTURE_COLUMNS)
+
+
+def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_keeps_the_better(
+        monkeypatch, tmp_path, capsys):
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    from stickslip import cli
+
+    def fake(consistent, structure):
+        rows = [{"indicator": f"i{k}", "verdict": "consistent" if k < consistent else "below",
+                 "percentile": 50.0 if k < consistent else 0.0} for k in range(10)]
+        return SimpleNamespace(summary=lambda: {"predictive_check": rows}, structure=structure,
+                               forget_checkpoint=lambda: None)
+
+    fits = []
+
+    def fit(config, args, record, structure, rounds_kept):
+        fits.append((structure, Path(rounds_kept).name))
+        return fake(outcome[structure], structure)
+
+    monkeypatch.setattr(cli, "_fit", fit)
+    args = SimpleNamespace(structure="")
+    first = fake(6, ())
+    assert cli._lacks_something(first.summary())
+    assert cli._lacks_something(fake(9, ()).summary())  # one miss at percentile 0: beyond chance
+    one_by_chance = fake(9, ()).summary()
+    one_by_chance["predictive_check"][9]["percentile"] = 98.0
+    assert not cli._lacks_something(one_by_chance)
+    for outcome, kept in (({("rayleigh",): 9}, "rayleigh"), ({("rayleigh",): 6}, "config")):
+        keep, retry, both = cli._fit_again_with_rayleigh(first, None, args, None,
+                                                         tmp_path / "m.rounds.npz")
+        assert retry == {"structure": ["rayleigh"], "consistent_config_damping": "6 of 10",
+                         "consistent_rayleigh": f"{outcome[('rayleigh',)]} of 10", "kept": kept}
+        assert (keep.structure == ("rayleigh",)) == (kept == "rayleigh") and both[0] is first
+    assert fits == [(("rayleigh",), "m.rounds.rayleigh.npz")] * 2  # its own rounds file
+    err = capsys.readouterr().err
+    assert "holds 6 of 10 of its own record's indicators: calibrating again" in err
+    assert "it holds 9 of 10: kept the Rayleigh damping" in err
+    assert "it holds 6 of 10: kept the config's damping" in err

@@ -498,6 +498,7 @@ def _calibrate_arguments(args) -> tuple:
     rounds_kept = Path(args.out).with_name(Path(args.out).stem + ".rounds.npz")
     _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
                           ("--out (its finished rounds)", str(rounds_kept)),
+                          ("--out (its finished rounds)", str(_rayleigh_rounds(rounds_kept))),
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES)
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
@@ -507,6 +508,8 @@ def _calibrate_arguments(args) -> tuple:
     check(args.simulations_per_round <= MAX_SIMULATIONS_PER_ROUND, "--simulations-per-round",
           args.simulations_per_round, f"be <= {MAX_SIMULATIONS_PER_ROUND:g}")
     structure = tuple(k.strip() for k in args.structure.split(",") if k.strip())
+    if structure == ("none",):  # the config's structure, and no second calibration either
+        structure = ()
     twice = sorted({k for k in structure if structure.count(k) > 1})
     if twice:
         raise StickslipError(f"--structure {args.structure}: names {', '.join(twice)} more than "
@@ -557,11 +560,46 @@ def cmd_calibrate(args) -> None:
               file=sys.stderr)
     _warn_if_top_speeds_differ(record, config, args.top_speed)
     _check_time_grid(config, grid=False)  # its runs take the record's length and rate
+    _note_modes(config, "calibrate")
+    cal = _fit(config, args, record, structure, rounds_kept)
+    retry, fits = None, (cal,)
+    if not structure and args.structure.strip() != "none" and _lacks_something(cal.summary()):
+        cal, retry, fits = _fit_again_with_rayleigh(cal, config, args, record, rounds_kept)
+    model, samples = cal.write_model(args.out)
+    summary = {**cal.summary(), "record": str(args.record), "model": str(model),
+               "posterior_samples": str(samples)}
+    if retry is not None:
+        summary["damping_retry"] = retry
+    _write_json(args.json, summary)
+    if args.posterior:
+        _to_netcdf(cal.posterior_dataset(), args.posterior)
+    if args.report:
+        from stickslip.identify.calibration_report import write_report
+
+        write_report(cal, record, args.report)
+    for fit in fits:  # every output written: the rounds are no longer needed
+        fit.forget_checkpoint()
+    _calibration_warnings(summary)
+    shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
+                      for k, v in summary["posterior"].items())
+    print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "
+          f"consistent; {summary['simulations']} simulations in {summary['wall_time_s']:.0f} s; "
+          f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
+
+
+def _rayleigh_rounds(rounds_kept: Path) -> Path:
+    """Where the second calibration (Rayleigh damping) keeps its finished rounds."""
+    return rounds_kept.with_name(rounds_kept.stem + ".rayleigh.npz")
+
+
+def _fit(config, args, record, structure, rounds_kept):
+    """One calibration of ``record``, its finished rounds kept in ``rounds_kept``."""
+    from stickslip.identify.calibration import Calibration
+
     cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
                       simulations_per_round=args.simulations_per_round,
                       max_rounds=args.max_rounds, progress=not args.quiet,
                       structure=structure, checkpoint=rounds_kept)
-    _note_modes(config, "calibrate")
     try:
         cal.fit(record)
     except StickslipError as err:  # Calibration names its argument; the command line, its flag
@@ -573,23 +611,40 @@ def cmd_calibrate(args) -> None:
             print(f"stickslip calibrate: the finished rounds are kept in {rounds_kept}; the same "
                   "command resumes from them", file=sys.stderr)
         raise
-    model, samples = cal.write_model(args.out)
-    summary = {**cal.summary(), "record": str(args.record), "model": str(model),
-               "posterior_samples": str(samples)}
-    _write_json(args.json, summary)
-    if args.posterior:
-        _to_netcdf(cal.posterior_dataset(), args.posterior)
-    if args.report:
-        from stickslip.identify.calibration_report import write_report
+    return cal
 
-        write_report(cal, record, args.report)
-    cal.forget_checkpoint()  # every output written: the rounds are no longer needed
-    _calibration_warnings(summary)
-    shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
-                      for k, v in summary["posterior"].items())
-    print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "
-          f"consistent; {summary['simulations']} simulations in {summary['wall_time_s']:.0f} s; "
-          f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
+
+def _consistent(summary: dict) -> int:
+    return sum(row.get("verdict") == "consistent" for row in summary.get("predictive_check", []))
+
+
+def _lacks_something(summary: dict) -> bool:
+    """Whether the model misses its own record beyond chance (the misfit warning's rule)."""
+    missed = [row for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
+    chance = len(missed) == 1 and CHANCE_PERCENTILES[0] <= missed[0]["percentile"] <= CHANCE_PERCENTILES[1]
+    return bool(missed) and not chance
+
+
+def _fit_again_with_rayleigh(first, config, args, record, rounds_kept):
+    """Where the config's damping rule leaves the model short of its own record: calibrate
+    again with every mode's damping unknown (Rayleigh) and keep the model that holds more of
+    the record's indicators (the first on a tie). Returns (the kept calibration, what the JSON
+    says, both calibrations)."""
+    before = _consistent(first.summary())
+    n = len(first.summary().get("predictive_check", []))
+    print(f"stickslip calibrate: note: with the config's damping ratios the model holds {before} "
+          f"of {n} of its own record's indicators: calibrating again with every mode's damping "
+          "unknown (--structure rayleigh; --structure none keeps the config's)", file=sys.stderr)
+    second = _fit(config, args, record, ("rayleigh",),
+                  _rayleigh_rounds(rounds_kept))
+    after = _consistent(second.summary())
+    keep = second if after > before else first
+    print(f"stickslip calibrate: note: with Rayleigh damping it holds {after} of {n}: kept "
+          + ("the Rayleigh damping" if keep is second else "the config's damping"), file=sys.stderr)
+    retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}",
+             "consistent_rayleigh": f"{after} of {n}",
+             "kept": "rayleigh" if keep is second else "config"}
+    return keep, retry, (first, second)
 
 
 def _calibration_warnings(summary: dict) -> None:
@@ -611,7 +666,7 @@ def _calibration_warnings(summary: dict) -> None:
     outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})" for row in missed]
     if outside:
         adjusted = rounds[-1].get("variance_adjusted") or []
-        chance = len(missed) == 1 and CHANCE_PERCENTILES[0] <= missed[0]["percentile"] <= CHANCE_PERCENTILES[1]
+        chance = not _lacks_something(summary)
         print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
               f"{', '.join(outside)} in its 95 % predictive band"
               + (f" (summaries it could not reach: {', '.join(adjusted)})" if adjusted else "")
@@ -791,7 +846,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "inertia), damping (the first elastic mode's ratio), rayleigh (every "
                         "mode's ratio from a mass- and a stiffness-proportional damping, alpha and "
                         "beta), drive_gain (a PI top drive's kp); for a well or rig whose "
-                        "geometry is not known exactly (docs/calibration.md)")
+                        "geometry is not known exactly (docs/calibration.md). Without it, a model "
+                        "that misses its own record is calibrated again with rayleigh and the "
+                        "one that holds more of the record is kept; none: the config's structure "
+                        "only")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 
