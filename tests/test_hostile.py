@@ -565,3 +565,13 @@ def test_diagnose_says_the_records_top_speed_is_used_where_the_configs_differs(c
     assert "warning: the record's top speed 12.57 rad/s differs from the config's 20 rad/s by " \
            "more than 5 %; the simulations use the record's" in err, err
     assert "complete stick-slip cycles; diagnose needs at least 6" in err, err
+
+
+def test_a_record_not_separated_by_commas_says_so(capsys, tmp_path):
+    path = tmp_path / "semicolon.csv"
+    with open(RECORD) as f:
+        path.write_text("".join(line.replace(",", ";") for line in f.readlines()[:200]))
+    err = refused(capsys, "missing column 'time' (the header is one column: a record's columns "
+                  "are separated by commas); columns: time;bit_speed", "identify", path,
+                  "--json", tmp_path / "i.json")
+    assert str(path) in err

@@ -369,6 +369,8 @@ def _columns(path, mapping) -> dict:
         if source not in raw:
             if name in REQUIRED:
                 hint = f" (map it with --map {name}=COLUMN)" if raw else ""
+                if len(raw) == 1 and any(sep in next(iter(raw)) for sep in ";\t|"):
+                    hint = " (the header is one column: a record's columns are separated by commas)"
                 raise RecordError(f"{path}: missing column {source!r}{hint}; columns: "
                                   + ", ".join(sorted(raw)))
             continue
