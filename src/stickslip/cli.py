@@ -133,17 +133,10 @@ def _note_modes(config, verb: str) -> None:
         print(f"stickslip {verb}: note: {config.source}: {text}", file=sys.stderr)
 
 
-def _in_config(config, err: StickslipError) -> StickslipError:
-    """The time grid's or stability limit's error, naming the config and its table."""
-    text = str(err)
-    table = "" if text.startswith("[") else "[model] " if text.startswith("damping_ratios") \
-        else "[simulation] "
-    return StickslipError(f"{config.source}: {table}{text}")
-
-
 def _check_time_grid(config, grid: bool = True) -> None:
     """Refuse the config's dt (and, with ``grid``, its duration and output_rate) before a verb's
     long work starts, with the config's name (``simulate``'s own errors, said up front)."""
+    from stickslip.config.parse import in_config
     from stickslip.solver.scheme import check_time_step, step_counts
 
     sim = config.simulation
@@ -152,7 +145,7 @@ def _check_time_grid(config, grid: bool = True) -> None:
             step_counts(sim.duration, sim.dt, sim.output_rate)
         check_time_step(config.modal_model(), sim.dt)
     except StickslipError as err:
-        raise _in_config(config, err) from None
+        raise in_config(config, err) from None
 
 
 def cmd_simulate(args) -> None:
@@ -175,7 +168,9 @@ def cmd_simulate(args) -> None:
                       duration=duration, dt=dt, output_rate=sim.output_rate,
                       config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
-        raise _in_config(config, err) from None
+        from stickslip.config.parse import in_config
+
+        raise in_config(config, err) from None
     out = Path(args.out)
     _to_netcdf(ds, out)
     w = ds.bit_speed.values
@@ -367,7 +362,6 @@ def cmd_campaign(args) -> None:
     from stickslip.config.parse import load_config
 
     config = load_config(args.config)
-    _check_time_grid(config)
     client = _dask_client(args.backend, args.jobs, args.scheduler)
     try:
         summary = Campaign(config, args.out, samples=args.samples, seed=args.seed,

@@ -169,8 +169,13 @@ class Campaign:
         from stickslip.solver.scheme import check_time_step, step_counts
 
         sim = self.config.simulation  # a dt no realization could run with: refused, not "failed"
-        step_counts(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
-        check_time_step(model, sim.dt)
+        try:
+            step_counts(sim.duration, sim.dt, sim.output_rate, min(self.batch_size, self.samples))
+            check_time_step(model, sim.dt)
+        except StickslipError as err:
+            from stickslip.config.parse import in_config
+
+            raise in_config(self.config, err) from None
         self.config.drive_covering(sim.duration, sim.output_rate)  # refused, not "failed"
         if not (self.store / MANIFEST).exists():
             check_room(self.store, self.samples, n_time)

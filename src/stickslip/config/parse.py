@@ -290,6 +290,15 @@ class Config:
             raise StickslipError(f"{self.source}: [model] {err}") from None
 
 
+def in_config(config, err: StickslipError) -> StickslipError:
+    """A time grid's or stability limit's error about ``config``'s values, naming the config
+    and the table they come from ([simulation], or [model] for the damping ratios)."""
+    text = str(err)
+    table = "" if text.startswith("[") else "[model] " if text.startswith("damping_ratios") \
+        else "[simulation] "
+    return StickslipError(f"{config.source}: {table}{text}")
+
+
 TABLES = {"model": ModelSettings, "operation": Operation, "bit": BitSettings,
           "simulation": SimulationSettings, "top_drive": TopDriveSettings, "sensor": SensorSettings}
 

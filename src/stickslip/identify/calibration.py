@@ -453,10 +453,8 @@ def _seen_by_sensors(speed, torque, setup: SimulationSetup, sensor, rngs):
 def _structure_batch(model, values: dict, n: int, drive=None):
     """Per-row modes for calibrated structural unknowns (None without any; a PI drive's gain
     alone needs none): the free-top modes under a PI ``drive``."""
-    from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS, calibrated_batch
+    from stickslip.model.random_structure import calibrated_batch
 
-    if not any(name in values for name in POSTERIOR_STRUCTURE_COLUMNS):
-        return None
     if drive is not None and drive.model == "pi":
         model = model.with_top_inertia(drive.inertia)
     return calibrated_batch(model, values, n)
