@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import xarray as xr
 
 from stickslip.cli import main
 from stickslip.config.parse import example_config_path
@@ -40,6 +41,7 @@ def refused(capsys, fragment, *argv):
     (["--duration", "1e9"], "duration 1e+09 s"),
     (["--dt", "0"], "--dt must be a finite number > 0 s, got 0"),
     (["--dt", "nan"], "--dt must be a finite number > 0 s, got nan"),
+    (["--dt", "0.019"], "got 0.019 s; reduce dt or the number of modes (dt from --dt, duration from "),
 ])
 def test_absurd_step_counts_and_time_steps_are_refused(capsys, tmp_path, extra, fragment):
     refused(capsys, fragment, "simulate", example_config_path(), "--out", tmp_path / "r.nc", *extra)
@@ -147,6 +149,43 @@ def test_an_output_equal_to_an_input_is_refused_and_the_input_kept(capsys, tmp_p
     before = (record.read_bytes(), config.read_bytes())
     refused(capsys, "an output never replaces an input", *argv)
     assert (record.read_bytes(), config.read_bytes()) == before
+
+
+@pytest.mark.parametrize("verb", ["identify", "simulate", "report"])
+def test_an_output_under_a_file_is_refused_before_any_work(capsys, tmp_path, monkeypatch, verb):
+    from stickslip.identify import least_squares
+
+    def no_fit(*args, **kwargs):  # the refusal must come before the work
+        raise AssertionError("the fit ran before the output was checked")
+
+    monkeypatch.setattr(least_squares.LawIdentification, "fit", no_fit)
+    (tmp_path / "f").write_text("a file")
+    out = tmp_path / "f" / "sub" / "o.json"
+    argv = {"identify": ["identify", RECORD, "--law", "hysteretic", "--json", out],
+            "simulate": ["simulate", example_config_path(), "--out", out],
+            "report": ["report", "--campaign", tmp_path / "none", "--record", RECORD, "--out",
+                       tmp_path / "f" / "dir"]}[verb]
+    refused(capsys, f"{tmp_path / 'f'} is a file, not a folder", *argv)
+
+
+def test_simulate_to_a_csv_name_writes_a_record_that_reads_back(capsys, tmp_path):
+    from stickslip.records.read import load_record
+
+    config = tmp_path / "c.toml"
+    config.write_text(EXAMPLE)
+    assert main(["simulate", str(config), "--out", str(tmp_path / "r.csv"), "--duration", "4"]) == 0
+    assert main(["simulate", str(config), "--out", str(tmp_path / "r.nc"), "--duration", "4"]) == 0
+    assert "(a record CSV)" in capsys.readouterr().out
+    record = load_record(tmp_path / "r.csv")
+    ds = xr.load_dataset(tmp_path / "r.nc")
+    for name in ("time", "bit_speed", "bit_torque", "top_speed"):
+        np.testing.assert_array_equal(record[name].values, ds[name].values)
+
+
+def test_a_one_sample_simulation_is_warned(capsys, tmp_path):
+    assert main(["simulate", str(example_config_path()), "--out", str(tmp_path / "r.nc"),
+                 "--duration", "0.01"]) == 0
+    assert "gives 1 output sample; lengthen the duration" in capsys.readouterr().err
 
 
 def test_report_folder_holding_the_record_under_an_output_name_is_refused(capsys, tmp_path):

@@ -51,6 +51,8 @@ def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
                                  "(made if missing)")
         if not option.endswith("/") and os.path.isdir(out):
             raise StickslipError(f"{name} {out}: is a folder; give a file path")
+    for option, out in given:
+        _check_place(option.rstrip("/"), out)
     for option, out in outputs:
         if not out:
             continue
@@ -62,6 +64,18 @@ def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
                 raise StickslipError(f"{option.rstrip('/')} {out}: is (or would overwrite) the "
                                      f"input {name} {source}; an output never replaces an "
                                      "input: choose another path")
+
+
+def _check_place(name, out) -> None:
+    """Refuse, before any work, an output whose folder cannot be made or written to."""
+    place = Path(out).absolute()
+    place = place if place.is_dir() else place.parent
+    while not place.exists() and place != place.parent:
+        place = place.parent
+    if not place.is_dir():
+        raise StickslipError(f"{name} {out}: cannot be made: {place} is a file, not a folder")
+    if not os.access(place, os.W_OK | os.X_OK):
+        raise StickslipError(f"{name} {out}: cannot write in {place} (no permission)")
 
 
 def _write_text(path, text: str) -> None:
@@ -168,22 +182,54 @@ def cmd_simulate(args) -> None:
                       duration=duration, dt=dt, output_rate=sim.output_rate,
                       config_text=config.text, effects=effects)
     except StickslipError as err:  # the time grid's and the stability limit's rules
-        from stickslip.config.parse import in_config
-
-        raise in_config(config, err) from None
+        raise _time_grid_error(config, err, args) from None
     out = Path(args.out)
-    _to_netcdf(ds, out)
+    if out.suffix.lower() == ".csv":
+        _write_record_csv(ds, out)
+    else:
+        _to_netcdf(ds, out)
     w = ds.bit_speed.values
     status = Status(int(ds.status)).name.lower()
     finite = w[np.isfinite(w)]
     shown = f"{finite.min():.3g} to {finite.max():.3g}" if finite.size else "non-finite"
-    print(f"wrote {out}: {duration:g} s at {sim.output_rate:g} Hz ({ds.sizes['time']} samples), "
-          f"bit speed {shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
+    form = "a record CSV" if out.suffix.lower() == ".csv" else "netCDF"
+    print(f"wrote {out} ({form}): {duration:g} s at {sim.output_rate:g} Hz ({ds.sizes['time']} "
+          f"sample{'s' if ds.sizes['time'] != 1 else ''}), bit speed {shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
+    if ds.sizes["time"] < 2:
+        print(f"stickslip simulate: warning: {duration:g} s at output_rate {sim.output_rate:g} Hz "
+              f"gives {ds.sizes['time']} output sample; lengthen the duration", file=sys.stderr)
     if status != "ok":
         bad = ds.time.values[~np.isfinite(w)]
         when = f" from t = {bad[0]:.4g} s" if bad.size else ""
         print(f"stickslip simulate: warning: the run diverged (non-finite values{when}); "
               "try a smaller dt", file=sys.stderr)
+
+
+def _time_grid_error(config, err, args) -> StickslipError:
+    """``simulate``'s time grid or stability error, naming where dt and duration came from."""
+    from stickslip.config.parse import in_config
+
+    if args.dt is None and args.duration is None:
+        return in_config(config, err)
+    origin = ", ".join(f"{key} from {'--' + key if given is not None else config.source}"
+                       for key, given in (("dt", args.dt), ("duration", args.duration)))
+    return StickslipError(f"{err} ({origin})")
+
+
+RECORD_CSV_COLUMNS = ("time", "bit_speed", "bit_torque", "top_speed", "top_torque")
+
+
+def _write_record_csv(ds, path) -> None:
+    """One run as a record CSV (records.read's columns; top_torque is kept, read as extra)."""
+    import pandas as pd
+
+    table = pd.DataFrame({name: ds[name].values for name in RECORD_CSV_COLUMNS})
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        table.to_csv(path, index=False, float_format="%.17g")
+    except OSError as err:
+        raise StickslipError(f"{path}: cannot write ({err.strerror or err})") from None
 
 
 def _drive_from_record(config, args, record, transient: float):
@@ -771,7 +817,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="one deterministic run of the config -> netCDF")
     p.add_argument("config", help="TOML config")
-    p.add_argument("--out", required=True, help="output netCDF (bit_speed, bit_torque, ...)" + REPLACED)
+    p.add_argument("--out", required=True, help="output netCDF (bit_speed, bit_torque, ...); a "
+                   "name ending in .csv writes a record CSV (time, bit_speed, bit_torque, top_speed, "
+                   "top_torque) instead" + REPLACED)
     p.add_argument("--duration", type=float, help="override [simulation] duration, s")
     p.add_argument("--dt", type=float, help="override [simulation] dt, s")
     p.set_defaults(run=cmd_simulate)
