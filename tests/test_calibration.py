@@ -554,40 +554,48 @@ def test_the_posterior_structure_columns_are_the_calibrations_structural_paramet
 
 
 def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_keeps_the_better(
-        monkeypatch, tmp_path, capsys):
+        monkeypatch, tmp_path):
     from pathlib import Path
-    from types import SimpleNamespace
 
-    from stickslip import cli
+    from stickslip.identify import damping_retry
 
-    def fake(consistent, structure):
-        rows = [{"indicator": f"i{k}", "verdict": "consistent" if k < consistent else "below",
-                 "percentile": 50.0 if k < consistent else 0.0} for k in range(10)]
-        return SimpleNamespace(summary=lambda: {"predictive_check": rows}, structure=structure,
-                               forget_checkpoint=lambda: None)
+    fits, notes = [], []
 
-    fits = []
+    class FakeCalibration:  # holds `outcome[structure]` of its record's 10 indicators
+        def __init__(self, config, *, structure=(), checkpoint=None, **options):
+            self.structure, self.checkpoint = tuple(structure), checkpoint
 
-    def fit(config, args, record, structure, rounds_kept):
-        fits.append((structure, Path(rounds_kept).name))
-        return fake(outcome[structure], structure)
+        def fit(self, record):
+            fits.append((self.structure, Path(self.checkpoint).name))
+            consistent = outcome[self.structure]
+            self.rows = [{"indicator": f"i{k}", "verdict": "consistent" if k < consistent else
+                          "below", "percentile": 50.0 if k < consistent else 0.0} for k in range(10)]
+            return self
 
-    monkeypatch.setattr(cli, "_fit", fit)
-    args = SimpleNamespace(structure="")
-    first = fake(6, ())
-    assert cli._lacks_something(first.summary())
-    assert cli._lacks_something(fake(9, ()).summary())  # one miss at percentile 0: beyond chance
-    one_by_chance = fake(9, ()).summary()
-    one_by_chance["predictive_check"][9]["percentile"] = 98.0
-    assert not cli._lacks_something(one_by_chance)
-    for outcome, kept in (({("rayleigh",): 9}, "rayleigh"), ({("rayleigh",): 6}, "config")):
-        keep, retry, both = cli._fit_again_with_rayleigh(first, None, args, None,
-                                                         tmp_path / "m.rounds.npz")
-        assert retry == {"structure": ["rayleigh"], "consistent_config_damping": "6 of 10",
-                         "consistent_rayleigh": f"{outcome[('rayleigh',)]} of 10", "kept": kept}
-        assert (keep.structure == ("rayleigh",)) == (kept == "rayleigh") and both[0] is first
-    assert fits == [(("rayleigh",), "m.rounds.rayleigh.npz")] * 2  # its own rounds file
-    err = capsys.readouterr().err
-    assert "holds 6 of 10 of its own record's indicators: calibrating again" in err
-    assert "it holds 9 of 10: kept the Rayleigh damping" in err
-    assert "it holds 6 of 10: kept the config's damping" in err
+        def summary(self):
+            return {"predictive_check": self.rows}
+
+    monkeypatch.setattr("stickslip.identify.calibration.Calibration", FakeCalibration)
+    first = FakeCalibration(None, checkpoint="x")
+    outcome = {(): 9}
+    first.fit(None)
+    assert damping_retry.misses_own_record(first.summary())  # one miss at percentile 0: beyond chance
+    first.rows[9]["percentile"] = 98.0
+    assert not damping_retry.misses_own_record(first.summary())
+    fits.clear()
+    for rayleigh, kept in ((9, "rayleigh"), (6, "config")):
+        outcome = {(): 6, ("rayleigh",): rayleigh}
+        keep = damping_retry.calibrate(None, None, note=notes.append,
+                                       checkpoint=tmp_path / "m.rounds.npz")
+        assert keep.damping_retry_ == {"structure": ["rayleigh"], "consistent_config_damping": "6 of 10",
+                                       "consistent_rayleigh": f"{rayleigh} of 10", "kept": kept}
+        assert (keep.structure == ("rayleigh",)) == (kept == "rayleigh")
+        assert [fit.structure for fit in keep.fits_] == [(), ("rayleigh",)]
+    assert fits == [((), "m.rounds.npz"), (("rayleigh",), "m.rounds.rayleigh.npz")] * 2  # own files
+    assert "holds 6 of 10 of its own record's indicators: calibrating again" in notes[0]
+    assert notes[1].endswith("it holds 9 of 10: kept the Rayleigh damping")
+    assert notes[3].endswith("it holds 6 of 10: kept the config's damping")
+    outcome = {(): 6}  # no retry without it or with a structure of one's own
+    assert damping_retry.calibrate(None, None, retry=False, checkpoint="x").fits_[0].structure == ()
+    outcome = {("damping",): 6}
+    assert damping_retry.calibrate(None, None, structure=("damping",), checkpoint="x").damping_retry_ is None

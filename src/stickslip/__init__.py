@@ -6,6 +6,8 @@ The public API, one name a step of the data flow (``docs/architecture.md``)::
     cycles = segment(record)              # cycles/    its stick-slip cycles
     law = LawIdentification().fit(record) # identify/  least squares on the slip phase
     cal = Calibration(config).fit(record) # identify/  the stochastic model, simulation-based
+    cal = calibrate(config, record)       # identify/  the same, again with Rayleigh damping
+                                          #            where the first misses its own record
     run = simulate(model, law, ...)       # solver/    one deterministic run
     Campaign(config, store, ...).run()    # campaign/  Monte Carlo over the solver
     compare(CampaignData(store), record)  # comparison/ simulation against measurement
@@ -33,6 +35,7 @@ _PUBLIC = {
     "segment": "stickslip.cycles.segmentation", "indicators": "stickslip.cycles.indicators",
     "LawIdentification": "stickslip.identify.least_squares",
     "Calibration": "stickslip.identify.calibration",
+    "calibrate": "stickslip.identify.damping_retry",
     "StochasticBitModel": "stickslip.stochastic", "PosteriorBitModel": "stickslip.stochastic",
     "Gamma": "stickslip.stochastic", "Lognormal": "stickslip.stochastic",
     "Uniform": "stickslip.stochastic", "TruncatedNormal": "stickslip.stochastic",

@@ -533,12 +533,14 @@ CALIBRATE_FILES = ("index.html", "calibration.json", "*.png")  # what --report w
 def _calibrate_arguments(args) -> tuple:
     """calibrate's flags checked before the record is read: the structural unknowns and the
     file that keeps the finished rounds."""
+    from stickslip.identify.damping_retry import rayleigh_checkpoint
+
     args.record = args.record or getattr(args, "record_option", None)  # either form, checked first
     samples_out = Path(args.out).with_name(Path(args.out).stem + ".posterior.csv")
     rounds_kept = Path(args.out).with_name(Path(args.out).stem + ".rounds.npz")
     _guard_outputs(args, [("--out", args.out), ("--out (its samples)", str(samples_out)),
                           ("--out (its finished rounds)", str(rounds_kept)),
-                          ("--out (its finished rounds)", str(_rayleigh_rounds(rounds_kept))),
+                          ("--out (its finished rounds)", str(rayleigh_checkpoint(rounds_kept))),
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES)
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
@@ -602,14 +604,9 @@ def cmd_calibrate(args) -> None:
     _check_time_grid(config, grid=False)  # its runs take the record's length and rate
     _note_modes(config, "calibrate")
     cal = _fit(config, args, record, structure, rounds_kept)
-    retry, fits = None, (cal,)
-    if not structure and args.structure.strip() != "none" and _lacks_something(cal.summary()):
-        cal, retry, fits = _fit_again_with_rayleigh(cal, config, args, record, rounds_kept)
     model, samples = cal.write_model(args.out)
     summary = {**cal.summary(), "record": str(args.record), "model": str(model),
                "posterior_samples": str(samples)}
-    if retry is not None:
-        summary["damping_retry"] = retry
     _write_json(args.json, summary)
     if args.posterior:
         _to_netcdf(cal.posterior_dataset(), args.posterior)
@@ -617,7 +614,7 @@ def cmd_calibrate(args) -> None:
         from stickslip.identify.calibration_report import write_report
 
         write_report(cal, record, args.report)
-    for fit in fits:  # every output written: the rounds are no longer needed
+    for fit in cal.fits_:  # every output written: the rounds are no longer needed
         fit.forget_checkpoint()
     _calibration_warnings(summary)
     shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
@@ -627,70 +624,36 @@ def cmd_calibrate(args) -> None:
           f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
 
 
-def _rayleigh_rounds(rounds_kept: Path) -> Path:
-    """Where the second calibration (Rayleigh damping) keeps its finished rounds."""
-    return rounds_kept.with_name(rounds_kept.stem + ".rayleigh.npz")
-
-
 def _fit(config, args, record, structure, rounds_kept):
-    """One calibration of ``record``, its finished rounds kept in ``rounds_kept``."""
-    from stickslip.identify.calibration import Calibration
+    """The calibration of ``record`` (identify/damping_retry.py: with a Rayleigh retry where
+    the config's damping misses the record), its finished rounds kept beside ``rounds_kept``."""
+    from stickslip.identify.damping_retry import calibrate, rayleigh_checkpoint
 
-    cal = Calibration(config, n_jobs=args.jobs, seed=args.seed,
-                      simulations_per_round=args.simulations_per_round,
-                      max_rounds=args.max_rounds, progress=not args.quiet,
-                      structure=structure, checkpoint=rounds_kept)
     try:
-        cal.fit(record)
+        return calibrate(config, record, structure=structure,
+                         retry=args.structure.strip() != "none",
+                         note=lambda text: print(f"stickslip calibrate: note: {text}", file=sys.stderr),
+                         n_jobs=args.jobs, seed=args.seed,
+                         simulations_per_round=args.simulations_per_round,
+                         max_rounds=args.max_rounds, progress=not args.quiet,
+                         checkpoint=rounds_kept)
     except StickslipError as err:  # Calibration names its argument; the command line, its flag
         if str(err).startswith("structure "):
             raise StickslipError(f"--{err}") from None
         raise
     except KeyboardInterrupt:
-        if rounds_kept.is_file():
-            print(f"stickslip calibrate: the finished rounds are kept in {rounds_kept}; the same "
-                  "command resumes from them", file=sys.stderr)
+        kept = [str(path) for path in (rounds_kept, rayleigh_checkpoint(rounds_kept)) if path.is_file()]
+        if kept:
+            print(f"stickslip calibrate: the finished rounds are kept in {' and '.join(kept)}; the "
+                  "same command resumes from them", file=sys.stderr)
         raise
-    return cal
-
-
-def _consistent(summary: dict) -> int:
-    return sum(row.get("verdict") == "consistent" for row in summary.get("predictive_check", []))
-
-
-def _lacks_something(summary: dict) -> bool:
-    """Whether the model misses its own record beyond chance (the misfit warning's rule)."""
-    missed = [row for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
-    chance = len(missed) == 1 and CHANCE_PERCENTILES[0] <= missed[0]["percentile"] <= CHANCE_PERCENTILES[1]
-    return bool(missed) and not chance
-
-
-def _fit_again_with_rayleigh(first, config, args, record, rounds_kept):
-    """Where the config's damping rule leaves the model short of its own record: calibrate
-    again with every mode's damping unknown (Rayleigh) and keep the model that holds more of
-    the record's indicators (the first on a tie). Returns (the kept calibration, what the JSON
-    says, both calibrations)."""
-    before = _consistent(first.summary())
-    n = len(first.summary().get("predictive_check", []))
-    print(f"stickslip calibrate: note: with the config's damping ratios the model holds {before} "
-          f"of {n} of its own record's indicators: calibrating again with every mode's damping "
-          "unknown (--structure rayleigh; --structure none keeps the config's)", file=sys.stderr)
-    second = _fit(config, args, record, ("rayleigh",),
-                  _rayleigh_rounds(rounds_kept))
-    after = _consistent(second.summary())
-    keep = second if after > before else first
-    print(f"stickslip calibrate: note: with Rayleigh damping it holds {after} of {n}: kept "
-          + ("the Rayleigh damping" if keep is second else "the config's damping"), file=sys.stderr)
-    retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}",
-             "consistent_rayleigh": f"{after} of {n}",
-             "kept": "rayleigh" if keep is second else "config"}
-    return keep, retry, (first, second)
 
 
 def _calibration_warnings(summary: dict) -> None:
     """What a calibration's summary says that its one-line result does not: rounds that did not
     settle, and indicators of the record that its own posterior predictive does not hold."""
     from stickslip.identify.calibration import SETTLED_SHIFT_SD
+    from stickslip.identify.damping_retry import misses_own_record
 
     rounds = summary.get("rounds") or [{}]
     if not summary.get("settled", True):
@@ -706,7 +669,7 @@ def _calibration_warnings(summary: dict) -> None:
     outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})" for row in missed]
     if outside:
         adjusted = rounds[-1].get("variance_adjusted") or []
-        chance = not _lacks_something(summary)
+        chance = not misses_own_record(summary)
         print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
               f"{', '.join(outside)} in its 95 % predictive band"
               + (f" (summaries it could not reach: {', '.join(adjusted)})" if adjusted else "")
@@ -721,7 +684,6 @@ def _calibration_warnings(summary: dict) -> None:
               "long strings)", file=sys.stderr)
 
 
-CHANCE_PERCENTILES = (0.5, 99.5)  # one indicator outside its band, but within these: maybe chance
 PRIOR_EDGE = 0.02  # a posterior quantile this close to its prior's bound (share of the box) reaches it
 
 

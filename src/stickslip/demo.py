@@ -52,7 +52,7 @@ def config_text(law_parameters: dict, uncertainty: dict, duration: float, law: s
 def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: float | None = None,
         progress: bool = True, record_path=None, simulations_per_round: int = 384) -> dict:
     """Run the main job; ``duration`` (s) keeps only the record's first seconds (default: all)."""
-    from stickslip.identify.calibration import Calibration
+    from stickslip.identify.damping_retry import calibrate
     from stickslip.identify.calibration_report import write_report
     from stickslip.campaign.runner import Campaign
     from stickslip.campaign.batches import model_fingerprint
@@ -87,8 +87,9 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     base = parse_config(write_config(replace(base, uncertainty={})), str(out / "base.toml"))
     say(f"[2/4] calibrating the {base.bit.law} law and the torque fluctuation on the record "
         f"({jobs} jobs)")
-    cal = Calibration(base, n_jobs=jobs, seed=2026, progress=progress,
-                      simulations_per_round=simulations_per_round).fit(record)
+    cal = calibrate(base, record, n_jobs=jobs, seed=2026, progress=progress,
+                    simulations_per_round=simulations_per_round,
+                    note=lambda text: say(f"      note: {text}"))
     model_path, _ = cal.write_model(out / "model.toml")
     summary = cal.summary()
     (out / "calibration.json").write_text(json.dumps(summary, indent=2))

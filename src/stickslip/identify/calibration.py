@@ -992,8 +992,12 @@ class Calibration:
     # -- outputs ---------------------------------------------------------------------------
     # -- outputs (identify/calibration_result.py) -----------------------------------------
     def summary(self) -> dict:
-        """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
-        return self.result_.summary()
+        """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN. With
+        ``damping_retry_`` (identify/damping_retry.py) its ``damping_retry`` key."""
+        summary = self.result_.summary()
+        if getattr(self, "damping_retry_", None):
+            summary["damping_retry"] = self.damping_retry_
+        return summary
 
     def posterior_table(self):
         return self.result_.posterior_table()
