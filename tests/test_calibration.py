@@ -562,6 +562,8 @@ def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_
     fits, notes = [], []
 
     class FakeCalibration:  # holds `outcome[structure]` of its record's 10 indicators
+        names_ = ("a0", "a2", "a3", "g1g2", "torque_std", "torque_correlation_time")
+
         def __init__(self, config, *, structure=(), checkpoint=None, **options):
             self.structure, self.checkpoint = tuple(structure), checkpoint
 
@@ -595,7 +597,12 @@ def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_
     assert "holds 6 of 10 of its own record's indicators: calibrating again" in notes[0]
     assert notes[1].endswith("it holds 9 of 10: kept the Rayleigh damping")
     assert notes[3].endswith("it holds 6 of 10: kept the config's damping")
-    outcome = {(): 6}  # no retry without it or with a structure of one's own
+    outcome = {(): 6}  # not tried where its rounds would be too small for its 8 unknowns
+    keep = damping_retry.calibrate(None, None, note=notes.append, simulations_per_round=134,
+                                   checkpoint="x")
+    assert keep.damping_retry_["kept"] == "config" and len(keep.fits_) == 1
+    assert "needs --simulations-per-round >= 135 (got 134), so it is not tried" in notes[-1]
+    # no retry without it or with a structure of one's own
     assert damping_retry.calibrate(None, None, retry=False, checkpoint="x").fits_[0].structure == ()
     outcome = {("damping",): 6}
     assert damping_retry.calibrate(None, None, structure=("damping",), checkpoint="x").damping_retry_ is None

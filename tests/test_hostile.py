@@ -168,6 +168,34 @@ def test_an_output_under_a_file_is_refused_before_any_work(capsys, tmp_path, mon
     refused(capsys, f"{tmp_path / 'f'} is a file, not a folder", *argv)
 
 
+@pytest.mark.parametrize("verb", ["simulate", "modes"])
+def test_an_output_never_replaces_the_record_the_config_names(capsys, tmp_path, verb):
+    record = tmp_path / "top.csv"
+    record.write_text("time,bit_speed,bit_torque,top_speed\n0,1,1,12.57\n100,1,1,12.57\n")
+    config = tmp_path / "sub" / "c.toml"
+    config.parent.mkdir()
+    config.write_text(EXAMPLE + '\n[top_drive]\nmodel = "measured"\nrecord = "../top.csv"\n')
+    before = record.read_bytes()
+    refused(capsys, "the input config's [top_drive] record", verb, config,
+            "--out" if verb == "simulate" else "--json", record)
+    assert record.read_bytes() == before
+
+
+def test_calibrate_refuses_an_empty_structure_name(capsys):
+    refused(capsys, "--structure must be a comma-separated list of names, none empty, got ','",
+            "calibrate", RECORD, "--config", example_config_path(), "--out", "m.toml", "--json",
+            "m.json", "--structure", ",")
+
+
+def test_a_campaign_starts_no_more_workers_than_batches(capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    config = tmp_path / "c.toml"
+    config.write_text(EXAMPLE.replace("duration = 60.0", "duration = 5.0"))
+    assert main(["campaign", str(config), "--samples", "3", "--jobs", "1000", "--seed", "1",
+                 "--out", str(tmp_path / "s.zarr"), "--no-progress"]) == 0
+    assert "more than this machine's" not in capsys.readouterr().err  # one batch: one job
+
+
 def test_simulate_to_a_csv_name_writes_a_record_that_reads_back(capsys, tmp_path):
     from stickslip.records.read import load_record
 

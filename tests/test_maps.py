@@ -236,6 +236,24 @@ def test_sobol_indices_of_the_ishigami_function():
     assert np.all(np.abs(got["ST"] - total) <= 2 * got["ST_conf"] + 0.005)
 
 
+def test_sobol_indices_leave_out_the_base_samples_of_failed_runs():
+    names = ("x1", "x2", "x3")
+    u = saltelli_design(names, 4096, seed=2)
+    x = -math.pi + 2 * math.pi * u
+    y = np.sin(x[:, 0]) + 7 * np.sin(x[:, 1]) ** 2 + 0.1 * x[:, 2] ** 4 * np.sin(x[:, 0])
+    failed = np.random.default_rng(1).choice(y.size, 40, replace=False)  # about 1 % of the runs
+    y_failed = y.copy()
+    y_failed[failed] = np.nan
+    got = sobol_indices(names, {"f": y_failed}, seed=2)["f"]
+    first, total = ishigami_analytic()
+    np.testing.assert_allclose(got["S1"], first, atol=0.03)
+    np.testing.assert_allclose(got["ST"], total, atol=0.03)
+    blocks = np.unique(failed // (len(names) + 2))
+    assert got["missing"] == 40 and got["blocks_used"] == 4096 - blocks.size
+    kept = np.delete(y.reshape(4096, -1), blocks, axis=0).ravel()  # the same by hand
+    np.testing.assert_array_equal(got["ST"], sobol_indices(names, {"f": kept}, seed=2)["f"]["ST"])
+
+
 SIX = "".join(f'[uncertainty.{k}]\ndistribution = "gamma"\nmean = {m}\ndispersion = 0.1\n'
               for k, m in (("a0", 4705.8), ("a2", 4.02), ("a3", 4.0), ("g1", 1.95), ("g2", 3e-3)))
 A1_UNIFORM = '[uncertainty.a1]\ndistribution = "uniform"\nlower = 4000.0\nupper = 12000.0\n'

@@ -313,3 +313,45 @@ def test_a_dropout_of_both_channels_in_a_slip_phase_is_no_arrest():
     backward[(t % 5 > 3.0) & (t % 5 < 3.2)] = -4.0  # a backward swing at the arrest is stick
     assert np.array_equal(np.flatnonzero(arrest_samples(backward, rate, omega)),
                           np.flatnonzero(arrests))
+
+
+def _stated_record(path, time_units="s", speed_units="rad/s", torque_units="N m", scale=(1, 1, 1)):
+    t = np.arange(0, 4, 0.02)
+    w, tq = 2 + np.sin(t), 5000 + 100 * np.cos(t)
+    xr.Dataset({"bit_speed": ("time", w * scale[1], {"units": speed_units}),
+                "bit_torque": ("time", tq * scale[2], {"units": torque_units})},
+               coords={"time": ("time", t * scale[0], {"units": time_units})}).to_netcdf(path)
+    return t, w, tq
+
+
+@pytest.mark.parametrize("units, scale", [
+    (("ms", "rad/s", "N m"), (1000, 1, 1)),
+    (("s", "rpm", "kN m"), (1, 30 / math.pi, 1e-3)),
+    (("seconds", "rad s-1", "kN.m"), (1, 1, 1e-3)),
+    (("min", "deg/s", "ft lbf"), (1 / 60, 180 / math.pi, 1 / 1.3558179483314004)),
+])
+def test_a_netcdf_record_is_read_in_the_units_its_variables_state(tmp_path, units, scale):
+    t, w, tq = _stated_record(tmp_path / "r.nc", *units, scale=scale)
+    record = load_record(tmp_path / "r.nc")
+    np.testing.assert_allclose(record.time.values, t, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(record.bit_speed.values, w, rtol=1e-12)
+    np.testing.assert_allclose(record.bit_torque.values, tq, rtol=1e-12)
+
+
+def test_stated_units_that_are_unknown_or_contradict_the_speed_unit_are_refused(tmp_path):
+    _stated_record(tmp_path / "bad.nc", torque_units="furlong")
+    with pytest.raises(StickslipError, match="variable 'bit_torque' states units 'furlong', which "
+                                             "stickslip does not convert to bit_torque's SI unit N m"):
+        load_record(tmp_path / "bad.nc")
+    _stated_record(tmp_path / "rpm.nc", speed_units="rpm", scale=(1, 30 / math.pi, 1))
+    with pytest.raises(StickslipError, match="states units 'rpm', but --speed-unit hz was given"):
+        load_record(tmp_path / "rpm.nc", speed_unit="hz")
+    np.testing.assert_allclose(load_record(tmp_path / "rpm.nc", speed_unit="rpm").bit_speed.values,
+                               load_record(tmp_path / "rpm.nc").bit_speed.values)  # once, not twice
+
+
+def test_a_netcdf_time_axis_of_dates_is_read_as_seconds_from_its_first(tmp_path):
+    t, w, tq = _stated_record(tmp_path / "r.nc")
+    ds = xr.load_dataset(tmp_path / "r.nc")
+    ds.assign_coords(time=("time", t, {"units": "seconds since 2020-01-01"})).to_netcdf(tmp_path / "d.nc")
+    np.testing.assert_allclose(load_record(tmp_path / "d.nc").time.values, t, atol=1e-9)

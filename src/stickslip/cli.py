@@ -37,7 +37,7 @@ def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
     ``/``) an input inside it whose name matches one of the ``written`` patterns is refused
     too; ``stores``: the options that name a store directory (their own checks apply)."""
     inputs = [(name, getattr(args, name, None)) for name in ("config", "record", "campaign")]
-    inputs = [(n, p) for n, p in inputs if p]
+    inputs = [(n, p) for n, p in inputs if p] + _files_the_config_names(getattr(args, "config", None))
     given = [(option, out) for option, out in outputs if out]
     for i, (option, out) in enumerate(given):
         name = option.rstrip("/")
@@ -64,6 +64,28 @@ def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
                 raise StickslipError(f"{option.rstrip('/')} {out}: is (or would overwrite) the "
                                      f"input {name} {source}; an output never replaces an "
                                      "input: choose another path")
+
+
+def _files_the_config_names(config_path) -> list:
+    """(name, path) of the files a config reads (a measured drive's record, a posterior's
+    samples): inputs that no output may replace. A config that does not parse names none here
+    (its own error comes when it is loaded)."""
+    import tomllib
+
+    from stickslip.config.parse import posterior_path
+
+    try:
+        raw = tomllib.loads(Path(config_path).read_text(encoding="utf-8"))
+    except (TypeError, OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return []
+    named = []
+    for table, key, name in (("top_drive", "record", "config's [top_drive] record"),
+                             ("uncertainty", "posterior", "config's [uncertainty.posterior] samples")):
+        value = raw.get(table, {}).get(key) if isinstance(raw.get(table), dict) else None
+        value = value.get("samples") if isinstance(value, dict) else value
+        if isinstance(value, str) and value:
+            named.append((name, str(posterior_path({"samples": value}, str(config_path)))))
+    return named
 
 
 def _check_place(name, out) -> None:
@@ -402,6 +424,13 @@ def cmd_campaign(args) -> None:
         raise StickslipError(f"--scheduler {args.scheduler}: needs --backend dask, got --backend "
                              f"{args.backend}")
 
+    if not args.scheduler:  # local workers: no more than batches, and said beyond the cores
+        args.jobs = min(args.jobs, -(-args.samples // args.batch_size))
+        cores = os.cpu_count() or 1
+        if args.jobs > cores:
+            print(f"stickslip campaign: note: --jobs {args.jobs} is more than this machine's "
+                  f"{cores} cores; workers beyond them share the cores and slow the campaign",
+                  file=sys.stderr)
     if args.jobs > 1 and resolve_backend(args.backend) == "loky":
         start_local_workers(args.jobs - 1)  # fresh interpreters: they start while this imports
     from stickslip.campaign.runner import Campaign
@@ -550,6 +579,8 @@ def _calibrate_arguments(args) -> tuple:
     check(args.simulations_per_round <= MAX_SIMULATIONS_PER_ROUND, "--simulations-per-round",
           args.simulations_per_round, f"be <= {MAX_SIMULATIONS_PER_ROUND:g}")
     structure = tuple(k.strip() for k in args.structure.split(",") if k.strip())
+    check(args.structure.strip() == "" or (structure and all(k.strip() for k in args.structure.split(","))),
+          "--structure", args.structure, "be a comma-separated list of names, none empty")
     if structure == ("none",):  # the config's structure, and no second calibration either
         structure = ()
     twice = sorted({k for k in structure if structure.count(k) > 1})
@@ -624,6 +655,10 @@ def cmd_calibrate(args) -> None:
           f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
 
 
+CALIBRATION_FLAGS = {"structure": "--structure", "simulations_per_round": "--simulations-per-round",
+                     "max_rounds": "--max-rounds", "n_jobs": "--jobs", "seed": "--seed"}
+
+
 def _fit(config, args, record, structure, rounds_kept):
     """The calibration of ``record`` (identify/damping_retry.py: with a Rayleigh retry where
     the config's damping misses the record), its finished rounds kept beside ``rounds_kept``."""
@@ -638,8 +673,9 @@ def _fit(config, args, record, structure, rounds_kept):
                          max_rounds=args.max_rounds, progress=not args.quiet,
                          checkpoint=rounds_kept)
     except StickslipError as err:  # Calibration names its argument; the command line, its flag
-        if str(err).startswith("structure "):
-            raise StickslipError(f"--{err}") from None
+        for argument, flag in CALIBRATION_FLAGS.items():
+            if str(err).startswith(argument + " "):
+                raise StickslipError(flag + str(err)[len(argument):]) from None
         raise
     except KeyboardInterrupt:
         kept = [str(path) for path in (rounds_kept, rayleigh_checkpoint(rounds_kept)) if path.is_file()]
@@ -982,6 +1018,20 @@ def cmd_sensitivity(args) -> None:
                                               "inputs' spread)")
     print(f"sensitivity {args.out}: {ds.attrs['runs']} runs in {ds.attrs['wall_time_s']:.1f} s; "
           f"largest total index per input: {lead}{none}")
+    lacking = [str(k) for k in ds.indicator.values if int(ds.missing_runs.sel(indicator=k)) > 0]
+    if lacking:
+        print(f"stickslip sensitivity: note: {int(ds.missing_runs.max())} runs lack some indicators "
+              f"({', '.join(lacking)}): a base sample with such a run is left out of those "
+              f"indicators' indices ({int(ds.base_samples_used.min())} of {args.samples} kept at "
+              "the fewest; base_samples_used)", file=sys.stderr)
+    if args.samples < FEW_BASE_SAMPLES:
+        print(f"stickslip sensitivity: note: with {args.samples} base samples the indices are "
+              "rough (a total index can exceed 1 by its estimator's error): see their 95 % "
+              f"bootstrap bounds (*_low, *_high), or use --samples >= {FEW_BASE_SAMPLES}",
+              file=sys.stderr)
+
+
+FEW_BASE_SAMPLES = 64  # sensitivity's base samples below which the indices are said to be rough
 
 
 def _add_map_verbs(sub) -> None:

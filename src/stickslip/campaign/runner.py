@@ -205,10 +205,11 @@ class Campaign:
         background = concurrent.futures.ThreadPoolExecutor(1)
         try:
             pool = None  # forked before any thread of this run starts
-            if self.n_jobs > 1 and backend == "multiprocessing":
-                pool = forked_workers(self.n_jobs - 1)
-            elif self.n_jobs > 1 and backend == "loky":
-                pool = local_workers(self.n_jobs - 1)
+            self.local_jobs = min(self.n_jobs, len(pending)) or 1  # no idle workers started
+            if self.local_jobs > 1 and backend == "multiprocessing":
+                pool = forked_workers(self.local_jobs - 1)
+            elif self.local_jobs > 1 and backend == "loky":
+                pool = local_workers(self.local_jobs - 1)
             root = background.submit(self._open_or_create, create)
             bar = progress_bar(self.samples, done_before, self.progress, "campaign")
             errors = []
@@ -273,7 +274,7 @@ class Campaign:
         def submit(executor, a, b, store):
             return executor.submit(run_batch, *args, a, b, self.speed_limit, store=store)
 
-        yield from SharedBatches(pending, pool=pool, root=root, n_jobs=self.n_jobs, run=run,
+        yield from SharedBatches(pending, pool=pool, root=root, n_jobs=self.local_jobs, run=run,
                                  submit=submit, merge=merge_results, store=str(self.store)).results()
 
     def _write(self, result):

@@ -461,6 +461,15 @@ def _structure_batch(model, values: dict, n: int, drive=None):
 
 
 # ------------------------------------------------------------------------- emulator
+SIMULATIONS_PER_ROUND = 384  # Calibration's default
+
+
+def simulations_needed(parameters: int) -> int:
+    """The fewest simulations a round for ``parameters`` unknowns: three per coefficient of the
+    quadratic emulator."""
+    return 3 * (1 + parameters + parameters * (parameters + 1) // 2)
+
+
 def _features(z: np.ndarray) -> np.ndarray:
     """1, z and the products z_i z_j (i <= j): a quadratic response surface."""
     z = np.atleast_2d(z)
@@ -722,7 +731,8 @@ class Calibration:
     wall_time_s_ : float
     """
 
-    def __init__(self, config, *, simulations_per_round: int = 384, max_rounds: int = 6,
+    def __init__(self, config, *, simulations_per_round: int = SIMULATIONS_PER_ROUND,
+                 max_rounds: int = 6,
                  predictive: int = 200, posterior_size: int = 4000, n_jobs: int = 1,
                  seed: int = 0, progress: bool = True, structure: tuple = (), checkpoint=None):
         self.config = config
@@ -853,7 +863,7 @@ class Calibration:
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
                               self.structure, float(self.config.modal_model().damping_ratio[0]),
                               float(self.config.top_drive.kp), _first_omega(self.config))
-        need = 3 * _features(np.zeros((1, len(prior.names)))).shape[1]
+        need = simulations_needed(len(prior.names))
         check(self.simulations_per_round >= need, "simulations_per_round",
               self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "
               "(three simulations per coefficient of the quadratic emulator)")
@@ -925,7 +935,7 @@ class Calibration:
             z, s = np.vstack(z_all), np.vstack(s_all)
             good = np.all(np.isfinite(s), axis=1)
             z, s = z[good], s[good]
-            need = 3 * _features(z[:1]).shape[1]
+            need = simulations_needed(z.shape[1])
             if z.shape[0] < need:
                 raise StickslipError(
                     f"calibration: {z.shape[0]} of {good.size} simulations succeeded, the "

@@ -44,13 +44,24 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     record beyond chance. Returns the calibration kept; its ``damping_retry_`` says what was
     tried (None when nothing was) and its ``fits_`` holds every calibration run (their
     checkpoints are theirs to forget). ``note`` is told of the retry and its outcome."""
-    from stickslip.identify.calibration import Calibration
+    from stickslip.identify.calibration import (SIMULATIONS_PER_ROUND, Calibration,
+                                                simulations_needed, structure_names)
 
     first = Calibration(config, structure=structure, **options).fit(record)
     first.damping_retry_, first.fits_ = None, (first,)
     if structure or not retry or not misses_own_record(first.summary()):
         return first
     before, n = consistent_count(first.summary()), len(first.summary().get("predictive_check", []))
+    retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
+    need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
+    if options.get("simulations_per_round", SIMULATIONS_PER_ROUND) < need:
+        note(f"with the config's damping ratios the model holds {before} of {n} of its own "
+             f"record's indicators; the calibration with every mode's damping unknown needs "
+             f"--simulations-per-round >= {need} (got {options['simulations_per_round']}), so "
+             "it is not tried: the config's damping is kept")
+        first.damping_retry_ = {**retry, "kept": "config",
+                                "skipped": f"simulations_per_round below {need}"}
+        return first
     note(f"with the config's damping ratios the model holds {before} of {n} of its own record's "
          "indicators: calibrating again with every mode's damping unknown (--structure rayleigh; "
          "--structure none keeps the config's)")
@@ -60,8 +71,7 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     keep = second if after > before else first
     note(f"with Rayleigh damping it holds {after} of {n}: kept "
          + ("the Rayleigh damping" if keep is second else "the config's damping"))
-    keep.damping_retry_ = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}",
-                           "consistent_rayleigh": f"{after} of {n}",
+    keep.damping_retry_ = {**retry, "consistent_rayleigh": f"{after} of {n}",
                            "kept": "rayleigh" if keep is second else "config"}
     keep.fits_ = (first, second)
     return keep

@@ -46,24 +46,34 @@ def saltelli_design(names, n_base: int, seed: int) -> np.ndarray:
 
 def sobol_indices(names, outputs: dict, *, resamples: int = 200, seed: int = 0) -> dict:
     """SALib's first-order and total indices of each output (values over the design's rows)
-    with the half-widths of their 95 % bootstrap intervals; NaN for an output with
-    non-finite values (a failed run or an undefined indicator)."""
+    with the half-widths of their 95 % bootstrap intervals. A base sample whose block of
+    D + 2 rows holds a non-finite value (a failed run or an undefined indicator) is left out
+    of that output's estimate (``missing`` counts the rows, ``blocks_used`` the base samples
+    kept), so the indices are those of the runs where the indicator exists; NaN where fewer
+    than ``MIN_BLOCKS`` base samples are left or the output does not vary."""
     from SALib.analyze import sobol
 
     problem = {"num_vars": len(names), "names": list(names), "bounds": [[0.0, 1.0]] * len(names)}
+    block = len(names) + 2
     out = {}
     for key, y in outputs.items():
         y = np.asarray(y, float)
-        if not np.all(np.isfinite(y)) or np.ptp(y) == 0:
+        complete = np.all(np.isfinite(y.reshape(-1, block)), axis=1)
+        kept = y.reshape(-1, block)[complete].ravel()
+        missing = int(np.sum(~np.isfinite(y)))
+        if complete.sum() < MIN_BLOCKS or np.ptp(kept) == 0:
             nan = np.full(len(names), np.nan)
             out[key] = {"S1": nan, "S1_conf": nan, "ST": nan, "ST_conf": nan,
-                        "missing": int(np.sum(~np.isfinite(y)))}
+                        "missing": missing, "blocks_used": int(complete.sum())}
             continue
-        si = sobol.analyze(problem, y, calc_second_order=False, num_resamples=resamples,
+        si = sobol.analyze(problem, kept, calc_second_order=False, num_resamples=resamples,
                            conf_level=0.95, seed=seed)
         out[key] = {k: np.asarray(si[k], float) for k in ("S1", "S1_conf", "ST", "ST_conf")}
-        out[key]["missing"] = 0
+        out[key].update(missing=missing, blocks_used=int(complete.sum()))
     return out
+
+
+MIN_BLOCKS = 2  # base samples an index needs (SALib's estimators and bootstrap)
 
 
 def uncertain_inputs(config: Config) -> dict:
@@ -239,6 +249,8 @@ def sensitivity(config: Config, *, samples: int, seed: int = 0, n_jobs: int = 1,
         "units": "1", "long_name": "root-sum-square of the first-order half-widths"})
     data["missing_runs"] = (("indicator",), np.array([indices[k]["missing"] for k in INDICATORS]),
                             {"units": "1", "long_name": "design rows whose indicator is undefined"})
+    data["base_samples_used"] = (("indicator",), np.array([indices[k]["blocks_used"] for k in INDICATORS]), {
+        "units": "1", "long_name": "base samples whose rows all have the indicator (the estimate's)"})
     data["design"] = (("row", "parameter"), design, {"units": "1", "long_name":
                                                      "the Sobol' design (uniforms; inverse CDF of each law)"})
     for name, (unit, label) in INDICATORS.items():

@@ -108,7 +108,7 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
     if suffix in (".nc", ".nc4", ".cdf", ".netcdf"):
         try:
             with xr.open_dataset(path) as ds:
-                out = {name: np.asarray(ds[name].values).ravel()
+                out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel())
                        for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1}
         except Exception as err:
             raise RecordError(f"{path}: not a readable netCDF file ({err})") from None
@@ -127,6 +127,16 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
         raise RecordError(f"{path}: not a readable CSV file ({str(err).splitlines()[0]})") from None
     frame.columns = [str(c).strip() for c in frame.columns]
     return {c: frame[c].to_numpy() for c in frame.columns}
+
+
+def _seconds_if_dated(values: np.ndarray) -> np.ndarray:
+    """Dates (a CF time axis, "seconds since ...") as seconds from the first; durations as
+    seconds; anything else as it is."""
+    if values.dtype.kind == "M" and values.size:
+        return (values - values[0]) / np.timedelta64(1, "s")
+    if values.dtype.kind == "m":
+        return values / np.timedelta64(1, "s")
+    return values
 
 
 def _numeric(path, column, values) -> np.ndarray:
@@ -310,9 +320,10 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     if nan not in NAN_POLICIES:
         raise StickslipError(f"--nan must be one of {', '.join(NAN_POLICIES)}, got {nan!r}")
     reading = _Reading(path, mapping, _columns(path, mapping))
+    converted = _convert_stated_units(reading, speed_unit)
     factor = SPEED_FACTORS[speed_unit.lower()]
-    if factor != 1.0:
-        for name in SPEEDS:
+    if factor != 1.0 and any(name in reading.columns for name in set(SPEEDS) - converted):
+        for name in set(SPEEDS) - converted:
             if name in reading.columns:
                 reading.columns[name] = reading.columns[name] * factor
         reading.cleaning.append(f"speeds converted from {speed_unit} to rad/s")
@@ -320,7 +331,8 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     dropped = _non_finite(reading, nan)
     time, step = _uniform_time(reading, resample, dropped)
     rate = 1.0 / step
-    warned = _rpm_warning(path, reading.columns, speed_unit) + _step_warning(path, step)
+    warned = (_rpm_warning(path, reading.columns, "stated" if "bit_speed" in converted else speed_unit)
+              + _step_warning(path, step))
     glitches = _glitches(reading, time, rate, clean)
     columns = reading.columns
     data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
@@ -486,6 +498,30 @@ def _uniform_time(reading: _Reading, resample: bool, dropped: int) -> tuple[np.n
                             f"{int(irregular.sum())} irregular steps, the longest "
                             f"{float(steps.max()):g} s)")
     return grid, step
+
+
+def _convert_stated_units(reading: _Reading, speed_unit: str) -> set:
+    """A netCDF record's columns converted to SI from the units its variables state
+    (records/units.py); returns the names converted so, which ``--speed-unit`` then leaves
+    alone (and must agree with)."""
+    from stickslip.records.units import si_factor, stated_units
+
+    converted = set()
+    for name, unit in stated_units(reading.path, reading.mapping).items():
+        if name not in reading.columns:
+            continue
+        source = reading.source_of(name)
+        factor = si_factor(reading.path, name, source, unit)
+        if name in SPEEDS and speed_unit.lower() != "rad/s" \
+                and not math.isclose(factor, SPEED_FACTORS[speed_unit.lower()]):
+            raise RecordError(f"{reading.path}: variable {source!r} states units {unit!r}, but "
+                              f"--speed-unit {speed_unit} was given; drop --speed-unit (the "
+                              "file's units are used) or correct the file's attribute")
+        if factor != 1.0:
+            reading.columns[name] = reading.columns[name] * factor
+            reading.cleaning.append(f"{source} converted from {unit} (its units attribute) to SI")
+        converted.add(name)
+    return converted
 
 
 def _rpm_warning(path, columns, speed_unit) -> list[str]:
