@@ -196,6 +196,22 @@ def test_a_campaign_starts_no_more_workers_than_batches(capsys, tmp_path, monkey
     assert "more than this machine's" not in capsys.readouterr().err  # one batch: one job
 
 
+@pytest.mark.parametrize("argv, fragment", [
+    (["simulate", "CONFIG", "--out", "r.mat"], "--out OUT/r.mat: a .mat name, but --out is written as netCDF"),
+    (["segment", RECORD, "--json", "s.json", "--out", "c.csv"], "a .csv name, but --out is written as netCDF"),
+    (["campaign", "CONFIG", "--samples", "2", "--seed", "1", "--out", "s.csv"],
+     "a .csv name, but --out is a zarr store (a folder); name it .zarr"),
+    (["map", "CONFIG", "--vary", "bit.a0=4000:5000:2", "--samples", "2", "--seed", "1", "--out", "m.nc"],
+     "a .nc name, but --out is a zarr store"),
+])
+def test_an_output_named_for_another_format_is_refused(capsys, tmp_path, argv, fragment):
+    argv = [str(example_config_path()) if a == "CONFIG" else a for a in argv]
+    argv = [str(tmp_path / a) if a.split(".")[-1] in ("mat", "csv", "nc", "json") and a != str(RECORD)
+            else a for a in map(str, argv)]
+    refused(capsys, fragment.replace("OUT", str(tmp_path)), *argv)
+    assert not any(tmp_path.iterdir())
+
+
 def test_simulate_to_a_csv_name_writes_a_record_that_reads_back(capsys, tmp_path):
     from stickslip.records.read import load_record
 

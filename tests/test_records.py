@@ -217,6 +217,16 @@ def test_detect_glitches_finds_a_stuck_sensor():
     assert found["stuck"] and found["stuck"][0][0] <= 2001 and found["stuck"][0][1] >= 2399
 
 
+def test_a_constant_top_speed_is_a_set_point_not_a_stuck_sensor(tmp_path):
+    frame = sawtooth_record(2000)
+    frame["top_speed"] = np.where(frame.time < 20.0, 12.57, 13.5)  # a set point and its step
+    path = tmp_path / "r.csv"
+    frame.to_csv(path, index=False)
+    cleaned = load_record(path, clean=True)
+    assert json.loads(cleaned.attrs["glitches"])["top_speed"]["flagged_samples"] == 0
+    np.testing.assert_array_equal(cleaned.top_speed.values, frame.top_speed.values)
+
+
 def test_savgol_acceleration_beats_finite_differences_on_a_known_derivative():
     rate = 50.0
     t = np.arange(0, 40, 1 / rate)

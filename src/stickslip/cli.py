@@ -30,7 +30,23 @@ def _same_path(a, b) -> bool:
         return False
 
 
-def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
+NOT_NETCDF = (".csv", ".json", ".toml", ".zarr", ".mat", ".txt", ".html", ".png", ".parquet",
+              ".xlsx", ".npz", ".npy")
+NOT_STORE = tuple(x for x in NOT_NETCDF if x != ".zarr") + (".nc", ".nc4", ".cdf", ".h5", ".hdf5")
+
+
+def _check_format(option, out, stores, netcdf) -> None:
+    """Refuse an output whose name says another format than the one written."""
+    suffix = Path(out).suffix.lower()
+    if option in stores and suffix in NOT_STORE:
+        raise StickslipError(f"{option} {out}: a {suffix} name, but {option} is a zarr store (a "
+                             "folder); name it .zarr")
+    if option in netcdf and suffix in NOT_NETCDF:
+        raise StickslipError(f"{option} {out}: a {suffix} name, but {option} is written as "
+                             "netCDF; name it .nc")
+
+
+def _guard_outputs(args, outputs, written=("*",), stores=(), netcdf=()) -> None:
     """Refuse, before any work, an output that is one of the command's inputs (an output never
     replaces an input), two outputs on one path, a folder output that is a file and a file
     output that is a folder. ``outputs``: (option, path) pairs; for a folder (option ending in
@@ -53,6 +69,7 @@ def _guard_outputs(args, outputs, written=("*",), stores=()) -> None:
             raise StickslipError(f"{name} {out}: is a folder; give a file path")
     for option, out in given:
         _check_place(option.rstrip("/"), out)
+        _check_format(option, out, stores, netcdf)
     for option, out in outputs:
         if not out:
             continue
@@ -190,7 +207,8 @@ def cmd_simulate(args) -> None:
     from stickslip.config.parse import load_config
     from stickslip.solver.scheme import simulate
 
-    _guard_outputs(args, [("--out", args.out)])
+    _guard_outputs(args, [("--out", args.out)],
+                   netcdf=() if Path(args.out).suffix.lower() == ".csv" else ("--out",))
     _finite("--duration", args.duration, lambda v: v > 0, "be a finite number > 0 s")
     _finite("--dt", args.dt, lambda v: v > 0, "be a finite number > 0 s")
     config = load_config(args.config)
@@ -337,7 +355,7 @@ def _segmentation(args, record):
 def cmd_segment(args) -> None:
     from stickslip.cycles.segmentation import cycle_grids, cycle_statistics, segment_summary
 
-    _guard_outputs(args, [("--json", args.json), ("--out", args.out)])
+    _guard_outputs(args, [("--json", args.json), ("--out", args.out)], netcdf=("--out",))
     _finite("--cycle-duration", args.cycle_duration, lambda v: v > 0, "be a finite number > 0 s")
     record = _record(args)
     seg = _segmentation(args, record)
@@ -571,7 +589,7 @@ def _calibrate_arguments(args) -> tuple:
                           ("--out (its finished rounds)", str(rounds_kept)),
                           ("--out (its finished rounds)", str(rayleigh_checkpoint(rounds_kept))),
                           ("--json", args.json), ("--posterior", args.posterior),
-                          ("--report/", args.report)], CALIBRATE_FILES)
+                          ("--report/", args.report)], CALIBRATE_FILES, netcdf=("--posterior",))
     for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
                              ("--max-rounds", args.max_rounds, 1), ("--seed", args.seed, 0)):
         check(value >= low, flag, value, f"be an integer >= {low}")
@@ -985,7 +1003,7 @@ def cmd_sensitivity(args) -> None:
 
     runs_kept = Path(args.out).with_name(Path(args.out).stem + ".runs.npz")
     _guard_outputs(args, [("--out", args.out), ("--out (its finished runs)", str(runs_kept)),
-                          ("--report/", args.report)], SENSITIVITY_FILES)
+                          ("--report/", args.report)], SENSITIVITY_FILES, netcdf=("--out",))
     check(4 <= args.samples <= 2**24 and args.samples & (args.samples - 1) == 0, "--samples",
           args.samples, "be a power of 2 in [4, 2^24] (the Sobol' base sample)")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0")

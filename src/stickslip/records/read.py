@@ -200,7 +200,7 @@ def arrest_samples(speed: np.ndarray, rate: float, omega: float, *, stick_level:
 
 
 def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
-                    window_s: float = 0.02, stuck_s: float = 0.2,
+                    window_s: float = 0.02, stuck_s: float | None = 0.2,
                     dense_s: float = 0.25, dense_fraction: float = 0.1,
                     one_way: bool = False, physical: np.ndarray | None = None) -> dict:
     """Find isolated spikes, stuck stretches and garbage stretches in one channel.
@@ -210,7 +210,8 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     range, keeps flat stretches from flagging their own noise. Garbage stretches: windows of
     ``dense_s`` in which more than ``dense_fraction`` of the samples are spikes, merged.
     Stuck stretches: more than ``stuck_s`` of exactly repeated non-zero values (exact zeros
-    are what a model with a true stick phase writes). With ``one_way`` (the
+    are what a model with a true stick phase writes; ``stuck_s=None``: none, for a set point
+    such as a top drive's speed, constant by design). With ``one_way`` (the
     top drive, which turns one way) a value of the opposite sign to the channel's median by
     more than 10 % of that median is a glitch too: dropouts that last longer than the Hampel
     window are caught this way. Spikes at the samples ``physical`` marks (a bool array: the
@@ -248,7 +249,7 @@ def detect_glitches(values: np.ndarray, rate: float, *, threshold: float = 6.0,
     density = uniform_filter1d(spikes.astype(float), dense_window, mode="nearest")
     garbage = long_runs(density > dense_fraction, dense_window)
     repeated = np.concatenate([[False], (np.diff(values) == 0) & (values[1:] != 0)])
-    stuck = long_runs(repeated, max(10, int(round(stuck_s * rate))))
+    stuck = [] if stuck_s is None else long_runs(repeated, max(10, int(round(stuck_s * rate))))
     mask = spikes.copy()
     for a, b in garbage + stuck:
         mask[a:b] = True
@@ -568,6 +569,7 @@ def _glitches(reading: _Reading, time, rate, clean: bool) -> dict:
         if name not in reading.columns:
             continue
         found = detect_glitches(reading.columns[name], rate, one_way=name == "top_speed",
+                                stuck_s=None if name == "top_speed" else 0.2,
                                 physical=arrests if name == "bit_torque" else None)
         mask = found.pop("mask")
         glitches[name] = {"spikes": len(found["spikes"]),
