@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import xarray as xr
 
@@ -179,6 +180,22 @@ def test_an_output_never_replaces_the_record_the_config_names(capsys, tmp_path, 
     refused(capsys, "the input config's [top_drive] record", verb, config,
             "--out" if verb == "simulate" else "--json", record)
     assert record.read_bytes() == before
+
+
+def test_a_measured_drives_record_is_checked_and_its_cleaning_said(capsys, tmp_path):
+    t = np.arange(0, 30, 0.02)
+    for name, speed in (("neg", np.full(t.size, -12.57)), ("nan", np.full(t.size, 12.57))):
+        frame = {"time": t, "bit_speed": np.ones(t.size), "bit_torque": np.ones(t.size), "top_speed": speed}
+        if name == "nan":
+            frame["top_speed"][100] = np.nan
+        pd.DataFrame(frame).to_csv(tmp_path / f"{name}.csv", index=False)
+        (tmp_path / f"{name}.toml").write_text(EXAMPLE + f'\n[top_drive]\nmodel = "measured"\n'
+                                               f'record = "{name}.csv"\n')
+    refused(capsys, "top_speed must be > 0 rad/s: the drive turns the string forward", "simulate",
+            tmp_path / "neg.toml", "--out", tmp_path / "r.nc", "--duration", "5")
+    assert main(["simulate", str(tmp_path / "nan.toml"), "--out", str(tmp_path / "r.nc"),
+                 "--duration", "5"]) == 0
+    assert "nan.csv: top_speed: 1 non-finite values interpolated" in capsys.readouterr().err
 
 
 def test_calibrate_refuses_an_empty_structure_name(capsys):

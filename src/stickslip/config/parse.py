@@ -8,9 +8,11 @@ Errors are one line: ``file: [table] key must <rule>, got <value>``.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 import tomllib
+import warnings
 from dataclasses import dataclass, field, fields
 from importlib import resources
 from pathlib import Path
@@ -320,6 +322,12 @@ def _drive_record(config):
                                               nan="interpolate")
         except StickslipError as err:
             raise StickslipError(f"{config.source}: [top_drive] record: {err}") from None
+        channel = ("top_speed", td.map.get("top_speed", "top_speed"))
+        cleaning = [text for text in json.loads(_DRIVE_RECORDS[key].attrs.get("cleaning", "[]"))
+                    if text.startswith(channel)]  # the drive's channel's: said once a process
+        if cleaning:
+            warnings.warn(f"{config.source}: [top_drive] record {path}: " + "; ".join(cleaning),
+                          stacklevel=2)
     return _DRIVE_RECORDS[key]
 
 

@@ -172,6 +172,10 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
           f"{time.size} times and {speed.size} speeds", "be two series of one length >= 2")
     check(bool(np.all(np.isfinite(speed))), "top_speed", "a series with NaN",
           "be finite (load the record with its dropouts cleaned)")
+    median = float(np.median(speed))
+    check(median > 0, "top_speed", f"{median:.6g} (the median of the channel{' of ' + source if source else ''})",
+          "be > 0 rad/s: the drive turns the string forward (a channel of the other sign is "
+          "mislabelled or needs its sign flipped)")
     rate = 1.0 / float(np.median(np.diff(time)))
     if cutoff_hz is not None:
         from scipy.signal import butter, sosfiltfilt
