@@ -198,6 +198,26 @@ def test_a_measured_drives_record_is_checked_and_its_cleaning_said(capsys, tmp_p
     assert "nan.csv: top_speed: 1 non-finite values interpolated" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("argv, fragment", [
+    (["segment", RECORD, "--map", "time=Time", "--map", "time=Speed", "--json", "x.json"],
+     "--map time=Speed: time is already mapped to 'Time'; map each name once"),
+    (["segment", RECORD, "--json", ""], "--json: an empty path"),
+    (["map", "CONFIG", "--vary", "operation.top_speed=10:12:2", "--samples", "2", "--seed", "1",
+      "--out", "m.zarr", "--transient", "59.99"], "leave 10 output samples of the 60 s runs"),
+])
+def test_careless_options_are_refused_naming_the_verb_and_the_option(capsys, argv, fragment):
+    refused(capsys, fragment, *[example_config_path() if a == "CONFIG" else a for a in argv])
+
+
+def test_a_float_mode_count_is_refused_as_the_float_it_is(capsys, tmp_path):
+    from stickslip.errors import argument_error
+
+    (tmp_path / "c.toml").write_text(EXAMPLE.replace("modes = 10", "modes = 10.0"))
+    refused(capsys, "[model] modes must be an integer >= 1, got 10.0 (a float: write 10)",
+            "modes", tmp_path / "c.toml", "--json", tmp_path / "m.json")
+    assert str(argument_error("x", np.str_("abc"), "be a number")) == "x must be a number, got 'abc'"
+
+
 def test_calibrate_refuses_an_empty_structure_name(capsys):
     refused(capsys, "--structure must be a comma-separated list of names, none empty, got ','",
             "calibrate", RECORD, "--config", example_config_path(), "--out", "m.toml", "--json",
@@ -652,6 +672,13 @@ def test_usage_errors_are_one_line(capsys, argv):
     err = capsys.readouterr().err
     assert stop.value.code == 2 and len(err.strip().splitlines()) == 1, err
     assert err.startswith("stickslip") and "error: " in err and "--help)" in err, err
+
+
+def test_an_unknown_option_is_named_by_its_verb(capsys):
+    with pytest.raises(SystemExit):
+        main(["segment", str(RECORD), "--json", "x.json", "--bogus"])
+    assert capsys.readouterr().err == ("stickslip segment: error: unrecognized arguments: --bogus "
+                                       "(see stickslip segment --help)\n")
 
 
 def test_diagnose_says_the_records_top_speed_is_used_where_the_configs_differs(capsys, tmp_path):

@@ -223,3 +223,15 @@ def test_a_record_too_coarse_for_a_fit_is_refused_and_calibrate_starts_from_the_
         start = cal._start(coarse, "hysteretic")
     assert start["a0"] == 4000.0 and start["g1g2"] == pytest.approx(1.95 * 3.0e-3)
     segment(coarse)  # the record itself is cut into cycles: only the fit is refused
+
+
+def test_identify_says_when_a_record_looks_simulated_without_noise(tmp_path, capsys):
+    from stickslip.config.parse import example_config_path
+
+    record = tmp_path / "noiseless.csv"
+    assert main(["simulate", str(example_config_path()), "--out", str(record), "--duration", "70"]) == 0
+    assert main(["identify", str(record), "--json", str(tmp_path / "i.json")]) == 0
+    err = capsys.readouterr().err
+    assert "less than a sensor's noise: a record simulated without noise?" in err, err
+    summary = json.loads((tmp_path / "i.json").read_text())
+    assert "the ratio a2/a3 is what such a record determines" in summary["intervals_caveat"]

@@ -67,9 +67,9 @@ def _guard_outputs(args, outputs, written=("*",), stores=(), netcdf=()) -> None:
                                  "(made if missing)")
         if not option.endswith("/") and os.path.isdir(out):
             raise StickslipError(f"{name} {out}: is a folder; give a file path")
-    for option, out in given:
-        _check_place(option.rstrip("/"), out)
-        _check_format(option, out, stores, netcdf)
+    for option, out in outputs:
+        if out == "":
+            raise StickslipError(f"{option.rstrip('/')}: an empty path; give a file or folder name")
     for option, out in outputs:
         if not out:
             continue
@@ -81,6 +81,9 @@ def _guard_outputs(args, outputs, written=("*",), stores=(), netcdf=()) -> None:
                 raise StickslipError(f"{option.rstrip('/')} {out}: is (or would overwrite) the "
                                      f"input {name} {source}; an output never replaces an "
                                      "input: choose another path")
+    for option, out in given:  # after the inputs: replacing one is the graver error
+        _check_place(option.rstrip("/"), out)
+        _check_format(option, out, stores, netcdf)
 
 
 def _files_the_config_names(config_path) -> list:
@@ -383,7 +386,15 @@ def cmd_identify(args) -> None:
     ident = LawIdentification(law=args.law, a1=args.a1).fit(record, seg)
     scatter = ident.residual_std_ / abs(ident.parameters_["a0"])
     scattered = f"the torque scatters {100 * scatter:.1f} % of a0 about the fitted law; where that "
-    if scatter <= SCATTER_NOTED:
+    if scatter < NOISELESS_SCATTER:
+        caveat = (f"the torque scatters only {100 * scatter:.2g} % of a0 about the fitted law, less "
+                  "than a sensor's noise: a record simulated without noise? Its residual is then "
+                  "the fit's own approximation (the acceleration estimated from the samples, the "
+                  "simulator's discretization), which the intervals take for noise, so they are "
+                  "too narrow (on the project's own noiseless records at 50 Hz a2 and a3 came out "
+                  "3.5 % high beside intervals of +-0.5 %, at 500 Hz 1 %); the ratio a2/a3 is what "
+                  "such a record determines")
+    elif scatter <= SCATTER_NOTED:
         caveat = ""
     elif ident.instruments_["used"]:
         caveat = (scattered + "is a fluctuation of the rock's torque it biases the least-squares "
@@ -416,6 +427,7 @@ def cmd_identify(args) -> None:
 
 
 SCATTER_NOTED = 0.02  # identify's residual sd / a0 above which the fluctuation's bias is noted
+NOISELESS_SCATTER = 0.005  # ... and below which the record is taken for one without noise
 
 
 FAILURES_SHOWN = 3  # failed realizations' reasons printed by campaign
@@ -942,6 +954,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output JSON: {'law': ..., 'parameters': {'a0': ..., ...}, ...}" + REPLACED)
     p.set_defaults(run=cmd_identify)
     _add_map_verbs(sub)
+    parser.verb_parsers = sub.choices  # each verb's parser, for its own errors
     return parser
 
 
@@ -966,13 +979,15 @@ def cmd_map(args) -> None:
     durations = [a.values for a in axes if a.key == "simulation.duration"]
     length = (f"{min(map(min, durations)):g}-{max(map(max, durations)):g} s" if durations
               else f"{config.simulation.duration:g} s")
+    smap = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
+                        n_jobs=args.jobs, backend=args.backend, transient=args.transient,
+                        progress=not args.no_progress)
+    smap.check_settings()
     print(f"map: {' x '.join(str(n) for n in grid.shape)} points x {args.samples} realizations "
           f"of {length} on {args.jobs} job(s)", file=sys.stderr)
     client = _dask_client(args.backend, args.jobs)
     try:
-        ds = StabilityMap(config, axes, args.out, samples=args.samples, seed=args.seed,
-                          n_jobs=args.jobs, backend=args.backend, transient=args.transient,
-                          progress=not args.no_progress).run()
+        ds = smap.run()
     finally:
         if client is not None:
             client.close()
@@ -1114,7 +1129,9 @@ def _sigterm(signum, frame):
 
 def main(argv=None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:  # said by the verb's parser, which names the verb and its --help
+        parser.verb_parsers[args.verb].error(f"unrecognized arguments: {' '.join(unknown)}")
     previous = signal.getsignal(signal.SIGTERM)
     try:
         signal.signal(signal.SIGTERM, _sigterm)  # stop as on Ctrl-C: workers killed, store resumable

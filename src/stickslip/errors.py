@@ -10,7 +10,7 @@ class StickslipError(ValueError):
 def _show(value) -> str:
     if isinstance(value, float):
         return f"{value:.6g}"
-    return repr(value) if isinstance(value, str) else str(value)
+    return repr(str(value)) if isinstance(value, str) else str(value)  # np.str_ as str
 
 
 def argument_error(name: str, value, rule: str, where: str | None = None) -> StickslipError:

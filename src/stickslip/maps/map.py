@@ -87,6 +87,9 @@ def wilson_interval(successes, trials, z: float = Z95):
     return np.where(n > 0, low, np.nan), np.where(n > 0, high, np.nan)
 
 
+MIN_SAMPLES_CLASSIFIED = 10  # output samples after the transient that a regime is told from
+
+
 def classify(time, speed, omega: float, transient: float, swing_level: float = 0.05):
     """Regime (int8, see the module) and severity of each row of ``speed`` (n, n_time)."""
     speed = np.atleast_2d(speed)
@@ -216,7 +219,8 @@ class StabilityMap:
         self.progress = progress
         self.speed_limit = speed_limit
 
-    def _check(self):
+    def check_settings(self):
+        """Refuse bad settings (one line each) before any work; :meth:`run` calls it."""
         check(isinstance(self.samples, int) and not isinstance(self.samples, bool)
               and self.samples >= 2, "samples", self.samples, "be an integer >= 2")
         check(isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool)
@@ -228,8 +232,10 @@ class StabilityMap:
               "swing_level", self.swing_level, "be a number in (0, 1)")
         sim = self.config.simulation
         transient = sim.start_up if self.transient is None else self.transient
-        check(isinstance(transient, (int, float)) and 0 <= transient < sim.duration, "transient",
-              transient, f"be >= 0 s and < the duration ({sim.duration:g} s)")
+        latest = sim.duration - MIN_SAMPLES_CLASSIFIED / sim.output_rate
+        check(isinstance(transient, (int, float)) and 0 <= transient <= latest, "transient",
+              transient, f"be >= 0 s and leave {MIN_SAMPLES_CLASSIFIED} output samples of the "
+              f"{sim.duration:g} s runs to classify (<= {latest:g} s)")
         self.transient_ = float(transient)
 
     def _manifest(self, grid: Grid) -> dict:
@@ -269,7 +275,7 @@ class StabilityMap:
 
     def run(self):
         """Run (or resume) the map; returns the map Dataset (also written to the store)."""
-        self._check()
+        self.check_settings()
         started = _time.perf_counter()
         grid = Grid(self.config, self.vary)
         check(grid.size * self.samples <= MAX_REALIZATIONS, "samples", self.samples,

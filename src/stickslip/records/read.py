@@ -70,6 +70,9 @@ def parse_mapping(items) -> dict[str, str]:
         if name not in REQUIRED + OPTIONAL:
             raise StickslipError(f"--map name must be one of {', '.join(REQUIRED + OPTIONAL)}, "
                                  f"got {name!r}")
+        if name in mapping:
+            raise StickslipError(f"--map {item}: {name} is already mapped to {mapping[name]!r}; "
+                                 "map each name once")
         if column in mapping.values():
             other = next(k for k, v in mapping.items() if v == column)
             raise StickslipError(f"--map {item}: column {column!r} is already mapped to {other}")
@@ -111,7 +114,8 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
                 out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel())
                        for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1}
         except Exception as err:
-            raise RecordError(f"{path}: not a readable netCDF file ({err})") from None
+            reason = str(err).split(". ")[0].splitlines()[0]  # xarray's first sentence
+            raise RecordError(f"{path}: not a readable netCDF file ({reason})") from None
         return out
     try:
         header = pd.read_csv(path, skipinitialspace=True, nrows=1, header=None).iloc[0]

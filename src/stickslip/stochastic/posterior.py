@@ -61,7 +61,8 @@ def _numbers(samples, columns, source: str) -> np.ndarray:
     if bad.any():
         row, col = (int(i[0]) for i in np.nonzero(bad))
         cell = samples[columns[col]].iloc[row]
-        raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {cell!r} is not "
+        cell = repr(str(cell)) if isinstance(cell, str) else str(cell)  # not numpy's repr
+        raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {cell} is not "
                              "a finite number")
     return values
 
