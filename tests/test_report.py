@@ -329,3 +329,31 @@ def test_a_record_put_on_the_campaigns_rate_is_still_named_in_errors(right, reco
     with open_store(right) as ds:
         with pytest.raises(StickslipError, match=r"^fast.csv \(at the campaign's 50 Hz\): no stick-slip"):
             compare(CampaignData(ds), fast)
+
+
+STEADY = """
+[operation]
+top_speed = 25.0
+[simulation]
+duration = 30.0
+"""
+
+
+def test_a_record_without_stick_slip_is_compared_on_its_occurrence(tmp_path_factory, tmp_path, record):
+    """At 25 rad/s the field case rotates steadily: a steady record against a steady campaign is
+    consistent on stick-slip's occurrence (the cycle indicators are not defined), and a
+    stick-slip record against it is not (its outcome has probability 0 under the model)."""
+    from stickslip.solver.scheme import simulate
+
+    store = campaign(tmp_path_factory, STEADY, "steady", samples=8)
+    config = parse_config(STEADY, "steady")
+    run = simulate(config.modal_model(), config.bit.build(), top_speed=25.0, duration=30.0)
+    steady = record_from_arrays(run.time.values, run.bit_speed.values, run.bit_torque.values,
+                                np.full(run.time.size, 25.0), source="steady record")
+    build_report(store, steady, tmp_path / "steady")  # figures and page without cycles
+    result = json.loads((tmp_path / "steady" / "comparison.json").read_text())
+    assert result["stick_slip"] == {"record": False, "simulated_share": 0.0, "verdict": "consistent"}
+    assert "does not stick-slip" in (tmp_path / "steady" / "index.html").read_text()
+    with open_store(store) as ds:
+        sticking = compare(CampaignData(ds), record, omega=25.0)["stick_slip"]
+    assert sticking["record"] is True and "probability below 2.5 %" in sticking["verdict"]

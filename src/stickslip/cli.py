@@ -540,13 +540,22 @@ def cmd_report(args) -> None:
               file=sys.stderr)
     payload = json.loads((Path(args.out) / "comparison.json").read_text())
     n_ok = sum(r["verdict"] == "consistent" for r in payload["indicators"])
-    print(f"report {index}: {n_ok} of {len(payload['indicators'])} indicators consistent with the "
-          "campaign's central 95 %" + (" (with the model discrepancy calibrate measured)"
-                                       if payload.get("discrepancy") else ""))
+    occurrence = payload.get("stick_slip") or {}
+    steady = "the record does not stick-slip; " if occurrence.get("record") is False else ""
+    print(f"report {index}: {steady}{n_ok} of {len(payload['indicators'])} indicators consistent "
+          "with the campaign's central 95 %" + (" (with the model discrepancy calibrate measured)"
+                                                if payload.get("discrepancy") else ""))
     for line in discrepancy_lines(payload["indicators"]):
         print(f"  {line}")
     if payload.get("discrepancy_not_applied"):
         print(f"  {payload['discrepancy_not_applied']}")
+    occurrence = payload.get("stick_slip") or {}
+    if occurrence.get("record") is False or occurrence.get("verdict", "consistent") != "consistent":
+        share = occurrence.get("simulated_share")
+        shown = f"{100 * share:.0f} %" if share is not None else "an unknown share"
+        print(f"  stick-slip: the record {'stick-slips' if occurrence.get('record') else 'does not'}"
+              f", {shown} of the realizations do: {occurrence.get('verdict')}"
+              + ("" if occurrence.get("record") else " (its cycle indicators are not defined)"))
 
 
 def cmd_diagnose(args) -> None:

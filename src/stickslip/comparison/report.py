@@ -330,8 +330,10 @@ def compare(campaign: CampaignData, record, omega: float | None = None,
     sim_cycles = campaign.cycles()
     distances = _cycle_distances(measured_cycles, sim_cycles)
     grid, swa_meas, swa_sim, swa_distance = _swa_comparison(campaign, record, omega)
-    coverage, bands = _cycle_coverage(campaign, record, omega)
+    sticks = bool(measured_cycles["period"].size)
+    coverage, bands = _cycle_coverage(campaign, record, omega) if sticks else (dict(NO_COVERAGE), None)
     summary = {"omega": omega, "indicators": rows, "cycle_distances": distances,
+               "stick_slip": stick_slip_occurrence(campaign, sticks),
                "sensor_noise": {"speed_std": noise[0], "torque_std": noise[1]},
                "sensor_low_pass_hz": getattr(getattr(campaign, "sensor", None), "cutoff", None),
                "swa_distance_relative": swa_distance, "coverage": coverage,
@@ -441,6 +443,26 @@ def _cycle_envelopes(campaign, omega, duration):
             return {"speed": band(speed), "torque": band(torque), "n_cycles": speed.shape[0]}
 
 
+NO_COVERAGE = {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}
+
+
+def stick_slip_occurrence(campaign, record_sticks: bool) -> dict:
+    """Whether the record stick-slips (two breakaways or more) against the share of the ok
+    realizations that do: "consistent" where the model gives the record's outcome a
+    probability of at least 2.5 % (the binary outcome's 95 % band)."""
+    period = np.asarray(campaign.indicators.get("period", []), float)
+    share = float(np.sum(np.isfinite(period)) / campaign.n_ok) if campaign.n_ok else np.nan
+    chance = share if record_sticks else 1.0 - share
+    outcome = "stick-slip" if record_sticks else "no stick-slip"
+    if not np.isfinite(chance):
+        text = "not available"
+    elif chance >= 0.025:
+        text = "consistent"
+    else:
+        text = f"the model gives the record's outcome ({outcome}) a probability below 2.5 %"
+    return {"record": record_sticks, "simulated_share": share, "verdict": text}
+
+
 def _cycle_coverage(campaign, record, omega):
     seg = segment(record, omega=omega, min_cycles=1)
     rate = record.attrs.get("sampling_rate", campaign.rate)
@@ -455,7 +477,7 @@ def _cycle_coverage(campaign, record, omega):
     measured = cycle_grids(record, seg, duration=duration, variables=("bit_speed", "bit_torque"))
     env = _cycle_envelopes(campaign, omega, duration)
     if env is None:
-        return {"speed": [], "torque": [], "speed_mean": np.nan, "torque_mean": np.nan}, None
+        return dict(NO_COVERAGE), None
     out = {}
     for key, name in (("speed", "bit_speed"), ("torque", "bit_torque")):
         lo, _, hi = env[key]
@@ -699,6 +721,21 @@ def _g(value, spec: str = ".4g") -> str:
     return format(value, spec) if value is not None and np.isfinite(value) else "n/a"
 
 
+def _stick_slip_html(comparison) -> str:
+    """The record's stick-slip or steady rotation against the realizations' share (said where
+    the record does not stick-slip or the share makes its outcome unlikely)."""
+    occurrence = comparison["stick_slip"]
+    if occurrence["record"] and occurrence["verdict"] == "consistent":
+        return ""
+    share = occurrence["simulated_share"]
+    shown = f"{100 * share:.0f} %" if np.isfinite(share) else "an unknown share"
+    what = ("The record stick-slips" if occurrence["record"] else
+            "The record does not stick-slip (fewer than two breakaways), so its cycle indicators "
+            "are not defined")
+    return (f"<p class='summary'><b>Stick-slip:</b> {what}; {shown} of the ok realizations "
+            f"stick-slip: <b>{html.escape(occurrence['verdict'])}</b>.</p>")
+
+
 def build_report(store, record, out_dir, *, title: str = "stickslip comparison report",
                  omega: float | None = None, appendix: list | None = None,
                  discrepancy: bool = True) -> Path:
@@ -786,7 +823,7 @@ indicators are consistent with the campaign's central 95 %; the simulated cycle 
 of the torque samples; SWA curve distance {_fmt(comparison['swa_distance_relative'])} of the mean
 measured torque. The simulations are compared as seen through the record's sensors (white
 noise of {comparison['sensor_noise']['speed_std']:.3g} rad/s and {comparison['sensor_noise']['torque_std']:.3g} N m, estimated from the record{_low_pass_text(comparison)}).</p>
-{_discrepancy_html(comparison)}
+{_discrepancy_html(comparison)}{_stick_slip_html(comparison)}
 <h2>Indicators</h2><table><tr><th>indicator</th><th>unit</th><th>measured</th><th>simulated 2.5 %</th>
 <th>simulated median</th><th>simulated 97.5 %</th><th>percentile of measured</th><th>verdict</th></tr>
 {rows}</table>
