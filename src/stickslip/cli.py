@@ -236,8 +236,9 @@ def cmd_simulate(args) -> None:
     finite = w[np.isfinite(w)]
     shown = f"{finite.min():.3g} to {finite.max():.3g}" if finite.size else "non-finite"
     form = "a record CSV" if out.suffix.lower() == ".csv" else "netCDF"
-    print(f"wrote {out} ({form}): {duration:g} s at {sim.output_rate:g} Hz ({ds.sizes['time']} "
-          f"sample{'s' if ds.sizes['time'] != 1 else ''}), bit speed {shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
+    samples = f"{ds.sizes['time']} sample{'s' if ds.sizes['time'] != 1 else ''}"
+    print(f"wrote {out} ({form}): {duration:g} s at {sim.output_rate:g} Hz ({samples}), bit speed "
+          f"{shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
     if ds.sizes["time"] < 2:
         print(f"stickslip simulate: warning: {duration:g} s at output_rate {sim.output_rate:g} Hz "
               f"gives {ds.sizes['time']} output sample; lengthen the duration", file=sys.stderr)
@@ -549,7 +550,6 @@ def cmd_report(args) -> None:
         print(f"  {line}")
     if payload.get("discrepancy_not_applied"):
         print(f"  {payload['discrepancy_not_applied']}")
-    occurrence = payload.get("stick_slip") or {}
     if occurrence.get("record") is False or occurrence.get("verdict", "consistent") != "consistent":
         share = occurrence.get("simulated_share")
         shown = f"{100 * share:.0f} %" if share is not None else "an unknown share"
@@ -618,8 +618,9 @@ def _calibrate_arguments(args) -> tuple:
     check(args.simulations_per_round <= MAX_SIMULATIONS_PER_ROUND, "--simulations-per-round",
           args.simulations_per_round, f"be <= {MAX_SIMULATIONS_PER_ROUND:g}")
     structure = tuple(k.strip() for k in args.structure.split(",") if k.strip())
-    check(args.structure.strip() == "" or (structure and all(k.strip() for k in args.structure.split(","))),
-          "--structure", args.structure, "be a comma-separated list of names, none empty")
+    names_given = args.structure.split(",")
+    check(args.structure.strip() == "" or all(k.strip() for k in names_given), "--structure",
+          args.structure, "be a comma-separated list of names, none empty")
     if structure == ("none",):  # the config's structure, and no second calibration either
         structure = ()
     twice = sorted({k for k in structure if structure.count(k) > 1})
