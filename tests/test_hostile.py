@@ -195,7 +195,9 @@ def test_a_measured_drives_record_is_checked_and_its_cleaning_said(capsys, tmp_p
             tmp_path / "neg.toml", "--out", tmp_path / "r.nc", "--duration", "5")
     assert main(["simulate", str(tmp_path / "nan.toml"), "--out", str(tmp_path / "r.nc"),
                  "--duration", "5"]) == 0
-    assert "nan.csv: top_speed: 1 non-finite values interpolated" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "nan.csv: top_speed: 1 non-finite values interpolated" in err
+    assert "top_torque is NaN: the mode-acceleration formula" in err  # a measured drive has none
 
 
 @pytest.mark.parametrize("argv, fragment", [

@@ -239,6 +239,10 @@ def cmd_simulate(args) -> None:
     samples = f"{ds.sizes['time']} sample{'s' if ds.sizes['time'] != 1 else ''}"
     print(f"wrote {out} ({form}): {duration:g} s at {sim.output_rate:g} Hz ({samples}), bit speed "
           f"{shown} rad/s, status {status}, {ds.attrs['wall_time_s']:.2f} s wall")
+    if status == "ok" and not np.isfinite(ds.top_torque.values).any():
+        print("stickslip simulate: note: top_torque is NaN: the mode-acceleration formula of the "
+              "drive's torque holds for a stiff or PI drive without distributed drag, not for a "
+              "measured top speed or the config's distributed effects", file=sys.stderr)
     if ds.sizes["time"] < 2:
         print(f"stickslip simulate: warning: {duration:g} s at output_rate {sim.output_rate:g} Hz "
               f"gives {ds.sizes['time']} output sample; lengthen the duration", file=sys.stderr)
