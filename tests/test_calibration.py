@@ -584,6 +584,8 @@ def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_
     assert damping_retry.misses_own_record(first.summary())  # one miss at percentile 0: beyond chance
     first.rows[9]["percentile"] = 98.0
     assert not damping_retry.misses_own_record(first.summary())
+    first.rows[9]["percentile"] = None  # "not available": beyond chance, not a TypeError
+    assert damping_retry.misses_own_record(first.summary())
     fits.clear()
     for rayleigh, kept in ((9, "rayleigh"), (6, "config")):
         outcome = {(): 6, ("rayleigh",): rayleigh}

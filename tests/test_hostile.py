@@ -169,13 +169,14 @@ def test_an_output_under_a_file_is_refused_before_any_work(capsys, tmp_path, mon
     refused(capsys, f"{tmp_path / 'f'} is a file, not a folder", *argv)
 
 
-@pytest.mark.parametrize("verb", ["simulate", "modes"])
-def test_an_output_never_replaces_the_record_the_config_names(capsys, tmp_path, verb):
+@pytest.mark.parametrize("verb, bom", [("simulate", ""), ("modes", ""), ("modes", "\ufeff")])
+def test_an_output_never_replaces_the_record_the_config_names(capsys, tmp_path, verb, bom):
     record = tmp_path / "top.csv"
     record.write_text("time,bit_speed,bit_torque,top_speed\n0,1,1,12.57\n100,1,1,12.57\n")
     config = tmp_path / "sub" / "c.toml"
     config.parent.mkdir()
-    config.write_text(EXAMPLE + '\n[top_drive]\nmodel = "measured"\nrecord = "../top.csv"\n')
+    config.write_text(bom + EXAMPLE + '\n[top_drive]\nmodel = "measured"\nrecord = "../top.csv"\n',
+                      encoding="utf-8")
     before = record.read_bytes()
     refused(capsys, "the input config's [top_drive] record", verb, config,
             "--out" if verb == "simulate" else "--json", record)
@@ -191,8 +192,12 @@ def test_a_measured_drives_record_is_checked_and_its_cleaning_said(capsys, tmp_p
         pd.DataFrame(frame).to_csv(tmp_path / f"{name}.csv", index=False)
         (tmp_path / f"{name}.toml").write_text(EXAMPLE + f'\n[top_drive]\nmodel = "measured"\n'
                                                f'record = "{name}.csv"\n')
-    refused(capsys, "top_speed must be > 0 rad/s: the drive turns the string forward", "simulate",
-            tmp_path / "neg.toml", "--out", tmp_path / "r.nc", "--duration", "5")
+    refused(capsys, "from [top_drive] start must be > 0 rad/s: the drive turns the string forward",
+            "simulate", tmp_path / "neg.toml", "--out", tmp_path / "r.nc", "--duration", "5")
+    from stickslip.model.top_drive import measured_drive
+
+    ramp = np.where(t < 20.0, 0.0, 12.57)  # at rest for two thirds: fine from where it turns
+    assert measured_drive(t, ramp, start=20.0, cutoff_hz=None).speed[0] == 12.57
     assert main(["simulate", str(tmp_path / "nan.toml"), "--out", str(tmp_path / "r.nc"),
                  "--duration", "5"]) == 0
     err = capsys.readouterr().err
@@ -214,9 +219,10 @@ def test_careless_options_are_refused_naming_the_verb_and_the_option(capsys, arg
 def test_a_float_mode_count_is_refused_as_the_float_it_is(capsys, tmp_path):
     from stickslip.errors import argument_error
 
-    (tmp_path / "c.toml").write_text(EXAMPLE.replace("modes = 10", "modes = 10.0"))
-    refused(capsys, "[model] modes must be an integer >= 1, got 10.0 (a float: write 10)",
-            "modes", tmp_path / "c.toml", "--json", tmp_path / "m.json")
+    for value, shown in (("10.0", "got 10.0 (a float: write 10)"), ("0.0", "got 0.0 (a float)")):
+        (tmp_path / "c.toml").write_text(EXAMPLE.replace("modes = 10", f"modes = {value}"))
+        refused(capsys, f"[model] modes must be an integer >= 1, {shown}",
+                "modes", tmp_path / "c.toml", "--json", tmp_path / "m.json")
     assert str(argument_error("x", np.str_("abc"), "be a number")) == "x must be a number, got 'abc'"
 
 
@@ -233,6 +239,17 @@ def test_a_campaign_starts_no_more_workers_than_batches(capsys, tmp_path, monkey
     assert main(["campaign", str(config), "--samples", "3", "--jobs", "1000", "--seed", "1",
                  "--out", str(tmp_path / "s.zarr"), "--no-progress"]) == 0
     assert "more than this machine's" not in capsys.readouterr().err  # one batch: one job
+
+
+def test_an_existing_store_resumes_whatever_its_name(capsys, tmp_path):
+    config = tmp_path / "c.toml"
+    config.write_text(EXAMPLE.replace("duration = 60.0", "duration = 5.0"))
+    argv = ["campaign", str(config), "--samples", "2", "--seed", "1", "--no-progress"]
+    from stickslip.campaign.runner import Campaign
+    from stickslip.config.parse import load_config
+
+    Campaign(load_config(config), tmp_path / "old.nc", samples=2, seed=1, progress=False).run()
+    assert main(argv + ["--out", str(tmp_path / "old.nc")]) == 0  # made before the rule: resumed
 
 
 @pytest.mark.parametrize("argv, fragment", [

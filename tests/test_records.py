@@ -348,16 +348,30 @@ def test_a_netcdf_record_is_read_in_the_units_its_variables_state(tmp_path, unit
     np.testing.assert_allclose(record.bit_torque.values, tq, rtol=1e-12)
 
 
-def test_stated_units_that_are_unknown_or_contradict_the_speed_unit_are_refused(tmp_path):
+def test_unknown_stated_units_are_refused_and_the_speed_unit_option_wins(tmp_path):
     _stated_record(tmp_path / "bad.nc", torque_units="furlong")
     with pytest.raises(StickslipError, match="variable 'bit_torque' states units 'furlong', which "
                                              "stickslip does not convert to bit_torque's SI unit N m"):
         load_record(tmp_path / "bad.nc")
+    _stated_record(tmp_path / "wob.nc")
+    ds = xr.load_dataset(tmp_path / "wob.nc")
+    ds["wob"] = ("time", np.ones(ds.time.size), {"units": "stone"})
+    ds.to_netcdf(tmp_path / "wob2.nc")
+    with pytest.warns(UserWarning, match="states units 'stone'.*the wob channel is not read"):
+        assert "wob" not in load_record(tmp_path / "wob2.nc")  # an unused channel: not a refusal
     _stated_record(tmp_path / "rpm.nc", speed_units="rpm", scale=(1, 30 / math.pi, 1))
-    with pytest.raises(StickslipError, match="states units 'rpm', but --speed-unit hz was given"):
-        load_record(tmp_path / "rpm.nc", speed_unit="hz")
+    with pytest.warns(UserWarning, match="states units 'rpm'; --speed-unit hz is used instead"):
+        hz = load_record(tmp_path / "rpm.nc", speed_unit="hz")  # the option wins, said
+    np.testing.assert_allclose(hz.bit_speed.values, xr.load_dataset(tmp_path / "rpm.nc").bit_speed
+                               * 2 * math.pi)
     np.testing.assert_allclose(load_record(tmp_path / "rpm.nc", speed_unit="rpm").bit_speed.values,
                                load_record(tmp_path / "rpm.nc").bit_speed.values)  # once, not twice
+
+
+def test_a_stated_rad_s_holding_rpm_is_still_suspected(tmp_path):
+    _stated_record(tmp_path / "r.nc", speed_units="rad/s", scale=(1, 100, 1))  # 100-300 "rad/s"
+    with pytest.warns(UserWarning, match="it looks like rpm"):
+        load_record(tmp_path / "r.nc")
 
 
 def test_a_netcdf_time_axis_of_dates_is_read_as_seconds_from_its_first(tmp_path):

@@ -38,7 +38,7 @@ NOT_STORE = tuple(x for x in NOT_NETCDF if x != ".zarr") + (".nc", ".nc4", ".cdf
 def _check_format(option, out, stores, netcdf) -> None:
     """Refuse an output whose name says another format than the one written."""
     suffix = Path(out).suffix.lower()
-    if option in stores and suffix in NOT_STORE:
+    if option in stores and suffix in NOT_STORE and not os.path.isdir(out):  # an old store resumes
         raise StickslipError(f"{option} {out}: a {suffix} name, but {option} is a zarr store (a "
                              "folder); name it .zarr")
     if option in netcdf and suffix in NOT_NETCDF:
@@ -95,7 +95,7 @@ def _files_the_config_names(config_path) -> list:
     from stickslip.config.parse import posterior_path
 
     try:
-        raw = tomllib.loads(Path(config_path).read_text(encoding="utf-8"))
+        raw = tomllib.loads(Path(config_path).read_text(encoding="utf-8-sig"))  # as load_config
     except (TypeError, OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return []
     named = []
@@ -447,6 +447,17 @@ def _dask_client(backend: str, jobs: int, scheduler=None):
     return Client(scheduler) if scheduler else Client(n_workers=jobs, threads_per_worker=1)
 
 
+def _store_batch_size(store) -> int | None:
+    """The batch size an existing campaign store was made with (None for a new one)."""
+    from stickslip.campaign.store import MANIFEST
+
+    try:
+        size = json.loads((Path(store) / MANIFEST).read_text(encoding="utf-8")).get("batch_size")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return size if isinstance(size, int) and size >= 1 else None
+
+
 def cmd_campaign(args) -> None:
     from stickslip.campaign.workers import resolve_backend, start_local_workers
 
@@ -460,7 +471,8 @@ def cmd_campaign(args) -> None:
                              f"{args.backend}")
 
     if not args.scheduler:  # local workers: no more than batches, and said beyond the cores
-        args.jobs = min(args.jobs, -(-args.samples // args.batch_size))
+        batch = _store_batch_size(args.out) or args.batch_size  # a resumed store keeps its own
+        args.jobs = min(args.jobs, -(-args.samples // batch))
         cores = os.cpu_count() or 1
         if args.jobs > cores:
             print(f"stickslip campaign: note: --jobs {args.jobs} is more than this machine's "
@@ -746,7 +758,8 @@ def _calibration_warnings(summary: dict) -> None:
               f"may lie beyond it, and its interval cannot hold a value outside the prior's range",
               file=sys.stderr)
     missed = [row for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
-    outside = [f"{row['indicator']} (percentile {row['percentile']:.1f})" for row in missed]
+    outside = [f"{row['indicator']} (percentile " + (f"{row['percentile']:.1f})" if isinstance(
+        row.get("percentile"), (int, float)) else "not available)") for row in missed]
     if outside:
         adjusted = rounds[-1].get("variance_adjusted") or []
         chance = not misses_own_record(summary)

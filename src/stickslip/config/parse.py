@@ -64,8 +64,8 @@ class ModelSettings:
         for key in ("elements", "modes"):
             value = getattr(self, key)
             if isinstance(value, float) and value.is_integer():
-                raise StickslipError(f"{key} must be an integer >= 1, got {value!r} (a float: "
-                                     f"write {int(value)})")
+                raise StickslipError(f"{key} must be an integer >= 1, got {value!r} (a float"
+                                     + (f": write {int(value)})" if value >= 1 else ")"))
             check(isinstance(value, int) and not isinstance(value, bool) and value >= 1,
                   key, value, "be an integer >= 1")
         from stickslip.model.fem import MAX_ELEMENTS

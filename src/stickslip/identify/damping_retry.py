@@ -21,7 +21,8 @@ def misses_own_record(summary: dict) -> bool:
     two indicators or more outside their bands, or one far outside."""
     missed = [row for row in summary.get("predictive_check", []) if row.get("verdict") != "consistent"]
     low, high = CHANCE_PERCENTILES
-    chance = len(missed) == 1 and low <= missed[0]["percentile"] <= high
+    percentile = missed[0].get("percentile") if len(missed) == 1 else None
+    chance = isinstance(percentile, (int, float)) and low <= percentile <= high  # None: not available
     return bool(missed) and not chance
 
 
@@ -54,10 +55,11 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     before, n = consistent_count(first.summary()), len(first.summary().get("predictive_check", []))
     retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
     need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
-    if options.get("simulations_per_round", SIMULATIONS_PER_ROUND) < need:
+    per_round = options.get("simulations_per_round", SIMULATIONS_PER_ROUND)
+    if per_round < need:
         note(f"with the config's damping ratios the model holds {before} of {n} of its own "
              f"record's indicators; the calibration with every mode's damping unknown needs "
-             f"--simulations-per-round >= {need} (got {options['simulations_per_round']}), so "
+             f"--simulations-per-round >= {need} (got {per_round}), so "
              "it is not tried: the config's damping is kept")
         first.damping_retry_ = {**retry, "kept": "config",
                                 "skipped": f"simulations_per_round below {need}"}

@@ -58,6 +58,8 @@ def sobol_indices(names, outputs: dict, *, resamples: int = 200, seed: int = 0) 
     out = {}
     for key, y in outputs.items():
         y = np.asarray(y, float)
+        check(y.ndim == 1 and y.size % block == 0, f"outputs[{key!r}]", f"{y.size} values",
+              f"be one value a design row, a multiple of D + 2 = {block}")
         complete = np.all(np.isfinite(y.reshape(-1, block)), axis=1)
         kept = y.reshape(-1, block)[complete].ravel()
         missing = int(np.sum(~np.isfinite(y)))

@@ -172,10 +172,6 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
           f"{time.size} times and {speed.size} speeds", "be two series of one length >= 2")
     check(bool(np.all(np.isfinite(speed))), "top_speed", "a series with NaN",
           "be finite (load the record with its dropouts cleaned)")
-    median = float(np.median(speed))
-    check(median > 0, "top_speed", f"{median:.6g} (the median of the channel{' of ' + source if source else ''})",
-          "be > 0 rad/s: the drive turns the string forward (a channel of the other sign is "
-          "mislabelled or needs its sign flipped)")
     rate = 1.0 / float(np.median(np.diff(time)))
     if cutoff_hz is not None:
         from scipy.signal import butter, sosfiltfilt
@@ -191,6 +187,10 @@ def measured_drive(time, speed, *, start: float | None = None, cutoff_hz: float 
         start = float(time[0])
     check(start < time[-1], "[top_drive] start", start, f"lie before the record's end ({time[-1]:g} s)")
     first = int(np.searchsorted(time, start - 0.5 / rate))
+    median = float(np.median(speed[first:]))
+    check(median > 0, "top_speed's median" + (f" in {source}" if source else "") + " from [top_drive] start",
+          median, "be > 0 rad/s: the drive turns the string forward (a channel of the other sign "
+          "is mislabelled or needs its sign flipped)")
     # a start before the record: its first sample held until the record begins
     pad = np.full(max(int(round((time[0] - start) * rate)), 0), speed[0])
     return TopDrive(model="measured", speed=np.concatenate([pad, speed[first:]]), rate=rate,

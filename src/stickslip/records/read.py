@@ -114,7 +114,7 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
                 out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel())
                        for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1}
         except Exception as err:
-            reason = str(err).split(". ")[0].splitlines()[0]  # xarray's first sentence
+            reason = (str(err).split(". ")[0].splitlines() or [type(err).__name__])[0]  # first sentence
             raise RecordError(f"{path}: not a readable netCDF file ({reason})") from None
         return out
     try:
@@ -327,8 +327,8 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     reading = _Reading(path, mapping, _columns(path, mapping))
     converted = _convert_stated_units(reading, speed_unit)
     factor = SPEED_FACTORS[speed_unit.lower()]
-    if factor != 1.0 and any(name in reading.columns for name in set(SPEEDS) - converted):
-        for name in set(SPEEDS) - converted:
+    if factor != 1.0 and any(name in reading.columns for name in set(SPEEDS) - set(converted)):
+        for name in set(SPEEDS) - set(converted):
             if name in reading.columns:
                 reading.columns[name] = reading.columns[name] * factor
         reading.cleaning.append(f"speeds converted from {speed_unit} to rad/s")
@@ -336,8 +336,8 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
     dropped = _non_finite(reading, nan)
     time, step = _uniform_time(reading, resample, dropped)
     rate = 1.0 / step
-    warned = (_rpm_warning(path, reading.columns, "stated" if "bit_speed" in converted else speed_unit)
-              + _step_warning(path, step))
+    stated = "stated" if converted.get("bit_speed", 1.0) != 1.0 else speed_unit  # rad/s: checked
+    warned = _rpm_warning(path, reading.columns, stated) + _step_warning(path, step)
     glitches = _glitches(reading, time, rate, clean)
     columns = reading.columns
     data_vars = {k: ("time", v, RECORD_ATTRS[k]) for k, v in columns.items() if k != "time"}
@@ -505,27 +505,34 @@ def _uniform_time(reading: _Reading, resample: bool, dropped: int) -> tuple[np.n
     return grid, step
 
 
-def _convert_stated_units(reading: _Reading, speed_unit: str) -> set:
+def _convert_stated_units(reading: _Reading, speed_unit: str) -> dict:
     """A netCDF record's columns converted to SI from the units its variables state
-    (records/units.py); returns the names converted so, which ``--speed-unit`` then leaves
-    alone (and must agree with)."""
-    from stickslip.records.units import si_factor, stated_units
+    (records/units.py). An explicit ``--speed-unit`` wins over the speeds' stated units (said
+    where they differ); an unknown unit on ``wob`` drops that channel (said), on another column
+    refuses the record. Returns {column: factor} of the columns converted so."""
+    from stickslip.records.units import known_factor, si_factor, stated_units
 
-    converted = set()
+    converted = {}
     for name, unit in stated_units(reading.path, reading.mapping).items():
         if name not in reading.columns:
             continue
         source = reading.source_of(name)
-        factor = si_factor(reading.path, name, source, unit)
-        if name in SPEEDS and speed_unit.lower() != "rad/s" \
-                and not math.isclose(factor, SPEED_FACTORS[speed_unit.lower()]):
-            raise RecordError(f"{reading.path}: variable {source!r} states units {unit!r}, but "
-                              f"--speed-unit {speed_unit} was given; drop --speed-unit (the "
-                              "file's units are used) or correct the file's attribute")
+        factor = known_factor(name, unit)
+        if name in SPEEDS and speed_unit.lower() != "rad/s":
+            if factor is None or not math.isclose(factor, SPEED_FACTORS[speed_unit.lower()]):
+                warnings.warn(f"{reading.path}: variable {source!r} states units {unit!r}; "
+                              f"--speed-unit {speed_unit} is used instead", stacklevel=3)
+            continue
+        if factor is None and name == "wob":
+            warnings.warn(f"{reading.path}: variable {source!r} states units {unit!r}, which "
+                          "stickslip does not convert: the wob channel is not read", stacklevel=3)
+            del reading.columns[name]
+            continue
+        factor = si_factor(reading.path, name, source, unit)  # or its one-line refusal
         if factor != 1.0:
             reading.columns[name] = reading.columns[name] * factor
             reading.cleaning.append(f"{source} converted from {unit} (its units attribute) to SI")
-        converted.add(name)
+        converted[name] = factor
     return converted
 
 
