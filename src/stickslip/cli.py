@@ -32,7 +32,9 @@ def _same_path(a, b) -> bool:
 
 NOT_NETCDF = (".csv", ".json", ".toml", ".zarr", ".mat", ".txt", ".html", ".png", ".parquet",
               ".xlsx", ".npz", ".npy")
-NOT_STORE = tuple(x for x in NOT_NETCDF if x != ".zarr") + (".nc", ".nc4", ".cdf", ".h5", ".hdf5")
+# records.units.NETCDF_SUFFIXES, spelled here: importing stickslip.records loads xarray
+NOT_STORE = tuple(x for x in NOT_NETCDF if x != ".zarr") + (".nc", ".nc4", ".cdf", ".netcdf",
+                                                            ".h5", ".hdf5")
 
 
 def _check_format(option, out, stores, netcdf) -> None:

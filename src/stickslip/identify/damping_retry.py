@@ -50,9 +50,10 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
 
     first = Calibration(config, structure=structure, **options).fit(record)
     first.damping_retry_, first.fits_ = None, (first,)
-    if structure or not retry or not misses_own_record(first.summary()):
+    summary = first.summary()
+    if structure or not retry or not misses_own_record(summary):
         return first
-    before, n = consistent_count(first.summary()), len(first.summary().get("predictive_check", []))
+    before, n = consistent_count(summary), len(summary.get("predictive_check", []))
     retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
     need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
     per_round = options.get("simulations_per_round", SIMULATIONS_PER_ROUND)

@@ -22,6 +22,7 @@ from scipy.signal import savgol_filter
 
 from stickslip.arrays import runs
 from stickslip.errors import StickslipError
+from stickslip.records.units import NETCDF_SUFFIXES
 from stickslip.schema import SERIES_ATTRS
 
 REQUIRED = ("time", "bit_speed", "bit_torque")
@@ -85,8 +86,9 @@ def parse_mapping(items) -> dict[str, str]:
     return mapping
 
 
-def _read_columns(path: Path) -> dict[str, np.ndarray]:
-    """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked)."""
+def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked), and the
+    ``units`` a netCDF file's variables state (none for the others)."""
     suffix = path.suffix.lower()
     try:
         size = path.stat().st_size
@@ -107,16 +109,18 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
         return {k: np.asarray(v).ravel() for k, v in raw.items()
                 if not k.startswith("__") and np.asarray(v).ndim <= 2
-                and min(np.asarray(v).shape or (1,)) == 1}
-    if suffix in (".nc", ".nc4", ".cdf", ".netcdf"):
+                and min(np.asarray(v).shape or (1,)) == 1}, {}
+    if suffix in NETCDF_SUFFIXES:
         try:
             with xr.open_dataset(path) as ds:
-                out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel())
-                       for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1}
+                names = [name for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1]
+                out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel()) for name in names}
+                units = {name: ds[name].attrs["units"] for name in names
+                         if isinstance(ds[name].attrs.get("units"), str) and ds[name].attrs["units"].strip()}
         except Exception as err:
             reason = (str(err).split(". ")[0].splitlines() or [type(err).__name__])[0]  # first sentence
             raise RecordError(f"{path}: not a readable netCDF file ({reason})") from None
-        return out
+        return out, units
     try:
         header = pd.read_csv(path, skipinitialspace=True, nrows=1, header=None).iloc[0]
         names = [str(c).strip() for c in header]
@@ -130,7 +134,7 @@ def _read_columns(path: Path) -> dict[str, np.ndarray]:
     except (pd.errors.ParserError, UnicodeDecodeError) as err:
         raise RecordError(f"{path}: not a readable CSV file ({str(err).splitlines()[0]})") from None
     frame.columns = [str(c).strip() for c in frame.columns]
-    return {c: frame[c].to_numpy() for c in frame.columns}
+    return {c: frame[c].to_numpy() for c in frame.columns}, {}
 
 
 def _seconds_if_dated(values: np.ndarray) -> np.ndarray:
@@ -324,13 +328,14 @@ def load_record(path, *, mapping: dict | None = None, speed_unit: str = "rad/s",
                              f"got {speed_unit!r}")
     if nan not in NAN_POLICIES:
         raise StickslipError(f"--nan must be one of {', '.join(NAN_POLICIES)}, got {nan!r}")
-    reading = _Reading(path, mapping, _columns(path, mapping))
+    columns, units = _columns(path, mapping)
+    reading = _Reading(path, mapping, columns, units=units)
     converted = _convert_stated_units(reading, speed_unit)
     factor = SPEED_FACTORS[speed_unit.lower()]
-    if factor != 1.0 and any(name in reading.columns for name in set(SPEEDS) - set(converted)):
-        for name in set(SPEEDS) - set(converted):
-            if name in reading.columns:
-                reading.columns[name] = reading.columns[name] * factor
+    rest = [name for name in SPEEDS if name in reading.columns and name not in converted]
+    if factor != 1.0 and rest:
+        for name in rest:
+            reading.columns[name] = reading.columns[name] * factor
         reading.cleaning.append(f"speeds converted from {speed_unit} to rad/s")
     _window(reading, start, end)
     dropped = _non_finite(reading, nan)
@@ -363,6 +368,7 @@ class _Reading:
     columns: dict
     rows: np.ndarray = None
     cleaning: list = field(default_factory=list)
+    units: dict = field(default_factory=dict)  # record name -> the units the file states
 
     def __post_init__(self):
         if self.rows is None:
@@ -377,9 +383,10 @@ class _Reading:
         self.columns = {k: v[mask] for k, v in self.columns.items()}
 
 
-def _columns(path, mapping) -> dict:
-    """The record's columns (required and present optional ones) as checked float arrays."""
-    raw = _read_columns(path)
+def _columns(path, mapping) -> tuple[dict, dict]:
+    """The record's columns (required and present optional ones) as checked float arrays, and
+    the units the file states for them (record name -> units)."""
+    raw, stated = _read_columns(path)
     columns = {}
     for name in REQUIRED + OPTIONAL:
         source = mapping.get(name, name)
@@ -406,7 +413,8 @@ def _columns(path, mapping) -> dict:
                               f"{MAX_MAGNITUDE:g})")
     if columns["time"].size == 0:
         raise RecordError(f"{path}: no data rows")
-    return columns
+    return columns, {name: stated[mapping.get(name, name)] for name in columns
+                     if mapping.get(name, name) in stated}
 
 
 def _window(reading: _Reading, start, end) -> None:
@@ -510,10 +518,10 @@ def _convert_stated_units(reading: _Reading, speed_unit: str) -> dict:
     (records/units.py). An explicit ``--speed-unit`` wins over the speeds' stated units (said
     where they differ); an unknown unit on ``wob`` drops that channel (said), on another column
     refuses the record. Returns {column: factor} of the columns converted so."""
-    from stickslip.records.units import known_factor, si_factor, stated_units
+    from stickslip.records.units import known_factor, unknown_unit
 
     converted = {}
-    for name, unit in stated_units(reading.path, reading.mapping).items():
+    for name, unit in reading.units.items():
         if name not in reading.columns:
             continue
         source = reading.source_of(name)
@@ -528,7 +536,8 @@ def _convert_stated_units(reading: _Reading, speed_unit: str) -> dict:
                           "stickslip does not convert: the wob channel is not read", stacklevel=3)
             del reading.columns[name]
             continue
-        factor = si_factor(reading.path, name, source, unit)  # or its one-line refusal
+        if factor is None:
+            raise unknown_unit(reading.path, name, source, unit)
         if factor != 1.0:
             reading.columns[name] = reading.columns[name] * factor
             reading.cleaning.append(f"{source} converted from {unit} (its units attribute) to SI")

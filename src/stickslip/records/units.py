@@ -49,31 +49,14 @@ def normalised(unit: str) -> str:
     return text
 
 
-def stated_units(path, mapping: dict) -> dict:
-    """Record column -> the ``units`` attribute its netCDF variable states (non-empty ones)."""
-    import xarray as xr
-
-    if str(path).lower().endswith(NETCDF_SUFFIXES):
-        with xr.open_dataset(path) as ds:
-            found = {name: ds[mapping.get(name, name)].attrs.get("units")
-                     for name in KIND if mapping.get(name, name) in ds.variables}
-        return {name: unit for name, unit in found.items() if isinstance(unit, str) and unit.strip()}
-    return {}
-
-
 def known_factor(column: str, unit: str) -> float | None:
     """The factor from ``unit`` to the column's SI unit, None where unknown."""
     return UNITS[KIND[column]].get(normalised(unit))
 
 
-def si_factor(path, column: str, source: str, unit: str) -> float:
-    """The factor from ``unit`` (a variable's stated units) to the column's SI unit, or a
-    one-line error naming the file, the variable and the units it knows."""
-    table = UNITS[KIND[column]]
-    key = normalised(unit)
-    if key not in table:
-        si, known = SHOWN[KIND[column]]
-        raise StickslipError(f"{path}: variable {source!r} states units {unit!r}, which stickslip "
-                             f"does not convert to {column}'s SI unit {si} (it knows {known}); "
-                             "convert the variable or remove its units attribute")
-    return table[key]
+def unknown_unit(path, column: str, source: str, unit: str) -> StickslipError:
+    """The one-line refusal of a variable's stated ``unit`` that :func:`known_factor` lacks."""
+    si, known = SHOWN[KIND[column]]
+    return StickslipError(f"{path}: variable {source!r} states units {unit!r}, which stickslip "
+                          f"does not convert to {column}'s SI unit {si} (it knows {known}); "
+                          "convert the variable or remove its units attribute")
