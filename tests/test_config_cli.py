@@ -208,3 +208,18 @@ def test_a_failing_modes_check_is_said_and_does_not_end_the_verb(monkeypatch, ca
     _note_modes(parse_config("", "cfg.toml"), "campaign")
     err = capsys.readouterr().err
     assert "stickslip campaign: note: cfg.toml: the modes check could not run (ValueError: injected)" in err
+
+
+def test_a_config_that_sets_nothing_or_ratios_beyond_its_modes_is_warned_of(tmp_path):
+    (tmp_path / "empty.toml").write_text("# nothing yet\n")
+    with pytest.warns(UserWarning, match=r"empty.toml: the config sets nothing: every setting is"):
+        assert load_config(tmp_path / "empty.toml").model.modes == parse_config("").model.modes
+    (tmp_path / "long.toml").write_text("[model]\nmodes = 3\ndamping_ratios = [0.01, 0.02, 0.03, 0.04, 0.05]\n")
+    with pytest.warns(UserWarning, match=r"damping_ratios has 5 values for modes = 3: the last 2 are not used"):
+        ratios = load_config(tmp_path / "long.toml").modal_model().damping_ratio
+    np.testing.assert_allclose(ratios, [0.01, 0.02, 0.03])
+    (tmp_path / "short.toml").write_text("[model]\nmodes = 3\n")  # the default list (4 values) says nothing
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_config(tmp_path / "short.toml")

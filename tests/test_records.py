@@ -379,3 +379,22 @@ def test_a_netcdf_time_axis_of_dates_is_read_as_seconds_from_its_first(tmp_path)
     ds = xr.load_dataset(tmp_path / "r.nc")
     ds.assign_coords(time=("time", t, {"units": "seconds since 2020-01-01"})).to_netcdf(tmp_path / "d.nc")
     np.testing.assert_allclose(load_record(tmp_path / "d.nc").time.values, t, atol=1e-9)
+
+
+def test_a_channel_of_two_axes_is_named_with_its_shape_and_one_of_one_axis_is_read(tmp_path):
+    t = np.arange(0.0, 20.0, 0.01)
+    speed = 6.0 + np.sin(t)
+    base = {"time": ("time", t), "top_torque": ("time", np.ones(t.size)),
+            "bit_torque": ("time", np.ones(t.size))}
+    xr.Dataset({**base, "bit_speed": (("time", "lane"), speed[:, None]),
+                "top_speed": (("one", "time"), np.full((1, t.size), 6.0))}).to_netcdf(tmp_path / "a.nc")
+    np.testing.assert_allclose(load_record(tmp_path / "a.nc").bit_speed.values, speed)
+    xr.Dataset({**base, "bit_speed": (("time", "lane"), np.stack([speed, speed], 1)),
+                "top_speed": ("time", np.full(t.size, 6.0))}).to_netcdf(tmp_path / "b.nc")
+    with pytest.raises(StickslipError, match=r"variable 'bit_speed' has shape 2000 x 2; .*one axis"):
+        load_record(tmp_path / "b.nc")
+    scipy.io.savemat(tmp_path / "b.mat", {"time": t, "bit_speed": np.stack([speed, speed], 1),
+                                          "top_speed": np.full(t.size, 6.0), "top_torque": t * 0,
+                                          "bit_torque": t * 0})
+    with pytest.raises(StickslipError, match=r"variable 'bit_speed' has shape 2000 x 2"):
+        load_record(tmp_path / "b.mat")

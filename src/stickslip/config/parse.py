@@ -618,7 +618,22 @@ def load_config(path) -> Config:
         raise StickslipError(f"{path}: config file not found") from None
     except (OSError, UnicodeDecodeError) as err:
         raise StickslipError(f"{path}: cannot read config ({err})") from None
-    return parse_config(text, str(path))
+    config = parse_config(text, str(path))
+    _note_unused(config, tomllib.loads(text))
+    return config
+
+
+def _note_unused(config: Config, raw: dict) -> None:
+    """Warn of a user's config that sets nothing, or damping ratios beyond its modes."""
+    if not raw:
+        warnings.warn(f"{config.source}: the config sets nothing: every setting is its default "
+                      "(the seed paper's field case, src/stickslip/examples/field_case.toml)",
+                      UserWarning, stacklevel=3)
+    given = raw.get("model", {}).get("damping_ratios") if isinstance(raw.get("model"), dict) else None
+    if isinstance(given, list) and len(given) > config.model.modes:
+        warnings.warn(f"{config.source}: [model] damping_ratios has {len(given)} values for modes "
+                      f"= {config.model.modes}: the last {len(given) - config.model.modes} are not "
+                      "used", UserWarning, stacklevel=3)
 
 
 def example_config_path() -> Path:

@@ -107,14 +107,13 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             raw = scipy.io.loadmat(path)
         except Exception as err:  # scipy raises several types for corrupt files
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
-        return {k: np.asarray(v).ravel() for k, v in raw.items()
-                if not k.startswith("__") and np.asarray(v).ndim <= 2
-                and min(np.asarray(v).shape or (1,)) == 1}, {}
+        return {k: _one_axis(np.asarray(v)) for k, v in raw.items()
+                if not k.startswith("__") and np.asarray(v).dtype.kind in "fiubcUSO"}, {}
     if suffix in NETCDF_SUFFIXES:
         try:
             with xr.open_dataset(path) as ds:
-                names = [name for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim == 1]
-                out = {name: _seconds_if_dated(np.asarray(ds[name].values).ravel()) for name in names}
+                names = [name for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim >= 1]
+                out = {name: _seconds_if_dated(_one_axis(np.asarray(ds[name].values))) for name in names}
                 units = {name: ds[name].attrs["units"] for name in names
                          if isinstance(ds[name].attrs.get("units"), str) and ds[name].attrs["units"].strip()}
         except Exception as err:
@@ -137,6 +136,12 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     return {c: frame[c].to_numpy() for c in frame.columns}, {}
 
 
+def _one_axis(values: np.ndarray) -> np.ndarray:
+    """A variable with one axis longer than 1 as that axis; others as they are (refused by
+    :func:`_numeric` where a record names them)."""
+    return values.ravel() if sum(n > 1 for n in values.shape) <= 1 else values
+
+
 def _seconds_if_dated(values: np.ndarray) -> np.ndarray:
     """Dates (a CF time axis, "seconds since ...") as seconds from the first; durations as
     seconds; anything else as it is."""
@@ -148,6 +153,10 @@ def _seconds_if_dated(values: np.ndarray) -> np.ndarray:
 
 
 def _numeric(path, column, values) -> np.ndarray:
+    if values.ndim > 1:
+        raise RecordError(f"{path}: variable {column!r} has shape "
+                          f"{' x '.join(map(str, values.shape))}; a record's column must have one "
+                          "axis (time): save one channel per variable")
     if values.dtype.kind in "fiu":
         return values.astype(float)
     if values.dtype.kind == "b":
