@@ -462,6 +462,13 @@ def test_calibrate_says_when_its_rounds_did_not_settle_and_what_its_own_record_f
     _calibration_warnings({"settled": True, "pooled_rounds": 1, "rounds": [{"mean_shift_sd": 0.1}],
                            "predictive_check": check[:1]})
     assert capsys.readouterr().err == ""
+    # pooled dampings: the figure is the last round of the one that did not settle
+    _calibration_warnings({"settled": False, "pooled_rounds": 3, "predictive_check": check[:1],
+                           "damping_retry": {"settled": {"config": False, "rayleigh": True}},
+                           "rounds": [{"mean_shift_sd": 0.4, "damping": "config"},
+                                      {"mean_shift_sd": 0.1, "damping": "rayleigh"}]})
+    assert "the rounds with the config's damping did not settle (the last moved the posterior mean " \
+           "by 0.4 posterior sd" in capsys.readouterr().err
     # one indicator just outside its band may be chance, and is said so
     near = [check[0], {**check[1], "percentile": 98.0}]
     _calibration_warnings({"settled": True, "rounds": [{}], "predictive_check": near})
@@ -553,7 +560,7 @@ def test_the_posterior_structure_columns_are_the_calibrations_structural_paramet
     assert set(structure_names(STRUCTURE)) - {"drive_kp"} == set(POSTERIOR_STRUCTURE_COLUMNS)
 
 
-def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_keeps_the_better(
+def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_where_both_hold(
         monkeypatch, tmp_path):
     from pathlib import Path
 
@@ -565,7 +572,10 @@ def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_
         names_ = ("a0", "a2", "a3", "g1g2", "torque_std", "torque_correlation_time")
 
         def __init__(self, config, *, structure=(), checkpoint=None, **options):
+            from types import SimpleNamespace
+
             self.structure, self.checkpoint = tuple(structure), checkpoint
+            self.result_ = SimpleNamespace(settled=True)
 
         def fit(self, record):
             fits.append((self.structure, Path(self.checkpoint).name))
@@ -599,12 +609,93 @@ def test_calibrate_tries_rayleigh_damping_where_the_model_misses_its_record_and_
     assert "holds 6 of 10 of its own record's indicators: calibrating again" in notes[0]
     assert notes[1].endswith("it holds 9 of 10: kept the Rayleigh damping")
     assert notes[3].endswith("it holds 6 of 10: kept the config's damping")
+    # a model that holds its record: Rayleigh tried too; pooled where it holds the record as well
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(damping_retry, "pooled", lambda a, b: SimpleNamespace(parts=(a, b)))
+    for rayleigh, kept in ((10, "pooled"), (8, "config")):
+        outcome = {(): 10, ("rayleigh",): rayleigh}
+        keep = damping_retry.calibrate(None, None, note=notes.append, checkpoint="x")
+        assert keep.damping_retry_["kept"] == kept and len(keep.fits_) == 2
+        assert (getattr(keep, "parts", None) is not None) == (kept == "pooled")
+    assert "to learn whether the record tells the two dampings apart" in notes[-4]
+    assert "holds 10 of 10 too: the record does not tell the dampings apart" in notes[-3]
+    assert notes[-1].endswith("it holds 8 of 10 (it misses the record): kept the config's damping")
     outcome = {(): 6}  # not tried where its rounds would be too small for its 8 unknowns
     keep = damping_retry.calibrate(None, None, note=notes.append, simulations_per_round=134,
                                    checkpoint="x")
     assert keep.damping_retry_["kept"] == "config" and len(keep.fits_) == 1
     assert "needs --simulations-per-round >= 135 (got 134), so it is not tried" in notes[-1]
+    assert notes[-1].endswith("although it misses the record")
     # no retry without it or with a structure of one's own
     assert damping_retry.calibrate(None, None, retry=False, checkpoint="x").fits_[0].structure == ()
     outcome = {("damping",): 6}
     assert damping_retry.calibrate(None, None, structure=("damping",), checkpoint="x").damping_retry_ is None
+
+
+def _fake_fit(config, names, samples, simulated, measured, rounds):
+    from types import SimpleNamespace
+
+    from stickslip.identify.calibration import predictive_check_rows
+    from stickslip.identify.calibration_result import CalibrationResult
+
+    check = predictive_check_rows(simulated, measured)
+    result = CalibrationResult(
+        config=config, names=names, samples=samples, posterior={}, identifiability={}, prior=None,
+        start={}, rounds=rounds, simulations=100, wall_time_s=1.0, record_length=30.0,
+        record_step=1, rate=100.0, sensor_noise={}, predictive_check=check, seed=1)
+    return SimpleNamespace(names_=names, samples_=samples, predictive_indicators_=simulated,
+                           measured_indicators_=measured, predictive_check_=check, result_=result,
+                           predictive_series_=(np.zeros((20, 5)), np.ones((20, 5))))
+
+
+def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_configs_damping(tmp_path):
+    """Both dampings hold the record: half the draws each, the config's with empty Rayleigh
+    cells; MODEL.toml's point string keeps the config's ratios, which those draws run with."""
+    from stickslip.comparison.report import percentile_rank
+    from stickslip.cycles.indicators import INDICATORS
+    from stickslip.identify.damping_retry import pooled
+    from stickslip.model.random_structure import rayleigh_ratios, scaled_batch
+
+    config = parse_config("")
+    rng = np.random.default_rng(4)
+    law = ("a0", "a2", "a3", "g1g2", "torque_std", "torque_correlation_time")
+    centre = np.array([4705.8, 4.02, 4.0, 0.006, 0.05, 0.5])
+    first_x = centre * (1 + 0.01 * rng.standard_normal((400, 6)))
+    second_x = np.column_stack([centre * (1.05 + 0.01 * rng.standard_normal((400, 6))),
+                                rng.uniform(0.01, 0.02, 400), rng.uniform(1e-3, 2e-3, 400)])
+    sim = [{k: rng.normal(m, 1.0, 50) for k in INDICATORS} for m in (0.0, 2.0)]
+    measured = {k: 1.5 for k in INDICATORS}
+    first = _fake_fit(config, law, first_x, sim[0], measured, [{"round": 0}])
+    second = _fake_fit(config, law + ("rayleigh_alpha", "rayleigh_beta"), second_x, sim[1],
+                       measured, [{"round": 0}, {"round": 1}])
+    both = pooled(first, second)
+    assert both.samples_.shape == (800, 8) and np.isnan(both.samples_[:400, 6:]).all()
+    a0 = np.concatenate([first_x[:, 0], second_x[:, 0]])
+    assert both.posterior_["a0"]["q025"] == pytest.approx(np.quantile(a0, 0.025), rel=1e-12)
+    assert both.posterior_["rayleigh_beta"]["q975"] == pytest.approx(np.quantile(second_x[:, 7], 0.975))
+    row = both.predictive_check_[0]
+    runs = np.concatenate([sim[0][row["indicator"]], sim[1][row["indicator"]]])
+    assert row["percentile"] == pytest.approx(percentile_rank(runs, 1.5))
+    assert [r["damping"] for r in both.result_.rounds] == ["config", "rayleigh", "rayleigh"]
+    assert both.result_.simulations == 200 and both.predictive_series_[0].shape == (20, 5)
+    both.result_.posterior = both.posterior_
+    model, samples = both.result_.write_model(tmp_path / "m.toml")
+    table = __import__("pandas").read_csv(samples)
+    assert table.rayleigh_alpha.isna().sum() == 400 and table.rayleigh_beta.notna().sum() == 400
+    assert load_config(model).model.damping_ratios == config.model.damping_ratios
+    drawn = PosteriorBitModel("hysteretic", table, "m.posterior.csv")
+    assert np.isnan(drawn.values[:400, drawn.columns.index("rayleigh_alpha")]).all()
+    modal = config.modal_model()
+    alpha, beta = np.array([np.nan, 0.015]), np.array([np.nan, 1.5e-3])
+    batch = scaled_batch(modal, np.ones(2), np.ones(2), rayleigh=(alpha, beta))
+    np.testing.assert_array_equal(batch.damping_ratio[0], modal.damping_ratio)
+    np.testing.assert_allclose(batch.damping_ratio[1], rayleigh_ratios(modal.omega, 0.015, 1.5e-3))
+    table.loc[3, "rayleigh_beta"] = 1e-3
+    with pytest.raises(StickslipError, match=r"data row 4: rayleigh_alpha and rayleigh_beta are "
+                                             r"empty together"):
+        PosteriorBitModel("hysteretic", table, "m.posterior.csv")
+    table = table.astype({"rayleigh_alpha": object})  # as read from a file with a text cell
+    table.loc[3, "rayleigh_alpha"] = "x"
+    with pytest.raises(StickslipError, match=r"column rayleigh_alpha, data row 4: 'x' is not a finite"):
+        PosteriorBitModel("hysteretic", table, "m.posterior.csv")

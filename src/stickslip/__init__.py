@@ -6,8 +6,8 @@ The public API, one name a step of the data flow (``docs/architecture.md``)::
     cycles = segment(record)              # cycles/    its stick-slip cycles
     law = LawIdentification().fit(record) # identify/  least squares on the slip phase
     cal = Calibration(config).fit(record) # identify/  the stochastic model, simulation-based
-    cal = calibrate(config, record)       # identify/  the same, again with Rayleigh damping
-                                          #            where the first misses its own record
+    cal = calibrate(config, record)       # identify/  the same, again with Rayleigh damping:
+                                          #            the better kept, or both pooled
     run = simulate(model, law, ...)       # solver/    one deterministic run
     Campaign(config, store, ...).run()    # campaign/  Monte Carlo over the solver
     compare(CampaignData(store), record)  # comparison/ simulation against measurement

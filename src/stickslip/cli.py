@@ -749,9 +749,13 @@ def _calibration_warnings(summary: dict) -> None:
     from stickslip.identify.calibration import SETTLED_SHIFT_SD
     from stickslip.identify.damping_retry import misses_own_record
 
-    rounds = summary.get("rounds") or [{}]
+    rounds, which = summary.get("rounds") or [{}], ""
+    unsettled = [k for k, v in (summary.get("damping_retry") or {}).get("settled", {}).items() if not v]
+    if unsettled:  # pooled dampings: the rounds of the one that did not settle
+        rounds = [r for r in rounds if r.get("damping") == unsettled[0]] or [{}]
+        which = {"config": " with the config's damping", "rayleigh": " with Rayleigh damping"}[unsettled[0]]
     if not summary.get("settled", True):
-        print(f"stickslip calibrate: note: the rounds did not settle (the last moved the posterior "
+        print(f"stickslip calibrate: note: the rounds{which} did not settle (the last moved the posterior "
               f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "
               f"is below {SETTLED_SHIFT_SD:g}): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
               "draws, which widens it by where the emulator's posterior lies", file=sys.stderr)
@@ -945,10 +949,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "inertia), damping (the first elastic mode's ratio), rayleigh (every "
                         "mode's ratio from a mass- and a stiffness-proportional damping, alpha and "
                         "beta), drive_gain (a PI top drive's kp); for a well or rig whose "
-                        "geometry is not known exactly (docs/calibration.md). Without it, a model "
-                        "that misses its own record is calibrated again with rayleigh and the "
-                        "one that holds more of the record is kept; none: the config's structure "
-                        "only")
+                        "geometry is not known exactly (docs/calibration.md). Without it, the model "
+                        "is calibrated again with rayleigh: where the first misses its own "
+                        "record, the one that holds more of it is kept; where both hold it, "
+                        "their draws are pooled; none: the config's structure only")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 

@@ -646,16 +646,22 @@ def _emulated_posterior(z, s, weights, prior: Prior, s_obs, rng, chains: int = 3
     return emulator, draws, acceptance, far
 
 
+def quantile_table(columns: dict) -> dict:
+    """Per parameter (its draws), the posterior's mean, median and 2.5..97.5 % quantiles."""
+    out = {}
+    for name, v in columns.items():
+        q = np.quantile(v, [0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975])
+        out[name] = {"mean": float(v.mean()), "median": float(q[3]), "q025": float(q[0]),
+                     "q975": float(q[6]), "q05": float(q[1]), "q25": float(q[2]),
+                     "q75": float(q[4]), "q95": float(q[5])}
+    return out
+
+
 def describe(x, z_post, names, held, acceleration):
     """(posterior quantiles, correlation on the sampled scale, identifiability) of the draws
     ``x`` (their sampled-scale values ``z_post``) of parameters ``names``; ``held`` the held
     a1 and g1, ``acceleration`` the record's bit acceleration (the linear range of tanh)."""
-    q = np.quantile(x, [0.025, 0.05, 0.25, 0.5, 0.75, 0.95, 0.975], axis=0)
-    posterior = {n: {"mean": float(x[:, i].mean()), "median": float(q[3, i]),
-                     "q025": float(q[0, i]), "q975": float(q[6, i]),
-                     "q05": float(q[1, i]), "q25": float(q[2, i]),
-                     "q75": float(q[4, i]), "q95": float(q[5, i])}
-                 for i, n in enumerate(names)}
+    posterior = quantile_table({n: x[:, i] for i, n in enumerate(names)})
     correlation = np.corrcoef(z_post.T)
     ident = {}
     prior_sd = math.pi / math.sqrt(3.0)  # sd of the logistic prior on z
@@ -683,6 +689,24 @@ def describe(x, z_post, names, held, acceleration):
                                       for j, b in enumerate(names)}
                                   for i, a in enumerate(names)}}
     return posterior, correlation, identifiability
+
+
+def predictive_check_rows(simulated: dict, measured: dict) -> list:
+    """The posterior-predictive check: per report indicator, the record's value ``measured``
+    against the simulated ones (NaN where a run had no cycle: left out)."""
+    from stickslip.comparison.report import percentile_rank, verdict
+    from stickslip.cycles.indicators import INDICATORS
+
+    rows = []
+    for name, (unit, label) in INDICATORS.items():
+        sim = simulated[name][np.isfinite(simulated[name])]
+        m = float(measured[name])
+        pct = percentile_rank(sim, m)
+        qs = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
+        rows.append({"indicator": name, "unit": unit, "measured": m,
+                     "predictive_q025": float(qs[0]), "predictive_median": float(qs[1]),
+                     "predictive_q975": float(qs[2]), "percentile": pct, "verdict": verdict(pct)})
+    return rows
 
 
 class Calibration:
@@ -975,8 +999,7 @@ class Calibration:
         return np.vstack(flats[-self.pooled_rounds_:])
 
     def _predictive(self, record, setup, rng):
-        from stickslip.comparison.report import percentile_rank, verdict
-        from stickslip.cycles.indicators import INDICATORS, indicators
+        from stickslip.cycles.indicators import indicators
 
         rows = rng.choice(self.samples_.shape[0], size=self.predictive, replace=True)
         theta = self.samples_[rows]
@@ -985,17 +1008,8 @@ class Calibration:
         t = record.time.values
         measured = indicators(t, record.bit_speed.values, record.bit_torque.values,
                               setup.spec.omega, transient=t[0])
-        check_rows = []
-        for name, (unit, label) in INDICATORS.items():
-            sim = ind[name][np.isfinite(ind[name])]
-            m = float(measured[name][0])
-            pct = percentile_rank(sim, m)
-            qs = np.quantile(sim, [0.025, 0.5, 0.975]) if sim.size else [np.nan] * 3
-            check_rows.append({"indicator": name, "unit": unit, "measured": m,
-                               "predictive_q025": float(qs[0]), "predictive_median": float(qs[1]),
-                               "predictive_q975": float(qs[2]), "percentile": pct,
-                               "verdict": verdict(pct)})
-        self.predictive_check_ = check_rows
+        self.measured_indicators_ = {name: float(v[0]) for name, v in measured.items()}
+        self.predictive_check_ = predictive_check_rows(ind, self.measured_indicators_)
         self.predictive_series_ = (series[0][:20], series[1][:20])
         self.predictive_indicators_ = ind
 

@@ -39,7 +39,8 @@ def figure_pairs(cal, truth: dict | None, path) -> None:
                 ax.axis("off")
                 continue
             if i == j:
-                ax.hist(x[:, i], bins=40, color="tab:blue", alpha=0.7, density=True)
+                drawn = x[:, i][np.isfinite(x[:, i])]  # pooled: Rayleigh's only where drawn
+                ax.hist(drawn, bins=40, color="tab:blue", alpha=0.7, density=True)
                 ax.axvline(cal.start_[names[i]], color="tab:orange", lw=1, label="least squares")
                 if truth and names[i] in truth:
                     ax.axvline(truth[names[i]], color="k", lw=1.2, ls="--", label="truth")

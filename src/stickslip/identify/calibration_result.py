@@ -50,6 +50,8 @@ class CalibrationResult:
     pooled_rounds: int = 1  # rounds whose draws make the posterior (> 1 where not settled)
     record_fingerprint: str = ""  # of the calibration record (records.read.record_fingerprint)
     record_span: dict | None = None  # its file and times (records.read.record_span)
+    # draws pooled from the config's damping (their Rayleigh cells NaN) and Rayleigh damping
+    pooled_damping: bool = False
 
     def summary(self) -> dict:
         """The JSON of ``stickslip calibrate`` (DESIGN.md section 5); no NaN."""
@@ -116,6 +118,8 @@ class CalibrationResult:
         bit = BitSettings(**{**{f: getattr(self.config.bit, f) for f in
                                 ("law", "a0", "a1", "a2", "a3", "g1", "g2")}, **bit})
         effects = {k: med[k] for k in self.config.effects if k in med}
+        if self.pooled_damping:  # the point model keeps the config's damping, as its draws do
+            med = {k: v for k, v in med.items() if k not in ("rayleigh_alpha", "rayleigh_beta")}
         structure = structure_at(self.config, med)
         return replace(self.config, bit=bit, effects=effects, **structure,
                        discrepancy=self.discrepancy(),

@@ -1,13 +1,18 @@
 """The calibration that ``stickslip calibrate`` and ``stickslip demo`` run: with the config's
-damping ratios, and where that model misses its own record beyond chance, once more with every
-mode's damping unknown (Rayleigh, ``Calibration(structure=("rayleigh",))``); the model that
-holds more of the record's indicators is kept, the first on a tie (docs/calibration.md)."""
+damping ratios, and once more with every mode's damping unknown (Rayleigh,
+``Calibration(structure=("rayleigh",))``). Where the config's model misses its own record beyond
+chance, the model that holds more of the record's indicators is kept (the first on a tie).
+Where it holds its record and so does the Rayleigh model, the record cannot tell the two
+dampings apart, and the draws of both are pooled, half each (docs/calibration.md)."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import sys
 from pathlib import Path
 
+import numpy as np
 CHANCE_PERCENTILES = (0.5, 99.5)  # one indicator outside its band, but within these: maybe chance
 
 
@@ -38,43 +43,85 @@ def _stderr_note(text: str) -> None:
     print(f"stickslip: note: {text}", file=sys.stderr)
 
 
+def pooled(first, second):
+    """One calibration of the draws of ``first`` (the config's damping) and ``second`` (Rayleigh
+    damping), half each: their posteriors and predictive runs pooled, the first's draws with
+    their Rayleigh cells NaN (its runs keep the config's ratios). Both fitted on one record."""
+    from stickslip.identify.calibration import predictive_check_rows, quantile_table
+
+    names, extra = second.names_, len(second.names_) - len(first.names_)
+    if tuple(names[:len(first.names_)]) != tuple(first.names_):
+        raise ValueError(f"pooled: parameters {first.names_} are not the first of {names}")
+    samples = np.vstack([np.pad(first.samples_, ((0, 0), (0, extra)), constant_values=np.nan),
+                         second.samples_])
+    posterior = quantile_table({n: samples[np.isfinite(samples[:, i]), i] for i, n in enumerate(names)})
+    simulated = {k: np.concatenate([v, second.predictive_indicators_[k]])
+                 for k, v in first.predictive_indicators_.items()}
+    check = predictive_check_rows(simulated, first.measured_indicators_)
+    out = copy.copy(second)
+    out.samples_, out.posterior_, out.predictive_check_ = samples, posterior, check
+    out.predictive_indicators_ = simulated
+    half = len(first.predictive_series_[0]) // 2
+    out.predictive_series_ = tuple(np.concatenate([a[:half], b[:half]])
+                                   for a, b in zip(first.predictive_series_, second.predictive_series_))
+    a, b = first.result_, second.result_
+    rounds = ([{**r, "damping": "config"} for r in a.rounds]
+              + [{**r, "damping": "rayleigh"} for r in b.rounds])
+    out.result_ = dataclasses.replace(
+        b, samples=samples, posterior=posterior, predictive_check=check, rounds=rounds,
+        simulations=a.simulations + b.simulations, wall_time_s=a.wall_time_s + b.wall_time_s,
+        settled=a.settled and b.settled, pooled_rounds=max(a.pooled_rounds, b.pooled_rounds),
+        pooled_damping=True)
+    return out
+
+
 def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note=_stderr_note,
               **options):
     """``Calibration(config, structure=structure, **options).fit(record)``, and, without a
-    ``structure`` and with ``retry``, the Rayleigh calibration where the first misses its own
-    record beyond chance. Returns the calibration kept; its ``damping_retry_`` says what was
-    tried (None when nothing was) and its ``fits_`` holds every calibration run (their
+    ``structure`` and with ``retry``, the Rayleigh calibration too: kept where the first misses
+    its own record beyond chance and it holds more; pooled with the first (:func:`pooled`)
+    where both hold the record. Returns the calibration kept; its ``damping_retry_`` says what
+    was tried (None when nothing was) and its ``fits_`` holds every calibration run (their
     checkpoints are theirs to forget). ``note`` is told of the retry and its outcome."""
     from stickslip.identify.calibration import (SIMULATIONS_PER_ROUND, Calibration,
                                                 simulations_needed, structure_names)
 
     first = Calibration(config, structure=structure, **options).fit(record)
     first.damping_retry_, first.fits_ = None, (first,)
-    summary = first.summary()
-    if structure or not retry or not misses_own_record(summary):
+    if structure or not retry:
         return first
+    summary = first.summary()
     before, n = consistent_count(summary), len(summary.get("predictive_check", []))
-    retry = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
+    held = not misses_own_record(summary)
+    tried = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
     need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
     per_round = options.get("simulations_per_round", SIMULATIONS_PER_ROUND)
+    said = f"with the config's damping ratios the model holds {before} of {n} of its own record's indicators"
     if per_round < need:
-        note(f"with the config's damping ratios the model holds {before} of {n} of its own "
-             f"record's indicators; the calibration with every mode's damping unknown needs "
-             f"--simulations-per-round >= {need} (got {per_round}), so "
-             "it is not tried: the config's damping is kept")
-        first.damping_retry_ = {**retry, "kept": "config",
+        note(f"{said}; the calibration with every mode's damping unknown needs "
+             f"--simulations-per-round >= {need} (got {per_round}), so it is not tried: the "
+             "config's damping is kept" + ("" if held else " although it misses the record"))
+        first.damping_retry_ = {**tried, "kept": "config",
                                 "skipped": f"simulations_per_round below {need}"}
         return first
-    note(f"with the config's damping ratios the model holds {before} of {n} of its own record's "
-         "indicators: calibrating again with every mode's damping unknown (--structure rayleigh; "
-         "--structure none keeps the config's)")
+    note(f"{said}: calibrating again with every mode's damping unknown (--structure rayleigh; "
+         "--structure none keeps the config's)" + (", to learn whether the record tells the two "
+                                                  "dampings apart" if held else ""))
     again = {**options, "checkpoint": rayleigh_checkpoint(options.get("checkpoint"))}
     second = Calibration(config, structure=("rayleigh",), **again).fit(record)
-    after = consistent_count(second.summary())
-    keep = second if after > before else first
-    note(f"with Rayleigh damping it holds {after} of {n}: kept "
-         + ("the Rayleigh damping" if keep is second else "the config's damping"))
-    keep.damping_retry_ = {**retry, "consistent_rayleigh": f"{after} of {n}",
-                           "kept": "rayleigh" if keep is second else "config"}
+    second_summary = second.summary()
+    after = consistent_count(second_summary)
+    if held and not misses_own_record(second_summary):
+        keep, kept = pooled(first, second), "pooled"
+        tried["settled"] = {"config": bool(first.result_.settled),
+                            "rayleigh": bool(second.result_.settled)}
+        note(f"with Rayleigh damping it holds {after} of {n} too: the record does not tell the "
+             "dampings apart, so the draws of both are pooled (half each)")
+    else:
+        keep = second if after > before and not held else first
+        kept = "rayleigh" if keep is second else "config"
+        note(f"with Rayleigh damping it holds {after} of {n}" + (" (it misses the record)" if held else "")
+             + ": kept " + ("the Rayleigh damping" if keep is second else "the config's damping"))
+    keep.damping_retry_ = {**tried, "consistent_rayleigh": f"{after} of {n}", "kept": kept}
     keep.fits_ = (first, second)
     return keep

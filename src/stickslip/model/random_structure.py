@@ -130,7 +130,8 @@ def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None, rayleigh
     elastic mode's damping ratio. Exact for a uniform scaling of G (and of the densities and the
     bit inertia, and a free top's drive inertia), the equivalent stiffness and inertia a
     calibration identifies. ``rayleigh`` = (alpha, beta), arrays over realizations, replaces
-    every elastic mode's ratio by :func:`rayleigh_ratios` at its scaled frequency."""
+    every elastic mode's ratio by :func:`rayleigh_ratios` at its scaled frequency; a row whose
+    alpha is NaN keeps ``model``'s ratios (a draw pooled from the config's damping)."""
     s_k, s_j = (np.asarray(v, float)[:, None] for v in (stiffness, inertia))
     n = s_k.shape[0]
     base = ModalBatch.repeat(model, n)
@@ -141,7 +142,9 @@ def scaled_batch(model: ModalModel, stiffness, inertia, damping_1=None, rayleigh
     elastic = base.omega > 0  # a rigid rotation's top-torque row is 0
     if rayleigh is not None:
         alpha, beta = (np.asarray(v, float)[:, None] for v in rayleigh)
-        ratio = np.where(elastic, rayleigh_ratios(np.where(elastic, omega, 1.0), alpha, beta), ratio)
+        drawn = elastic & np.isfinite(alpha)
+        with np.errstate(invalid="ignore"):
+            ratio = np.where(drawn, rayleigh_ratios(np.where(elastic, omega, 1.0), alpha, beta), ratio)
     with np.errstate(divide="ignore", invalid="ignore"):
         participation = np.where(elastic, -base.top_torque_row / (base.omega * base.omega), 0.0) * np.sqrt(s_j)
     row = -participation * omega * omega

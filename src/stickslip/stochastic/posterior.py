@@ -67,6 +67,26 @@ def _numbers(samples, columns, source: str) -> np.ndarray:
     return values
 
 
+RAYLEIGH_COLUMNS = ("rayleigh_alpha", "rayleigh_beta")
+
+
+def _structure_numbers(samples, structure, source: str) -> np.ndarray:
+    """The structure columns as floats; a row pooled from a calibration with the config's
+    damping (identify/damping_retry.py) has both Rayleigh cells empty (NaN), and only these."""
+    blank = {c: samples[c].isna().to_numpy() for c in structure if c in RAYLEIGH_COLUMNS}
+    if blank and not np.array_equal(*blank.values()):
+        row = int(np.nonzero(blank["rayleigh_alpha"] != blank["rayleigh_beta"])[0][0])
+        raise StickslipError(f"{source}: data row {row + 1}: rayleigh_alpha and rayleigh_beta are "
+                             "empty together (a draw with the config's damping) or not at all")
+    filled = samples[list(structure)].astype(object)
+    for c, empty in blank.items():
+        filled.loc[empty, c] = 1.0  # the other cells checked as they are; these empty again
+    values = _numbers(filled, structure, source).copy()
+    for c, empty in blank.items():
+        values[empty, structure.index(c)] = np.nan
+    return values
+
+
 def _check_rule(values, columns, name, ok, rule, source: str) -> None:
     """The first data row whose ``name`` cell breaks ``rule``, named with its value."""
     column = values[:, columns.index(name)]
@@ -136,14 +156,14 @@ class PosteriorBitModel:
             raise StickslipError(f"{source}: columns rayleigh_alpha and rayleigh_beta come "
                                  "together (Rayleigh damping has both); the table has one")
         if structure:
-            drawn = _numbers(samples, structure, source)
+            drawn = _structure_numbers(samples, structure, source)
             for name in structure:
-                _check_rule(drawn, structure, name, lambda v: v > 0, "be > 0", source)
+                _check_rule(drawn, structure, name, lambda v: ~(v <= 0), "be > 0", source)
             values = np.column_stack([values, drawn])
             needed = needed + structure
         self.structure_columns = structure
         # the scales a MODEL.toml's [drillstring] holds already: its draws' medians
-        self.structure_reference = {c: float(np.median(values[:, needed.index(c)]))
+        self.structure_reference = {c: float(np.nanmedian(values[:, needed.index(c)]))
                                     for c in structure}
         self.effect_columns = effects
         self.law = law
