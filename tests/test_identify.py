@@ -92,14 +92,21 @@ def test_identify_notes_the_bias_of_a_large_torque_scatter_only(tmp_path, simula
     path = tmp_path / "rec.nc"
     simulated_record.drop_vars("bit_acceleration").to_netcdf(path)
     assert main(["identify", str(path), "--json", str(tmp_path / "a.json")]) == 0
-    assert "note:" not in capsys.readouterr().err  # sensor noise 30 N m: 0.6 % of a0
+    out = capsys.readouterr()
+    assert "note:" not in out.err  # sensor noise 30 N m: 0.6 % of a0
+    assert "cycles (95 % intervals)" in out.out
     factor = np.exp(0.08 * np.random.default_rng(3).standard_normal(simulated_record.time.size))
     scattered = simulated_record.drop_vars("bit_acceleration")
     scattered["bit_torque"] = scattered.bit_torque * factor
     scattered.to_netcdf(tmp_path / "scattered.nc")
     assert main(["identify", str(tmp_path / "scattered.nc"), "--json", str(tmp_path / "b.json")]) == 0
-    err = capsys.readouterr().err
+    out = capsys.readouterr()
+    err = out.err
     assert "note: the torque scatters" in err and "calibrate" in err
+    # a white factor: no correlated fluctuation to instrument against, the least squares'
+    # intervals stay, and the result's line says they leave the bias out
+    assert "instrumental intervals could not be made (the residuals show no correlated" in err
+    assert "(least-squares 95 % intervals, which leave out the fluctuation's bias" in out.out
     scatter = float(err.split("scatters ")[1].split(" %")[0])
     assert 5 < scatter < 15  # about 8 % of a torque between a0 and 2 a0
     # the JSON carries the same caveat beside its intervals

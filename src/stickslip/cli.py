@@ -424,7 +424,10 @@ def cmd_identify(args) -> None:
     ratio = ident.instruments_.get("a2_over_a3")
     if ratio:
         shown += ", a2/a3 = {:.4g} [{:.4g}, {:.4g}]".format(ratio["estimate"], *ratio["interval_95"])
-    print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles (95 % intervals): {shown}; "
+    biased = scatter > SCATTER_NOTED and not ident.instruments_["used"]
+    label = ("least-squares 95 % intervals, which leave out the fluctuation's bias: see the note"
+             if biased else "95 % intervals")
+    print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles ({label}): {shown}; "
           f"wrote {args.json}")
     for name, why in ident.identifiability_.items():
         if why.startswith("not physical"):

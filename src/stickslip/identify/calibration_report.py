@@ -53,7 +53,10 @@ def figure_pairs(cal, truth: dict | None, path) -> None:
                 ax.set_ylabel(LABELS.get(names[i], names[i]), fontsize=8)
             ax.tick_params(labelsize=6)
     axes[0, 0].legend(fontsize=6)
-    fig.suptitle("Posterior: marginals and pairs (orange: least-squares start)")
+    pooled = getattr(getattr(cal, "result_", None), "pooled_damping", False)
+    fig.suptitle("Posterior: marginals and pairs (orange: least-squares start)"
+                 + ("\npooled half each from the config's damping and Rayleigh damping "
+                    "(Rayleigh's pairs: its half)" if pooled else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
