@@ -612,15 +612,20 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
     # a model that holds its record: Rayleigh tried too; pooled where it holds the record as well
     from types import SimpleNamespace
 
-    monkeypatch.setattr(damping_retry, "pooled", lambda a, b: SimpleNamespace(parts=(a, b)))
+    monkeypatch.setattr(damping_retry, "pooled", lambda a, b, acc: SimpleNamespace(parts=(a, b)))
+    record = SimpleNamespace(bit_acceleration=SimpleNamespace(values=np.zeros(3)))
     for rayleigh, kept in ((10, "pooled"), (8, "config")):
         outcome = {(): 10, ("rayleigh",): rayleigh}
-        keep = damping_retry.calibrate(None, None, note=notes.append, checkpoint="x")
+        keep = damping_retry.calibrate(None, record, note=notes.append, checkpoint="x")
         assert keep.damping_retry_["kept"] == kept and len(keep.fits_) == 2
         assert (getattr(keep, "parts", None) is not None) == (kept == "pooled")
     assert "to learn whether the record tells the two dampings apart" in notes[-4]
     assert "holds 10 of 10 too: the record does not tell the dampings apart" in notes[-3]
     assert notes[-1].endswith("it holds 8 of 10 (it misses the record): kept the config's damping")
+    fits.clear()  # not with a PI drive (its campaign keeps the string at its medians)
+    pi = SimpleNamespace(top_drive=SimpleNamespace(model="pi"))
+    keep = damping_retry.calibrate(pi, record, note=notes.append, checkpoint="x")
+    assert keep.damping_retry_ is None and fits == [((), "x")]
     outcome = {(): 6}  # not tried where its rounds would be too small for its 8 unknowns
     keep = damping_retry.calibrate(None, None, note=notes.append, simulations_per_round=134,
                                    checkpoint="x")
@@ -640,13 +645,20 @@ def _fake_fit(config, names, samples, simulated, measured, rounds):
     from stickslip.identify.calibration_result import CalibrationResult
 
     check = predictive_check_rows(simulated, measured)
+    bit = {k: getattr(config.bit, k) for k in ("a0", "a2", "a3", "g1", "g2")}
+    prior = default_prior("hysteretic", bit, structure=("rayleigh",) if len(names) > 6 else (),
+                          omega_1=1.0)
+    ident = {"parameters": {n: f"identified: {n}" for n in names}}
     result = CalibrationResult(
-        config=config, names=names, samples=samples, posterior={}, identifiability={}, prior=None,
-        start={}, rounds=rounds, simulations=100, wall_time_s=1.0, record_length=30.0,
-        record_step=1, rate=100.0, sensor_noise={}, predictive_check=check, seed=1)
+        config=config, names=names, samples=samples, posterior={}, identifiability=ident,
+        prior=prior, start={}, rounds=rounds, simulations=100, wall_time_s=1.0, record_length=30.0,
+        record_step=1, rate=100.0, sensor_noise={}, predictive_check=check, seed=1,
+        held={"a1": 8105.7, "g1": 1.95})
+    level = float(len(names) > 6)  # the series tell the two fits apart
     return SimpleNamespace(names_=names, samples_=samples, predictive_indicators_=simulated,
                            measured_indicators_=measured, predictive_check_=check, result_=result,
-                           predictive_series_=(np.zeros((20, 5)), np.ones((20, 5))))
+                           prior_=prior, identifiability_=ident, simulations_=90,
+                           predictive_series_=(np.full((20, 5), level), np.full((20, 5), level)))
 
 
 def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_configs_damping(tmp_path):
@@ -669,7 +681,7 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     first = _fake_fit(config, law, first_x, sim[0], measured, [{"round": 0}])
     second = _fake_fit(config, law + ("rayleigh_alpha", "rayleigh_beta"), second_x, sim[1],
                        measured, [{"round": 0}, {"round": 1}])
-    both = pooled(first, second)
+    both = pooled(first, second, np.zeros(10))
     assert both.samples_.shape == (800, 8) and np.isnan(both.samples_[:400, 6:]).all()
     a0 = np.concatenate([first_x[:, 0], second_x[:, 0]])
     assert both.posterior_["a0"]["q025"] == pytest.approx(np.quantile(a0, 0.025), rel=1e-12)
@@ -678,7 +690,15 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     runs = np.concatenate([sim[0][row["indicator"]], sim[1][row["indicator"]]])
     assert row["percentile"] == pytest.approx(percentile_rank(runs, 1.5))
     assert [r["damping"] for r in both.result_.rounds] == ["config", "rayleigh", "rayleigh"]
-    assert both.result_.simulations == 200 and both.predictive_series_[0].shape == (20, 5)
+    assert both.result_.simulations == 200 and both.simulations_ == 180
+    np.testing.assert_array_equal(both.predictive_series_[0][:4, 0], [0, 1, 0, 1])  # alternate
+    # identifiability of the pooled draws (the law's), Rayleigh's of its half
+    z = np.vstack([first.prior_.to_z(first_x), second.prior_.to_z(second_x)[:, :6]])
+    stated = both.result_.identifiability["posterior_correlation"]["a0"]["a2"]
+    assert stated == pytest.approx(np.corrcoef(z[:, 0], z[:, 1])[0, 1], rel=1e-9)
+    assert stated > 0.5  # the halves' offset: far from either half's own (about 0)
+    assert both.result_.identifiability["parameters"]["rayleigh_alpha"].endswith(
+        "(the Rayleigh half of the draws)")
     both.result_.posterior = both.posterior_
     model, samples = both.result_.write_model(tmp_path / "m.toml")
     table = __import__("pandas").read_csv(samples)

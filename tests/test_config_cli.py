@@ -223,3 +223,6 @@ def test_a_config_that_sets_nothing_or_ratios_beyond_its_modes_is_warned_of(tmp_
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_config(tmp_path / "short.toml")
+        from stickslip.config.write import write_config  # which writes the default 4 values
+        (tmp_path / "written.toml").write_text(write_config(load_config(tmp_path / "short.toml")))
+        assert len(load_config(tmp_path / "written.toml").model.damping_ratios) == 4

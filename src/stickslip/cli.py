@@ -756,7 +756,8 @@ def _calibration_warnings(summary: dict) -> None:
     unsettled = [k for k, v in (summary.get("damping_retry") or {}).get("settled", {}).items() if not v]
     if unsettled:  # pooled dampings: the rounds of the one that did not settle
         rounds = [r for r in rounds if r.get("damping") == unsettled[0]] or [{}]
-        which = {"config": " with the config's damping", "rayleigh": " with Rayleigh damping"}[unsettled[0]]
+        which = " with " + " and with ".join({"config": "the config's damping",
+                                               "rayleigh": "Rayleigh damping"}[k] for k in unsettled)
     if not summary.get("settled", True):
         print(f"stickslip calibrate: note: the rounds{which} did not settle (the last moved the posterior "
               f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "

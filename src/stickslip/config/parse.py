@@ -630,7 +630,10 @@ def _note_unused(config: Config, raw: dict) -> None:
                       "(the seed paper's field case, src/stickslip/examples/field_case.toml)",
                       UserWarning, stacklevel=3)
     given = raw.get("model", {}).get("damping_ratios") if isinstance(raw.get("model"), dict) else None
-    if isinstance(given, list) and len(given) > config.model.modes:
+    from stickslip.model.modal import DEFAULT_DAMPING_RATIOS
+
+    # (a written config holds the default list whatever its modes)
+    if isinstance(given, list) and len(given) > max(config.model.modes, len(DEFAULT_DAMPING_RATIOS)):
         warnings.warn(f"{config.source}: [model] damping_ratios has {len(given)} values for modes "
                       f"= {config.model.modes}: the last {len(given) - config.model.modes} are not "
                       "used", UserWarning, stacklevel=3)

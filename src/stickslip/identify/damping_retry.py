@@ -43,35 +43,48 @@ def _stderr_note(text: str) -> None:
     print(f"stickslip: note: {text}", file=sys.stderr)
 
 
-def pooled(first, second):
+def pooled(first, second, acceleration):
     """One calibration of the draws of ``first`` (the config's damping) and ``second`` (Rayleigh
     damping), half each: their posteriors and predictive runs pooled, the first's draws with
-    their Rayleigh cells NaN (its runs keep the config's ratios). Both fitted on one record."""
-    from stickslip.identify.calibration import predictive_check_rows, quantile_table
+    their Rayleigh cells NaN (its runs keep the config's ratios). Both fitted on one record,
+    whose bit ``acceleration`` the identifiability's g1g2 statement reads."""
+    from stickslip.identify.calibration import describe, predictive_check_rows, quantile_table
 
-    names, extra = second.names_, len(second.names_) - len(first.names_)
-    if tuple(names[:len(first.names_)]) != tuple(first.names_):
+    names, shared = second.names_, len(first.names_)
+    if tuple(names[:shared]) != tuple(first.names_):
         raise ValueError(f"pooled: parameters {first.names_} are not the first of {names}")
-    samples = np.vstack([np.pad(first.samples_, ((0, 0), (0, extra)), constant_values=np.nan),
-                         second.samples_])
+    samples = np.vstack([np.pad(first.samples_, ((0, 0), (0, len(names) - shared)),
+                                constant_values=np.nan), second.samples_])
     posterior = quantile_table({n: samples[np.isfinite(samples[:, i]), i] for i, n in enumerate(names)})
+    z = np.vstack([first.prior_.to_z(first.samples_), second.prior_.to_z(second.samples_)[:, :shared]])
+    _, correlation, identifiability = describe(samples[:, :shared], z, first.names_,
+                                               second.result_.held, acceleration)
+    for name in names[shared:]:  # Rayleigh's own: its half of the draws
+        identifiability["parameters"][name] = (second.identifiability_["parameters"][name]
+                                               + " (the Rayleigh half of the draws)")
     simulated = {k: np.concatenate([v, second.predictive_indicators_[k]])
                  for k, v in first.predictive_indicators_.items()}
     check = predictive_check_rows(simulated, first.measured_indicators_)
     out = copy.copy(second)
     out.samples_, out.posterior_, out.predictive_check_ = samples, posterior, check
-    out.predictive_indicators_ = simulated
-    half = len(first.predictive_series_[0]) // 2
-    out.predictive_series_ = tuple(np.concatenate([a[:half], b[:half]])
-                                   for a, b in zip(first.predictive_series_, second.predictive_series_))
+    out.predictive_indicators_, out.correlation_, out.identifiability_ = (simulated, correlation,
+                                                                         identifiability)
+    series = []  # the report's first few: alternately of each damping
+    for a, b in zip(first.predictive_series_, second.predictive_series_):
+        n = min(len(a), len(b))
+        series.append(np.stack([a[:n // 2], b[:n // 2]], axis=1).reshape(2 * (n // 2), *a.shape[1:]))
+    out.predictive_series_ = tuple(series)
     a, b = first.result_, second.result_
     rounds = ([{**r, "damping": "config"} for r in a.rounds]
               + [{**r, "damping": "rayleigh"} for r in b.rounds])
     out.result_ = dataclasses.replace(
-        b, samples=samples, posterior=posterior, predictive_check=check, rounds=rounds,
-        simulations=a.simulations + b.simulations, wall_time_s=a.wall_time_s + b.wall_time_s,
-        settled=a.settled and b.settled, pooled_rounds=max(a.pooled_rounds, b.pooled_rounds),
-        pooled_damping=True)
+        b, samples=samples, posterior=posterior, identifiability=identifiability,
+        predictive_check=check, rounds=rounds, simulations=a.simulations + b.simulations,
+        wall_time_s=a.wall_time_s + b.wall_time_s, settled=a.settled and b.settled,
+        pooled_rounds=max(a.pooled_rounds, b.pooled_rounds), pooled_damping=True)
+    out.rounds_, out.settled_ = rounds, out.result_.settled
+    out.simulations_ = first.simulations_ + second.simulations_  # the rounds' (as fit's)
+    out.wall_time_s_ = out.result_.wall_time_s
     return out
 
 
@@ -93,6 +106,8 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     summary = first.summary()
     before, n = consistent_count(summary), len(summary.get("predictive_check", []))
     held = not misses_own_record(summary)
+    if held and getattr(getattr(config, "top_drive", None), "model", None) == "pi":
+        return first  # a PI drive's campaign keeps the string at its medians: no pooling
     tried = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
     need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
     per_round = options.get("simulations_per_round", SIMULATIONS_PER_ROUND)
@@ -112,7 +127,7 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     second_summary = second.summary()
     after = consistent_count(second_summary)
     if held and not misses_own_record(second_summary):
-        keep, kept = pooled(first, second), "pooled"
+        keep, kept = pooled(first, second, record.bit_acceleration.values), "pooled"
         tried["settled"] = {"config": bool(first.result_.settled),
                             "rayleigh": bool(second.result_.settled)}
         note(f"with Rayleigh damping it holds {after} of {n} too: the record does not tell the "

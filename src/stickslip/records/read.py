@@ -113,7 +113,10 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
         try:
             with xr.open_dataset(path) as ds:
                 names = [name for name in list(ds.data_vars) + list(ds.coords) if ds[name].ndim >= 1]
-                out = {name: _seconds_if_dated(_one_axis(np.asarray(ds[name].values))) for name in names}
+                out = {name: _seconds_if_dated(_one_axis(np.asarray(ds[name].values)))
+                       if sum(n > 1 for n in ds[name].shape) <= 1
+                       else np.broadcast_to(np.nan, ds[name].shape)  # its shape only, not read
+                       for name in names}
                 units = {name: ds[name].attrs["units"] for name in names
                          if isinstance(ds[name].attrs.get("units"), str) and ds[name].attrs["units"].strip()}
         except Exception as err:

@@ -173,7 +173,8 @@ class PosteriorBitModel:
 
     @property
     def random_names(self) -> list[str]:
-        return [c for c in self.columns if np.ptp(self.values[:, self.columns.index(c)]) > 0]
+        spread = {c: np.nanmax(v) - np.nanmin(v) for c, v in zip(self.columns, self.values.T)}
+        return [c for c in self.columns if spread[c] > 0]  # (pooled Rayleigh cells: NaN)
 
     def sample_parameters(self, n: int, rng=None) -> dict[str, np.ndarray]:
         """``n`` joint draws (rows chosen uniformly); g1, g2 are 0 for the reversible law."""
