@@ -579,11 +579,9 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
 
         def fit(self, record):
             fits.append((self.structure, Path(self.checkpoint).name))
-            consistent, missed_at = (outcome[self.structure] if isinstance(outcome[self.structure], tuple)
-                                     else (outcome[self.structure], 0.0))
+            consistent = outcome[self.structure]
             self.rows = [{"indicator": f"i{k}", "verdict": "consistent" if k < consistent else
-                          "below", "percentile": 50.0 if k < consistent else missed_at}
-                         for k in range(10)]
+                          "below", "percentile": 50.0 if k < consistent else 0.0} for k in range(10)]
             return self
 
         def summary(self):
@@ -609,8 +607,8 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
         assert [fit.structure for fit in keep.fits_] == [(), ("rayleigh",)]
     assert fits == [((), "m.rounds.npz"), (("rayleigh",), "m.rounds.rayleigh.npz")] * 2  # own files
     assert "holds 6 of 10 of its own record's indicators: calibrating again" in notes[0]
-    assert notes[1].endswith("it holds 9 of 10 (it misses the record too): kept the Rayleigh damping")
-    assert notes[3].endswith("it holds 6 of 10 (it misses the record too): kept the config's damping")
+    assert notes[1].endswith("it holds 9 of 10: kept the Rayleigh damping")
+    assert notes[3].endswith("it holds 6 of 10: kept the config's damping")
     # a model that holds its record: Rayleigh tried too; pooled where it holds the record as well
     from types import SimpleNamespace
 
@@ -624,13 +622,7 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
     assert "to learn whether the record tells the two dampings apart" in notes[-4]
     assert "holds 10 of 10 too: the record does not tell the dampings apart" in notes[-3]
     assert notes[-1].endswith("it holds 8 of 10 (it misses the record): kept the config's damping")
-    # a tie of 9: the config's miss far out, Rayleigh's within chance: Rayleigh's holds the record
-    outcome = {(): 9, ("rayleigh",): (9, 1.5)}
-    keep = damping_retry.calibrate(None, record, note=notes.append, checkpoint="x")
-    assert keep.damping_retry_["kept"] == "rayleigh" and keep.structure == ("rayleigh",)
-    assert notes[-1].endswith("it holds 9 of 10 (the rest within chance): kept the Rayleigh damping")
     fits.clear()  # not with a PI drive (its campaign keeps the string at its medians)
-    outcome = {(): 10}  # it holds its record
     pi = SimpleNamespace(top_drive=SimpleNamespace(model="pi"))
     keep = damping_retry.calibrate(pi, record, note=notes.append, checkpoint="x")
     assert keep.damping_retry_ is None and fits == [((), "x")]

@@ -954,10 +954,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "mode's ratio from a mass- and a stiffness-proportional damping, alpha and "
                         "beta), drive_gain (a PI top drive's kp); for a well or rig whose "
                         "geometry is not known exactly (docs/calibration.md). Without it, the model "
-                        "is calibrated again with rayleigh: a model that holds its own record "
-                        "is kept before one that misses it, of two that miss it the one "
-                        "holding more; where both hold it, their draws are pooled; none: the "
-                        "config's structure only")
+                        "is calibrated again with rayleigh: where the first misses its own "
+                        "record, the one that holds more of it is kept; where both hold it, "
+                        "their draws are pooled; none: the config's structure only")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 

@@ -1,10 +1,9 @@
 """The calibration that ``stickslip calibrate`` and ``stickslip demo`` run: with the config's
 damping ratios, and once more with every mode's damping unknown (Rayleigh,
-``Calibration(structure=("rayleigh",))``). A model that holds its own record (no indicator
-outside its band beyond chance) is kept before one that misses it; of two that miss it, the
-one that holds more of the record's indicators (the first on a tie). Where both hold it, the
-record cannot tell the two dampings apart, and the draws of both are pooled, half each
-(docs/calibration.md)."""
+``Calibration(structure=("rayleigh",))``). Where the config's model misses its own record beyond
+chance, the model that holds more of the record's indicators is kept (the first on a tie).
+Where it holds its record and so does the Rayleigh model, the record cannot tell the two
+dampings apart, and the draws of both are pooled, half each (docs/calibration.md)."""
 
 from __future__ import annotations
 
@@ -93,8 +92,8 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
               **options):
     """``Calibration(config, structure=structure, **options).fit(record)``, and, without a
     ``structure`` and with ``retry``, the Rayleigh calibration too: kept where the first misses
-    its own record beyond chance and it holds the record, or holds more of it; pooled with the
-    first (:func:`pooled`) where both hold the record. Returns the calibration kept; its ``damping_retry_`` says what
+    its own record beyond chance and it holds more; pooled with the first (:func:`pooled`)
+    where both hold the record. Returns the calibration kept; its ``damping_retry_`` says what
     was tried (None when nothing was) and its ``fits_`` holds every calibration run (their
     checkpoints are theirs to forget). ``note`` is told of the retry and its outcome."""
     from stickslip.identify.calibration import (SIMULATIONS_PER_ROUND, Calibration,
@@ -126,22 +125,17 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     again = {**options, "checkpoint": rayleigh_checkpoint(options.get("checkpoint"))}
     second = Calibration(config, structure=("rayleigh",), **again).fit(record)
     second_summary = second.summary()
-    after, second_held = consistent_count(second_summary), not misses_own_record(second_summary)
-    if held and second_held:
+    after = consistent_count(second_summary)
+    if held and not misses_own_record(second_summary):
         keep, kept = pooled(first, second, record.bit_acceleration.values), "pooled"
         tried["settled"] = {"config": bool(first.result_.settled),
                             "rayleigh": bool(second.result_.settled)}
         note(f"with Rayleigh damping it holds {after} of {n} too: the record does not tell the "
              "dampings apart, so the draws of both are pooled (half each)")
     else:
-        # a model that holds its record before one that misses it; of two that miss, the one
-        # that holds more (the first on a tie)
-        keep = (second if second_held else first) if held != second_held else \
-            (second if after > before else first)
+        keep = second if after > before and not held else first
         kept = "rayleigh" if keep is second else "config"
-        note(f"with Rayleigh damping it holds {after} of {n}"
-             + (" (it misses the record" + ("" if held else " too") + ")" if not second_held else
-                " (the rest within chance)" if after < n else "")
+        note(f"with Rayleigh damping it holds {after} of {n}" + (" (it misses the record)" if held else "")
              + ": kept " + ("the Rayleigh damping" if keep is second else "the config's damping"))
     keep.damping_retry_ = {**tried, "consistent_rayleigh": f"{after} of {n}", "kept": kept}
     keep.fits_ = (first, second)
