@@ -715,6 +715,13 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     with pytest.raises(StickslipError, match=r"data row 4: rayleigh_alpha and rayleigh_beta are "
                                              r"empty together"):
         PosteriorBitModel("hysteretic", table, "m.posterior.csv")
+    table.loc[3, "rayleigh_alpha"] = 0.01
+    empty = table.copy()
+    empty.loc[5, "a0"] = np.nan
+    with pytest.raises(StickslipError, match=r"column a0, data row 6: the cell is empty"):
+        PosteriorBitModel("hysteretic", empty, "m.posterior.csv")
+    with pytest.raises(StickslipError, match=r"column torque_std holds booleans"):
+        PosteriorBitModel("hysteretic", table.assign(torque_std=True), "m.posterior.csv")
     table = table.astype({"rayleigh_alpha": object})  # as read from a file with a text cell
     table.loc[3, "rayleigh_alpha"] = "x"
     with pytest.raises(StickslipError, match=r"column rayleigh_alpha, data row 4: 'x' is not a finite"):

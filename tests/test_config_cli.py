@@ -218,6 +218,12 @@ def test_a_config_that_sets_nothing_or_ratios_beyond_its_modes_is_warned_of(tmp_
     with pytest.warns(UserWarning, match=r"damping_ratios has 5 values for modes = 3: the last 2 are not used"):
         ratios = load_config(tmp_path / "long.toml").modal_model().damping_ratio
     np.testing.assert_allclose(ratios, [0.01, 0.02, 0.03])
+    (tmp_path / "tables.toml").write_text("[model]\n[bit]\n")
+    with pytest.warns(UserWarning, match=r"tables.toml: the config sets nothing"):
+        load_config(tmp_path / "tables.toml")
+    (tmp_path / "five.toml").write_text("[model]\nmodes = 4\ndamping_ratios = [0.01, 0.02, 0.03, 0.04, 0.05]\n")
+    with pytest.warns(UserWarning, match=r"has 5 values for modes = 4: the last is not used"):
+        load_config(tmp_path / "five.toml")
     (tmp_path / "short.toml").write_text("[model]\nmodes = 3\n")  # the default list (4 values) says nothing
     import warnings
     with warnings.catch_warnings():

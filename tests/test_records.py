@@ -398,3 +398,17 @@ def test_a_channel_of_two_axes_is_named_with_its_shape_and_one_of_one_axis_is_re
                                           "bit_torque": t * 0})
     with pytest.raises(StickslipError, match=r"variable 'bit_speed' has shape 2000 x 2"):
         load_record(tmp_path / "b.mat")
+
+
+def test_an_optional_channel_mapped_to_a_missing_variable_is_refused_and_a_sparse_one_skipped(tmp_path):
+    import scipy.sparse
+
+    reference = Path(__file__).resolve().parents[1] / "data" / "field_reference_120rpm.csv"
+    with pytest.raises(StickslipError, match=r"missing column 'nope'"):
+        load_record(reference, mapping={"top_speed": "nope"})  # it read the bit's mean before
+    t = np.arange(0.0, 20.0, 0.01)
+    scipy.io.savemat(tmp_path / "s.mat", {"time": t, "bit_speed": 6 + np.sin(t), "bit_torque": t * 0,
+                                          "sp": scipy.sparse.csr_matrix(np.eye(3))})
+    assert load_record(tmp_path / "s.mat").bit_speed.size == t.size  # the sparse one left aside
+    with pytest.raises(StickslipError, match=r"missing column 'sp'"):
+        load_record(tmp_path / "s.mat", mapping={"wob": "sp"})

@@ -625,7 +625,7 @@ def load_config(path) -> Config:
 
 def _note_unused(config: Config, raw: dict) -> None:
     """Warn of a user's config that sets nothing, or damping ratios beyond its modes."""
-    if not raw:
+    if not any(raw.values()):  # nothing, or only empty tables
         warnings.warn(f"{config.source}: the config sets nothing: every setting is its default "
                       "(the seed paper's field case, src/stickslip/examples/field_case.toml)",
                       UserWarning, stacklevel=3)
@@ -634,9 +634,11 @@ def _note_unused(config: Config, raw: dict) -> None:
 
     # (a written config holds the default list whatever its modes)
     if isinstance(given, list) and len(given) > max(config.model.modes, len(DEFAULT_DAMPING_RATIOS)):
+        unused = len(given) - config.model.modes
         warnings.warn(f"{config.source}: [model] damping_ratios has {len(given)} values for modes "
-                      f"= {config.model.modes}: the last {len(given) - config.model.modes} are not "
-                      "used", UserWarning, stacklevel=3)
+                      f"= {config.model.modes}: " + ("the last is not used" if unused == 1 else
+                                                    f"the last {unused} are not used"),
+                      UserWarning, stacklevel=3)
 
 
 def example_config_path() -> Path:

@@ -107,8 +107,8 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             raw = scipy.io.loadmat(path)
         except Exception as err:  # scipy raises several types for corrupt files
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
-        return {k: _one_axis(np.asarray(v)) for k, v in raw.items()
-                if not k.startswith("__") and np.asarray(v).dtype.kind in "fiubcUSO"}, {}
+        return {k: _one_axis(v) for k, v in raw.items()  # not sparse matrices nor structs
+                if not k.startswith("__") and isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"}, {}
     if suffix in NETCDF_SUFFIXES:
         try:
             with xr.open_dataset(path) as ds:
@@ -403,7 +403,7 @@ def _columns(path, mapping) -> tuple[dict, dict]:
     for name in REQUIRED + OPTIONAL:
         source = mapping.get(name, name)
         if source not in raw:
-            if name in REQUIRED:
+            if name in REQUIRED or name in mapping:  # an optional name mapped: asked for
                 hint = f" (map it with --map {name}=COLUMN)" if raw else ""
                 if len(raw) == 1 and any(sep in next(iter(raw)) for sep in ";\t|"):
                     hint = " (the header is one column: a record's columns are separated by commas)"

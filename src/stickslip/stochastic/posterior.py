@@ -56,18 +56,27 @@ def _numbers(samples, columns, source: str) -> np.ndarray:
     (column and data row, 1 the first after the header)."""
     import pandas as pd
 
+    logical = [c for c in columns if samples[c].dtype.kind == "b"]
+    if logical:
+        raise StickslipError(f"{source}: column {logical[0]} holds booleans, not numbers")
     values = samples[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     bad = ~np.isfinite(values)
     if bad.any():
         row, col = (int(i[0]) for i in np.nonzero(bad))
         cell = samples[columns[col]].iloc[row]
         cell = repr(str(cell)) if isinstance(cell, str) else str(cell)  # not numpy's repr
-        raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {cell} is not "
-                             "a finite number")
+        shown = "the cell is empty" if pd.isna(samples[columns[col]].iloc[row]) else f"{cell} is not a finite number"
+        raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {shown}")
     return values
 
 
 RAYLEIGH_COLUMNS = ("rayleigh_alpha", "rayleigh_beta")
+
+
+def _median_drawn(column) -> float:
+    """The median of a column's drawn values (pooled Rayleigh cells are NaN; all may be)."""
+    drawn = column[np.isfinite(column)]
+    return float(np.median(drawn)) if drawn.size else float("nan")
 
 
 def _structure_numbers(samples, structure, source: str) -> np.ndarray:
@@ -163,8 +172,7 @@ class PosteriorBitModel:
             needed = needed + structure
         self.structure_columns = structure
         # the scales a MODEL.toml's [drillstring] holds already: its draws' medians
-        self.structure_reference = {c: float(np.nanmedian(values[:, needed.index(c)]))
-                                    for c in structure}
+        self.structure_reference = {c: _median_drawn(values[:, needed.index(c)]) for c in structure}
         self.effect_columns = effects
         self.law = law
         self.columns = needed
@@ -173,7 +181,8 @@ class PosteriorBitModel:
 
     @property
     def random_names(self) -> list[str]:
-        spread = {c: np.nanmax(v) - np.nanmin(v) for c, v in zip(self.columns, self.values.T)}
+        spread = {c: np.ptp(v[np.isfinite(v)]) if np.isfinite(v).any() else 0.0
+                  for c, v in zip(self.columns, self.values.T)}
         return [c for c in self.columns if spread[c] > 0]  # (pooled Rayleigh cells: NaN)
 
     def sample_parameters(self, n: int, rng=None) -> dict[str, np.ndarray]:
