@@ -726,3 +726,18 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     table.loc[3, "rayleigh_alpha"] = "x"
     with pytest.raises(StickslipError, match=r"column rayleigh_alpha, data row 4: 'x' is not a finite"):
         PosteriorBitModel("hysteretic", table, "m.posterior.csv")
+
+
+def test_a_posterior_table_reads_spaced_headers_and_trailing_commas_and_refuses_a_repeated_name(tmp_path):
+    from stickslip.stochastic.posterior import read_posterior_table
+
+    law = "a0,a1,a2,a3,g1,g2,torque_std,torque_correlation_time,rayleigh_alpha,rayleigh_beta"
+    rows = ["4705.8,8105.7,4.02,4.0,1.95,0.003,0.05,0.5,,", "4705.8,8105.7,4.02,4.0,1.95,0.003,0.05,0.5,0,0.002"]
+    (tmp_path / "a.csv").write_text(law.replace(",", ", ") + "\n" + "\n".join(r + "," for r in rows) + "\n")
+    table = read_posterior_table(tmp_path / "a.csv")
+    assert list(table.columns) == law.split(",") and table.a0.tolist() == [4705.8, 4705.8]
+    drawn = PosteriorBitModel("hysteretic", table, "a.csv")  # alpha 0: beta's part alone
+    assert drawn.values[1, drawn.columns.index("rayleigh_beta")] == 0.002
+    (tmp_path / "b.csv").write_text(law.replace("rayleigh_beta", "rayleigh_alpha") + "\n" + rows[1] + "\n")
+    with pytest.raises(StickslipError, match=r"b.csv: column rayleigh_alpha appears 2 times in the header"):
+        read_posterior_table(tmp_path / "b.csv")

@@ -46,9 +46,17 @@ def read_posterior_table(path):
     import pandas as pd
 
     try:
-        return pd.read_csv(path)
+        header = [str(c).strip() for c in  # as written (read_csv renames a repeated name)
+                  pd.read_csv(path, nrows=1, header=None, skipinitialspace=True).iloc[0]]
+        table = pd.read_csv(path, skipinitialspace=True, index_col=False)
     except (OSError, ValueError) as err:
         raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
+    twice = sorted({c for c in header if header.count(c) > 1})
+    if twice:
+        raise StickslipError(f"{path}: column {twice[0]} appears {header.count(twice[0])} times in "
+                             "the header; name each column once")
+    table.columns = header
+    return table
 
 
 def _numbers(samples, columns, source: str) -> np.ndarray:
@@ -166,8 +174,10 @@ class PosteriorBitModel:
                                  "together (Rayleigh damping has both); the table has one")
         if structure:
             drawn = _structure_numbers(samples, structure, source)
-            for name in structure:
-                _check_rule(drawn, structure, name, lambda v: ~(v <= 0), "be > 0", source)
+            for name in structure:  # Rayleigh's parts may be 0 (one part alone)
+                zero_ok = name in RAYLEIGH_COLUMNS
+                _check_rule(drawn, structure, name, (lambda v: ~(v < 0)) if zero_ok else (lambda v: ~(v <= 0)),
+                            "be >= 0" if zero_ok else "be > 0", source)
             values = np.column_stack([values, drawn])
             needed = needed + structure
         self.structure_columns = structure
