@@ -721,8 +721,8 @@ CALIBRATION_FLAGS = {"structure": "--structure", "simulations_per_round": "--sim
 
 
 def _fit(config, args, record, structure, rounds_kept):
-    """The calibration of ``record`` (identify/damping_retry.py: with a Rayleigh retry where
-    the config's damping misses the record), its finished rounds kept beside ``rounds_kept``."""
+    """The calibration of ``record`` (identify/damping_retry.py: with Rayleigh damping too, the
+    better kept or both pooled), its finished rounds kept beside ``rounds_kept``."""
     from stickslip.identify.damping_retry import calibrate, rayleigh_checkpoint
 
     try:
