@@ -464,11 +464,24 @@ def test_calibrate_says_when_its_rounds_did_not_settle_and_what_its_own_record_f
     assert capsys.readouterr().err == ""
     # pooled dampings: the figure is the last round of the one that did not settle
     _calibration_warnings({"settled": False, "pooled_rounds": 3, "predictive_check": check[:1],
-                           "damping_retry": {"settled": {"config": False, "rayleigh": True}},
+                           "damping_retry": {"settled": {"config": False, "rayleigh": True},
+                                             "pooled_rounds": {"config": 2, "rayleigh": 1}},
                            "rounds": [{"mean_shift_sd": 0.4, "damping": "config"},
                                       {"mean_shift_sd": 0.1, "damping": "rayleigh"}]})
+    err = capsys.readouterr().err
     assert "the rounds with the config's damping did not settle (the last moved the posterior mean " \
-           "by 0.4 posterior sd" in capsys.readouterr().err
+           "by 0.4 posterior sd" in err and "pools the last 2 rounds" in err
+    _calibration_warnings({"settled": False, "pooled_rounds": 3, "predictive_check": check,
+                           "damping_retry": {"settled": {"config": False, "rayleigh": False},
+                                             "pooled_rounds": {"config": 2, "rayleigh": 3}},
+                           "rounds": [{"mean_shift_sd": 0.4, "damping": "config",
+                                       "variance_adjusted": ["log_period"]},
+                                      {"mean_shift_sd": 0.6, "damping": "rayleigh",
+                                       "variance_adjusted": ["log_torque_range"]}]})
+    err = capsys.readouterr().err
+    assert "with the config's damping and with Rayleigh damping did not settle" in err
+    assert "by 0.4 and 0.6 posterior sd" in err and "pools the last 2 and 3 rounds" in err
+    assert "could not reach: log_period, log_torque_range" in err
     # one indicator just outside its band may be chance, and is said so
     near = [check[0], {**check[1], "percentile": 98.0}]
     _calibration_warnings({"settled": True, "rounds": [{}], "predictive_check": near})
@@ -575,7 +588,7 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
             from types import SimpleNamespace
 
             self.structure, self.checkpoint = tuple(structure), checkpoint
-            self.result_ = SimpleNamespace(settled=True)
+            self.result_ = SimpleNamespace(settled=True, pooled_rounds=1)
 
         def fit(self, record):
             fits.append((self.structure, Path(self.checkpoint).name))
@@ -612,7 +625,7 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
     # a model that holds its record: Rayleigh tried too; pooled where it holds the record as well
     from types import SimpleNamespace
 
-    monkeypatch.setattr(damping_retry, "pooled", lambda a, b, acc: SimpleNamespace(parts=(a, b)))
+    monkeypatch.setattr(damping_retry, "pooled", lambda a, b: SimpleNamespace(parts=(a, b)))
     record = SimpleNamespace(bit_acceleration=SimpleNamespace(values=np.zeros(3)))
     for rayleigh, kept in ((10, "pooled"), (8, "config")):
         outcome = {(): 10, ("rayleigh",): rayleigh}
@@ -625,7 +638,8 @@ def test_calibrate_tries_rayleigh_damping_keeps_the_better_on_a_miss_and_pools_w
     fits.clear()  # not with a PI drive (its campaign keeps the string at its medians)
     pi = SimpleNamespace(top_drive=SimpleNamespace(model="pi"))
     keep = damping_retry.calibrate(pi, record, note=notes.append, checkpoint="x")
-    assert keep.damping_retry_ is None and fits == [((), "x")]
+    assert keep.damping_retry_["skipped"] == "PI top drive" and fits == [((), "x")]
+    assert keep.damping_retry_["kept"] == "config" and "with a PI top drive the Rayleigh" in notes[-1]
     outcome = {(): 6}  # not tried where its rounds would be too small for its 8 unknowns
     keep = damping_retry.calibrate(None, None, note=notes.append, simulations_per_round=134,
                                    checkpoint="x")
@@ -658,6 +672,8 @@ def _fake_fit(config, names, samples, simulated, measured, rounds):
     return SimpleNamespace(names_=names, samples_=samples, predictive_indicators_=simulated,
                            measured_indicators_=measured, predictive_check_=check, result_=result,
                            prior_=prior, identifiability_=ident, simulations_=90,
+                           correlation_=np.corrcoef(prior.to_z(samples).T),
+                           bit_acceleration_=np.zeros(10),
                            predictive_series_=(np.full((20, 5), level), np.full((20, 5), level)))
 
 
@@ -681,7 +697,7 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     first = _fake_fit(config, law, first_x, sim[0], measured, [{"round": 0}])
     second = _fake_fit(config, law + ("rayleigh_alpha", "rayleigh_beta"), second_x, sim[1],
                        measured, [{"round": 0}, {"round": 1}])
-    both = pooled(first, second, np.zeros(10))
+    both = pooled(first, second)
     assert both.samples_.shape == (800, 8) and np.isnan(both.samples_[:400, 6:]).all()
     a0 = np.concatenate([first_x[:, 0], second_x[:, 0]])
     assert both.posterior_["a0"]["q025"] == pytest.approx(np.quantile(a0, 0.025), rel=1e-12)
@@ -697,6 +713,9 @@ def test_pooled_damping_models_pool_draws_and_predictive_runs_and_keep_the_confi
     stated = both.result_.identifiability["posterior_correlation"]["a0"]["a2"]
     assert stated == pytest.approx(np.corrcoef(z[:, 0], z[:, 1])[0, 1], rel=1e-9)
     assert stated > 0.5  # the halves' offset: far from either half's own (about 0)
+    rayleigh = both.result_.identifiability["posterior_correlation"]["rayleigh_alpha"]
+    assert list(rayleigh) == list(second.names_) and rayleigh["a0"] == second.correlation_[6, 0]
+    assert both.correlation_.shape == (8, 8) and both.correlation_[0, 1] == pytest.approx(stated)
     assert both.result_.identifiability["parameters"]["rayleigh_alpha"].endswith(
         "(the Rayleigh half of the draws)")
     both.result_.posterior = both.posterior_
@@ -741,3 +760,12 @@ def test_a_posterior_table_reads_spaced_headers_and_trailing_commas_and_refuses_
     (tmp_path / "b.csv").write_text(law.replace("rayleigh_beta", "rayleigh_alpha") + "\n" + rows[1] + "\n")
     with pytest.raises(StickslipError, match=r"b.csv: column rayleigh_alpha appears 2 times in the header"):
         read_posterior_table(tmp_path / "b.csv")
+    (tmp_path / "c.csv").write_text(law + ",,\n" + rows[1] + ",,\n" + rows[1] + ",99\n")
+    with pytest.raises(StickslipError, match=r"c.csv: data row 2 has more values than the header's 10"):
+        read_posterior_table(tmp_path / "c.csv")  # pandas would drop the 99
+    (tmp_path / "d.csv").write_text(law + ",,\n" + rows[1] + ",,\n")
+    assert read_posterior_table(tmp_path / "d.csv").shape == (1, 10)  # trailing commas: empty
+    with pytest.raises(StickslipError, match=r"column rayleigh_beta holds booleans"):
+        PosteriorBitModel("hysteretic", table.assign(rayleigh_beta=True), "a.csv")
+    with pytest.raises(StickslipError, match=r"data row 2: rayleigh_alpha and rayleigh_beta are both 0"):
+        PosteriorBitModel("hysteretic", table.assign(rayleigh_beta=[np.nan, 0.0]), "a.csv")

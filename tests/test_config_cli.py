@@ -224,6 +224,9 @@ def test_a_config_that_sets_nothing_or_ratios_beyond_its_modes_is_warned_of(tmp_
     (tmp_path / "five.toml").write_text("[model]\nmodes = 4\ndamping_ratios = [0.01, 0.02, 0.03, 0.04, 0.05]\n")
     with pytest.warns(UserWarning, match=r"has 5 values for modes = 4: the last is not used"):
         load_config(tmp_path / "five.toml")
+    (tmp_path / "two.toml").write_text("[model]\nmodes = 2\ndamping_ratios = [0.01, 0.02, 0.03, 0.04]\n")
+    with pytest.warns(UserWarning, match=r"has 4 values for modes = 2: the last 2 are not used"):
+        load_config(tmp_path / "two.toml")  # a list of the user's own, as long as the default
     (tmp_path / "short.toml").write_text("[model]\nmodes = 3\n")  # the default list (4 values) says nothing
     import warnings
     with warnings.catch_warnings():

@@ -238,7 +238,9 @@ def test_identify_says_when_a_record_looks_simulated_without_noise(tmp_path, cap
     record = tmp_path / "noiseless.csv"
     assert main(["simulate", str(example_config_path()), "--out", str(record), "--duration", "70"]) == 0
     assert main(["identify", str(record), "--json", str(tmp_path / "i.json")]) == 0
-    err = capsys.readouterr().err
+    out = capsys.readouterr()
+    err = out.err
     assert "less than a sensor's noise: a record simulated without noise?" in err, err
+    assert "(95 % intervals, too narrow on a record without noise: see the note)" in out.out
     summary = json.loads((tmp_path / "i.json").read_text())
     assert "the ratio a2/a3 is what such a record determines" in summary["intervals_caveat"]

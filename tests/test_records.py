@@ -404,11 +404,13 @@ def test_an_optional_channel_mapped_to_a_missing_variable_is_refused_and_a_spars
     import scipy.sparse
 
     reference = Path(__file__).resolve().parents[1] / "data" / "field_reference_120rpm.csv"
-    with pytest.raises(StickslipError, match=r"missing column 'nope'"):
+    with pytest.raises(StickslipError, match=r"missing column 'nope' \(mapped with --map top_speed=nope\)"):
         load_record(reference, mapping={"top_speed": "nope"})  # it read the bit's mean before
     t = np.arange(0.0, 20.0, 0.01)
     scipy.io.savemat(tmp_path / "s.mat", {"time": t, "bit_speed": 6 + np.sin(t), "bit_torque": t * 0,
-                                          "sp": scipy.sparse.csr_matrix(np.eye(3))})
-    assert load_record(tmp_path / "s.mat").bit_speed.size == t.size  # the sparse one left aside
-    with pytest.raises(StickslipError, match=r"missing column 'sp'"):
-        load_record(tmp_path / "s.mat", mapping={"wob": "sp"})
+                                          "sp": scipy.sparse.csr_matrix(np.eye(3)),
+                                          "st": {"a": 1.0}, "ce": np.array([1.0, "x"], dtype=object)})
+    assert load_record(tmp_path / "s.mat").bit_speed.size == t.size  # the others left aside
+    for name, kind in (("sp", "a sparse matrix"), ("st", "a struct"), ("ce", "a cell array")):
+        with pytest.raises(StickslipError, match=rf"variable '{name}' is {kind}, not a numeric array"):
+            load_record(tmp_path / "s.mat", mapping={"wob": name})

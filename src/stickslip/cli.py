@@ -426,7 +426,8 @@ def cmd_identify(args) -> None:
         shown += ", a2/a3 = {:.4g} [{:.4g}, {:.4g}]".format(ratio["estimate"], *ratio["interval_95"])
     biased = scatter > SCATTER_NOTED and not ident.instruments_["used"]
     label = ("least-squares 95 % intervals, which leave out the fluctuation's bias: see the note"
-             if biased else "95 % intervals")
+             if biased else "95 % intervals, too narrow on a record without noise: see the note"
+             if scatter < NOISELESS_SCATTER else "95 % intervals")
     print(f"{args.law} law ({ident.kind_}) on {seg.n_cycles} cycles ({label}): {shown}; "
           f"wrote {args.json}")
     for name, why in ident.identifiability_.items():
@@ -709,9 +710,9 @@ def cmd_calibrate(args) -> None:
     for fit in cal.fits_:  # every output written: the rounds are no longer needed
         fit.forget_checkpoint()
     _calibration_warnings(summary)
-    shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
-                      for k, v in summary["posterior"].items())
-    print(f"posterior (median [95 %]): {shown}; predictive check {summary['predictive_consistent']} "
+    from stickslip.identify.calibration_result import posterior_line
+
+    print(f"posterior (median [95 %]): {posterior_line(summary)}; predictive check {summary['predictive_consistent']} "
           f"consistent; {summary['simulations']} simulations in {summary['wall_time_s']:.0f} s; "
           f"wrote {model}, {samples}, {args.json}" + (f", {args.report}" if args.report else ""))
 
@@ -752,17 +753,22 @@ def _calibration_warnings(summary: dict) -> None:
     from stickslip.identify.calibration import SETTLED_SHIFT_SD
     from stickslip.identify.damping_retry import misses_own_record
 
-    rounds, which = summary.get("rounds") or [{}], ""
-    unsettled = [k for k, v in (summary.get("damping_retry") or {}).get("settled", {}).items() if not v]
-    if unsettled:  # pooled dampings: the rounds of the one that did not settle
-        rounds = [r for r in rounds if r.get("damping") == unsettled[0]] or [{}]
-        which = " with " + " and with ".join({"config": "the config's damping",
-                                               "rayleigh": "Rayleigh damping"}[k] for k in unsettled)
+    rounds = summary.get("rounds") or [{}]
+    retry = summary.get("damping_retry") or {}
+    # pooled dampings: each one's last round (the rounds are tagged), the unsettled ones named
+    last = {d: [r for r in rounds if r.get("damping") == d][-1]
+            for d in dict.fromkeys(r.get("damping") for r in rounds)}
+    unsettled = [k for k, v in retry.get("settled", {}).items() if not v] or list(last)
     if not summary.get("settled", True):
+        which = "" if None in last else " with " + " and with ".join(
+            {"config": "the config's damping", "rayleigh": "Rayleigh damping"}[k] for k in unsettled)
+        shift = " and ".join(f"{last[k].get('mean_shift_sd', float('nan')):.2g}" for k in unsettled)
+        kept = " and ".join(str(retry.get("pooled_rounds", {}).get(k, summary.get("pooled_rounds")))
+                            for k in unsettled)
         print(f"stickslip calibrate: note: the rounds{which} did not settle (the last moved the posterior "
-              f"mean by {rounds[-1].get('mean_shift_sd', float('nan')):.2g} posterior sd; settled "
-              f"is below {SETTLED_SHIFT_SD:g}): the posterior pools the last {summary.get('pooled_rounds')} rounds' "
-              "draws, which widens it by where the emulator's posterior lies", file=sys.stderr)
+              f"mean by {shift} posterior sd; settled is below {SETTLED_SHIFT_SD:g}): the posterior "
+              f"pools the last {kept} rounds' draws, which widens it by where the emulator's "
+              "posterior lies", file=sys.stderr)
     for name, bound in _posteriors_at_prior_bounds(summary).items():
         print(f"stickslip calibrate: note: {name}'s posterior reaches its prior's {bound}: the record "
               f"may lie beyond it, and its interval cannot hold a value outside the prior's range",
@@ -771,7 +777,7 @@ def _calibration_warnings(summary: dict) -> None:
     outside = [f"{row['indicator']} (percentile " + (f"{row['percentile']:.1f})" if isinstance(
         row.get("percentile"), (int, float)) else "not available)") for row in missed]
     if outside:
-        adjusted = rounds[-1].get("variance_adjusted") or []
+        adjusted = list(dict.fromkeys(k for r in last.values() for k in r.get("variance_adjusted") or []))
         chance = not misses_own_record(summary)
         print(f"stickslip calibrate: warning: the calibrated model does not hold its own record's "
               f"{', '.join(outside)} in its 95 % predictive band"
@@ -956,7 +962,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "geometry is not known exactly (docs/calibration.md). Without it, the model "
                         "is calibrated again with rayleigh: where the first misses its own "
                         "record, the one that holds more of it is kept; where both hold it, "
-                        "their draws are pooled; none: the config's structure only")
+                        "their draws are pooled (with a PI drive, the first is kept); none: "
+                        "the config's structure only")
     p.add_argument("--quiet", action="store_true", help="no line per round")
     p.set_defaults(run=cmd_calibrate)
 

@@ -101,9 +101,10 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
         truth = reference_truth()
     calibration_index = write_report(cal, record, report_dir / "calibration", truth=truth,
                                      title="stickslip demo: calibration on the reference record")
-    shown = ", ".join(f"{k} {v['median']:.4g} [{v['q025']:.3g}, {v['q975']:.3g}]"
-                      for k, v in summary["posterior"].items())
-    say(f"[2/4] posterior (median [95 %]): {shown}; {summary['simulations']} simulations")
+    from stickslip.identify.calibration_result import posterior_line
+
+    say(f"[2/4] posterior (median [95 %]): {posterior_line(summary)}; "
+        f"{summary['simulations']} simulations")
     config = load_config(model_path)
     # one store per model: a rerun with the same model resumes, a changed model starts anew
     store = out / f"campaign-{model_fingerprint(config)[:10]}-{samples}.zarr"

@@ -633,7 +633,8 @@ def _note_unused(config: Config, raw: dict) -> None:
     from stickslip.model.modal import DEFAULT_DAMPING_RATIOS
 
     # (a written config holds the default list whatever its modes)
-    if isinstance(given, list) and len(given) > max(config.model.modes, len(DEFAULT_DAMPING_RATIOS)):
+    if (isinstance(given, list) and len(given) > config.model.modes
+            and given != list(DEFAULT_DAMPING_RATIOS)):
         unused = len(given) - config.model.modes
         warnings.warn(f"{config.source}: [model] damping_ratios has {len(given)} values for modes "
                       f"= {config.model.modes}: " + ("the last is not used" if unused == 1 else

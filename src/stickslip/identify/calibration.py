@@ -679,16 +679,20 @@ def describe(x, z_post, names, held, acceleration):
         ident["g1g2"] += (", so tanh is linear there and the record determines only the product"
                           if g2a < 0.3 else ", beyond tanh's linear range: g1 and g2 might be "
                           "separable, which this version does not calibrate")
-    pairs = [{"a": a, "b": b, "correlation": float(correlation[i, j])}
-             for i, a in enumerate(names) for j, b in enumerate(names)
-             if i < j and abs(correlation[i, j]) > 0.8]
     identifiability = {"parameters": ident, "held": {
         "a1": f"held at {held['a1']:g} s/rad (tanh(a1 w) = 1 over the slip phase)"},
-        "strongly_correlated_pairs": pairs,
-        "posterior_correlation": {a: {b: float(correlation[i, j])
-                                      for j, b in enumerate(names)}
-                                  for i, a in enumerate(names)}}
+        **correlation_tables(correlation, names)}
     return posterior, correlation, identifiability
+
+
+def correlation_tables(correlation, names) -> dict:
+    """The identifiability's ``strongly_correlated_pairs`` (beyond 0.8) and
+    ``posterior_correlation`` of a correlation matrix over ``names``."""
+    return {"strongly_correlated_pairs": [{"a": a, "b": b, "correlation": float(correlation[i, j])}
+                                          for i, a in enumerate(names) for j, b in enumerate(names)
+                                          if i < j and abs(correlation[i, j]) > 0.8],
+            "posterior_correlation": {a: {b: float(correlation[i, j]) for j, b in enumerate(names)}
+                                      for i, a in enumerate(names)}}
 
 
 def predictive_check_rows(simulated: dict, measured: dict) -> list:
@@ -901,8 +905,9 @@ class Calibration:
         self.names_, self.prior_, self.start_ = prior.names, prior, start
         self.samples_ = prior.from_z(z_post)
         self.summary_names_, self.observed_summaries_ = setup.spec.names, s_obs
+        self.bit_acceleration_ = record.bit_acceleration.values  # the record fitted (thinned)
         self.posterior_, self.correlation_, self.identifiability_ = describe(
-            self.samples_, z_post, self.names_, setup.held, record.bit_acceleration.values)
+            self.samples_, z_post, self.names_, setup.held, self.bit_acceleration_)
         self._predictive(record, setup, rng)
         self.record_length_ = setup.duration - TRANSIENT
         self.rate_ = setup.rate

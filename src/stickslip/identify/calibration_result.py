@@ -233,3 +233,13 @@ def _rayleigh_at(config, values: dict, settings: dict) -> tuple:
     omega = model.omega[model.omega > 0]
     return tuple(float(r) for r in rayleigh_ratios(omega, values["rayleigh_alpha"],
                                                    values["rayleigh_beta"]))
+
+
+def posterior_line(summary: dict) -> str:
+    """A calibration summary's posterior as one line, ``name median [q025, q975]``; a pooled
+    calibration's Rayleigh parameters are marked as their half's (the config's draws have none)."""
+    pooled = (summary.get("damping_retry") or {}).get("kept") == "pooled"
+    return ", ".join(f"{k}{' (Rayleigh half)' if pooled and k.startswith('rayleigh_') else ''} "
+                     f"{v['median']:.4g} [{v['q025']:.4g}, {v['q975']:.4g}]"
+                     for k, v in summary["posterior"].items())
+

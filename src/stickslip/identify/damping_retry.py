@@ -43,12 +43,13 @@ def _stderr_note(text: str) -> None:
     print(f"stickslip: note: {text}", file=sys.stderr)
 
 
-def pooled(first, second, acceleration):
+def pooled(first, second):
     """One calibration of the draws of ``first`` (the config's damping) and ``second`` (Rayleigh
     damping), half each: their posteriors and predictive runs pooled, the first's draws with
-    their Rayleigh cells NaN (its runs keep the config's ratios). Both fitted on one record,
-    whose bit ``acceleration`` the identifiability's g1g2 statement reads."""
-    from stickslip.identify.calibration import describe, predictive_check_rows, quantile_table
+    their Rayleigh cells NaN (its runs keep the config's ratios). Both fitted on one record;
+    the correlations with Rayleigh's parameters are its half's."""
+    from stickslip.identify.calibration import (correlation_tables, describe,
+                                                predictive_check_rows, quantile_table)
 
     names, shared = second.names_, len(first.names_)
     if tuple(names[:shared]) != tuple(first.names_):
@@ -57,9 +58,12 @@ def pooled(first, second, acceleration):
                                 constant_values=np.nan), second.samples_])
     posterior = quantile_table({n: samples[np.isfinite(samples[:, i]), i] for i, n in enumerate(names)})
     z = np.vstack([first.prior_.to_z(first.samples_), second.prior_.to_z(second.samples_)[:, :shared]])
-    _, correlation, identifiability = describe(samples[:, :shared], z, first.names_,
-                                               second.result_.held, acceleration)
-    for name in names[shared:]:  # Rayleigh's own: its half of the draws
+    _, law_correlation, identifiability = describe(samples[:, :shared], z, first.names_,
+                                                   second.result_.held, first.bit_acceleration_)
+    correlation = second.correlation_.copy()  # Rayleigh's rows and columns: its half
+    correlation[:shared, :shared] = law_correlation
+    identifiability.update(correlation_tables(correlation, names))
+    for name in names[shared:]:
         identifiability["parameters"][name] = (second.identifiability_["parameters"][name]
                                                + " (the Rayleigh half of the draws)")
     simulated = {k: np.concatenate([v, second.predictive_indicators_[k]])
@@ -106,9 +110,14 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     summary = first.summary()
     before, n = consistent_count(summary), len(summary.get("predictive_check", []))
     held = not misses_own_record(summary)
-    if held and getattr(getattr(config, "top_drive", None), "model", None) == "pi":
-        return first  # a PI drive's campaign keeps the string at its medians: no pooling
     tried = {"structure": ["rayleigh"], "consistent_config_damping": f"{before} of {n}"}
+    if held and getattr(getattr(config, "top_drive", None), "model", None) == "pi":
+        note(f"with the config's damping ratios the model holds {before} of {n} of its own record's "
+             "indicators; with a PI top drive the Rayleigh calibration is not tried, as its draws "
+             "could not be pooled (a PI campaign keeps the string at its medians): the config's "
+             "damping is kept")
+        first.damping_retry_ = {**tried, "kept": "config", "skipped": "PI top drive"}
+        return first
     need = simulations_needed(len(first.names_) + len(structure_names(("rayleigh",))))
     per_round = options.get("simulations_per_round", SIMULATIONS_PER_ROUND)
     said = f"with the config's damping ratios the model holds {before} of {n} of its own record's indicators"
@@ -127,9 +136,11 @@ def calibrate(config, record, *, structure: tuple = (), retry: bool = True, note
     second_summary = second.summary()
     after = consistent_count(second_summary)
     if held and not misses_own_record(second_summary):
-        keep, kept = pooled(first, second, record.bit_acceleration.values), "pooled"
+        keep, kept = pooled(first, second), "pooled"
         tried["settled"] = {"config": bool(first.result_.settled),
                             "rayleigh": bool(second.result_.settled)}
+        tried["pooled_rounds"] = {"config": int(first.result_.pooled_rounds),
+                                  "rayleigh": int(second.result_.pooled_rounds)}
         note(f"with Rayleigh damping it holds {after} of {n} too: the record does not tell the "
              "dampings apart, so the draws of both are pooled (half each)")
     else:

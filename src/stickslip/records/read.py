@@ -86,6 +86,17 @@ def parse_mapping(items) -> dict[str, str]:
     return mapping
 
 
+class _NotAnArray(str):
+    """A MAT variable that is no numeric or text array: what it is instead."""
+
+
+def _mat_kind(value) -> str:
+    if not isinstance(value, np.ndarray):
+        return "a sparse matrix" if hasattr(value, "tocsr") else "a MATLAB object"
+    return "a cell array" if value.dtype.kind == "O" else "a struct" if value.dtype.kind == "V" else (
+        f"of type {value.dtype}")
+
+
 def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked), and the
     ``units`` a netCDF file's variables state (none for the others)."""
@@ -107,8 +118,8 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             raw = scipy.io.loadmat(path)
         except Exception as err:  # scipy raises several types for corrupt files
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
-        return {k: _one_axis(v) for k, v in raw.items()  # not sparse matrices nor structs
-                if not k.startswith("__") and isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"}, {}
+        return {k: _one_axis(v) if isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"
+                else _NotAnArray(_mat_kind(v)) for k, v in raw.items() if not k.startswith("__")}, {}
     if suffix in NETCDF_SUFFIXES:
         try:
             with xr.open_dataset(path) as ds:
@@ -402,9 +413,13 @@ def _columns(path, mapping) -> tuple[dict, dict]:
     columns = {}
     for name in REQUIRED + OPTIONAL:
         source = mapping.get(name, name)
-        if source not in raw:
+        if isinstance(raw.get(source), _NotAnArray) and (name in REQUIRED or name in mapping):
+            raise RecordError(f"{path}: variable {source!r} is {raw[source]}, not a numeric array; "
+                              "save each channel as a numeric vector")
+        if source not in raw or isinstance(raw[source], _NotAnArray):
             if name in REQUIRED or name in mapping:  # an optional name mapped: asked for
-                hint = f" (map it with --map {name}=COLUMN)" if raw else ""
+                hint = (f" (mapped with --map {name}={source})" if name in mapping
+                        else f" (map it with --map {name}=COLUMN)" if raw else "")
                 if len(raw) == 1 and any(sep in next(iter(raw)) for sep in ";\t|"):
                     hint = " (the header is one column: a record's columns are separated by commas)"
                 raise RecordError(f"{path}: missing column {source!r}{hint}; columns: "

@@ -45,16 +45,27 @@ def read_posterior_table(path):
     """The samples file (CSV, a header of column names) as a DataFrame; one line on failure."""
     import pandas as pd
 
-    try:
-        header = [str(c).strip() for c in  # as written (read_csv renames a repeated name)
-                  pd.read_csv(path, nrows=1, header=None, skipinitialspace=True).iloc[0]]
-        table = pd.read_csv(path, skipinitialspace=True, index_col=False)
+    try:  # the header as written (read_csv renames a repeated name), its trailing commas off
+        header = pd.read_csv(path, nrows=1, header=None, skipinitialspace=True).iloc[0].tolist()
+        while header and pd.isna(header[-1]):
+            header.pop()
+        header = [str(c).strip() for c in header]
+        try:
+            table = pd.read_csv(path, header=None, skiprows=1, skipinitialspace=True)
+        except pd.errors.EmptyDataError:  # a header alone
+            table = pd.DataFrame(columns=header)
     except (OSError, ValueError) as err:
         raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
     twice = sorted({c for c in header if header.count(c) > 1})
     if twice:
         raise StickslipError(f"{path}: column {twice[0]} appears {header.count(twice[0])} times in "
                              "the header; name each column once")
+    beyond = table.iloc[:, len(header):]
+    if beyond.notna().any(axis=None):  # a trailing comma is an empty field, a value is not lost
+        row = int(np.nonzero(beyond.notna().any(axis=1).to_numpy())[0][0])
+        raise StickslipError(f"{path}: data row {row + 1} has more values than the header's "
+                             f"{len(header)} columns; name every column in the header")
+    table = table.iloc[:, :len(header)]
     table.columns = header
     return table
 
@@ -90,6 +101,9 @@ def _median_drawn(column) -> float:
 def _structure_numbers(samples, structure, source: str) -> np.ndarray:
     """The structure columns as floats; a row pooled from a calibration with the config's
     damping (identify/damping_retry.py) has both Rayleigh cells empty (NaN), and only these."""
+    logical = [c for c in structure if samples[c].dtype.kind == "b"]
+    if logical:  # (the check in _numbers comes after the cast to object below)
+        raise StickslipError(f"{source}: column {logical[0]} holds booleans, not numbers")
     blank = {c: samples[c].isna().to_numpy() for c in structure if c in RAYLEIGH_COLUMNS}
     if blank and not np.array_equal(*blank.values()):
         row = int(np.nonzero(blank["rayleigh_alpha"] != blank["rayleigh_beta"])[0][0])
@@ -178,6 +192,13 @@ class PosteriorBitModel:
                 zero_ok = name in RAYLEIGH_COLUMNS
                 _check_rule(drawn, structure, name, (lambda v: ~(v < 0)) if zero_ok else (lambda v: ~(v <= 0)),
                             "be >= 0" if zero_ok else "be > 0", source)
+            if "rayleigh_alpha" in structure:
+                alpha, beta = (drawn[:, structure.index(c)] for c in RAYLEIGH_COLUMNS)
+                undamped = np.nonzero((alpha == 0) & (beta == 0))[0]
+                if undamped.size:
+                    raise StickslipError(f"{source}: data row {undamped[0] + 1}: rayleigh_alpha and "
+                                         "rayleigh_beta are both 0 (no damping); one part may be 0, "
+                                         "not both")
             values = np.column_stack([values, drawn])
             needed = needed + structure
         self.structure_columns = structure
