@@ -758,14 +758,25 @@ def test_a_posterior_table_reads_spaced_headers_and_trailing_commas_and_refuses_
     drawn = PosteriorBitModel("hysteretic", table, "a.csv")  # alpha 0: beta's part alone
     assert drawn.values[1, drawn.columns.index("rayleigh_beta")] == 0.002
     (tmp_path / "b.csv").write_text(law.replace("rayleigh_beta", "rayleigh_alpha") + "\n" + rows[1] + "\n")
-    with pytest.raises(StickslipError, match=r"b.csv: column rayleigh_alpha appears 2 times in the header"):
+    with pytest.raises(StickslipError, match=r"b.csv: column 'rayleigh_alpha' appears 2 times in the header"):
         read_posterior_table(tmp_path / "b.csv")
     (tmp_path / "c.csv").write_text(law + ",,\n" + rows[1] + ",,\n" + rows[1] + ",99\n")
     with pytest.raises(StickslipError, match=r"c.csv: data row 2 has more values than the header's 10"):
         read_posterior_table(tmp_path / "c.csv")  # pandas would drop the 99
     (tmp_path / "d.csv").write_text(law + ",,\n" + rows[1] + ",,\n")
     assert read_posterior_table(tmp_path / "d.csv").shape == (1, 10)  # trailing commas: empty
+    (tmp_path / "e.csv").write_text(law.replace(",g1,", ",,") + "\n" + rows[1] + "\n")
+    with pytest.raises(StickslipError, match=r"e.csv: header column 5 has no name"):
+        read_posterior_table(tmp_path / "e.csv")
     with pytest.raises(StickslipError, match=r"column rayleigh_beta holds booleans"):
         PosteriorBitModel("hysteretic", table.assign(rayleigh_beta=True), "a.csv")
     with pytest.raises(StickslipError, match=r"data row 2: rayleigh_alpha and rayleigh_beta are both 0"):
         PosteriorBitModel("hysteretic", table.assign(rayleigh_beta=[np.nan, 0.0]), "a.csv")
+    with pytest.raises(StickslipError, match=r"a.csv: column viscous, data row 2: -100 must be a "
+                                             r"number >= 0 N m s/rad"):  # (each run failed on it)
+        PosteriorBitModel("hysteretic", table.assign(viscous=[0.0, -100.0]), "a.csv")
+    with pytest.raises(StickslipError, match=r"columns damping_ratio_1 and rayleigh_alpha, "
+                                             r"rayleigh_beta both set the first mode's damping"):
+        PosteriorBitModel("hysteretic", table.assign(damping_ratio_1=0.01), "a.csv")
+    with pytest.warns(UserWarning, match=r"a.csv: column\(s\) stiffnes_scale are not read"):
+        PosteriorBitModel("hysteretic", table.assign(stiffnes_scale=3.0), "a.csv")

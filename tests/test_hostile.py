@@ -580,10 +580,13 @@ def test_a_campaign_prints_why_its_realizations_failed(capsys, tmp_path, monkeyp
     config.write_text(EXAMPLE.replace("duration = 60.0", "duration = 2.0", 1))
     code, err = run(capsys, "campaign", config, "--samples", "5", "--seed", "1", "--jobs", "1",
                     "--out", tmp_path / "s.zarr", "--no-progress")
-    assert code == 0, err
+    assert code == 2, err  # none ran: an error, the store kept
     failed = [line for line in err.splitlines() if line.startswith("stickslip campaign: failed:")]
     assert failed[0] == "stickslip campaign: failed: realization 0: a refusal made by this test"
     assert len(failed) == 4 and failed[-1].endswith("... and 2 more"), err
+    assert err.splitlines()[-1] == (f"stickslip campaign: error: --out {tmp_path / 's.zarr'}: no "
+                                    "realization ran (5 failed, first: realization 0: a refusal "
+                                    "made by this test); the store keeps what each one did")
 
 
 def test_report_warns_when_the_runs_hold_fewer_than_three_of_the_records_cycles(capsys, tmp_path):

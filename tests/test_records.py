@@ -182,6 +182,9 @@ def test_a_time_column_in_milliseconds_warns(tmp_path):
     with pytest.warns(UserWarning, match="looks like milliseconds: the time column must be in seconds"):
         rec = load_record(write(tmp_path, frame))
     assert "milliseconds" in rec.attrs["warnings"]
+    frame["time"] = np.arange(len(frame), dtype=float)  # the row numbers
+    with pytest.warns(UserWarning, match=r"steps by 1 s \(a 1 Hz record\); it may count samples"):
+        load_record(write(tmp_path, frame))
     import warnings
 
     with warnings.catch_warnings():
@@ -414,3 +417,24 @@ def test_an_optional_channel_mapped_to_a_missing_variable_is_refused_and_a_spars
     for name, kind in (("sp", "a sparse matrix"), ("st", "a struct"), ("ce", "a cell array")):
         with pytest.raises(StickslipError, match=rf"variable '{name}' is {kind}, not a numeric array"):
             load_record(tmp_path / "s.mat", mapping={"wob": name})
+
+
+def test_csv_rows_with_a_trailing_comma_are_read_and_a_value_beyond_the_header_refused(tmp_path):
+    """pandas takes a first column for an index where rows have one field more than the header
+    (time was then read from bit_speed), and drops values beyond it."""
+    frame = sawtooth_record()
+    lines = write(tmp_path, frame).read_text().splitlines()
+    (tmp_path / "comma.csv").write_text("\n".join([lines[0]] + [line + "," for line in lines[1:]]) + "\n")
+    rec = load_record(tmp_path / "comma.csv")
+    np.testing.assert_allclose(rec.bit_speed.values, frame.bit_speed.values)
+    (tmp_path / "more.csv").write_text("\n".join([lines[0]] + [line + "," for line in lines[1:5]]
+                                                 + [lines[5] + ",7.5"] + lines[6:]) + "\n")
+    with pytest.raises(StickslipError, match=r"more.csv: row 5 has more values than the header's 3 columns"):
+        load_record(tmp_path / "more.csv")
+    lines[5] += ",7.5"  # beyond the first row's fields: pandas' own message, with the line
+    (tmp_path / "later.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(StickslipError, match=r"later.csv: not a readable CSV file .*line 6, saw 4"):
+        load_record(tmp_path / "later.csv")
+    (tmp_path / "unnamed.csv").write_text("time,,bit_torque\n0,1,2\n")
+    with pytest.raises(StickslipError, match=r"unnamed.csv: header column 2 has no name"):
+        load_record(tmp_path / "unnamed.csv")

@@ -515,6 +515,10 @@ def cmd_campaign(args) -> None:
     print(f"campaign {args.out}: {summary['samples']} realizations ({summary['ok']} ok, "
           f"{summary['diverged']} diverged, {summary['failed']} failed{resumed}) in "
           f"{summary['wall_time_s']:.1f} s; open with xarray.open_zarr({str(args.out)!r})")
+    if summary["ok"] == 0 and summary["failed"]:
+        raise StickslipError(f"--out {args.out}: no realization ran ({summary['failed']} failed"
+                             + (f", first: {errors[0]}" if errors else "") + "); the store keeps "
+                             "what each one did")
 
 
 def _note_degenerate_campaign(store, config) -> None:
@@ -850,7 +854,7 @@ def _record_options(p, option: bool = False) -> None:
     p.add_argument("--map", action="append", metavar="NAME=COLUMN",
                    help="read record NAME from file COLUMN (repeatable), e.g. "
                         "--map time=Time_Sample_175_complete")
-    p.add_argument("--speed-unit", default="rad/s", choices=["rad/s", "rpm", "hz"],
+    p.add_argument("--speed-unit", default="rad/s", choices=["rad/s", "rpm", "hz"], type=str.lower,
                    help="unit of the speed columns in the file (default rad/s)")
     p.add_argument("--start", type=float, help="keep time >= START, s")
     p.add_argument("--end", type=float, help="keep time <= END, s")

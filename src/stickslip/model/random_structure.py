@@ -362,10 +362,12 @@ def check_batch_time_step(batch: ModalBatch, dt: float, law_parameters: dict | N
         raise StickslipError(f"damping_ratios: realization {r} mode {mode + 1} has damping ratio "
                              "0, for which every explicit step grows; use a ratio > 0")
     if dt > limits[r, mode]:
+        whose = "the realization's" if batch.realizations == 1 else f"realization {r}'s of the batch"
         raise StickslipError(
-            f"dt must be <= {limits[r, mode]:.4g} s, the stability limit of realization {r}'s "
-            f"retained modes (mode {mode + 1} at {batch.frequencies_hz[r, mode]:.4g} Hz), got "
-            f"{dt:.4g} s; reduce dt, the number of modes or the structural dispersion")
+            f"dt must be <= {limits[r, mode]:.4g} s, the stability limit of {whose} retained modes "
+            f"(mode {mode + 1} at {batch.frequencies_hz[r, mode]:.4g} Hz, damping ratio "
+            f"{batch.damping_ratio[r, mode]:.3g}), got {dt:.4g} s; reduce dt, the number of modes "
+            "or the structural dispersion, or damp that mode more")
     if law_parameters is not None:
         slope = falling_slope(law_parameters["a0"], law_parameters["a2"], law_parameters["g1"])
         c = gamma * dt * batch.bit_compliance * slope

@@ -97,6 +97,26 @@ def _mat_kind(value) -> str:
         f"of type {value.dtype}")
 
 
+def _mat_logical_names(path) -> set:
+    """The names of a MAT 5 file's logical variables (empty where the file's variable headers
+    cannot be read this way: a v4 file, another scipy)."""
+    names = set()
+    try:
+        from scipy.io.matlab import _mio5
+
+        with open(path, "rb") as f:
+            reader = _mio5.MatFile5Reader(f)
+            reader.initialize_read()
+            f.seek(128)  # past the file header
+            while True:
+                header, next_position = reader.read_var_header()
+                if header.is_logical:
+                    names.add(header.name.decode("latin-1"))
+                f.seek(next_position)
+    except Exception:  # the end of the file, or a layout this does not know
+        return names
+
+
 def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Raw columns of a CSV, netCDF or MAT file (values as read, not yet checked), and the
     ``units`` a netCDF file's variables state (none for the others)."""
@@ -118,7 +138,9 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             raw = scipy.io.loadmat(path)
         except Exception as err:  # scipy raises several types for corrupt files
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
-        return {k: _one_axis(v) if isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"
+        logical = _mat_logical_names(path)  # loadmat reads a logical as uint8
+        return {k: (_one_axis(v).astype(bool) if k in logical else _one_axis(v))
+                if isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"
                 else _NotAnArray(_mat_kind(v)) for k, v in raw.items() if not k.startswith("__")}, {}
     if suffix in NETCDF_SUFFIXES:
         try:
@@ -134,19 +156,14 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             reason = (str(err).split(". ")[0].splitlines() or [type(err).__name__])[0]  # first sentence
             raise RecordError(f"{path}: not a readable netCDF file ({reason})") from None
         return out, units
+    from stickslip.csv_table import read_named_table
+
     try:
-        header = pd.read_csv(path, skipinitialspace=True, nrows=1, header=None).iloc[0]
-        names = [str(c).strip() for c in header]
-        twice = sorted({c for c in names if names.count(c) > 1})
-        if twice:
-            raise RecordError(f"{path}: column {twice[0]!r} appears {names.count(twice[0])} times "
-                              "in the header; each column must be named once")
-        frame = pd.read_csv(path, skipinitialspace=True)
+        frame = read_named_table(path, RecordError)
     except (pd.errors.EmptyDataError, IndexError):
         raise RecordError(f"{path}: empty file") from None
     except (pd.errors.ParserError, UnicodeDecodeError) as err:
         raise RecordError(f"{path}: not a readable CSV file ({str(err).splitlines()[0]})") from None
-    frame.columns = [str(c).strip() for c in frame.columns]
     return {c: frame[c].to_numpy() for c in frame.columns}, {}
 
 
@@ -183,7 +200,7 @@ def _numeric(path, column, values) -> np.ndarray:
     bad = np.nonzero(np.isnan(numbers) & ~blank)[0]
     if bad.size:
         raise RecordError(f"{path}: column {column!r} row {bad[0] + 1}: non-numeric value "
-                          f"{values[bad[0]]!r}")
+                          f"{str(values[bad[0]])!r}")  # not numpy's repr
     return numbers
 
 
@@ -595,10 +612,12 @@ SLOW_STEP = 1.0  # s; a record sampled more slowly than this is more likely in m
 def _step_warning(path, step: float) -> list[str]:
     """A warning when the time step looks like milliseconds (drilling records sample at
     1-1000 Hz)."""
-    if step <= SLOW_STEP:
+    if step < SLOW_STEP:
         return []
-    message = (f"{path}: column time steps by {step:g} s (a {1 / step:.3g} Hz record); it "
-               "looks like milliseconds: the time column must be in seconds")
+    guess = ("it may count samples" if step == SLOW_STEP  # 0, 1, 2, ...: a row number
+             else "it looks like milliseconds")
+    message = (f"{path}: column time steps by {step:g} s (a {1 / step:.3g} Hz record); {guess}: "
+               "the time column must be in seconds")
     warnings.warn(message, stacklevel=3)
     return [message]
 

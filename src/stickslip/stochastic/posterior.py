@@ -5,6 +5,7 @@ are kept, and its own torque fluctuation with that row's level and correlation t
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -43,31 +44,14 @@ class _NoExpansion:
 
 def read_posterior_table(path):
     """The samples file (CSV, a header of column names) as a DataFrame; one line on failure."""
-    import pandas as pd
+    from stickslip.csv_table import read_named_table
 
-    try:  # the header as written (read_csv renames a repeated name), its trailing commas off
-        header = pd.read_csv(path, nrows=1, header=None, skipinitialspace=True).iloc[0].tolist()
-        while header and pd.isna(header[-1]):
-            header.pop()
-        header = [str(c).strip() for c in header]
-        try:
-            table = pd.read_csv(path, header=None, skiprows=1, skipinitialspace=True)
-        except pd.errors.EmptyDataError:  # a header alone
-            table = pd.DataFrame(columns=header)
+    try:
+        return read_named_table(path, row_word="data row")
+    except StickslipError:
+        raise
     except (OSError, ValueError) as err:
         raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
-    twice = sorted({c for c in header if header.count(c) > 1})
-    if twice:
-        raise StickslipError(f"{path}: column {twice[0]} appears {header.count(twice[0])} times in "
-                             "the header; name each column once")
-    beyond = table.iloc[:, len(header):]
-    if beyond.notna().any(axis=None):  # a trailing comma is an empty field, a value is not lost
-        row = int(np.nonzero(beyond.notna().any(axis=1).to_numpy())[0][0])
-        raise StickslipError(f"{path}: data row {row + 1} has more values than the header's "
-                             f"{len(header)} columns; name every column in the header")
-    table = table.iloc[:, :len(header)]
-    table.columns = header
-    return table
 
 
 def _numbers(samples, columns, source: str) -> np.ndarray:
@@ -84,12 +68,14 @@ def _numbers(samples, columns, source: str) -> np.ndarray:
         row, col = (int(i[0]) for i in np.nonzero(bad))
         cell = samples[columns[col]].iloc[row]
         cell = repr(str(cell)) if isinstance(cell, str) else str(cell)  # not numpy's repr
-        shown = "the cell is empty" if pd.isna(samples[columns[col]].iloc[row]) else f"{cell} is not a finite number"
+        shown = "the cell is empty (or NaN)" if pd.isna(samples[columns[col]].iloc[row]) else f"{cell} is not a finite number"
         raise StickslipError(f"{source}: column {columns[col]}, data row {row + 1}: {shown}")
     return values
 
 
 RAYLEIGH_COLUMNS = ("rayleigh_alpha", "rayleigh_beta")
+# written by calibrate --structure drive_gain and not drawn: a PI campaign runs MODEL.toml's kp
+NOT_DRAWN = ("drive_kp",)
 
 
 def _median_drawn(column) -> float:
@@ -176,16 +162,28 @@ class PosteriorBitModel:
         _check_laws(law, values, needed, source)
         effects = tuple(c for c in configurable() if c in samples.columns)  # optional columns
         if effects:
-            values = np.column_stack([values, _numbers(samples, effects, source)])
+            drawn = _numbers(samples, effects, source)
+            for name in effects:  # the effect's own rule, as its config key has it
+                effect = configurable()[name]
+                _check_rule(drawn, effects, name, lambda v, e=effect: (v >= e.minimum) & (v <= e.maximum),
+                            f"{effect.rule} and <= {effect.maximum:g}", source)
+            values = np.column_stack([values, drawn])
             needed = needed + effects
-            if not np.all(np.isfinite(values)):
-                raise StickslipError(f"{source}: effect columns must hold finite numbers")
         from stickslip.model.random_structure import POSTERIOR_STRUCTURE_COLUMNS
 
         structure = tuple(c for c in POSTERIOR_STRUCTURE_COLUMNS if c in samples.columns)
         if ("rayleigh_alpha" in structure) != ("rayleigh_beta" in structure):
             raise StickslipError(f"{source}: columns rayleigh_alpha and rayleigh_beta come "
                                  "together (Rayleigh damping has both); the table has one")
+        if "damping_ratio_1" in structure and "rayleigh_alpha" in structure:
+            raise StickslipError(f"{source}: columns damping_ratio_1 and rayleigh_alpha, "
+                                 "rayleigh_beta both set the first mode's damping; a table has "
+                                 "one or the other")
+        unread = [c for c in samples.columns if c not in needed + effects + structure + NOT_DRAWN]
+        if unread:
+            warnings.warn(f"{source}: column(s) {', '.join(map(str, unread))} are not read (a "
+                          f"posterior table's columns: {', '.join(needed + tuple(configurable()))}, "
+                          f"{', '.join(POSTERIOR_STRUCTURE_COLUMNS)})", UserWarning, stacklevel=2)
         if structure:
             drawn = _structure_numbers(samples, structure, source)
             for name in structure:  # Rayleigh's parts may be 0 (one part alone)
