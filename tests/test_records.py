@@ -438,3 +438,18 @@ def test_csv_rows_with_a_trailing_comma_are_read_and_a_value_beyond_the_header_r
     (tmp_path / "unnamed.csv").write_text("time,,bit_torque\n0,1,2\n")
     with pytest.raises(StickslipError, match=r"unnamed.csv: header column 2 has no name"):
         load_record(tmp_path / "unnamed.csv")
+
+
+def test_a_mat_structs_fields_are_channels_named_struct_dot_field(tmp_path):
+    frame = sawtooth_record()
+    scipy.io.savemat(tmp_path / "s.mat", {"rec": {"t": frame.time.values, "w": frame.bit_speed.values,
+                                                  "tq": frame.bit_torque.values, "meta": {"well": "x"}}})
+    rec = load_record(tmp_path / "s.mat", mapping={"time": "rec.t", "bit_speed": "rec.w",
+                                                   "bit_torque": "rec.tq"})
+    np.testing.assert_allclose(rec.bit_torque.values, frame.bit_torque.values)
+    with pytest.raises(StickslipError, match=r"missing column 'time' .*columns: rec, rec.meta, "
+                                             r"rec.meta.well, rec.t, rec.tq, rec.w"):
+        load_record(tmp_path / "s.mat")
+    with pytest.raises(StickslipError, match=r"variable 'rec.meta' is a struct, not a numeric array"):
+        load_record(tmp_path / "s.mat", mapping={"time": "rec.t", "bit_speed": "rec.w",
+                                                 "bit_torque": "rec.meta"})

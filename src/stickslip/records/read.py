@@ -97,6 +97,16 @@ def _mat_kind(value) -> str:
         f"of type {value.dtype}")
 
 
+def _mat_fields(variables: dict, prefix: str = "", depth: int = 0):
+    """(name, value) of a MAT file's variables, a 1 x 1 struct's fields as ``struct.field``
+    (so that ``--map time=rec.time`` reaches them) beside the struct itself."""
+    for name, value in variables.items():
+        yield prefix + name, value
+        if (isinstance(value, np.ndarray) and value.dtype.names and value.size == 1 and depth < 4):
+            yield from _mat_fields({f: value[f].item() for f in value.dtype.names},
+                                   f"{prefix}{name}.", depth + 1)
+
+
 def _mat_logical_names(path) -> set:
     """The names of a MAT 5 file's logical variables (empty where the file's variable headers
     cannot be read this way: a v4 file, another scipy)."""
@@ -141,7 +151,8 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
         logical = _mat_logical_names(path)  # loadmat reads a logical as uint8
         return {k: (_one_axis(v).astype(bool) if k in logical else _one_axis(v))
                 if isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"
-                else _NotAnArray(_mat_kind(v)) for k, v in raw.items() if not k.startswith("__")}, {}
+                else _NotAnArray(_mat_kind(v))
+                for k, v in _mat_fields(raw) if not k.startswith("__")}, {}
     if suffix in NETCDF_SUFFIXES:
         try:
             with xr.open_dataset(path) as ds:
