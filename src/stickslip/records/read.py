@@ -124,7 +124,8 @@ def _mat_logical_names(path) -> set:
                     names.add(header.name.decode("latin-1"))
                 f.seek(next_position)
     except Exception:  # the end of the file, or a layout this does not know
-        return names
+        pass
+    return names
 
 
 def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:

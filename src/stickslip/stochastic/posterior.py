@@ -182,7 +182,7 @@ class PosteriorBitModel:
         unread = [c for c in samples.columns if c not in needed + effects + structure + NOT_DRAWN]
         if unread:
             warnings.warn(f"{source}: column(s) {', '.join(map(str, unread))} are not read (a "
-                          f"posterior table's columns: {', '.join(needed + tuple(configurable()))}, "
+                          f"posterior table's columns: {', '.join(dict.fromkeys(needed + tuple(configurable())))}, "
                           f"{', '.join(POSTERIOR_STRUCTURE_COLUMNS)})", UserWarning, stacklevel=2)
         if structure:
             drawn = _structure_numbers(samples, structure, source)
