@@ -56,10 +56,11 @@ def pooled(first, second):
         raise ValueError(f"pooled: parameters {first.names_} are not the first of {names}")
     samples = np.vstack([np.pad(first.samples_, ((0, 0), (0, len(names) - shared)),
                                 constant_values=np.nan), second.samples_])
-    posterior = quantile_table({n: samples[np.isfinite(samples[:, i]), i] for i, n in enumerate(names)})
     z = np.vstack([first.prior_.to_z(first.samples_), second.prior_.to_z(second.samples_)[:, :shared]])
-    _, law_correlation, identifiability = describe(samples[:, :shared], z, first.names_,
-                                                   second.result_.held, first.bit_acceleration_)
+    posterior, law_correlation, identifiability = describe(samples[:, :shared], z, first.names_,
+                                                           second.result_.held, first.bit_acceleration_)
+    posterior.update(quantile_table({n: second.samples_[:, i]  # Rayleigh's: its half
+                                     for i, n in enumerate(names) if i >= shared}))
     correlation = second.correlation_.copy()  # Rayleigh's rows and columns: its half
     correlation[:shared, :shared] = law_correlation
     identifiability.update(correlation_tables(correlation, names))

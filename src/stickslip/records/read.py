@@ -149,7 +149,8 @@ def _read_columns(path: Path) -> tuple[dict[str, np.ndarray], dict[str, str]]:
             raw = scipy.io.loadmat(path)
         except Exception as err:  # scipy raises several types for corrupt files
             raise RecordError(f"{path}: not a readable MAT file ({err})") from None
-        logical = _mat_logical_names(path)  # loadmat reads a logical as uint8
+        logical = (_mat_logical_names(path)  # loadmat reads a logical as uint8
+                   if any(getattr(v, "dtype", None) == np.uint8 for v in raw.values()) else set())
         return {k: (_one_axis(v).astype(bool) if k in logical else _one_axis(v))
                 if isinstance(v, np.ndarray) and v.dtype.kind in "fiubcUS"
                 else _NotAnArray(_mat_kind(v))

@@ -54,14 +54,18 @@ def read_posterior_table(path):
         raise StickslipError(f"{path}: cannot read posterior samples ({err})") from None
 
 
+def _refuse_booleans(samples, columns, source: str) -> None:
+    logical = [c for c in columns if samples[c].dtype.kind == "b"]
+    if logical:
+        raise StickslipError(f"{source}: column {logical[0]} holds booleans, not numbers")
+
+
 def _numbers(samples, columns, source: str) -> np.ndarray:
     """``columns`` of ``samples`` as floats; the first cell that is not a finite number is named
     (column and data row, 1 the first after the header)."""
     import pandas as pd
 
-    logical = [c for c in columns if samples[c].dtype.kind == "b"]
-    if logical:
-        raise StickslipError(f"{source}: column {logical[0]} holds booleans, not numbers")
+    _refuse_booleans(samples, columns, source)
     values = samples[list(columns)].apply(pd.to_numeric, errors="coerce").to_numpy(float)
     bad = ~np.isfinite(values)
     if bad.any():
@@ -87,9 +91,7 @@ def _median_drawn(column) -> float:
 def _structure_numbers(samples, structure, source: str) -> np.ndarray:
     """The structure columns as floats; a row pooled from a calibration with the config's
     damping (identify/damping_retry.py) has both Rayleigh cells empty (NaN), and only these."""
-    logical = [c for c in structure if samples[c].dtype.kind == "b"]
-    if logical:  # (the check in _numbers comes after the cast to object below)
-        raise StickslipError(f"{source}: column {logical[0]} holds booleans, not numbers")
+    _refuse_booleans(samples, structure, source)  # before the cast to object below
     blank = {c: samples[c].isna().to_numpy() for c in structure if c in RAYLEIGH_COLUMNS}
     if blank and not np.array_equal(*blank.values()):
         row = int(np.nonzero(blank["rayleigh_alpha"] != blank["rayleigh_beta"])[0][0])
