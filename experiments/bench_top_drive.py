@@ -9,6 +9,10 @@ CPU time of the calling thread (the kernels run on it), best of ``--repeats``:
 3. a drive whose dynamics are the stiff drive's (a PI drive of 10^7 kg m^2, a constant measured
    speed), so that the ratio is the cost of a step and not of other dynamics.
 
+With ``--numpy`` the NumPy kernel instead: its folded drive step against its coupled one (the
+path mud damping runs, which ran the drives before the fold) in one process, and the largest
+difference of their bit speeds.
+
 With ``--against LIB`` (another build of the C kernel, e.g. a copy of an older commit's
 ``_kernel*.so``) the two builds run in interleaved rounds in one process (the 2-core machine is
 shared: only ratios taken together are trustworthy): each drive's time in both, their ratio
@@ -87,14 +91,51 @@ def against(other_lib: str, rounds: int = 5, duration: float = 20.0, batch: int 
     return best
 
 
-def best_time(model, law, n, drive, repeats, duration):
+def best_time(model, law, n, drive, repeats, duration, kernel_name=None):
     best = np.inf
     for _ in range(repeats):
         started = time.process_time()
-        integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
-                  effects=SolverEffects(top_drive=drive))
+        res = integrate(model, law, top_speed=OMEGA, duration=duration, n_realizations=n,
+                        effects=SolverEffects(top_drive=drive), kernel_name=kernel_name)
         best = min(best, time.process_time() - started)
-    return best / n
+    return best / n, res["bit_speed"]
+
+
+def numpy_part(repeats: int = 2, duration: float = 6.0, batch: int = 256) -> dict:
+    """The NumPy kernel's drives: the folded step against the coupled one (mud damping's path,
+    which ran the drives before the fold), in one process, CPU ms per 60 s realization (runs of
+    ``duration`` s scaled; one realization alone on 3 s)."""
+    from stickslip.solver import kernel_numpy
+
+    config = Config()
+    model = config.modal_model()
+    law = config.bit.build(a0=4705.8 * np.random.default_rng(0).gamma(100.0, 0.01, batch))
+    one = config.bit.build()
+    folded_route = kernel_numpy._coupled
+    coupled_route = lambda a: bool(a["has_extra"])  # noqa: E731 (the routing before the fold)
+    print(f"NumPy kernel: CPU ms per 60 s realization, best of {repeats} ({duration:g} s runs of "
+          f"{batch} a call, 3 s runs of 1, scaled); folded against coupled in one process")
+    print(f"{'drive':40s} {f'{batch} a call':>11s} {'x stiff':>8s} {'coupled':>8s} {'ratio':>6s} "
+          f"{'1 a call':>9s} {'x stiff':>8s} {'coupled':>8s} {'ratio':>6s} {'bit speeds':>10s}")
+    out, base = {}, None
+    for name, drive in cases():
+        row, speeds = [], []
+        for lw, n, seconds in ((law, batch, duration), (one, 1, 3.0)):
+            for route in (folded_route, coupled_route):
+                kernel_numpy._coupled = route
+                try:
+                    t, speed = best_time(model, lw, n, drive, repeats, seconds, "numpy")
+                finally:
+                    kernel_numpy._coupled = folded_route
+                row.append(1e3 * t * 60.0 / seconds)
+                speeds.append(speed)
+        base = base or row
+        out[name] = row
+        differ = max(np.max(np.abs(speeds[0] - speeds[1])) / np.max(np.abs(speeds[1])),
+                     np.max(np.abs(speeds[2] - speeds[3])) / np.max(np.abs(speeds[3])))
+        print(f"{name:40s} {row[0]:11.2f} {row[0] / base[0]:8.2f} {row[1]:8.2f} {row[1] / row[0]:6.2f} "
+              f"{row[2]:9.1f} {row[2] / base[2]:8.2f} {row[3]:8.1f} {row[3] / row[2]:6.2f} {differ:10.1e}")
+    return out
 
 
 def main(repeats: int = 3, duration: float = 60.0, batch: int = 256) -> dict:
@@ -112,8 +153,8 @@ def main(repeats: int = 3, duration: float = 60.0, batch: int = 256) -> dict:
     print(f"{'drive':40s} {f'{batch} a call':>11s} {'ratio':>6s} {'1 a call':>9s} {'ratio':>6s}")
     base = None
     for name, drive in cases():
-        many = 1e3 * best_time(model, law, batch, drive, repeats, duration)
-        single = 1e3 * best_time(model, one, 1, drive, repeats, duration)
+        many = 1e3 * best_time(model, law, batch, drive, repeats, duration)[0]
+        single = 1e3 * best_time(model, one, 1, drive, repeats, duration)[0]
         base = base or (many, single)
         out[name] = (many, single)
         print(f"{name:40s} {many:11.2f} {many / base[0]:6.2f} {single:9.2f} {single / base[1]:6.2f}")
@@ -125,8 +166,12 @@ if __name__ == "__main__":
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--against", default=None, metavar="LIB",
                         help="another build of the C kernel (a .so) to time against this one")
+    parser.add_argument("--numpy", action="store_true",
+                        help="the NumPy kernel's drives instead: the folded step against the coupled one")
     args = parser.parse_args()
-    if args.against and "c" in kernel.available():
+    if args.numpy:
+        numpy_part(max(args.repeats - 1, 1))
+    elif args.against and "c" in kernel.available():
         against(args.against, max(args.repeats, 5))
     else:
         main(args.repeats)

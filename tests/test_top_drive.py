@@ -108,16 +108,36 @@ def test_the_kernels_agree_with_a_top_drive(field):
             assert np.max(np.abs(py[key] - c[key])) < 1e-9 * OMEGA
 
 
-@pytest.mark.skipif("c" not in KERNELS, reason="the compiled kernel is not built")
-@pytest.mark.parametrize("drive", [WELL_A, critically_damped(1e5, 0.002)], ids=["well_a", "high_gain"])
-def test_the_folded_pi_step_agrees_with_the_coupled_step(field, drive):
-    # the C kernel folds the PI feedback into its fast path (docs/top_drive.md, "The fold");
-    # the NumPy kernel runs the coupled step as written: the same scheme in another order
+@pytest.mark.parametrize("drive", [WELL_A, critically_damped(1e5, 0.002), _batch_and_drives()[2][1]],
+                         ids=["well_a", "high_gain", "measured"])
+def test_the_folded_drive_step_agrees_with_the_coupled_step(field, drive, monkeypatch):
+    # both kernels fold the drive's terms into their fast path (docs/top_drive.md, "The fold");
+    # the NumPy kernel's coupled step (mud damping's) runs the scheme as written, in another order
+    from stickslip.solver import kernel_numpy
+
     model, law = field
-    c = run(model, law, drive, duration=5.0, kernel_name="c")
-    py = run(model, law, drive, duration=5.0, kernel_name="numpy")
-    for key in ("bit_speed", "bit_torque", "top_speed", "top_torque"):
-        assert np.max(np.abs(py[key] - c[key])) < 1e-9 * np.max(np.abs(c[key])), key
+    folded = {name: run(model, law, drive, duration=5.0, kernel_name=name) for name in KERNELS}
+    monkeypatch.setattr(kernel_numpy, "_integrate_decoupled", kernel_numpy._integrate)
+    coupled = run(model, law, drive, duration=5.0, kernel_name="numpy")
+    keys = ("bit_speed", "bit_torque", "top_speed") + (("top_torque",) if drive.model == "pi" else ())
+    for name, res in folded.items():
+        for key in keys:
+            scale = np.max(np.abs(coupled[key]))
+            assert np.max(np.abs(res[key] - coupled[key])) < 1e-9 * scale, (name, key)
+    assert np.ptp(coupled["bit_speed"]) > 5.0  # (stick-slip: the comparison covers both phases)
+
+
+@pytest.mark.parametrize("name", KERNELS)
+def test_top_drive_bits_do_not_depend_on_the_batch_in_either_kernel(field, name):
+    model, _ = field
+    a0, law, drives = _batch_and_drives()
+    for drive in drives:
+        batch = run(model, law, drive, duration=3.0, kernel_name=name)
+        one = run(model, law_from_parameters("hysteretic", a0=a0[3:4], a1=8105.7, a2=4.02, a3=4.0,
+                                             g1=1.95, g2=3e-3), drive.rows(slice(3, 4)),
+                  duration=3.0, kernel_name=name)
+        for key in ("bit_speed", "top_speed", "top_torque"):
+            assert np.array_equal(one[key][0], batch[key][3], equal_nan=True), key
 
 
 def _energy_terms(res, drive):

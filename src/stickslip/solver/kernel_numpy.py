@@ -3,8 +3,8 @@
 Used when the compiled kernel is absent (no C compiler at install) or asked for with
 ``STICKSLIP_KERNEL=numpy``. Each step is one array operation per term for the whole batch: the
 modal states are (mode, realization) arrays, the bit-speed sums run over the modes in their
-order (one einsum: a product and a sum a mode; the coupled path of mud damping or a top drive
-keeps the kernel's four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a
+order (one einsum: a product and a sum a mode; the coupled path of mud damping keeps the
+kernel's four partial sums, ``csrc/lanes.h``'s ``sum``), and each implicit stage is a
 safeguarded Newton solve over all realizations at once. The Newton solve iterates until every
 realization has converged, each one frozen at its own convergence (the first iteration over the
 whole batch, the rest over the realizations still iterating), so a realization's result does
@@ -69,7 +69,7 @@ def _sequential_einsum():
     a sum a mode, in the modes' order, nothing fused): NumPy's own loops, so elementwise in the
     realizations and what _sum_list does on floats."""
     rng = np.random.default_rng(1)
-    for n in (37, 203):
+    for n in (2, 37, 203):
         c, x = rng.standard_normal((13, n)), rng.standard_normal((13, n))
         acc, acc1 = c[0] * x[0], c[0, 0] * x[0]
         for i in range(1, 13):
@@ -90,7 +90,7 @@ def _dot(coef, x, out):
     plain ones the same operations one mode at a time."""
     if coef.ndim == 2 and coef.shape[1] == 1:
         coef = coef[:, 0]
-    if SEQUENTIAL:
+    if SEQUENTIAL and x.shape[1] > 1:  # (one column is contiguous: einsum's dot loop, unrolled)
         return _einsum("i,ij->j" if coef.ndim == 1 else "ij,ij->j", coef, x, out=out)
     np.multiply(coef[0], x[0], out=out)
     for i in range(1, x.shape[0]):
@@ -329,7 +329,7 @@ class _Run:
         self.dd, self.dr, self.gdt = dd, dr, gdt
         # the coefficients of the sums alpha3 = sum phi base and alpha2 = sum c1 v + c2 q (_dot)
         self.phi_dot, self.c12 = self.phi, np.concatenate((self.c1, self.c2))
-        if not a["has_extra"] and m * n <= 2_000_000:
+        if not _coupled(a) and m * n <= 2_000_000:
             # the folded step's coefficients spread over the realizations: a product of two
             # (mode, realization) arrays runs at about twice the speed of a broadcast one
             for key in ("kick", "bq", "bv", "qq", "qv", "cv", "cq", "top_row"):
@@ -491,6 +491,108 @@ class _Run:
         return acc * self.escale
 
 
+def _coupled(a) -> bool:
+    """Whether a call runs the coupled step (mud damping, or the modal state asked for) rather
+    than the folded one (none, or a top drive alone: its terms fold, docs/top_drive.md)."""
+    if not a["has_extra"]:
+        return False
+    if not int(a.get("drive", 0)) or a.get("out_modal") is not None:
+        return True
+    return bool(np.any(np.asarray(a["extra_damping"]) != 0.0) or np.any(np.asarray(a["extra_force"]) != 0.0))
+
+
+def _mode_sum(x, y):
+    """The sum over the modes of x y, lane by lane (x, y (mode, 1) or (mode, realization)):
+    one product and one sum a mode in their order."""
+    prod = np.ascontiguousarray(np.broadcast_to(x * y, np.broadcast_shapes(x.shape, y.shape)))
+    return _dot(np.ones(prod.shape[0]), prod, np.empty(prod.shape[1]))
+
+
+class _Fold:
+    """A top drive's terms folded into the decoupled step (the C kernel's fold, docs/top_drive.md),
+    psi the drive's modal row: each explicit stage adds psi Tm to the modal accelerations, Tm the
+    PI drive's motor torque T0 - kp psi.v - ki psi.q or a measured top's -a_top(t). The end of
+    step states gain psi (d1 Tm1 + dr Tm2) and dr gdt psi Tm1 (d1 = dd - dr gdt txo), the bit
+    speeds' sums gdt (phi.psi) Tm1 (stage 2) and (phi.psi d1) Tm1 + dr (phi.psi) Tm2 (stage 3);
+    with the PI drive's feedback both bit speeds stay affine in the last stage torque, with the
+    per-lane slopes beta2 + gdt (phi.psi) kp (psi.kick) and beta3 + dr (phi.psi) kp (psi.kick)."""
+
+    def __init__(self, R, torque0):
+        psi, gdt, dr = R.dphi, R.gdt, R.dr
+        kick = gdt * R.phi  # (R.kick, not spread)
+        self.R, self.pi = R, R.drive == 1
+        self.psi_d1 = psi * (R.dd - dr * gdt * R.txo)
+        self.psi_dr, self.psi_q = psi * dr, psi * (dr * gdt)
+        self.pp = _mode_sum(R.phi, psi)  # phi.psi
+        self.pp_d1 = _mode_sum(R.phi, self.psi_d1)
+        self.beta2, self.beta3 = np.asarray(R.beta2, float), np.asarray(R.beta3, float)
+        if self.pi:
+            self.t0, kp = torque0, R.kp
+            self.pk = _mode_sum(psi, kick)  # psi.kick
+            self.psi_tk = _mode_sum(psi * (gdt * R.txo), kick)
+            self.gdt_pp2 = gdt * _mode_sum(psi, psi)
+            self.c_v, self.c_tv, self.c_oq = psi, psi * (gdt * R.txo), psi * (gdt * R.om2)
+            self.beta2 = R.beta2 + gdt * self.pp * kp * self.pk
+            self.beta3 = R.beta3 + dr * self.pp * kp * self.pk
+            n = R.n
+            self.s_vp, self.s_q, self.s_tvp, self.s_oq = (np.empty(n) for _ in range(4))
+
+    def end_sums(self, state, m):
+        """The PI drive's sums over the end of step states [vp; q] (vp before the kick)."""
+        vp, q = state[:m], state[m:]
+        _dot(self.c_v, vp, self.s_vp)
+        _dot(self.c_v, q, self.s_q)
+        _dot(self.c_tv, vp, self.s_tvp)
+        _dot(self.c_oq, q, self.s_oq)
+
+    def motor1(self, t, kicked):
+        """Tm1, the drive's torque at the step's start (t), after the kick of the last torque."""
+        if not self.pi:
+            return -self.R.top_acceleration_at(t)
+        R = self.R
+        return self.t0 - R.kp * (self.s_vp - self.pk * kicked) - R.ki * self.s_q
+
+    def alpha2(self, t):
+        """What the drive adds to alpha2 for the step starting at t (the end sums taken)."""
+        if not self.pi:
+            return self.pp * (self.R.gdt * -self.R.top_acceleration_at(t))
+        R = self.R
+        return (self.R.gdt * self.pp) * (self.t0 - (R.kp * self.s_vp + R.ki * self.s_q))
+
+    def motor2_affine(self, tm1, kicked, t):
+        """Tm2 without its stage-2 torque term (A2; the measured top's -a_top(t + gdt))."""
+        if not self.pi:
+            return -self.R.top_acceleration_at(t + self.R.gdt)
+        R, gdt = self.R, self.R.gdt
+        s_v = self.s_vp - self.pk * kicked
+        s_tv = self.s_tvp - self.psi_tk * kicked
+        return self.t0 - R.kp * ((s_v - s_tv - self.s_oq) + self.gdt_pp2 * tm1) - R.ki * (self.s_q + gdt * s_v)
+
+    def motor2(self, a2, torque2):
+        return a2 + self.R.kp * self.pk * torque2 if self.pi else a2
+
+    def alpha3(self, tm1, a2):
+        return self.pp_d1 * tm1 + (self.R.dr * self.pp) * a2
+
+    def add_terms(self, vp, q, tm1, tm2, tmp):
+        """The end of step states' drive terms added in place."""
+        if self.pi:
+            _add(vp, _mul(self.psi_d1, tm1, tmp), vp)
+            _add(vp, _mul(self.psi_dr, tm2, tmp), vp)
+            _add(q, _mul(self.psi_q, tm1, tmp), q)
+        else:
+            _add(vp, self.psi_d1 * tm1 + self.psi_dr * tm2, vp)
+            _add(q, self.psi_q * tm1, q)
+
+    def top_outputs(self, t, torque3, q, top):
+        """The top speed and torque at the end of the step (t) from the end sums."""
+        if not self.pi:
+            return np.full(self.R.n, self.R.top_at(t)), None
+        R = self.R
+        s_v = self.s_vp - self.pk * torque3
+        return top + s_v, self.t0 - R.kp * s_v - R.ki * self.s_q
+
+
 def _diverged(R, status, w3, a_new, limit):
     """The lanes this step lost (speed beyond ``limit`` or NaN, acceleration not finite):
     status 1 and no longer alive; None when none."""
@@ -523,12 +625,12 @@ def _forget(R, bad):
 
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
-    (outputs written in place). Without mud damping or a top drive a batch runs in
-    :func:`_integrate_decoupled` (in place, the bits of :func:`_integrate`'s plain loop) and one
+    (outputs written in place). Without mud damping a batch runs in :func:`_integrate_decoupled`
+    (in place, the bits of :func:`_integrate`'s plain loop; a top drive folded in) and one
     realization on Python floats (:func:`_integrate_one`): the same IEEE operations in the same
     order, so the same bits as in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
-        if a["has_extra"]:
+        if _coupled(a):
             _integrate(a)
         elif int(a["n_real"]) == 1:
             _integrate_one(a)
@@ -683,37 +785,47 @@ def _integrate(a) -> None:
 
 
 def _integrate_decoupled(a) -> None:
-    """_integrate without mud damping or a top drive (lanes.h's block: the modes uncoupled), the
-    modal updates in place in preallocated arrays: the same operations, so the same bits."""
+    """_integrate without mud damping (lanes.h's block: the modes uncoupled), the modal updates
+    in place in preallocated arrays: the same operations, so the same bits; a top drive's terms
+    folded in (_Fold)."""
     R = _Run(a)
     m, n, dt = R.m, R.n, R.dt
     n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
     gamma, top, top_bit = float(a["gamma"]), float(a["top_speed"]), R.top_bit
+    drive = R.drive
     outs = (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+    if drive:
+        outs = outs + (a["out_top_speed"],)
     status = a["status"]
-    cg, inv_cg, beta2, beta3 = R.cg, R.inv_cg, R.beta2, R.beta3
+    cg, inv_cg = R.cg, R.inv_cg
     # the start: rigid rotation at the top speed, the reversible torque at that speed
-    f0 = np.tanh(R.a1 * top) + R.a2 * top / (1.0 + R.a3 * top * top)
-    t_old = R.a0 * R.factor[0] * f0 + R.visc * top
-    top_old = top_bit * t_old
-    w_old, a_old = np.full(n, top), np.zeros(n)
+    top0 = R.top_at(0.0)
+    f0 = np.tanh(R.a1 * top0) + R.a2 * top0 / (1.0 + R.a3 * top0 * top0)
+    t_old = R.a0 * R.factor[0] * f0 + R.visc * top0
+    top_old = t_old.copy() if drive == 1 else top_bit * t_old  # (a PI drive: its torque)
+    w_old, a_old = np.full(n, top0), np.zeros(n)
+    speed_old = np.full(n, top0)
     a_hyst = np.zeros(n)
-    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old, speed_old)):
         out[:, 0] = first
     # the modal states, work arrays and (spread) coefficients in one buffer: vp and q stacked
     # (the sum of alpha2 over both in one _dot)
+    fold = _Fold(R, t_old.copy()) if drive else None
     names = ("kick", "bq", "bv", "qq", "qv", "cv", "cq")
-    spread = [key for key in names if getattr(R, key).shape == (m, n)]
+    spread = [(R, key) for key in names if getattr(R, key).shape == (m, n)]
+    if drive == 1 and m * n <= 2_000_000:  # (the PI drive's outer products; a measured top's
+        spread += [(fold, key) for key in ("psi_d1", "psi_dr", "psi_q")]  # terms are columns)
     arena = _arrays([2 * m] + [m] * (2 + len(spread)), n)
     state, base, tmp = arena[:3]  # vp, q start at 0; base, tmp reused every step
     vp, q = state[:m], state[m:]
-    for key, into in zip(spread, arena[3:]):
-        np.copyto(into, getattr(R, key))
-        setattr(R, key, into)  # the copy only
+    for (owner, key), into in zip(spread, arena[3:]):
+        np.copyto(into, getattr(owner, key))
+        setattr(owner, key, into)  # the copy only
     kick, bq, bv, qq, qv, cv, cq = (getattr(R, key) for key in names)
     phi, c12, alpha2, alpha3, tmp1 = R.phi_dot, R.c12, np.empty(n), np.empty(n), np.empty(n)
     limit, inv_dt = float(a["speed_limit"]), np.asarray(1.0 / dt)
-    torque3, w3, kicked = t_old.copy(), np.full(n, top), np.zeros(n)
+    torque3, w3, kicked = t_old.copy(), np.full(n, top0), np.zeros(n)
+    beta2, beta3 = (R.beta2, R.beta3) if fold is None else (fold.beta2, fold.beta3)
     k2 = (beta2 - cg * (1.0 - R.mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - R.mu3)) * inv_cg
     inv2, inv3 = R.inv2, R.inv3
@@ -721,7 +833,12 @@ def _integrate_decoupled(a) -> None:
     # the step's scalars as 0-d arrays (arrays where per realization) for the ufuncs
     top_a, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3 = (
         np.asarray(x, float) for x in (top, beta2, beta3, k2, k3, inv2, inv3, slope2, slope3))
-    _add(_dot(c12, state, alpha2), top_a, alpha2)
+    tops = (lambda t: np.asarray(R.top_at(t))) if drive == 2 else (lambda t: top_a)
+    _add(_dot(c12, state, alpha2), tops(gamma * dt), alpha2)
+    if fold is not None:
+        if fold.pi:
+            fold.end_sums(state, m)
+        _add(alpha2, fold.alpha2(0.0), alpha2)
     p2 = None
     any_hyst, all_hyst = bool(R.hyst_on.any()), bool(R.hyst_on.all())
     k = 1
@@ -736,11 +853,15 @@ def _integrate_decoupled(a) -> None:
                 hyst = np.where(R.hyst_on, hyst, 0.0)
             hyst_plus = np.maximum(_add(hyst, _ONE), _ZERO)
             hyst_plus_nonzero = _cnz(hyst_plus) == n
+        t_new = (step + 1) * dt
         fac2 = R.factor_at((step + gamma) * dt)
-        fac3 = R.factor_at((step + 1) * dt)
+        fac3 = R.factor_at(t_new)
         # lanes.h's block: wb2 = alpha2 + beta2 T3, wbe affine in the last root
         _sub(vp, _mul(kick, kicked, tmp), vp)  # v
         wb = _add(_mul(beta2, kicked), alpha2)
+        if fold is not None:  # the drive's torques of the two explicit stages (Tm2 less its T2 term)
+            tm1 = fold.motor1(step * dt, kicked)
+            tm2 = fold.motor2_affine(tm1, kicked, step * dt)
         if step == 0:
             wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
         else:
@@ -749,7 +870,9 @@ def _integrate_decoupled(a) -> None:
                 wbe = np.where(R.alive, wbe, 0.0)
         _add(_mul(bq, q, base), _mul(bv, vp, tmp), base)
         _add(_mul(q, qq, q), _mul(qv, vp, tmp), q)  # qb
-        _add(_dot(phi, base, alpha3), top_a, alpha3)
+        _add(_dot(phi, base, alpha3), tops(t_new), alpha3)
+        if fold is not None:
+            _add(alpha3, fold.alpha3(tm1, tm2), alpha3)
         p3 = _mul(_add(_mul(k3, wb), alpha3), inv3)
         torque2, w2 = R.stage(wb, wbe, 2, hyst, fac2, hyst_plus, hyst_plus_nonzero)
         wb = _add(_mul(beta3, torque2), alpha3)
@@ -758,28 +881,41 @@ def _integrate_decoupled(a) -> None:
             wbe3 = np.where(R.alive, wbe3, 0.0)
         _add(base, _mul(cv, torque2, tmp), vp)
         _add(q, _mul(cq, torque2, tmp), q)
-        _add(_dot(c12, state, alpha2), top_a, alpha2)
+        if fold is not None:
+            fold.add_terms(vp, q, tm1, fold.motor2(tm2, torque2), tmp)
+        _add(_dot(c12, state, alpha2), tops(t_new + gamma * dt), alpha2)
+        if fold is not None:
+            if fold.pi:
+                fold.end_sums(state, m)
+            _add(alpha2, fold.alpha2(t_new), alpha2)
         torque3, w3 = R.stage(wb, wbe3, 3, hyst, fac3, hyst_plus, hyst_plus_nonzero)
         p2 = _mul(_add(_mul(k2, wb), alpha2), inv2)
         if R.any_static:
             R.stuck |= R.alive & R.static_lane & (np.abs(w3) < 1e-3)
         # end of step: divergence, output samples (linear in time), the step's values kept
-        t_new = (step + 1) * dt
         a_new = _mul(_sub(w3, w_old), inv_dt)
         bad = None
         if not np.maximum.reduce(_abs(w3, tmp1)) <= limit:  # also for NaN; then a_new is not finite either
             bad = _diverged(R, status, w3, a_new, limit)
         # the top torque: where this step or the next one holds an output sample
         wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
-        top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted else None
+        top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted and drive != 1 else None
+        speed_new = None
+        if wanted and fold is not None:
+            speed_new, motor = fold.top_outputs(t_new, torque3, q, top)
+            if drive == 1:
+                top_acc = motor
         if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
             rows = slice(None) if R.all_alive else R.alive
-            news, olds = (w3, torque3, a_new, top_acc), (w_old, t_old, a_old, top_old)
+            news = (w3, torque3, a_new, top_acc, speed_new)
+            olds = (w_old, t_old, a_old, top_old, speed_old)
             while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
                 theta = (k * out_dt - step * dt) / dt
                 for out, old, new in zip(outs, olds, news):
                     out[rows, k] = (old + theta * (new - old))[rows]
                 k += 1
+        if speed_new is not None:
+            speed_old = speed_new
         w_old, t_old, a_old, top_old, a_hyst = _kept(
             R, (w3, torque3, a_new, top_acc, R.relax * a_new + R.keep_hyst * a_hyst),
             (w_old, t_old, a_old, top_old, a_hyst))
@@ -789,6 +925,62 @@ def _integrate_decoupled(a) -> None:
             vp[:, bad] = 0.0
             _forget(R, bad)
         kicked = torque3
+
+
+class _FloatFold:
+    """_Fold's terms on floats for one realization: the same operations in the same order."""
+
+    def __init__(self, fold, col):
+        one = lambda x: float(np.asarray(x).reshape(-1)[0])  # noqa: E731
+        R, self.fold, self.pi = fold.R, fold, fold.pi
+        self.gdt, self.dr_pp = R.gdt, R.dr * one(fold.pp)
+        self.pp, self.pp_d1, self.beta2, self.beta3 = map(one, (fold.pp, fold.pp_d1, fold.beta2, fold.beta3))
+        self.psi_d1, self.psi_dr, self.psi_q = map(col, (fold.psi_d1, fold.psi_dr, fold.psi_q))
+        if self.pi:
+            self.t0, self.kp, self.ki, self.pk, self.psi_tk, self.gdt_pp2 = map(
+                one, (fold.t0, R.kp, R.ki, fold.pk, fold.psi_tk, fold.gdt_pp2))
+            self.c_v, self.c_tv, self.c_oq = map(col, (fold.c_v, fold.c_tv, fold.c_oq))
+            self.sums = (0.0, 0.0, 0.0, 0.0)
+
+    def alpha2(self, t, vp, q):
+        """_Fold.end_sums and _Fold.alpha2."""
+        if not self.pi:
+            return self.pp * (self.gdt * -self.fold.R.top_acceleration_at(t))
+        m = len(vp)
+        self.sums = tuple(_sum_list([c[i] * x[i] for i in range(m)])
+                          for c, x in ((self.c_v, vp), (self.c_v, q), (self.c_tv, vp), (self.c_oq, q)))
+        s_vp, s_q = self.sums[:2]
+        return (self.gdt * self.pp) * (self.t0 - (self.kp * s_vp + self.ki * s_q))
+
+    def motors(self, t, kicked):
+        """_Fold.motor1 and _Fold.motor2_affine."""
+        if not self.pi:
+            R = self.fold.R
+            return -R.top_acceleration_at(t), -R.top_acceleration_at(t + self.gdt)
+        s_vp, s_q, s_tvp, s_oq = self.sums
+        tm1 = (self.t0 - self.kp * (s_vp - self.pk * kicked)) - self.ki * s_q
+        s_v = s_vp - self.pk * kicked
+        s_tv = s_tvp - self.psi_tk * kicked
+        tm2 = (self.t0 - self.kp * ((s_v - s_tv - s_oq) + self.gdt_pp2 * tm1)) - self.ki * (s_q + self.gdt * s_v)
+        return tm1, tm2
+
+    def add_terms(self, vp, q, tm1, a2, torque2):
+        """_Fold.motor2 and _Fold.add_terms."""
+        m = len(vp)
+        if self.pi:
+            tm2 = a2 + self.kp * self.pk * torque2
+            vp = [vp[i] + self.psi_d1[i] * tm1 for i in range(m)]
+            vp = [vp[i] + self.psi_dr[i] * tm2 for i in range(m)]
+        else:
+            vp = [vp[i] + (self.psi_d1[i] * tm1 + self.psi_dr[i] * a2) for i in range(m)]
+        return vp, [q[i] + self.psi_q[i] * tm1 for i in range(m)]
+
+    def top_outputs(self, t, torque3, top):
+        if not self.pi:
+            return self.fold.R.top_at(t), None
+        s_vp, s_q = self.sums[:2]
+        s_v = s_vp - self.pk * torque3
+        return top + s_v, (self.t0 - self.kp * s_v) - self.ki * s_q
 
 
 def _sum4_list(x):
@@ -840,12 +1032,13 @@ def _solve_one(wbe, c, guess, a1, a2, a3):
 
 
 def _integrate_one(a) -> None:
-    """_integrate (without mud damping) for one realization, on Python floats."""
+    """_integrate_decoupled for one realization, on Python floats: the same operations."""
     R = _Run(a)
     m, dt = R.m, R.dt
     n_steps, n_out, out_dt = int(a["n_steps"]), int(a["n_out"]), float(a["out_dt"])
-    gamma, top = float(a["gamma"]), float(a["top_speed"])
-    outs = [o[0] for o in (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])]
+    gamma, top, drive = float(a["gamma"]), float(a["top_speed"]), R.drive
+    outs = [o[0] for o in (a["out_speed"], a["out_torque"], a["out_acc"], a["out_top"])
+            + ((a["out_top_speed"],) if drive else ())]
     status = a["status"]
     one = lambda x: float(np.asarray(x).reshape(-1)[0])  # noqa: E731
     cg, inv_cg, beta2, beta3, top_bit = map(one, (R.cg, R.inv_cg, R.beta2, R.beta3, R.top_bit))
@@ -868,19 +1061,24 @@ def _integrate_one(a) -> None:
             return factor[nf - 1]
         return factor[j] + (x - j) * (factor[j + 1] - factor[j])
 
-    f0 = _tanh(a1 * top) + a2 * top / (1.0 + a3 * top * top)
-    t_old = a0 * factor[0] * f0 + visc * top
-    top_old = top_bit * t_old
-    w_old, a_old = top, 0.0
+    top0 = R.top_at(0.0)
+    f0 = _tanh(a1 * top0) + a2 * top0 / (1.0 + a3 * top0 * top0)
+    t_old = a0 * factor[0] * f0 + visc * top0
+    top_old = t_old if drive == 1 else top_bit * t_old
+    w_old, a_old, speed_old = top0, 0.0, top0
     a_hyst, relax, keep_hyst = 0.0, one(R.relax), one(R.keep_hyst)
-    for out, first in zip(outs, (w_old, t_old, a_old, top_old)):
+    for out, first in zip(outs, (w_old, t_old, a_old, top_old, speed_old)):
         out[0] = first
     q, vp = [0.0] * m, [0.0] * m
-    torque3, w3, kicked = t_old, top, 0.0
+    torque3, w3, kicked = t_old, top0, 0.0
+    fold = _FloatFold(_Fold(R, np.array([t_old])), col) if drive else None
+    if fold is not None:
+        beta2, beta3 = fold.beta2, fold.beta3
+    tops = R.top_at if drive == 2 else (lambda t: top)
     k2 = (beta2 - cg * (1.0 - mu2)) * inv_cg
     k3 = (beta3 - cg * (1.0 - mu3)) * inv_cg
     slope2, slope3 = k2 * inv2, k3 * inv3
-    state = {"w": top, "wbe": top, "c": None, "slope": 1.0, "stuck": False}
+    state = {"w": top0, "wbe": top0, "c": None, "slope": 1.0, "stuck": False}
     limit = float(a["speed_limit"])
     hyst_on = g1 != 0.0
 
@@ -913,37 +1111,59 @@ def _integrate_one(a) -> None:
         hyst = g1 * _tanh(g2 * a_hyst) if hyst_on else None
         fac2 = factor_at((step + gamma) * dt)
         fac3 = factor_at((step + 1) * dt)
-        v = [vp[i] - kick[i] * kicked for i in range(m)]
+        t_new = (step + 1) * dt
         if step == 0:
-            alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
+            alpha2 = tops(gamma * dt) + _sum_list([c1[i] * vp[i] for i in range(m)]
+                                                  + [c2[i] * q[i] for i in range(m)])
+            if fold is not None:
+                alpha2 = alpha2 + fold.alpha2(0.0, vp, q)
+        v = [vp[i] - kick[i] * kicked for i in range(m)]
         wb = alpha2 + beta2 * kicked
+        if fold is not None:
+            tm1, tm2 = fold.motors(step * dt, kicked)
         wbe = (wb - cg * (1.0 - mu2) * torque3) * inv2 if step == 0 else p2 - slope2 * w3
         base = [bq[i] * q[i] + bv[i] * v[i] for i in range(m)]
         qb = [qq[i] * q[i] + qv[i] * v[i] for i in range(m)]
-        alpha3 = top + _sum_list([phi[i] * base[i] for i in range(m)])
+        alpha3 = tops(t_new) + _sum_list([phi[i] * base[i] for i in range(m)])
+        if fold is not None:
+            alpha3 = alpha3 + (fold.pp_d1 * tm1 + fold.dr_pp * tm2)
         p3 = (alpha3 + k3 * wb) * inv3
         torque2, w2 = stage(wb, wbe, 2, hyst, fac2)
         wb = alpha3 + beta3 * torque2
         wbe3 = p3 - slope3 * w2
         vp = [base[i] + cv[i] * torque2 for i in range(m)]
         q = [qb[i] + cq[i] * torque2 for i in range(m)]
-        alpha2 = top + _sum_list([c1[i] * vp[i] for i in range(m)] + [c2[i] * q[i] for i in range(m)])
+        if fold is not None:
+            vp, q = fold.add_terms(vp, q, tm1, tm2, torque2)
+        alpha2 = tops(t_new + gamma * dt) + _sum_list([c1[i] * vp[i] for i in range(m)]
+                                                      + [c2[i] * q[i] for i in range(m)])
+        if fold is not None:
+            alpha2 = alpha2 + fold.alpha2(t_new, vp, q)
         torque3, w3 = stage(wb, wbe3, 3, hyst, fac3)
         p2 = (alpha2 + k2 * wb) * inv2
         if R.any_static and static_lane and abs(w3) < 1e-3:
             state["stuck"] = True
-        t_new = (step + 1) * dt
         a_new = (w3 - w_old) * (1.0 / dt)
         if not (abs(w3) <= limit and abs(a_new) <= np.finfo(float).max):
             status[0] = 1  # diverged: nothing more of this realization is written
             break
         wanted = k < n_out and k * out_dt <= (t_new + dt) * (1.0 + 1e-12)
-        top_acc = top_bit * torque3 + _sum4_list([top_row[i] * q[i] for i in range(m)]) if wanted else None
+        top_acc = None
+        if wanted and drive != 1:
+            top_acc = top_bit * torque3 + _sum4_list([top_row[i] * q[i] for i in range(m)])
+        speed_new = None
+        if wanted and fold is not None:
+            speed_new, motor = fold.top_outputs(t_new, torque3, top)
+            if drive == 1:
+                top_acc = motor
         while k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
             theta = (k * out_dt - step * dt) / dt
-            for out, old, new in zip(outs, (w_old, t_old, a_old, top_old), (w3, torque3, a_new, top_acc)):
+            for out, old, new in zip(outs, (w_old, t_old, a_old, top_old, speed_old),
+                                     (w3, torque3, a_new, top_acc, speed_new)):
                 out[k] = old + theta * (new - old)
             k += 1
+        if speed_new is not None:
+            speed_old = speed_new
         w_old, t_old, a_old, top_old = w3, torque3, a_new, top_acc
         a_hyst = relax * a_new + keep_hyst * a_hyst
         kicked = torque3
