@@ -199,7 +199,7 @@ def against(other_lib: str, duration: float = 20.0, rounds: int = 10) -> dict:
 
 def main(duration: float = 60.0, numpy_duration: float | None = None,
          batches=(1, 8, 64, 256), memory_duration: float = 3600.0, widths=(8, 16, 24, 32),
-         width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float = 6.0,
+         width_batch: int = 256, numpy_batch: int = 1000, numpy_batch_duration: float | None = None,
          against_lib: str | None = None) -> dict:
     model = modal_model(field_case())
     law = hysteretic_law()
@@ -252,25 +252,28 @@ def main(duration: float = 60.0, numpy_duration: float | None = None,
         print(f"  batch of {size:4d}: {per * per_60 * 1e3:7.3f} ms per 60 s realization per core "
               f"({per / n_steps * 1e9:5.1f} ns per step and realization)   (goal <= 1.2 ms from 256)")
 
-    # the NumPy kernel: a batch of numpy_batch and one realization, on a shorter run (scaled),
-    # against the C kernel on the very same runs
+    # the NumPy kernel: a batch of numpy_batch and one realization, on whole runs (a step costs
+    # more once the lanes stick and slip: 60 s cost 1.4x what 6 s scaled to 60 s do), against the
+    # C kernel on the very same runs
     numpy_kernel = {}
     big = random_law(numpy_batch, seed=7)
+    numpy_batch_duration = duration if numpy_batch_duration is None else numpy_batch_duration
     scale = 60.0 / numpy_batch_duration
     t_np = time_kernel(model, big, numpy_batch_duration, repeats=2, kernel_name="numpy") / numpy_batch
     numpy_kernel["batch_s"] = t_np * scale
+    timed = ("" if numpy_batch_duration == 60.0 else f", timed on {numpy_batch_duration:g} s, scaled")
     line = (f"  NumPy kernel, {numpy_batch} realizations a call: {t_np * scale * 1e3:7.2f} ms per 60 s "
-            f"realization per core (best of 2, timed on {numpy_batch_duration:g} s, scaled)   (goal <= 20 ms)")
+            f"realization per core (best of 2{timed})   (goal <= 20 ms)")
     if KERNEL == "c":
         t_c = time_kernel(model, big, numpy_batch_duration, repeats=3, kernel_name="c") / numpy_batch
         numpy_kernel["ratio_batch"] = t_np / t_c
         line += f"\n    C kernel on the same batch: {t_c * scale * 1e3:.3f} ms: NumPy / C = {t_np / t_c:.1f}"
     print(line)
-    one_duration = min(numpy_batch_duration, 2.0)
+    one_duration = numpy_batch_duration
     t_np1 = time_kernel(model, law, one_duration, repeats=2, kernel_name="numpy")
     numpy_kernel["single_s"] = t_np1 * 60.0 / one_duration
-    line = (f"  NumPy kernel, 1 realization: {t_np1 * 60.0 / one_duration * 1e3:8.1f} ms per 60 s "
-            f"(timed on {one_duration:g} s, scaled)")
+    timed = ("" if one_duration == 60.0 else f" (timed on {one_duration:g} s, scaled)")
+    line = (f"  NumPy kernel, 1 realization: {t_np1 * 60.0 / one_duration * 1e3:8.1f} ms per 60 s{timed}")
     if KERNEL == "c":
         numpy_kernel["ratio_single"] = t_np1 * 60.0 / one_duration / (single * per_60)
         line += f": NumPy / C = {numpy_kernel['ratio_single']:.0f}"
@@ -297,5 +300,9 @@ if __name__ == "__main__":
                         help="simulated seconds for the slow NumPy loop (scaled to --duration)")
     parser.add_argument("--against", default=None, metavar="LIB",
                         help="another build of the C kernel (a .so) to time against this one")
+    parser.add_argument("--numpy-batch-duration", type=float, default=None,
+                        help="simulated seconds of the NumPy kernel's runs (default: --duration; "
+                             "shorter runs are scaled, and understate: the start-up slides)")
     args = parser.parse_args()
-    main(args.duration, args.numpy_duration, against_lib=args.against)
+    main(args.duration, args.numpy_duration, against_lib=args.against,
+         numpy_batch_duration=args.numpy_batch_duration)
