@@ -258,7 +258,7 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
 def test_calibration_refuses_bad_settings():
     config = load_config(example_config_path())
     record = _truth_record(30.0, seed=1)
-    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 96"):
+    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 96 for 6 parameters"):
         Calibration(config, simulations_per_round=4).fit(record)
     with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         Calibration(config, seed=-1).fit(record)
@@ -345,8 +345,11 @@ def test_calibration_takes_the_config_effects_along(tmp_path):
     Campaign(model_config, tmp_path / "s.zarr", samples=8, seed=1, n_jobs=1, progress=False).run()
     with open_store(tmp_path / "s.zarr") as ds:
         assert np.all(ds.status.values == 0)
-    with pytest.raises(ValueError, match="simulations_per_round must be >= 135 for 8 parameters"):
+    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 135 for 8 parameters"):
         Calibration(config, simulations_per_round=100).fit(record)
+    # the floor is said once, before the record is read: 64 names 135 too, not 96 first
+    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 135 for 8 parameters"):
+        Calibration(config, simulations_per_round=64).fit(record.isel(time=slice(0, 10)))
 
 
 def test_calibration_step_reads_fast_records_coarser():

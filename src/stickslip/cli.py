@@ -641,8 +641,8 @@ def _calibrate_arguments(args) -> tuple:
                           ("--out (its finished rounds)", str(rayleigh_checkpoint(rounds_kept))),
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES, netcdf=("--posterior",))
-    for flag, value, low in (("--simulations-per-round", args.simulations_per_round, 96),
-                             ("--max-rounds", args.max_rounds, 1), ("--seed", args.seed, 0)):
+    # (--simulations-per-round's floor depends on the parameters: Calibration checks it)
+    for flag, value, low in (("--max-rounds", args.max_rounds, 1), ("--seed", args.seed, 0)):
         check(value >= low, flag, value, f"be an integer >= {low}")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
     check(args.simulations_per_round <= MAX_SIMULATIONS_PER_ROUND, "--simulations-per-round",

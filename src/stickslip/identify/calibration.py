@@ -464,6 +464,9 @@ def _structure_batch(model, values: dict, n: int, drive=None):
 SIMULATIONS_PER_ROUND = 384  # Calibration's default
 
 
+MIN_SIMULATIONS_PER_ROUND = 96  # a round's floor however few the parameters
+
+
 def simulations_needed(parameters: int) -> int:
     """The fewest simulations a round for ``parameters`` unknowns: three per coefficient of the
     quadratic emulator."""
@@ -775,8 +778,14 @@ class Calibration:
         self.progress = progress
 
     # -- set-up ------------------------------------------------------------------------
+    def _parameter_names(self) -> tuple:
+        """The calibrated parameters, in the prior's order (default_prior)."""
+        config = self.config
+        return (("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ())
+                + tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + structure_names(self.structure))
+
     def _check(self):
-        for name, low in (("simulations_per_round", 96), ("max_rounds", 1), ("predictive", 20),
+        for name, low in (("max_rounds", 1), ("predictive", 20),
                           ("posterior_size", 100), ("n_jobs", 1)):
             value = getattr(self, name)
             check(isinstance(value, (int, np.integer)) and not isinstance(value, bool)
@@ -799,6 +808,13 @@ class Calibration:
         check("drive_gain" not in self.structure or self.config.top_drive.kp > 0, "[top_drive] kp",
               self.config.top_drive.kp, "be > 0 with structure drive_gain (its prior is log-uniform "
               "within a factor 4 of it)")
+        n = len(self._parameter_names())
+        need = max(MIN_SIMULATIONS_PER_ROUND, simulations_needed(n))
+        value = self.simulations_per_round
+        check(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= need,
+              "simulations_per_round", value, f"be an integer >= {need} for {n} parameters"
+              + (" (three simulations per coefficient of the quadratic emulator)" if need > MIN_SIMULATIONS_PER_ROUND
+                 else ""))
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise
@@ -831,9 +847,7 @@ class Calibration:
         speed_noise, torque_noise = sensor_noise(record, omega)
         spec = summary_spec(record, omega)
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}
-        names = ("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ()) + \
-            tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + \
-            structure_names(self.structure)
+        names = self._parameter_names()
         from stickslip.config.write import write_config
 
         # the simulations re-read the text away from the config's folder: a measured drive's
@@ -897,10 +911,7 @@ class Calibration:
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
                               self.structure, float(self.config.modal_model().damping_ratio[0]),
                               float(self.config.top_drive.kp), _first_omega(self.config))
-        need = simulations_needed(len(prior.names))
-        check(self.simulations_per_round >= need, "simulations_per_round",
-              self.simulations_per_round, f"be >= {need} for {len(prior.names)} parameters "
-              "(three simulations per coefficient of the quadratic emulator)")
+        assert prior.names == self._parameter_names()  # (the floor checked on them in _check)
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
         self._open_checkpoint(setup, prior, s_obs, say)
