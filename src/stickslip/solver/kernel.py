@@ -35,7 +35,7 @@ _DOUBLES = ("omega", "damping_ratio", "phi", "top_row", "a0", "a1", "a2", "a3", 
 _OUTPUTS = ("out_speed", "out_torque", "out_acc", "out_top", "out_top_speed")
 # what the NumPy kernel costs, measured by experiments/bench_solver.py on the project's 2-core
 # machine (field case, 60 s realizations): the notice quotes it
-NUMPY_COST = "about 15-20x slower than the C kernel in batches of 1000 and 200x for one realization"
+NUMPY_COST = "about 8-10x slower than the C kernel in batches of 1000 and 150-200x for one realization"
 
 
 class KernelArgs(ctypes.Structure):  # the pointers as addresses: set from ndarray.ctypes.data
