@@ -304,5 +304,7 @@ if __name__ == "__main__":
                         help="simulated seconds of the NumPy kernel's runs (default: --duration; "
                              "shorter runs are scaled, and understate: the start-up slides)")
     args = parser.parse_args()
+    if args.numpy_batch_duration is not None and not args.numpy_batch_duration > 0:
+        parser.error(f"--numpy-batch-duration {args.numpy_batch_duration:g}: must be > 0 s")
     main(args.duration, args.numpy_duration, against_lib=args.against,
          numpy_batch_duration=args.numpy_batch_duration)

@@ -568,6 +568,25 @@ def test_calibrate_refuses_a_structural_unknown_named_twice(capsys, tmp_path):
                 flag, value)
 
 
+def test_calibrate_names_one_floor_of_simulations_a_round_before_any_work(capsys, tmp_path):
+    # the floor is the calibrated parameters' (six for the example, eight with two effects),
+    # said before the record (here missing) is read or --out's folder made
+    for config, value, floor in ((example_config_path(), "10", "96 for 6 parameters"),
+                                 (example_config_path(), "-5", "96 for 6 parameters")):
+        refused(capsys, f"--simulations-per-round must be an integer >= {floor}, got {value}",
+                "calibrate", tmp_path / "missing.csv", "--config", config, "--out",
+                tmp_path / "sub" / "m.toml", "--json", tmp_path / "s.json",
+                "--simulations-per-round", value)
+        assert not (tmp_path / "sub").exists()
+    two = tmp_path / "two.toml"
+    two.write_text("[bit]\nviscous = 20.0\n[operation]\nmud_damping = 0.01\n")
+    refused(capsys, "--simulations-per-round must be an integer >= 135 for 8 parameters (three "
+            "simulations per coefficient of the quadratic emulator), got 96", "calibrate",
+            tmp_path / "missing.csv", "--config", two, "--out", tmp_path / "sub" / "m.toml",
+            "--json", tmp_path / "s.json", "--simulations-per-round", "96")
+    assert not (tmp_path / "sub").exists()
+
+
 def test_a_campaign_prints_why_its_realizations_failed(capsys, tmp_path, monkeypatch):
     from stickslip.campaign import batches
     from stickslip.errors import StickslipError

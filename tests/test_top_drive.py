@@ -110,15 +110,26 @@ def test_the_kernels_agree_with_a_top_drive(field):
 
 @pytest.mark.parametrize("drive", [WELL_A, critically_damped(1e5, 0.002), _batch_and_drives()[2][1]],
                          ids=["well_a", "high_gain", "measured"])
-def test_the_folded_drive_step_agrees_with_the_coupled_step(field, drive, monkeypatch):
-    # both kernels fold the drive's terms into their fast path (docs/top_drive.md, "The fold");
-    # the NumPy kernel's coupled step (mud damping's) runs the scheme as written, in another order
+@pytest.mark.parametrize("batch", [False, True], ids=["one", "batch"])
+def test_the_folded_drive_step_agrees_with_the_coupled_step(field, drive, batch, monkeypatch):
+    # both kernels fold the drive's terms into their fast path (docs/top_drive.md, "The fold": one
+    # realization on floats, a batch on arrays); the NumPy kernel's coupled step (mud damping's)
+    # runs the scheme as written, in another order
     from stickslip.solver import kernel_numpy
 
     model, law = field
+    if batch:  # 17 laws, and the PI drive's gains per realization
+        _, law, _ = _batch_and_drives()
+        if drive.model == "pi":
+            drive = TopDrive("pi", inertia=drive.inertia, kp=drive.kp * np.linspace(0.8, 1.2, 17),
+                             ki=drive.ki)
     folded = {name: run(model, law, drive, duration=5.0, kernel_name=name) for name in KERNELS}
-    monkeypatch.setattr(kernel_numpy, "_integrate_decoupled", kernel_numpy._integrate)
+    called = []
+    plain = kernel_numpy._integrate
+    monkeypatch.setattr(kernel_numpy, "_coupled", lambda a: bool(a["has_extra"]))  # the old routing
+    monkeypatch.setattr(kernel_numpy, "_integrate", lambda a: called.append(1) or plain(a))
     coupled = run(model, law, drive, duration=5.0, kernel_name="numpy")
+    assert called  # (the coupled step ran, not the fold again)
     keys = ("bit_speed", "bit_torque", "top_speed") + (("top_torque",) if drive.model == "pi" else ())
     for name, res in folded.items():
         for key in keys:

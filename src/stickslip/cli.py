@@ -641,7 +641,7 @@ def _calibrate_arguments(args) -> tuple:
                           ("--out (its finished rounds)", str(rayleigh_checkpoint(rounds_kept))),
                           ("--json", args.json), ("--posterior", args.posterior),
                           ("--report/", args.report)], CALIBRATE_FILES, netcdf=("--posterior",))
-    # (--simulations-per-round's floor depends on the parameters: Calibration checks it)
+    # (--simulations-per-round's floor depends on the parameters: checked below)
     for flag, value, low in (("--max-rounds", args.max_rounds, 1), ("--seed", args.seed, 0)):
         check(value >= low, flag, value, f"be an integer >= {low}")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
@@ -657,6 +657,13 @@ def _calibrate_arguments(args) -> tuple:
     if twice:
         raise StickslipError(f"--structure {args.structure}: names {', '.join(twice)} more than "
                              "once; give each unknown once")
+    from stickslip.config.parse import load_config
+    from stickslip.identify.calibration import STRUCTURE, check_simulations_per_round, parameter_names
+
+    if all(k in STRUCTURE for k in structure):  # (an unknown name: Calibration names it)
+        check_simulations_per_round(args.simulations_per_round,
+                                    len(parameter_names(load_config(args.config), structure)),
+                                    "--simulations-per-round")
     try:  # the finished rounds are kept beside --out from the first round on
         rounds_kept.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:

@@ -149,6 +149,13 @@ def structure_names(structure) -> tuple:
     return tuple(name for kind in structure for name in STRUCTURE[kind])
 
 
+def parameter_names(config, structure=()) -> tuple:
+    """The parameters a calibration of ``config`` with the structural unknowns ``structure``
+    calibrates, in the prior's order (default_prior)."""
+    return (("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ())
+            + tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + structure_names(structure))
+
+
 def config_effects(config) -> dict:
     """The named effects a config switches on, with their values (calibrated jointly)."""
     from stickslip.model.bitrock.effects import configurable
@@ -467,6 +474,16 @@ SIMULATIONS_PER_ROUND = 384  # Calibration's default
 MIN_SIMULATIONS_PER_ROUND = 96  # a round's floor however few the parameters
 
 
+def check_simulations_per_round(value, parameters: int, name: str = "simulations_per_round") -> None:
+    """Refuse a round of fewer simulations than ``parameters`` unknowns need (one line naming
+    the floor for them)."""
+    need = max(MIN_SIMULATIONS_PER_ROUND, simulations_needed(parameters))
+    check(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= need,
+          name, value, f"be an integer >= {need} for {parameters} parameters"
+          + (" (three simulations per coefficient of the quadratic emulator)"
+             if need > MIN_SIMULATIONS_PER_ROUND else ""))
+
+
 def simulations_needed(parameters: int) -> int:
     """The fewest simulations a round for ``parameters`` unknowns: three per coefficient of the
     quadratic emulator."""
@@ -779,10 +796,7 @@ class Calibration:
 
     # -- set-up ------------------------------------------------------------------------
     def _parameter_names(self) -> tuple:
-        """The calibrated parameters, in the prior's order (default_prior)."""
-        config = self.config
-        return (("a0", "a2", "a3") + (("g1g2",) if config.bit.law == "hysteretic" else ())
-                + tuple(FLUCTUATION_PRIOR) + tuple(config_effects(config)) + structure_names(self.structure))
+        return parameter_names(self.config, self.structure)
 
     def _check(self):
         for name, low in (("max_rounds", 1), ("predictive", 20),
@@ -808,13 +822,7 @@ class Calibration:
         check("drive_gain" not in self.structure or self.config.top_drive.kp > 0, "[top_drive] kp",
               self.config.top_drive.kp, "be > 0 with structure drive_gain (its prior is log-uniform "
               "within a factor 4 of it)")
-        n = len(self._parameter_names())
-        need = max(MIN_SIMULATIONS_PER_ROUND, simulations_needed(n))
-        value = self.simulations_per_round
-        check(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= need,
-              "simulations_per_round", value, f"be an integer >= {need} for {n} parameters"
-              + (" (three simulations per coefficient of the quadratic emulator)" if need > MIN_SIMULATIONS_PER_ROUND
-                 else ""))
+        check_simulations_per_round(self.simulations_per_round, len(self._parameter_names()))
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise
@@ -911,7 +919,9 @@ class Calibration:
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
                               self.structure, float(self.config.modal_model().damping_ratio[0]),
                               float(self.config.top_drive.kp), _first_omega(self.config))
-        assert prior.names == self._parameter_names()  # (the floor checked on them in _check)
+        if prior.names != self._parameter_names():  # (the floor was checked on these in _check)
+            raise RuntimeError(f"the prior's parameters {prior.names} are not the calibrated ones "
+                               f"{self._parameter_names()}")
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
         self._open_checkpoint(setup, prior, s_obs, say)

@@ -626,7 +626,8 @@ def _forget(R, bad):
 def run(**a) -> None:
     """Integrate ``a["n_real"]`` realizations; the arguments of :func:`stickslip.solver.kernel.run`
     (outputs written in place). Without mud damping a batch runs in :func:`_integrate_decoupled`
-    (in place, the bits of :func:`_integrate`'s plain loop; a top drive folded in) and one
+    (in place; with the stiff drive the bits of :func:`_integrate`'s plain loop; a top drive
+    folded in, which agrees with _integrate's coupled step to rounding) and one
     realization on Python floats (:func:`_integrate_one`): the same IEEE operations in the same
     order, so the same bits as in a batch, at a fifth of the array code's per-step overhead."""
     with np.errstate(all="ignore"):
