@@ -258,7 +258,8 @@ def test_calibration_finds_a_known_truth_and_its_model_runs_as_a_campaign(tmp_pa
 def test_calibration_refuses_bad_settings():
     config = load_config(example_config_path())
     record = _truth_record(30.0, seed=1)
-    with pytest.raises(ValueError, match="simulations_per_round must be an integer >= 96 for 6 parameters"):
+    with pytest.raises(ValueError, match=r"simulations_per_round must be an integer >= 96 \(the fewest "
+                                         r"a round takes\), got 4"):
         Calibration(config, simulations_per_round=4).fit(record)
     with pytest.raises(ValueError, match="seed must be an integer >= 0"):
         Calibration(config, seed=-1).fit(record)

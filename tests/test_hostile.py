@@ -571,8 +571,8 @@ def test_calibrate_refuses_a_structural_unknown_named_twice(capsys, tmp_path):
 def test_calibrate_names_one_floor_of_simulations_a_round_before_any_work(capsys, tmp_path):
     # the floor is the calibrated parameters' (six for the example, eight with two effects),
     # said before the record (here missing) is read or --out's folder made
-    for config, value, floor in ((example_config_path(), "10", "96 for 6 parameters"),
-                                 (example_config_path(), "-5", "96 for 6 parameters")):
+    for config, value, floor in ((example_config_path(), "10", "96 (the fewest a round takes)"),
+                                 (example_config_path(), "-5", "96 (the fewest a round takes)")):
         refused(capsys, f"--simulations-per-round must be an integer >= {floor}, got {value}",
                 "calibrate", tmp_path / "missing.csv", "--config", config, "--out",
                 tmp_path / "sub" / "m.toml", "--json", tmp_path / "s.json",

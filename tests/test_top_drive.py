@@ -138,6 +138,34 @@ def test_the_folded_drive_step_agrees_with_the_coupled_step(field, drive, batch,
     assert np.ptp(coupled["bit_speed"]) > 5.0  # (stick-slip: the comparison covers both phases)
 
 
+@pytest.mark.parametrize("n", [1, 2])
+def test_a_measured_sample_on_a_stage_time_is_read_as_the_coupled_step_reads_it(field, n, monkeypatch):
+    # 1/rate lies between 6 dt + gamma dt and (6 + gamma) dt: the stage-2 time written either way
+    # falls on either side of the series' second sample, whose slope jumps from 0 to 5 rate (a
+    # fuzz run's case: the fold once read the next interval's slope, 0.2 off in bit speed)
+    from stickslip.solver import kernel_numpy
+
+    model, _ = field
+    rate = 310.36995736092734
+    from stickslip.solver.scheme import GAMMA
+
+    dt, ddt = 0.512e-3, 1.0 / rate  # (the premise: the two forms of the time straddle the sample)
+    assert int((6 * dt + GAMMA * dt) / ddt) != int((6 + GAMMA) * dt / ddt)
+    speed = np.full(400, OMEGA)
+    speed[2:] += 5.0
+    drive = TopDrive("measured", speed=speed, rate=rate)
+    law = law_from_parameters("hysteretic", a0=np.full(n, 4705.8), a1=8105.7, a2=4.02, a3=4.0,
+                              g1=1.95, g2=3e-3)
+    kw = dict(duration=1.0, output_rate=1000.0)
+    folded = {name: run(model, law, drive, kernel_name=name, **kw) for name in KERNELS}
+    monkeypatch.setattr(kernel_numpy, "_coupled", lambda a: bool(a["has_extra"]))
+    coupled = run(model, law, drive, kernel_name="numpy", **kw)
+    for name, res in folded.items():
+        for key in ("bit_speed", "bit_torque"):
+            scale = np.max(np.abs(coupled[key]))
+            assert np.max(np.abs(res[key] - coupled[key])) < 1e-9 * scale, (name, key)
+
+
 @pytest.mark.parametrize("name", KERNELS)
 def test_top_drive_bits_do_not_depend_on_the_batch_in_either_kernel(field, name):
     model, _ = field

@@ -479,9 +479,9 @@ def check_simulations_per_round(value, parameters: int, name: str = "simulations
     the floor for them)."""
     need = max(MIN_SIMULATIONS_PER_ROUND, simulations_needed(parameters))
     check(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= need,
-          name, value, f"be an integer >= {need} for {parameters} parameters"
-          + (" (three simulations per coefficient of the quadratic emulator)"
-             if need > MIN_SIMULATIONS_PER_ROUND else ""))
+          name, value, f"be an integer >= {need}" + (
+              f" for {parameters} parameters (three simulations per coefficient of the quadratic "
+              "emulator)" if need > MIN_SIMULATIONS_PER_ROUND else " (the fewest a round takes)"))
 
 
 def simulations_needed(parameters: int) -> int:

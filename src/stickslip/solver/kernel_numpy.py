@@ -559,10 +559,12 @@ class _Fold:
         R = self.R
         return (self.R.gdt * self.pp) * (self.t0 - (R.kp * self.s_vp + R.ki * self.s_q))
 
-    def motor2_affine(self, tm1, kicked, t):
-        """Tm2 without its stage-2 torque term (A2; the measured top's -a_top(t + gdt))."""
+    def motor2_affine(self, tm1, kicked, t2):
+        """Tm2 without its stage-2 torque term (A2; the measured top's -a_top(t2), t2 the stage's
+        time (n + gamma) dt, as lanes.h writes it: n dt + gamma dt can be an ulp off and on the
+        other side of a sample)."""
         if not self.pi:
-            return -self.R.top_acceleration_at(t + self.R.gdt)
+            return -self.R.top_acceleration_at(t2)
         R, gdt = self.R, self.R.gdt
         s_v = self.s_vp - self.pk * kicked
         s_tv = self.s_tvp - self.psi_tk * kicked
@@ -862,7 +864,7 @@ def _integrate_decoupled(a) -> None:
         wb = _add(_mul(beta2, kicked), alpha2)
         if fold is not None:  # the drive's torques of the two explicit stages (Tm2 less its T2 term)
             tm1 = fold.motor1(step * dt, kicked)
-            tm2 = fold.motor2_affine(tm1, kicked, step * dt)
+            tm2 = fold.motor2_affine(tm1, kicked, (step + gamma) * dt)
         if step == 0:
             wbe = (wb - cg * (1.0 - R.mu2) * torque3) * inv2
         else:
@@ -884,7 +886,7 @@ def _integrate_decoupled(a) -> None:
         _add(q, _mul(cq, torque2, tmp), q)
         if fold is not None:
             fold.add_terms(vp, q, tm1, fold.motor2(tm2, torque2), tmp)
-        _add(_dot(c12, state, alpha2), tops(t_new + gamma * dt), alpha2)
+        _add(_dot(c12, state, alpha2), tops((step + 1 + gamma) * dt), alpha2)
         if fold is not None:
             if fold.pi:
                 fold.end_sums(state, m)
@@ -953,11 +955,11 @@ class _FloatFold:
         s_vp, s_q = self.sums[:2]
         return (self.gdt * self.pp) * (self.t0 - (self.kp * s_vp + self.ki * s_q))
 
-    def motors(self, t, kicked):
-        """_Fold.motor1 and _Fold.motor2_affine."""
+    def motors(self, t, t2, kicked):
+        """_Fold.motor1 and _Fold.motor2_affine (t and t2 the stages' times)."""
         if not self.pi:
             R = self.fold.R
-            return -R.top_acceleration_at(t), -R.top_acceleration_at(t + self.gdt)
+            return -R.top_acceleration_at(t), -R.top_acceleration_at(t2)
         s_vp, s_q, s_tvp, s_oq = self.sums
         tm1 = (self.t0 - self.kp * (s_vp - self.pk * kicked)) - self.ki * s_q
         s_v = s_vp - self.pk * kicked
@@ -1121,7 +1123,7 @@ def _integrate_one(a) -> None:
         v = [vp[i] - kick[i] * kicked for i in range(m)]
         wb = alpha2 + beta2 * kicked
         if fold is not None:
-            tm1, tm2 = fold.motors(step * dt, kicked)
+            tm1, tm2 = fold.motors(step * dt, (step + gamma) * dt, kicked)
         wbe = (wb - cg * (1.0 - mu2) * torque3) * inv2 if step == 0 else p2 - slope2 * w3
         base = [bq[i] * q[i] + bv[i] * v[i] for i in range(m)]
         qb = [qq[i] * q[i] + qv[i] * v[i] for i in range(m)]
@@ -1136,7 +1138,7 @@ def _integrate_one(a) -> None:
         q = [qb[i] + cq[i] * torque2 for i in range(m)]
         if fold is not None:
             vp, q = fold.add_terms(vp, q, tm1, tm2, torque2)
-        alpha2 = tops(t_new + gamma * dt) + _sum_list([c1[i] * vp[i] for i in range(m)]
+        alpha2 = tops((step + 1 + gamma) * dt) + _sum_list([c1[i] * vp[i] for i in range(m)]
                                                       + [c2[i] * q[i] for i in range(m)])
         if fold is not None:
             alpha2 = alpha2 + fold.alpha2(t_new, vp, q)
