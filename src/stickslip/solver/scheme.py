@@ -264,8 +264,8 @@ def integrate(model: ModalModel, law: BitRockLaw, *, top_speed: float, duration:
                kernel=kernel_name, out_top_speed=out_top_speed, **drive_args, **state, **modal)
     _top_outputs(out, out_top_speed, drive, effects.has_extra, top_speed)
     # a realization whose outputs hold a non-finite value has diverged, whatever the kernel said
-    checked = ("bit_speed", "bit_torque", "bit_acceleration") + (
-        ("top_torque",) if np.isfinite(out["top_torque"][:, 0]).all() else ())
+    checked = ("bit_speed", "bit_torque", "bit_acceleration") + tuple(
+        k for k in ("top_torque", "top_speed") if np.isfinite(out[k][:, 0]).all())
     finite = np.logical_and.reduce([np.isfinite(out[k]).all(axis=1) for k in checked])
     status[~finite] = Status.DIVERGED
     out["status"] = status
