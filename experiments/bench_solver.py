@@ -144,11 +144,18 @@ def random_law(size, seed=None):
 
 
 def peak_memory_mb(duration: float) -> tuple[float, float]:
-    """Peak RSS (MB) of a fresh process after imports and a 1 s run, and after the long run."""
+    """Peak RSS (MB) of a fresh process after imports and a 1 s run, and after the long run: the
+    process's own high-water mark (Linux's VmHWM; ru_maxrss elsewhere, which Linux carries over
+    from the parent through vfork and exec: after this bench's NumPy runs it read the parent's
+    227 MB)."""
     code = ("import resource, sys; from stickslip.model.bitrock import hysteretic_law;"
             "from stickslip.model.drillstring import field_case; from stickslip.model.modal import modal_model;"
             "from stickslip.solver.scheme import simulate;"
-            "rss = lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024;"
+            "import os;"
+            "hwm = lambda: [int(l.split()[1]) / 1024 for l in open('/proc/self/status') if l.startswith('VmHWM')][0];"
+            "rss = hwm if os.path.exists('/proc/self/status') else "
+            "(lambda: resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / (1024 ** 2 if sys.platform == 'darwin' "
+            "else 1024));"
             f"model = modal_model(field_case()); simulate(model, hysteretic_law(), top_speed={OMEGA},"
             " duration=1.0); before = rss();"
             f"ds = simulate(model, hysteretic_law(), top_speed={OMEGA}, duration={duration});"
