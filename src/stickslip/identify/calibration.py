@@ -795,9 +795,6 @@ class Calibration:
         self.progress = progress
 
     # -- set-up ------------------------------------------------------------------------
-    def _parameter_names(self) -> tuple:
-        return parameter_names(self.config, self.structure)
-
     def _check(self):
         for name, low in (("max_rounds", 1), ("predictive", 20),
                           ("posterior_size", 100), ("n_jobs", 1)):
@@ -822,7 +819,8 @@ class Calibration:
         check("drive_gain" not in self.structure or self.config.top_drive.kp > 0, "[top_drive] kp",
               self.config.top_drive.kp, "be > 0 with structure drive_gain (its prior is log-uniform "
               "within a factor 4 of it)")
-        check_simulations_per_round(self.simulations_per_round, len(self._parameter_names()))
+        check_simulations_per_round(self.simulations_per_round,
+                                    len(parameter_names(self.config, self.structure)))
 
     def _setup(self, record):
         from stickslip.cycles.noise import sensor_noise
@@ -855,7 +853,7 @@ class Calibration:
         speed_noise, torque_noise = sensor_noise(record, omega)
         spec = summary_spec(record, omega)
         held = {"a1": float(config.bit.a1), "g1": float(config.bit.g1) or SEED_VALUES["g1"]}
-        names = self._parameter_names()
+        names = parameter_names(config, self.structure)
         from stickslip.config.write import write_config
 
         # the simulations re-read the text away from the config's folder: a measured drive's
@@ -919,9 +917,9 @@ class Calibration:
         prior = default_prior(self.config.bit.law, bit, start, config_effects(self.config),
                               self.structure, float(self.config.modal_model().damping_ratio[0]),
                               float(self.config.top_drive.kp), _first_omega(self.config))
-        if prior.names != self._parameter_names():  # (the floor was checked on these in _check)
-            raise RuntimeError(f"the prior's parameters {prior.names} are not the calibrated ones "
-                               f"{self._parameter_names()}")
+        names = parameter_names(self.config, self.structure)
+        if prior.names != names:  # (the floor was checked on these in _check)
+            raise RuntimeError(f"the prior's parameters {prior.names} are not the calibrated ones {names}")
         s_obs = summaries(record.bit_speed.values, record.bit_torque.values, setup.spec)
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(10**6,)))
         self._open_checkpoint(setup, prior, s_obs, say)

@@ -586,7 +586,7 @@ class _Fold:
             _add(vp, self.psi_d1 * tm1 + self.psi_dr * tm2, vp)
             _add(q, self.psi_q * tm1, q)
 
-    def top_outputs(self, t, torque3, q, top):
+    def top_outputs(self, t, torque3, top):
         """The top speed and torque at the end of the step (t) from the end sums."""
         if not self.pi:
             return np.full(self.R.n, self.R.top_at(t)), None
@@ -905,7 +905,7 @@ def _integrate_decoupled(a) -> None:
         top_acc = top_bit * torque3 + _sum4(R.top_row * q) if wanted and drive != 1 else None
         speed_new = None
         if wanted and fold is not None:
-            speed_new, motor = fold.top_outputs(t_new, torque3, q, top)
+            speed_new, motor = fold.top_outputs(t_new, torque3, top)
             if drive == 1:
                 top_acc = motor
         if k < n_out and k * out_dt <= t_new * (1.0 + 1e-12):
