@@ -11,6 +11,7 @@ heterogeneous cluster). Other compilers (MSVC) build the plain-C kernel (one lan
 
 import os
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
@@ -32,6 +33,37 @@ def _missing(reason):
           "reinstall for the fast kernel.", file=sys.stderr, flush=True)
 
 
+# the translation units, the longest to compile first (wide_0 and wide_1 hold the 32- and
+# 24-lane blocks: with AVX2 some 55 and 45 s of gcc -O3 of about 140 s in all); compiled side by
+# side, one a core
+KERNEL_SOURCES = [f"src/stickslip/solver/csrc/{name}.c" for name in
+                  ("wide_0", "wide_1", "wide_2", "kernel", "wide_3")]
+
+
+def _compile_side_by_side(compiler):
+    """Make a unix compiler compile an extension's sources in parallel threads (each a compiler
+    process); other compilers (MSVC) and a distutils without these methods compile in turn."""
+    if compiler.compiler_type != "unix" or not all(
+            hasattr(compiler, name) for name in ("_setup_compile", "_get_cc_args", "_compile")):
+        return
+
+    def compile(sources, output_dir=None, macros=None, include_dirs=None, debug=0,  # noqa: A001
+                extra_preargs=None, extra_postargs=None, depends=None):
+        macros, objects, extra_postargs, pp_opts, build = compiler._setup_compile(
+            output_dir, macros, include_dirs, sources, depends, extra_postargs)
+        cc_args = compiler._get_cc_args(pp_opts, debug, extra_preargs)
+
+        def one(obj):
+            src, ext = build[obj]
+            compiler._compile(obj, src, ext, cc_args, extra_postargs, pp_opts)
+
+        with ThreadPoolExecutor(max_workers=max(1, min(len(build), os.cpu_count() or 1))) as pool:
+            list(pool.map(one, [obj for obj in objects if obj in build]))
+        return objects
+
+    compiler.compile = compile
+
+
 class OptionalBuildExt(build_ext):
     """Build the kernel if a compiler can; otherwise one line, and the install goes on."""
 
@@ -40,6 +72,7 @@ class OptionalBuildExt(build_ext):
     def build_extensions(self):
         native = os.environ.get("STICKSLIP_PORTABLE", "") in ("", "0")
         msvc = self.compiler.compiler_type == "msvc"
+        _compile_side_by_side(self.compiler)
         attempts = [MSVC_FLAGS] if msvc else ([GNU_FLAGS + NATIVE] if native else []) + [GNU_FLAGS]
         for flags in attempts:
             for ext in self.extensions:
@@ -70,8 +103,8 @@ class OptionalBuildExt(build_ext):
 
 setup(ext_modules=[Extension(
     "stickslip.solver._kernel",
-    sources=["src/stickslip/solver/csrc/kernel.c"],
+    sources=KERNEL_SOURCES,
     depends=[f"src/stickslip/solver/csrc/{name}" for name in
-             ("lanes.h", "steps.h", "groups.h", "modes_w1.h", "kernel_args.h",
+             ("common.h", "lanes.h", "steps.h", "groups.h", "modes_w1.h", "wide.h", "kernel_args.h",
               "simd.h", "width.h", "unwidth.h")],
 )], cmdclass={"build_ext": OptionalBuildExt})

@@ -14,7 +14,7 @@ on a shared machine this is steadier than wall time and is the cost per core.
    realization, and its ratios to the C kernel on the same runs.
 5. A 3,600 s run at 50 Hz output: peak resident memory of a fresh process.
 6. With ``--against LIB`` (another build of the C kernel, e.g. of an older commit's
-   ``csrc/kernel.c`` with setup.py's flags): that build and this one timed in interleaved rounds
+   ``csrc/*.c`` with setup.py's flags): that build and this one timed in interleaved rounds
    in this process (batch of 256 in 16 lanes, 64 in 8 lanes, one realization), their ratios,
    and whether their results are bit-identical.
 """

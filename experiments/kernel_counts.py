@@ -42,7 +42,7 @@ def build(out: Path, optimization: str = "-O3") -> Path:
     cc = os.environ.get("CC", "gcc")
     subprocess.run([cc, optimization, "-ffp-contract=off", "-fno-math-errno", "-march=native", "-DSTICKSLIP_COUNT",
                     "-shared", "-fPIC", f"-I{sysconfig.get_paths()['include']}",
-                    str(ROOT / "src" / "stickslip" / "solver" / "csrc" / "kernel.c"), "-o", str(lib)],
+                    *map(str, sorted((ROOT / "src" / "stickslip" / "solver" / "csrc").glob("*.c"))), "-o", str(lib)],
                    check=True)
     return lib
 

@@ -6,6 +6,7 @@ import os
 import shutil
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -262,9 +263,18 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
     if shutil.which(compiler) is None:
         pytest.skip(f"{compiler} is not installed")
     lib = tmp_path / f"_kernel_{build}.so"
-    subprocess.run([compiler, "-O3", "-ffp-contract=off", "-fno-math-errno", "-march=native",
-                    *defines, "-shared", "-fPIC", f"-I{sysconfig.get_paths()['include']}",
-                    str(ROOT / "src" / "stickslip" / "solver" / "csrc" / "kernel.c"), "-o", str(lib)],
+    flags = ["-O3", "-ffp-contract=off", "-fno-math-errno", "-march=native", *defines, "-fPIC",
+             f"-I{sysconfig.get_paths()['include']}"]
+    sources = sorted((ROOT / "src" / "stickslip" / "solver" / "csrc").glob("*.c"))
+    assert len(sources) >= 5, sources  # kernel.c and the wide blocks' units (setup.py's KERNEL_SOURCES)
+
+    def compile_one(source):  # (the units side by side, as setup.py builds them)
+        subprocess.run([compiler, *flags, "-c", str(source), "-o", str(tmp_path / f"{source.stem}.o")],
+                       check=True, capture_output=True)
+
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        list(pool.map(compile_one, sources))
+    subprocess.run([compiler, "-shared", *(str(tmp_path / f"{s.stem}.o") for s in sources), "-o", str(lib)],
                    check=True, capture_output=True)
     env = {k: v for k, v in os.environ.items() if k != "STICKSLIP_KERNEL"}
     env["STICKSLIP_KERNEL_LIB"] = str(lib)

@@ -2,33 +2,12 @@
  * the module init only makes the file importable so that Python can find it. */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
-#include <math.h>
-#include <stdlib.h>
-#include <string.h>
-#include "kernel_args.h"
+#include "common.h"
 
-#include "simd.h"
-
-/* -DSTICKSLIP_COUNT (experiments/kernel_counts.py): counts of the SIMD blocks' Newton work,
- * read by stickslip_kernel_counts(); nothing of it in an ordinary build */
 #if defined(STICKSLIP_COUNT)
-enum { CNT_SOLVES, CNT_ITERS, CNT_LANE_ITERS, CNT_EXP_ITERS, CNT_EXP_LANES, CNT_POOLED, CNT_N };
-static long long stickslip_counts_[CNT_N];
+long long stickslip_counts_[CNT_N];
 long long *stickslip_kernel_counts(void) { return stickslip_counts_; }
-#define COUNT(what, n) (stickslip_counts_[what] += (n))
-#else
-#define COUNT(what, n) ((void)0)
 #endif
-
-/* The per-mode constants of a step, modes padded with zeros to a multiple of four (aligned, so
- * that four of them load as one VD4). */
-typedef struct {
-    int padded;
-    double *phi, *top_row, *om2, *txo, *kick, *kick3, *c1, *c2, *bq, *bv, *qq, *qv, *cv, *cq;
-    double cg, beta2, beta3;  /* gamma dt phi.phi; the betas of lanes.h's block */
-    double top_bit;           /* T_top's share of T_bit */
-    double *memory;
-} modal_coefs;
 
 /* realization r's modal constants (r = 0 without per-realization modal data) */
 static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
@@ -82,17 +61,6 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
     return 0;
 }
 
-/* 1: the blocks fold the explicit stages per mode (no extra terms, or a top drive: its terms
- * fold, docs/top_drive.md); 0: lanes.h's coupled path (mud damping, with or without a drive) */
-static int runs_folded(const kernel_args *A)
-{
-    if (!A->has_extra) return 1;
-    if (A->drive == 0) return 0;
-    for (int64_t i = 0; i < A->m * A->m; i++)
-        if (A->extra_damping[i] != 0.0 || (i < A->m && A->extra_force[i] != 0.0)) return 0;
-    return 1;
-}
-
 /* ---- one lane: plain doubles (every compiler) ---- */
 #define W 1
 #include "width.h"
@@ -104,50 +72,16 @@ static int runs_folded(const kernel_args *A)
 #include "unwidth.h"
 
 #if defined(STICKSLIP_VECTOR_EXT)
-/* ---- SIMD lanes: one vector of VEC_LANES lanes (eight doubles in an AVX-512 register, four in an
- * AVX one: wider generic vectors than the registers compile to slow code), and 8-32 lanes as
- * two to eight such vectors in flight (groups.h) ---- */
-#if defined(__AVX512F__)
-#define VEC_LANES 8
-#else
-#define VEC_LANES 4
-#endif
+/* ---- SIMD lanes: one vector of VEC_LANES lanes (common.h), with and without mud damping; the
+ * blocks of two to eight such vectors in flight are in wide_*.c ---- */
 #define W VEC_LANES
 #include "width.h"
 #include "lanes.h"
 #include "steps.h"
-#if VEC_LANES == 8
 #define G 1
 #include "groups.h"
 #undef G
-#define G 2
-#include "groups.h"
-#undef G
-#define G 3
-#include "groups.h"
-#undef G
-#define G 4
-#include "groups.h"
-#undef G
-#else
-#define G 1
-#include "groups.h"
-#undef G
-#define G 2
-#include "groups.h"
-#undef G
-#define G 4
-#include "groups.h"
-#undef G
-#define G 6
-#include "groups.h"
-#undef G
-#define G 8
-#include "groups.h"
-#undef G
-#endif
 #include "unwidth.h"
-typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
 #define BLOCK_VEC CAT(block_w, VEC_LANES)           /* one vector, mud damping (lanes.h) */
 #define BLOCK_VEC_G1 CAT(block_g1_w, VEC_LANES)    /* one vector, without (groups.h) */
 #endif

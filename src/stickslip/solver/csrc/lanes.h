@@ -811,7 +811,7 @@ ALWAYS void SUFFIX(restart)(VL bad, int m, VD *torque3, VD *q, VD *vp, SUFFIX(la
  * with the solves; a top drive's terms fold into the same form (drive_fold_init). (With mud
  * damping the extra terms enter too: there wb is summed directly.)
  * Here each VD holds one mode of W realizations; modes_w1.h holds four modes of one. */
-static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
+MAYBE_UNUSED static void SUFFIX(block)(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
     const int m = (int)A->m, extra = !runs_folded(A), pi = A->drive == 1, measured = A->drive == 2;
     const double dt = A->dt, gamma = A->gamma, delta = A->delta;

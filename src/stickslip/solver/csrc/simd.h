@@ -14,10 +14,14 @@
 
 #if defined(__GNUC__) || defined(__clang__)
 #define ALWAYS static inline __attribute__((always_inline))
+#define MAYBE_UNUSED __attribute__((unused))
 #elif defined(_MSC_VER)
 #define ALWAYS static __forceinline
 #else
 #define ALWAYS static inline
+#endif
+#if !defined(MAYBE_UNUSED)
+#define MAYBE_UNUSED
 #endif
 
 #if (defined(__GNUC__) || defined(__clang__)) && !defined(STICKSLIP_PLAIN_C)
@@ -31,7 +35,7 @@
 #endif
 
 /* aligned memory: the lanes' series and the modal constants load as whole vectors */
-static void *aligned_malloc_(size_t alignment, size_t size)
+static inline void *aligned_malloc_(size_t alignment, size_t size)
 {
     size = (size + alignment - 1) / alignment * alignment;  /* C11 wants a multiple */
     if (size == 0) size = alignment;
@@ -42,7 +46,7 @@ static void *aligned_malloc_(size_t alignment, size_t size)
     return posix_memalign(&p, alignment < sizeof(void *) ? sizeof(void *) : alignment, size) == 0 ? p : NULL;
 #endif
 }
-static void aligned_free_(void *p)
+static inline void aligned_free_(void *p)
 {
 #if defined(_WIN32)
     _aligned_free(p);

@@ -1,0 +1,3 @@
+/* a wide block of the kernel: see wide.h */
+#define WIDE_SLOT 0
+#include "wide.h"
