@@ -189,6 +189,18 @@ def test_the_cycle_robust_covariance_matches_the_scatter_of_estimates_under_corr
     assert np.array_equal(cluster_covariance(x, r, clusters % 3, iid), iid)
 
 
+def test_group_sums_are_np_add_at_to_the_bit():
+    from stickslip.arrays import group_sums
+
+    rng = np.random.default_rng(5)
+    for n, k, groups in ((5000, 4, 120), (9, 2, 12), (1, 1, 1)):  # (a group without a row too)
+        index = rng.integers(0, groups, n)  # unsorted: the order of the additions is the rows'
+        values = rng.standard_normal((n, k)) * 10.0 ** rng.uniform(-8, 8, (n, 1))
+        reference = np.zeros((groups, k))
+        np.add.at(reference, index, values)
+        assert group_sums(index, values, groups).tobytes() == reference.tobytes()
+
+
 def test_a_saturating_fit_barely_better_than_the_linear_product_is_called_weak():
     from pathlib import Path
 

@@ -22,3 +22,13 @@ def robust_std(x) -> float:
     """The normal-consistent robust standard deviation ``1.4826 MAD`` of ``x``."""
     x = np.asarray(x)
     return float(1.4826 * np.median(np.abs(x - np.median(x))))
+
+
+def group_sums(index, values, groups: int) -> np.ndarray:
+    """``np.add.at(zeros((groups, k)), index, values)`` for (n, k) values, by np.bincount a
+    column: the same additions in the same order (so the same bits), about 5x faster."""
+    values = np.asarray(values, dtype=float)
+    out = np.empty((groups, values.shape[1]))
+    for j in range(values.shape[1]):
+        out[:, j] = np.bincount(index, weights=values[:, j], minlength=groups)
+    return out

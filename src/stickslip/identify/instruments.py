@@ -58,7 +58,7 @@ import numpy as np
 from scipy import optimize, stats
 from scipy.spatial import cKDTree
 
-from stickslip.arrays import robust_std
+from stickslip.arrays import group_sums, robust_std
 
 LAG_FACTOR = 3.0
 NEIGHBOURS = 30
@@ -210,8 +210,7 @@ def solve_equations(res, x_fit, lower, upper, inst, cycle):
         fun = sol.fun
     u = res(p)
     labels = np.unique(cycle)
-    scores = np.zeros((labels.size, int(free.sum())))
-    np.add.at(scores, np.searchsorted(labels, cycle), inst * psi(u)[:, None])
+    scores = group_sums(np.searchsorted(labels, cycle), inst * psi(u)[:, None], labels.size)
     # solved: each equation within a tenth of its own sampling error
     error = np.sqrt(np.sum(scores * scores, axis=0)) / norm
     if not np.all(np.abs(fun) <= SOLVED * error):
@@ -240,8 +239,7 @@ def score_statistic(res, inst, cycle, psi):
     scale = np.sqrt(np.sum(inst * inst, axis=0))
 
     def statistic(p):
-        scores = np.zeros((c, inst.shape[1]))
-        np.add.at(scores, where, inst * psi(res(p))[:, None])
+        scores = group_sums(where, inst * psi(res(p))[:, None], c)
         scores /= scale
         if not np.all(np.isfinite(scores)):  # a law the residuals cannot be taken of: rejected
             return np.full(inst.shape[1], 1e150)

@@ -38,6 +38,7 @@ import numpy as np
 import xarray as xr
 from scipy import optimize, stats
 
+from stickslip.arrays import group_sums
 from stickslip.model.bitrock import (Hysteresis, ReversibleLaw, hysteresis_factor,
                                      linear_hysteresis_factor, reversible_torque)
 from stickslip.cycles.segmentation import Segmentation, segment
@@ -98,8 +99,7 @@ def cluster_covariance(jac, resid, clusters, fallback):
     labels, index = np.unique(clusters, return_inverse=True)
     if labels.size < MIN_CLUSTERS:
         return fallback
-    scores = np.zeros((labels.size, jac.shape[1]))
-    np.add.at(scores, index, jac * resid[:, None])
+    scores = group_sums(index, jac * resid[:, None], labels.size)
     try:
         bread = np.linalg.inv(jac.T @ jac)
     except np.linalg.LinAlgError:
