@@ -37,7 +37,8 @@ def lanes_a_vector(build: str) -> int:
 
 
 def build(out: Path, optimization: str = "-O3") -> Path:
-    """The counting kernel; the counts are the same at -O1 (same bits), which compiles 4x faster."""
+    """The counting kernel; the counts are the same at -O1 and -O0 (same bits), which compile 4x and
+    25x faster (the tiny test: -O0)."""
     lib = out / "_kernel_counts.so"
     cc = os.environ.get("CC", "gcc")
     subprocess.run([cc, optimization, "-ffp-contract=off", "-fno-math-errno", "-march=native", "-DSTICKSLIP_COUNT",

@@ -57,7 +57,7 @@ def test_kernel_counts_main_tiny():
 
     if "c" not in kernel.available() or shutil.which("gcc") is None:
         pytest.skip("needs the C kernel and gcc")
-    result = load("kernel_counts").main(duration=0.3, structure_batch=16, optimization="-O1")
+    result = load("kernel_counts").main(duration=0.3, structure_batch=16, optimization="-O0")
     for case in ("random_law", "own modes", "shared model"):
         assert result[case]["iterations"] >= result[case]["pooled"] >= 1.0
         assert result[case]["iterations"] >= result[case]["lane_iterations"] >= 1.0

@@ -247,7 +247,12 @@ def _rig_matrices(string):
 
 def _bit_torque(w):
     p = RIG_LAW
-    return p["a0"] * (np.tanh(p["a1"] * w) + p["a2"] * w / (1 + p["a3"] * w * w))
+    return p["a0"] * (math.tanh(p["a1"] * w) + p["a2"] * w / (1 + p["a3"] * w * w))
+
+
+# the references' tolerance: their error (2e-8 rad/s against rtol 1e-10's) is 1e-4 of the scheme's
+# at the smaller step below (2e-4 to 3e-3 rad/s)
+RADAU_TOLERANCE = 1e-8
 
 
 def _radau_pi(string, inertia, kp, ki, omega, duration, rate):
@@ -257,16 +262,20 @@ def _radau_pi(string, inertia, kp, ki, omega, duration, rate):
     el = phi[:, 1]
     damping = 2 * 0.02 * math.sqrt(lam[1]) * np.outer(mass @ el, mass @ el)
     t0 = _bit_torque(omega)
+    (m00, m01), (m10, m11) = np.linalg.inv(mass).tolist()  # (Python floats: the rhs is called
+    (k00, k01), (k10, k11) = stiff.tolist()                # some 10^5 times)
+    (c00, c01), (c10, c11) = damping.tolist()
 
     def rhs(t, y):
-        th, wv = y[:2], y[2:]
-        motor = t0 + kp * (omega - wv[0]) + ki * (omega * t - th[0])
-        force = np.array([motor, -_bit_torque(wv[1])]) - stiff @ th - damping @ wv
-        return np.concatenate([wv, np.linalg.solve(mass, force)])
+        th0, th1, w0, w1 = y
+        motor = t0 + kp * (omega - w0) + ki * (omega * t - th0)
+        f0 = motor - k00 * th0 - k01 * th1 - c00 * w0 - c01 * w1
+        f1 = -_bit_torque(w1) - k10 * th0 - k11 * th1 - c10 * w0 - c11 * w1
+        return [w0, w1, m00 * f0 + m01 * f1, m10 * f0 + m11 * f1]
 
     times = np.arange(int(duration * rate) + 1) / rate
     sol = solve_ivp(rhs, (0, duration), [0, 0, omega, omega], method="Radau", t_eval=times,
-                    rtol=1e-10, atol=1e-10, max_step=2e-3)
+                    rtol=RADAU_TOLERANCE, atol=RADAU_TOLERANCE, max_step=2e-3)
     return sol.y[3], sol.y[2]
 
 
@@ -274,24 +283,24 @@ def _radau_measured(string, top_speed, top_rate, duration, rate):
     mass, stiff = _rig_matrices(string)
     mbb, mbt, k = mass[1, 1], mass[1, 0], stiff[1, 1]
     c = 2 * 0.02 * math.sqrt(k / mbb) * mbb  # the clamped rig's one mode
-    samples = np.arange(top_speed.size) / top_rate
+    series = top_speed.tolist()
 
-    def speed(t):
-        return np.interp(t, samples, top_speed)
-
-    def accel(t):
-        j = min(int(t * top_rate), top_speed.size - 2)
-        return (top_speed[j + 1] - top_speed[j]) * top_rate
-
-    def rhs(t, y):  # y: relative twist u = theta_b - theta_t and its rate
+    def rhs(t, y, j):  # y: relative twist u = theta_b - theta_t and its rate; t in sample interval j
         u, du = y
-        wb = speed(t) + du
-        return [du, (-_bit_torque(wb) - k * u - c * du - (mbb + mbt) * accel(t)) / mbb]
+        slope = series[j + 1] - series[j]
+        wb = series[j] + (t * top_rate - j) * slope + du
+        return [du, (-_bit_torque(wb) - k * u - c * du - (mbb + mbt) * slope * top_rate) / mbb]
 
-    times = np.arange(int(duration * rate) + 1) / rate
-    sol = solve_ivp(rhs, (0, duration), [0.0, 0.0], method="Radau", t_eval=times, rtol=1e-10,
-                    atol=1e-12, max_step=0.5 / top_rate)
-    return speed(times) + sol.y[1]
+    # interval by interval: the top's acceleration jumps at each sample, and one integration
+    # across the jumps took 30,000 steps
+    assert rate == top_rate  # (the output samples are the series')
+    y, bit = [0.0, 0.0], [series[0]]
+    for j in range(int(round(duration * top_rate))):
+        sol = solve_ivp(rhs, (j / top_rate, (j + 1) / top_rate), y, method="Radau", args=(j,),
+                        rtol=RADAU_TOLERANCE, atol=1e-2 * RADAU_TOLERANCE)
+        y = sol.y[:, -1]
+        bit.append(series[j + 1] + y[1])
+    return np.array(bit)
 
 
 RADAU_RUN = {"omega": 3.0, "duration": 4.0, "rate": 100.0}
@@ -299,7 +308,7 @@ RADAU_RUN = {"omega": 3.0, "duration": 4.0, "rate": 100.0}
 
 @pytest.fixture(scope="module")
 def radau_rig():
-    """The rig's Radau references (about 30 s), once a process for both kernels."""
+    """The rig's Radau references (about 8 s), once a process for both kernels."""
     string, _ = _rig()
     omega, duration, rate = RADAU_RUN["omega"], RADAU_RUN["duration"], RADAU_RUN["rate"]
     top = omega + 1.5 * np.sin(2 * np.pi * 0.7 * np.arange(0, duration + 1, 0.01))
