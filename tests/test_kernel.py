@@ -243,6 +243,11 @@ law, effects, factor = _random_batch(37, seed=2)
 model = modal_model(field_case())
 out = _run(model, law, effects, factor, lanes=None)
 rows = [out[k] for k in ("bit_speed", "bit_torque", "bit_acceleration")]
+from stickslip.model.bitrock.effects import mud_damping_terms  # the coupled path (mud damping)
+damping, force = mud_damping_terms(model, 0.02, 12.57)
+mud = {{**effects, "extra_damping": damping, "extra_force": force, "extra_scale": np.linspace(0.5, 1.5, 37)}}
+out = _run(model, law, mud, factor, lanes=None)
+rows += [out[k] for k in ("bit_speed", "bit_torque", "top_torque")]
 _, law, drives = _batch_and_drives()
 for drive in drives:  # the drives' folded steps (C against NumPy: the installed build's tests)
     out = run(model, law, drive, duration=5.0, kernel_name="c")
@@ -282,12 +287,13 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
                            env=env, capture_output=True, text=True, check=True).stdout
     assert ("plain C" in built) == (build == "plain-c"), built
     # the C kernel's tests, not those of the NumPy kernel alone (no C build in them); the
-    # drives' C-against-NumPy tests are left out too: SAMPLE's drive runs check their bits
+    # drives' C-against-NumPy tests and the kernels' agreement are left out too: SAMPLE's runs
+    # (the effects, mud damping, the drives) check that this build has the installed one's bits
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                           str(ROOT / "tests" / "test_kernel.py"), str(ROOT / "tests" / "test_top_drive.py"),
                           "-m", "not slow", "-k", "(not test_top_drive.py or bits_do_not_depend "
                           "or constant_measured or per_realization_modes) and not (numpy_kernel_results "
-                          "or decoupled_loop or mode_sums or numpy])"],
+                          "or decoupled_loop or mode_sums or numpy] or numpy_kernel_agrees)"],
                          env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-2000:]
     script = tmp_path / "sample.py"
