@@ -11,7 +11,7 @@ heterogeneous cluster). Other compilers (MSVC) build the plain-C kernel (one lan
 
 import os
 import sys
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import FIRST_EXCEPTION, ThreadPoolExecutor, wait
 
 from setuptools import Extension, setup
 from setuptools.command.build_ext import build_ext
@@ -35,14 +35,29 @@ def _missing(reason):
 
 # the translation units, the longest to compile first (wide_0 and wide_1 hold the 32- and
 # 24-lane blocks: with AVX2 some 55 and 45 s of gcc -O3 of about 140 s in all); compiled side by
-# side, one a core
-KERNEL_SOURCES = [f"src/stickslip/solver/csrc/{name}.c" for name in
-                  ("wide_0", "wide_1", "wide_2", "kernel", "wide_3")]
+# side, one a core (build_ext sorts the sources by name: the order is restored in compile)
+KERNEL_UNITS = ("wide_0", "wide_1", "wide_2", "kernel", "wide_3")
+KERNEL_SOURCES = [f"src/stickslip/solver/csrc/{name}.c" for name in KERNEL_UNITS]
+
+
+def _cores():
+    """The cores this process may use (a container's or a job's affinity, not the host's)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def _longest_first(source):
+    name = os.path.splitext(os.path.basename(source))[0]
+    return KERNEL_UNITS.index(name) if name in KERNEL_UNITS else len(KERNEL_UNITS)
 
 
 def _compile_side_by_side(compiler):
     """Make a unix compiler compile an extension's sources in parallel threads (each a compiler
-    process); other compilers (MSVC) and a distutils without these methods compile in turn."""
+    process, the longest first); other compilers (MSVC) and a distutils without these methods
+    compile in turn. On a failure the units not started are dropped and the running ones end
+    before it is raised (the fallback's build writes the same objects)."""
     if compiler.compiler_type != "unix" or not all(
             hasattr(compiler, name) for name in ("_setup_compile", "_get_cc_args", "_compile")):
         return
@@ -57,8 +72,15 @@ def _compile_side_by_side(compiler):
             src, ext = build[obj]
             compiler._compile(obj, src, ext, cc_args, extra_postargs, pp_opts)
 
-        with ThreadPoolExecutor(max_workers=max(1, min(len(build), os.cpu_count() or 1))) as pool:
-            list(pool.map(one, [obj for obj in objects if obj in build]))
+        todo = sorted((obj for obj in objects if obj in build), key=lambda obj: _longest_first(build[obj][0]))
+        with ThreadPoolExecutor(max_workers=max(1, min(len(todo), _cores()))) as pool:
+            futures = [pool.submit(one, obj) for obj in todo]
+            wait(futures, return_when=FIRST_EXCEPTION)
+            for future in futures:
+                future.cancel()  # (the units not started; the running ones end with the pool)
+            for future in futures:
+                if not future.cancelled():
+                    future.result()  # the first failure raised
         return objects
 
     compiler.compile = compile

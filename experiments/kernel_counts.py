@@ -29,7 +29,7 @@ NAMES = ("solves", "iterations", "lane_iterations", "exp_iterations", "exp_lanes
 
 
 def lanes_a_vector(build: str) -> int:
-    """Lanes of one vector of a kernel build (kernel.c's VEC_LANES): 8 with AVX-512, 4 with
+    """Lanes of one vector of a kernel build (common.h's VEC_LANES): 8 with AVX-512, 4 with
     the other vector-extension builds, 1 in plain C."""
     if "vector extensions" not in build:
         return 1

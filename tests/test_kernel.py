@@ -231,6 +231,19 @@ def test_kernel_choice_and_the_notice_without_a_compiled_kernel(monkeypatch, cap
     assert err.count("stickslip: no compiled kernel") == 1 and "NumPy kernel" in err
 
 
+def test_a_library_without_the_kernel_s_entry_points_leaves_the_numpy_kernel():
+    # (a build whose symbols are not exported, as an MSVC DLL's without dllexport were): the
+    # import goes on with the NumPy kernel and says why
+    import numpy._core._multiarray_umath as umath  # (a shared library without them)
+
+    env = {**os.environ, "STICKSLIP_KERNEL_LIB": umath.__file__}
+    env.pop("STICKSLIP_KERNEL", None)
+    out = subprocess.run([sys.executable, "-c", "from stickslip.solver import kernel; "
+                          "print(kernel.available()); print(kernel._MISSING)"],
+                         env=env, capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[0] == "('numpy',)" and "cannot be used" in out[1] and "stickslip_integrate" in out[1], out
+
+
 BUILDS = {"clang": ("clang", []), "plain-c": ("cc", ["-DSTICKSLIP_PLAIN_C"])}
 SAMPLE = """
 import sys, numpy as np
@@ -277,7 +290,7 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
         subprocess.run([compiler, *flags, "-c", str(source), "-o", str(tmp_path / f"{source.stem}.o")],
                        check=True, capture_output=True)
 
-    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+    with ThreadPoolExecutor(max_workers=2) as pool:
         list(pool.map(compile_one, sources))
     subprocess.run([compiler, "-shared", *(str(tmp_path / f"{s.stem}.o") for s in sources), "-o", str(lib)],
                    check=True, capture_output=True)
@@ -287,13 +300,16 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
                            env=env, capture_output=True, text=True, check=True).stdout
     assert ("plain C" in built) == (build == "plain-c"), built
     # the C kernel's tests, not those of the NumPy kernel alone (no C build in them); the
-    # drives' C-against-NumPy tests and the kernels' agreement are left out too: SAMPLE's runs
-    # (the effects, mud damping, the drives) check that this build has the installed one's bits
+    # drives' C-against-NumPy tests are left out too, and, where this build fuses as the
+    # installed one does, the kernels' agreement: SAMPLE's runs (the effects, mud damping, the
+    # drives) then check that it has the installed build's bits
+    same_fusing = ("FMA" in built) == ("FMA" in kernel.BUILD)
     run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                           str(ROOT / "tests" / "test_kernel.py"), str(ROOT / "tests" / "test_top_drive.py"),
                           "-m", "not slow", "-k", "(not test_top_drive.py or bits_do_not_depend "
                           "or constant_measured or per_realization_modes) and not (numpy_kernel_results "
-                          "or decoupled_loop or mode_sums or numpy] or numpy_kernel_agrees)"],
+                          "or decoupled_loop or mode_sums or numpy]"
+                          + (" or numpy_kernel_agrees)" if same_fusing else ")")],
                          env=env, capture_output=True, text=True)
     assert run.returncode == 0, run.stdout[-2000:]
     script = tmp_path / "sample.py"
@@ -303,7 +319,7 @@ def test_other_builds_pass_the_kernel_tests_with_the_same_bits(tmp_path, build):
         path = tmp_path / f"out{len(mine)}.npy"
         subprocess.run([sys.executable, str(script), str(path)], env=environment, check=True)
         mine.append(np.load(path))
-    if ("FMA" in built) == ("FMA" in kernel.BUILD):  # fused or not alike: the same bits
+    if same_fusing:  # fused or not alike: the same bits
         np.testing.assert_array_equal(mine[0], mine[1])
 
 

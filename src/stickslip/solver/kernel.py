@@ -54,10 +54,14 @@ def _load():
         except ImportError:
             return None, "no compiled kernel in this install (no C compiler at `pip install`?)"
         path = _kernel.__file__
-    lib = ctypes.CDLL(path)
-    lib.stickslip_integrate.argtypes = [ctypes.POINTER(KernelArgs), ctypes.c_int]
+    try:
+        lib = ctypes.CDLL(path)
+        lib.stickslip_integrate.argtypes = [ctypes.POINTER(KernelArgs), ctypes.c_int]
+        abi = lib.stickslip_kernel_abi()
+    except (OSError, AttributeError) as exc:  # not loadable here, or its entry points not exported
+        return None, f"the compiled kernel {path} cannot be used ({exc})"
     lib.stickslip_integrate.restype = ctypes.c_int
-    if lib.stickslip_kernel_abi() != ctypes.sizeof(KernelArgs):
+    if abi != ctypes.sizeof(KernelArgs):
         return None, "the compiled kernel was built from other sources (reinstall with `pip install -e .`)"
     lib.stickslip_kernel_build.restype = ctypes.c_char_p
     return lib, None

@@ -54,16 +54,18 @@ static inline int runs_folded(const kernel_args *A)
 }
 
 typedef void (*block_fn)(const kernel_args *, const modal_coefs *, int64_t);
-/* the wide blocks (groups.h, G vectors of VEC_LANES lanes: 16, 24 and 32 lanes with AVX-512,
+/* the blocks of groups.h (G = 1 in kernel.c; G vectors of VEC_LANES lanes: 16, 24 and 32 lanes with AVX-512,
  * 8 to 32 otherwise), one a translation unit (wide_*.c) */
 #if defined(STICKSLIP_VECTOR_EXT) && VEC_LANES == 8
-void block_g2_w8(const kernel_args *, const modal_coefs *, int64_t);
-void block_g3_w8(const kernel_args *, const modal_coefs *, int64_t);
-void block_g4_w8(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g1_w8(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g2_w8(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g3_w8(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g4_w8(const kernel_args *, const modal_coefs *, int64_t);
 #elif defined(STICKSLIP_VECTOR_EXT)
-void block_g2_w4(const kernel_args *, const modal_coefs *, int64_t);
-void block_g4_w4(const kernel_args *, const modal_coefs *, int64_t);
-void block_g6_w4(const kernel_args *, const modal_coefs *, int64_t);
-void block_g8_w4(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g1_w4(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g2_w4(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g4_w4(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g6_w4(const kernel_args *, const modal_coefs *, int64_t);
+KERNEL_INTERNAL void block_g8_w4(const kernel_args *, const modal_coefs *, int64_t);
 #endif
 #endif

@@ -52,7 +52,7 @@ ALWAYS void SOLVE_G(SUFFIX(stage_t) *S, const SUFFIX(lanes_t) *L, int it0, int i
     COUNT(CNT_SOLVES, it0 == 0 ? G : 0);
 }
 
-void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
+KERNEL_INTERNAL void BLOCK_G(const kernel_args *A, const modal_coefs *C, int64_t r0)
 {
     const int m = (int)A->m;
     const double dt = A->dt, gamma = A->gamma;

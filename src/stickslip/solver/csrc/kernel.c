@@ -6,7 +6,7 @@
 
 #if defined(STICKSLIP_COUNT)
 long long stickslip_counts_[CNT_N];
-long long *stickslip_kernel_counts(void) { return stickslip_counts_; }
+STICKSLIP_API long long *stickslip_kernel_counts(void) { return stickslip_counts_; }
 #endif
 
 /* realization r's modal constants (r = 0 without per-realization modal data) */
@@ -93,7 +93,7 @@ static int modal_coefs_init(const kernel_args *A, modal_coefs *C, int64_t r)
  * to a vector, except with mud damping (a full modal matrix). Four, not eight: 512-bit
  * instructions among the scalar Newton code slowed it by half here. Without vector extensions
  * every block is one lane. */
-int stickslip_integrate(const kernel_args *A, int lanes)
+STICKSLIP_API int stickslip_integrate(const kernel_args *A, int lanes)
 {
     /* one set of modal constants, or one a realization (per-realization modal data) */
     const int64_t n_coefs = A->modal_per_real ? A->n_real : 1;
@@ -140,10 +140,10 @@ int stickslip_integrate(const kernel_args *A, int lanes)
 }
 
 /* the size of the argument struct, checked by kernel.py against its own (a stale build) */
-int stickslip_kernel_abi(void) { return (int)sizeof(kernel_args); }
+STICKSLIP_API int stickslip_kernel_abi(void) { return (int)sizeof(kernel_args); }
 
 /* the widest block this build has (1 without vector extensions) */
-int stickslip_kernel_max_lanes(void)
+STICKSLIP_API int stickslip_kernel_max_lanes(void)
 {
 #if defined(STICKSLIP_VECTOR_EXT)
     return 32;
@@ -153,7 +153,7 @@ int stickslip_kernel_max_lanes(void)
 }
 
 /* what built this kernel: compiler, lanes, instruction set */
-const char *stickslip_kernel_build(void)
+STICKSLIP_API const char *stickslip_kernel_build(void)
 {
     return
 #if defined(__clang__)

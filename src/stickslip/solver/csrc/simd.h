@@ -15,6 +15,7 @@
 #if defined(__GNUC__) || defined(__clang__)
 #define ALWAYS static inline __attribute__((always_inline))
 #define MAYBE_UNUSED __attribute__((unused))
+#define KERNEL_INTERNAL __attribute__((visibility("hidden")))  /* shared by the units, not exported */
 #elif defined(_MSC_VER)
 #define ALWAYS static __forceinline
 #else
@@ -22,6 +23,16 @@
 #endif
 #if !defined(MAYBE_UNUSED)
 #define MAYBE_UNUSED
+#define KERNEL_INTERNAL
+#endif
+/* the entry points ctypes calls: exported from the DLL on Windows (where setuptools exports
+ * only the module's init), visible elsewhere */
+#if defined(_WIN32)
+#define STICKSLIP_API __declspec(dllexport)
+#elif defined(__GNUC__) || defined(__clang__)
+#define STICKSLIP_API __attribute__((visibility("default")))
+#else
+#define STICKSLIP_API
 #endif
 
 #if (defined(__GNUC__) || defined(__clang__)) && !defined(STICKSLIP_PLAIN_C)
