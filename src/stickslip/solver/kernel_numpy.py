@@ -478,9 +478,10 @@ class _Run:
 
     def ratio(self, c):
         """c / c_last, 0 where c_last == 0 (the same division either way)."""
-        if self.last_nonzero:
-            return _div(c, self.last_c)
-        last = np.broadcast_to(self.last_c, np.shape(c))
+        last = self.last_c
+        if self.last_nonzero or (np.shape(last) == (self.n,) and _cnz(last) == self.n):
+            return _div(c, last)  # (the where= form's doubles; broadcast_to costs ~10 us a call)
+        last = np.broadcast_to(last, np.shape(c))
         return np.divide(c, last, out=np.zeros(np.shape(c)), where=last != 0.0)
 
     def extra_terms(self, v):
