@@ -402,6 +402,35 @@ def test_a_pi_drives_gain_is_a_structural_unknown_only_with_a_pi_drive():
     assert written == {"model": "pi", "inertia": 5800.0, "kp": 5e4, "ki": 100e3}
 
 
+def test_the_simulations_do_not_depend_on_how_the_rows_are_cut_into_kernel_calls(monkeypatch):
+    """The NumPy kernel takes a round's rows in as few calls as the workers allow (its cost a
+    step is mostly fixed), the C kernel in calls of 64: the same bits either way."""
+    import dataclasses
+
+    from stickslip.identify import calibration as calibration_module
+    from stickslip.solver import kernel
+
+    assert kernel.rows_per_call(384, 2, "numpy") == 192 and kernel.rows_per_call(5000, 2, "numpy") == 1024
+    assert kernel.rows_per_call(384, 2, "numpy", samples=3600 * 50) == 64  # 64 MB an output array
+    if "c" in kernel.available():
+        assert kernel.rows_per_call(384, 2, "c") == 64
+    config = load_config(example_config_path())
+    cal = Calibration(config, n_jobs=1, seed=1, progress=False)
+    record, setup = cal._setup(_truth_record(30.0, seed=1))
+    setup = dataclasses.replace(setup, duration=14.0)
+    start = cal._start(record, config.bit.law)
+    theta = np.array([[start[k] for k in setup.names]] * 7)
+    theta *= np.random.default_rng(3).uniform(0.8, 1.2, theta.shape)
+    keys = [(0, i) for i in range(7)]
+    whole = calibration_module._parallel_simulate(setup, theta, 5, keys, 1, want_series=True)
+    monkeypatch.setattr(kernel, "rows_per_call", lambda n, n_jobs=1, kernel=None, samples=0: 3)  # 3 + 3 + 1
+    cut = calibration_module._parallel_simulate(setup, theta, 5, keys, 1, want_series=True)
+    assert np.isfinite(whole[2][0]).all()
+    for a, b in zip(whole[2], cut[2]):
+        assert np.array_equal(a, b)
+    assert np.array_equal(whole[0], cut[0], equal_nan=True)
+
+
 def test_an_interrupted_calibration_resumes_from_its_finished_rounds_with_the_same_bits(tmp_path, monkeypatch):
     from stickslip.identify import calibration as calibration_module
 

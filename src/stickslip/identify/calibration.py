@@ -598,8 +598,12 @@ def split_rhat(draws: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------------- calibration
 def _parallel_simulate(setup, theta, entropy, keys, n_jobs, want_series=False):
-    """:func:`simulate_batch` over chunks of 64 rows, on ``n_jobs`` loky workers."""
-    chunks = [slice(a, min(a + 64, theta.shape[0])) for a in range(0, theta.shape[0], 64)]
+    """:func:`simulate_batch` over chunks of rows (:func:`stickslip.solver.kernel.rows_per_call`),
+    on ``n_jobs`` loky workers."""
+    from stickslip.solver.kernel import rows_per_call
+
+    size = rows_per_call(theta.shape[0], n_jobs, samples=int(setup.duration * setup.rate) + 1)
+    chunks = [slice(a, min(a + size, theta.shape[0])) for a in range(0, theta.shape[0], size)]
     if n_jobs == 1 or len(chunks) == 1:
         parts = [simulate_batch(setup, theta[c], entropy, keys[c], want_series) for c in chunks]
     else:

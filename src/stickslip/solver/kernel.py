@@ -98,6 +98,20 @@ def resolve(kernel: str | None = None) -> str:
     return asked
 
 
+def rows_per_call(n: int, n_jobs: int = 1, kernel: str | None = None, samples: int = 0) -> int:
+    """How many of ``n`` realizations a caller should hand the kernel in one call when it
+    spreads them over ``n_jobs`` workers and keeps ``samples`` output values a realization: 64
+    for the C kernel (flat in the batch size from 8 on: small calls balance the workers and show
+    progress); for the NumPy kernel as many as the workers allow, up to 1024 and to 64 MB an
+    output array (but at least 64), since its cost a step is mostly a fixed one (the
+    calibration's runs here: 210 ms a 60 s realization at 64 a call, 57 at 384).
+    A realization's bits do not depend on its call in either kernel: this is only time."""
+    if resolve(kernel) == "c":
+        return 64
+    by_memory = max(64, (64 << 20) // (8 * max(1, int(samples))))
+    return max(1, min(1024, by_memory, -(-int(n) // max(1, int(n_jobs)))))
+
+
 def _notice(kernel: str) -> None:
     """One line on stderr, once a process, when the NumPy kernel stands in for a missing C one."""
     global _noticed
