@@ -77,6 +77,22 @@ def test_batch_size_and_jobs_do_not_change_results(reference, tmp_path):
         assert ds.a0.attrs["units"] == "N m"
 
 
+def test_the_default_batches_are_the_kernel_s_calls_and_change_nothing(reference, tmp_path):
+    # 64 a batch with the C kernel; the jobs' shares with the NumPy kernel (its cost a step is
+    # mostly fixed): here one batch of 20 either way, the reference's 8 + 8 + 4 bits
+    import json
+
+    from stickslip.campaign.store import MANIFEST
+    from stickslip.solver.kernel import rows_per_call
+
+    store = tmp_path / "d.zarr"
+    Campaign(config(), store, samples=20, seed=42, n_jobs=1, backend="sequential",
+             progress=False).run()
+    made = json.loads((store / MANIFEST).read_text())["batch_size"]
+    assert made == rows_per_call(20, 1, samples=601) and made >= 20
+    assert_same(load(store), reference)
+
+
 def test_a_split_last_batch_and_one_job_give_the_same_store(reference, tmp_path):
     # one batch of 20 on 2 jobs: whoever takes it splits it (10 + 10, then the halves' halves
     # are below SMALLEST_SPLIT x 2), this process merges the parts and writes the chunk

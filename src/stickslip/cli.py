@@ -471,13 +471,17 @@ def cmd_campaign(args) -> None:
     check(args.samples >= 1, "--samples", args.samples, "be an integer >= 1")
     check(args.seed >= 0, "--seed", args.seed, "be an integer >= 0 (a SeedSequence entropy)")
     check(1 <= args.jobs <= 1024, "--jobs", args.jobs, "be an integer in [1, 1024]")
-    check(args.batch_size >= 1, "--batch-size", args.batch_size, "be an integer >= 1")
+    check(args.batch_size is None or args.batch_size >= 1, "--batch-size", args.batch_size,
+          "be an integer >= 1")
     if args.scheduler and args.backend != "dask":
         raise StickslipError(f"--scheduler {args.scheduler}: needs --backend dask, got --backend "
                              f"{args.backend}")
 
     if not args.scheduler:  # local workers: no more than batches, and said beyond the cores
-        batch = _store_batch_size(args.out) or args.batch_size  # a resumed store keeps its own
+        from stickslip.solver.kernel import rows_per_call
+
+        batch = (_store_batch_size(args.out) or args.batch_size  # a resumed store keeps its own
+                 or rows_per_call(args.samples, args.jobs))
         args.jobs = min(args.jobs, -(-args.samples // batch))
         cores = os.cpu_count() or 1
         if args.jobs > cores:
@@ -917,7 +921,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, required=True, help="seed of the realizations' SeedSequence")
     p.add_argument("--out", required=True, help="store directory (zarr); rerun to resume; locked "
                                                 "while a command runs on it (a second is refused)")
-    p.add_argument("--batch-size", type=int, default=64, help="realizations per task (default 64)")
+    p.add_argument("--batch-size", type=int, help="realizations per task (default 64 with the C "
+                   "kernel; with the NumPy kernel the jobs' shares, up to 1024)")
     p.add_argument("--backend", default="auto",
                    choices=BACKENDS,
                    help="joblib backend (default auto: workers forked from this process on Linux, "

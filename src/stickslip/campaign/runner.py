@@ -61,8 +61,10 @@ class Campaign:
     store : path
     samples : int
     seed : int
-    batch_size : int
-        Realizations per task (and per zarr chunk); default 64.
+    batch_size : int, optional
+        Realizations per task (and per zarr chunk); default 64 with the C kernel, with the NumPy
+        kernel the workers' shares up to 1024 (its cost a step is mostly fixed:
+        :func:`stickslip.solver.kernel.rows_per_call`). A resumed store keeps its own.
     n_jobs : int
     backend : {"auto", "multiprocessing", "loky", "dask", "threading", "sequential"}
         joblib backend ("dask" needs a running ``dask.distributed.Client``). "multiprocessing"
@@ -75,7 +77,7 @@ class Campaign:
         Bit speed (rad/s) beyond which a realization is marked diverged (default 100 Omega).
     """
 
-    def __init__(self, config: Config, store, *, samples: int, seed: int, batch_size: int = 64,
+    def __init__(self, config: Config, store, *, samples: int, seed: int, batch_size: int | None = None,
                  n_jobs: int = 1, backend: str = "auto", progress: bool = True,
                  speed_limit: float | None = None):
         self.config = config
@@ -159,14 +161,18 @@ class Campaign:
               "be an integer >= 1")
         check(isinstance(self.n_jobs, int) and self.n_jobs >= 1, "jobs", self.n_jobs,
               "be an integer >= 1")
-        check(isinstance(self.batch_size, int) and self.batch_size >= 1, "batch_size",
-              self.batch_size, "be an integer >= 1")
+        check(self.batch_size is None or (isinstance(self.batch_size, int) and self.batch_size >= 1),
+              "batch_size", self.batch_size, "be an integer >= 1")
         check(self.backend in BACKENDS, "backend", self.backend, f"be one of {', '.join(BACKENDS)}")
         check(isinstance(self.seed, (int, np.integer)) and not isinstance(self.seed, bool)
               and self.seed >= 0, "seed", self.seed, "be an integer >= 0 (a SeedSequence entropy)")
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _, model, stochastic, n_time, _ = prepared_config(self.config.text, self.config.source)  # config errors first
+        if self.batch_size is None:
+            from stickslip.solver.kernel import rows_per_call
+
+            self.batch_size = rows_per_call(self.samples, self.n_jobs, samples=n_time)
         string_columns = getattr(stochastic, "structure_columns", ())
         if string_columns and self.config.top_drive.model == "pi":
             import warnings
