@@ -423,8 +423,11 @@ def test_the_simulations_do_not_depend_on_how_the_rows_are_cut_into_kernel_calls
     theta *= np.random.default_rng(3).uniform(0.8, 1.2, theta.shape)
     keys = [(0, i) for i in range(7)]
     whole = calibration_module._parallel_simulate(setup, theta, 5, keys, 1, want_series=True)
-    monkeypatch.setattr(kernel, "rows_per_call", lambda n, n_jobs=1, kernel=None, samples=0: 3)  # 3 + 3 + 1
+    asked = []
+    monkeypatch.setattr(kernel, "rows_per_call", lambda n, n_jobs=1, kernel=None, samples=0:
+                        asked.append((n, n_jobs, samples)) or 3)  # 3 + 3 + 1
     cut = calibration_module._parallel_simulate(setup, theta, 5, keys, 1, want_series=True)
+    assert asked == [(7, 1, 14 * 50 + 1)]  # the series' samples: 14 s at 50 Hz
     assert np.isfinite(whole[2][0]).all()
     for a, b in zip(whole[2], cut[2]):
         assert np.array_equal(a, b)

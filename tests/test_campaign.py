@@ -12,6 +12,7 @@ from stickslip.campaign.store import open_store
 from stickslip.campaign.batches import realization_rng, stochastic_model
 from stickslip.config.parse import parse_config
 from stickslip.errors import StickslipError
+from stickslip.solver import kernel
 
 CONFIG = """
 [simulation]
@@ -79,18 +80,42 @@ def test_batch_size_and_jobs_do_not_change_results(reference, tmp_path):
 
 def test_the_default_batches_are_the_kernel_s_calls_and_change_nothing(reference, tmp_path):
     # 64 a batch with the C kernel; the jobs' shares with the NumPy kernel (its cost a step is
-    # mostly fixed): here one batch of 20 either way, the reference's 8 + 8 + 4 bits
+    # mostly fixed): 10 + 10 on 2 jobs, with the bits of the reference's 8 + 8 + 4
     import json
 
     from stickslip.campaign.store import MANIFEST
     from stickslip.solver.kernel import rows_per_call
 
+    assert rows_per_call(20, 2, "numpy", samples=601) == 10
+    if "c" in kernel.available():
+        assert rows_per_call(20, 2, "c") == 64
     store = tmp_path / "d.zarr"
-    Campaign(config(), store, samples=20, seed=42, n_jobs=1, backend="sequential",
-             progress=False).run()
-    made = json.loads((store / MANIFEST).read_text())["batch_size"]
-    assert made == rows_per_call(20, 1, samples=601) and made >= 20
+    Campaign(config(), store, samples=20, seed=42, n_jobs=2, backend="loky", progress=False).run()
+    assert json.loads((store / MANIFEST).read_text())["batch_size"] == rows_per_call(20, 2, samples=601)
     assert_same(load(store), reference)
+
+
+def test_in_halves_isolates_the_failing_rows_in_few_calls():
+    from stickslip.arrays import in_halves
+
+    done, calls = np.zeros(64, int), []
+
+    def run(rows):
+        calls.append(rows.size)
+        if np.isin(rows, [3, 40]).any():
+            raise ValueError(f"rows {rows[0]}-{rows[-1]}")
+        done[rows] += 1
+
+    failed = in_halves(64, run, (ValueError,))
+    assert [row for row, _ in failed] == [3, 40] and str(failed[0][1]) == "rows 3-3"
+    assert np.array_equal(done, np.where(np.isin(np.arange(64), [3, 40]), 0, 1))  # the rest once
+    assert len(calls) <= 1 + 2 * 2 * 6  # 2 k log2(n) for k = 2, n = 64 (one call a row: 64)
+
+    def other(rows):
+        raise KeyError("not one of the errors")
+
+    with pytest.raises(KeyError):
+        in_halves(4, other, (ValueError,))
 
 
 def test_a_split_last_batch_and_one_job_give_the_same_store(reference, tmp_path):

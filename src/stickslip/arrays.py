@@ -32,3 +32,23 @@ def group_sums(index, values, groups: int) -> np.ndarray:
     for j in range(values.shape[1]):
         out[:, j] = np.bincount(index, weights=values[:, j], minlength=groups)
     return out
+
+
+def in_halves(n: int, run, errors) -> list:
+    """Call ``run(rows)`` on the rows ``0 .. n-1`` at once, and where it raises one of
+    ``errors`` on each half in turn, down to single rows; returns ``[(row, error), ...]`` of
+    the single rows that failed, in row order. The batch's realizations do not depend on the
+    call they are in, so this only isolates the failures: k of them cost about 2 k log2(n)
+    calls instead of the n of one call a row (each 150x a batched one on the NumPy kernel)."""
+    failed, todo = [], [np.arange(n)]
+    while todo:
+        rows = todo.pop()
+        try:
+            run(rows)
+        except errors as err:
+            if rows.size == 1:
+                failed.append((int(rows[0]), err))
+            else:
+                half = rows.size // 2
+                todo += [rows[half:], rows[:half]]
+    return failed

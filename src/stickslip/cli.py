@@ -478,10 +478,11 @@ def cmd_campaign(args) -> None:
                              f"{args.backend}")
 
     if not args.scheduler:  # local workers: no more than batches, and said beyond the cores
-        from stickslip.solver.kernel import rows_per_call
+        batch = _store_batch_size(args.out) or args.batch_size  # a resumed store keeps its own
+        if batch is None:  # (the solver's import only here: 1-2 s)
+            from stickslip.solver.kernel import rows_per_call
 
-        batch = (_store_batch_size(args.out) or args.batch_size  # a resumed store keeps its own
-                 or rows_per_call(args.samples, args.jobs))
+            batch = rows_per_call(args.samples, args.jobs)
         args.jobs = min(args.jobs, -(-args.samples // batch))
         cores = os.cpu_count() or 1
         if args.jobs > cores:

@@ -17,6 +17,7 @@ from stickslip.solver.scheme import integrate
 from stickslip.cycles.indicators import indicators
 from stickslip.stochastic import StochasticBitModel, from_spec
 from stickslip.stochastic.processes import TorqueFluctuation
+from stickslip.arrays import in_halves
 from stickslip.campaign import structure as structural
 
 from stickslip.campaign.store import SERIES, config_fingerprint_of_text, store_arrays, write_result
@@ -178,30 +179,21 @@ def run_batch(config_text: str, source: str, seed: int, start: int, stop: int,
     out = {name: np.full((n, n_time), np.nan) for name in SERIES}
     status = np.full(n, Status.FAILED, dtype=np.int8)
     errors = []
-    groups = [np.arange(n)]
-    for attempt in range(2):  # the batch at once; on an error, each realization alone
-        next_groups = []
-        for group in groups:
-            try:
-                law = law_from_parameters(config.bit.law, **{k: params[k][group] for k in law_keys})
-                res = integrate(model, law, top_speed=config.operation.top_speed,
-                                duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
-                                n_realizations=group.size, speed_limit=speed_limit,
-                                torque_factor=None if factors is None else factors[group],
-                                effects=effects.rows(group),
-                                modal_batch=None if modal_batch is None else modal_batch.rows(group))
-            except (StickslipError, FloatingPointError, ValueError) as err:
-                if attempt == 0:
-                    next_groups += [np.array([g]) for g in group]
-                else:
-                    errors.append(f"realization {start + int(group[0])}: {err}")
-                continue
-            for name in SERIES:
-                out[name][group] = res[name]
-            status[group] = res["status"]
-        groups = next_groups
-        if not groups:
-            break
+
+    def run_rows(group):  # the batch at once; on an error, its halves (arrays.in_halves)
+        law = law_from_parameters(config.bit.law, **{k: params[k][group] for k in law_keys})
+        res = integrate(model, law, top_speed=config.operation.top_speed,
+                        duration=sim.duration, dt=sim.dt, output_rate=sim.output_rate,
+                        n_realizations=group.size, speed_limit=speed_limit,
+                        torque_factor=None if factors is None else factors[group],
+                        effects=effects.rows(group),
+                        modal_batch=None if modal_batch is None else modal_batch.rows(group))
+        for name in SERIES:
+            out[name][group] = res[name]
+        status[group] = res["status"]
+
+    for j, err in in_halves(n, run_rows, (StickslipError, FloatingPointError, ValueError)):
+        errors.append(f"realization {start + j}: {err}")
     if structure is not None and not structure["valid"].all():  # e.g. an outer diameter worn through
         for j in np.flatnonzero(~structure["valid"]):
             status[j] = Status.FAILED

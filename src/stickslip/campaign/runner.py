@@ -62,9 +62,10 @@ class Campaign:
     samples : int
     seed : int
     batch_size : int, optional
-        Realizations per task (and per zarr chunk); default 64 with the C kernel, with the NumPy
-        kernel the workers' shares up to 1024 (its cost a step is mostly fixed:
-        :func:`stickslip.solver.kernel.rows_per_call`). A resumed store keeps its own.
+        Realizations per task (and per zarr chunk); default 64 with the C kernel or a dask
+        cluster, locally with the NumPy kernel the workers' shares up to 1024 (its cost a step
+        is mostly fixed: :func:`stickslip.solver.kernel.rows_per_call`). A resumed store keeps
+        its own.
     n_jobs : int
     backend : {"auto", "multiprocessing", "loky", "dask", "threading", "sequential"}
         joblib backend ("dask" needs a running ``dask.distributed.Client``). "multiprocessing"
@@ -169,10 +170,11 @@ class Campaign:
         backend = resolve_backend(self.backend)
         started = _time.perf_counter()
         _, model, stochastic, n_time, _ = prepared_config(self.config.text, self.config.source)  # config errors first
-        if self.batch_size is None:
+        if self.batch_size is None:  # (a cluster's size is not known here: 64 a task there)
             from stickslip.solver.kernel import rows_per_call
 
-            self.batch_size = rows_per_call(self.samples, self.n_jobs, samples=n_time)
+            self.batch_size = 64 if backend == "dask" else rows_per_call(self.samples, self.n_jobs,
+                                                                         samples=n_time)
         string_columns = getattr(stochastic, "structure_columns", ())
         if string_columns and self.config.top_drive.model == "pi":
             import warnings
@@ -288,8 +290,11 @@ class Campaign:
         def submit(executor, a, b, store):
             return executor.submit(run_batch, *args, a, b, self.speed_limit, store=store)
 
+        from stickslip.solver.kernel import smallest_split
+
         yield from SharedBatches(pending, pool=pool, root=root, n_jobs=self.local_jobs, run=run,
-                                 submit=submit, merge=merge_results, store=str(self.store)).results()
+                                 submit=submit, merge=merge_results, store=str(self.store),
+                                 smallest_split=smallest_split()).results()
 
     def _write(self, result):
         a, b = result["start"], result["stop"]

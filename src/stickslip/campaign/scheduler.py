@@ -7,7 +7,7 @@ import collections
 import queue
 import threading
 
-SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the kernel's 8 lanes full
+SMALLEST_SPLIT = 8  # realizations: a split batch's parts keep the C kernel's 8 lanes full
 
 
 class SharedBatches:
@@ -15,7 +15,8 @@ class SharedBatches:
     the future ``pool``; none for one job) and this process. The workers take batches from the
     front, each fed the next as it finishes; this process takes them from the back. Whoever
     takes the last batch left splits it in two and leaves the other half (down to
-    :data:`SMALLEST_SPLIT` realizations), so the cores finish together. A half, or a batch run
+    ``smallest_split`` realizations, :func:`stickslip.solver.kernel.smallest_split`), so the
+    cores finish together. A half, or a batch run
     before the store (the future ``root``) is open, comes back whole and is written by the
     caller. Who computes a realization, and with which others, does not change its bits.
 
@@ -23,7 +24,9 @@ class SharedBatches:
     worker (a future); ``merge(parts)`` joins the halves of a split batch; ``store`` is the
     path a whole batch writes to."""
 
-    def __init__(self, pending, *, pool, root, n_jobs: int, run, submit, merge, store: str):
+    def __init__(self, pending, *, pool, root, n_jobs: int, run, submit, merge, store: str,
+                 smallest_split: int = SMALLEST_SPLIT):
+        self.smallest_split = smallest_split
         self.todo = collections.deque((a, b, a, b) for a, b in pending)  # part, then its batch
         self.lock = threading.Lock()
         self.finished: queue.Queue = queue.Queue()
@@ -41,7 +44,7 @@ class SharedBatches:
             if not self.todo:
                 return None
             a, b, a0, b0 = self.todo.popleft() if front else self.todo.pop()
-            if self.todo or self.pool is None or b - a < 2 * SMALLEST_SPLIT:
+            if self.todo or self.pool is None or b - a < 2 * self.smallest_split:
                 return a, b, a0, b0
             m = (a + b) // 2
             first, second = (a, m, a0, b0), (m, b, a0, b0)

@@ -41,6 +41,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from stickslip.arrays import in_halves
 from stickslip.errors import StickslipError, check
 from stickslip.schema import SEED_VALUES, Status
 from stickslip.stochastic.posterior import lognormal_ou_paths
@@ -411,22 +412,17 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
                   for k, v in law_parameters(values, setup.law, setup.held).items()}
     speed, torque = np.full((n, n_times), np.nan), np.full((n, n_times), np.nan)
     status = np.ones(n, np.int8)
-    for group in ([np.arange(n)], [np.array([i]) for i in range(n)]):
-        failed = []
-        for rows in group:  # the batch at once; after an error, each realization alone
-            try:
-                law = law_from_parameters(setup.law, **{k: v[rows] for k, v in law_values.items()})
-                res = integrate(model, law, top_speed=config.operation.top_speed,
-                                duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
-                                n_realizations=rows.size, torque_factor=factor[rows],
-                                effects=effects.rows(rows),
-                                modal_batch=None if modal is None else modal.rows(rows))
-            except (StickslipError, FloatingPointError, ValueError):
-                failed.append(rows)
-                continue
-            speed[rows], torque[rows], status[rows] = res["bit_speed"], res["bit_torque"], res["status"]
-        if not failed:
-            break
+
+    def run_rows(rows):  # the batch at once; after an error, its halves (arrays.in_halves)
+        law = law_from_parameters(setup.law, **{k: v[rows] for k, v in law_values.items()})
+        res = integrate(model, law, top_speed=config.operation.top_speed,
+                        duration=setup.duration, dt=setup.dt, output_rate=setup.rate,
+                        n_realizations=rows.size, torque_factor=factor[rows],
+                        effects=effects.rows(rows),
+                        modal_batch=None if modal is None else modal.rows(rows))
+        speed[rows], torque[rows], status[rows] = res["bit_speed"], res["bit_torque"], res["status"]
+
+    in_halves(n, run_rows, (StickslipError, FloatingPointError, ValueError))  # failed: NaN rows
     noisy_w, noisy_q = _seen_by_sensors(speed, torque, setup, config.sensor, rngs)
     d = len(setup.spec.names)
     out = np.full((n, d), np.nan)
@@ -602,7 +598,8 @@ def _parallel_simulate(setup, theta, entropy, keys, n_jobs, want_series=False):
     on ``n_jobs`` loky workers."""
     from stickslip.solver.kernel import rows_per_call
 
-    size = rows_per_call(theta.shape[0], n_jobs, samples=int(setup.duration * setup.rate) + 1)
+    n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1  # simulate_batch's
+    size = rows_per_call(theta.shape[0], n_jobs, samples=n_times)
     chunks = [slice(a, min(a + size, theta.shape[0])) for a in range(0, theta.shape[0], size)]
     if n_jobs == 1 or len(chunks) == 1:
         parts = [simulate_batch(setup, theta[c], entropy, keys[c], want_series) for c in chunks]

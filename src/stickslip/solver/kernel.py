@@ -102,14 +102,22 @@ def rows_per_call(n: int, n_jobs: int = 1, kernel: str | None = None, samples: i
     """How many of ``n`` realizations a caller should hand the kernel in one call when it
     spreads them over ``n_jobs`` workers and keeps ``samples`` output values a realization: 64
     for the C kernel (flat in the batch size from 8 on: small calls balance the workers and show
-    progress); for the NumPy kernel as many as the workers allow, up to 1024 and to 64 MB an
-    output array (but at least 64), since its cost a step is mostly a fixed one (the
+    progress); for the NumPy kernel as many as the workers allow, up to 1024, and beyond 64 no
+    more than 64 MB an output array holds, since its cost a step is mostly a fixed one (the
     calibration's runs here: 210 ms a 60 s realization at 64 a call, 57 at 384).
     A realization's bits do not depend on its call in either kernel: this is only time."""
     if resolve(kernel) == "c":
         return 64
     by_memory = max(64, (64 << 20) // (8 * max(1, int(samples))))
     return max(1, min(1024, by_memory, -(-int(n) // max(1, int(n_jobs)))))
+
+
+def smallest_split(kernel: str | None = None) -> int:
+    """The fewest realizations a split call should hold (a campaign's last batch is split
+    between idle cores): 8 for the C kernel (a vector block's lanes full), 512 for the NumPy
+    kernel, whose call costs about as much with half the realizations below that (a fixed
+    cost a step: 64 a call 13.4 s, 384 a call 21.9 s of 60 s realizations)."""
+    return 8 if resolve(kernel) == "c" else 512
 
 
 def _notice(kernel: str) -> None:
