@@ -102,14 +102,15 @@ def rows_per_call(n: int, n_jobs: int = 1, kernel: str | None = None, samples: i
     """How many of ``n`` realizations a caller should hand the kernel in one call when it
     spreads them over ``n_jobs`` workers and keeps ``samples`` output values a realization: 64
     for the C kernel (flat in the batch size from 8 on: small calls balance the workers and show
-    progress); for the NumPy kernel as many as the workers allow, up to 1024, and beyond 64 no
-    more than 64 MB an output array holds, since its cost a step is mostly a fixed one (the
-    calibration's runs here: 210 ms a 60 s realization at 64 a call, 57 at 384).
+    progress); for the NumPy kernel as many as the workers allow (at least 8), up to 1024, and
+    beyond 64 no more than 64 MB an output array holds, since its cost a step is mostly a fixed
+    one (the calibration's runs here: 210 ms a 60 s realization at 64 a call, 57 at 384).
     A realization's bits do not depend on its call in either kernel: this is only time."""
     if resolve(kernel) == "c":
         return 64
     by_memory = max(64, (64 << 20) // (8 * max(1, int(samples))))
-    return max(1, min(1024, by_memory, -(-int(n) // max(1, int(n_jobs)))))
+    share = max(8, -(-int(n) // max(1, int(n_jobs))))  # (not below 8: a worker's start costs more)
+    return max(1, min(int(n), 1024, by_memory, share))
 
 
 def smallest_split(kernel: str | None = None) -> int:
