@@ -87,11 +87,13 @@ def run(out_dir="stickslip-demo", samples: int = 200, jobs: int = 2, duration: f
     base = parse_config(write_config(replace(base, uncertainty={})), str(out / "base.toml"))
     say(f"[2/4] calibrating the {base.bit.law} law and the torque fluctuation on the record "
         f"({jobs} jobs)")
-    from stickslip.solver.kernel import resolve
+    from stickslip.solver.kernel import available, resolve
 
     if resolve() == "numpy":  # measured: docs/kernel.md, "How many realizations a call"
-        say("      note: on the NumPy kernel (no compiled one) this takes about 45 minutes on 2 "
-            "cores instead of 2 (install a C compiler and reinstall for the C kernel)")
+        why = ("no compiled kernel: a C compiler and `pip install -e .` again give it"
+               if "c" not in available() else "STICKSLIP_KERNEL=numpy")
+        say(f"      note: on the NumPy kernel ({why}) the demo takes about 40 minutes on 2 jobs "
+            "instead of 2, most of it this calibration")
     cal = calibrate(base, record, n_jobs=jobs, seed=2026, progress=progress,
                     simulations_per_round=simulations_per_round,
                     note=lambda text: say(f"      note: {text}"))
