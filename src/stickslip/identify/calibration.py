@@ -376,6 +376,11 @@ class SimulationSetup:
     spec: SummarySpec
     effects: tuple = ()
 
+    @property
+    def n_times(self) -> int:
+        """Samples of a simulated series (start-up included)."""
+        return int(math.floor(self.duration * self.rate + 1e-9)) + 1
+
 
 @lru_cache(maxsize=4)
 def _model(config_text: str):
@@ -405,7 +410,7 @@ def simulate_batch(setup: SimulationSetup, theta: np.ndarray, entropy: int, keys
             effects.top_drive, kp=np.asarray(values["drive_kp"], float)))
     modal = _structure_batch(model, values, n, effects.drive)
     rngs = [np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=tuple(k))) for k in keys]
-    n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1
+    n_times = setup.n_times
     factor = lognormal_ou_paths(values["torque_std"], values["torque_correlation_time"],
                                n_times, setup.rate, rngs)
     law_values = {k: np.broadcast_to(np.asarray(v, float), (n,))
@@ -598,8 +603,7 @@ def _parallel_simulate(setup, theta, entropy, keys, n_jobs, want_series=False):
     on ``n_jobs`` loky workers."""
     from stickslip.solver.kernel import rows_per_call
 
-    n_times = int(math.floor(setup.duration * setup.rate + 1e-9)) + 1  # simulate_batch's
-    size = rows_per_call(theta.shape[0], n_jobs, samples=n_times)
+    size = rows_per_call(theta.shape[0], n_jobs, samples=setup.n_times)
     chunks = [slice(a, min(a + size, theta.shape[0])) for a in range(0, theta.shape[0], size)]
     if n_jobs == 1 or len(chunks) == 1:
         parts = [simulate_batch(setup, theta[c], entropy, keys[c], want_series) for c in chunks]
